@@ -4,7 +4,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
-#[command(name = "gaussloc", version, about = "3-D-aware spacecraft localisation with Gaussian occupancy")]
+#[command(
+    name = "gaussloc",
+    version,
+    about = "3-D-aware spacecraft localisation with Gaussian occupancy"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -23,5 +27,8 @@ pub fn main() -> ExitCode {
 fn init_tracing() {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
-    tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).init();
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
 }
