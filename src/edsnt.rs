@@ -1,1 +1,379 @@
-//! placeholder
+//! E-DSNT: the mean and covariance of a heatmap (paper §III-B, Eq. 11–15).
+//!
+//! With `Ẑ` the normalised heatmap (sum 1) and `X`, `Y` the DSNT coordinate grids
+//! `X_j = (2j − (W+1))/W`, `Y_i = (2i − (H+1))/H` (`j`, `i` from 1):
+//! `μ = (⟨Ẑ, X⟩_F, ⟨Ẑ, Y⟩_F)` and `Σ_xx = ⟨Ẑ, (X−μx)⊙(X−μx)⟩_F`, `Σ_yy`, `Σ_xy` likewise.
+//!
+//! This is the node's hot path, so it is written as one streaming pass over rows. Each row is
+//! reduced in two passes over its (cache-resident) values — mass and x-mean, then the central
+//! x-moment — and rows are merged with Chan et al.'s pairwise update, which keeps the central
+//! moments exact in f64 without the cancellation of `E[x²] − E[x]²`. The result does not
+//! depend on the heatmap's total mass (it is divided out), so unnormalised input is fine.
+//!
+//! ```
+//! use gaussloc::edsnt::edsnt;
+//! // A single hot pixel at (x=2, y=1) of a 4×2 grid sits at normalised (0.25, 0.5).
+//! let mut z = vec![0.0f32; 8];
+//! z[1 * 4 + 2] = 1.0;
+//! let g = edsnt(&z, 4, 2).unwrap();
+//! assert_eq!((g.mean.x, g.mean.y), (0.25, 0.5));
+//! ```
+
+use nalgebra::{Matrix2, Vector2};
+
+use crate::geometry::{Gaussian2, GeometryError};
+use crate::transform::{NetTransform, normalized_gaussian_to_pixels};
+
+/// Why E-DSNT could not extract a Gaussian.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EdsntError {
+    #[error("heatmap has {got} values, expected {width}×{height} = {}", width * height)]
+    ShapeMismatch {
+        width: usize,
+        height: usize,
+        got: usize,
+    },
+    #[error("heatmap is empty")]
+    Empty,
+    #[error("heatmap has non-finite values")]
+    NonFinite,
+    #[error("heatmap has no mass (sum {0:e})")]
+    ZeroMass(f64),
+    #[error("heatmap covariance is degenerate (not positive definite)")]
+    Degenerate,
+}
+
+/// A reusable E-DSNT layer for one grid size: holds the coordinate grids and a scratch buffer
+/// for the flat softmax, so a per-frame call allocates nothing.
+#[derive(Debug, Clone)]
+pub struct Edsnt {
+    width: usize,
+    height: usize,
+    xs: Vec<f64>,
+    ys: Vec<f64>,
+    scratch: Vec<f32>,
+}
+
+impl Edsnt {
+    /// A layer for `width × height` heatmaps (row-major, `height` rows of `width` values).
+    pub fn new(width: usize, height: usize) -> Self {
+        let grid = |n: usize| {
+            (1..=n)
+                .map(|j| (2.0 * j as f64 - (n as f64 + 1.0)) / n as f64)
+                .collect()
+        };
+        Self {
+            width,
+            height,
+            xs: grid(width),
+            ys: grid(height),
+            scratch: Vec::new(),
+        }
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    fn check_shape(&self, len: usize) -> Result<(), EdsntError> {
+        if self.width == 0 || self.height == 0 {
+            return Err(EdsntError::Empty);
+        }
+        if len != self.width * self.height {
+            return Err(EdsntError::ShapeMismatch {
+                width: self.width,
+                height: self.height,
+                got: len,
+            });
+        }
+        Ok(())
+    }
+
+    /// μ and Σ, in DSNT normalised coordinates, of a non-negative heatmap (any total mass).
+    pub fn extract<T: Copy + Into<f64>>(&self, heatmap: &[T]) -> Result<Gaussian2, EdsntError> {
+        self.check_shape(heatmap.len())?;
+        let mut acc = Accumulator::default();
+        for (row, &y) in heatmap.chunks_exact(self.width).zip(&self.ys) {
+            let (mass, sum_x) = row_mass_and_moment(row, &self.xs);
+            if mass == 0.0 {
+                continue;
+            }
+            if !mass.is_finite() || !sum_x.is_finite() {
+                return Err(EdsntError::NonFinite);
+            }
+            let mean_x = sum_x / mass;
+            let m2_x = row_central_moment(row, &self.xs, mean_x);
+            acc.merge_row(mass, mean_x, y, m2_x);
+        }
+        acc.finish()
+    }
+
+    /// μ and Σ of `flat_softmax(logits)` (softmax over all H·W positions, as dsntnn's
+    /// `flat_softmax`): the heatmap regressed by the network's last layer (paper §III-A).
+    pub fn extract_logits(&mut self, logits: &[f32]) -> Result<Gaussian2, EdsntError> {
+        self.check_shape(logits.len())?;
+        let mut max = f32::NEG_INFINITY;
+        for &l in logits {
+            if !l.is_finite() {
+                return Err(EdsntError::NonFinite);
+            }
+            max = max.max(l);
+        }
+        self.scratch.clear();
+        self.scratch.extend(logits.iter().map(|&l| (l - max).exp()));
+        let scratch = std::mem::take(&mut self.scratch);
+        let result = self.extract(&scratch);
+        self.scratch = scratch;
+        result
+    }
+
+    /// Fills `out` with `flat_softmax(logits)` (normalised to sum 1) — for the debug image and
+    /// for confidence measures; [`Edsnt::extract_logits`] does not need it.
+    pub fn softmax_into(logits: &[f32], out: &mut Vec<f32>) -> Result<(), EdsntError> {
+        let mut max = f32::NEG_INFINITY;
+        for &l in logits {
+            if !l.is_finite() {
+                return Err(EdsntError::NonFinite);
+            }
+            max = max.max(l);
+        }
+        out.clear();
+        out.extend(logits.iter().map(|&l| (l - max).exp()));
+        let sum: f64 = out.iter().map(|&v| v as f64).sum();
+        if sum <= 0.0 {
+            return Err(EdsntError::ZeroMass(sum));
+        }
+        let inv = (1.0 / sum) as f32;
+        out.iter_mut().for_each(|v| *v *= inv);
+        Ok(())
+    }
+
+    /// A normalised-coordinate Gaussian of this grid in source-image pixels, through the
+    /// image→network `transform` that produced the network input.
+    pub fn to_source_pixels(
+        &self,
+        g: &Gaussian2,
+        transform: &NetTransform,
+    ) -> Result<Gaussian2, GeometryError> {
+        let net = normalized_gaussian_to_pixels(g, self.width as u32, self.height as u32)?;
+        transform.gaussian_to_source(&net)
+    }
+}
+
+/// E-DSNT of a row-major `width × height` heatmap, in normalised coordinates.
+/// See [`Edsnt`] to reuse the grids across calls.
+pub fn edsnt<T: Copy + Into<f64>>(
+    heatmap: &[T],
+    width: usize,
+    height: usize,
+) -> Result<Gaussian2, EdsntError> {
+    Edsnt::new(width, height).extract(heatmap)
+}
+
+/// Number of independent accumulators per row pass: enough lanes for the compiler to vectorise
+/// the f64 reductions (IEEE addition is not associative, so it will not reorder one sum).
+const LANES: usize = 8;
+
+/// `(Σ z, Σ z·x)` over one row.
+#[inline]
+fn row_mass_and_moment<T: Copy + Into<f64>>(row: &[T], xs: &[f64]) -> (f64, f64) {
+    let mut m = [0.0f64; LANES];
+    let mut s = [0.0f64; LANES];
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    let xchunks = xs.chunks_exact(LANES);
+    let xtail = xchunks.remainder();
+    for (z, x) in chunks.zip(xchunks) {
+        for k in 0..LANES {
+            let v: f64 = z[k].into();
+            m[k] += v;
+            s[k] += v * x[k];
+        }
+    }
+    let (mut mass, mut sum) = (m.iter().sum::<f64>(), s.iter().sum::<f64>());
+    for (&z, &x) in tail.iter().zip(xtail) {
+        let v: f64 = z.into();
+        mass += v;
+        sum += v * x;
+    }
+    (mass, sum)
+}
+
+/// `Σ z·(x − mean)²` over one row.
+#[inline]
+fn row_central_moment<T: Copy + Into<f64>>(row: &[T], xs: &[f64], mean: f64) -> f64 {
+    let mut q = [0.0f64; LANES];
+    let chunks = row.chunks_exact(LANES);
+    let tail = chunks.remainder();
+    let xchunks = xs.chunks_exact(LANES);
+    let xtail = xchunks.remainder();
+    for (z, x) in chunks.zip(xchunks) {
+        for k in 0..LANES {
+            let d = x[k] - mean;
+            q[k] += z[k].into() * d * d;
+        }
+    }
+    let mut total = q.iter().sum::<f64>();
+    for (&z, &x) in tail.iter().zip(xtail) {
+        let d = x - mean;
+        total += z.into() * d * d;
+    }
+    total
+}
+
+/// Running mass, mean and co-moments over merged rows (Chan, Golub & LeVeque's update).
+#[derive(Default)]
+struct Accumulator {
+    mass: f64,
+    mean_x: f64,
+    mean_y: f64,
+    cxx: f64,
+    cyy: f64,
+    cxy: f64,
+}
+
+impl Accumulator {
+    /// Merges a row at height `y` with mass `m`, x-mean `mx` and central x-moment `qx`
+    /// (its y-moments are zero: the row has a single y).
+    fn merge_row(&mut self, m: f64, mx: f64, y: f64, qx: f64) {
+        let n = self.mass + m;
+        let dx = mx - self.mean_x;
+        let dy = y - self.mean_y;
+        let w = m / n;
+        let f = self.mass * w;
+        self.mean_x += dx * w;
+        self.mean_y += dy * w;
+        self.cxx += qx + dx * dx * f;
+        self.cyy += dy * dy * f;
+        self.cxy += dx * dy * f;
+        self.mass = n;
+    }
+
+    fn finish(self) -> Result<Gaussian2, EdsntError> {
+        let values = [
+            self.mass,
+            self.mean_x,
+            self.mean_y,
+            self.cxx,
+            self.cyy,
+            self.cxy,
+        ];
+        if values.iter().any(|v| !v.is_finite()) {
+            return Err(EdsntError::NonFinite);
+        }
+        if self.mass <= f64::MIN_POSITIVE {
+            return Err(EdsntError::ZeroMass(self.mass));
+        }
+        let inv = 1.0 / self.mass;
+        let cov = Matrix2::new(
+            self.cxx * inv,
+            self.cxy * inv,
+            self.cxy * inv,
+            self.cyy * inv,
+        );
+        Gaussian2::new(Vector2::new(self.mean_x, self.mean_y), cov)
+            .map_err(|_| EdsntError::Degenerate)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    /// The textbook two-pass formula over all pixels, as a reference.
+    fn naive(z: &[f64], w: usize, h: usize) -> (Vector2<f64>, Matrix2<f64>) {
+        let xs: Vec<f64> = (1..=w)
+            .map(|j| (2.0 * j as f64 - (w as f64 + 1.0)) / w as f64)
+            .collect();
+        let ys: Vec<f64> = (1..=h)
+            .map(|i| (2.0 * i as f64 - (h as f64 + 1.0)) / h as f64)
+            .collect();
+        let m: f64 = z.iter().sum();
+        let (mut mx, mut my) = (0.0, 0.0);
+        for i in 0..h {
+            for j in 0..w {
+                mx += z[i * w + j] * xs[j] / m;
+                my += z[i * w + j] * ys[i] / m;
+            }
+        }
+        let mut c = Matrix2::zeros();
+        for i in 0..h {
+            for j in 0..w {
+                let d = Vector2::new(xs[j] - mx, ys[i] - my);
+                c += z[i * w + j] / m * d * d.transpose();
+            }
+        }
+        (Vector2::new(mx, my), c)
+    }
+
+    #[test]
+    fn matches_naive_two_pass_on_odd_sizes() {
+        let (w, h) = (37, 23);
+        let z: Vec<f64> = (0..w * h)
+            .map(|k| ((k * 7919) % 101) as f64 / 101.0)
+            .collect();
+        let g = edsnt(&z, w, h).unwrap();
+        let (mu, cov) = naive(&z, w, h);
+        assert_relative_eq!(g.mean, mu, epsilon = 1e-13);
+        assert_relative_eq!(g.covariance, cov, epsilon = 1e-13);
+    }
+
+    #[test]
+    fn errors_not_nan() {
+        assert_eq!(edsnt(&[0.0f32; 12], 4, 3), Err(EdsntError::ZeroMass(0.0)));
+        let mut z = vec![1.0f32; 12];
+        z[5] = f32::NAN;
+        assert_eq!(edsnt(&z, 4, 3), Err(EdsntError::NonFinite));
+        z[5] = f32::INFINITY;
+        assert_eq!(edsnt(&z, 4, 3), Err(EdsntError::NonFinite));
+        assert!(matches!(
+            edsnt(&[1.0f32; 11], 4, 3),
+            Err(EdsntError::ShapeMismatch { .. })
+        ));
+        assert_eq!(edsnt::<f32>(&[], 0, 0), Err(EdsntError::Empty));
+        // A single hot pixel has zero covariance: no Gaussian.
+        let mut one = vec![0.0f32; 12];
+        one[3] = 1.0;
+        assert_eq!(edsnt(&one, 4, 3), Err(EdsntError::Degenerate));
+        let mut layer = Edsnt::new(4, 3);
+        assert_eq!(
+            layer.extract_logits(&[f32::NAN; 12]),
+            Err(EdsntError::NonFinite)
+        );
+    }
+
+    #[test]
+    fn logits_equal_softmax_then_extract() {
+        let (w, h) = (16, 10);
+        let logits: Vec<f32> = (0..w * h)
+            .map(|k| ((k as f32) * 0.37).sin() * 3.0)
+            .collect();
+        let mut layer = Edsnt::new(w, h);
+        let a = layer.extract_logits(&logits).unwrap();
+        let mut p = Vec::new();
+        Edsnt::softmax_into(&logits, &mut p).unwrap();
+        assert_relative_eq!(
+            p.iter().map(|&v| v as f64).sum::<f64>(),
+            1.0,
+            epsilon = 1e-6
+        );
+        let b = layer.extract(&p).unwrap();
+        assert_relative_eq!(a.mean, b.mean, epsilon = 1e-6);
+        assert_relative_eq!(a.covariance, b.covariance, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn mass_is_divided_out() {
+        let z: Vec<f32> = (0..64).map(|k| 1.0 + (k % 5) as f32).collect();
+        let a = edsnt(&z, 8, 8).unwrap();
+        let z3: Vec<f32> = z.iter().map(|v| v * 1e-20).collect();
+        let b = edsnt(&z3, 8, 8).unwrap();
+        assert_relative_eq!(a.mean, b.mean, epsilon = 1e-9);
+        assert_relative_eq!(a.covariance, b.covariance, epsilon = 1e-9);
+    }
+}
