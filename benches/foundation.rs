@@ -1,1 +1,124 @@
-fn main() {}
+//! Foundation benchmarks: E-DSNT beside a plain read pass over the same buffer, label
+//! generation (poses/s) and the metrics of one predicted/true pair.
+//!
+//! `cargo bench --bench foundation`
+
+use std::hint::black_box;
+
+use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
+use nalgebra::{Point3, Rotation3, Vector3};
+
+use gaussloc::camera::{Camera, Pose};
+use gaussloc::edsnt::Edsnt;
+use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
+use gaussloc::labels::{LabelRecord, render_gaussian};
+use gaussloc::metrics::{ImageGrid, evaluate_pair};
+
+/// The baseline: sum every f32 of the heatmap into f64, with the same 8-lane accumulator
+/// structure as E-DSNT (the least any exact-in-f64 reduction over the buffer must do).
+fn read_pass(data: &[f32]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let chunks = data.chunks_exact(8);
+    let tail: f64 = chunks.remainder().iter().map(|&v| v as f64).sum();
+    for c in chunks {
+        for k in 0..8 {
+            acc[k] += c[k] as f64;
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+fn bench_edsnt(c: &mut Criterion) {
+    let mut group = c.benchmark_group("edsnt");
+    for (w, h) in [(512usize, 320usize), (256, 256)] {
+        let g = Gaussian2::from_arrays(
+            [w as f64 * 0.45, h as f64 * 0.55],
+            [[900.0, 200.0], [200.0, 500.0]],
+        )
+        .unwrap();
+        let heat = render_gaussian(&g, w, h).unwrap().to_f32();
+        let mut layer = Edsnt::new(w, h);
+        group.throughput(Throughput::Bytes((w * h * 4) as u64));
+        let id = format!("{w}x{h}");
+        group.bench_with_input(BenchmarkId::new("read_pass", &id), &heat, |b, d| {
+            b.iter(|| read_pass(black_box(d)))
+        });
+        group.bench_with_input(BenchmarkId::new("edsnt", &id), &heat, |b, d| {
+            b.iter(|| layer.extract(black_box(d)).unwrap())
+        });
+        let logits: Vec<f32> = heat.iter().map(|&p| (p.max(1e-30)).ln()).collect();
+        group.bench_with_input(BenchmarkId::new("edsnt_logits", &id), &logits, |b, d| {
+            b.iter(|| layer.extract_logits(black_box(d)).unwrap())
+        });
+    }
+    group.finish();
+}
+
+fn bench_labels(c: &mut Criterion) {
+    let camera = Camera::speed_plus();
+    let tango = Ellipsoid::from_dimensions([0.80, 0.75, 0.32]).unwrap();
+    let poses: Vec<Pose> = (0..1000)
+        .map(|k| {
+            let t = k as f64;
+            Pose::new(
+                Rotation3::from_euler_angles(t * 0.37, t * 0.11, t * 0.73),
+                Vector3::new(
+                    (t * 0.13).sin(),
+                    (t * 0.29).cos() * 0.5,
+                    5.0 + (k % 20) as f64,
+                ),
+            )
+            .unwrap()
+        })
+        .collect();
+    let mut group = c.benchmark_group("labels");
+    group.throughput(Throughput::Elements(poses.len() as u64));
+    group.bench_function("project_ellipsoid_1000_poses", |b| {
+        b.iter(|| {
+            let mut acc = 0.0;
+            for p in &poses {
+                let g = project_ellipsoid(&tango, &camera, black_box(p)).unwrap();
+                let e = g.to_ellipse();
+                acc += e.semi_major + g.bbox()[0];
+            }
+            acc
+        })
+    });
+    group.bench_function("label_record_1000_poses", |b| {
+        b.iter(|| {
+            poses
+                .iter()
+                .map(|p| {
+                    LabelRecord::new(
+                        "img",
+                        &project_ellipsoid(&tango, &camera, black_box(p)).unwrap(),
+                    )
+                })
+                .count()
+        })
+    });
+    let _ = Point3::<f64>::origin();
+    group.finish();
+}
+
+fn bench_metrics(c: &mut Criterion) {
+    let grid = ImageGrid::new(1920, 1200);
+    let truth = Ellipse {
+        center: [960.0, 600.0],
+        semi_major: 220.0,
+        semi_minor: 140.0,
+        angle: 0.3,
+    };
+    let pred = Ellipse {
+        center: [963.0, 597.5],
+        semi_major: 214.0,
+        semi_minor: 143.0,
+        angle: 0.33,
+    };
+    c.bench_function("metrics/evaluate_pair_1920x1200_a220", |b| {
+        b.iter(|| evaluate_pair(black_box(&pred), black_box(&truth), grid).unwrap())
+    });
+}
+
+criterion_group!(benches, bench_edsnt, bench_labels, bench_metrics);
+criterion_main!(benches);

@@ -4,11 +4,16 @@
 //! `X_j = (2j − (W+1))/W`, `Y_i = (2i − (H+1))/H` (`j`, `i` from 1):
 //! `μ = (⟨Ẑ, X⟩_F, ⟨Ẑ, Y⟩_F)` and `Σ_xx = ⟨Ẑ, (X−μx)⊙(X−μx)⟩_F`, `Σ_yy`, `Σ_xy` likewise.
 //!
-//! This is the node's hot path, so it is written as one streaming pass over rows. Each row is
-//! reduced in two passes over its (cache-resident) values — mass and x-mean, then the central
-//! x-moment — and rows are merged with Chan et al.'s pairwise update, which keeps the central
-//! moments exact in f64 without the cancellation of `E[x²] − E[x]²`. The result does not
-//! depend on the heatmap's total mass (it is divided out), so unnormalised input is fine.
+//! This is the node's hot path. It makes one pass over the heatmap that builds its two
+//! marginals — the column masses `c_j = Σ_i z_ij` and the row masses `r_i = Σ_j z_ij` — and the
+//! row moments `u_i = Σ_j z_ij X_j`, all accumulated in f64. Everything else is done on those
+//! W + 2H numbers, in two passes (mean first, then central moments):
+//! `Σ_xx = Σ_j c_j (X_j − μx)²`, `Σ_yy = Σ_i r_i (Y_i − μy)²` and
+//! `Σ_xy = Σ_i (Y_i − μy)(u_i − μx r_i)`. The variances are thus exact two-pass central moments
+//! (no `E[x²] − E[x]²` cancellation); the covariance term's only cancellation, in
+//! `u_i − μx r_i`, is bounded by `ε·max|X|/σ_x` relative, i.e. below 1e-12 for any heatmap
+//! wider than a third of a pixel. The result does not depend on the heatmap's total mass (it
+//! is divided out), so unnormalised input is fine.
 //!
 //! ```
 //! use gaussloc::edsnt::edsnt;
@@ -43,8 +48,8 @@ pub enum EdsntError {
     Degenerate,
 }
 
-/// A reusable E-DSNT layer for one grid size: holds the coordinate grids and a scratch buffer
-/// for the flat softmax, so a per-frame call allocates nothing.
+/// A reusable E-DSNT layer for one grid size: holds the coordinate grids and the scratch
+/// buffers (marginals, flat softmax), so a per-frame call allocates nothing.
 #[derive(Debug, Clone)]
 pub struct Edsnt {
     width: usize,
@@ -52,6 +57,9 @@ pub struct Edsnt {
     xs: Vec<f64>,
     ys: Vec<f64>,
     scratch: Vec<f32>,
+    col_mass: Vec<f64>,
+    row_mass: Vec<f64>,
+    row_moment: Vec<f64>,
 }
 
 impl Edsnt {
@@ -68,6 +76,9 @@ impl Edsnt {
             xs: grid(width),
             ys: grid(height),
             scratch: Vec::new(),
+            col_mass: Vec::with_capacity(width),
+            row_mass: Vec::with_capacity(height),
+            row_moment: Vec::with_capacity(height),
         }
     }
 
@@ -94,22 +105,32 @@ impl Edsnt {
     }
 
     /// μ and Σ, in DSNT normalised coordinates, of a non-negative heatmap (any total mass).
-    pub fn extract<T: Copy + Into<f64>>(&self, heatmap: &[T]) -> Result<Gaussian2, EdsntError> {
+    pub fn extract<T: Copy + Into<f64>>(&mut self, heatmap: &[T]) -> Result<Gaussian2, EdsntError> {
         self.check_shape(heatmap.len())?;
-        let mut acc = Accumulator::default();
-        for (row, &y) in heatmap.chunks_exact(self.width).zip(&self.ys) {
-            let (mass, sum_x) = row_mass_and_moment(row, &self.xs);
-            if mass == 0.0 {
-                continue;
-            }
-            if !mass.is_finite() || !sum_x.is_finite() {
-                return Err(EdsntError::NonFinite);
-            }
-            let mean_x = sum_x / mass;
-            let m2_x = row_central_moment(row, &self.xs, mean_x);
-            acc.merge_row(mass, mean_x, y, m2_x);
+        self.col_mass.clear();
+        self.col_mass.resize(self.width, 0.0);
+        self.row_mass.clear();
+        self.row_moment.clear();
+        // Rows in pairs: one load/store of the column masses per two pixels.
+        let mut pairs = heatmap.chunks_exact(2 * self.width);
+        for pair in &mut pairs {
+            let (a, b) = pair.split_at(self.width);
+            let (ma, ua, mb, ub) = accumulate_row_pair(a, b, &self.xs, &mut self.col_mass);
+            self.row_mass.extend([ma, mb]);
+            self.row_moment.extend([ua, ub]);
         }
-        acc.finish()
+        if !pairs.remainder().is_empty() {
+            let (mass, moment) = accumulate_row(pairs.remainder(), &self.xs, &mut self.col_mass);
+            self.row_mass.push(mass);
+            self.row_moment.push(moment);
+        }
+        moments_from_marginals(
+            &self.xs,
+            &self.ys,
+            &self.col_mass,
+            &self.row_mass,
+            &self.row_moment,
+        )
     }
 
     /// μ and Σ of `flat_softmax(logits)` (softmax over all H·W positions, as dsntnn's
@@ -174,110 +195,131 @@ pub fn edsnt<T: Copy + Into<f64>>(
     Edsnt::new(width, height).extract(heatmap)
 }
 
-/// Number of independent accumulators per row pass: enough lanes for the compiler to vectorise
-/// the f64 reductions (IEEE addition is not associative, so it will not reorder one sum).
+/// Number of independent accumulators in the row pass: enough lanes for the compiler to
+/// vectorise the f64 reductions (IEEE addition is not associative, so it will not split one sum).
 const LANES: usize = 8;
 
-/// `(Σ z, Σ z·x)` over one row.
+/// Adds one row into the column masses and returns its mass `r_i` and moment `u_i = Σ z·X`.
 #[inline]
-fn row_mass_and_moment<T: Copy + Into<f64>>(row: &[T], xs: &[f64]) -> (f64, f64) {
+fn accumulate_row<T: Copy + Into<f64>>(row: &[T], xs: &[f64], col_mass: &mut [f64]) -> (f64, f64) {
     let mut m = [0.0f64; LANES];
-    let mut s = [0.0f64; LANES];
-    let chunks = row.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    let xchunks = xs.chunks_exact(LANES);
-    let xtail = xchunks.remainder();
-    for (z, x) in chunks.zip(xchunks) {
+    let mut u = [0.0f64; LANES];
+    let mut zc = row.chunks_exact(LANES);
+    let mut xc = xs.chunks_exact(LANES);
+    let mut cc = col_mass.chunks_exact_mut(LANES);
+    for ((z, x), c) in (&mut zc).zip(&mut xc).zip(&mut cc) {
         for k in 0..LANES {
             let v: f64 = z[k].into();
+            c[k] += v;
             m[k] += v;
-            s[k] += v * x[k];
+            u[k] += v * x[k];
         }
     }
-    let (mut mass, mut sum) = (m.iter().sum::<f64>(), s.iter().sum::<f64>());
-    for (&z, &x) in tail.iter().zip(xtail) {
+    let (mut mass, mut moment) = (m.iter().sum::<f64>(), u.iter().sum::<f64>());
+    for ((&z, &x), c) in zc
+        .remainder()
+        .iter()
+        .zip(xc.remainder())
+        .zip(cc.into_remainder())
+    {
         let v: f64 = z.into();
+        *c += v;
         mass += v;
-        sum += v * x;
+        moment += v * x;
     }
-    (mass, sum)
+    (mass, moment)
 }
 
-/// `Σ z·(x − mean)²` over one row.
+/// [`accumulate_row`] for two rows at once: `(r_a, u_a, r_b, u_b)`.
 #[inline]
-fn row_central_moment<T: Copy + Into<f64>>(row: &[T], xs: &[f64], mean: f64) -> f64 {
-    let mut q = [0.0f64; LANES];
-    let chunks = row.chunks_exact(LANES);
-    let tail = chunks.remainder();
-    let xchunks = xs.chunks_exact(LANES);
-    let xtail = xchunks.remainder();
-    for (z, x) in chunks.zip(xchunks) {
-        for k in 0..LANES {
-            let d = x[k] - mean;
-            q[k] += z[k].into() * d * d;
+fn accumulate_row_pair<T: Copy + Into<f64>>(
+    a: &[T],
+    b: &[T],
+    xs: &[f64],
+    col_mass: &mut [f64],
+) -> (f64, f64, f64, f64) {
+    const L: usize = LANES / 2;
+    let (mut ma, mut ua, mut mb, mut ub) = ([0.0f64; L], [0.0f64; L], [0.0f64; L], [0.0f64; L]);
+    let mut ac = a.chunks_exact(L);
+    let mut bc = b.chunks_exact(L);
+    let mut xc = xs.chunks_exact(L);
+    let mut cc = col_mass.chunks_exact_mut(L);
+    for (((za, zb), x), c) in (&mut ac).zip(&mut bc).zip(&mut xc).zip(&mut cc) {
+        for k in 0..L {
+            let (va, vb): (f64, f64) = (za[k].into(), zb[k].into());
+            c[k] += va + vb;
+            ma[k] += va;
+            mb[k] += vb;
+            ua[k] += va * x[k];
+            ub[k] += vb * x[k];
         }
     }
-    let mut total = q.iter().sum::<f64>();
-    for (&z, &x) in tail.iter().zip(xtail) {
-        let d = x - mean;
-        total += z.into() * d * d;
+    let mut out = (
+        ma.iter().sum::<f64>(),
+        ua.iter().sum::<f64>(),
+        mb.iter().sum::<f64>(),
+        ub.iter().sum::<f64>(),
+    );
+    let tails = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .zip(xc.remainder())
+        .zip(cc.into_remainder());
+    for (((&za, &zb), &x), c) in tails {
+        let (va, vb): (f64, f64) = (za.into(), zb.into());
+        *c += va + vb;
+        out.0 += va;
+        out.1 += va * x;
+        out.2 += vb;
+        out.3 += vb * x;
     }
-    total
+    out
 }
 
-/// Running mass, mean and co-moments over merged rows (Chan, Golub & LeVeque's update).
-#[derive(Default)]
-struct Accumulator {
-    mass: f64,
-    mean_x: f64,
-    mean_y: f64,
-    cxx: f64,
-    cyy: f64,
-    cxy: f64,
-}
-
-impl Accumulator {
-    /// Merges a row at height `y` with mass `m`, x-mean `mx` and central x-moment `qx`
-    /// (its y-moments are zero: the row has a single y).
-    fn merge_row(&mut self, m: f64, mx: f64, y: f64, qx: f64) {
-        let n = self.mass + m;
-        let dx = mx - self.mean_x;
-        let dy = y - self.mean_y;
-        let w = m / n;
-        let f = self.mass * w;
-        self.mean_x += dx * w;
-        self.mean_y += dy * w;
-        self.cxx += qx + dx * dx * f;
-        self.cyy += dy * dy * f;
-        self.cxy += dx * dy * f;
-        self.mass = n;
+/// μ and Σ from the marginals (see the module documentation).
+fn moments_from_marginals(
+    xs: &[f64],
+    ys: &[f64],
+    col_mass: &[f64],
+    row_mass: &[f64],
+    row_moment: &[f64],
+) -> Result<Gaussian2, EdsntError> {
+    let mass: f64 = row_mass.iter().sum();
+    let col_total: f64 = col_mass.iter().sum();
+    if !mass.is_finite() || !col_total.is_finite() || row_moment.iter().any(|u| !u.is_finite()) {
+        return Err(EdsntError::NonFinite);
     }
-
-    fn finish(self) -> Result<Gaussian2, EdsntError> {
-        let values = [
-            self.mass,
-            self.mean_x,
-            self.mean_y,
-            self.cxx,
-            self.cyy,
-            self.cxy,
-        ];
-        if values.iter().any(|v| !v.is_finite()) {
-            return Err(EdsntError::NonFinite);
-        }
-        if self.mass <= f64::MIN_POSITIVE {
-            return Err(EdsntError::ZeroMass(self.mass));
-        }
-        let inv = 1.0 / self.mass;
-        let cov = Matrix2::new(
-            self.cxx * inv,
-            self.cxy * inv,
-            self.cxy * inv,
-            self.cyy * inv,
-        );
-        Gaussian2::new(Vector2::new(self.mean_x, self.mean_y), cov)
-            .map_err(|_| EdsntError::Degenerate)
+    if mass <= f64::MIN_POSITIVE {
+        return Err(EdsntError::ZeroMass(mass));
     }
+    let inv = 1.0 / mass;
+    let mx = xs.iter().zip(col_mass).map(|(x, c)| x * c).sum::<f64>() * inv;
+    let my = ys.iter().zip(row_mass).map(|(y, r)| y * r).sum::<f64>() * inv;
+    let sxx = xs
+        .iter()
+        .zip(col_mass)
+        .map(|(x, c)| c * (x - mx) * (x - mx))
+        .sum::<f64>()
+        * inv;
+    let syy = ys
+        .iter()
+        .zip(row_mass)
+        .map(|(y, r)| r * (y - my) * (y - my))
+        .sum::<f64>()
+        * inv;
+    let sxy = ys
+        .iter()
+        .zip(row_mass)
+        .zip(row_moment)
+        .map(|((y, r), u)| (y - my) * (u - mx * r))
+        .sum::<f64>()
+        * inv;
+    if ![mx, my, sxx, syy, sxy].iter().all(|v| v.is_finite()) {
+        return Err(EdsntError::NonFinite);
+    }
+    Gaussian2::new(Vector2::new(mx, my), Matrix2::new(sxx, sxy, sxy, syy))
+        .map_err(|_| EdsntError::Degenerate)
 }
 
 #[cfg(test)]

@@ -1,7 +1,10 @@
-//! Command-line front end (clap). Each subcommand lives in its own file.
+//! Command-line front end (clap). Each subcommand lives in its own file; errors are reported
+//! here, at the binary's edge, with their `anyhow` context chain.
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+mod labels;
 
 #[derive(Parser)]
 #[command(
@@ -15,12 +18,24 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Extend a SPEED/SPEED+ pose list with 3-D-aware Gaussian labels (and heatmaps).
+    Labels(labels::LabelsArgs),
+}
 
 pub fn main() -> ExitCode {
     init_tracing();
     let cli = Cli::parse();
-    match cli.command {}
+    let result = match cli.command {
+        Command::Labels(a) => labels::run(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`).

@@ -1,0 +1,166 @@
+//! `gaussloc labels`: extend a SPEED / SPEED+ pose list with 3-D-aware Gaussian labels.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, ValueEnum};
+use nalgebra::Point3;
+
+use gaussloc::dataset::{read_camera, read_pose_rows};
+use gaussloc::geometry::{Ellipsoid, project_ellipsoid};
+use gaussloc::labels::{LabelRecord, render_label_heatmap};
+use gaussloc::transform::{NetTransform, ResizeMode, parse_size};
+
+#[derive(Args, Debug)]
+pub struct LabelsArgs {
+    /// SPEED+ `camera.json` (`cameraMatrix`, `Nu`, `Nv`, `distCoeffs`).
+    #[arg(long)]
+    camera: PathBuf,
+    /// Pose list (`train.json`, …): rows with `filename`, `q_vbs2tango_true` (or SPEED's
+    /// `q_vbs2tango`) and `r_Vo2To_vbs_true`.
+    #[arg(long)]
+    poses: PathBuf,
+    /// The target's coarse dimensions along body x, y, z (m): the ellipsoid's full axes.
+    #[arg(long, value_parser = parse_triple, default_value = "0.80,0.75,0.32")]
+    dims: [f64; 3],
+    /// The ellipsoid centre in the body frame (m).
+    #[arg(long, value_parser = parse_triple, default_value = "0,0,0")]
+    center: [f64; 3],
+    /// Output JSON array, one object per valid pose.
+    #[arg(long)]
+    out: PathBuf,
+    /// Exit with status 0 even when some rows were invalid (they are still reported).
+    #[arg(long)]
+    skip_invalid: bool,
+    /// Also write each label's heatmap on the network grid into this directory.
+    #[arg(long)]
+    heatmaps: Option<PathBuf>,
+    /// Network input size for `--heatmaps`, WIDTHxHEIGHT.
+    #[arg(long, value_parser = parse_size, default_value = "512x320")]
+    net_size: (u32, u32),
+    /// How the image is fitted into the network input.
+    #[arg(long, default_value = "stretch")]
+    resize: ResizeMode,
+    /// Heatmap file format.
+    #[arg(long, value_enum, default_value = "npy")]
+    heatmap_format: HeatmapFormat,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum HeatmapFormat {
+    /// float32 `.npy`, shape (H, W), sum 1.
+    Npy,
+    /// 16-bit grayscale PNG scaled to its maximum.
+    Png,
+}
+
+fn parse_triple(s: &str) -> Result<[f64; 3], String> {
+    let parts: Vec<&str> = s.split(',').collect();
+    if parts.len() != 3 {
+        return Err(format!("expected three comma-separated numbers, got {s:?}"));
+    }
+    let mut out = [0.0; 3];
+    for (o, p) in out.iter_mut().zip(parts) {
+        let v: f64 = p
+            .trim()
+            .parse()
+            .map_err(|_| format!("{p:?} is not a number"))?;
+        *o = v;
+        if !v.is_finite() {
+            return Err(format!("{p:?} is not finite"));
+        }
+    }
+    Ok(out)
+}
+
+/// The heatmap file name for an image: its stem with the format's extension.
+fn heatmap_path(dir: &Path, filename: &str, format: HeatmapFormat) -> PathBuf {
+    let stem = Path::new(filename)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    dir.join(format!(
+        "{stem}.{}",
+        match format {
+            HeatmapFormat::Npy => "npy",
+            HeatmapFormat::Png => "png",
+        }
+    ))
+}
+
+pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
+    let camera = read_camera(&args.camera)?;
+    let ellipsoid = Ellipsoid::from_dimensions(args.dims)
+        .and_then(|e| e.with_center(Point3::from(args.center)))
+        .context("invalid --dims/--center")?;
+    if camera.distortion.is_some() {
+        tracing::warn!(
+            "{} has lens distortion; labels are pinhole projections, exact for undistorted images",
+            args.camera.display()
+        );
+    }
+    let transform = match &args.heatmaps {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            Some(NetTransform::new(
+                (camera.width, camera.height),
+                args.net_size,
+                args.resize,
+            )?)
+        }
+        None => None,
+    };
+    let rows = read_pose_rows(&args.poses)?;
+    let total = rows.len();
+    let mut records = Vec::with_capacity(total);
+    let mut failed = 0usize;
+    let source = args.poses.display();
+    for row in rows {
+        let record = match row {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("{source}: {e}");
+                failed += 1;
+                continue;
+            }
+        };
+        let label = match project_ellipsoid(&ellipsoid, &camera, &record.pose) {
+            Ok(g) => g,
+            Err(e) => {
+                eprintln!("{source}: row {} ({}): {e}", record.index, record.filename);
+                failed += 1;
+                continue;
+            }
+        };
+        if let (Some(dir), Some(t)) = (&args.heatmaps, &transform) {
+            let path = heatmap_path(dir, &record.filename, args.heatmap_format);
+            let written = render_label_heatmap(&label, t).and_then(|h| match args.heatmap_format {
+                HeatmapFormat::Npy => h.save_npy(&path),
+                HeatmapFormat::Png => h.save_png16(&path),
+            });
+            if let Err(e) = written {
+                // The label is still valid and is kept; only its heatmap is missing.
+                eprintln!(
+                    "{source}: row {} ({}): heatmap: {e}",
+                    record.index, record.filename
+                );
+                failed += 1;
+            }
+        }
+        records.push(LabelRecord::new(record.filename, &label));
+    }
+    let json = serde_json::to_string_pretty(&records)?;
+    std::fs::write(&args.out, json + "\n")
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    tracing::info!(
+        "{} labels written to {} ({failed} of {total} rows failed)",
+        records.len(),
+        args.out.display()
+    );
+    if failed > 0 && !args.skip_invalid {
+        bail!(
+            "{failed} of {total} rows of {source} were invalid (see above; --skip-invalid to accept)"
+        );
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,173 @@
+//! `gaussloc labels` on a SPEED+-format fixture, against hand-computed values, and its error rows.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use serde_json::Value;
+
+fn fixture(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/speedplus")
+        .join(name)
+}
+
+fn run_labels(
+    poses: &str,
+    extra: &[&str],
+) -> (std::process::Output, Vec<Value>, tempfile::TempDir) {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("labels.json");
+    let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("labels")
+        .arg("--camera")
+        .arg(fixture("camera.json"))
+        .arg("--poses")
+        .arg(fixture(poses))
+        .args(["--dims", "0.80,0.75,0.32", "--out"])
+        .arg(&out)
+        .args(extra)
+        .output()
+        .unwrap();
+    let rows = std::fs::read_to_string(&out)
+        .map(|s| serde_json::from_str(&s).unwrap())
+        .unwrap_or_default();
+    (output, rows, dir)
+}
+
+fn close(v: &Value, expected: f64, rel: f64) {
+    let x = v.as_f64().unwrap();
+    assert!(
+        (x - expected).abs() <= rel * expected.abs().max(1.0),
+        "{x} vs {expected}"
+    );
+}
+
+#[test]
+fn hand_computed_labels() {
+    let (output, rows, _dir) = run_labels("train.json", &[]);
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(rows.len(), 5);
+    // Target facing the camera at Z = 10 m on the optical axis, P = K[I | (0,0,Z)]:
+    // C* = K diag(a², b², c² − Z²) Kᵀ, so μ = (cx, cy), Σxx = fx²a²/(Z² − c²), Σyy = fy²b²/(Z² − c²).
+    // fx = 2988.5795163815555, fy = 2988.3401159176124, (a, b, c) = (0.40, 0.375, 0.16).
+    let r = &rows[0];
+    assert_eq!(r["filename"], "img000001.jpg");
+    close(&r["mean"][0], 960.0, 1e-12);
+    close(&r["mean"][1], 600.0, 1e-12);
+    close(&r["covariance"][0][0], 14294.231364405947, 1e-12);
+    close(&r["covariance"][1][1], 12561.276598625247, 1e-12);
+    assert!(r["covariance"][0][1].as_f64().unwrap().abs() < 1e-9);
+    close(&r["ellipse"]["semi_major"], 119.55848512090618, 1e-12);
+    close(&r["ellipse"]["semi_minor"], 112.07710113410877, 1e-12);
+    assert!(r["ellipse"]["angle"].as_f64().unwrap().abs() < 1e-12);
+    close(&r["bbox"][0], 960.0 - 119.55848512090618, 1e-12);
+    close(&r["bbox"][3], 600.0 + 112.07710113410877, 1e-12);
+    // 90° about the camera z axis (q = [cos 45°, 0, 0, sin 45°]): body x now lies along image y,
+    // Σxx = fx²b²/(Z² − c²), Σyy = fy²a²/(Z² − c²) and the major axis is vertical.
+    let r = &rows[1];
+    close(&r["covariance"][0][0], 12563.289285122413, 1e-9);
+    close(&r["covariance"][1][1], 14291.94137443584, 1e-9);
+    close(&r["ellipse"]["angle"], std::f64::consts::FRAC_PI_2, 1e-9);
+    // A non-unit quaternion [2, 0, 0, 0] is normalised: identity at Z = 5 m.
+    let r = &rows[2];
+    close(&r["covariance"][0][0], 57220.88234823123, 1e-12);
+    close(&r["ellipse"]["semi_major"], 239.2088676203941, 1e-12);
+}
+
+#[test]
+fn invalid_rows_are_reported_and_valid_rows_kept() {
+    let (output, rows, _dir) = run_labels("invalid.json", &[]);
+    assert!(!output.status.success());
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    for needle in [
+        "row 1 (no_quaternion.jpg): missing key",
+        "row 2 (behind.jpg): the ellipsoid is behind the camera",
+        "row 3 (straddling.jpg): the ellipsoid straddles",
+        "row 4 (bad_number.jpg)",
+        "non-number",
+        "row 5 (zero_quaternion.jpg): quaternion has zero norm",
+        "row 6: missing key \"filename\"",
+        "6 of 8 rows",
+    ] {
+        assert!(
+            stderr.contains(needle),
+            "stderr lacks {needle:?}:\n{stderr}"
+        );
+    }
+    let names: Vec<&str> = rows
+        .iter()
+        .map(|r| r["filename"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["good.jpg", "also_good.jpg"]);
+
+    let (output, rows, _dir) = run_labels("invalid.json", &["--skip-invalid"]);
+    assert!(output.status.success());
+    assert_eq!(rows.len(), 2);
+}
+
+#[test]
+fn heatmaps_are_written_and_match_edsnt() {
+    let dir = tempfile::tempdir().unwrap();
+    let hm = dir.path().join("hm");
+    let (output, rows, _d) = run_labels(
+        "train.json",
+        &[
+            "--heatmaps",
+            hm.to_str().unwrap(),
+            "--net-size",
+            "128x80",
+            "--resize",
+            "letterbox",
+        ],
+    );
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let bytes = std::fs::read(hm.join("img000004.npy")).unwrap();
+    let npy = npyz::NpyFile::new(&bytes[..]).unwrap();
+    assert_eq!(npy.shape(), &[80, 128]);
+    let data: Vec<f32> = npy.into_vec().unwrap();
+    // E-DSNT of the saved heatmap, back in source pixels, is the label (up to float32 storage
+    // and the mass that falls outside the grid, negligible here).
+    use gaussloc::edsnt::Edsnt;
+    use gaussloc::transform::{NetTransform, ResizeMode};
+    let mut layer = Edsnt::new(128, 80);
+    let t = NetTransform::new((1920, 1200), (128, 80), ResizeMode::Letterbox).unwrap();
+    let normalized = layer.extract(&data).unwrap();
+    let g = layer.to_source_pixels(&normalized, &t).unwrap();
+    let r = &rows[3];
+    close(&Value::from(g.mean.x), r["mean"][0].as_f64().unwrap(), 1e-4);
+    close(
+        &Value::from(g.covariance[(0, 0)]),
+        r["covariance"][0][0].as_f64().unwrap(),
+        1e-3,
+    );
+
+    // Bad sizes are refused with a clear error.
+    let (output, _, _d) = run_labels(
+        "train.json",
+        &["--heatmaps", hm.to_str().unwrap(), "--net-size", "12"],
+    );
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("WIDTHxHEIGHT"));
+}
+
+#[test]
+fn missing_files_name_the_path() {
+    let dir = tempfile::tempdir().unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["labels", "--camera", "/nonexistent/camera.json", "--poses"])
+        .arg(fixture("train.json"))
+        .arg("--out")
+        .arg(dir.path().join("x.json"))
+        .output()
+        .unwrap();
+    assert!(!output.status.success());
+    assert!(String::from_utf8_lossy(&output.stderr).contains("/nonexistent/camera.json"));
+}
