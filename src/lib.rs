@@ -20,4 +20,7 @@ pub mod edsnt;
 pub mod geometry;
 pub mod labels;
 pub mod metrics;
+pub mod msgs;
+pub mod qos;
+pub mod recording;
 pub mod transform;

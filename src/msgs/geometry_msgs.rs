@@ -1,0 +1,130 @@
+//! `geometry_msgs`: [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`] and [`Vector3`].
+
+use serde::{Deserialize, Serialize};
+
+use super::{Header, ros_message};
+
+/// `geometry_msgs/msg/Point`: a position, m.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Point {
+    /// x, m.
+    pub x: f64,
+    /// y, m.
+    pub y: f64,
+    /// z, m.
+    pub z: f64,
+}
+
+ros_message!(
+    Point,
+    "geometry_msgs/msg/Point",
+    "definitions/geometry_msgs__Point.msg",
+    []
+);
+
+impl Point {
+    /// Creates a point.
+    pub const fn new(x: f64, y: f64, z: f64) -> Self {
+        Self { x, y, z }
+    }
+}
+
+/// `geometry_msgs/msg/Quaternion`: an orientation as a unit quaternion `(x, y, z, w)`, `w`
+/// the scalar part. The default is the identity (`w = 1`), as in the `.msg` defaults.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Quaternion {
+    /// Vector part, x.
+    pub x: f64,
+    /// Vector part, y.
+    pub y: f64,
+    /// Vector part, z.
+    pub z: f64,
+    /// Scalar part.
+    pub w: f64,
+}
+
+ros_message!(
+    Quaternion,
+    "geometry_msgs/msg/Quaternion",
+    "definitions/geometry_msgs__Quaternion.msg",
+    []
+);
+
+impl Quaternion {
+    /// The identity rotation.
+    pub const IDENTITY: Self = Self::new(0.0, 0.0, 0.0, 1.0);
+
+    /// Creates a quaternion from its vector part and scalar part.
+    pub const fn new(x: f64, y: f64, z: f64, w: f64) -> Self {
+        Self { x, y, z, w }
+    }
+}
+
+impl Default for Quaternion {
+    /// The identity rotation.
+    ///
+    /// ```
+    /// # use gaussloc::msgs::Quaternion;
+    /// assert_eq!(Quaternion::default().w, 1.0);
+    /// ```
+    fn default() -> Self {
+        Self::IDENTITY
+    }
+}
+
+/// `geometry_msgs/msg/Pose`: a position and an orientation.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Pose {
+    /// Position, m.
+    pub position: Point,
+    /// Orientation.
+    pub orientation: Quaternion,
+}
+
+ros_message!(
+    Pose,
+    "geometry_msgs/msg/Pose",
+    "definitions/geometry_msgs__Pose.msg",
+    [Point, Quaternion]
+);
+
+/// `geometry_msgs/msg/PoseStamped`: a pose with a frame and a time.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct PoseStamped {
+    /// Frame the pose is expressed in and its time.
+    pub header: Header,
+    /// The pose.
+    pub pose: Pose,
+}
+
+ros_message!(
+    PoseStamped,
+    "geometry_msgs/msg/PoseStamped",
+    "definitions/geometry_msgs__PoseStamped.msg",
+    [Header, Pose]
+);
+
+/// `geometry_msgs/msg/Vector3`: a free vector (units depend on the field: m, m/s, …).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Vector3 {
+    /// x component.
+    pub x: f64,
+    /// y component.
+    pub y: f64,
+    /// z component.
+    pub z: f64,
+}
+
+ros_message!(
+    Vector3,
+    "geometry_msgs/msg/Vector3",
+    "definitions/geometry_msgs__Vector3.msg",
+    []
+);
+
+impl Vector3 {
+    /// Creates a vector.
+    pub const fn new(x: f64, y: f64, z: f64) -> Self {
+        Self { x, y, z }
+    }
+}

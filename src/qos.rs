@@ -1,0 +1,352 @@
+//! A small, serde-friendly description of a topic's quality of service.
+//!
+//! [`QosSpec`] holds the three settings that matter for our topics (reliability, durability and
+//! the keep-last depth). The node converts it to ros2-client's `QosProfile`; recordings store it
+//! as rosbag2's `offered_qos_profiles` YAML ([`QosSpec::offered_qos_profiles_yaml`]).
+//!
+//! ```
+//! use gaussloc::qos::{Durability, QosSpec, Reliability};
+//!
+//! let images = QosSpec::sensor_data();
+//! assert_eq!(images.reliability, Reliability::BestEffort);
+//! assert_eq!(images.depth, 5);
+//! let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
+//! assert_eq!("transient_local".parse::<Durability>().unwrap(), latched.durability);
+//! assert!(latched.offered_qos_profiles_yaml().contains("durability: transient_local"));
+//! ```
+
+use std::{fmt, str::FromStr};
+
+use serde::{Deserialize, Serialize};
+
+/// Errors of parsing QoS settings from text.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum QosError {
+    /// Not a reliability name.
+    #[error("unknown QoS reliability {0:?} (expected \"reliable\" or \"best_effort\")")]
+    UnknownReliability(String),
+    /// Not a durability name.
+    #[error("unknown QoS durability {0:?} (expected \"volatile\" or \"transient_local\")")]
+    UnknownDurability(String),
+}
+
+/// Whether lost samples are repaired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Reliability {
+    /// Samples may be lost (sensor data).
+    BestEffort,
+    /// Lost samples are re-sent.
+    Reliable,
+}
+
+/// Whether late-joining subscribers get samples published before they joined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Durability {
+    /// Only samples published after a subscriber joined.
+    Volatile,
+    /// The publisher keeps the last `depth` samples for late joiners ("latched").
+    TransientLocal,
+}
+
+/// Normalises a QoS word: lower case, `-` and spaces as `_`.
+fn normalise(s: &str) -> String {
+    s.trim().to_ascii_lowercase().replace(['-', ' '], "_")
+}
+
+impl Reliability {
+    /// The rosbag2 / ROS name: `"reliable"` or `"best_effort"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::BestEffort => "best_effort",
+            Self::Reliable => "reliable",
+        }
+    }
+}
+
+impl Durability {
+    /// The rosbag2 / ROS name: `"volatile"` or `"transient_local"`.
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Volatile => "volatile",
+            Self::TransientLocal => "transient_local",
+        }
+    }
+}
+
+impl FromStr for Reliability {
+    type Err = QosError;
+
+    /// Parses `"reliable"` or `"best_effort"` (case-insensitive, `-` allowed for `_`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match normalise(s).as_str() {
+            "reliable" => Ok(Self::Reliable),
+            "best_effort" => Ok(Self::BestEffort),
+            _ => Err(QosError::UnknownReliability(s.to_string())),
+        }
+    }
+}
+
+impl FromStr for Durability {
+    type Err = QosError;
+
+    /// Parses `"volatile"` or `"transient_local"` (case-insensitive, `-` allowed for `_`).
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match normalise(s).as_str() {
+            "volatile" => Ok(Self::Volatile),
+            "transient_local" => Ok(Self::TransientLocal),
+            _ => Err(QosError::UnknownDurability(s.to_string())),
+        }
+    }
+}
+
+impl fmt::Display for Reliability {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl fmt::Display for Durability {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+/// Quality of service of a topic: reliability, durability and keep-last history depth.
+///
+/// Deadline, lifespan and liveliness are always the ROS defaults (infinite, automatic).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct QosSpec {
+    /// Reliability.
+    pub reliability: Reliability,
+    /// Durability.
+    pub durability: Durability,
+    /// Keep-last history depth.
+    pub depth: u32,
+}
+
+/// rosbag2's YAML for an infinite duration (`RMW_DURATION_INFINITE` = i64::MAX ns).
+const INFINITE_DURATION_YAML: [&str; 2] = ["    sec: 9223372036", "    nsec: 854775807"];
+
+impl QosSpec {
+    /// ROS's `rmw_qos_profile_sensor_data`: best effort, volatile, depth 5.
+    pub const fn sensor_data() -> Self {
+        Self {
+            reliability: Reliability::BestEffort,
+            durability: Durability::Volatile,
+            depth: 5,
+        }
+    }
+
+    /// Reliable, volatile, keep-last `depth` (ROS's default profile has depth 10).
+    pub const fn reliable(depth: u32) -> Self {
+        Self {
+            reliability: Reliability::Reliable,
+            durability: Durability::Volatile,
+            depth,
+        }
+    }
+
+    /// The same QoS with another durability.
+    pub const fn with_durability(mut self, durability: Durability) -> Self {
+        self.durability = durability;
+        self
+    }
+
+    /// The same QoS with another reliability.
+    pub const fn with_reliability(mut self, reliability: Reliability) -> Self {
+        self.reliability = reliability;
+        self
+    }
+
+    /// The same QoS with another depth.
+    pub const fn with_depth(mut self, depth: u32) -> Self {
+        self.depth = depth;
+        self
+    }
+
+    /// rosbag2's `offered_qos_profiles` channel metadata for a single publisher with this QoS:
+    /// a YAML list with one profile, in the string form of bag format 9 and later, infinite
+    /// deadline/lifespan/lease as `sec: 9223372036, nsec: 854775807`.
+    ///
+    /// ```
+    /// # use gaussloc::qos::QosSpec;
+    /// let yaml = QosSpec::reliable(10).offered_qos_profiles_yaml();
+    /// assert!(yaml.starts_with("- history: keep_last\n  depth: 10\n  reliability: reliable\n"));
+    /// ```
+    pub fn offered_qos_profiles_yaml(&self) -> String {
+        let mut lines = vec![
+            "- history: keep_last".to_string(),
+            format!("  depth: {}", self.depth),
+            format!("  reliability: {}", self.reliability),
+            format!("  durability: {}", self.durability),
+        ];
+        for key in ["deadline", "lifespan"] {
+            lines.push(format!("  {key}:"));
+            lines.extend(INFINITE_DURATION_YAML.iter().map(|s| s.to_string()));
+        }
+        lines.push("  liveliness: automatic".to_string());
+        lines.push("  liveliness_lease_duration:".to_string());
+        lines.extend(INFINITE_DURATION_YAML.iter().map(|s| s.to_string()));
+        lines.push("  avoid_ros_namespace_conventions: false".to_string());
+        lines.join("\n")
+    }
+
+    /// Reads the first profile of an `offered_qos_profiles` YAML list, as written by
+    /// [`QosSpec::offered_qos_profiles_yaml`] or rosbag2 (string form, or the integer form of
+    /// older bags: reliability 1 = reliable, 2 = best effort; durability 1 = transient local,
+    /// 2 = volatile). Returns `None` for an empty list or unrecognised values; a missing depth
+    /// reads as 0.
+    pub fn from_offered_qos_profiles_yaml(yaml: &str) -> Option<Self> {
+        let mut reliability = None;
+        let mut durability = None;
+        let mut depth = 0;
+        let mut profiles = 0;
+        for line in yaml.lines() {
+            let trimmed = line.trim_start();
+            let entry = if let Some(rest) = trimmed.strip_prefix("- ") {
+                profiles += 1;
+                if profiles > 1 {
+                    break;
+                }
+                rest
+            } else if line.starts_with("  ") && !line.starts_with("    ") {
+                trimmed
+            } else {
+                continue;
+            };
+            let Some((key, value)) = entry.split_once(':') else {
+                continue;
+            };
+            let value = value.trim();
+            match key.trim() {
+                "depth" => depth = value.parse().ok()?,
+                "reliability" => {
+                    reliability = Some(match value {
+                        "1" => Reliability::Reliable,
+                        "2" => Reliability::BestEffort,
+                        v => v.parse().ok()?,
+                    })
+                }
+                "durability" => {
+                    durability = Some(match value {
+                        "1" => Durability::TransientLocal,
+                        "2" => Durability::Volatile,
+                        v => v.parse().ok()?,
+                    })
+                }
+                _ => {}
+            }
+        }
+        Some(Self {
+            reliability: reliability?,
+            durability: durability?,
+            depth,
+        })
+    }
+}
+
+impl Default for QosSpec {
+    /// ROS's default profile: reliable, volatile, depth 10.
+    fn default() -> Self {
+        Self::reliable(10)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn constructors() {
+        assert_eq!(
+            QosSpec::sensor_data(),
+            QosSpec {
+                reliability: Reliability::BestEffort,
+                durability: Durability::Volatile,
+                depth: 5
+            }
+        );
+        let r = QosSpec::reliable(3);
+        assert_eq!(
+            (r.reliability, r.durability, r.depth),
+            (Reliability::Reliable, Durability::Volatile, 3)
+        );
+        assert_eq!(QosSpec::default().depth, 10);
+    }
+
+    #[test]
+    fn parsing() {
+        assert_eq!("reliable".parse(), Ok(Reliability::Reliable));
+        assert_eq!("best_effort".parse(), Ok(Reliability::BestEffort));
+        assert_eq!("Best-Effort".parse(), Ok(Reliability::BestEffort));
+        assert_eq!("volatile".parse(), Ok(Durability::Volatile));
+        assert_eq!("transient_local".parse(), Ok(Durability::TransientLocal));
+        let err = "sometimes".parse::<Reliability>().unwrap_err();
+        assert!(err.to_string().contains("sometimes"));
+        assert!("durable".parse::<Durability>().is_err());
+    }
+
+    #[test]
+    fn serde_uses_lower_case_names() {
+        let q = QosSpec::sensor_data().with_durability(Durability::TransientLocal);
+        let json = serde_json::to_string(&q).unwrap();
+        assert_eq!(
+            json,
+            r#"{"reliability":"best_effort","durability":"transient_local","depth":5}"#
+        );
+        assert_eq!(serde_json::from_str::<QosSpec>(&json).unwrap(), q);
+        assert!(
+            serde_json::from_str::<QosSpec>(
+                r#"{"reliability":"BestEffort","durability":"volatile","depth":1}"#
+            )
+            .is_err()
+        );
+    }
+
+    #[test]
+    fn yaml_matches_rosbag2() {
+        let expected = "\
+- history: keep_last
+  depth: 5
+  reliability: best_effort
+  durability: volatile
+  deadline:
+    sec: 9223372036
+    nsec: 854775807
+  lifespan:
+    sec: 9223372036
+    nsec: 854775807
+  liveliness: automatic
+  liveliness_lease_duration:
+    sec: 9223372036
+    nsec: 854775807
+  avoid_ros_namespace_conventions: false";
+        assert_eq!(QosSpec::sensor_data().offered_qos_profiles_yaml(), expected);
+    }
+
+    #[test]
+    fn yaml_round_trip() {
+        for q in [
+            QosSpec::sensor_data(),
+            QosSpec::reliable(1).with_durability(Durability::TransientLocal),
+            QosSpec::reliable(1000),
+        ] {
+            assert_eq!(
+                QosSpec::from_offered_qos_profiles_yaml(&q.offered_qos_profiles_yaml()),
+                Some(q)
+            );
+        }
+        assert_eq!(QosSpec::from_offered_qos_profiles_yaml("[]"), None);
+        let old = "- history: 1\n  depth: 7\n  reliability: 2\n  durability: 1\n";
+        assert_eq!(
+            QosSpec::from_offered_qos_profiles_yaml(old),
+            Some(
+                QosSpec::sensor_data()
+                    .with_depth(7)
+                    .with_durability(Durability::TransientLocal)
+            )
+        );
+    }
+}

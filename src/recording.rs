@@ -1,0 +1,875 @@
+//! rosbag2-compatible MCAP recordings: a deterministic writer and a streaming reader.
+//!
+//! Files follow rosbag2's MCAP layout (and the MCAP "ros2" profile): header profile `ros2`;
+//! one schema per message type, named `pkg/msg/Name`, encoding `ros2msg`, holding the full
+//! concatenated definition; one channel per topic, encoding `cdr`, with rosbag2's
+//! `offered_qos_profiles` metadata; message data = the 4-byte CDR encapsulation header + body;
+//! log and publish times in ns; per-channel sequence numbers starting at 1. A `rosbag2`
+//! metadata record with `serialized_metadata` YAML is written at the end (optional).
+//!
+//! The writer's output is **byte-identical** for the same inputs and options, on any machine:
+//! the zstd level is fixed, compression is single-threaded, the chunk size and the library
+//! string are fixed.
+//!
+//! The reader streams the file with memory bounded by the largest chunk, validates chunk CRCs
+//! before yielding a chunk's messages and the data and summary section CRCs, and reports
+//! truncation or corruption as an error (with the byte offset) after the messages that were
+//! intact — never a panic.
+//!
+//! ```
+//! use gaussloc::msgs::{Header, Image, Time};
+//! use gaussloc::qos::QosSpec;
+//! use gaussloc::recording::{RecordingReader, RecordingWriter};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("demo.mcap");
+//! let mut writer = RecordingWriter::create(&path)?;
+//! let images = writer.add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())?;
+//! let img = Image::mono8(Header::new(Time::from_nanos(42), "cam"), 2, 2, vec![1, 2, 3, 4]);
+//! writer.write(&images, 42, 42, &img)?;
+//! writer.finish()?;
+//!
+//! let mut n = 0;
+//! for message in RecordingReader::open(&path)? {
+//!     let message = message?;
+//!     assert_eq!(message.topic, "/camera/image_raw");
+//!     assert_eq!(message.decode::<Image>()?, img);
+//!     n += 1;
+//! }
+//! assert_eq!(n, 1);
+//! # Ok(())
+//! # }
+//! ```
+
+use std::{
+    collections::BTreeMap,
+    fs::File,
+    io::{self, BufReader, BufWriter, Read, Seek, Write},
+    path::{Path, PathBuf},
+    sync::{
+        Arc,
+        atomic::{AtomicU64, Ordering},
+    },
+};
+
+use mcap::{
+    McapError,
+    records::{MessageHeader, Metadata},
+    sans_io::{LinearReaderOptions, SummaryReadEvent, SummaryReader, SummaryReaderOptions},
+};
+
+use crate::{
+    msgs::{self, MsgError, RosMessage},
+    qos::QosSpec,
+};
+
+/// MCAP header profile of ROS 2 recordings.
+pub const PROFILE: &str = "ros2";
+/// Schema encoding of `.msg` definitions.
+pub const SCHEMA_ENCODING: &str = "ros2msg";
+/// Message encoding of CDR payloads.
+pub const MESSAGE_ENCODING: &str = "cdr";
+/// Channel metadata key holding the QoS YAML.
+pub const QOS_METADATA_KEY: &str = "offered_qos_profiles";
+/// The library string written in the MCAP header (fixed, so that output does not depend on
+/// the mcap crate version).
+pub const LIBRARY: &str = "gaussloc";
+/// The zstd level used by default.
+pub const DEFAULT_ZSTD_LEVEL: u32 = 3;
+/// The target uncompressed chunk size used by default, bytes.
+pub const DEFAULT_CHUNK_SIZE: u64 = 1 << 20;
+/// Largest record (or decompressed chunk) the reader accepts, bytes; larger lengths are
+/// treated as corruption instead of being allocated.
+pub const DEFAULT_RECORD_LENGTH_LIMIT: usize = 1 << 30;
+
+/// Errors of writing and reading recordings.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordingError {
+    /// A file could not be created, opened or flushed.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        #[source]
+        source: io::Error,
+    },
+    /// The MCAP writer failed (usually an I/O error of the output).
+    #[error("writing the recording failed: {0}")]
+    Write(#[source] McapError),
+    /// The file is truncated or corrupt (or an I/O error occurred while reading it).
+    #[error(
+        "corrupt or truncated recording{}: {source} (detected after reading {offset} bytes)",
+        topic.as_deref().map(|t| format!(" (topic {t})")).unwrap_or_default()
+    )]
+    Corrupt {
+        /// The topic concerned, where the error names one.
+        topic: Option<String>,
+        /// How many bytes of the file had been read when the problem was detected.
+        offset: u64,
+        /// What the MCAP reader found.
+        #[source]
+        source: McapError,
+    },
+    /// A message was decoded as another type than its schema names.
+    #[error(
+        "topic {topic}: schema is {found:?}, cannot decode it as {expected} (message read at byte offset {offset})"
+    )]
+    SchemaMismatch {
+        /// The message's topic.
+        topic: String,
+        /// File offset reached when the message was read.
+        offset: u64,
+        /// The requested type.
+        expected: &'static str,
+        /// The schema name in the file.
+        found: String,
+    },
+    /// A message's encoding is not `cdr`.
+    #[error(
+        "topic {topic}: message encoding {encoding:?} is not \"cdr\" (message read at byte offset {offset})"
+    )]
+    UnsupportedEncoding {
+        /// The message's topic.
+        topic: String,
+        /// File offset reached when the message was read.
+        offset: u64,
+        /// The channel's message encoding.
+        encoding: String,
+    },
+    /// A message's payload does not decode.
+    #[error("topic {topic}: {source} (message read at byte offset {offset})")]
+    Decode {
+        /// The message's topic.
+        topic: String,
+        /// File offset reached when the message was read.
+        offset: u64,
+        /// The CDR error.
+        #[source]
+        source: MsgError,
+    },
+    /// [`RecordingWriter::add_topic`] was called twice for one topic.
+    #[error("topic {0} was already added to the recording")]
+    DuplicateTopic(String),
+    /// A message of one type was written to a topic of another.
+    #[error("topic {topic} has type {expected}, cannot write a {found}")]
+    TypeMismatch {
+        /// The topic.
+        topic: String,
+        /// The topic's type.
+        expected: String,
+        /// The type of the message passed.
+        found: &'static str,
+    },
+    /// [`RecordingWriter::write_raw`] was given bytes that are not a CDR payload.
+    #[error("topic {topic}: payload is not a CDR payload: {source}")]
+    InvalidPayload {
+        /// The topic.
+        topic: String,
+        /// Why.
+        #[source]
+        source: MsgError,
+    },
+    /// A [`TopicId`] of another writer was used.
+    #[error("unknown topic id {0}")]
+    UnknownTopic(usize),
+}
+
+/// Chunk compression of a recording.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Compression {
+    /// No compression (rosbag2's default).
+    None,
+    /// zstd at a fixed level (1–19), single-threaded.
+    Zstd {
+        /// The zstd level.
+        level: u32,
+    },
+}
+
+/// Options of [`RecordingWriter`]. The same options and inputs give the same bytes.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct WriterOptions {
+    /// Chunk compression (default zstd level [`DEFAULT_ZSTD_LEVEL`]).
+    pub compression: Compression,
+    /// Target uncompressed chunk size, bytes (default [`DEFAULT_CHUNK_SIZE`]).
+    pub chunk_size: u64,
+    /// Whether to write rosbag2's `rosbag2` / `serialized_metadata` metadata record (default
+    /// true).
+    pub rosbag2_metadata: bool,
+}
+
+impl Default for WriterOptions {
+    fn default() -> Self {
+        Self {
+            compression: Compression::Zstd {
+                level: DEFAULT_ZSTD_LEVEL,
+            },
+            chunk_size: DEFAULT_CHUNK_SIZE,
+            rosbag2_metadata: true,
+        }
+    }
+}
+
+/// Identifies a topic of a [`RecordingWriter`]; returned by [`RecordingWriter::add_topic`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TopicId(usize);
+
+#[derive(Debug)]
+struct TopicState {
+    topic: String,
+    type_name: String,
+    qos: QosSpec,
+    channel_id: u16,
+    next_sequence: u32,
+    message_count: u64,
+}
+
+/// Writes a rosbag2-compatible MCAP recording.
+///
+/// Call [`RecordingWriter::finish`] at the end; a writer dropped without it still writes the
+/// summary (errors are then lost) but no rosbag2 metadata.
+pub struct RecordingWriter<W: Write + Seek = BufWriter<File>> {
+    writer: mcap::Writer<W>,
+    options: WriterOptions,
+    topics: Vec<TopicState>,
+    path: Option<PathBuf>,
+    time_range: Option<(u64, u64)>,
+}
+
+impl RecordingWriter<BufWriter<File>> {
+    /// Creates (or truncates) the file at `path` with the default options.
+    pub fn create(path: impl AsRef<Path>) -> Result<Self, RecordingError> {
+        Self::create_with_options(path, WriterOptions::default())
+    }
+
+    /// Creates (or truncates) the file at `path`.
+    pub fn create_with_options(
+        path: impl AsRef<Path>,
+        options: WriterOptions,
+    ) -> Result<Self, RecordingError> {
+        let path = path.as_ref();
+        let file = File::create(path).map_err(|source| RecordingError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let mut writer = Self::new(BufWriter::with_capacity(1 << 20, file), options)?;
+        writer.path = Some(path.to_path_buf());
+        Ok(writer)
+    }
+}
+
+impl<W: Write + Seek> RecordingWriter<W> {
+    /// Writes a recording into any seekable output (e.g. `Cursor<Vec<u8>>`).
+    pub fn new(output: W, options: WriterOptions) -> Result<Self, RecordingError> {
+        let mcap_options = mcap::WriteOptions::new()
+            .profile(PROFILE)
+            .library(LIBRARY)
+            .chunk_size(Some(options.chunk_size))
+            .use_chunks(true);
+        let mcap_options = match options.compression {
+            Compression::None => mcap_options.compression(None),
+            Compression::Zstd { level } => mcap_options
+                .compression(Some(mcap::Compression::Zstd))
+                .compression_level(level.max(1))
+                // Multithreaded zstd would make the output depend on the machine's core count.
+                .compression_threads(0),
+        };
+        let writer = mcap_options.create(output).map_err(RecordingError::Write)?;
+        Ok(Self {
+            writer,
+            options,
+            topics: Vec::new(),
+            path: None,
+            time_range: None,
+        })
+    }
+
+    /// Adds a topic carrying messages of type `T`, with the QoS its publisher offers.
+    pub fn add_topic<T: RosMessage>(
+        &mut self,
+        topic: &str,
+        qos: &QosSpec,
+    ) -> Result<TopicId, RecordingError> {
+        self.add_topic_raw(topic, T::TYPE_NAME, &T::definition(), qos)
+    }
+
+    /// Adds a topic of any type given by name (`pkg/msg/Name`) and full `ros2msg` definition,
+    /// for [`RecordingWriter::write_raw`].
+    pub fn add_topic_raw(
+        &mut self,
+        topic: &str,
+        type_name: &str,
+        definition: &str,
+        qos: &QosSpec,
+    ) -> Result<TopicId, RecordingError> {
+        if self.topics.iter().any(|t| t.topic == topic) {
+            return Err(RecordingError::DuplicateTopic(topic.to_string()));
+        }
+        let schema_id = self
+            .writer
+            .add_schema(type_name, SCHEMA_ENCODING, definition.as_bytes())
+            .map_err(RecordingError::Write)?;
+        let metadata = BTreeMap::from([(
+            QOS_METADATA_KEY.to_string(),
+            qos.offered_qos_profiles_yaml(),
+        )]);
+        let channel_id = self
+            .writer
+            .add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)
+            .map_err(RecordingError::Write)?;
+        self.topics.push(TopicState {
+            topic: topic.to_string(),
+            type_name: type_name.to_string(),
+            qos: *qos,
+            channel_id,
+            next_sequence: 1,
+            message_count: 0,
+        });
+        Ok(TopicId(self.topics.len() - 1))
+    }
+
+    /// Writes one message. `log_time` is when it was received (recorded), `publish_time` when
+    /// it was sent, both in ns since the epoch.
+    pub fn write<T: RosMessage>(
+        &mut self,
+        topic: &TopicId,
+        log_time: u64,
+        publish_time: u64,
+        msg: &T,
+    ) -> Result<(), RecordingError> {
+        let state = self.topic(topic)?;
+        if state.type_name != T::TYPE_NAME {
+            return Err(RecordingError::TypeMismatch {
+                topic: state.topic.clone(),
+                expected: state.type_name.clone(),
+                found: T::TYPE_NAME,
+            });
+        }
+        let data = msgs::encode(msg);
+        self.write_unchecked(topic.0, log_time, publish_time, &data)
+    }
+
+    /// Writes an already-encoded CDR payload (encapsulation header + body), e.g. a sample taken
+    /// from DDS as is. The header must be CDR_LE or CDR_BE.
+    pub fn write_raw(
+        &mut self,
+        topic: &TopicId,
+        log_time: u64,
+        publish_time: u64,
+        data: &[u8],
+    ) -> Result<(), RecordingError> {
+        let state = self.topic(topic)?;
+        let invalid = |source| RecordingError::InvalidPayload {
+            topic: state.topic.clone(),
+            source,
+        };
+        match data {
+            [0x00, 0x00 | 0x01, _, _, ..] => {}
+            [a, b, _, _, ..] => {
+                return Err(invalid(MsgError::UnsupportedEncapsulation { id: [*a, *b] }));
+            }
+            _ => return Err(invalid(MsgError::TooShort { len: data.len() })),
+        }
+        self.write_unchecked(topic.0, log_time, publish_time, data)
+    }
+
+    fn topic(&self, id: &TopicId) -> Result<&TopicState, RecordingError> {
+        self.topics
+            .get(id.0)
+            .ok_or(RecordingError::UnknownTopic(id.0))
+    }
+
+    fn write_unchecked(
+        &mut self,
+        index: usize,
+        log_time: u64,
+        publish_time: u64,
+        data: &[u8],
+    ) -> Result<(), RecordingError> {
+        let state = self
+            .topics
+            .get_mut(index)
+            .ok_or(RecordingError::UnknownTopic(index))?;
+        let header = MessageHeader {
+            channel_id: state.channel_id,
+            sequence: state.next_sequence,
+            log_time,
+            publish_time,
+        };
+        self.writer
+            .write_to_known_channel(&header, data)
+            .map_err(RecordingError::Write)?;
+        state.next_sequence = state.next_sequence.wrapping_add(1);
+        state.message_count += 1;
+        self.time_range = Some(match self.time_range {
+            None => (log_time, log_time),
+            Some((lo, hi)) => (lo.min(log_time), hi.max(log_time)),
+        });
+        Ok(())
+    }
+
+    /// Writes a metadata record (name + string map).
+    pub fn write_metadata(
+        &mut self,
+        name: &str,
+        metadata: BTreeMap<String, String>,
+    ) -> Result<(), RecordingError> {
+        self.writer
+            .write_metadata(&Metadata {
+                name: name.to_string(),
+                metadata,
+            })
+            .map_err(RecordingError::Write)
+    }
+
+    /// Number of messages written so far.
+    pub fn message_count(&self) -> u64 {
+        self.topics.iter().map(|t| t.message_count).sum()
+    }
+
+    /// Writes the rosbag2 metadata record (if enabled), the summary and footer, flushes, and
+    /// returns the output.
+    pub fn finish(mut self) -> Result<W, RecordingError> {
+        if self.options.rosbag2_metadata {
+            let yaml = self.rosbag2_metadata_yaml();
+            self.write_metadata(
+                "rosbag2",
+                BTreeMap::from([("serialized_metadata".to_string(), yaml)]),
+            )?;
+        }
+        self.writer.finish().map_err(RecordingError::Write)?;
+        let path = self.path.take();
+        let mut output = self.writer.into_inner();
+        output.flush().map_err(|source| RecordingError::Io {
+            path: path.unwrap_or_default(),
+            source,
+        })?;
+        Ok(output)
+    }
+
+    /// rosbag2's `BagMetadata` (version 9) as YAML, in the form rosbags writes into MCAP files.
+    fn rosbag2_metadata_yaml(&self) -> String {
+        let file_name = self
+            .path
+            .as_ref()
+            .and_then(|p| p.file_name())
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let (start, end) = self.time_range.unwrap_or((0, 0));
+        let duration = end - start;
+        let count = self.message_count();
+        let compression = match self.options.compression {
+            Compression::None => "",
+            Compression::Zstd { .. } => "",
+        };
+        let mut y = String::new();
+        y.push_str("version: 9\nstorage_identifier: mcap\n");
+        y.push_str(&format!(
+            "relative_file_paths:\n- {}\n",
+            yaml_str(&file_name)
+        ));
+        y.push_str(&format!("duration:\n  nanoseconds: {duration}\n"));
+        y.push_str(&format!(
+            "starting_time:\n  nanoseconds_since_epoch: {start}\n"
+        ));
+        y.push_str(&format!("message_count: {count}\n"));
+        if self.topics.is_empty() {
+            y.push_str("topics_with_message_count: []\n");
+        } else {
+            y.push_str("topics_with_message_count:\n");
+        }
+        for t in &self.topics {
+            y.push_str("- topic_metadata:\n");
+            y.push_str(&format!("    name: {}\n", yaml_str(&t.topic)));
+            y.push_str(&format!("    type: {}\n", yaml_str(&t.type_name)));
+            y.push_str("    serialization_format: cdr\n");
+            y.push_str("    offered_qos_profiles:\n");
+            for line in t.qos.offered_qos_profiles_yaml().lines() {
+                y.push_str("    ");
+                y.push_str(line);
+                y.push('\n');
+            }
+            y.push_str("    type_description_hash: ''\n");
+            y.push_str(&format!("  message_count: {}\n", t.message_count));
+        }
+        y.push_str(&format!(
+            "compression_format: '{compression}'\ncompression_mode: ''\n"
+        ));
+        y.push_str(&format!("files:\n- path: {}\n", yaml_str(&file_name)));
+        y.push_str(&format!(
+            "  starting_time:\n    nanoseconds_since_epoch: {start}\n  duration:\n    nanoseconds: {duration}\n  message_count: {count}\n"
+        ));
+        y.push_str("custom_data: {}\nros_distro: jazzy");
+        y
+    }
+}
+
+/// A YAML single-quoted scalar.
+fn yaml_str(s: &str) -> String {
+    format!("'{}'", s.replace('\'', "''"))
+}
+
+/// One message read from a recording.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RecordedMessage {
+    /// ROS topic name (e.g. `/camera/image_raw`).
+    pub topic: String,
+    /// Schema name, the ROS type (e.g. `sensor_msgs/msg/Image`); empty if the channel has no
+    /// schema.
+    pub schema_name: String,
+    /// Channel message encoding (`cdr` for ROS 2).
+    pub message_encoding: String,
+    /// Receive (record) time, ns.
+    pub log_time: u64,
+    /// Send time, ns.
+    pub publish_time: u64,
+    /// Sequence number within the channel (rosbag2 writes 0).
+    pub sequence: u32,
+    /// The payload: CDR encapsulation header + body.
+    pub data: Vec<u8>,
+    /// How many bytes of the file had been read when this message was yielded (the end of its
+    /// chunk); used in error messages.
+    pub offset: u64,
+}
+
+impl RecordedMessage {
+    /// Decodes the payload as `T`, after checking that the schema is `T::TYPE_NAME` and the
+    /// encoding `cdr`. Errors name the topic and the byte offset.
+    pub fn decode<T: RosMessage>(&self) -> Result<T, RecordingError> {
+        if self.schema_name != T::TYPE_NAME {
+            return Err(RecordingError::SchemaMismatch {
+                topic: self.topic.clone(),
+                offset: self.offset,
+                expected: T::TYPE_NAME,
+                found: self.schema_name.clone(),
+            });
+        }
+        if self.message_encoding != MESSAGE_ENCODING {
+            return Err(RecordingError::UnsupportedEncoding {
+                topic: self.topic.clone(),
+                offset: self.offset,
+                encoding: self.message_encoding.clone(),
+            });
+        }
+        msgs::decode(&self.data).map_err(|source| RecordingError::Decode {
+            topic: self.topic.clone(),
+            offset: self.offset,
+            source,
+        })
+    }
+}
+
+/// A [`Read`] adapter counting the bytes read, shared with the reader for error offsets.
+struct CountingReader<R> {
+    inner: R,
+    count: Arc<AtomicU64>,
+}
+
+impl<R: Read> Read for CountingReader<R> {
+    fn read(&mut self, buf: &mut [u8]) -> io::Result<usize> {
+        let n = self.inner.read(buf)?;
+        self.count.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
+    }
+}
+
+/// Streams the messages of a recording in file order.
+///
+/// Memory is bounded by the largest chunk, not the file. Each chunk's CRC is checked before
+/// any of its messages is yielded, so a corrupt chunk yields no (possibly wrong) messages. The
+/// iterator yields the intact messages, then at most one error, then ends.
+pub struct RecordingReader<R: Read = BufReader<File>> {
+    inner: mcap::io::MessageReader<CountingReader<R>>,
+    position: Arc<AtomicU64>,
+    done: bool,
+}
+
+impl RecordingReader<BufReader<File>> {
+    /// Opens a recording file.
+    pub fn open(path: impl AsRef<Path>) -> Result<Self, RecordingError> {
+        let path = path.as_ref();
+        let file = File::open(path).map_err(|source| RecordingError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(Self::new(BufReader::with_capacity(1 << 16, file)))
+    }
+}
+
+impl<R: Read> RecordingReader<R> {
+    /// Reads a recording from any byte stream.
+    pub fn new(source: R) -> Self {
+        let position = Arc::new(AtomicU64::new(0));
+        let options = LinearReaderOptions::default()
+            .with_validate_chunk_crcs(true)
+            .with_prevalidate_chunk_crcs(true)
+            .with_validate_data_section_crc(true)
+            .with_validate_summary_section_crc(true)
+            .with_record_length_limit(DEFAULT_RECORD_LENGTH_LIMIT);
+        let inner = mcap::io::MessageReader::new_with_options(
+            CountingReader {
+                inner: source,
+                count: Arc::clone(&position),
+            },
+            options,
+        );
+        Self {
+            inner,
+            position,
+            done: false,
+        }
+    }
+
+    /// Bytes of the input read so far.
+    pub fn bytes_read(&self) -> u64 {
+        self.position.load(Ordering::Relaxed)
+    }
+}
+
+/// The topic an MCAP error names, if any.
+fn error_topic(err: &McapError) -> Option<String> {
+    match err {
+        McapError::UnknownSchema(topic, _) | McapError::ConflictingChannels(topic) => {
+            Some(topic.clone())
+        }
+        _ => None,
+    }
+}
+
+impl<R: Read> Iterator for RecordingReader<R> {
+    type Item = Result<RecordedMessage, RecordingError>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if self.done {
+            return None;
+        }
+        match self.inner.next() {
+            None => {
+                self.done = true;
+                None
+            }
+            Some(Err(source)) => {
+                self.done = true;
+                Some(Err(RecordingError::Corrupt {
+                    topic: error_topic(&source),
+                    offset: self.bytes_read(),
+                    source,
+                }))
+            }
+            Some(Ok(message)) => {
+                let channel = &message.channel;
+                Some(Ok(RecordedMessage {
+                    topic: channel.topic.clone(),
+                    schema_name: channel
+                        .schema
+                        .as_ref()
+                        .map(|s| s.name.clone())
+                        .unwrap_or_default(),
+                    message_encoding: channel.message_encoding.clone(),
+                    log_time: message.log_time,
+                    publish_time: message.publish_time,
+                    sequence: message.sequence,
+                    data: message.data.into_owned(),
+                    offset: self.bytes_read(),
+                }))
+            }
+        }
+    }
+}
+
+/// One topic of a [`RecordingSummary`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicSummary {
+    /// ROS topic name.
+    pub topic: String,
+    /// Schema name (ROS type); empty without schema.
+    pub schema_name: String,
+    /// Schema encoding (`ros2msg`); empty without schema.
+    pub schema_encoding: String,
+    /// Message encoding (`cdr`).
+    pub message_encoding: String,
+    /// Number of messages.
+    pub message_count: u64,
+    /// The offered QoS, if the channel metadata has a readable `offered_qos_profiles`.
+    pub qos: Option<QosSpec>,
+}
+
+/// Topics, types, counts and time range of a recording (see [`summary`]).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct RecordingSummary {
+    /// Topics, sorted by name.
+    pub topics: Vec<TopicSummary>,
+    /// Total number of messages.
+    pub message_count: u64,
+    /// Earliest and latest log time, ns (`None` without messages).
+    pub time_range: Option<(u64, u64)>,
+}
+
+/// Summarises a recording. Uses the MCAP summary section when it has statistics (a few reads
+/// near the end of the file); otherwise streams through all messages.
+pub fn summary(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordingError> {
+    let path = path.as_ref();
+    let io_err = |source| RecordingError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut file = File::open(path).map_err(io_err)?;
+    let size = file.metadata().map_err(io_err)?.len();
+    let mut reader = SummaryReader::new_with_options(
+        SummaryReaderOptions::default()
+            .with_file_size(size)
+            .with_record_length_limit(DEFAULT_RECORD_LENGTH_LIMIT),
+    );
+    let corrupt = |source| RecordingError::Corrupt {
+        topic: None,
+        offset: size,
+        source,
+    };
+    while let Some(event) = reader.next_event() {
+        match event.map_err(corrupt)? {
+            SummaryReadEvent::ReadRequest(need) => {
+                let read = file.read(reader.insert(need)).map_err(io_err)?;
+                reader.notify_read(read);
+            }
+            SummaryReadEvent::SeekRequest(to) => {
+                let pos = file.seek(to).map_err(io_err)?;
+                reader.notify_seeked(pos);
+            }
+        }
+    }
+    match reader.finish() {
+        Some(s) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
+        _ => summary_by_scanning(RecordingReader::open(path)?),
+    }
+}
+
+fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {
+    let stats = s.stats.as_ref();
+    let mut topics: Vec<TopicSummary> = s
+        .channels
+        .iter()
+        .map(|(id, channel)| TopicSummary {
+            topic: channel.topic.clone(),
+            schema_name: channel
+                .schema
+                .as_ref()
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
+            schema_encoding: channel
+                .schema
+                .as_ref()
+                .map(|s| s.encoding.clone())
+                .unwrap_or_default(),
+            message_encoding: channel.message_encoding.clone(),
+            message_count: stats
+                .and_then(|st| st.channel_message_counts.get(id).copied())
+                .unwrap_or(0),
+            qos: channel
+                .metadata
+                .get(QOS_METADATA_KEY)
+                .and_then(|y| QosSpec::from_offered_qos_profiles_yaml(y)),
+        })
+        .collect();
+    topics.sort_by(|a, b| a.topic.cmp(&b.topic));
+    let message_count = stats.map(|st| st.message_count).unwrap_or(0);
+    let time_range = stats
+        .filter(|st| st.message_count > 0)
+        .map(|st| (st.message_start_time, st.message_end_time));
+    RecordingSummary {
+        topics,
+        message_count,
+        time_range,
+    }
+}
+
+fn summary_by_scanning<R: Read>(
+    reader: RecordingReader<R>,
+) -> Result<RecordingSummary, RecordingError> {
+    let mut topics: BTreeMap<String, TopicSummary> = BTreeMap::new();
+    let mut out = RecordingSummary::default();
+    for message in reader {
+        let message = message?;
+        out.message_count += 1;
+        out.time_range = Some(match out.time_range {
+            None => (message.log_time, message.log_time),
+            Some((lo, hi)) => (lo.min(message.log_time), hi.max(message.log_time)),
+        });
+        topics
+            .entry(message.topic.clone())
+            .or_insert_with(|| TopicSummary {
+                topic: message.topic.clone(),
+                schema_name: message.schema_name.clone(),
+                schema_encoding: String::new(),
+                message_encoding: message.message_encoding.clone(),
+                message_count: 0,
+                qos: None,
+            })
+            .message_count += 1;
+    }
+    out.topics = topics.into_values().collect();
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Cursor;
+
+    use super::*;
+    use crate::msgs::{Header, Time};
+
+    fn small_recording() -> Vec<u8> {
+        let mut w =
+            RecordingWriter::new(Cursor::new(Vec::new()), WriterOptions::default()).unwrap();
+        let t = w.add_topic::<Header>("/h", &QosSpec::reliable(10)).unwrap();
+        for i in 0..5u64 {
+            w.write(&t, i, i, &Header::new(Time::from_nanos(i), "f"))
+                .unwrap();
+        }
+        w.finish().unwrap().into_inner()
+    }
+
+    #[test]
+    fn in_memory_round_trip_with_sequences() {
+        let bytes = small_recording();
+        let msgs: Vec<_> = RecordingReader::new(Cursor::new(bytes))
+            .collect::<Result<_, _>>()
+            .unwrap();
+        assert_eq!(msgs.len(), 5);
+        for (i, m) in msgs.iter().enumerate() {
+            assert_eq!(m.sequence, i as u32 + 1);
+            assert_eq!(
+                m.decode::<Header>().unwrap().stamp,
+                Time::from_nanos(i as u64)
+            );
+        }
+    }
+
+    #[test]
+    fn wrong_type_and_bad_payload_are_rejected() {
+        let mut w =
+            RecordingWriter::new(Cursor::new(Vec::new()), WriterOptions::default()).unwrap();
+        let t = w.add_topic::<Header>("/h", &QosSpec::reliable(10)).unwrap();
+        assert!(matches!(
+            w.write(&t, 0, 0, &Time::new(1, 2)),
+            Err(RecordingError::TypeMismatch { .. })
+        ));
+        assert!(matches!(
+            w.write_raw(&t, 0, 0, &[0, 1]),
+            Err(RecordingError::InvalidPayload { .. })
+        ));
+        assert!(matches!(
+            w.write_raw(&t, 0, 0, &[0, 9, 0, 0]),
+            Err(RecordingError::InvalidPayload { .. })
+        ));
+        assert!(matches!(
+            w.add_topic::<Time>("/h", &QosSpec::reliable(1)),
+            Err(RecordingError::DuplicateTopic(_))
+        ));
+        assert!(matches!(
+            w.write_raw(&TopicId(7), 0, 0, &[0, 1, 0, 0]),
+            Err(RecordingError::UnknownTopic(7))
+        ));
+    }
+}
