@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""Golden CDR fixtures for gaussloc's Rust message types, made with an independent encoder.
+
+Serializes one fixed, non-trivial instance of every message type with ``rosbags`` (typestore
+ROS2_JAZZY, plus the gaussloc_msgs types registered from the repository's ``msg/msg/*.msg``)
+to ``tests/fixtures/cdr/<pkg>__<Name>.cdr``. The Rust test ``tests/msgs.rs`` builds the same
+instances and asserts byte equality.
+
+    python tests/python/make_cdr_fixtures.py           # (re)write the fixtures
+    python tests/python/make_cdr_fixtures.py --check   # exit 1 if a fixture is out of date
+
+Float values are chosen to be exactly representable where they are float32.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+ROOT = Path(__file__).resolve().parents[2]
+MSG_DIR = ROOT / "msg" / "msg"
+FIXTURE_DIR = ROOT / "tests" / "fixtures" / "cdr"
+GAUSSLOC_TYPES = ("GaussianEllipse", "EllipsoidEstimate")
+
+
+def typestore():
+    """The Jazzy typestore with gaussloc_msgs registered from our .msg files."""
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    types = {}
+    for name in GAUSSLOC_TYPES:
+        text = (MSG_DIR / f"{name}.msg").read_text()
+        types.update(get_types_from_msg(text, f"gaussloc_msgs/msg/{name}"))
+    ts.register(types)
+    return ts
+
+
+def instances(ts) -> dict[str, object]:
+    """One instance per type, keyed by ROS type name. Mirror of `fixture_instances` in tests/msgs.rs."""
+    T = ts.types
+    u8 = lambda b: np.frombuffer(bytes(b), dtype=np.uint8)  # noqa: E731
+    f64 = lambda xs: np.array(xs, dtype=np.float64)  # noqa: E731
+
+    time = T["builtin_interfaces/msg/Time"](sec=1_700_000_000, nanosec=123_456_789)
+    duration = T["builtin_interfaces/msg/Duration"](sec=-2, nanosec=500_000_000)
+
+    def header(frame):
+        return T["std_msgs/msg/Header"](stamp=time, frame_id=frame)
+
+    color = T["std_msgs/msg/ColorRGBA"](r=0.25, g=0.5, b=0.75, a=1.0)
+    image = T["sensor_msgs/msg/Image"](
+        header=header("cam"), height=3, width=5, encoding="mono8", is_bigendian=0, step=5,
+        data=u8((i * 17) % 256 for i in range(15)),
+    )
+    compressed = T["sensor_msgs/msg/CompressedImage"](
+        header=header("cam"), format="png", data=u8(b"\x89PNG\r\n\x1a\n\x00\x01\x02"),
+    )
+    roi = T["sensor_msgs/msg/RegionOfInterest"](x_offset=1, y_offset=2, height=3, width=4, do_rectify=True)
+    camera_info = T["sensor_msgs/msg/CameraInfo"](
+        header=header("cam"), height=480, width=640, distortion_model="plumb_bob",
+        d=f64([-0.25, 0.125, 0.001, -0.002, 0.0]),
+        k=f64([500.0, 0.0, 319.5, 0.0, 501.0, 239.5, 0.0, 0.0, 1.0]),
+        r=f64([1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+        p=f64([500.0, 0.0, 319.5, 0.0, 0.0, 501.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0]),
+        binning_x=1, binning_y=2,
+        roi=T["sensor_msgs/msg/RegionOfInterest"](x_offset=10, y_offset=20, height=100, width=200, do_rectify=True),
+    )
+    point = T["geometry_msgs/msg/Point"](x=1.5, y=-2.25, z=3.0e8)
+    quaternion = T["geometry_msgs/msg/Quaternion"](x=0.5, y=-0.5, z=0.5, w=0.5)
+    pose = T["geometry_msgs/msg/Pose"](
+        position=T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0),
+        orientation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.7071067811865476, w=0.7071067811865476),
+    )
+    pose_stamped = T["geometry_msgs/msg/PoseStamped"](header=header("world"), pose=pose)
+    vector3 = T["geometry_msgs/msg/Vector3"](x=0.1, y=0.2, z=0.3)
+    uv = T["visualization_msgs/msg/UVCoordinate"](u=0.25, v=0.75)
+    mesh_file = T["visualization_msgs/msg/MeshFile"](filename="target.stl", data=u8(b"solid x\n"))
+
+    def marker(marker_id, action):
+        return T["visualization_msgs/msg/Marker"](
+            header=header("world"), ns="gaussloc", id=marker_id, type=2, action=action, pose=pose,
+            scale=T["geometry_msgs/msg/Vector3"](x=2.0, y=1.0, z=0.5),
+            color=T["std_msgs/msg/ColorRGBA"](r=0.0, g=1.0, b=0.0, a=0.5),
+            lifetime=T["builtin_interfaces/msg/Duration"](sec=1, nanosec=500_000_000),
+            frame_locked=True,
+            points=[T["geometry_msgs/msg/Point"](x=1.0, y=2.0, z=3.0), T["geometry_msgs/msg/Point"](x=-1.0, y=-2.0, z=-3.0)],
+            colors=[color],
+            texture_resource="",
+            texture=T["sensor_msgs/msg/CompressedImage"](header=header("tex"), format="jpeg", data=u8(b"\xff\xd8\xff")),
+            uv_coordinates=[uv],
+            text="target",
+            mesh_resource="package://gaussloc/mesh.stl",
+            mesh_file=T["visualization_msgs/msg/MeshFile"](filename="m.stl", data=u8(b"abc")),
+            mesh_use_embedded_materials=True,
+        )
+
+    ellipse = T["gaussloc_msgs/msg/GaussianEllipse"](
+        header=header("cam"), mean=f64([320.25, 240.5]), covariance=f64([16.0, 2.0, 2.0, 9.0]),
+        semi_major=4.2, semi_minor=2.9, angle=0.3, confidence=0.95, truncated=True,
+        image_width=640, image_height=480,
+    )
+    ellipsoid = T["gaussloc_msgs/msg/EllipsoidEstimate"](
+        header=header("world"), pose=pose, semi_axes=T["geometry_msgs/msg/Vector3"](x=1.5, y=1.0, z=0.5),
+        num_views=4, position_covariance=f64([0.01, 0.0, 0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.03]),
+        residual=0.75, baseline_angle=0.5,
+    )
+    return {
+        "builtin_interfaces/msg/Time": time,
+        "builtin_interfaces/msg/Duration": duration,
+        "std_msgs/msg/Header": header("camera_optical"),
+        "std_msgs/msg/ColorRGBA": color,
+        "sensor_msgs/msg/Image": image,
+        "sensor_msgs/msg/CompressedImage": compressed,
+        "sensor_msgs/msg/CameraInfo": camera_info,
+        "sensor_msgs/msg/RegionOfInterest": roi,
+        "geometry_msgs/msg/Point": point,
+        "geometry_msgs/msg/Quaternion": quaternion,
+        "geometry_msgs/msg/Pose": pose,
+        "geometry_msgs/msg/PoseStamped": pose_stamped,
+        "geometry_msgs/msg/Vector3": vector3,
+        "visualization_msgs/msg/UVCoordinate": uv,
+        "visualization_msgs/msg/MeshFile": mesh_file,
+        "visualization_msgs/msg/Marker": marker(7, 0),
+        "visualization_msgs/msg/MarkerArray": T["visualization_msgs/msg/MarkerArray"](markers=[marker(7, 0), marker(8, 2)]),
+        "gaussloc_msgs/msg/GaussianEllipse": ellipse,
+        "gaussloc_msgs/msg/EllipsoidEstimate": ellipsoid,
+    }
+
+
+def fixture_path(type_name: str) -> Path:
+    pkg, _, name = type_name.split("/")
+    return FIXTURE_DIR / f"{pkg}__{name}.cdr"
+
+
+def fixtures() -> dict[Path, bytes]:
+    """The fixture files' expected contents."""
+    ts = typestore()
+    return {fixture_path(t): bytes(ts.serialize_cdr(m, t)) for t, m in instances(ts).items()}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true", help="only check that the fixtures are up to date")
+    args = parser.parse_args()
+    stale = []
+    for path, data in fixtures().items():
+        if args.check:
+            if not path.exists() or path.read_bytes() != data:
+                stale.append(path)
+        else:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+    if stale:
+        print("out of date:", *map(str, stale), sep="\n  ", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,166 @@
+"""Independent readers (Python mcap + mcap_ros2, rosbags) accept gaussloc's MCAP recordings.
+
+The recording is written by the Rust example `examples/write_sample_recording.rs`, run through
+`cargo run`; see its doc comment for the expected contents.
+"""
+
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+ROOT = Path(__file__).resolve().parents[2]
+N = 10
+T0 = 1_700_000_000_000_000_000
+TOPICS = {
+    "/camera/image_raw": "sensor_msgs/msg/Image",
+    "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
+    "/gaussloc/ellipse": "gaussloc_msgs/msg/GaussianEllipse",
+    "/gaussloc/ellipsoid": "gaussloc_msgs/msg/EllipsoidEstimate",
+    "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
+}
+COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
+          "/gaussloc/ellipsoid": 2, "/gaussloc/markers": N}
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("rec") / "sample.mcap"
+    subprocess.run(
+        ["cargo", "run", "--quiet", "--example", "write_sample_recording", "--", str(out)],
+        cwd=ROOT, check=True,
+    )
+    return out
+
+
+def test_layout_with_python_mcap(recording):
+    with recording.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True, decoder_factories=[DecoderFactory()])
+        header = reader.get_header()
+        assert header.profile == "ros2"
+        assert header.library == "gaussloc"
+        summary = reader.get_summary()
+        schemas = {s.id: s for s in summary.schemas.values()}
+        by_topic = {c.topic: c for c in summary.channels.values()}
+        assert set(by_topic) == set(TOPICS)
+        for topic, channel in by_topic.items():
+            schema = schemas[channel.schema_id]
+            assert schema.name == TOPICS[topic]
+            assert schema.encoding == "ros2msg"
+            assert channel.message_encoding == "cdr"
+            assert "offered_qos_profiles" in channel.metadata
+        counts = {by_topic_id: n for by_topic_id, n in summary.statistics.channel_message_counts.items()}
+        assert {c.topic: counts[c.id] for c in summary.channels.values()} == COUNTS
+        qos = by_topic["/camera/image_raw"].metadata["offered_qos_profiles"]
+        assert "reliability: best_effort" in qos and "depth: 5" in qos
+        qos = by_topic["/gaussloc/ellipsoid"].metadata["offered_qos_profiles"]
+        assert "reliability: reliable" in qos and "durability: transient_local" in qos
+        assert "nsec: 854775807" in qos
+
+        metadata = {m.name: m.metadata for m in reader.iter_metadata()}
+        assert "serialized_metadata" in metadata["rosbag2"]
+
+        seen = {t: 0 for t in TOPICS}
+        for schema, channel, message, decoded in reader.iter_decoded_messages():
+            i = seen[channel.topic]
+            seen[channel.topic] += 1
+            assert message.data[:4] == b"\x00\x01\x00\x00"
+            assert message.sequence == i + 1
+            if channel.topic == "/camera/image_raw":
+                stamp = T0 + i * 100_000_000
+                assert message.publish_time == stamp
+                assert message.log_time == stamp + 1_000_000
+                assert decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec == stamp
+                assert decoded.header.frame_id == "camera_optical"
+                assert (decoded.width, decoded.height, decoded.step) == (64, 48, 64)
+                assert decoded.encoding == "mono8"
+                pixels = np.frombuffer(bytes(decoded.data), dtype=np.uint8).reshape(48, 64)
+                assert pixels[0, 0] == i % 256 and pixels[47, 63] == (47 + 63 + i) % 256
+            elif channel.topic == "/gaussloc/ellipse":
+                assert list(decoded.mean) == [20.0 + i, 24.0]
+                assert list(decoded.covariance) == [16.0, 2.0, 2.0, 9.0]
+                assert decoded.semi_major > decoded.semi_minor > 0
+                assert decoded.confidence == 0.9
+                assert (decoded.image_width, decoded.image_height) == (64, 48)
+            elif channel.topic == "/gaussloc/markers":
+                (marker,) = decoded.markers
+                assert marker.type == 2 and marker.ns == "gaussloc"
+                assert marker.pose.orientation.w == 1.0
+        assert seen == COUNTS
+
+
+def test_serialized_metadata_is_yaml(recording):
+    from ruamel.yaml import YAML
+
+    with recording.open("rb") as f:
+        reader = make_reader(f)
+        (meta,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+    info = YAML(typ="safe").load(meta.metadata["serialized_metadata"])
+    assert info["version"] == 9
+    assert info["storage_identifier"] == "mcap"
+    assert info["message_count"] == sum(COUNTS.values())
+    assert info["files"][0]["path"] == "sample.mcap"
+    topics = {t["topic_metadata"]["name"]: t for t in info["topics_with_message_count"]}
+    assert {k: v["message_count"] for k, v in topics.items()} == COUNTS
+    assert topics["/camera/image_raw"]["topic_metadata"]["offered_qos_profiles"][0]["depth"] == 5
+    assert info["starting_time"]["nanoseconds_since_epoch"] == T0 + 1_000_000
+
+
+def test_mcap_ros2_reader(recording):
+    from mcap_ros2.reader import read_ros2_messages
+
+    ellipses = list(read_ros2_messages(str(recording), topics=["/gaussloc/ellipse"]))
+    assert len(ellipses) == N
+    assert ellipses[3].ros_msg.mean[0] == 23.0
+
+
+def test_rosbags_anyreader(recording):
+    from rosbags.highlevel import AnyReader
+
+    with AnyReader([recording]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        assert {t: c.msgtype for t, c in conns.items()} == TOPICS
+        assert {t: c.msgcount for t, c in conns.items()} == COUNTS
+        qos = conns["/camera/image_raw"].ext.offered_qos_profiles
+        assert len(qos) == 1
+        assert qos[0].depth == 5
+        assert qos[0].reliability.name.lower() == "best_effort"
+        qos = conns["/gaussloc/ellipsoid"].ext.offered_qos_profiles
+        assert qos[0].durability.name.lower() == "transient_local"
+
+        ellipsoids = [reader.deserialize(raw, c.msgtype)
+                      for c, _, raw in reader.messages(connections=[conns["/gaussloc/ellipsoid"]])]
+        assert [e.num_views for e in ellipsoids] == [1, 6]
+        assert ellipsoids[1].pose.position.z == 15.0
+        assert ellipsoids[0].header.frame_id == "world"
+        assert list(ellipsoids[0].position_covariance)[8] == 0.04
+
+        for c, t, raw in reader.messages(connections=[conns["/camera/camera_info"]]):
+            info = reader.deserialize(raw, c.msgtype)
+            assert info.distortion_model == "plumb_bob"
+            assert list(info.k) == [100.0, 0.0, 31.5, 0.0, 100.0, 23.5, 0.0, 0.0, 1.0]
+            assert t == info.header.stamp.sec * 10**9 + info.header.stamp.nanosec + 1_000_000
+
+        images = [reader.deserialize(raw, c.msgtype)
+                  for c, _, raw in reader.messages(connections=[conns["/camera/image_raw"]])]
+        assert len(images) == N
+        assert images[9].data.dtype == np.uint8
+        assert images[9].data[0] == 9
+
+
+def test_schema_definitions_match_rosbags(recording):
+    """Our concatenated definitions declare the same fields as rosbags' own Jazzy types."""
+    from rosbags.typesys import Stores, get_typestore
+    from rosbags.highlevel import AnyReader
+
+    jazzy = get_typestore(Stores.ROS2_JAZZY)
+    with AnyReader([recording]) as reader:
+        for name in ["sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo",
+                     "visualization_msgs/msg/MarkerArray", "visualization_msgs/msg/Marker",
+                     "std_msgs/msg/Header", "geometry_msgs/msg/Pose"]:
+            ours = reader.typestore.fielddefs[name]
+            theirs = jazzy.fielddefs[name]
+            assert ours[1] == theirs[1], name
