@@ -1,0 +1,491 @@
+//! Recording tests: round trip, determinism, truncation and corruption handling, decode errors.
+
+use std::{collections::BTreeMap, io::Cursor};
+
+use gaussloc::{
+    msgs::{self, CameraInfo, EllipsoidEstimate, GaussianEllipse, Header, Image, RosMessage, Time},
+    qos::{Durability, QosSpec, Reliability},
+    recording::{
+        Compression, RecordedMessage, RecordingError, RecordingReader, RecordingWriter,
+        WriterOptions, summary,
+    },
+};
+
+/// What was written, in order: (topic, log time, publish time, payload).
+type Written = Vec<(String, u64, u64, Vec<u8>)>;
+
+fn stamp(i: u64) -> u64 {
+    1_700_000_000_000_000_000 + i * 33_333_333
+}
+
+/// Writes `frames` frames on four topics; images are 80×60 with frame-dependent noise so that
+/// zstd cannot squeeze chunks to nothing.
+fn write_sample<W: std::io::Write + std::io::Seek>(
+    output: W,
+    options: WriterOptions,
+    frames: u64,
+) -> (W, Written) {
+    let mut w = RecordingWriter::new(output, options).unwrap();
+    let img = w
+        .add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+        .unwrap();
+    let info = w
+        .add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))
+        .unwrap();
+    let ell = w
+        .add_topic::<GaussianEllipse>("/gaussloc/ellipse", &QosSpec::reliable(10))
+        .unwrap();
+    let est = w
+        .add_topic::<EllipsoidEstimate>(
+            "/gaussloc/ellipsoid",
+            &QosSpec::reliable(1).with_durability(Durability::TransientLocal),
+        )
+        .unwrap();
+    let mut written = Written::new();
+    let mut rng = 0x9e37_79b9_u32;
+    for i in 0..frames {
+        let t = stamp(i);
+        let header = Header::new(Time::from_nanos(t), "camera_optical");
+        let data: Vec<u8> = (0..80 * 60)
+            .map(|_| {
+                rng = rng.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+                (rng >> 24) as u8
+            })
+            .collect();
+        let image = Image::mono8(header.clone(), 80, 60, data);
+        w.write(&img, t + 1000, t, &image).unwrap();
+        written.push((
+            "/camera/image_raw".into(),
+            t + 1000,
+            t,
+            msgs::encode(&image),
+        ));
+        let ci = CameraInfo::pinhole(header.clone(), 80, 60, 100.0, 100.0, 39.5, 29.5);
+        w.write(&info, t + 2000, t, &ci).unwrap();
+        written.push(("/camera/camera_info".into(), t + 2000, t, msgs::encode(&ci)));
+        let e = GaussianEllipse::from_gaussian(
+            header.clone(),
+            [40.0 + i as f64, 30.0],
+            [25.0, 3.0, 3.0, 16.0],
+            0.8,
+            80,
+            60,
+        );
+        // write_raw with a payload we encoded ourselves.
+        let bytes = msgs::encode(&e);
+        w.write_raw(&ell, t + 3000, t, &bytes).unwrap();
+        written.push(("/gaussloc/ellipse".into(), t + 3000, t, bytes));
+        if i % 4 == 3 {
+            let est_msg = EllipsoidEstimate {
+                header: Header::new(header.stamp, "world"),
+                num_views: i as u32,
+                ..Default::default()
+            };
+            w.write(&est, t + 4000, t, &est_msg).unwrap();
+            written.push((
+                "/gaussloc/ellipsoid".into(),
+                t + 4000,
+                t,
+                msgs::encode(&est_msg),
+            ));
+        }
+    }
+    (w.finish().unwrap(), written)
+}
+
+fn small_chunks() -> WriterOptions {
+    WriterOptions {
+        chunk_size: 8 * 1024,
+        ..WriterOptions::default()
+    }
+}
+
+fn sample_bytes(options: WriterOptions, frames: u64) -> (Vec<u8>, Written) {
+    let (cursor, written) = write_sample(Cursor::new(Vec::new()), options, frames);
+    (cursor.into_inner(), written)
+}
+
+fn read_all(bytes: &[u8]) -> Vec<Result<RecordedMessage, RecordingError>> {
+    RecordingReader::new(Cursor::new(bytes)).collect()
+}
+
+fn assert_same(read: &[RecordedMessage], written: &[(String, u64, u64, Vec<u8>)]) {
+    assert_eq!(read.len(), written.len());
+    for (r, (topic, log, publish, data)) in read.iter().zip(written) {
+        assert_eq!(&r.topic, topic);
+        assert_eq!(r.log_time, *log);
+        assert_eq!(r.publish_time, *publish);
+        assert_eq!(&r.data, data, "{topic}");
+        assert_eq!(r.message_encoding, "cdr");
+    }
+}
+
+#[test]
+fn round_trip_several_topics() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rt.mcap");
+    let file = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    let (_, written) = write_sample(file, WriterOptions::default(), 12);
+    let read: Vec<RecordedMessage> = RecordingReader::open(&path)
+        .unwrap()
+        .collect::<Result<_, _>>()
+        .unwrap();
+    assert_same(&read, &written);
+
+    // Typed decoding, schema names, per-channel sequences from 1.
+    let mut sequences: BTreeMap<&str, u32> = BTreeMap::new();
+    for m in &read {
+        let seq = sequences.entry(m.topic.as_str()).or_insert(0);
+        *seq += 1;
+        assert_eq!(m.sequence, *seq, "{}", m.topic);
+        match m.topic.as_str() {
+            "/camera/image_raw" => {
+                assert_eq!(m.schema_name, Image::TYPE_NAME);
+                let img = m.decode::<Image>().unwrap();
+                assert_eq!((img.width, img.height), (80, 60));
+                assert_eq!(img.header.stamp.to_nanos(), m.publish_time);
+            }
+            "/camera/camera_info" => {
+                assert_eq!(m.decode::<CameraInfo>().unwrap().k[2], 39.5);
+            }
+            "/gaussloc/ellipse" => {
+                let e = m.decode::<GaussianEllipse>().unwrap();
+                assert_eq!(e.image_width, 80);
+            }
+            "/gaussloc/ellipsoid" => {
+                assert_eq!(
+                    m.decode::<EllipsoidEstimate>().unwrap().header.frame_id,
+                    "world"
+                );
+            }
+            other => panic!("unexpected topic {other}"),
+        }
+    }
+    assert_eq!(sequences["/gaussloc/ellipsoid"], 3);
+}
+
+#[test]
+fn summary_reports_topics_counts_and_time_range() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("s.mcap");
+    let file = std::fs::File::create(&path).unwrap();
+    let (_, written) = write_sample(file, small_chunks(), 8);
+    let s = summary(&path).unwrap();
+    assert_eq!(s.message_count, written.len() as u64);
+    assert_eq!(s.time_range, Some((stamp(0) + 1000, stamp(7) + 4000)));
+    let topics: Vec<(&str, &str, u64)> = s
+        .topics
+        .iter()
+        .map(|t| (t.topic.as_str(), t.schema_name.as_str(), t.message_count))
+        .collect();
+    assert_eq!(
+        topics,
+        [
+            ("/camera/camera_info", "sensor_msgs/msg/CameraInfo", 8),
+            ("/camera/image_raw", "sensor_msgs/msg/Image", 8),
+            ("/gaussloc/ellipse", "gaussloc_msgs/msg/GaussianEllipse", 8),
+            (
+                "/gaussloc/ellipsoid",
+                "gaussloc_msgs/msg/EllipsoidEstimate",
+                2
+            ),
+        ]
+    );
+    assert_eq!(s.topics[1].qos, Some(QosSpec::sensor_data()));
+    assert_eq!(
+        s.topics[0].qos.map(|q| q.reliability),
+        Some(Reliability::Reliable)
+    );
+    assert!(s.topics.iter().all(|t| t.schema_encoding == "ros2msg"));
+}
+
+#[test]
+fn output_is_byte_identical_across_writes() {
+    for options in [
+        WriterOptions::default(),
+        small_chunks(),
+        WriterOptions {
+            compression: Compression::None,
+            ..WriterOptions::default()
+        },
+        WriterOptions {
+            compression: Compression::Zstd { level: 19 },
+            rosbag2_metadata: false,
+            ..small_chunks()
+        },
+    ] {
+        let (a, _) = sample_bytes(options.clone(), 10);
+        let (b, _) = sample_bytes(options.clone(), 10);
+        assert!(a == b, "two writes differ with {options:?}");
+    }
+    // Files too (the file name is part of the rosbag2 metadata, so keep it).
+    let dir1 = tempfile::tempdir().unwrap();
+    let dir2 = tempfile::tempdir().unwrap();
+    let paths = [dir1.path().join("x.mcap"), dir2.path().join("x.mcap")];
+    for p in &paths {
+        let mut w = RecordingWriter::create(p).unwrap();
+        let t = w.add_topic::<Header>("/h", &QosSpec::default()).unwrap();
+        for i in 0..100 {
+            w.write(&t, i, i, &Header::new(Time::from_nanos(i), "f"))
+                .unwrap();
+        }
+        w.finish().unwrap();
+    }
+    assert_eq!(
+        std::fs::read(&paths[0]).unwrap(),
+        std::fs::read(&paths[1]).unwrap()
+    );
+}
+
+#[test]
+fn truncated_files_yield_a_prefix_then_an_error() {
+    let (bytes, written) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    assert_same(&full, &written);
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(summary.chunk_indexes.len() >= 5, "want several chunks");
+
+    // Cut points: dense near the start and the end, every chunk boundary ± 1, and a stride.
+    let mut cuts: Vec<usize> = (0..64).chain(bytes.len() - 200..bytes.len()).collect();
+    for c in &summary.chunk_indexes {
+        let start = c.chunk_start_offset as usize;
+        let end = start + c.chunk_length as usize;
+        cuts.extend([
+            start - 1,
+            start,
+            start + 1,
+            start + 40,
+            end - 1,
+            end,
+            end + 1,
+        ]);
+    }
+    cuts.extend((0..bytes.len()).step_by(997));
+    cuts.sort_unstable();
+    cuts.dedup();
+    let mut partial_seen = false;
+    for cut in cuts.into_iter().filter(|&c| c < bytes.len()) {
+        // `take` bounds the loop: a reader that never ended would fail here instead of hanging.
+        let items: Vec<_> = RecordingReader::new(Cursor::new(&bytes[..cut]))
+            .take(full.len() + 2)
+            .collect();
+        let (last, messages) = items.split_last().expect("at least the error");
+        let err = match last {
+            Err(e) => e,
+            Ok(_) => panic!("cut at {cut}: no error after {} messages", items.len()),
+        };
+        let messages: Vec<&RecordedMessage> = messages
+            .iter()
+            .map(|m| m.as_ref().expect("only the last item is an error"))
+            .collect();
+        assert!(messages.len() <= full.len());
+        for (m, f) in messages.iter().zip(&full) {
+            assert_eq!(*m, f, "cut at {cut}: not a prefix");
+        }
+        partial_seen |= !messages.is_empty() && messages.len() < full.len();
+        match err {
+            RecordingError::Corrupt { offset, .. } => {
+                assert!(*offset <= cut as u64, "offset {offset} beyond cut {cut}");
+                assert!(err.to_string().contains("bytes"), "{err}");
+            }
+            other => panic!("cut at {cut}: unexpected error {other}"),
+        }
+    }
+    assert!(partial_seen);
+}
+
+#[test]
+fn flipped_bytes_in_a_chunk_are_an_error() {
+    let (bytes, _) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    for (k, chunk) in summary.chunk_indexes.iter().enumerate() {
+        let start = chunk.chunk_start_offset as usize;
+        let len = chunk.chunk_length as usize;
+        // Compressed records, uncompressed size and CRC: no message of the chunk is delivered.
+        // Record layout: opcode (1), length (8), start time (8), end time (8), size (8), crc (4).
+        for pos in [start + len / 2, start + len - 1, start + 25, start + 33] {
+            let mut corrupt = bytes.clone();
+            corrupt[pos] ^= 0x5a;
+            let items: Vec<_> = RecordingReader::new(Cursor::new(&corrupt))
+                .take(full.len() + 2)
+                .collect();
+            let errors = items.iter().filter(|i| i.is_err()).count();
+            assert_eq!(errors, 1, "chunk {k}, byte {pos}: {errors} errors");
+            assert!(items.last().unwrap().is_err(), "chunk {k}, byte {pos}");
+            let good: Vec<&RecordedMessage> =
+                items.iter().filter_map(|i| i.as_ref().ok()).collect();
+            for (m, f) in good.iter().zip(&full) {
+                assert_eq!(*m, f, "chunk {k}, byte {pos}");
+            }
+            let first_in_chunk = full
+                .iter()
+                .position(|m| m.log_time >= chunk.message_start_time)
+                .unwrap();
+            assert_eq!(good.len(), first_in_chunk, "chunk {k}, byte {pos}");
+        }
+        // The chunk's start time is not needed to read it: all messages come through intact,
+        // then the data section CRC reports the corruption.
+        let mut corrupt = bytes.clone();
+        corrupt[start + 13] ^= 0x5a;
+        let items: Vec<_> = RecordingReader::new(Cursor::new(&corrupt))
+            .take(full.len() + 2)
+            .collect();
+        assert_eq!(items.len(), full.len() + 1);
+        let err = items.last().unwrap().as_ref().unwrap_err();
+        assert!(err.to_string().contains("CRC"), "{err}");
+    }
+}
+
+#[test]
+fn flipped_bytes_anywhere_never_panic() {
+    let (bytes, _) = sample_bytes(small_chunks(), 6);
+    for pos in (0..bytes.len()).step_by(53) {
+        let mut corrupt = bytes.clone();
+        corrupt[pos] ^= 0xff;
+        let items: Vec<_> = RecordingReader::new(Cursor::new(&corrupt))
+            .take(1000)
+            .collect();
+        assert!(items.len() < 1000);
+        // At most one error, and it is the last item.
+        let errors = items.iter().filter(|i| i.is_err()).count();
+        assert!(errors <= 1);
+        if errors == 1 {
+            assert!(items.last().unwrap().is_err());
+        }
+    }
+}
+
+#[test]
+fn decode_errors_name_the_topic() {
+    let mut w = RecordingWriter::new(Cursor::new(Vec::new()), WriterOptions::default()).unwrap();
+    let weird = w
+        .add_topic_raw(
+            "/weird",
+            "other_pkg/msg/Thing",
+            "int32 x\n",
+            &QosSpec::default(),
+        )
+        .unwrap();
+    w.write_raw(&weird, 1, 1, &[0, 1, 0, 0, 7, 0, 0, 0])
+        .unwrap();
+    let short = w
+        .add_topic::<Header>("/short", &QosSpec::default())
+        .unwrap();
+    w.write_raw(&short, 2, 2, &[0, 1, 0, 0, 1]).unwrap();
+    let bytes = w.finish().unwrap().into_inner();
+    let msgs: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+
+    let err = msgs[0].decode::<Header>().unwrap_err();
+    assert!(
+        matches!(err, RecordingError::SchemaMismatch { .. }),
+        "{err}"
+    );
+    let text = err.to_string();
+    assert!(
+        text.contains("/weird") && text.contains("other_pkg/msg/Thing"),
+        "{text}"
+    );
+    assert!(text.contains("offset"), "{text}");
+
+    let err = msgs[1].decode::<Header>().unwrap_err();
+    assert!(matches!(err, RecordingError::Decode { .. }), "{err}");
+    assert!(err.to_string().contains("/short"), "{err}");
+}
+
+#[test]
+fn unknown_encoding_and_missing_schema_are_decode_errors() {
+    // A file written with the plain mcap writer: a JSON channel and a schemaless channel.
+    let mut out = Cursor::new(Vec::new());
+    {
+        let mut w = mcap::WriteOptions::new()
+            .profile("ros2")
+            .create(&mut out)
+            .unwrap();
+        let sid = w
+            .add_schema(
+                Header::TYPE_NAME,
+                "ros2msg",
+                Header::definition().as_bytes(),
+            )
+            .unwrap();
+        let json = w
+            .add_channel(sid, "/json", "json", &BTreeMap::new())
+            .unwrap();
+        let none = w
+            .add_channel(0, "/noschema", "cdr", &BTreeMap::new())
+            .unwrap();
+        for (channel_id, data) in [
+            (json, b"{}".to_vec()),
+            (none, msgs::encode(&Header::default())),
+        ] {
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: 0,
+                    log_time: 5,
+                    publish_time: 5,
+                },
+                &data,
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let bytes = out.into_inner();
+    let msgs: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    assert_eq!(msgs.len(), 2);
+    let err = msgs[0].decode::<Header>().unwrap_err();
+    assert!(
+        matches!(err, RecordingError::UnsupportedEncoding { .. }),
+        "{err}"
+    );
+    assert!(err.to_string().contains("/json"), "{err}");
+    assert_eq!(msgs[1].schema_name, "");
+    let err = msgs[1].decode::<Header>().unwrap_err();
+    assert!(err.to_string().contains("/noschema"), "{err}");
+}
+
+#[test]
+fn unchunked_and_uncompressed_files_are_read() {
+    let mut out = Cursor::new(Vec::new());
+    {
+        let mut w = mcap::WriteOptions::new()
+            .use_chunks(false)
+            .create(&mut out)
+            .unwrap();
+        let sid = w
+            .add_schema(Time::TYPE_NAME, "ros2msg", Time::definition().as_bytes())
+            .unwrap();
+        let ch = w.add_channel(sid, "/t", "cdr", &BTreeMap::new()).unwrap();
+        for i in 0..3u64 {
+            w.write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id: ch,
+                    sequence: 0,
+                    log_time: i,
+                    publish_time: i,
+                },
+                &msgs::encode(&Time::from_nanos(i)),
+            )
+            .unwrap();
+        }
+        w.finish().unwrap();
+    }
+    let bytes = out.into_inner();
+    let decoded: Vec<Time> = read_all(&bytes)
+        .into_iter()
+        .map(|m| m.unwrap().decode::<Time>().unwrap())
+        .collect();
+    assert_eq!(decoded, [0, 1, 2].map(Time::from_nanos));
+}
+
+#[test]
+fn missing_file_is_an_io_error_naming_the_path() {
+    let err = RecordingReader::open("/nonexistent/dir/x.mcap")
+        .err()
+        .unwrap();
+    assert!(matches!(err, RecordingError::Io { .. }));
+    assert!(err.to_string().contains("/nonexistent/dir/x.mcap"));
+    assert!(summary("/nonexistent/dir/x.mcap").is_err());
+}
