@@ -81,7 +81,7 @@ pub const DEFAULT_ZSTD_LEVEL: u32 = 3;
 pub const DEFAULT_CHUNK_SIZE: u64 = 1 << 20;
 /// Largest record (or decompressed chunk) the reader accepts, bytes; larger lengths are
 /// treated as corruption instead of being allocated.
-pub const DEFAULT_RECORD_LENGTH_LIMIT: usize = 1 << 30;
+pub const DEFAULT_RECORD_LENGTH_LIMIT: usize = 256 << 20;
 
 /// Errors of writing and reading recordings.
 #[derive(Debug, thiserror::Error)]
