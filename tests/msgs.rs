@@ -1,7 +1,7 @@
 //! Message layer tests: golden CDR bytes from rosbags, round trips, and a field-by-field check of
 //! every Rust struct against its `.msg` definition.
 
-use std::{fmt, path::Path};
+use std::{f64::consts::FRAC_1_SQRT_2, fmt, path::Path};
 
 use gaussloc::msgs::*;
 use serde::{Serialize, ser};
@@ -21,7 +21,7 @@ fn header(frame: &str) -> Header {
 fn pose() -> Pose {
     Pose {
         position: Point::new(1.0, 2.0, 3.0),
-        orientation: Quaternion::new(0.0, 0.0, 0.7071067811865476, 0.7071067811865476),
+        orientation: Quaternion::new(0.0, 0.0, FRAC_1_SQRT_2, FRAC_1_SQRT_2),
     }
 }
 
