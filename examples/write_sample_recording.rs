@@ -14,14 +14,15 @@
 //!   covariance [16, 2, 2, 9], confidence 0.9, QoS reliable 10;
 //! * `/gaussloc/ellipsoid` — `gaussloc_msgs/msg/EllipsoidEstimate` every 5th frame, frame `world`,
 //!   num_views i + 1, QoS reliable 1 transient local;
-//! * `/gaussloc/markers` — `visualization_msgs/msg/MarkerArray` with one SPHERE marker per frame.
+//! * `/gaussloc/markers` — `visualization_msgs/msg/MarkerArray` with one SPHERE marker per frame;
+//! * `/target/pose` — `geometry_msgs/msg/PoseStamped`, frame `world`, position (0, 0, 10 + i).
 //!
 //! Log time = stamp + 1 ms, publish time = stamp.
 
 use gaussloc::{
     msgs::{
         CameraInfo, ColorRGBA, EllipsoidEstimate, GaussianEllipse, Header, Image, Marker,
-        MarkerArray, Point, Pose, Quaternion, Time, Vector3,
+        MarkerArray, Point, Pose, PoseStamped, Quaternion, Time, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -42,6 +43,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     )?;
     let marker_topic = w.add_topic::<MarkerArray>("/gaussloc/markers", &QosSpec::reliable(10))?;
 
+    let pose_topic = w.add_topic::<PoseStamped>("/target/pose", &QosSpec::reliable(10))?;
     let (width, height) = (64u32, 48u32);
     for i in 0..10u64 {
         let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
@@ -97,14 +99,18 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             color: ColorRGBA::new(0.0, 1.0, 0.0, 0.5),
             ..Default::default()
         };
-        w.write(
-            &marker_topic,
-            log,
-            publish,
-            &MarkerArray {
-                markers: vec![marker],
+        let target = PoseStamped {
+            header: marker.header.clone(),
+            pose: Pose {
+                position: Point::new(0.0, 0.0, 10.0 + i as f64),
+                orientation: Quaternion::IDENTITY,
             },
-        )?;
+        };
+        let markers = MarkerArray {
+            markers: vec![marker],
+        };
+        w.write(&marker_topic, log, publish, &markers)?;
+        w.write(&pose_topic, log, publish, &target)?;
     }
     w.finish()?;
     Ok(())

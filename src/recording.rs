@@ -460,10 +460,6 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let (start, end) = self.time_range.unwrap_or((0, 0));
         let duration = end - start;
         let count = self.message_count();
-        let compression = match self.options.compression {
-            Compression::None => "",
-            Compression::Zstd { .. } => "",
-        };
         let mut y = String::new();
         y.push_str("version: 9\nstorage_identifier: mcap\n");
         y.push_str(&format!(
@@ -494,9 +490,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
             y.push_str("    type_description_hash: ''\n");
             y.push_str(&format!("  message_count: {}\n", t.message_count));
         }
-        y.push_str(&format!(
-            "compression_format: '{compression}'\ncompression_mode: ''\n"
-        ));
+        // rosbag2's compression settings are about file/message compression; MCAP chunk
+        // compression is internal to the storage plugin and not recorded here.
+        y.push_str("compression_format: ''\ncompression_mode: ''\n");
         y.push_str(&format!("files:\n- path: {}\n", yaml_str(&file_name)));
         y.push_str(&format!(
             "  starting_time:\n    nanoseconds_since_epoch: {start}\n  duration:\n    nanoseconds: {duration}\n  message_count: {count}\n"

@@ -21,9 +21,10 @@ TOPICS = {
     "/gaussloc/ellipse": "gaussloc_msgs/msg/GaussianEllipse",
     "/gaussloc/ellipsoid": "gaussloc_msgs/msg/EllipsoidEstimate",
     "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
+    "/target/pose": "geometry_msgs/msg/PoseStamped",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
-          "/gaussloc/ellipsoid": 2, "/gaussloc/markers": N}
+          "/gaussloc/ellipsoid": 2, "/gaussloc/markers": N, "/target/pose": N}
 
 
 @pytest.fixture(scope="module")
@@ -85,6 +86,9 @@ def test_layout_with_python_mcap(recording):
                 assert decoded.semi_major > decoded.semi_minor > 0
                 assert decoded.confidence == 0.9
                 assert (decoded.image_width, decoded.image_height) == (64, 48)
+            elif channel.topic == "/target/pose":
+                assert decoded.pose.position.z == 10.0 + i
+                assert decoded.header.frame_id == "world"
             elif channel.topic == "/gaussloc/markers":
                 (marker,) = decoded.markers
                 assert marker.type == 2 and marker.ns == "gaussloc"
@@ -152,15 +156,19 @@ def test_rosbags_anyreader(recording):
 
 
 def test_schema_definitions_match_rosbags(recording):
-    """Our concatenated definitions declare the same fields as rosbags' own Jazzy types."""
-    from rosbags.typesys import Stores, get_typestore
+    """Every standard type in our concatenated definitions has the same fields as rosbags' own
+    Jazzy type, and the gaussloc_msgs types the same fields as the .msg files."""
     from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    import make_cdr_fixtures
 
     jazzy = get_typestore(Stores.ROS2_JAZZY)
+    reference = make_cdr_fixtures.typestore()
+    expected = set(make_cdr_fixtures.instances(reference))
     with AnyReader([recording]) as reader:
-        for name in ["sensor_msgs/msg/Image", "sensor_msgs/msg/CameraInfo",
-                     "visualization_msgs/msg/MarkerArray", "visualization_msgs/msg/Marker",
-                     "std_msgs/msg/Header", "geometry_msgs/msg/Pose"]:
-            ours = reader.typestore.fielddefs[name]
-            theirs = jazzy.fielddefs[name]
-            assert ours[1] == theirs[1], name
+        ours = reader.typestore.fielddefs
+        assert expected <= set(ours), expected - set(ours)
+        for name in sorted(expected):
+            theirs = jazzy.fielddefs.get(name) or reference.fielddefs[name]
+            assert ours[name][1] == theirs[1], name
