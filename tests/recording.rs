@@ -489,3 +489,49 @@ fn missing_file_is_an_io_error_naming_the_path() {
     assert!(err.to_string().contains("/nonexistent/dir/x.mcap"));
     assert!(summary("/nonexistent/dir/x.mcap").is_err());
 }
+
+/// Files written by independent tools (`tests/python/make_mcap_fixtures.py`) read correctly.
+#[test]
+fn reads_files_written_by_rosbags_and_mcap_ros2() {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/mcap");
+    for name in ["rosbags.mcap", "mcap_ros2.mcap"] {
+        let path = dir.join(name);
+        let msgs: Vec<RecordedMessage> = RecordingReader::open(&path)
+            .unwrap()
+            .collect::<Result<_, _>>()
+            .unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(msgs.len(), 6, "{name}");
+        let mut images = 0;
+        let mut ellipses = 0;
+        for m in &msgs {
+            match m.topic.as_str() {
+                "/camera/image_raw" => {
+                    let img = m.decode::<Image>().unwrap();
+                    let i = images as u8;
+                    assert_eq!(img.data, [0, 1, 2, 3, 0, 1, 2, 3].map(|x| 10 * i + x));
+                    assert_eq!(img.header.stamp, Time::new(i32::from(i), 5));
+                    assert_eq!(m.log_time, img.header.stamp.to_nanos() + 1000);
+                    images += 1;
+                }
+                "/gaussloc/ellipse" => {
+                    let e = m.decode::<GaussianEllipse>().unwrap();
+                    assert_eq!(e.mean, [ellipses as f64, 2.0 * ellipses as f64]);
+                    assert_eq!(e.header.frame_id, "cam");
+                    assert!(m.decode::<Image>().is_err());
+                    ellipses += 1;
+                }
+                other => panic!("{name}: unexpected topic {other}"),
+            }
+        }
+        assert_eq!((images, ellipses), (3, 3), "{name}");
+        let s = summary(&path).unwrap();
+        assert_eq!(s.message_count, 6);
+        assert_eq!(s.time_range, Some((1005, 2_000_001_005)));
+        let qos: Vec<Option<QosSpec>> = s.topics.iter().map(|t| t.qos).collect();
+        if name == "rosbags.mcap" {
+            assert_eq!(qos, [Some(QosSpec::sensor_data()), None]);
+        } else {
+            assert_eq!(qos, [None, None]);
+        }
+    }
+}
