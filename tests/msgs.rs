@@ -330,7 +330,21 @@ fn gaussloc_definitions_are_the_msg_files() {
         "\n================================================================================\nMSG: std_msgs/msg/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
     ));
     assert!(def.ends_with("MSG: builtin_interfaces/msg/Time\nint32 sec\nuint32 nanosec\n"));
+    let package = std::fs::read_to_string(root.join("msg/package.xml")).unwrap();
+    for needle in [
+        "<package format=\"3\">",
+        "<name>gaussloc_msgs</name>",
+        "<buildtool_depend>ament_cmake</buildtool_depend>",
+        "<buildtool_depend>rosidl_default_generators</buildtool_depend>",
+        "<depend>std_msgs</depend>",
+        "<depend>geometry_msgs</depend>",
+        "<exec_depend>rosidl_default_runtime</exec_depend>",
+        "<member_of_group>rosidl_interface_packages</member_of_group>",
+    ] {
+        assert!(package.contains(needle), "package.xml lacks {needle}");
+    }
     let cmake = std::fs::read_to_string(root.join("msg/CMakeLists.txt")).unwrap();
+    assert!(cmake.contains("DEPENDENCIES std_msgs geometry_msgs"));
     assert!(cmake.contains("\"msg/GaussianEllipse.msg\""));
     assert!(cmake.contains("\"msg/EllipsoidEstimate.msg\""));
 }

@@ -155,6 +155,9 @@ impl MessageDescriptor {
 
 /// A ROS 2 message type: serde-(de)serializable in `.msg` field order, with its ROS name and
 /// definition.
+///
+/// Implementations must only contain what a `.msg` can: numbers, `bool`, `String`, fixed arrays,
+/// `Vec`s (`uint8[]` with `serde_bytes`) and other messages.
 pub trait RosMessage: Serialize + DeserializeOwned {
     /// The static descriptor (name, own text, dependencies).
     const DESCRIPTOR: &'static MessageDescriptor;
@@ -175,6 +178,12 @@ pub trait RosMessage: Serialize + DeserializeOwned {
 
 /// Encodes a message as a CDR payload: the CDR_LE encapsulation header `00 01 00 00` followed by
 /// the little-endian CDR body (exactly what RustDDS puts on the wire and rosbag2 into MCAP).
+///
+/// # Panics
+///
+/// Never for the message types of this module. A foreign [`RosMessage`] implementation whose
+/// fields CDR cannot represent (maps, `char`, `Option`, …) panics here; use [`try_encode`] for
+/// such types.
 pub fn encode<T: RosMessage>(msg: &T) -> Vec<u8> {
     match encode_sized(msg) {
         Ok(bytes) => bytes,
