@@ -17,11 +17,11 @@
 //!
 //! ```
 //! use gaussloc::edsnt::edsnt;
-//! // A single hot pixel at (x=2, y=1) of a 4×2 grid sits at normalised (0.25, 0.5).
-//! let mut z = vec![0.0f32; 8];
-//! z[1 * 4 + 2] = 1.0;
-//! let g = edsnt(&z, 4, 2).unwrap();
-//! assert_eq!((g.mean.x, g.mean.y), (0.25, 0.5));
+//! // A uniform 4×2 heatmap: the grid is X = (−¾, −¼, ¼, ¾), Y = (−½, ½).
+//! let g = edsnt(&[1.0f32; 8], 4, 2).unwrap();
+//! assert_eq!((g.mean.x, g.mean.y), (0.0, 0.0));
+//! assert!((g.covariance[(0, 0)] - 0.3125).abs() < 1e-15); // mean of X²
+//! assert!((g.covariance[(1, 1)] - 0.25).abs() < 1e-15);
 //! ```
 
 use nalgebra::{Matrix2, Vector2};
@@ -111,16 +111,8 @@ impl Edsnt {
         self.col_mass.resize(self.width, 0.0);
         self.row_mass.clear();
         self.row_moment.clear();
-        // Rows in pairs: one load/store of the column masses per two pixels.
-        let mut pairs = heatmap.chunks_exact(2 * self.width);
-        for pair in &mut pairs {
-            let (a, b) = pair.split_at(self.width);
-            let (ma, ua, mb, ub) = accumulate_row_pair(a, b, &self.xs, &mut self.col_mass);
-            self.row_mass.extend([ma, mb]);
-            self.row_moment.extend([ua, ub]);
-        }
-        if !pairs.remainder().is_empty() {
-            let (mass, moment) = accumulate_row(pairs.remainder(), &self.xs, &mut self.col_mass);
+        for row in heatmap.chunks_exact(self.width) {
+            let (mass, moment) = accumulate_row(row, &self.xs, &mut self.col_mass);
             self.row_mass.push(mass);
             self.row_moment.push(moment);
         }
@@ -228,53 +220,6 @@ fn accumulate_row<T: Copy + Into<f64>>(row: &[T], xs: &[f64], col_mass: &mut [f6
         moment += v * x;
     }
     (mass, moment)
-}
-
-/// [`accumulate_row`] for two rows at once: `(r_a, u_a, r_b, u_b)`.
-#[inline]
-fn accumulate_row_pair<T: Copy + Into<f64>>(
-    a: &[T],
-    b: &[T],
-    xs: &[f64],
-    col_mass: &mut [f64],
-) -> (f64, f64, f64, f64) {
-    const L: usize = LANES / 2;
-    let (mut ma, mut ua, mut mb, mut ub) = ([0.0f64; L], [0.0f64; L], [0.0f64; L], [0.0f64; L]);
-    let mut ac = a.chunks_exact(L);
-    let mut bc = b.chunks_exact(L);
-    let mut xc = xs.chunks_exact(L);
-    let mut cc = col_mass.chunks_exact_mut(L);
-    for (((za, zb), x), c) in (&mut ac).zip(&mut bc).zip(&mut xc).zip(&mut cc) {
-        for k in 0..L {
-            let (va, vb): (f64, f64) = (za[k].into(), zb[k].into());
-            c[k] += va + vb;
-            ma[k] += va;
-            mb[k] += vb;
-            ua[k] += va * x[k];
-            ub[k] += vb * x[k];
-        }
-    }
-    let mut out = (
-        ma.iter().sum::<f64>(),
-        ua.iter().sum::<f64>(),
-        mb.iter().sum::<f64>(),
-        ub.iter().sum::<f64>(),
-    );
-    let tails = ac
-        .remainder()
-        .iter()
-        .zip(bc.remainder())
-        .zip(xc.remainder())
-        .zip(cc.into_remainder());
-    for (((&za, &zb), &x), c) in tails {
-        let (va, vb): (f64, f64) = (za.into(), zb.into());
-        *c += va + vb;
-        out.0 += va;
-        out.1 += va * x;
-        out.2 += vb;
-        out.3 += vb * x;
-    }
-    out
 }
 
 /// μ and Σ from the marginals (see the module documentation).
