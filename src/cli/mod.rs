@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod labels;
+mod replay;
 
 #[derive(Parser)]
 #[command(
@@ -21,6 +22,8 @@ struct Cli {
 enum Command {
     /// Extend a SPEED/SPEED+ pose list with 3-D-aware Gaussian labels (and heatmaps).
     Labels(labels::LabelsArgs),
+    /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
+    Replay(replay::ReplayArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -28,6 +31,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Replay(a) => replay::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,73 @@
+//! Helpers shared by the integration tests.
+#![allow(dead_code)]
+
+use std::path::PathBuf;
+
+use gaussloc::inference::{InferenceOptions, Model};
+use gaussloc::msgs::{Header, Image, Time};
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+
+/// A test model under `tests/fixtures/models/`.
+pub fn model_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/models")
+        .join(name)
+}
+
+/// Whether ONNX Runtime can be found; prints why a test is skipped otherwise.
+pub fn ort_available() -> bool {
+    let (found, searched) = gaussloc::inference::locate_onnxruntime();
+    if found.is_some() {
+        return true;
+    }
+    // The system loader may still have it.
+    if gaussloc::inference::onnxruntime_library().is_ok() {
+        return true;
+    }
+    eprintln!(
+        "SKIPPED: ONNX Runtime (libonnxruntime.so) not found; looked in {}. Run scripts/setup_python.sh or set ORT_DYLIB_PATH.",
+        searched.join(", ")
+    );
+    false
+}
+
+pub fn load(name: &str, threads: usize) -> Model {
+    Model::load(
+        model_path(name),
+        &InferenceOptions {
+            threads,
+            ..Default::default()
+        },
+    )
+    .unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+pub fn pipeline(name: &str, threads: usize) -> Pipeline {
+    Pipeline::new(load(name, threads), PipelineOptions::default())
+}
+
+/// A mono8 image of a bright (230) filled ellipse on a dark (20) background.
+pub fn ellipse_pixels(w: u32, h: u32, c: (f64, f64), axes: (f64, f64), angle: f64) -> Vec<u8> {
+    let (s, co) = angle.sin_cos();
+    let mut v = Vec::with_capacity((w * h) as usize);
+    for y in 0..h {
+        for x in 0..w {
+            let (dx, dy) = (x as f64 - c.0, y as f64 - c.1);
+            let (u, t) = (co * dx + s * dy, -s * dx + co * dy);
+            let inside = (u / axes.0).powi(2) + (t / axes.1).powi(2) <= 1.0;
+            v.push(if inside { 230 } else { 20 });
+        }
+    }
+    v
+}
+
+pub fn header(i: u32) -> Header {
+    Header::new(
+        Time::new(1_700_000_000 + i as i32, 1_000 * i),
+        "camera_optical",
+    )
+}
+
+pub fn ellipse_image(i: u32, w: u32, h: u32, c: (f64, f64)) -> Image {
+    Image::mono8(header(i), w, h, ellipse_pixels(w, h, c, (18.0, 10.0), 0.3))
+}

@@ -1,0 +1,176 @@
+//! Model loading (metadata validation, refusal cases) and inference determinism.
+
+mod common;
+
+use common::{load, model_path, ort_available};
+use gaussloc::inference::{
+    ColorMode, ExecutionProvider, InferenceError, InferenceOptions, Model, OutputKind,
+};
+use gaussloc::transform::ResizeMode;
+
+#[test]
+fn loads_the_test_models() {
+    if !ort_available() {
+        return;
+    }
+    let m = load("gray_letterbox.onnx", 1);
+    let s = m.spec();
+    assert_eq!((s.width, s.height, s.channels()), (64, 48, 1));
+    assert_eq!(
+        (s.color, s.resize, s.output),
+        (ColorMode::Gray, ResizeMode::Letterbox, OutputKind::Logits)
+    );
+    assert_eq!(
+        s.metadata.get("gaussloc.encoder").map(String::as_str),
+        Some("box5x5-test")
+    );
+    let m = load("rgb_stretch_prob.onnx", 1);
+    let s = m.spec();
+    assert_eq!(
+        (s.color, s.resize, s.output),
+        (
+            ColorMode::Rgb,
+            ResizeMode::Stretch,
+            OutputKind::Probabilities
+        )
+    );
+    assert_eq!(s.mean.len(), 3);
+}
+
+#[test]
+fn refuses_bad_metadata() {
+    if !ort_available() {
+        return;
+    }
+    let err = |name: &str| Model::load(model_path(name), &InferenceOptions::default()).unwrap_err();
+    assert_eq!(
+        err("bad_missing_mean.onnx"),
+        InferenceError::MissingMetadata {
+            key: "gaussloc.mean"
+        }
+    );
+    assert!(matches!(
+        err("bad_width.onnx"),
+        InferenceError::GraphMismatch {
+            key: "gaussloc.input_width",
+            ..
+        }
+    ));
+    assert!(matches!(
+        err("bad_channels.onnx"),
+        InferenceError::GraphMismatch {
+            key: "gaussloc.input_channels",
+            ..
+        }
+    ));
+    assert!(matches!(
+        err("bad_output_name.onnx"),
+        InferenceError::GraphMismatch {
+            key: "gaussloc.output_name",
+            ..
+        }
+    ));
+    assert!(matches!(
+        err("bad_color.onnx"),
+        InferenceError::InvalidMetadata {
+            key: "gaussloc.color",
+            ..
+        }
+    ));
+    assert!(matches!(
+        err("bad_std.onnx"),
+        InferenceError::InvalidMetadata {
+            key: "gaussloc.std",
+            ..
+        }
+    ));
+    assert!(matches!(
+        err("bad_version.onnx"),
+        InferenceError::InvalidMetadata {
+            key: "gaussloc.format_version",
+            ..
+        }
+    ));
+    // The messages name the key.
+    assert!(
+        err("bad_width.onnx")
+            .to_string()
+            .contains("gaussloc.input_width")
+    );
+    assert!(matches!(
+        err("does_not_exist.onnx"),
+        InferenceError::ModelNotFound(_)
+    ));
+    let not_onnx = Model::load(
+        model_path("../cdr/../../../Cargo.toml"),
+        &InferenceOptions::default(),
+    );
+    assert!(
+        matches!(not_onnx, Err(InferenceError::Session { .. })),
+        "{not_onnx:?}"
+    );
+}
+
+#[test]
+fn provider_not_compiled_in() {
+    if cfg!(feature = "cuda") {
+        return;
+    }
+    let e = Model::load(
+        model_path("gray_letterbox.onnx"),
+        &InferenceOptions {
+            threads: 0,
+            execution_provider: ExecutionProvider::Cuda,
+        },
+    )
+    .unwrap_err();
+    assert_eq!(e, InferenceError::ProviderNotCompiled("cuda"));
+}
+
+#[test]
+fn wrong_input_length_is_an_error() {
+    if !ort_available() {
+        return;
+    }
+    let mut m = load("gray_letterbox.onnx", 1);
+    let mut out = Vec::new();
+    assert_eq!(
+        m.run(&[0.0; 10], &mut out).unwrap_err(),
+        InferenceError::InputLength {
+            expected: 64 * 48,
+            got: 10
+        }
+    );
+    // Still usable.
+    m.run(&vec![0.5; 64 * 48], &mut out).unwrap();
+    assert_eq!(out.len(), 64 * 48);
+}
+
+#[test]
+fn output_independent_of_thread_count() {
+    if !ort_available() {
+        return;
+    }
+    let input: Vec<f32> = (0..64 * 48)
+        .map(|i| ((i * 7919) % 251) as f32 / 251.0 - 0.5)
+        .collect();
+    let mut outs = Vec::new();
+    for threads in [1, 2, 0] {
+        let mut m = load("gray_letterbox.onnx", threads);
+        let mut out = Vec::new();
+        m.run(&input, &mut out).unwrap();
+        outs.push(out.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
+    assert_eq!(outs[0], outs[1]);
+    assert_eq!(outs[0], outs[2]);
+    // A box filter: the centre value is GAIN × the 5×5 mean of the input.
+    let (x, y) = (30usize, 20usize);
+    let mut sum = 0.0f64;
+    for dy in 0..5 {
+        for dx in 0..5 {
+            sum += input[(y + dy - 2) * 64 + x + dx - 2] as f64;
+        }
+    }
+    let got = f32::from_bits(outs[0][y * 64 + x]) as f64;
+    assert!((got - 6.0 * sum / 25.0).abs() < 1e-5, "{got}");
+}
