@@ -1,0 +1,720 @@
+//! Image → network input tensor: validation, decoding, resampling and normalisation.
+//!
+//! [`ImageView`] is a checked view of raw pixels (`sensor_msgs/Image` or a decoded
+//! `CompressedImage`): every size is validated **before** anything is allocated. [`Preprocessor`]
+//! writes the network input straight into a reusable `f32` buffer (planar `C·H·W`), in one
+//! separable pass over the source: each source row is converted to the network's colour model
+//! (gray or RGB; no intermediate RGB image for mono input), filtered horizontally, and the
+//! vertical filter writes the normalised values `x = (p · pixel_scale − mean[c]) / std[c]`.
+//!
+//! # Resampling
+//!
+//! The map is [`NetTransform`]'s: network pixel `x_net` samples the source at
+//! `x_src = (x_net + ½ − o)/s − ½` (content of size `round(s·W)` at offset `o`; letterbox padding
+//! is pixel value 0, normalised like any pixel, i.e. `−mean/std`). The filter is bilinear — a
+//! triangle of support 1 when enlarging — widened to support `1/s` when shrinking, so that a
+//! downscale averages every source pixel instead of aliasing. This is PIL's `Image.BILINEAR`
+//! resize, which the training pipeline uses; windows are clipped to the image and renormalised
+//! at its borders. Unlike PIL, intermediate values are kept in `f32` (PIL rounds to 8 bits after
+//! each pass), so the two differ by at most about one grey level.
+//!
+//! Pixel values are in 8-bit units: `mono16` values are divided by 257 (65535 → 255); colour to
+//! gray is the luma `0.299 R + 0.587 G + 0.114 B`; alpha is ignored.
+
+use std::io::Cursor;
+
+use image::{ColorType, ImageDecoder};
+
+use crate::inference::{ColorMode, ModelSpec};
+use crate::msgs::{CompressedImage, Image};
+use crate::transform::{NetTransform, ResizeMode, TransformError};
+
+/// Largest accepted image side, px.
+pub const MAX_IMAGE_SIDE: u32 = 16384;
+/// Largest accepted image area, pixels (256 MPixel).
+pub const MAX_IMAGE_PIXELS: u64 = 256 << 20;
+
+/// Why an image could not be turned into a network input.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PreprocessError {
+    /// `sensor_msgs/Image.encoding` is not one this node reads.
+    #[error(
+        "unsupported image encoding {0:?} (supported: mono8, mono16, rgb8, bgr8, rgba8, bgra8)"
+    )]
+    UnknownEncoding(String),
+    /// Zero or absurd dimensions.
+    #[error("image size {width}×{height} is {reason}")]
+    Dimensions {
+        /// Width, px.
+        width: u32,
+        /// Height, px.
+        height: u32,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// `step` is smaller than a row of pixels.
+    #[error("image step {step} is smaller than width {width} × {bytes_per_pixel} bytes per pixel")]
+    StepTooSmall {
+        /// The row stride given, bytes.
+        step: u64,
+        /// Width, px.
+        width: u32,
+        /// Bytes per pixel of the encoding.
+        bytes_per_pixel: usize,
+    },
+    /// `data` is shorter than `step × height`.
+    #[error("image data has {len} bytes, expected step × height = {expected}")]
+    DataTooShort {
+        /// Bytes present.
+        len: usize,
+        /// Bytes needed.
+        expected: u64,
+    },
+    /// `CompressedImage.format` names no format this node decodes.
+    #[error("unsupported compressed image format {0:?} (supported: jpeg, png)")]
+    UnknownCompressedFormat(String),
+    /// The compressed data is corrupt.
+    #[error("cannot decode {format} image: {detail}")]
+    Decode {
+        /// "jpeg" or "png".
+        format: &'static str,
+        /// The decoder's message.
+        detail: String,
+    },
+    /// The decoded image has a pixel type this node does not read.
+    #[error("decoded image has unsupported pixel type {0}")]
+    UnsupportedPixelType(String),
+    /// The network transform could not be built.
+    #[error(transparent)]
+    Transform(#[from] TransformError),
+}
+
+/// The raw pixel layouts read.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PixelFormat {
+    /// 8-bit gray.
+    Mono8,
+    /// 16-bit gray, in the given byte order.
+    Mono16 {
+        /// Big-endian samples.
+        big_endian: bool,
+    },
+    /// 8-bit gray + alpha (decoded PNGs only).
+    MonoAlpha8,
+    /// 8-bit R, G, B.
+    Rgb8,
+    /// 8-bit B, G, R.
+    Bgr8,
+    /// 8-bit R, G, B, A.
+    Rgba8,
+    /// 8-bit B, G, R, A.
+    Bgra8,
+}
+
+impl PixelFormat {
+    /// The format of a `sensor_msgs/Image` encoding (`is_bigendian` matters for `mono16` only).
+    pub fn from_encoding(encoding: &str, is_bigendian: u8) -> Result<Self, PreprocessError> {
+        Ok(match encoding {
+            "mono8" | "8UC1" => Self::Mono8,
+            "mono16" | "16UC1" => Self::Mono16 {
+                big_endian: is_bigendian != 0,
+            },
+            "rgb8" => Self::Rgb8,
+            "bgr8" | "8UC3" => Self::Bgr8,
+            "rgba8" => Self::Rgba8,
+            "bgra8" | "8UC4" => Self::Bgra8,
+            other => return Err(PreprocessError::UnknownEncoding(other.to_string())),
+        })
+    }
+
+    /// Bytes per pixel.
+    pub const fn bytes_per_pixel(self) -> usize {
+        match self {
+            Self::Mono8 => 1,
+            Self::Mono16 { .. } | Self::MonoAlpha8 => 2,
+            Self::Rgb8 | Self::Bgr8 => 3,
+            Self::Rgba8 | Self::Bgra8 => 4,
+        }
+    }
+
+    /// Whether the pixels are gray.
+    pub const fn is_mono(self) -> bool {
+        matches!(self, Self::Mono8 | Self::Mono16 { .. } | Self::MonoAlpha8)
+    }
+}
+
+/// Checks an image size against zero and the limits.
+pub fn check_dimensions(width: u32, height: u32) -> Result<(), PreprocessError> {
+    let err = |reason| {
+        Err(PreprocessError::Dimensions {
+            width,
+            height,
+            reason,
+        })
+    };
+    if width == 0 || height == 0 {
+        return err("empty");
+    }
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return err("too large (a side exceeds 16384 px)");
+    }
+    if u64::from(width) * u64::from(height) > MAX_IMAGE_PIXELS {
+        return err("too large (more than 256 MPixel)");
+    }
+    Ok(())
+}
+
+/// A validated view of raw pixels: row `y` starts at byte `y·step`.
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    data: &'a [u8],
+    width: u32,
+    height: u32,
+    step: usize,
+    format: PixelFormat,
+}
+
+impl<'a> ImageView<'a> {
+    /// Checks sizes: non-zero and within the limits, `step ≥ width · bytes_per_pixel`,
+    /// `data.len() ≥ step · height`.
+    pub fn new(
+        data: &'a [u8],
+        width: u32,
+        height: u32,
+        step: u64,
+        format: PixelFormat,
+    ) -> Result<Self, PreprocessError> {
+        check_dimensions(width, height)?;
+        let bpp = format.bytes_per_pixel();
+        if step < u64::from(width) * bpp as u64 {
+            return Err(PreprocessError::StepTooSmall {
+                step,
+                width,
+                bytes_per_pixel: bpp,
+            });
+        }
+        let expected = step.saturating_mul(u64::from(height));
+        if (data.len() as u64) < expected {
+            return Err(PreprocessError::DataTooShort {
+                len: data.len(),
+                expected,
+            });
+        }
+        Ok(Self {
+            data,
+            width,
+            height,
+            step: step as usize,
+            format,
+        })
+    }
+
+    /// A view of a `sensor_msgs/Image`.
+    pub fn from_image(img: &'a Image) -> Result<Self, PreprocessError> {
+        let format = PixelFormat::from_encoding(&img.encoding, img.is_bigendian)?;
+        Self::new(
+            &img.data,
+            img.width,
+            img.height,
+            u64::from(img.step),
+            format,
+        )
+    }
+
+    /// Width, px.
+    pub fn width(&self) -> u32 {
+        self.width
+    }
+
+    /// Height, px.
+    pub fn height(&self) -> u32 {
+        self.height
+    }
+
+    /// Pixel format.
+    pub fn format(&self) -> PixelFormat {
+        self.format
+    }
+
+    /// Row `y`'s pixel bytes (`width · bytes_per_pixel`).
+    pub fn row(&self, y: u32) -> &'a [u8] {
+        let start = y as usize * self.step;
+        &self.data[start..start + self.width as usize * self.format.bytes_per_pixel()]
+    }
+
+    /// The pixel at `(x, y)` as 8-bit-unit RGB (gray replicated).
+    pub fn rgb(&self, x: u32, y: u32) -> [f32; 3] {
+        let row = self.row(y);
+        let mut px = [0.0f32; 3];
+        convert_rgb(row, self.format, x as usize, x as usize + 1, &mut px);
+        px
+    }
+}
+
+/// A decoded compressed image (owns its pixels; the buffer is reused across calls).
+#[derive(Debug, Default, Clone)]
+pub struct Decoder {
+    buf: Vec<u8>,
+    width: u32,
+    height: u32,
+    format: Option<PixelFormat>,
+}
+
+/// The compressed format named by `CompressedImage.format`, else sniffed from the data.
+fn compressed_format(msg: &CompressedImage) -> Result<image::ImageFormat, PreprocessError> {
+    let f = msg.format.to_ascii_lowercase();
+    if f.contains("png") {
+        return Ok(image::ImageFormat::Png);
+    }
+    if f.contains("jpeg") || f.contains("jpg") {
+        return Ok(image::ImageFormat::Jpeg);
+    }
+    if f.trim().is_empty() {
+        if msg.data.starts_with(b"\x89PNG") {
+            return Ok(image::ImageFormat::Png);
+        }
+        if msg.data.starts_with(&[0xFF, 0xD8, 0xFF]) {
+            return Ok(image::ImageFormat::Jpeg);
+        }
+    }
+    Err(PreprocessError::UnknownCompressedFormat(msg.format.clone()))
+}
+
+impl Decoder {
+    /// A decoder with an empty buffer.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Decodes a JPEG or PNG `CompressedImage`. The header is read first and the size checked
+    /// before the pixel buffer is (re)allocated.
+    pub fn decode(&mut self, msg: &CompressedImage) -> Result<ImageView<'_>, PreprocessError> {
+        let format = compressed_format(msg)?;
+        let name = if format == image::ImageFormat::Png {
+            "png"
+        } else {
+            "jpeg"
+        };
+        let err = |e: image::ImageError| PreprocessError::Decode {
+            format: name,
+            detail: e.to_string(),
+        };
+        let cursor = Cursor::new(msg.data.as_slice());
+        let mut limits = image::Limits::default();
+        limits.max_image_width = Some(MAX_IMAGE_SIDE);
+        limits.max_image_height = Some(MAX_IMAGE_SIDE);
+        limits.max_alloc = Some(MAX_IMAGE_PIXELS * 8);
+        self.format = None;
+        let (w, h, color) = match format {
+            image::ImageFormat::Png => {
+                let mut d = image::codecs::png::PngDecoder::new(cursor).map_err(err)?;
+                d.set_limits(limits).map_err(err)?;
+                self.read(d, err)?
+            }
+            _ => {
+                let mut d = image::codecs::jpeg::JpegDecoder::new(cursor).map_err(err)?;
+                d.set_limits(limits).map_err(err)?;
+                self.read(d, err)?
+            }
+        };
+        let pf = match color {
+            ColorType::L8 => PixelFormat::Mono8,
+            ColorType::L16 => PixelFormat::Mono16 {
+                big_endian: cfg!(target_endian = "big"),
+            },
+            ColorType::La8 => PixelFormat::MonoAlpha8,
+            ColorType::Rgb8 => PixelFormat::Rgb8,
+            ColorType::Rgba8 => PixelFormat::Rgba8,
+            other => return Err(PreprocessError::UnsupportedPixelType(format!("{other:?}"))),
+        };
+        self.width = w;
+        self.height = h;
+        self.format = Some(pf);
+        ImageView::new(
+            &self.buf,
+            w,
+            h,
+            u64::from(w) * pf.bytes_per_pixel() as u64,
+            pf,
+        )
+    }
+
+    fn read<D: ImageDecoder>(
+        &mut self,
+        d: D,
+        err: impl Fn(image::ImageError) -> PreprocessError,
+    ) -> Result<(u32, u32, ColorType), PreprocessError> {
+        let (w, h) = d.dimensions();
+        check_dimensions(w, h)?;
+        let color = d.color_type();
+        if !matches!(
+            color,
+            ColorType::L8 | ColorType::L16 | ColorType::La8 | ColorType::Rgb8 | ColorType::Rgba8
+        ) {
+            return Err(PreprocessError::UnsupportedPixelType(format!("{color:?}")));
+        }
+        let total = d.total_bytes();
+        let total = usize::try_from(total).map_err(|_| PreprocessError::Dimensions {
+            width: w,
+            height: h,
+            reason: "too large",
+        })?;
+        self.buf.clear();
+        self.buf.resize(total, 0);
+        d.read_image(&mut self.buf).map_err(err)?;
+        Ok((w, h, color))
+    }
+}
+
+/// Filter taps of one axis: output `i` reads `len[i]` inputs from `start[i]` with weights
+/// `weights[i·stride ..]`.
+#[derive(Debug, Clone, Default)]
+struct Taps {
+    start: Vec<u32>,
+    len: Vec<u32>,
+    weights: Vec<f32>,
+    stride: usize,
+}
+
+/// PIL's `precompute_coeffs` with the bilinear (triangle) filter: `n_out` samples of an axis of
+/// `n_in` pixels.
+fn taps(n_in: u32, n_out: u32) -> Taps {
+    let scale = n_in as f64 / n_out as f64;
+    let filterscale = scale.max(1.0);
+    let support = filterscale; // the triangle's support is 1
+    let stride = (support.ceil() as usize) * 2 + 1;
+    let ss = 1.0 / filterscale;
+    let mut t = Taps {
+        start: Vec::with_capacity(n_out as usize),
+        len: Vec::with_capacity(n_out as usize),
+        weights: vec![0.0; stride * n_out as usize],
+        stride,
+    };
+    let mut w = vec![0.0f64; stride];
+    for i in 0..n_out as usize {
+        let center = (i as f64 + 0.5) * scale;
+        // C casts truncate toward zero, like PIL's `(int)`.
+        let xmin = ((center - support + 0.5) as i64).max(0);
+        let xmax = ((center + support + 0.5) as i64).min(n_in as i64);
+        let n = (xmax - xmin).clamp(0, stride as i64) as usize;
+        let mut sum = 0.0;
+        for (k, wk) in w.iter_mut().enumerate().take(n) {
+            let d = ((k as i64 + xmin) as f64 - center + 0.5) * ss;
+            let v = (1.0 - d.abs()).max(0.0);
+            *wk = v;
+            sum += v;
+        }
+        // Drop zero-weight taps at either end (e.g. the second tap of an identity resize).
+        let first = w[..n].iter().position(|&v| v > 0.0).unwrap_or(0);
+        let last = w[..n]
+            .iter()
+            .rposition(|&v| v > 0.0)
+            .map_or(first, |l| l + 1);
+        let row = &mut t.weights[i * stride..i * stride + (last - first)];
+        for (dst, &v) in row.iter_mut().zip(&w[first..last]) {
+            *dst = if sum > 0.0 { (v / sum) as f32 } else { 0.0 };
+        }
+        t.start.push((xmin as usize + first) as u32);
+        t.len.push((last - first) as u32);
+    }
+    t
+}
+
+/// Converts pixels `x0..x1` of a row to 8-bit-unit gray (`out.len() == x1 − x0`).
+#[inline]
+fn convert_gray(row: &[u8], format: PixelFormat, x0: usize, x1: usize, out: &mut [f32]) {
+    const R: f32 = 0.299;
+    const G: f32 = 0.587;
+    const B: f32 = 0.114;
+    let px = |bpp: usize| row[x0 * bpp..x1 * bpp].chunks_exact(bpp);
+    match format {
+        PixelFormat::Mono8 => {
+            for (o, &p) in out.iter_mut().zip(&row[x0..x1]) {
+                *o = f32::from(p);
+            }
+        }
+        PixelFormat::Mono16 { big_endian } => {
+            for (o, p) in out.iter_mut().zip(px(2)) {
+                let v = if big_endian {
+                    u16::from_be_bytes([p[0], p[1]])
+                } else {
+                    u16::from_le_bytes([p[0], p[1]])
+                };
+                *o = f32::from(v) / 257.0;
+            }
+        }
+        PixelFormat::MonoAlpha8 => {
+            for (o, p) in out.iter_mut().zip(px(2)) {
+                *o = f32::from(p[0]);
+            }
+        }
+        PixelFormat::Rgb8 | PixelFormat::Rgba8 => {
+            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
+                *o = R * f32::from(p[0]) + G * f32::from(p[1]) + B * f32::from(p[2]);
+            }
+        }
+        PixelFormat::Bgr8 | PixelFormat::Bgra8 => {
+            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
+                *o = R * f32::from(p[2]) + G * f32::from(p[1]) + B * f32::from(p[0]);
+            }
+        }
+    }
+}
+
+/// Converts pixels `x0..x1` of a colour row to interleaved 8-bit-unit R, G, B
+/// (`out.len() == 3·(x1 − x0)`); gray formats are replicated.
+#[inline]
+fn convert_rgb(row: &[u8], format: PixelFormat, x0: usize, x1: usize, out: &mut [f32]) {
+    let bpp = format.bytes_per_pixel();
+    let px = row[x0 * bpp..x1 * bpp].chunks_exact(bpp);
+    let (ri, gi, bi) = match format {
+        PixelFormat::Bgr8 | PixelFormat::Bgra8 => (2, 1, 0),
+        _ => (0, 1, 2),
+    };
+    if format.is_mono() {
+        let n = x1 - x0;
+        let mut g = vec![0.0f32; n];
+        convert_gray(row, format, x0, x1, &mut g);
+        for (o, v) in out.chunks_exact_mut(3).zip(g) {
+            o.fill(v);
+        }
+        return;
+    }
+    for (o, p) in out.chunks_exact_mut(3).zip(px) {
+        o[0] = f32::from(p[ri]);
+        o[1] = f32::from(p[gi]);
+        o[2] = f32::from(p[bi]);
+    }
+}
+
+/// The resampling plan for one source size.
+#[derive(Debug, Clone)]
+struct Plan {
+    transform: NetTransform,
+    x: Taps,
+    y: Taps,
+    /// First and one-past-last source row read.
+    rows: (u32, u32),
+}
+
+/// Writes network inputs for one model (see the module documentation).
+#[derive(Debug, Clone)]
+pub struct Preprocessor {
+    net: (u32, u32),
+    mode: ResizeMode,
+    color: ColorMode,
+    /// `x = p·gain[c] + bias[c]`.
+    gain: Vec<f32>,
+    bias: Vec<f32>,
+    plan: Option<Plan>,
+    row: Vec<f32>,
+    tmp: Vec<f32>,
+}
+
+impl Preprocessor {
+    /// A pre-processor for a model; `resize` overrides the model's resize mode.
+    pub fn new(spec: &ModelSpec, resize: Option<ResizeMode>) -> Self {
+        Self::with_params(
+            (spec.width, spec.height),
+            resize.unwrap_or(spec.resize),
+            spec.color,
+            spec.pixel_scale,
+            &spec.mean,
+            &spec.std,
+        )
+    }
+
+    /// A pre-processor from explicit parameters (`mean`/`std` one per channel of `color`).
+    pub fn with_params(
+        net: (u32, u32),
+        mode: ResizeMode,
+        color: ColorMode,
+        pixel_scale: f32,
+        mean: &[f32],
+        std: &[f32],
+    ) -> Self {
+        let gain = std.iter().map(|s| pixel_scale / s).collect();
+        let bias = mean.iter().zip(std).map(|(m, s)| -m / s).collect();
+        Self {
+            net,
+            mode,
+            color,
+            gain,
+            bias,
+            plan: None,
+            row: Vec::new(),
+            tmp: Vec::new(),
+        }
+    }
+
+    /// The resize mode in use.
+    pub fn mode(&self) -> ResizeMode {
+        self.mode
+    }
+
+    /// Network input size.
+    pub fn net_size(&self) -> (u32, u32) {
+        self.net
+    }
+
+    fn channels(&self) -> usize {
+        match self.color {
+            ColorMode::Gray => 1,
+            ColorMode::Rgb => 3,
+        }
+    }
+
+    fn plan_for(&mut self, source: (u32, u32)) -> Result<&Plan, PreprocessError> {
+        let stale = self
+            .plan
+            .as_ref()
+            .is_none_or(|p| p.transform.source != source);
+        if stale {
+            let transform = NetTransform::new(source, self.net, self.mode)?;
+            let x = taps(source.0, transform.content.0);
+            let y = taps(source.1, transform.content.1);
+            let first = y.start.iter().copied().min().unwrap_or(0);
+            let last = y
+                .start
+                .iter()
+                .zip(&y.len)
+                .map(|(s, l)| s + l)
+                .max()
+                .unwrap_or(0);
+            self.plan = Some(Plan {
+                transform,
+                x,
+                y,
+                rows: (first, last),
+            });
+        }
+        Ok(self.plan.as_ref().expect("plan set above"))
+    }
+
+    /// Writes the network input for `img` into `out` (resized to `C·H·W`) and returns the
+    /// source → network transform used.
+    pub fn run(
+        &mut self,
+        img: &ImageView<'_>,
+        out: &mut Vec<f32>,
+    ) -> Result<NetTransform, PreprocessError> {
+        let (nw, nh) = (self.net.0 as usize, self.net.1 as usize);
+        let channels = self.channels();
+        // Working channels: 1 for gray models and for mono sources (replicated at the end).
+        let wc = if self.color == ColorMode::Gray || img.format.is_mono() {
+            1
+        } else {
+            3
+        };
+        self.plan_for((img.width, img.height))?;
+        let plan = self.plan.as_ref().expect("plan set above");
+        let (cw, ch) = (
+            plan.transform.content.0 as usize,
+            plan.transform.content.1 as usize,
+        );
+        let (ox, oy) = (
+            plan.transform.offset.0 as usize,
+            plan.transform.offset.1 as usize,
+        );
+        let (r0, r1) = plan.rows;
+        let width = img.width as usize;
+
+        // Horizontal pass: source rows r0..r1 → tmp[(y − r0)][x_content][c].
+        self.row.resize(width * wc, 0.0);
+        self.tmp.resize((r1 - r0) as usize * cw * wc, 0.0);
+        for (y, dst) in (r0..r1).zip(self.tmp.chunks_exact_mut(cw * wc)) {
+            let row = img.row(y);
+            if wc == 1 {
+                convert_gray(row, img.format, 0, width, &mut self.row);
+            } else {
+                convert_rgb(row, img.format, 0, width, &mut self.row);
+            }
+            let t = &plan.x;
+            for (xo, d) in dst.chunks_exact_mut(wc).enumerate() {
+                let s = t.start[xo] as usize;
+                let n = t.len[xo] as usize;
+                let w = &t.weights[xo * t.stride..xo * t.stride + n];
+                if wc == 1 {
+                    let src = &self.row[s..s + n];
+                    let mut acc = 0.0f32;
+                    for (a, b) in w.iter().zip(src) {
+                        acc += a * b;
+                    }
+                    d[0] = acc;
+                } else {
+                    let src = &self.row[s * 3..(s + n) * 3];
+                    let mut acc = [0.0f32; 3];
+                    for (a, p) in w.iter().zip(src.chunks_exact(3)) {
+                        acc[0] += a * p[0];
+                        acc[1] += a * p[1];
+                        acc[2] += a * p[2];
+                    }
+                    d.copy_from_slice(&acc);
+                }
+            }
+        }
+
+        // Padding: pixel value 0, normalised.
+        out.clear();
+        out.resize(channels * nw * nh, 0.0);
+        for (c, plane) in out.chunks_exact_mut(nw * nh).enumerate() {
+            plane.fill(self.bias[c]);
+        }
+
+        // Vertical pass + normalisation, into the content box of each plane.
+        let t = &plan.y;
+        let plane_len = nw * nh;
+        for yo in 0..ch {
+            let s = (t.start[yo] - r0) as usize;
+            let n = t.len[yo] as usize;
+            let w = &t.weights[yo * t.stride..yo * t.stride + n];
+            for xo in 0..cw {
+                for c in 0..channels {
+                    let wcn = if wc == 1 { 0 } else { c };
+                    let mut acc = 0.0f32;
+                    for (k, a) in w.iter().enumerate() {
+                        acc += a * self.tmp[((s + k) * cw + xo) * wc + wcn];
+                    }
+                    out[c * plane_len + (oy + yo) * nw + ox + xo] =
+                        acc * self.gain[c] + self.bias[c];
+                }
+            }
+        }
+        Ok(plan.transform)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn taps_identity_and_halving() {
+        let t = taps(4, 4);
+        assert_eq!(t.start, vec![0, 1, 2, 3]);
+        for i in 0..4 {
+            assert_eq!(t.len[i], 1, "{i}");
+            assert_eq!(t.weights[i * t.stride], 1.0);
+        }
+        // 4 → 2: output 0 is centred at source 0.5 (between pixels 0 and 1), support 2.
+        let t = taps(4, 2);
+        assert_eq!((t.start[0], t.len[0]), (0, 3));
+        let w = &t.weights[0..3];
+        let expect = [0.75 / 1.75, 0.75 / 1.75, 0.25 / 1.75];
+        for (a, b) in w.iter().zip(expect) {
+            assert!((a - b as f32).abs() < 1e-7);
+        }
+        // 2 → 4 (plain bilinear): output 1 samples x_src = (1 + ½)/2 − ½ = 0.25.
+        let t = taps(2, 4);
+        let (s, n) = (t.start[1] as usize, t.len[1] as usize);
+        let w = &t.weights[t.stride..t.stride + n];
+        let mut v = [0.0f32; 2];
+        for (k, a) in w.iter().enumerate() {
+            v[s + k] += a;
+        }
+        assert!(
+            (v[0] - 0.75).abs() < 1e-7 && (v[1] - 0.25).abs() < 1e-7,
+            "{v:?}"
+        );
+    }
+}

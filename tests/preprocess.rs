@@ -1,0 +1,338 @@
+//! Pre-processing of every encoding against hand computations, and every bad input.
+
+use gaussloc::inference::ColorMode;
+use gaussloc::msgs::{CompressedImage, Header, Image};
+use gaussloc::preprocess::{Decoder, ImageView, PixelFormat, PreprocessError, Preprocessor};
+use gaussloc::transform::ResizeMode;
+
+const SCALE: f32 = 1.0 / 255.0;
+
+fn gray_pre(net: (u32, u32), mode: ResizeMode) -> Preprocessor {
+    Preprocessor::with_params(net, mode, ColorMode::Gray, SCALE, &[0.5], &[0.25])
+}
+
+fn rgb_pre(net: (u32, u32)) -> Preprocessor {
+    Preprocessor::with_params(
+        net,
+        ResizeMode::Stretch,
+        ColorMode::Rgb,
+        SCALE,
+        &[0.4, 0.5, 0.6],
+        &[0.2, 0.25, 0.3],
+    )
+}
+
+/// `(p/255 − 0.5)/0.25`.
+fn g(p: f64) -> f64 {
+    (p / 255.0 - 0.5) / 0.25
+}
+
+fn luma(r: f64, gr: f64, b: f64) -> f64 {
+    0.299 * r + 0.587 * gr + 0.114 * b
+}
+
+fn assert_close(got: &[f32], want: &[f64]) {
+    assert_eq!(got.len(), want.len());
+    for (i, (a, b)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (*a as f64 - b).abs() < 2e-5,
+            "element {i}: got {a}, want {b}"
+        );
+    }
+}
+
+fn run(pre: &mut Preprocessor, img: &Image) -> Vec<f32> {
+    let mut out = vec![123.0; 3]; // stale contents must be overwritten
+    pre.run(&ImageView::from_image(img).unwrap(), &mut out)
+        .unwrap();
+    out
+}
+
+fn image(encoding: &str, w: u32, h: u32, step: u32, data: Vec<u8>) -> Image {
+    Image {
+        header: Header::default(),
+        height: h,
+        width: w,
+        encoding: encoding.into(),
+        is_bigendian: 0,
+        step,
+        data,
+    }
+}
+
+#[test]
+fn mono8_identity_honours_step() {
+    // 3×2, step 4: the padding byte (255) must not leak in.
+    let img = image("mono8", 3, 2, 4, vec![0, 51, 102, 255, 153, 204, 255, 255]);
+    let out = run(&mut gray_pre((3, 2), ResizeMode::Stretch), &img);
+    assert_close(&out, &[g(0.), g(51.), g(102.), g(153.), g(204.), g(255.)]);
+}
+
+#[test]
+fn mono16_both_byte_orders() {
+    let vals = [0u16, 257 * 100, 65535, 257 * 3];
+    let le: Vec<u8> = vals.iter().flat_map(|v| v.to_le_bytes()).collect();
+    let be: Vec<u8> = vals.iter().flat_map(|v| v.to_be_bytes()).collect();
+    let want = [g(0.), g(100.), g(255.), g(3.)];
+    let mut pre = gray_pre((2, 2), ResizeMode::Stretch);
+    assert_close(&run(&mut pre, &image("mono16", 2, 2, 4, le)), &want);
+    let mut img = image("mono16", 2, 2, 4, be);
+    img.is_bigendian = 1;
+    assert_close(&run(&mut pre, &img), &want);
+}
+
+#[test]
+fn colour_encodings_to_gray() {
+    let px = [(10.0, 200.0, 30.0), (255.0, 0.0, 128.0)];
+    let want: Vec<f64> = px.iter().map(|&(r, gr, b)| g(luma(r, gr, b))).collect();
+    let mut pre = gray_pre((2, 1), ResizeMode::Stretch);
+    let bytes = |order: &[usize], alpha: bool| -> Vec<u8> {
+        px.iter()
+            .flat_map(|&(r, gr, b)| {
+                let c = [r as u8, gr as u8, b as u8];
+                let mut v: Vec<u8> = order.iter().map(|&i| c[i]).collect();
+                if alpha {
+                    v.push(7);
+                }
+                v
+            })
+            .collect()
+    };
+    assert_close(
+        &run(&mut pre, &image("rgb8", 2, 1, 6, bytes(&[0, 1, 2], false))),
+        &want,
+    );
+    assert_close(
+        &run(&mut pre, &image("bgr8", 2, 1, 6, bytes(&[2, 1, 0], false))),
+        &want,
+    );
+    assert_close(
+        &run(&mut pre, &image("rgba8", 2, 1, 8, bytes(&[0, 1, 2], true))),
+        &want,
+    );
+    assert_close(
+        &run(&mut pre, &image("bgra8", 2, 1, 8, bytes(&[2, 1, 0], true))),
+        &want,
+    );
+}
+
+#[test]
+fn rgb_model_planar_channels() {
+    let (mean, std) = ([0.4, 0.5, 0.6], [0.2, 0.25, 0.3]);
+    let n = |p: f64, c: usize| (p / 255.0 - mean[c]) / std[c];
+    let mut pre = rgb_pre((2, 1));
+    // rgb8: R plane, G plane, B plane.
+    let rgb = image("rgb8", 2, 1, 6, vec![10, 20, 30, 40, 50, 60]);
+    let want = [
+        n(10., 0),
+        n(40., 0),
+        n(20., 1),
+        n(50., 1),
+        n(30., 2),
+        n(60., 2),
+    ];
+    assert_close(&run(&mut pre, &rgb), &want);
+    let bgr = image("bgr8", 2, 1, 6, vec![30, 20, 10, 60, 50, 40]);
+    assert_close(&run(&mut pre, &bgr), &want);
+    let bgra = image("bgra8", 2, 1, 8, vec![30, 20, 10, 0, 60, 50, 40, 0]);
+    assert_close(&run(&mut pre, &bgra), &want);
+    // mono8: gray replicated into the three channels.
+    let mono = image("mono8", 2, 1, 2, vec![100, 200]);
+    let want = [
+        n(100., 0),
+        n(200., 0),
+        n(100., 1),
+        n(200., 1),
+        n(100., 2),
+        n(200., 2),
+    ];
+    assert_close(&run(&mut pre, &mono), &want);
+}
+
+#[test]
+fn downscale_is_the_widened_triangle_filter() {
+    // 4×2 → 2×1. Horizontal weights (support 2, PIL's bilinear): output 0 is centred at source
+    // x = 0.5 → pixels 0, 1, 2 with 0.75, 0.75, 0.25 (÷ 1.75); output 1 at x = 2.5 → pixels
+    // 1, 2, 3 with 0.25, 0.75, 0.75 (÷ 1.75). Vertically both rows with ½.
+    let p = [[0.0, 40.0, 80.0, 120.0], [20.0, 60.0, 100.0, 140.0]];
+    let data: Vec<u8> = p.iter().flatten().map(|&v| v as u8).collect();
+    let col = |x: usize| (p[0][x] + p[1][x]) / 2.0;
+    let o0 = (0.75 * col(0) + 0.75 * col(1) + 0.25 * col(2)) / 1.75;
+    let o1 = (0.25 * col(1) + 0.75 * col(2) + 0.75 * col(3)) / 1.75;
+    let out = run(
+        &mut gray_pre((2, 1), ResizeMode::Stretch),
+        &image("mono8", 4, 2, 4, data),
+    );
+    assert_close(&out, &[g(o0), g(o1)]);
+}
+
+#[test]
+fn upscale_is_bilinear_at_pixel_centres() {
+    // 2×1 → 4×1: x_src = (x_net + ½)/2 − ½ = −0.25, 0.25, 0.75, 1.25 (clamped at the ends).
+    let out = run(
+        &mut gray_pre((4, 1), ResizeMode::Stretch),
+        &image("mono8", 2, 1, 2, vec![0, 200]),
+    );
+    assert_close(&out, &[g(0.), g(50.), g(150.), g(200.)]);
+}
+
+#[test]
+fn letterbox_pads_with_normalised_zero() {
+    // 4×2 into 4×4: scale 1, content 4×2 at offset (0, 1); rows 0 and 3 are padding.
+    let data = vec![0, 50, 100, 150, 200, 250, 10, 20];
+    let mut pre = gray_pre((4, 4), ResizeMode::Letterbox);
+    let mut out = Vec::new();
+    let img = image("mono8", 4, 2, 4, data.clone());
+    let t = pre
+        .run(&ImageView::from_image(&img).unwrap(), &mut out)
+        .unwrap();
+    assert_eq!((t.content, t.offset), ((4, 2), (0, 1)));
+    let mut want = vec![g(0.); 16];
+    for (i, &p) in data.iter().enumerate() {
+        want[4 + i] = g(p as f64);
+    }
+    assert_close(&out, &want);
+}
+
+#[test]
+fn reuses_its_plan_across_sizes() {
+    let mut pre = gray_pre((4, 4), ResizeMode::Stretch);
+    let a = run(&mut pre, &image("mono8", 4, 4, 4, vec![100; 16]));
+    let b = run(&mut pre, &image("mono8", 8, 2, 8, vec![100; 16]));
+    let c = run(&mut pre, &image("mono8", 4, 4, 4, vec![100; 16]));
+    assert_close(&a, &[g(100.); 16]);
+    assert_close(&b, &[g(100.); 16]);
+    assert_eq!(a, c);
+}
+
+#[test]
+fn bad_raw_images() {
+    let e = |img: Image| ImageView::from_image(&img).map(|_| ()).unwrap_err();
+    assert_eq!(
+        e(image("yuv422", 2, 2, 4, vec![0; 8])),
+        PreprocessError::UnknownEncoding("yuv422".into())
+    );
+    assert!(matches!(
+        e(image("mono8", 0, 2, 0, vec![])),
+        PreprocessError::Dimensions { .. }
+    ));
+    assert!(matches!(
+        e(image("mono8", 2, 0, 2, vec![])),
+        PreprocessError::Dimensions { .. }
+    ));
+    // Absurd sizes are refused before anything is allocated (no data needed).
+    assert!(matches!(
+        e(image("mono8", 100_000, 10, 100_000, vec![])),
+        PreprocessError::Dimensions { .. }
+    ));
+    assert!(matches!(
+        e(image("rgb8", 16384, 16385, 49152, vec![])),
+        PreprocessError::Dimensions { .. }
+    ));
+    assert_eq!(
+        e(image("rgb8", 4, 2, 11, vec![0; 24])),
+        PreprocessError::StepTooSmall {
+            step: 11,
+            width: 4,
+            bytes_per_pixel: 3
+        }
+    );
+    assert_eq!(
+        e(image("mono8", 4, 2, 4, vec![0; 7])),
+        PreprocessError::DataTooShort {
+            len: 7,
+            expected: 8
+        }
+    );
+    assert!(matches!(
+        e(image("mono16", u32::MAX, 1, u32::MAX, vec![])),
+        PreprocessError::Dimensions { .. }
+    ));
+}
+
+fn png(w: u32, h: u32, pixels: &[u8], color: image::ExtendedColorType) -> Vec<u8> {
+    use image::ImageEncoder;
+    let mut buf = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut buf)
+        .write_image(pixels, w, h, color)
+        .unwrap();
+    buf
+}
+
+fn compressed(format: &str, data: Vec<u8>) -> CompressedImage {
+    CompressedImage {
+        header: Header::default(),
+        format: format.into(),
+        data,
+    }
+}
+
+#[test]
+fn decodes_png_and_jpeg() {
+    let pixels: Vec<u8> = (0..48).map(|i| (i * 5) as u8).collect();
+    let mut d = Decoder::new();
+    let data = png(8, 6, &pixels, image::ExtendedColorType::L8);
+    let v = d
+        .decode(&compressed("mono8; png compressed ", data.clone()))
+        .unwrap();
+    assert_eq!(
+        (v.width(), v.height(), v.format()),
+        (8, 6, PixelFormat::Mono8)
+    );
+    assert_eq!(v.row(2), &pixels[16..24]);
+    // Sniffed from the data when the format is empty.
+    assert!(d.decode(&compressed("", data)).is_ok());
+    let rgb: Vec<u8> = (0..8 * 6 * 3).map(|i| (i % 256) as u8).collect();
+    let v = d
+        .decode(&compressed(
+            "png",
+            png(8, 6, &rgb, image::ExtendedColorType::Rgb8),
+        ))
+        .unwrap();
+    assert_eq!(v.format(), PixelFormat::Rgb8);
+    assert_eq!(v.rgb(1, 0), [3.0, 4.0, 5.0]);
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+        .encode(&[128u8; 16 * 8], 16, 8, image::ExtendedColorType::L8)
+        .unwrap();
+    let v = d.decode(&compressed("jpeg", jpeg)).unwrap();
+    assert_eq!(
+        (v.width(), v.height(), v.format()),
+        (16, 8, PixelFormat::Mono8)
+    );
+    assert!((v.rgb(3, 3)[0] - 128.0).abs() <= 2.0);
+}
+
+#[test]
+fn bad_compressed_images() {
+    let mut d = Decoder::new();
+    let mut e = |c: CompressedImage| d.decode(&c).map(|_| ()).unwrap_err();
+    assert_eq!(
+        e(compressed("bmp", vec![1, 2, 3])),
+        PreprocessError::UnknownCompressedFormat("bmp".into())
+    );
+    assert!(matches!(
+        e(compressed("", vec![1, 2, 3])),
+        PreprocessError::UnknownCompressedFormat(_)
+    ));
+    assert!(matches!(
+        e(compressed("png", b"\x89PNG\r\n\x1a\nxxxx".to_vec())),
+        PreprocessError::Decode { format: "png", .. }
+    ));
+    assert!(matches!(
+        e(compressed("jpeg", vec![0xFF, 0xD8, 0xFF, 0xE0, 0, 3])),
+        PreprocessError::Decode { format: "jpeg", .. }
+    ));
+    assert!(matches!(
+        e(compressed("png", vec![])),
+        PreprocessError::Decode { .. }
+    ));
+    // A truncated PNG (header intact, data cut).
+    let pixels = vec![7u8; 64 * 64];
+    let mut data = png(64, 64, &pixels, image::ExtendedColorType::L8);
+    data.truncate(data.len() / 2);
+    assert!(matches!(
+        e(compressed("png", data)),
+        PreprocessError::Decode { .. }
+    ));
+}
