@@ -1,0 +1,314 @@
+//! The localisation pipeline shared by the ROS 2 node and the offline replay:
+//! image → network input → logits → flat softmax heatmap → E-DSNT → Gaussian (source pixels) →
+//! `gaussloc_msgs/GaussianEllipse`.
+//!
+//! A [`Pipeline`] owns the model and every buffer, so a frame allocates almost nothing (a
+//! compressed frame's decoder buffer is reused too). It is deterministic: the same input gives
+//! the same output bits, and the message's header is the image's, never the current time.
+//!
+//! **Confidence** is `1 − JS(heatmap ‖ N(μ, Σ)) / ln 2`, in `[0, 1]`: the Jensen–Shannon
+//! divergence between the network's heatmap and the Gaussian E-DSNT extracted from it, rendered
+//! on the network grid ([`labels::render_gaussian`]). It is near 1 for a heatmap that is the
+//! Gaussian the network was trained to regress, and drops for multi-modal or diffuse heatmaps.
+//! [`PipelineOptions::confidence`] turns it off (the field is then NaN).
+
+use std::time::{Duration, Instant};
+
+use crate::distances;
+use crate::edsnt::{Edsnt, EdsntError};
+use crate::geometry::{Gaussian2, GeometryError};
+use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
+use crate::labels;
+use crate::msgs::{CompressedImage, GaussianEllipse, Header, Image};
+use crate::preprocess::{Decoder, ImageView, PreprocessError, Preprocessor};
+use crate::transform::{NetTransform, ResizeMode, normalized_gaussian_to_pixels};
+
+/// Why a frame could not be processed. The pipeline stays usable after any of them.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PipelineError {
+    /// The image is invalid or could not be decoded.
+    #[error(transparent)]
+    Preprocess(#[from] PreprocessError),
+    /// The network failed.
+    #[error(transparent)]
+    Inference(#[from] InferenceError),
+    /// The heatmap has no usable Gaussian (no mass, non-finite, degenerate).
+    #[error("heatmap: {0}")]
+    Edsnt(#[from] EdsntError),
+    /// The Gaussian could not be mapped to source pixels.
+    #[error("gaussian: {0}")]
+    Geometry(#[from] GeometryError),
+}
+
+/// Options of a [`Pipeline`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PipelineOptions {
+    /// Overrides the model's resize mode.
+    pub resize: Option<ResizeMode>,
+    /// Compute the confidence (JS divergence); otherwise it is NaN.
+    pub confidence: bool,
+}
+
+impl Default for PipelineOptions {
+    fn default() -> Self {
+        Self {
+            resize: None,
+            confidence: true,
+        }
+    }
+}
+
+/// Time spent in each stage of one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StageTimings {
+    /// JPEG/PNG decoding (zero for raw images).
+    pub decode: Duration,
+    /// Validation, resampling and normalisation.
+    pub preprocess: Duration,
+    /// The network.
+    pub inference: Duration,
+    /// Softmax and E-DSNT.
+    pub edsnt: Duration,
+    /// Confidence and message.
+    pub postprocess: Duration,
+}
+
+impl StageTimings {
+    /// Sum of the stages.
+    pub fn total(&self) -> Duration {
+        self.decode + self.preprocess + self.inference + self.edsnt + self.postprocess
+    }
+}
+
+/// The result of one frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameResult {
+    /// The message to publish (header copied from the image).
+    pub ellipse: GaussianEllipse,
+    /// The Gaussian in source-image pixels.
+    pub gaussian: Gaussian2,
+    /// The Gaussian in network pixels.
+    pub gaussian_net: Gaussian2,
+    /// The source → network map used.
+    pub transform: NetTransform,
+    /// Stage timings (not part of the deterministic output).
+    pub timings: StageTimings,
+}
+
+/// The pipeline (see the module documentation).
+#[derive(Debug)]
+pub struct Pipeline {
+    model: Model,
+    options: PipelineOptions,
+    pre: Preprocessor,
+    decoder: Decoder,
+    edsnt: Edsnt,
+    input: Vec<f32>,
+    output: Vec<f32>,
+    heatmap: Vec<f32>,
+}
+
+impl Pipeline {
+    /// A pipeline around a loaded model.
+    pub fn new(model: Model, options: PipelineOptions) -> Self {
+        let spec = model.spec();
+        let pre = Preprocessor::new(spec, options.resize);
+        let edsnt = Edsnt::new(spec.width as usize, spec.height as usize);
+        Self {
+            input: Vec::with_capacity(spec.input_len()),
+            output: Vec::with_capacity(spec.output_len()),
+            heatmap: Vec::with_capacity(spec.output_len()),
+            model,
+            options,
+            pre,
+            decoder: Decoder::new(),
+            edsnt,
+        }
+    }
+
+    /// The model's description.
+    pub fn spec(&self) -> &ModelSpec {
+        self.model.spec()
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// The resize mode in use.
+    pub fn resize_mode(&self) -> ResizeMode {
+        self.pre.mode()
+    }
+
+    /// The last frame's heatmap (flat softmax, sum 1), row-major, with its width and height;
+    /// empty before the first frame or after a failed one.
+    pub fn heatmap(&self) -> (&[f32], usize, usize) {
+        let s = self.model.spec();
+        (&self.heatmap, s.width as usize, s.height as usize)
+    }
+
+    /// The last frame's network input tensor (planar `C·H·W`).
+    pub fn input_tensor(&self) -> &[f32] {
+        &self.input
+    }
+
+    /// Processes a raw `sensor_msgs/Image`.
+    pub fn process_image(&mut self, img: &Image) -> Result<FrameResult, PipelineError> {
+        self.heatmap.clear();
+        let view = ImageView::from_image(img)?;
+        run_frame(
+            &mut self.model,
+            &mut self.pre,
+            &mut self.edsnt,
+            &mut self.input,
+            &mut self.output,
+            &mut self.heatmap,
+            self.options,
+            &view,
+            &img.header,
+            Duration::ZERO,
+        )
+    }
+
+    /// Processes a JPEG/PNG `sensor_msgs/CompressedImage`.
+    pub fn process_compressed(
+        &mut self,
+        msg: &CompressedImage,
+    ) -> Result<FrameResult, PipelineError> {
+        self.heatmap.clear();
+        let t0 = Instant::now();
+        let view = self.decoder.decode(msg)?;
+        let decode = t0.elapsed();
+        run_frame(
+            &mut self.model,
+            &mut self.pre,
+            &mut self.edsnt,
+            &mut self.input,
+            &mut self.output,
+            &mut self.heatmap,
+            self.options,
+            &view,
+            &msg.header,
+            decode,
+        )
+    }
+
+    /// Processes an already validated view (the caller's header is copied into the message).
+    pub fn process_view(
+        &mut self,
+        view: &ImageView<'_>,
+        header: &Header,
+    ) -> Result<FrameResult, PipelineError> {
+        self.heatmap.clear();
+        run_frame(
+            &mut self.model,
+            &mut self.pre,
+            &mut self.edsnt,
+            &mut self.input,
+            &mut self.output,
+            &mut self.heatmap,
+            self.options,
+            view,
+            header,
+            Duration::ZERO,
+        )
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn run_frame(
+    model: &mut Model,
+    pre: &mut Preprocessor,
+    edsnt: &mut Edsnt,
+    input: &mut Vec<f32>,
+    output: &mut Vec<f32>,
+    heatmap: &mut Vec<f32>,
+    options: PipelineOptions,
+    view: &ImageView<'_>,
+    header: &Header,
+    decode: Duration,
+) -> Result<FrameResult, PipelineError> {
+    let mut timings = StageTimings {
+        decode,
+        ..Default::default()
+    };
+    let t = Instant::now();
+    let transform = pre.run(view, input)?;
+    timings.preprocess = t.elapsed();
+
+    let t = Instant::now();
+    model.run(input, output)?;
+    timings.inference = t.elapsed();
+
+    let t = Instant::now();
+    let (w, h) = (edsnt.width(), edsnt.height());
+    match model.spec().output {
+        OutputKind::Logits => Edsnt::softmax_into(output, heatmap)?,
+        OutputKind::Probabilities => normalise_probabilities(output, heatmap)?,
+    }
+    let g_norm = match edsnt.extract(heatmap.as_slice()) {
+        Ok(g) => g,
+        Err(e) => {
+            heatmap.clear();
+            return Err(e.into());
+        }
+    };
+    let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
+    let gaussian = transform.gaussian_to_source(&gaussian_net)?;
+    timings.edsnt = t.elapsed();
+
+    let t = Instant::now();
+    let confidence = if options.confidence {
+        confidence(heatmap, &gaussian_net, w, h)
+    } else {
+        f64::NAN
+    };
+    let c = gaussian.covariance;
+    let ellipse = GaussianEllipse::from_gaussian(
+        header.clone(),
+        [gaussian.mean.x, gaussian.mean.y],
+        [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]],
+        confidence,
+        view.width(),
+        view.height(),
+    );
+    timings.postprocess = t.elapsed();
+    Ok(FrameResult {
+        ellipse,
+        gaussian,
+        gaussian_net,
+        transform,
+        timings,
+    })
+}
+
+/// A probability output, checked (finite, non-negative) and normalised to sum 1.
+fn normalise_probabilities(p: &[f32], out: &mut Vec<f32>) -> Result<(), EdsntError> {
+    let mut sum = 0.0f64;
+    for &v in p {
+        if !v.is_finite() {
+            return Err(EdsntError::NonFinite);
+        }
+        sum += f64::from(v.max(0.0));
+    }
+    if sum <= 0.0 {
+        return Err(EdsntError::ZeroMass(sum));
+    }
+    let inv = (1.0 / sum) as f32;
+    out.clear();
+    out.extend(p.iter().map(|&v| v.max(0.0) * inv));
+    Ok(())
+}
+
+/// `1 − JS(heatmap ‖ N(μ, Σ)) / ln 2`, clamped to `[0, 1]` (0 when the Gaussian cannot be
+/// rendered).
+pub fn confidence(heatmap: &[f32], g_net: &Gaussian2, w: usize, h: usize) -> f64 {
+    let Ok(rendered) = labels::render_gaussian(g_net, w, h) else {
+        return 0.0;
+    };
+    match distances::js_divergence(heatmap, &rendered.data) {
+        Ok(js) => (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0),
+        Err(_) => 0.0,
+    }
+}

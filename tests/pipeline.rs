@@ -1,0 +1,154 @@
+//! The pipeline end to end with the test models: localisation of a bright ellipse, the image
+//! header copied, bad frames refused without breaking the pipeline, determinism.
+
+mod common;
+
+use common::{ellipse_image, header, ort_available, pipeline};
+use gaussloc::msgs::{CompressedImage, Image, encode};
+use gaussloc::pipeline::PipelineError;
+use gaussloc::preprocess::PreprocessError;
+
+#[test]
+fn localises_a_bright_ellipse() {
+    if !ort_available() {
+        return;
+    }
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let img = ellipse_image(3, 320, 200, (200.0, 90.0));
+    let f = p.process_image(&img).unwrap();
+    assert_eq!(f.ellipse.header, img.header);
+    assert_eq!((f.ellipse.image_width, f.ellipse.image_height), (320, 200));
+    let [x, y] = f.ellipse.mean;
+    assert!(
+        (x - 200.0).abs() < 8.0 && (y - 90.0).abs() < 8.0,
+        "mean {x}, {y}"
+    );
+    assert!(f.ellipse.confidence > 0.0 && f.ellipse.confidence <= 1.0);
+    let (hm, w, h) = p.heatmap();
+    assert_eq!((w, h, hm.len()), (64, 48, 64 * 48));
+    let sum: f64 = hm.iter().map(|&v| v as f64).sum();
+    assert!((sum - 1.0).abs() < 1e-4);
+    assert!(f.timings.inference > std::time::Duration::ZERO);
+}
+
+#[test]
+fn rgb_probability_model_and_compressed_input() {
+    if !ort_available() {
+        return;
+    }
+    use image::ImageEncoder;
+    let mut p = pipeline("rgb_stretch_prob.onnx", 1);
+    let img = ellipse_image(1, 160, 120, (50.0, 70.0));
+    let raw = p.process_image(&img).unwrap();
+    let mut png = Vec::new();
+    image::codecs::png::PngEncoder::new(&mut png)
+        .write_image(&img.data, 160, 120, image::ExtendedColorType::L8)
+        .unwrap();
+    let c = CompressedImage {
+        header: img.header.clone(),
+        format: "png".into(),
+        data: png,
+    };
+    let comp = p.process_compressed(&c).unwrap();
+    // Lossless: identical to the raw image.
+    assert_eq!(encode(&raw.ellipse), encode(&comp.ellipse));
+    let [x, y] = comp.ellipse.mean;
+    assert!(
+        (x - 50.0).abs() < 6.0 && (y - 70.0).abs() < 6.0,
+        "mean {x}, {y}"
+    );
+    assert!(comp.timings.decode > std::time::Duration::ZERO);
+}
+
+#[test]
+fn bad_frames_are_errors_and_the_pipeline_keeps_going() {
+    if !ort_available() {
+        return;
+    }
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let good = ellipse_image(0, 128, 96, (64.0, 40.0));
+    let reference = encode(&p.process_image(&good).unwrap().ellipse);
+    let mut bad = Vec::new();
+    let mut b = good.clone();
+    b.encoding = "yuv422".into();
+    bad.push(b);
+    let mut b = good.clone();
+    b.data.truncate(100);
+    bad.push(b);
+    let mut b = good.clone();
+    b.step = 3;
+    bad.push(b);
+    bad.push(Image {
+        width: 0,
+        ..good.clone()
+    });
+    bad.push(Image {
+        width: 1 << 20,
+        step: 1 << 20,
+        ..good.clone()
+    });
+    for b in &bad {
+        match p.process_image(b) {
+            Err(PipelineError::Preprocess(_)) => {}
+            other => panic!("{other:?}"),
+        }
+        assert!(p.heatmap().0.is_empty());
+    }
+    for c in [
+        CompressedImage {
+            header: header(1),
+            format: "jpeg".into(),
+            data: vec![0xFF, 0xD8, 1, 2],
+        },
+        CompressedImage {
+            header: header(1),
+            format: "tiff".into(),
+            data: vec![1, 2, 3],
+        },
+        CompressedImage {
+            header: header(1),
+            format: "png".into(),
+            data: vec![],
+        },
+    ] {
+        assert!(matches!(
+            p.process_compressed(&c),
+            Err(PipelineError::Preprocess(
+                PreprocessError::Decode { .. } | PreprocessError::UnknownCompressedFormat(_)
+            ))
+        ));
+    }
+    // Tiny images work too (1×1, 1×N).
+    p.process_image(&Image::mono8(header(5), 1, 1, vec![9]))
+        .unwrap();
+    p.process_image(&Image::mono8(header(5), 1, 300, vec![9; 300]))
+        .unwrap();
+    assert_eq!(encode(&p.process_image(&good).unwrap().ellipse), reference);
+}
+
+#[test]
+fn deterministic_across_runs_and_thread_counts() {
+    if !ort_available() {
+        return;
+    }
+    let frames: Vec<Image> = (0..4)
+        .map(|i| {
+            ellipse_image(
+                i,
+                640,
+                400,
+                (100.0 + 90.0 * i as f64, 150.0 + 20.0 * i as f64),
+            )
+        })
+        .collect();
+    let run = |threads| {
+        let mut p = pipeline("gray_letterbox.onnx", threads);
+        frames
+            .iter()
+            .map(|f| encode(&p.process_image(f).unwrap().ellipse))
+            .collect::<Vec<_>>()
+    };
+    let one = run(1);
+    assert_eq!(one, run(1));
+    assert_eq!(one, run(2));
+}
