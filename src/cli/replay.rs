@@ -1,0 +1,137 @@
+//! `gaussloc replay`: run the pipeline over a recording, writing the ellipses to a new MCAP.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use gaussloc::inference::{InferenceOptions, Model};
+use gaussloc::metrics::MetricsSummary;
+use gaussloc::params::NodeParams;
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::replay::{ReplayConfig, count_images, frame_line, replay};
+
+#[derive(Args, Debug)]
+pub struct ReplayArgs {
+    /// Input MCAP recording (rosbag2 layout) with `sensor_msgs/Image` (or CompressedImage).
+    input: PathBuf,
+    /// Output MCAP; default `<input stem>.gaussloc.mcap` next to the input.
+    #[arg(long, short)]
+    output: Option<PathBuf>,
+    /// ROS 2 parameter file (the node's: topics, model, threads, resize, …).
+    #[arg(long)]
+    params_file: Option<PathBuf>,
+    /// Model (overrides the `model_path` parameter).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// ONNX Runtime intra-op threads (overrides `threads`; 0 = default).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// No per-frame lines (errors are still printed).
+    #[arg(long, short)]
+    quiet: bool,
+    /// No progress bar.
+    #[arg(long)]
+    no_progress: bool,
+}
+
+pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
+    let mut params = match &a.params_file {
+        Some(f) => NodeParams::from_file(f)?,
+        None => NodeParams::default(),
+    };
+    if let Some(m) = &a.model {
+        params.model_path = m.display().to_string();
+    }
+    if let Some(t) = a.threads {
+        params.threads = t;
+    }
+    let output = a.output.clone().unwrap_or_else(|| {
+        let stem = a
+            .input
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "replay".into());
+        a.input.with_file_name(format!("{stem}.gaussloc.mcap"))
+    });
+    let options = InferenceOptions {
+        threads: params.threads,
+        execution_provider: params.execution_provider,
+    };
+    let model = Model::load(
+        gaussloc::inference::resolve_model_path(&params.model_path),
+        &options,
+    )
+    .with_context(|| format!("loading the model {}", params.model_path))?;
+    let mut pipeline = Pipeline::new(
+        model,
+        PipelineOptions {
+            resize: params.resize,
+            confidence: params.confidence,
+        },
+    );
+    let config = ReplayConfig::from_params(&params);
+    let total = count_images(&a.input, &config);
+    let bar = if a.no_progress {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(total.unwrap_or(0));
+        b.set_style(
+            ProgressStyle::with_template("{bar:40} {pos}/{len} frames {elapsed} eta {eta}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar()),
+        );
+        b
+    };
+    let report = replay(&a.input, &output, &mut pipeline, &config, |f| {
+        bar.inc(1);
+        if f.result.is_err() || !a.quiet {
+            bar.suspend(|| {
+                if f.result.is_err() {
+                    eprintln!("{}", frame_line(f));
+                } else {
+                    println!("{}", frame_line(f));
+                }
+            });
+        }
+    })
+    .with_context(|| format!("replaying {}", a.input.display()))?;
+    bar.finish_and_clear();
+    eprintln!(
+        "{} frames, {} ellipses written to {}, {} skipped; pipeline {:.1} ms/frame",
+        report.frames,
+        report.written,
+        output.display(),
+        report.failures.len(),
+        if report.written > 0 {
+            report.pipeline_time.as_secs_f64() * 1e3 / report.written as f64
+        } else {
+            0.0
+        }
+    );
+    if let Some((summary, unevaluated)) = &report.metrics {
+        println!();
+        println!("{}", MetricsSummary::markdown_header());
+        println!("{}", summary.markdown_row("gaussloc"));
+        if *unevaluated > 0 {
+            eprintln!("{unevaluated} matched pairs could not be evaluated (degenerate ellipse)");
+        }
+    } else if report.frames > 0 {
+        eprintln!(
+            "no ground truth on {}: no metrics",
+            config.ground_truth_topic
+        );
+    }
+    if report.frames == 0 {
+        eprintln!(
+            "warning: no images on {}{}",
+            config.image_topic,
+            config
+                .compressed_topic
+                .as_deref()
+                .map(|t| format!(" or {t}"))
+                .unwrap_or_default()
+        );
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

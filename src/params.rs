@@ -1,0 +1,945 @@
+//! The node's parameters: a typed [`NodeParams`] with defaults, ROS 2 parameter files and the
+//! `--ros-args` command-line subset.
+//!
+//! # Parameter files
+//!
+//! The ROS 2 YAML layout: top-level keys are node names, each with a `ros__parameters` map;
+//! nested maps flatten to dotted names (`image_qos: {depth: 1}` is `image_qos.depth`).
+//! Entries apply in this order: the wildcard `/**` first, then the entries naming this node, in
+//! file order (so a node entry overrides the wildcard). A key matches the node when it is its
+//! fully qualified name (`/ns/gaussloc`), `/**/gaussloc`, `/ns/*`, or the bare base name
+//! `gaussloc` (in any namespace).
+//!
+//! # `--ros-args`
+//!
+//! After `--ros-args` (up to `--` or the end): `--params-file FILE`, `-p|--param NAME:=VALUE`
+//! (VALUE parsed as YAML, as ROS does), `-r|--remap FROM:=TO` with `__ns:=/x`, `__node:=n`
+//! (`__name` too) or a topic remap (applied to the topic parameters whose value is exactly
+//! FROM, after all parameters), `--log-level [NAME:=]LEVEL`; `--enclave`/`-e VALUE` and the
+//! `--enable-/--disable-` logging flags are accepted and ignored. Later arguments override
+//! earlier ones, `-p` overrides files regardless of order (as in ROS).
+//!
+//! ```
+//! use gaussloc::params::RosArgs;
+//! let args: Vec<String> = ["--ros-args", "-p", "threads:=2", "-r", "__ns:=/chaser"]
+//!     .iter().map(|s| s.to_string()).collect();
+//! let ros = RosArgs::parse(&args).unwrap();
+//! let (params, names) = ros.resolve("gaussloc").unwrap();
+//! assert_eq!(params.threads, 2);
+//! assert_eq!(names.namespace, "/chaser");
+//! ```
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use crate::inference::{DEFAULT_MODEL_PATH, ExecutionProvider};
+use crate::qos::QosSpec;
+use crate::transform::ResizeMode;
+
+/// Errors of reading parameters.
+#[derive(Debug, thiserror::Error)]
+pub enum ParamsError {
+    /// A parameter file could not be read.
+    #[error("{}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A parameter file is not valid YAML or not in the ROS 2 layout.
+    #[error("{}: {reason}", path.display())]
+    File {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        reason: String,
+    },
+    /// No parameter of this name.
+    #[error("unknown parameter {0:?}")]
+    Unknown(String),
+    /// A parameter of the wrong type.
+    #[error("parameter {name:?} must be {expected}, got {got}")]
+    WrongType {
+        /// The parameter.
+        name: String,
+        /// The expected type.
+        expected: &'static str,
+        /// What was given.
+        got: String,
+    },
+    /// A parameter value out of range or not understood.
+    #[error("parameter {name:?}: invalid value {value:?}: {reason}")]
+    Invalid {
+        /// The parameter.
+        name: String,
+        /// The value.
+        value: String,
+        /// What is wrong.
+        reason: String,
+    },
+    /// A malformed `--ros-args` argument.
+    #[error("--ros-args: {0}")]
+    RosArgs(String),
+}
+
+/// A parameter value, as ROS 2 types them.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ParamValue {
+    /// `bool`.
+    Bool(bool),
+    /// `integer` (i64).
+    Integer(i64),
+    /// `double`.
+    Double(f64),
+    /// `string`.
+    String(String),
+    /// Arrays.
+    BoolArray(Vec<bool>),
+    /// Arrays.
+    IntegerArray(Vec<i64>),
+    /// Arrays.
+    DoubleArray(Vec<f64>),
+    /// Arrays.
+    StringArray(Vec<String>),
+}
+
+impl std::fmt::Display for ParamValue {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Bool(b) => write!(f, "{b}"),
+            Self::Integer(i) => write!(f, "{i}"),
+            Self::Double(d) => write!(f, "{d}"),
+            Self::String(s) => write!(f, "{s:?}"),
+            Self::BoolArray(v) => write!(f, "{v:?}"),
+            Self::IntegerArray(v) => write!(f, "{v:?}"),
+            Self::DoubleArray(v) => write!(f, "{v:?}"),
+            Self::StringArray(v) => write!(f, "{v:?}"),
+        }
+    }
+}
+
+impl ParamValue {
+    /// Converts a YAML scalar or sequence (a map is an error; `null` is `None`).
+    pub fn from_yaml(v: &serde_yaml::Value) -> Result<Option<Self>, String> {
+        use serde_yaml::Value as Y;
+        Ok(Some(match v {
+            Y::Null => return Ok(None),
+            Y::Bool(b) => Self::Bool(*b),
+            Y::Number(n) => {
+                if let Some(i) = n.as_i64() {
+                    Self::Integer(i)
+                } else {
+                    Self::Double(n.as_f64().ok_or("number out of range")?)
+                }
+            }
+            Y::String(s) => Self::String(s.clone()),
+            Y::Sequence(items) => {
+                let vals: Result<Vec<_>, _> = items.iter().map(Self::from_yaml).collect();
+                let vals: Vec<Self> = vals?.into_iter().flatten().collect();
+                if vals.iter().all(|v| matches!(v, Self::Bool(_))) {
+                    Self::BoolArray(
+                        vals.iter()
+                            .filter_map(|v| {
+                                if let Self::Bool(b) = v {
+                                    Some(*b)
+                                } else {
+                                    None
+                                }
+                            })
+                            .collect(),
+                    )
+                } else if vals.iter().all(|v| matches!(v, Self::Integer(_))) {
+                    Self::IntegerArray(
+                        vals.iter()
+                            .filter_map(|v| {
+                                if let Self::Integer(i) = v {
+                                    Some(*i)
+                                } else {
+                                    None
+                                }
+                            })
+                            .collect(),
+                    )
+                } else if vals
+                    .iter()
+                    .all(|v| matches!(v, Self::Integer(_) | Self::Double(_)))
+                {
+                    Self::DoubleArray(
+                        vals.iter()
+                            .filter_map(|v| match v {
+                                Self::Integer(i) => Some(*i as f64),
+                                Self::Double(d) => Some(*d),
+                                _ => None,
+                            })
+                            .collect(),
+                    )
+                } else if vals.iter().all(|v| matches!(v, Self::String(_))) {
+                    Self::StringArray(
+                        vals.iter()
+                            .filter_map(|v| {
+                                if let Self::String(s) = v {
+                                    Some(s.clone())
+                                } else {
+                                    None
+                                }
+                            })
+                            .collect(),
+                    )
+                } else {
+                    return Err("arrays must hold values of one type".into());
+                }
+            }
+            Y::Mapping(_) => return Err("a map is not a parameter value".into()),
+            Y::Tagged(t) => return Self::from_yaml(&t.value),
+        }))
+    }
+
+    /// Parses a `-p name:=value` value as YAML, as ROS does (`2` is an integer, `true` a bool,
+    /// `abc` a string).
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let y: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| e.to_string())?;
+        Ok(Self::from_yaml(&y)?.unwrap_or(Self::String(String::new())))
+    }
+
+    fn type_name(&self) -> String {
+        match self {
+            Self::Bool(_) => "a bool",
+            Self::Integer(_) => "an integer",
+            Self::Double(_) => "a double",
+            Self::String(_) => "a string",
+            _ => "an array",
+        }
+        .to_string()
+            + &format!(" ({self})")
+    }
+}
+
+/// Parameters of the node (and of the replay), with their ROS names and defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NodeParams {
+    /// `model_path` (default `models/gaussloc.onnx`).
+    pub model_path: String,
+    /// `image_topic` (default `/camera/image_raw`).
+    pub image_topic: String,
+    /// `use_compressed` (default false): subscribe the compressed topic instead.
+    pub use_compressed: bool,
+    /// `compressed_topic` (default `/camera/image_raw/compressed`).
+    pub compressed_topic: String,
+    /// `camera_info_topic` (default `/camera/camera_info`), used for the marker.
+    pub camera_info_topic: String,
+    /// `pose_topic` (default `/camera/pose`): the camera pose, forwarded for triangulation
+    /// (not used by the 2-D pipeline).
+    pub pose_topic: String,
+    /// `ellipse_topic` (default `/gaussloc/ellipse`).
+    pub ellipse_topic: String,
+    /// `debug_image_topic` (default `/gaussloc/debug_image`).
+    pub debug_image_topic: String,
+    /// `marker_topic` (default `/gaussloc/marker`).
+    pub marker_topic: String,
+    /// `image_qos.{reliability,durability,depth}` (default sensor data: best effort, volatile, 5).
+    pub image_qos: QosSpec,
+    /// `camera_info_qos.*` (default best effort, volatile, 5).
+    pub camera_info_qos: QosSpec,
+    /// `ellipse_qos.*` (default reliable, volatile, 10).
+    pub ellipse_qos: QosSpec,
+    /// `debug_image_qos.*` (default reliable, volatile, 1).
+    pub debug_image_qos: QosSpec,
+    /// `marker_qos.*` (default reliable, volatile, 10).
+    pub marker_qos: QosSpec,
+    /// `threads`: ONNX Runtime intra-op threads (default 0 = ONNX Runtime's default).
+    pub threads: usize,
+    /// `execution_provider`: `cpu` (default), `cuda` or `tensorrt`.
+    pub execution_provider: ExecutionProvider,
+    /// `resize`: `""` (default: the model's), `letterbox` or `stretch`.
+    pub resize: Option<ResizeMode>,
+    /// `confidence` (default true): compute the JS confidence.
+    pub confidence: bool,
+    /// `marker_depth` (default 10.0 m): distance of the marker's ellipse from the camera.
+    pub marker_depth: f64,
+    /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
+    pub ground_truth_topic: String,
+}
+
+impl Default for NodeParams {
+    fn default() -> Self {
+        Self {
+            model_path: DEFAULT_MODEL_PATH.to_string(),
+            image_topic: "/camera/image_raw".into(),
+            use_compressed: false,
+            compressed_topic: "/camera/image_raw/compressed".into(),
+            camera_info_topic: "/camera/camera_info".into(),
+            pose_topic: "/camera/pose".into(),
+            ellipse_topic: "/gaussloc/ellipse".into(),
+            debug_image_topic: "/gaussloc/debug_image".into(),
+            marker_topic: "/gaussloc/marker".into(),
+            image_qos: QosSpec::sensor_data(),
+            camera_info_qos: QosSpec::sensor_data(),
+            ellipse_qos: QosSpec::reliable(10),
+            debug_image_qos: QosSpec::reliable(1),
+            marker_qos: QosSpec::reliable(10),
+            threads: 0,
+            execution_provider: ExecutionProvider::Cpu,
+            resize: None,
+            confidence: true,
+            marker_depth: 10.0,
+            ground_truth_topic: "/gaussloc/ground_truth".into(),
+        }
+    }
+}
+
+const QOS_NAMES: [&str; 5] = [
+    "image_qos",
+    "camera_info_qos",
+    "ellipse_qos",
+    "debug_image_qos",
+    "marker_qos",
+];
+
+impl NodeParams {
+    fn qos_mut(&mut self, prefix: &str) -> Option<&mut QosSpec> {
+        Some(match prefix {
+            "image_qos" => &mut self.image_qos,
+            "camera_info_qos" => &mut self.camera_info_qos,
+            "ellipse_qos" => &mut self.ellipse_qos,
+            "debug_image_qos" => &mut self.debug_image_qos,
+            "marker_qos" => &mut self.marker_qos,
+            _ => return None,
+        })
+    }
+
+    fn qos(&self, prefix: &str) -> QosSpec {
+        match prefix {
+            "image_qos" => self.image_qos,
+            "camera_info_qos" => self.camera_info_qos,
+            "ellipse_qos" => self.ellipse_qos,
+            "debug_image_qos" => self.debug_image_qos,
+            _ => self.marker_qos,
+        }
+    }
+
+    /// Sets one parameter by its ROS name.
+    pub fn set(&mut self, name: &str, value: &ParamValue) -> Result<(), ParamsError> {
+        let wrong = |expected: &'static str| ParamsError::WrongType {
+            name: name.to_string(),
+            expected,
+            got: value.type_name(),
+        };
+        let invalid = |v: &str, reason: String| ParamsError::Invalid {
+            name: name.to_string(),
+            value: v.to_string(),
+            reason,
+        };
+        let string = || match value {
+            ParamValue::String(s) => Ok(s.clone()),
+            _ => Err(wrong("a string")),
+        };
+        let topic = || {
+            let s = string()?;
+            if s.is_empty() || s.contains(char::is_whitespace) {
+                return Err(invalid(&s, "not a topic name".into()));
+            }
+            Ok(s)
+        };
+        let boolean = || match value {
+            ParamValue::Bool(b) => Ok(*b),
+            _ => Err(wrong("a bool")),
+        };
+        let integer = || match value {
+            ParamValue::Integer(i) => Ok(*i),
+            _ => Err(wrong("an integer")),
+        };
+        if let Some((prefix, field)) = name.split_once('.')
+            && QOS_NAMES.contains(&prefix)
+        {
+            let mut q = self.qos(prefix);
+            match field {
+                "reliability" => {
+                    let s = string()?;
+                    q.reliability = s
+                        .parse()
+                        .map_err(|e: crate::qos::QosError| invalid(&s, e.to_string()))?;
+                }
+                "durability" => {
+                    let s = string()?;
+                    q.durability = s
+                        .parse()
+                        .map_err(|e: crate::qos::QosError| invalid(&s, e.to_string()))?;
+                }
+                "depth" => {
+                    let d = integer()?;
+                    if !(1..=10_000).contains(&d) {
+                        return Err(invalid(&d.to_string(), "depth must be in 1..=10000".into()));
+                    }
+                    q.depth = d as u32;
+                }
+                _ => return Err(ParamsError::Unknown(name.to_string())),
+            }
+            *self.qos_mut(prefix).expect("known prefix") = q;
+            return Ok(());
+        }
+        match name {
+            "model_path" => self.model_path = string()?,
+            "image_topic" => self.image_topic = topic()?,
+            "use_compressed" => self.use_compressed = boolean()?,
+            "compressed_topic" => self.compressed_topic = topic()?,
+            "camera_info_topic" => self.camera_info_topic = topic()?,
+            "pose_topic" => self.pose_topic = topic()?,
+            "ellipse_topic" => self.ellipse_topic = topic()?,
+            "debug_image_topic" => self.debug_image_topic = topic()?,
+            "marker_topic" => self.marker_topic = topic()?,
+            "ground_truth_topic" => self.ground_truth_topic = topic()?,
+            "threads" => {
+                let t = integer()?;
+                if !(0..=1024).contains(&t) {
+                    return Err(invalid(
+                        &t.to_string(),
+                        "threads must be in 0..=1024".into(),
+                    ));
+                }
+                self.threads = t as usize;
+            }
+            "execution_provider" => {
+                let s = string()?;
+                self.execution_provider = s
+                    .parse()
+                    .map_err(|e: crate::inference::InferenceError| invalid(&s, e.to_string()))?;
+            }
+            "resize" => {
+                let s = string()?;
+                self.resize = match s.as_str() {
+                    "" | "model" | "auto" => None,
+                    other => Some(other.parse().map_err(
+                        |e: crate::transform::TransformError| invalid(&s, e.to_string()),
+                    )?),
+                };
+            }
+            "confidence" => self.confidence = boolean()?,
+            "marker_depth" => {
+                let d = match value {
+                    ParamValue::Double(d) => *d,
+                    ParamValue::Integer(i) => *i as f64,
+                    _ => return Err(wrong("a double")),
+                };
+                if !(d.is_finite() && d > 0.0) {
+                    return Err(invalid(&d.to_string(), "must be > 0".into()));
+                }
+                self.marker_depth = d;
+            }
+            "use_sim_time" => {
+                boolean()?;
+            }
+            _ => return Err(ParamsError::Unknown(name.to_string())),
+        }
+        Ok(())
+    }
+
+    /// All parameters with their current values, by ROS name (for declaring them on the node).
+    pub fn to_parameters(&self) -> Vec<(String, ParamValue)> {
+        let s = |v: &str| ParamValue::String(v.to_string());
+        let mut v = vec![
+            ("model_path".to_string(), s(&self.model_path)),
+            ("image_topic".into(), s(&self.image_topic)),
+            (
+                "use_compressed".into(),
+                ParamValue::Bool(self.use_compressed),
+            ),
+            ("compressed_topic".into(), s(&self.compressed_topic)),
+            ("camera_info_topic".into(), s(&self.camera_info_topic)),
+            ("pose_topic".into(), s(&self.pose_topic)),
+            ("ellipse_topic".into(), s(&self.ellipse_topic)),
+            ("debug_image_topic".into(), s(&self.debug_image_topic)),
+            ("marker_topic".into(), s(&self.marker_topic)),
+            ("ground_truth_topic".into(), s(&self.ground_truth_topic)),
+            ("threads".into(), ParamValue::Integer(self.threads as i64)),
+            (
+                "execution_provider".into(),
+                s(&self.execution_provider.to_string()),
+            ),
+            (
+                "resize".into(),
+                s(&self.resize.map(|r| r.to_string()).unwrap_or_default()),
+            ),
+            ("confidence".into(), ParamValue::Bool(self.confidence)),
+            ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
+        ];
+        for prefix in QOS_NAMES {
+            let q = self.qos(prefix);
+            v.push((format!("{prefix}.reliability"), s(q.reliability.as_str())));
+            v.push((format!("{prefix}.durability"), s(q.durability.as_str())));
+            v.push((
+                format!("{prefix}.depth"),
+                ParamValue::Integer(q.depth.into()),
+            ));
+        }
+        v
+    }
+
+    /// Applies a parameter file for node `fq_name` (`/ns/name`).
+    pub fn apply_file(&mut self, path: &Path, fq_name: &str) -> Result<(), ParamsError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ParamsError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        for (name, value) in
+            parse_params_yaml(&text, fq_name).map_err(|reason| ParamsError::File {
+                path: path.to_path_buf(),
+                reason,
+            })?
+        {
+            self.set(&name, &value).map_err(|e| ParamsError::File {
+                path: path.to_path_buf(),
+                reason: e.to_string(),
+            })?;
+        }
+        Ok(())
+    }
+
+    /// Loads a parameter file for the node `gaussloc` in `/` (defaults for the rest).
+    pub fn from_file(path: &Path) -> Result<Self, ParamsError> {
+        let mut p = Self::default();
+        p.apply_file(path, "/gaussloc")?;
+        Ok(p)
+    }
+
+    /// Applies topic remaps (`FROM:=TO`) to the topic parameters.
+    pub fn remap_topics(&mut self, remaps: &[(String, String)]) {
+        for topic in [
+            &mut self.image_topic,
+            &mut self.compressed_topic,
+            &mut self.camera_info_topic,
+            &mut self.pose_topic,
+            &mut self.ellipse_topic,
+            &mut self.debug_image_topic,
+            &mut self.marker_topic,
+        ] {
+            if let Some((_, to)) = remaps.iter().rev().find(|(from, _)| from == topic) {
+                *topic = to.clone();
+            }
+        }
+    }
+}
+
+/// Whether a parameter-file key applies to the node `fq_name` (`/ns/name`).
+fn key_matches(key: &str, fq_name: &str) -> bool {
+    let key = key.trim();
+    if key == "/**" || key == "**" {
+        return true;
+    }
+    let base = fq_name.rsplit('/').next().unwrap_or(fq_name);
+    let ns = match fq_name.rfind('/') {
+        Some(0) | None => "/",
+        Some(i) => &fq_name[..i],
+    };
+    if key == fq_name || key == base {
+        return true;
+    }
+    if let Some(rest) = key.strip_prefix("/**/") {
+        return rest == base;
+    }
+    if let Some(prefix) = key.strip_suffix("/*") {
+        let prefix = if prefix.is_empty() { "/" } else { prefix };
+        return prefix == ns;
+    }
+    false
+}
+
+fn flatten(
+    prefix: &str,
+    v: &serde_yaml::Value,
+    out: &mut Vec<(String, ParamValue)>,
+) -> Result<(), String> {
+    if let serde_yaml::Value::Mapping(m) = v {
+        for (k, v) in m {
+            let k = match k {
+                serde_yaml::Value::String(s) => s.clone(),
+                other => serde_yaml::to_string(other)
+                    .map_err(|e| e.to_string())?
+                    .trim()
+                    .to_string(),
+            };
+            let name = if prefix.is_empty() {
+                k
+            } else {
+                format!("{prefix}.{k}")
+            };
+            flatten(&name, v, out)?;
+        }
+        return Ok(());
+    }
+    match ParamValue::from_yaml(v) {
+        Ok(Some(p)) => out.push((prefix.to_string(), p)),
+        Ok(None) => {}
+        Err(e) => return Err(format!("parameter {prefix:?}: {e}")),
+    }
+    Ok(())
+}
+
+/// The parameters a ROS 2 parameter file gives node `fq_name`, in application order
+/// (wildcard entries first).
+pub fn parse_params_yaml(text: &str, fq_name: &str) -> Result<Vec<(String, ParamValue)>, String> {
+    let doc: serde_yaml::Value = serde_yaml::from_str(text).map_err(|e| e.to_string())?;
+    let serde_yaml::Value::Mapping(top) = doc else {
+        if doc.is_null() {
+            return Ok(Vec::new());
+        }
+        return Err("expected a map of node names at the top level".into());
+    };
+    let mut wildcard = Vec::new();
+    let mut specific = Vec::new();
+    for (key, entry) in &top {
+        let serde_yaml::Value::String(key) = key else {
+            return Err("node names must be strings".into());
+        };
+        if !key_matches(key, fq_name) {
+            continue;
+        }
+        let params = entry
+            .get("ros__parameters")
+            .ok_or_else(|| format!("entry {key:?} has no `ros__parameters` map"))?;
+        let target = if key.trim_start_matches('/') == "**" {
+            &mut wildcard
+        } else {
+            &mut specific
+        };
+        flatten("", params, target)?;
+    }
+    wildcard.extend(specific);
+    Ok(wildcard)
+}
+
+/// The node's name and namespace after remapping.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NodeNames {
+    /// Namespace (`/` or `/a/b`).
+    pub namespace: String,
+    /// Base name.
+    pub name: String,
+}
+
+impl NodeNames {
+    /// `/ns/name`.
+    pub fn fully_qualified(&self) -> String {
+        if self.namespace == "/" {
+            format!("/{}", self.name)
+        } else {
+            format!("{}/{}", self.namespace, self.name)
+        }
+    }
+}
+
+/// Parsed `--ros-args`.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct RosArgs {
+    /// `--params-file` files, in order.
+    pub params_files: Vec<PathBuf>,
+    /// `-p` parameters, in order.
+    pub params: Vec<(String, ParamValue)>,
+    /// `-r __ns:=` value.
+    pub namespace: Option<String>,
+    /// `-r __node:=` value.
+    pub node_name: Option<String>,
+    /// Topic remaps `FROM:=TO`.
+    pub remaps: Vec<(String, String)>,
+    /// `--log-level` values.
+    pub log_levels: Vec<String>,
+    /// Arguments outside `--ros-args … --`.
+    pub other: Vec<String>,
+}
+
+fn split_assign(s: &str, flag: &str) -> Result<(String, String), ParamsError> {
+    s.split_once(":=")
+        .map(|(a, b)| (a.to_string(), b.to_string()))
+        .filter(|(a, _)| !a.is_empty())
+        .ok_or_else(|| ParamsError::RosArgs(format!("{flag} expects NAME:=VALUE, got {s:?}")))
+}
+
+impl RosArgs {
+    /// Parses a command line (without the program name); arguments outside `--ros-args`
+    /// sections are kept in [`RosArgs::other`].
+    pub fn parse(args: &[String]) -> Result<Self, ParamsError> {
+        let mut r = Self::default();
+        let mut i = 0;
+        let mut in_ros = false;
+        let value = |i: &mut usize, flag: &str| -> Result<String, ParamsError> {
+            *i += 1;
+            args.get(*i)
+                .cloned()
+                .ok_or_else(|| ParamsError::RosArgs(format!("{flag} needs a value")))
+        };
+        while i < args.len() {
+            let a = args[i].as_str();
+            if !in_ros {
+                if a == "--ros-args" {
+                    in_ros = true;
+                } else {
+                    r.other.push(a.to_string());
+                }
+                i += 1;
+                continue;
+            }
+            match a {
+                "--" => in_ros = false,
+                "--ros-args" => {}
+                "--params-file" => r.params_files.push(PathBuf::from(value(&mut i, a)?)),
+                "-p" | "--param" => {
+                    let (name, v) = split_assign(&value(&mut i, a)?, a)?;
+                    let pv = ParamValue::parse(&v)
+                        .map_err(|e| ParamsError::RosArgs(format!("-p {name}:={v}: {e}")))?;
+                    r.params.push((name, pv));
+                }
+                "-r" | "--remap" => {
+                    let (from, to) = split_assign(&value(&mut i, a)?, a)?;
+                    // A node-specific remap `node:from:=to`: keep the rule part.
+                    let from = match from.rsplit_once(':') {
+                        Some((_, f)) if !from.starts_with("__") => f.to_string(),
+                        _ => from,
+                    };
+                    match from.as_str() {
+                        "__ns" => r.namespace = Some(to),
+                        "__node" | "__name" => r.node_name = Some(to),
+                        _ => r.remaps.push((from, to)),
+                    }
+                }
+                "--log-level" => r.log_levels.push(value(&mut i, a)?),
+                "-e" | "--enclave" | "--log-config-file" => {
+                    value(&mut i, a)?;
+                }
+                s if s.starts_with("--enable-") || s.starts_with("--disable-") => {}
+                other => {
+                    return Err(ParamsError::RosArgs(format!(
+                        "unsupported argument {other:?}"
+                    )));
+                }
+            }
+            i += 1;
+        }
+        Ok(r)
+    }
+
+    /// The node's names (default base name `default_name`, namespace `/`), validated.
+    pub fn names(&self, default_name: &str) -> Result<NodeNames, ParamsError> {
+        let name = self
+            .node_name
+            .clone()
+            .unwrap_or_else(|| default_name.to_string());
+        let valid_name = |s: &str| {
+            let mut c = s.chars();
+            c.next()
+                .is_some_and(|f| f.is_ascii_alphabetic() || f == '_')
+                && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
+        };
+        if !valid_name(&name) {
+            return Err(ParamsError::RosArgs(format!("invalid node name {name:?}")));
+        }
+        let mut ns = self.namespace.clone().unwrap_or_else(|| "/".into());
+        if !ns.starts_with('/') {
+            ns.insert(0, '/');
+        }
+        while ns.len() > 1 && ns.ends_with('/') {
+            ns.pop();
+        }
+        if ns.len() > 1 && !ns[1..].split('/').all(valid_name) {
+            return Err(ParamsError::RosArgs(format!("invalid namespace {ns:?}")));
+        }
+        Ok(NodeNames {
+            namespace: ns,
+            name,
+        })
+    }
+
+    /// Defaults, then the parameter files in order, then `-p` values, then topic remaps.
+    pub fn resolve(&self, default_name: &str) -> Result<(NodeParams, NodeNames), ParamsError> {
+        let names = self.names(default_name)?;
+        let fq = names.fully_qualified();
+        let mut p = NodeParams::default();
+        for f in &self.params_files {
+            p.apply_file(f, &fq)?;
+        }
+        for (name, v) in &self.params {
+            p.set(name, v)?;
+        }
+        p.remap_topics(&self.remaps);
+        Ok((p, names))
+    }
+}
+
+/// The parameters as a ROS 2 YAML file for node `name` (used by the docs and tests).
+pub fn to_yaml(params: &NodeParams, name: &str) -> String {
+    let mut out = format!("{name}:\n  ros__parameters:\n");
+    let mut groups: BTreeMap<String, Vec<(String, ParamValue)>> = BTreeMap::new();
+    for (k, v) in params.to_parameters() {
+        match k.split_once('.') {
+            Some((g, f)) => groups
+                .entry(g.to_string())
+                .or_default()
+                .push((f.to_string(), v)),
+            None => out.push_str(&format!("    {k}: {}\n", yaml_value(&v))),
+        }
+    }
+    for (g, fields) in groups {
+        out.push_str(&format!("    {g}:\n"));
+        for (f, v) in fields {
+            out.push_str(&format!("      {f}: {}\n", yaml_value(&v)));
+        }
+    }
+    out
+}
+
+fn yaml_value(v: &ParamValue) -> String {
+    match v {
+        ParamValue::String(s) => format!("\"{}\"", s.replace('\\', "\\\\").replace('"', "\\\"")),
+        ParamValue::Double(d) if d.fract() == 0.0 => format!("{d:.1}"),
+        other => other.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::qos::{Durability, Reliability};
+
+    fn args(s: &[&str]) -> Vec<String> {
+        s.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn yaml_file_wildcard_then_node() {
+        let text = r#"
+/**:
+  ros__parameters:
+    threads: 4
+    image_topic: /wild
+gaussloc:
+  ros__parameters:
+    image_topic: /cam/image
+    use_compressed: true
+    image_qos:
+      reliability: reliable
+      depth: 1
+other_node:
+  ros__parameters:
+    threads: 9
+"#;
+        let list = parse_params_yaml(text, "/gaussloc").unwrap();
+        let mut p = NodeParams::default();
+        for (k, v) in &list {
+            p.set(k, v).unwrap();
+        }
+        assert_eq!(p.threads, 4);
+        assert_eq!(p.image_topic, "/cam/image");
+        assert!(p.use_compressed);
+        assert_eq!(p.image_qos.reliability, Reliability::Reliable);
+        assert_eq!(p.image_qos.durability, Durability::Volatile);
+        assert_eq!(p.image_qos.depth, 1);
+    }
+
+    #[test]
+    fn key_matching() {
+        assert!(key_matches("/**", "/a/gaussloc"));
+        assert!(key_matches("gaussloc", "/a/gaussloc"));
+        assert!(key_matches("/a/gaussloc", "/a/gaussloc"));
+        assert!(!key_matches("/b/gaussloc", "/a/gaussloc"));
+        assert!(key_matches("/**/gaussloc", "/a/gaussloc"));
+        assert!(key_matches("/a/*", "/a/gaussloc"));
+        assert!(!key_matches("other", "/gaussloc"));
+    }
+
+    #[test]
+    fn ros_args_subset() {
+        let dir = tempfile::tempdir().unwrap();
+        let f = dir.path().join("p.yaml");
+        std::fs::write(
+            &f,
+            "/**:\n  ros__parameters:\n    threads: 3\n    marker_depth: 5\n    resize: stretch\n",
+        )
+        .unwrap();
+        let a = args(&[
+            "extra",
+            "--ros-args",
+            "-p",
+            "threads:=1",
+            "--params-file",
+            f.to_str().unwrap(),
+            "-r",
+            "__ns:=/chaser/",
+            "-r",
+            "__node:=loc",
+            "-r",
+            "/camera/image_raw:=/cam0/image",
+            "-p",
+            "execution_provider:=cpu",
+            "--log-level",
+            "debug",
+            "--",
+            "tail",
+        ]);
+        let r = RosArgs::parse(&a).unwrap();
+        assert_eq!(r.other, vec!["extra", "tail"]);
+        let (p, names) = r.resolve("gaussloc").unwrap();
+        // -p wins over the file, regardless of order.
+        assert_eq!(p.threads, 1);
+        assert_eq!(p.marker_depth, 5.0);
+        assert_eq!(p.resize, Some(ResizeMode::Stretch));
+        assert_eq!(p.image_topic, "/cam0/image");
+        assert_eq!(names.fully_qualified(), "/chaser/loc");
+        assert_eq!(r.log_levels, vec!["debug"]);
+    }
+
+    #[test]
+    fn errors() {
+        let bad =
+            |a: &[&str]| RosArgs::parse(&args(a)).and_then(|r| r.resolve("gaussloc").map(|_| ()));
+        assert!(matches!(
+            bad(&["--ros-args", "-p"]),
+            Err(ParamsError::RosArgs(_))
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-p", "threads"]),
+            Err(ParamsError::RosArgs(_))
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "--frobnicate"]),
+            Err(ParamsError::RosArgs(_))
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-p", "nope:=1"]),
+            Err(ParamsError::Unknown(_))
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-p", "threads:=abc"]),
+            Err(ParamsError::WrongType { .. })
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-p", "image_qos.reliability:=sometimes"]),
+            Err(ParamsError::Invalid { .. })
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-p", "execution_provider:=npu"]),
+            Err(ParamsError::Invalid { .. })
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "-r", "__node:=9x"]),
+            Err(ParamsError::RosArgs(_))
+        ));
+        assert!(matches!(
+            bad(&["--ros-args", "--params-file", "/nonexistent.yaml"]),
+            Err(ParamsError::Io { .. })
+        ));
+    }
+
+    #[test]
+    fn yaml_round_trip() {
+        let mut p = NodeParams::default();
+        p.threads = 2;
+        p.resize = Some(ResizeMode::Letterbox);
+        p.ellipse_qos = QosSpec::reliable(3).with_durability(Durability::TransientLocal);
+        let text = to_yaml(&p, "gaussloc");
+        let mut q = NodeParams::default();
+        for (k, v) in parse_params_yaml(&text, "/gaussloc").unwrap() {
+            q.set(&k, &v).unwrap();
+        }
+        assert_eq!(p, q);
+    }
+}

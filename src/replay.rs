@@ -1,0 +1,283 @@
+//! Offline replay: an MCAP recording's images through the [`Pipeline`] into a new
+//! rosbag2-compatible MCAP with one `gaussloc_msgs/GaussianEllipse` per processed image.
+//!
+//! Each ellipse carries its image's header and is written with the image's log and publish
+//! times, so the output lines up with the input in any viewer. Bad frames are reported (with
+//! their stamp) and skipped. The output bytes depend only on the input and the model: the writer
+//! is deterministic and the pipeline does not depend on the thread count.
+//!
+//! When the recording has a ground-truth topic (`GaussianEllipse`, default
+//! `/gaussloc/ground_truth`), the predictions are matched to it by header stamp and the paper's
+//! metrics (IoU, Overlap, Dice, RVD, MHD) are summarised ([`ReplayReport::metrics`]).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use crate::geometry::Gaussian2;
+use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
+use crate::msgs::{CompressedImage, GaussianEllipse, Image, RosMessage, Time};
+use crate::params::NodeParams;
+use crate::pipeline::{Pipeline, PipelineError, StageTimings};
+use crate::qos::QosSpec;
+use crate::recording::{RecordedMessage, RecordingError, RecordingReader, RecordingWriter};
+
+/// Errors that stop a replay (bad frames do not).
+#[derive(Debug, thiserror::Error)]
+pub enum ReplayError {
+    /// Reading the input or writing the output failed.
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    /// The input and output are the same file.
+    #[error("the output {} is the input", .0.display())]
+    SameFile(PathBuf),
+}
+
+/// What to read and write.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ReplayConfig {
+    /// Raw image topic (`sensor_msgs/Image`).
+    pub image_topic: String,
+    /// Compressed image topic, when enabled.
+    pub compressed_topic: Option<String>,
+    /// Output topic.
+    pub ellipse_topic: String,
+    /// QoS recorded for the output topic.
+    pub ellipse_qos: QosSpec,
+    /// Ground-truth topic (`GaussianEllipse`).
+    pub ground_truth_topic: String,
+}
+
+impl ReplayConfig {
+    /// From the node's parameters: the image topic, plus the compressed topic when
+    /// `use_compressed` is set.
+    pub fn from_params(p: &NodeParams) -> Self {
+        Self {
+            image_topic: p.image_topic.clone(),
+            compressed_topic: p.use_compressed.then(|| p.compressed_topic.clone()),
+            ellipse_topic: p.ellipse_topic.clone(),
+            ellipse_qos: p.ellipse_qos,
+            ground_truth_topic: p.ground_truth_topic.clone(),
+        }
+    }
+}
+
+impl Default for ReplayConfig {
+    fn default() -> Self {
+        Self::from_params(&NodeParams::default())
+    }
+}
+
+/// One image of the replay.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FrameOutcome {
+    /// Index among the images (0-based).
+    pub index: u64,
+    /// Topic it came from.
+    pub topic: String,
+    /// Its header stamp.
+    pub stamp: Time,
+    /// Its log time, ns.
+    pub log_time: u64,
+    /// The ellipse, or why the frame was skipped.
+    pub result: Result<GaussianEllipse, String>,
+    /// Stage timings (zero for failed frames).
+    pub timings: StageTimings,
+}
+
+/// Summary of a replay.
+#[derive(Debug, Clone, Default)]
+pub struct ReplayReport {
+    /// Images seen.
+    pub frames: u64,
+    /// Ellipses written.
+    pub written: u64,
+    /// Skipped frames: stamp (or log time if undecodable) and reason.
+    pub failures: Vec<(Time, String)>,
+    /// Ground-truth messages read.
+    pub ground_truth: u64,
+    /// Metrics over the predictions matched to ground truth by stamp (`None` without ground
+    /// truth); with the number of pairs that could not be evaluated.
+    pub metrics: Option<(MetricsSummary, usize)>,
+    /// Total pipeline time.
+    pub pipeline_time: Duration,
+}
+
+enum Input {
+    Raw(Image),
+    Compressed(CompressedImage),
+}
+
+/// Counts the image messages of a recording from its summary (for a progress bar).
+pub fn count_images(input: &Path, config: &ReplayConfig) -> Option<u64> {
+    let s = crate::recording::summary(input).ok()?;
+    Some(
+        s.topics
+            .iter()
+            .filter(|t| {
+                t.topic == config.image_topic
+                    || config.compressed_topic.as_deref() == Some(t.topic.as_str())
+            })
+            .map(|t| t.message_count)
+            .sum(),
+    )
+}
+
+fn decode_input(msg: &RecordedMessage, config: &ReplayConfig) -> Option<Result<Input, String>> {
+    if msg.topic == config.image_topic {
+        Some(
+            msg.decode::<Image>()
+                .map(Input::Raw)
+                .map_err(|e| e.to_string()),
+        )
+    } else if config.compressed_topic.as_deref() == Some(msg.topic.as_str()) {
+        Some(
+            msg.decode::<CompressedImage>()
+                .map(Input::Compressed)
+                .map_err(|e| e.to_string()),
+        )
+    } else {
+        None
+    }
+}
+
+/// Runs the replay, calling `on_frame` after each image.
+pub fn replay(
+    input: &Path,
+    output: &Path,
+    pipeline: &mut Pipeline,
+    config: &ReplayConfig,
+    mut on_frame: impl FnMut(&FrameOutcome),
+) -> Result<ReplayReport, ReplayError> {
+    if let (Ok(a), Ok(b)) = (input.canonicalize(), output.canonicalize())
+        && a == b
+    {
+        return Err(ReplayError::SameFile(output.to_path_buf()));
+    }
+    let reader = RecordingReader::open(input)?;
+    let mut writer = RecordingWriter::create(output)?;
+    let topic = writer.add_topic::<GaussianEllipse>(&config.ellipse_topic, &config.ellipse_qos)?;
+    let mut report = ReplayReport::default();
+    let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    for msg in reader {
+        let msg = msg?;
+        if msg.topic == config.ground_truth_topic {
+            if let Ok(gt) = msg.decode::<GaussianEllipse>() {
+                report.ground_truth += 1;
+                truths.insert(gt.header.stamp, gt);
+            }
+            continue;
+        }
+        let Some(decoded) = decode_input(&msg, config) else {
+            continue;
+        };
+        let index = report.frames;
+        report.frames += 1;
+        let (stamp, result) = match decoded {
+            Err(e) => (Time::from_nanos(msg.log_time), Err(PipelineErrorText(e))),
+            Ok(Input::Raw(img)) => (
+                img.header.stamp,
+                pipeline
+                    .process_image(&img)
+                    .map_err(PipelineErrorText::from),
+            ),
+            Ok(Input::Compressed(c)) => (
+                c.header.stamp,
+                pipeline
+                    .process_compressed(&c)
+                    .map_err(PipelineErrorText::from),
+            ),
+        };
+        let (result, timings) = match result {
+            Ok(frame) => {
+                writer.write(&topic, msg.log_time, msg.publish_time, &frame.ellipse)?;
+                report.written += 1;
+                report.pipeline_time += frame.timings.total();
+                predictions.insert(stamp, frame.ellipse.clone());
+                (Ok(frame.ellipse), frame.timings)
+            }
+            Err(e) => {
+                report.failures.push((stamp, e.0.clone()));
+                (Err(e.0), StageTimings::default())
+            }
+        };
+        on_frame(&FrameOutcome {
+            index,
+            topic: msg.topic.clone(),
+            stamp,
+            log_time: msg.log_time,
+            result,
+            timings,
+        });
+    }
+    writer.finish()?;
+    if !truths.is_empty() {
+        let mut pairs: Vec<PairMetrics> = Vec::new();
+        let mut unevaluated = 0;
+        for (stamp, pred) in &predictions {
+            let Some(truth) = truths.get(stamp) else {
+                continue;
+            };
+            match evaluate(pred, truth) {
+                Some(m) => pairs.push(m),
+                None => unevaluated += 1,
+            }
+        }
+        report.metrics = Some((MetricsSummary::of(&pairs), unevaluated));
+    }
+    Ok(report)
+}
+
+struct PipelineErrorText(String);
+
+impl From<PipelineError> for PipelineErrorText {
+    fn from(e: PipelineError) -> Self {
+        Self(e.to_string())
+    }
+}
+
+fn gaussian_of(e: &GaussianEllipse) -> Option<Gaussian2> {
+    let c = e.covariance;
+    Gaussian2::from_arrays(e.mean, [[c[0], c[1]], [c[2], c[3]]]).ok()
+}
+
+/// The paper's metrics of one prediction against its ground truth (`None` if either is
+/// degenerate or the truth covers no pixel).
+pub fn evaluate(pred: &GaussianEllipse, truth: &GaussianEllipse) -> Option<PairMetrics> {
+    let (p, t) = (gaussian_of(pred)?, gaussian_of(truth)?);
+    let (w, h) = if truth.image_width > 0 && truth.image_height > 0 {
+        (truth.image_width, truth.image_height)
+    } else {
+        (pred.image_width, pred.image_height)
+    };
+    evaluate_pair(&p.to_ellipse(), &t.to_ellipse(), ImageGrid::new(w, h)).ok()
+}
+
+/// A one-line description of a frame (for the per-frame log).
+pub fn frame_line(f: &FrameOutcome) -> String {
+    let stamp = format!("{}.{:09}", f.stamp.sec, f.stamp.nanosec);
+    match &f.result {
+        Ok(e) => format!(
+            "frame {} stamp {stamp}: mean ({:.2}, {:.2}) px, axes {:.2} × {:.2} px, angle {:.1}°, confidence {:.3}{} [{:.1} ms]",
+            f.index,
+            e.mean[0],
+            e.mean[1],
+            e.semi_major,
+            e.semi_minor,
+            e.angle.to_degrees(),
+            e.confidence,
+            if e.truncated { ", truncated" } else { "" },
+            f.timings.total().as_secs_f64() * 1e3
+        ),
+        Err(reason) => format!(
+            "error: frame {} stamp {stamp} ({}): {reason}; skipped",
+            f.index, f.topic
+        ),
+    }
+}
+
+/// The input topics a recording must have for a replay to do anything.
+pub fn input_type_names() -> [&'static str; 2] {
+    [Image::TYPE_NAME, CompressedImage::TYPE_NAME]
+}

@@ -1,0 +1,151 @@
+//! Replay: a recording generated here → MCAP with one ellipse per image at the same stamps,
+//! metrics against ground truth, bad frames skipped, identical bytes across runs and threads.
+
+mod common;
+
+use std::path::Path;
+
+use common::{ellipse_image, header, ort_available, pipeline};
+use gaussloc::msgs::{CompressedImage, GaussianEllipse, Image};
+use gaussloc::qos::QosSpec;
+use gaussloc::recording::{RecordingReader, RecordingWriter};
+use gaussloc::replay::{ReplayConfig, replay};
+
+const N: u32 = 6;
+
+fn make_recording(path: &Path) {
+    let mut w = RecordingWriter::create(path).unwrap();
+    let img = w
+        .add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+        .unwrap();
+    let gt = w
+        .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
+        .unwrap();
+    let other = w
+        .add_topic::<CompressedImage>("/other", &QosSpec::reliable(10))
+        .unwrap();
+    for i in 0..N {
+        let c = (60.0 + 30.0 * i as f64, 50.0 + 10.0 * i as f64);
+        let t = 1_000_000_000 * (i as u64 + 1);
+        let mut frame = ellipse_image(i, 320, 200, c);
+        if i == 2 {
+            frame.data.truncate(10); // a bad frame
+        }
+        w.write(&img, t + 5, t, &frame).unwrap();
+        // The filled ellipse (axes 18, 10) has the covariance of a uniform ellipse: a²/4.
+        let (s, co) = 0.3f64.sin_cos();
+        let (l1, l2) = (18.0f64.powi(2) / 4.0, 10.0f64.powi(2) / 4.0);
+        let cov = [
+            l1 * co * co + l2 * s * s,
+            (l1 - l2) * s * co,
+            (l1 - l2) * s * co,
+            l1 * s * s + l2 * co * co,
+        ];
+        let truth = GaussianEllipse::from_gaussian(header(i), [c.0, c.1], cov, 1.0, 320, 200);
+        w.write(&gt, t + 6, t, &truth).unwrap();
+        w.write(&other, t + 7, t, &CompressedImage::default())
+            .unwrap();
+    }
+    w.finish().unwrap();
+}
+
+#[test]
+fn replay_writes_one_ellipse_per_image() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    let out = dir.path().join("out.mcap");
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let mut lines = Vec::new();
+    let report = replay(&input, &out, &mut p, &ReplayConfig::default(), |f| {
+        lines.push(gaussloc::replay::frame_line(f))
+    })
+    .unwrap();
+    assert_eq!(report.frames, N as u64);
+    assert_eq!(report.written, N as u64 - 1);
+    assert_eq!(report.failures.len(), 1);
+    assert_eq!(report.failures[0].0, header(2).header_stamp());
+    assert!(
+        lines[2].starts_with("error: frame 2 stamp 1700000002.000002000"),
+        "{}",
+        lines[2]
+    );
+    let (metrics, unevaluated) = report.metrics.unwrap();
+    assert_eq!((metrics.iou.count, unevaluated), (N as usize - 1, 0));
+    assert!(metrics.iou.mean > 0.3, "{metrics:?}");
+
+    let msgs: Vec<_> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    assert_eq!(msgs.len(), N as usize - 1);
+    let mut k = 0;
+    for i in 0..N {
+        if i == 2 {
+            continue;
+        }
+        let m = &msgs[k];
+        k += 1;
+        let t = 1_000_000_000 * (i as u64 + 1);
+        assert_eq!(
+            (m.topic.as_str(), m.log_time, m.publish_time),
+            ("/gaussloc/ellipse", t + 5, t)
+        );
+        let e: GaussianEllipse = m.decode().unwrap();
+        assert_eq!(e.header, header(i));
+        let c = (60.0 + 30.0 * i as f64, 50.0 + 10.0 * i as f64);
+        assert!(
+            (e.mean[0] - c.0).abs() < 8.0 && (e.mean[1] - c.1).abs() < 8.0,
+            "{e:?}"
+        );
+    }
+}
+
+#[test]
+fn replay_bytes_are_identical_across_runs_and_threads() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    // Same file name in different folders: rosbag2's metadata records the file name.
+    let run = |name: &str, threads| {
+        let sub = dir.path().join(name);
+        std::fs::create_dir_all(&sub).unwrap();
+        let out = sub.join("out.mcap");
+        let mut p = pipeline("gray_letterbox.onnx", threads);
+        replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+        std::fs::read(out).unwrap()
+    };
+    let a = run("a", 1);
+    assert_eq!(a, run("b", 1));
+    assert_eq!(a, run("c", 2));
+    assert_eq!(a, run("d", 0));
+}
+
+#[test]
+fn replay_refuses_to_overwrite_its_input() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    assert!(replay(&input, &input, &mut p, &ReplayConfig::default(), |_| {}).is_err());
+    assert!(RecordingReader::open(&input).unwrap().all(|m| m.is_ok()));
+}
+
+trait Stamp {
+    fn header_stamp(&self) -> gaussloc::msgs::Time;
+}
+
+impl Stamp for gaussloc::msgs::Header {
+    fn header_stamp(&self) -> gaussloc::msgs::Time {
+        self.stamp
+    }
+}
