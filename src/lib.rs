@@ -15,6 +15,7 @@
 
 pub mod camera;
 pub mod dataset;
+pub mod debug_image;
 pub mod distances;
 pub mod edsnt;
 pub mod geometry;
@@ -22,6 +23,7 @@ pub mod inference;
 pub mod labels;
 pub mod metrics;
 pub mod msgs;
+pub mod node;
 pub mod params;
 pub mod pipeline;
 pub mod preprocess;

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod labels;
+mod node;
 mod replay;
 
 #[derive(Parser)]
@@ -24,6 +25,8 @@ enum Command {
     Labels(labels::LabelsArgs),
     /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
     Replay(replay::ReplayArgs),
+    /// Run the ROS 2 node (images in, ellipses out).
+    Node(node::NodeArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -32,6 +35,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
         Command::Replay(a) => replay::run(a),
+        Command::Node(a) => node::run_node(a),
     };
     match result {
         Ok(code) => code,
@@ -42,10 +46,12 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`).
+/// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`, with
+/// RustDDS's chatty discovery logs at `warn`).
 fn init_tracing() {
     use tracing_subscriber::EnvFilter;
-    let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
+    let filter =
+        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,rustdds=warn"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)

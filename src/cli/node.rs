@@ -1,0 +1,68 @@
+//! `gaussloc node [--model M] [--ros-args …]`: the ROS 2 node.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result};
+use clap::Args;
+
+use gaussloc::inference::{InferenceOptions, Model, resolve_model_path};
+use gaussloc::node::{DdsEnv, run};
+use gaussloc::params::RosArgs;
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+
+#[derive(Args, Debug)]
+pub struct NodeArgs {
+    /// Model (overrides the `model_path` parameter; default: the bundled models/gaussloc.onnx).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// ROS arguments: `--ros-args --params-file F -p name:=value -r __ns:=/x -r __node:=n`.
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "ROS_ARGS"
+    )]
+    ros_args: Vec<String>,
+}
+
+pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
+    let ros = RosArgs::parse(&a.ros_args)?;
+    if let Some(extra) = ros.other.first() {
+        anyhow::bail!("unexpected argument {extra:?} (ROS arguments go after --ros-args)");
+    }
+    let (mut params, names) = ros.resolve("gaussloc")?;
+    if let Some(m) = &a.model {
+        params.model_path = m.display().to_string();
+    }
+    let env = DdsEnv::from_env()?;
+    let model_path = resolve_model_path(&params.model_path);
+    let model = Model::load(
+        &model_path,
+        &InferenceOptions {
+            threads: params.threads,
+            execution_provider: params.execution_provider,
+        },
+    )
+    .with_context(|| format!("loading the model {}", model_path.display()))?;
+    let pipeline = Pipeline::new(
+        model,
+        PipelineOptions {
+            resize: params.resize,
+            confidence: params.confidence,
+        },
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = Arc::clone(&stop);
+    ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            // Second signal: leave now.
+            std::process::exit(130);
+        }
+    })
+    .context("installing the SIGINT/SIGTERM handler")?;
+    tracing::info!(node = %names.fully_qualified(), domain = env.domain_id, localhost_only = env.localhost_only, "starting");
+    let stats = run(&params, &names, &env, pipeline, stop)?;
+    tracing::info!(?stats, "stopped");
+    Ok(std::process::ExitCode::SUCCESS)
+}

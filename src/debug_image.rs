@@ -1,0 +1,167 @@
+//! The node's debug outputs: the image with the ellipse drawn over it and the heatmap inset
+//! (`sensor_msgs/Image`, `rgb8`), and a `visualization_msgs/Marker` of the ellipse in 3-D.
+
+use crate::msgs::{CameraInfo, ColorRGBA, GaussianEllipse, Image, Marker, Point, Pose, Vector3};
+use crate::preprocess::ImageView;
+
+/// Number of points of the drawn and marker ellipses.
+const ELLIPSE_POINTS: usize = 72;
+
+/// The image (as `rgb8`, header copied) with the 1-σ ellipse (red) and its centre drawn, and
+/// the heatmap (`hw × hh`, any scale) as a "hot" colour-mapped inset in the top-left corner,
+/// a quarter of the image width wide.
+pub fn render(
+    view: &ImageView<'_>,
+    ellipse: &GaussianEllipse,
+    heatmap: &[f32],
+    hw: usize,
+    hh: usize,
+) -> Image {
+    let (w, h) = (view.width() as usize, view.height() as usize);
+    let mut data = vec![0u8; w * h * 3];
+    for y in 0..h {
+        let row = &mut data[y * w * 3..(y + 1) * w * 3];
+        for (x, px) in row.chunks_exact_mut(3).enumerate() {
+            let c = view.rgb(x as u32, y as u32);
+            px[0] = c[0].round().clamp(0.0, 255.0) as u8;
+            px[1] = c[1].round().clamp(0.0, 255.0) as u8;
+            px[2] = c[2].round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    // Heatmap inset.
+    if hw > 0 && hh > 0 && heatmap.len() == hw * hh {
+        let iw = (w / 4).max(1);
+        let ih = (iw * hh / hw).clamp(1, h);
+        let max = heatmap.iter().copied().fold(0.0f32, f32::max);
+        if max > 0.0 {
+            for y in 0..ih {
+                let sy = y * hh / ih;
+                for x in 0..iw {
+                    let sx = x * hw / iw;
+                    let v = (heatmap[sy * hw + sx] / max).clamp(0.0, 1.0);
+                    let px = &mut data[(y * w + x) * 3..(y * w + x) * 3 + 3];
+                    px.copy_from_slice(&hot(v));
+                }
+            }
+        }
+    }
+    // Ellipse outline and centre.
+    let mut plot = |x: f64, y: f64, c: [u8; 3]| {
+        for dy in 0..2 {
+            for dx in 0..2 {
+                let (xi, yi) = ((x.round() as i64) + dx, (y.round() as i64) + dy);
+                if xi >= 0 && yi >= 0 && (xi as usize) < w && (yi as usize) < h {
+                    let o = (yi as usize * w + xi as usize) * 3;
+                    data[o..o + 3].copy_from_slice(&c);
+                }
+            }
+        }
+    };
+    let red = [255, 32, 32];
+    let steps = (ellipse.semi_major * 8.0).clamp(ELLIPSE_POINTS as f64, 4000.0) as usize;
+    for i in 0..steps {
+        let (x, y) = ellipse_point(ellipse, i as f64 / steps as f64);
+        plot(x, y, red);
+    }
+    for d in -4..=4 {
+        plot(ellipse.mean[0] + d as f64, ellipse.mean[1], [255, 255, 0]);
+        plot(ellipse.mean[0], ellipse.mean[1] + d as f64, [255, 255, 0]);
+    }
+    Image::rgb8(ellipse.header.clone(), w as u32, h as u32, data)
+}
+
+/// The "hot" colour map: black → red → yellow → white.
+fn hot(v: f32) -> [u8; 3] {
+    let r = (v * 3.0).clamp(0.0, 1.0);
+    let g = (v * 3.0 - 1.0).clamp(0.0, 1.0);
+    let b = (v * 3.0 - 2.0).clamp(0.0, 1.0);
+    [(r * 255.0) as u8, (g * 255.0) as u8, (b * 255.0) as u8]
+}
+
+/// The point at fraction `t` of the way round the 1-σ ellipse, px.
+fn ellipse_point(e: &GaussianEllipse, t: f64) -> (f64, f64) {
+    let a = t * std::f64::consts::TAU;
+    let (s, c) = e.angle.sin_cos();
+    let (u, v) = (e.semi_major * a.cos(), e.semi_minor * a.sin());
+    (e.mean[0] + c * u - s * v, e.mean[1] + s * u + c * v)
+}
+
+/// A `LINE_STRIP` marker of the ellipse back-projected onto the plane `z = depth` (m) of the
+/// camera's optical frame (the image's `frame_id`), through the intrinsics `K` of `info`
+/// (distortion ignored). `None` when `K` is unusable.
+pub fn marker(ellipse: &GaussianEllipse, info: &CameraInfo, depth: f64) -> Option<Marker> {
+    let k = info.k;
+    let (fx, fy, cx, cy) = (k[0], k[4], k[2], k[5]);
+    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
+        return None;
+    }
+    let points = (0..=ELLIPSE_POINTS)
+        .map(|i| {
+            let (u, v) = ellipse_point(ellipse, i as f64 / ELLIPSE_POINTS as f64);
+            Point {
+                x: (u - cx) / fx * depth,
+                y: (v - cy) / fy * depth,
+                z: depth,
+            }
+        })
+        .collect();
+    Some(Marker {
+        header: ellipse.header.clone(),
+        ns: "gaussloc".into(),
+        id: 0,
+        r#type: Marker::LINE_STRIP,
+        action: Marker::ADD,
+        pose: Pose::default(),
+        scale: Vector3 {
+            x: 0.002 * depth,
+            y: 0.0,
+            z: 0.0,
+        },
+        color: ColorRGBA {
+            r: 1.0,
+            g: 0.2,
+            b: 0.2,
+            a: 1.0,
+        },
+        points,
+        ..Default::default()
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msgs::Header;
+    use crate::preprocess::PixelFormat;
+
+    #[test]
+    fn draws_and_projects() {
+        let data = vec![50u8; 40 * 30];
+        let view = ImageView::new(&data, 40, 30, 40, PixelFormat::Mono8).unwrap();
+        let e = GaussianEllipse::from_gaussian(
+            Header::default(),
+            [20.0, 15.0],
+            [100.0, 0.0, 0.0, 64.0],
+            1.0,
+            40,
+            30,
+        );
+        let img = render(&view, &e, &[0.0, 1.0, 0.5, 0.0], 2, 2);
+        assert_eq!(
+            (img.width, img.height, img.encoding.as_str()),
+            (40, 30, "rgb8")
+        );
+        assert!(img.is_consistent());
+        // The rightmost point of the ellipse (30, 15) is red.
+        let o = (15 * 40 + 30) * 3;
+        assert_eq!(&img.data[o..o + 3], &[255, 32, 32]);
+        let info = CameraInfo {
+            k: [100.0, 0.0, 20.0, 0.0, 100.0, 15.0, 0.0, 0.0, 1.0],
+            ..Default::default()
+        };
+        let m = marker(&e, &info, 10.0).unwrap();
+        assert_eq!(m.points.len(), ELLIPSE_POINTS + 1);
+        assert!((m.points[0].x - 1.0).abs() < 1e-12 && m.points[0].z == 10.0);
+        assert!(marker(&e, &CameraInfo::default(), 10.0).is_none());
+    }
+}

@@ -1,0 +1,556 @@
+//! The ROS 2 node (ros2-client on RustDDS): images in, `gaussloc_msgs/GaussianEllipse` out.
+//!
+//! * **DDS set-up**: `ROS_DOMAIN_ID` (default 0) selects the domain;
+//!   `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` or `ROS_LOCALHOST_ONLY=1` restricts the
+//!   participant to the loopback interface ([`DdsEnv::from_env`]). ros2-client reads neither, so
+//!   the node builds the `DomainParticipant` itself.
+//! * **Parameters** ([`crate::params::NodeParams`]) are declared on the node, so `ros2 param
+//!   list/get` shows them; they are read once at start-up (a `set` is refused: restart the node
+//!   to change them).
+//! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
+//!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
+//!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
+//! * **Outputs**: `ellipse_topic` for every processed frame, with the image's header; the debug
+//!   image and the marker only while someone subscribes to them (the marker also needs a
+//!   `CameraInfo` on `camera_info_topic`).
+//! * **Logging**: `/rosout` (through `rosout!`, which also emits a `tracing` event) plus
+//!   `tracing` on stderr.
+//! * **Shutdown**: SIGINT/SIGTERM set a flag; the loop exits within 100 ms, the spinner is stopped
+//!   and the DDS entities are dropped in order so that RustDDS announces the node's departure.
+
+use std::net::{IpAddr, Ipv4Addr};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::log::LogLevel;
+use ros2_client::{
+    Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher,
+    QosProfile, Subscription, rosout,
+};
+
+use crate::debug_image;
+use crate::msgs::{CameraInfo, CompressedImage, GaussianEllipse, Image, Marker};
+use crate::params::{NodeNames, NodeParams, ParamValue};
+use crate::pipeline::{FrameResult, Pipeline, PipelineError};
+use crate::preprocess::{Decoder, ImageView};
+use crate::qos::{Durability, QosSpec, Reliability};
+
+/// Errors that stop the node.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// A ROS environment variable has an invalid value.
+    #[error("environment variable {name}={value:?}: {reason}")]
+    Env {
+        /// The variable.
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// What is wrong.
+        reason: &'static str,
+    },
+    /// DDS / ROS entities could not be created.
+    #[error("cannot create {what}: {detail}")]
+    Create {
+        /// What.
+        what: String,
+        /// Why.
+        detail: String,
+    },
+}
+
+/// The DDS settings taken from the ROS environment variables.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DdsEnv {
+    /// `ROS_DOMAIN_ID` (0–232).
+    pub domain_id: u16,
+    /// Loopback only.
+    pub localhost_only: bool,
+}
+
+impl DdsEnv {
+    /// Reads `ROS_DOMAIN_ID`, `ROS_AUTOMATIC_DISCOVERY_RANGE` and `ROS_LOCALHOST_ONLY`.
+    pub fn from_env() -> Result<Self, NodeError> {
+        Self::from_vars(|k| std::env::var(k).ok())
+    }
+
+    /// As [`DdsEnv::from_env`], from any variable lookup.
+    pub fn from_vars(get: impl Fn(&str) -> Option<String>) -> Result<Self, NodeError> {
+        let domain_id = match get("ROS_DOMAIN_ID").filter(|s| !s.trim().is_empty()) {
+            None => 0,
+            Some(v) => match v.trim().parse::<u16>() {
+                Ok(d) if d <= 232 => d,
+                _ => {
+                    return Err(NodeError::Env {
+                        name: "ROS_DOMAIN_ID",
+                        value: v,
+                        reason: "expected an integer in 0..=232",
+                    });
+                }
+            },
+        };
+        let range = get("ROS_AUTOMATIC_DISCOVERY_RANGE").map(|s| s.trim().to_ascii_uppercase());
+        let localhost_only = match range.as_deref() {
+            Some("LOCALHOST") => true,
+            Some("SUBNET") | Some("SYSTEM_DEFAULT") | Some("OFF") => false,
+            _ => get("ROS_LOCALHOST_ONLY").is_some_and(|v| v.trim() == "1"),
+        };
+        Ok(Self {
+            domain_id,
+            localhost_only,
+        })
+    }
+}
+
+/// Counters of a node run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NodeStats {
+    /// Image samples taken from DDS.
+    pub received: u64,
+    /// Frames processed (the newest of each drain).
+    pub processed: u64,
+    /// Samples skipped because a newer one was waiting.
+    pub dropped: u64,
+    /// Frames the pipeline refused.
+    pub failed: u64,
+    /// Ellipses published.
+    pub published: u64,
+}
+
+/// Converts a [`QosSpec`] to ros2-client's profile.
+pub fn qos_profile(q: &QosSpec) -> QosProfile {
+    use ros2_client::qos::{Durability as D, History, WhenFull};
+    let p = QosProfile::subscription_default().history(History::KeepLast {
+        depth: q.depth.max(1) as usize,
+    });
+    let p = match q.reliability {
+        Reliability::BestEffort => p.reliability_best_effort(),
+        Reliability::Reliable => p.reliability_reliable(WhenFull::DEFAULT),
+    };
+    p.durability(match q.durability {
+        Durability::Volatile => D::Volatile,
+        Durability::TransientLocal => D::TransientLocal,
+    })
+}
+
+fn to_ros_value(v: &ParamValue) -> ParameterValue {
+    match v {
+        ParamValue::Bool(b) => ParameterValue::Boolean(*b),
+        ParamValue::Integer(i) => ParameterValue::Integer(*i),
+        ParamValue::Double(d) => ParameterValue::Double(*d),
+        ParamValue::String(s) => ParameterValue::String(s.clone()),
+        ParamValue::BoolArray(v) => ParameterValue::BooleanArray(v.clone()),
+        ParamValue::IntegerArray(v) => ParameterValue::IntegerArray(v.clone()),
+        ParamValue::DoubleArray(v) => ParameterValue::DoubleArray(v.clone()),
+        ParamValue::StringArray(v) => ParameterValue::StringArray(v.clone()),
+    }
+}
+
+fn create_err(what: impl Into<String>) -> impl FnOnce(String) -> NodeError {
+    let what = what.into();
+    move |detail| NodeError::Create { what, detail }
+}
+
+/// Creates the DDS context for `env` (loopback-only participant when asked).
+pub fn context(env: &DdsEnv) -> Result<Context, NodeError> {
+    let mut b = DomainParticipantBuilder::new(env.domain_id);
+    if env.localhost_only {
+        b = b.with_only_networks([IpAddr::V4(Ipv4Addr::LOCALHOST)]);
+    }
+    let dp = b
+        .build()
+        .map_err(|e| create_err("the DDS participant")(e.to_string()))?;
+    Context::from_domain_participant(dp).map_err(|e| create_err("the ROS context")(e.to_string()))
+}
+
+/// A topic name resolved against the node's namespace (`~` is not supported).
+pub fn fully_qualified(namespace: &str, topic: &str) -> String {
+    if topic.starts_with('/') {
+        topic.to_string()
+    } else if namespace == "/" {
+        format!("/{topic}")
+    } else {
+        format!("{namespace}/{topic}")
+    }
+}
+
+fn topic_name(name: &str) -> Result<Name, NodeError> {
+    Name::parse(name).map_err(|e| create_err(format!("topic {name:?}"))(format!("{e:?}")))
+}
+
+enum ImageSub {
+    Raw(Subscription<Image>),
+    Compressed(Subscription<CompressedImage>),
+}
+
+enum Frame {
+    Raw(Image),
+    Compressed(CompressedImage),
+}
+
+impl ImageSub {
+    fn take(&self) -> Result<Option<Frame>, String> {
+        match self {
+            Self::Raw(s) => s
+                .take()
+                .map(|o| o.map(|(m, _)| Frame::Raw(m)))
+                .map_err(|e| format!("{e:?}")),
+            Self::Compressed(s) => s
+                .take()
+                .map(|o| o.map(|(m, _)| Frame::Compressed(m)))
+                .map_err(|e| format!("{e:?}")),
+        }
+    }
+
+    async fn wait(&self) -> Result<Frame, String> {
+        match self {
+            Self::Raw(s) => s
+                .async_take()
+                .await
+                .map(|(m, _)| Frame::Raw(m))
+                .map_err(|e| format!("{e:?}")),
+            Self::Compressed(s) => s
+                .async_take()
+                .await
+                .map(|(m, _)| Frame::Compressed(m))
+                .map_err(|e| format!("{e:?}")),
+        }
+    }
+}
+
+/// Runs the node until `stop` is set. `pipeline` must have been built with the parameters'
+/// model (the caller loads it, so that a bad model is reported before any DDS traffic).
+pub fn run(
+    params: &NodeParams,
+    names: &NodeNames,
+    env: &DdsEnv,
+    mut pipeline: Pipeline,
+    stop: Arc<AtomicBool>,
+) -> Result<NodeStats, NodeError> {
+    let ctx = context(env)?;
+    let mut options = NodeOptions::new()
+        .enable_rosout(true)
+        .start_parameter_services(true);
+    for (name, value) in params.to_parameters() {
+        options = options.declare_parameter(&name, to_ros_value(&value));
+    }
+    // The validator also sees the declarations: accept them until the node exists.
+    let locked = Arc::new(AtomicBool::new(false));
+    let lock = Arc::clone(&locked);
+    options = options.parameter_validator(Box::new(move |name: &str, _v: &ParameterValue| {
+        if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
+            Ok(())
+        } else {
+            Err(format!(
+                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it"
+            ))
+        }
+    }));
+    let node_name = NodeName::new(&names.namespace, &names.name)
+        .map_err(|e| create_err("the node name")(format!("{e:?}")))?;
+    let mut node = ctx
+        .new_node(node_name, options)
+        .map_err(|e| create_err("the node")(format!("{e:?}")))?;
+    locked.store(true, Ordering::SeqCst);
+
+    let image_qos = qos_profile(&params.image_qos);
+    let image_sub = if params.use_compressed {
+        let t = node
+            .create_topic(
+                &topic_name(&params.compressed_topic)?,
+                MessageTypeName::new("sensor_msgs", "CompressedImage"),
+                &image_qos,
+            )
+            .map_err(|e| create_err("the image topic")(format!("{e:?}")))?;
+        ImageSub::Compressed(
+            node.create_subscription(&t, Some(image_qos.clone()))
+                .map_err(|e| create_err("the image subscription")(format!("{e:?}")))?,
+        )
+    } else {
+        let t = node
+            .create_topic(
+                &topic_name(&params.image_topic)?,
+                MessageTypeName::new("sensor_msgs", "Image"),
+                &image_qos,
+            )
+            .map_err(|e| create_err("the image topic")(format!("{e:?}")))?;
+        ImageSub::Raw(
+            node.create_subscription(&t, Some(image_qos.clone()))
+                .map_err(|e| create_err("the image subscription")(format!("{e:?}")))?,
+        )
+    };
+    let info_qos = qos_profile(&params.camera_info_qos);
+    let info_topic = node
+        .create_topic(
+            &topic_name(&params.camera_info_topic)?,
+            MessageTypeName::new("sensor_msgs", "CameraInfo"),
+            &info_qos,
+        )
+        .map_err(|e| create_err("the camera_info topic")(format!("{e:?}")))?;
+    let info_sub: Subscription<CameraInfo> = node
+        .create_subscription(&info_topic, Some(info_qos))
+        .map_err(|e| create_err("the camera_info subscription")(format!("{e:?}")))?;
+
+    let mk_pub = |node: &mut Node, name: &str, pkg: &str, ty: &str, q: &QosSpec| {
+        let qos = qos_profile(q);
+        let t = node
+            .create_topic(&topic_name(name)?, MessageTypeName::new(pkg, ty), &qos)
+            .map_err(|e| create_err(format!("topic {name}"))(format!("{e:?}")))?;
+        Ok::<_, NodeError>((t, qos))
+    };
+    let (t, q) = mk_pub(
+        &mut node,
+        &params.ellipse_topic,
+        "gaussloc_msgs",
+        "GaussianEllipse",
+        &params.ellipse_qos,
+    )?;
+    let ellipse_pub: Publisher<GaussianEllipse> = node
+        .create_publisher(&t, Some(q))
+        .map_err(|e| create_err("the ellipse publisher")(format!("{e:?}")))?;
+    let (t, q) = mk_pub(
+        &mut node,
+        &params.debug_image_topic,
+        "sensor_msgs",
+        "Image",
+        &params.debug_image_qos,
+    )?;
+    let debug_pub: Publisher<Image> = node
+        .create_publisher(&t, Some(q))
+        .map_err(|e| create_err("the debug image publisher")(format!("{e:?}")))?;
+    let (t, q) = mk_pub(
+        &mut node,
+        &params.marker_topic,
+        "visualization_msgs",
+        "Marker",
+        &params.marker_qos,
+    )?;
+    let marker_pub: Publisher<Marker> = node
+        .create_publisher(&t, Some(q))
+        .map_err(|e| create_err("the marker publisher")(format!("{e:?}")))?;
+
+    let spinner = node
+        .spinner()
+        .map_err(|e| create_err("the spinner")(format!("{e:?}")))?;
+    let spin_thread = std::thread::Builder::new()
+        .name("ros2-spinner".into())
+        .spawn(move || {
+            if let Err(e) = smol::block_on(spinner.spin()) {
+                tracing::error!("spinner stopped: {e:?}");
+            }
+        })
+        .map_err(|e| create_err("the spinner thread")(e.to_string()))?;
+
+    let spec = pipeline.spec().clone();
+    rosout!(
+        node,
+        LogLevel::Info,
+        "gaussloc {} ({}): model {} ({}×{} {:?}, {}), domain {}{}, listening on {}",
+        env!("CARGO_PKG_VERSION"),
+        ros2_client::COMPILED_ROS_DISTRO,
+        params.model_path,
+        spec.width,
+        spec.height,
+        spec.color,
+        pipeline.resize_mode(),
+        env.domain_id,
+        if env.localhost_only {
+            " (localhost only)"
+        } else {
+            ""
+        },
+        if params.use_compressed {
+            &params.compressed_topic
+        } else {
+            &params.image_topic
+        }
+    );
+
+    // Publisher::get_subscription_count logs an error until a reader matched; count the
+    // discovered readers of the topic instead.
+    let debug_fq = fully_qualified(&names.namespace, &params.debug_image_topic);
+    let marker_fq = fully_qualified(&names.namespace, &params.marker_topic);
+    let mut stats = NodeStats::default();
+    let mut camera_info: Option<CameraInfo> = None;
+    let mut debug_decoder = Decoder::new();
+    let mut last_report = Instant::now();
+    while !stop.load(Ordering::SeqCst) {
+        // Wait for a sample (at most 100 ms, to notice the stop flag).
+        let first = smol::block_on(smol::future::or(
+            async { Some(image_sub.wait().await) },
+            async {
+                smol::Timer::after(Duration::from_millis(100)).await;
+                None
+            },
+        ));
+        while let Ok(Some((info, _))) = info_sub.take() {
+            camera_info = Some(info);
+        }
+        let mut latest = match first {
+            None => continue,
+            Some(Err(e)) => {
+                rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
+                continue;
+            }
+            Some(Ok(f)) => f,
+        };
+        stats.received += 1;
+        // Drain: keep the newest.
+        loop {
+            match image_sub.take() {
+                Ok(Some(f)) => {
+                    stats.received += 1;
+                    stats.dropped += 1;
+                    latest = f;
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
+                    break;
+                }
+            }
+        }
+        let result: Result<FrameResult, PipelineError> = match &latest {
+            Frame::Raw(img) => pipeline.process_image(img),
+            Frame::Compressed(c) => pipeline.process_compressed(c),
+        };
+        let frame = match result {
+            Ok(f) => f,
+            Err(e) => {
+                stats.failed += 1;
+                let stamp = match &latest {
+                    Frame::Raw(i) => i.header.stamp,
+                    Frame::Compressed(c) => c.header.stamp,
+                };
+                rosout!(
+                    node,
+                    LogLevel::Error,
+                    "frame {}.{:09}: {e}; skipped",
+                    stamp.sec,
+                    stamp.nanosec
+                );
+                continue;
+            }
+        };
+        stats.processed += 1;
+        match ellipse_pub.publish(frame.ellipse.clone()) {
+            Ok(()) => stats.published += 1,
+            Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
+        }
+        if node.subscription_count(&debug_fq) > 0 {
+            let (hm, hw, hh) = pipeline.heatmap();
+            let view = match &latest {
+                Frame::Raw(img) => ImageView::from_image(img).ok(),
+                Frame::Compressed(c) => debug_decoder.decode(c).ok(),
+            };
+            if let Some(view) = view {
+                let img = debug_image::render(&view, &frame.ellipse, hm, hw, hh);
+                if let Err(e) = debug_pub.publish(img) {
+                    tracing::debug!("debug image not published: {e:?}");
+                }
+            }
+        }
+        if node.subscription_count(&marker_fq) > 0
+            && let Some(info) = &camera_info
+            && let Some(m) = debug_image::marker(&frame.ellipse, info, params.marker_depth)
+            && let Err(e) = marker_pub.publish(m)
+        {
+            tracing::debug!("marker not published: {e:?}");
+        }
+        tracing::debug!(
+            stamp = %format!("{}.{:09}", frame.ellipse.header.stamp.sec, frame.ellipse.header.stamp.nanosec),
+            mean_x = frame.ellipse.mean[0],
+            mean_y = frame.ellipse.mean[1],
+            confidence = frame.ellipse.confidence,
+            ms = frame.timings.total().as_secs_f64() * 1e3,
+            "frame"
+        );
+        if last_report.elapsed() > Duration::from_secs(10) {
+            last_report = Instant::now();
+            tracing::info!(
+                received = stats.received,
+                processed = stats.processed,
+                dropped = stats.dropped,
+                failed = stats.failed,
+                "status"
+            );
+        }
+    }
+    rosout!(
+        node,
+        LogLevel::Info,
+        "shutting down: {} images received, {} processed, {} dropped (newer frame waiting), {} failed",
+        stats.received,
+        stats.processed,
+        stats.dropped,
+        stats.failed
+    );
+    node.stop_spinner();
+    let _ = spin_thread.join();
+    drop(image_sub);
+    drop(info_sub);
+    drop(ellipse_pub);
+    drop(debug_pub);
+    drop(marker_pub);
+    drop(node);
+    drop(ctx);
+    Ok(stats)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn environment() {
+        let env = |pairs: &'static [(&'static str, &'static str)]| {
+            DdsEnv::from_vars(move |k| {
+                pairs
+                    .iter()
+                    .find(|(n, _)| *n == k)
+                    .map(|(_, v)| v.to_string())
+            })
+        };
+        assert_eq!(
+            env(&[]).unwrap(),
+            DdsEnv {
+                domain_id: 0,
+                localhost_only: false
+            }
+        );
+        assert_eq!(
+            env(&[("ROS_DOMAIN_ID", "42"), ("ROS_LOCALHOST_ONLY", "1")]).unwrap(),
+            DdsEnv {
+                domain_id: 42,
+                localhost_only: true
+            }
+        );
+        assert!(
+            env(&[("ROS_AUTOMATIC_DISCOVERY_RANGE", "localhost")])
+                .unwrap()
+                .localhost_only
+        );
+        assert!(
+            !env(&[
+                ("ROS_AUTOMATIC_DISCOVERY_RANGE", "SUBNET"),
+                ("ROS_LOCALHOST_ONLY", "1")
+            ])
+            .unwrap()
+            .localhost_only
+        );
+        assert!(env(&[("ROS_DOMAIN_ID", "300")]).is_err());
+        assert!(env(&[("ROS_DOMAIN_ID", "x")]).is_err());
+    }
+
+    #[test]
+    fn qos_conversion() {
+        use ros2_client::qos::{History, Reliability as R};
+        let p = qos_profile(&QosSpec::sensor_data());
+        assert_eq!(p.reliability, R::BestEffort);
+        assert_eq!(p.history, History::KeepLast { depth: 5 });
+        let p = qos_profile(&QosSpec::reliable(1).with_durability(Durability::TransientLocal));
+        assert!(matches!(p.reliability, R::Reliable { .. }));
+        assert_eq!(p.durability, ros2_client::qos::Durability::TransientLocal);
+    }
+}
