@@ -1,0 +1,39 @@
+# gaussloc node: every parameter at its default.
+# Usage: gaussloc node --ros-args --params-file launch-configs/default.yaml
+gaussloc:
+  ros__parameters:
+    model_path: "models/gaussloc.onnx"
+    image_topic: "/camera/image_raw"
+    use_compressed: false
+    compressed_topic: "/camera/image_raw/compressed"
+    camera_info_topic: "/camera/camera_info"
+    pose_topic: "/camera/pose"
+    ellipse_topic: "/gaussloc/ellipse"
+    debug_image_topic: "/gaussloc/debug_image"
+    marker_topic: "/gaussloc/marker"
+    ground_truth_topic: "/gaussloc/ground_truth"
+    threads: 0
+    execution_provider: "cpu"
+    resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
+    confidence: true
+    marker_depth: 10.0
+    image_qos:            # sensor data: best effort, volatile, keep last 5
+      reliability: "best_effort"
+      durability: "volatile"
+      depth: 5
+    camera_info_qos:
+      reliability: "best_effort"
+      durability: "volatile"
+      depth: 5
+    ellipse_qos:
+      reliability: "reliable"
+      durability: "volatile"
+      depth: 10
+    debug_image_qos:
+      reliability: "reliable"
+      durability: "volatile"
+      depth: 1
+    marker_qos:
+      reliability: "reliable"
+      durability: "volatile"
+      depth: 10

@@ -1,0 +1,42 @@
+"""ROS 2 launch file for the gaussloc node.
+
+    ros2 launch launch-configs/gaussloc.launch.py params:=launch-configs/approach.yaml
+    ros2 launch launch-configs/gaussloc.launch.py binary:=/path/to/gaussloc namespace:=/chaser
+
+The node is a plain executable (Rust, ros2-client), started with ExecuteProcess:
+``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS``.
+"""
+
+import os
+
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, ExecuteProcess
+from launch.substitutions import LaunchConfiguration
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+REPO = os.path.dirname(HERE)
+
+
+def generate_launch_description():
+    default_binary = os.path.join(REPO, "target", "release", "gaussloc")
+    if not os.path.exists(default_binary):
+        default_binary = "gaussloc"  # on PATH
+    return LaunchDescription([
+        DeclareLaunchArgument(
+            "params", default_value=os.path.join(HERE, "default.yaml"),
+            description="ROS 2 parameter file (default.yaml, approach.yaml, flyaround.yaml, tumbling.yaml)"),
+        DeclareLaunchArgument(
+            "binary", default_value=default_binary, description="the gaussloc executable"),
+        DeclareLaunchArgument("namespace", default_value="/", description="node namespace"),
+        DeclareLaunchArgument("log_level", default_value="info", description="RUST_LOG filter"),
+        ExecuteProcess(
+            cmd=[LaunchConfiguration("binary"), "node", "--ros-args",
+                 "--params-file", LaunchConfiguration("params"),
+                 "-r", ["__ns:=", LaunchConfiguration("namespace")]],
+            cwd=REPO,
+            additional_env={"RUST_LOG": LaunchConfiguration("log_level")},
+            output="screen",
+            emulate_tty=True,
+            sigterm_timeout="10",
+        ),
+    ])

@@ -1,0 +1,44 @@
+//! The shipped parameter files load, and `default.yaml` is exactly the defaults.
+
+use std::path::PathBuf;
+
+use gaussloc::params::NodeParams;
+
+fn config(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("launch-configs")
+        .join(name)
+}
+
+#[test]
+fn default_yaml_is_the_defaults() {
+    assert_eq!(
+        NodeParams::from_file(&config("default.yaml")).unwrap(),
+        NodeParams::default()
+    );
+}
+
+#[test]
+fn scenario_files_load() {
+    for name in ["approach.yaml", "flyaround.yaml", "tumbling.yaml"] {
+        let p = NodeParams::from_file(&config(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(p.image_topic, "/camera/image_raw", "{name}");
+    }
+    assert_eq!(
+        NodeParams::from_file(&config("approach.yaml"))
+            .unwrap()
+            .image_qos
+            .depth,
+        1
+    );
+}
+
+#[test]
+fn launch_file_passes_the_params_file() {
+    let text = std::fs::read_to_string(config("gaussloc.launch.py")).unwrap();
+    assert!(
+        text.contains("ExecuteProcess")
+            && text.contains("--params-file")
+            && text.contains("\"params\"")
+    );
+}
