@@ -931,10 +931,12 @@ other_node:
 
     #[test]
     fn yaml_round_trip() {
-        let mut p = NodeParams::default();
-        p.threads = 2;
-        p.resize = Some(ResizeMode::Letterbox);
-        p.ellipse_qos = QosSpec::reliable(3).with_durability(Durability::TransientLocal);
+        let p = NodeParams {
+            threads: 2,
+            resize: Some(ResizeMode::Letterbox),
+            ellipse_qos: QosSpec::reliable(3).with_durability(Durability::TransientLocal),
+            ..Default::default()
+        };
         let text = to_yaml(&p, "gaussloc");
         let mut q = NodeParams::default();
         for (k, v) in parse_params_yaml(&text, "/gaussloc").unwrap() {
