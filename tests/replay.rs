@@ -149,3 +149,57 @@ impl Stamp for gaussloc::msgs::Header {
         self.stamp
     }
 }
+
+#[test]
+fn replay_reads_the_compressed_topic_when_enabled() {
+    if !ort_available() {
+        return;
+    }
+    use image::ImageEncoder;
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let raw = w
+        .add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+        .unwrap();
+    let comp = w
+        .add_topic::<CompressedImage>("/camera/image_raw/compressed", &QosSpec::sensor_data())
+        .unwrap();
+    for i in 0..3 {
+        let img = ellipse_image(i, 200, 150, (60.0 + 30.0 * i as f64, 70.0));
+        let mut png = Vec::new();
+        image::codecs::png::PngEncoder::new(&mut png)
+            .write_image(&img.data, 200, 150, image::ExtendedColorType::L8)
+            .unwrap();
+        let t = 10 + i as u64;
+        w.write(&raw, t, t, &img).unwrap();
+        let c = CompressedImage {
+            header: img.header.clone(),
+            format: "png".into(),
+            data: png,
+        };
+        w.write(&comp, t, t, &c).unwrap();
+    }
+    w.finish().unwrap();
+    let config = ReplayConfig {
+        compressed_topic: Some("/camera/image_raw/compressed".into()),
+        ..ReplayConfig::default()
+    };
+    let out = dir.path().join("out.mcap");
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let mut topics = Vec::new();
+    let report = replay(&input, &out, &mut p, &config, |f| {
+        topics.push(f.topic.clone())
+    })
+    .unwrap();
+    assert_eq!((report.frames, report.written), (6, 6));
+    assert!(topics.iter().filter(|t| t.ends_with("compressed")).count() == 3);
+    let e: Vec<GaussianEllipse> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap().decode().unwrap())
+        .collect();
+    // Lossless PNG: each compressed frame gives exactly its raw frame's ellipse.
+    for pair in e.chunks(2) {
+        assert_eq!(pair[0], pair[1]);
+    }
+}

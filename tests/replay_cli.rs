@@ -1,0 +1,90 @@
+//! `gaussloc replay` from the command line: output file, per-frame lines, the error line of a
+//! bad frame, the metrics table, and the model error.
+
+mod common;
+
+use std::process::Command;
+
+use common::{ellipse_image, header, model_path, ort_available};
+use gaussloc::msgs::{GaussianEllipse, Image};
+use gaussloc::qos::QosSpec;
+use gaussloc::recording::{RecordingReader, RecordingWriter};
+
+#[test]
+fn replay_command() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let img = w
+        .add_topic::<Image>("/cam/image", &QosSpec::sensor_data())
+        .unwrap();
+    let gt = w
+        .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
+        .unwrap();
+    for i in 0..3u32 {
+        let mut f = ellipse_image(i, 160, 100, (50.0 + 20.0 * i as f64, 50.0));
+        if i == 1 {
+            f.encoding = "yuv422".into();
+        }
+        w.write(&img, i as u64, i as u64, &f).unwrap();
+        let truth = GaussianEllipse::from_gaussian(
+            header(i),
+            [50.0 + 20.0 * i as f64, 50.0],
+            [70.0, 15.0, 15.0, 30.0],
+            1.0,
+            160,
+            100,
+        );
+        w.write(&gt, i as u64, i as u64, &truth).unwrap();
+    }
+    w.finish().unwrap();
+    let params = dir.path().join("p.yaml");
+    std::fs::write(
+        &params,
+        "gaussloc:\n  ros__parameters:\n    image_topic: /cam/image\n    threads: 1\n",
+    )
+    .unwrap();
+    let out = dir.path().join("out.mcap");
+    let o = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("replay")
+        .arg(&input)
+        .arg("--output")
+        .arg(&out)
+        .arg("--params-file")
+        .arg(&params)
+        .arg("--model")
+        .arg(model_path("gray_letterbox.onnx"))
+        .arg("--no-progress")
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(o.status.success(), "{stderr}");
+    assert!(
+        stdout.contains("frame 0 stamp 1700000000.000000000: mean"),
+        "{stdout}"
+    );
+    assert!(stderr.contains("error: frame 1 stamp 1700000001.000001000 (/cam/image): unsupported image encoding \"yuv422\""), "{stderr}");
+    assert!(
+        stdout.contains("| IoU (↑) |") && stdout.contains("| gaussloc | 2 |"),
+        "{stdout}"
+    );
+    assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
+    assert_eq!(RecordingReader::open(&out).unwrap().count(), 2);
+
+    let o = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("replay")
+        .arg(&input)
+        .args(["--model", "/nonexistent/model.onnx"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("model file /nonexistent/model.onnx not found")
+    );
+}
