@@ -16,7 +16,8 @@ use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
-use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
+use ros2_client::rcl_interfaces::{ListParametersRequest, ListParametersResponse};
+use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
 
 const DOMAIN: u16 = 87;
 const FRAMES: u32 = 4;
@@ -200,6 +201,49 @@ fn node_publishes_the_replays_ellipses() {
         (320, 200, "rgb8")
     );
     assert!(debug.is_consistent());
+
+    // The parameters are declared: `ros2 param list` (rcl_interfaces/ListParameters) sees them.
+    let svc_qos = qos_profile(&QosSpec::reliable(1));
+    let client = node
+        .create_client::<ListParametersRequest, ListParametersResponse>(
+            ServiceMapping::Enhanced,
+            &Name::new("/gaussloc_dds_test", "list_parameters").unwrap(),
+            &ServiceTypeName::new("rcl_interfaces", "ListParameters"),
+            svc_qos.clone(),
+            svc_qos,
+        )
+        .unwrap();
+    let names = smol::block_on(smol::future::or(
+        async {
+            smol::Timer::after(Duration::from_secs(30)).await;
+            panic!("no answer from the node's list_parameters service");
+        },
+        async {
+            client.wait_for_service(&node).await;
+            let id = client
+                .async_send_request(ListParametersRequest {
+                    depth: 0,
+                    prefixes: vec![],
+                })
+                .await
+                .unwrap();
+            client
+                .async_receive_response(id)
+                .await
+                .unwrap()
+                .result
+                .names
+        },
+    ));
+    for want in [
+        "model_path",
+        "image_topic",
+        "threads",
+        "image_qos.reliability",
+        "ellipse_qos.depth",
+    ] {
+        assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
+    }
 
     // Clean shutdown on SIGINT.
     let status = Command::new("kill")
