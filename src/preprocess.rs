@@ -524,7 +524,8 @@ impl Preprocessor {
         )
     }
 
-    /// A pre-processor from explicit parameters (`mean`/`std` one per channel of `color`).
+    /// A pre-processor from explicit parameters (`mean`/`std` one per channel of `color`; a
+    /// single value is used for every channel).
     pub fn with_params(
         net: (u32, u32),
         mode: ResizeMode,
@@ -533,8 +534,20 @@ impl Preprocessor {
         mean: &[f32],
         std: &[f32],
     ) -> Self {
+        let n = match color {
+            ColorMode::Gray => 1,
+            ColorMode::Rgb => 3,
+        };
+        // One value per channel: a single value is broadcast; missing ones default to the
+        // last given (or mean 0, std 1), so that no input can index out of range.
+        let per_channel = |v: &[f32], default: f32| -> Vec<f32> {
+            (0..n)
+                .map(|c| v.get(c).or(v.last()).copied().unwrap_or(default))
+                .collect()
+        };
+        let (mean, std) = (per_channel(mean, 0.0), per_channel(std, 1.0));
         let gain = std.iter().map(|s| pixel_scale / s).collect();
-        let bias = mean.iter().zip(std).map(|(m, s)| -m / s).collect();
+        let bias = mean.iter().zip(&std).map(|(m, s)| -m / s).collect();
         Self {
             net,
             mode,
