@@ -219,6 +219,25 @@ impl ImageSub {
     }
 }
 
+/// Drains a queue after its first sample `first`: returns the newest sample, how many older
+/// ones were skipped, and the read error that stopped the drain, if any.
+pub fn keep_latest<T, E>(
+    first: T,
+    mut take: impl FnMut() -> Result<Option<T>, E>,
+) -> (T, u64, Option<E>) {
+    let (mut latest, mut dropped) = (first, 0);
+    loop {
+        match take() {
+            Ok(Some(next)) => {
+                latest = next;
+                dropped += 1;
+            }
+            Ok(None) => return (latest, dropped, None),
+            Err(e) => return (latest, dropped, Some(e)),
+        }
+    }
+}
+
 /// Runs the node until `stop` is set. `pipeline` must have been built with the parameters'
 /// model (the caller loads it, so that a bad model is reported before any DDS traffic).
 pub fn run(
@@ -396,20 +415,12 @@ pub fn run(
             Some(Ok(f)) => f,
         };
         stats.received += 1;
-        // Drain: keep the newest.
-        loop {
-            match image_sub.take() {
-                Ok(Some(f)) => {
-                    stats.received += 1;
-                    stats.dropped += 1;
-                    latest = f;
-                }
-                Ok(None) => break,
-                Err(e) => {
-                    rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
-                    break;
-                }
-            }
+        let (newest, dropped, err) = keep_latest(latest, || image_sub.take());
+        latest = newest;
+        stats.received += dropped;
+        stats.dropped += dropped;
+        if let Some(e) = err {
+            rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
         }
         let result: Result<FrameResult, PipelineError> = match &latest {
             Frame::Raw(img) => pipeline.process_image(img),
@@ -541,6 +552,21 @@ mod tests {
         );
         assert!(env(&[("ROS_DOMAIN_ID", "300")]).is_err());
         assert!(env(&[("ROS_DOMAIN_ID", "x")]).is_err());
+    }
+
+    #[test]
+    fn keeps_the_newest_sample() {
+        let mut queue = vec![3, 2, 1]; // popped from the end: 1, 2, 3
+        let (latest, dropped, err) = keep_latest(0, || Ok::<_, ()>(queue.pop()));
+        assert_eq!((latest, dropped, err), (3, 3, None));
+        let (latest, dropped, err) = keep_latest(7, || Ok::<Option<i32>, ()>(None));
+        assert_eq!((latest, dropped, err), (7, 0, None));
+        let mut n = 0;
+        let (latest, dropped, err) = keep_latest(0, || {
+            n += 1;
+            if n < 3 { Ok(Some(n)) } else { Err("gone") }
+        });
+        assert_eq!((latest, dropped, err), (2, 2, Some("gone")));
     }
 
     #[test]
