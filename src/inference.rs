@@ -25,10 +25,14 @@
 //!
 //! # Determinism
 //!
-//! Sessions are created with deterministic compute on, sequential execution (one inter-op
-//! thread) and `threads` intra-op threads (0 = ONNX Runtime's default, one per core). ONNX
-//! Runtime's CPU kernels partition work by output element, so the outputs do not depend on the
-//! thread count; `tests/inference.rs` checks 1 vs 2 threads bit for bit.
+//! Sessions are created with all graph optimisations (`ORT_ENABLE_ALL`, which on CPU includes
+//! the NCHWc layout transformation), deterministic compute on, sequential execution (one
+//! inter-op thread) and `threads` intra-op threads (0 = ONNX Runtime's default, one per core).
+//! ONNX Runtime has no switch for single-threaded reductions; what was measured instead:
+//! with the training package's tiny MA-Net, ONNX Runtime 1.31.1's logits differ by up to
+//! 4·10⁻⁷ between 1, 2 and 4 threads at optimisation levels ≤ "extended", and are bit-identical
+//! at "all" (the level used here). `tests/inference.rs` checks 1 vs 2 vs default threads bit
+//! for bit on the test model, and on any model given in `GAUSSLOC_TINY_MODEL`.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -713,7 +717,7 @@ impl Model {
         };
         let mut builder = Session::builder(&rt.env).map_err(|e| session_err(e.to_string()))?;
         builder = builder
-            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .with_optimization_level(GraphOptimizationLevel::All)
             .map_err(|e| session_err(e.to_string()))?
             .with_deterministic_compute(true)
             .map_err(|e| session_err(e.to_string()))?

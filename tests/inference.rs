@@ -174,3 +174,37 @@ fn output_independent_of_thread_count() {
     let got = f32::from_bits(outs[0][y * 64 + x]) as f64;
     assert!((got - 6.0 * sum / 25.0).abs() < 1e-5, "{got}");
 }
+
+/// Thread-count invariance of a real network (e.g. `python -m gaussloc_train.tiny --out DIR`,
+/// then `GAUSSLOC_TINY_MODEL=DIR/tiny.onnx`); skipped without it.
+#[test]
+fn real_model_output_independent_of_thread_count() {
+    let Some(path) = std::env::var_os("GAUSSLOC_TINY_MODEL") else {
+        eprintln!("SKIPPED: set GAUSSLOC_TINY_MODEL to an exported model to run this check");
+        return;
+    };
+    if !ort_available() {
+        return;
+    }
+    let mut outs = Vec::new();
+    for threads in [1, 2, 4, 0] {
+        let mut m = Model::load(
+            &path,
+            &InferenceOptions {
+                threads,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let n = m.spec().input_len();
+        let input: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919) % 251) as f32 / 125.0 - 1.0)
+            .collect();
+        let mut out = Vec::new();
+        m.run(&input, &mut out).unwrap();
+        outs.push(out.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
+    for (k, o) in outs.iter().enumerate().skip(1) {
+        assert!(o == &outs[0], "thread setting #{k} changes the output");
+    }
+}
