@@ -53,11 +53,12 @@ fn refuses_before_touching_dds() {
         !ok && err.contains("model file /nonexistent/m.onnx not found"),
         "{err}"
     );
-    let (ok, err) = node(
-        &["--ros-args", "-p", &good, "-p", "execution_provider:=cuda"],
-        &[],
-    );
+    // Only without the feature: with it, a working CUDA build would go on to start DDS.
     if !cfg!(feature = "cuda") {
+        let (ok, err) = node(
+            &["--ros-args", "-p", &good, "-p", "execution_provider:=cuda"],
+            &[],
+        );
         assert!(!ok && err.contains("not compiled in"), "{err}");
     }
 }
