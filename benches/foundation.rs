@@ -28,6 +28,12 @@ fn read_pass(data: &[f32]) -> f64 {
     acc.iter().sum::<f64>() + tail
 }
 
+/// A second baseline: the loop most code writes, `iter().map(f64::from).sum()` — one dependent
+/// chain of additions, latency-bound rather than bandwidth-bound.
+fn sequential_sum(data: &[f32]) -> f64 {
+    data.iter().map(|&v| v as f64).sum()
+}
+
 fn bench_edsnt(c: &mut Criterion) {
     let mut group = c.benchmark_group("edsnt");
     for (w, h) in [(512usize, 320usize), (256, 256)] {
@@ -42,6 +48,9 @@ fn bench_edsnt(c: &mut Criterion) {
         let id = format!("{w}x{h}");
         group.bench_with_input(BenchmarkId::new("read_pass", &id), &heat, |b, d| {
             b.iter(|| read_pass(black_box(d)))
+        });
+        group.bench_with_input(BenchmarkId::new("sequential_sum", &id), &heat, |b, d| {
+            b.iter(|| sequential_sum(black_box(d)))
         });
         group.bench_with_input(BenchmarkId::new("edsnt", &id), &heat, |b, d| {
             b.iter(|| layer.extract(black_box(d)).unwrap())
