@@ -11,7 +11,8 @@
 //! [`camera`] (intrinsics, distortion, poses), [`geometry`] (ellipsoid, dual quadric, projection,
 //! Gaussian ⇄ ellipse ⇄ dual conic), [`transform`] (source image ⇄ network grid), [`labels`]
 //! (label heatmaps), [`edsnt`], [`distances`] (W2, KL, JS) and [`metrics`] (IoU, Overlap, Dice, RVD,
-//! MHD). [`dataset`] reads and writes the SPEED / SPEED+ files.
+//! MHD). [`triangulation`] recovers the 3-D ellipsoid from ≥ 3 views (§IV, Rubino et al.).
+//! [`dataset`] reads and writes the SPEED / SPEED+ files.
 
 pub mod camera;
 pub mod dataset;
@@ -21,3 +22,4 @@ pub mod geometry;
 pub mod labels;
 pub mod metrics;
 pub mod transform;
+pub mod triangulation;

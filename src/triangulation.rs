@@ -1,0 +1,1222 @@
+//! Ellipsoid triangulation: the 3-D ellipsoid whose projections best match ellipses observed
+//! in ≥ 3 calibrated views (paper §IV "3D Reconstruction", Table III).
+//!
+//! Three layers:
+//! - [`triangulate_closed_form`]: the linear, closed-form solution of Rubino, Crocco and Del Bue,
+//!   "3D Object Localisation from Multi-View Image Detections" (TPAMI 2018), with the per-ellipse
+//!   preconditioning and the two-pass 3-D centring of their code (reference notes §3);
+//! - [`refine`]: a Levenberg–Marquardt refinement of the 9 ellipsoid parameters minimising a
+//!   Wasserstein-2-like distance between projected and observed Gaussians (beyond the paper);
+//! - [`triangulate`]: both, with the degeneracy checks, returning an [`Estimate`].
+//!
+//! [`select_views`] and [`baseline_angle`] help choose well-spread views, and
+//! [`reconstruction_experiment`] runs the paper's Table III protocol (random subsets of views,
+//! mean / median position, orientation and size errors).
+//!
+//! Conventions: a [`View`] holds the observed ellipse as the Gaussian `N(μ, Σ)` of its 1-σ
+//! contour (in *undistorted* pixels) and the 3×4 camera matrix `P` that maps homogeneous world
+//! points to those pixels. `P` and `−P` are the same projective camera; which side of the
+//! camera is "in front" is decided by `sign(det P[:, 0:3])` (Hartley & Zisserman §6.2.3), so
+//! `P = K [R | t]` with `det K > 0` is in front where `R·X + t` has positive depth.
+
+// `!(x > 0.0)` is deliberate throughout: it is also true for NaN, which must be rejected.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use nalgebra::{
+    DMatrix, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SMatrix, SVD, SVector, Vector3,
+    Vector4,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{Camera, Pose};
+use crate::geometry::{DualConic, Ellipsoid, Gaussian2};
+
+/// The fewest views for which the closed form is determined (Rubino et al. §3; LfD skips
+/// objects seen in fewer than 3 views).
+pub const MIN_VIEWS: usize = 3;
+
+/// Errors of the triangulation.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TriangulationError {
+    #[error("at least {min} views are needed, got {got}")]
+    TooFewViews { got: usize, min: usize },
+    #[error("non-finite value in view {view}")]
+    NonFinite { view: usize },
+    #[error("view {view} is invalid: {reason}")]
+    InvalidView { view: usize, reason: &'static str },
+    #[error(
+        "baseline too small: the viewing lines span at most {angle_deg:.3}° (at least {min_deg}° needed)"
+    )]
+    SmallBaseline { angle_deg: f64, min_deg: f64 },
+    #[error(
+        "ill-conditioned system: σ_min/σ_next = {ratio:.3e} (at most {max:.3e} allowed), the solution is not isolated"
+    )]
+    IllConditioned { ratio: f64, max: f64 },
+    #[error("the singular value decomposition did not converge")]
+    SvdFailed,
+    #[error("the solution is not an ellipsoid")]
+    NotAnEllipsoid,
+    #[error("the solution is not entirely in front of camera {view}")]
+    NotInFront { view: usize },
+    #[error("invalid options: {0}")]
+    InvalidOptions(&'static str),
+}
+
+/// One observation: the ellipse seen in an image, as the Gaussian `N(μ, Σ)` whose 1-σ contour it
+/// is (undistorted pixels), and the 3×4 camera matrix `P` of that image.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct View {
+    pub observation: Gaussian2,
+    pub projection: Matrix3x4<f64>,
+}
+
+impl View {
+    /// A view from its observation and camera matrix.
+    pub fn new(observation: Gaussian2, projection: Matrix3x4<f64>) -> Self {
+        Self {
+            observation,
+            projection,
+        }
+    }
+
+    /// A view from a pinhole camera at `pose` (world → camera): `P = K [R | t]`. Lens
+    /// distortion is ignored: `observation` must be in undistorted pixels.
+    pub fn from_camera(observation: Gaussian2, camera: &Camera, pose: &Pose) -> Self {
+        Self::new(observation, camera.projection_matrix(pose))
+    }
+
+    /// The camera centre `C` (world), the right null vector of `P`: `−M⁻¹ p₄` with
+    /// `P = [M | p₄]`. `None` for a camera at infinity (singular `M`) or non-finite `P`.
+    pub fn camera_center(&self) -> Option<Point3<f64>> {
+        let (m, p4) = split_projection(&self.projection);
+        let m_inv = invertible_3x3(&m)?;
+        let c = -(m_inv * p4);
+        c.iter().all(|v| v.is_finite()).then_some(Point3::from(c))
+    }
+
+    /// The unit viewing direction (world) of the ray through the observed ellipse centre,
+    /// pointing forward: `sign(det M) · M⁻¹ (μx, μy, 1)`. `None` as for [`View::camera_center`].
+    pub fn viewing_direction(&self) -> Option<Vector3<f64>> {
+        let (m, _) = split_projection(&self.projection);
+        let m_inv = invertible_3x3(&m)?;
+        let mu = self.observation.mean;
+        let d = m_inv * Vector3::new(mu.x, mu.y, 1.0) * m.determinant().signum();
+        let n = d.norm();
+        (n.is_finite() && n > 0.0).then(|| d / n)
+    }
+}
+
+fn split_projection(p: &Matrix3x4<f64>) -> (Matrix3<f64>, Vector3<f64>) {
+    (
+        p.fixed_view::<3, 3>(0, 0).into_owned(),
+        p.column(3).into_owned(),
+    )
+}
+
+/// `M⁻¹` when `M` is finite and far enough from singular (relative to its scale).
+fn invertible_3x3(m: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    if !m.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let scale = m.norm();
+    let det = m.determinant();
+    if !(scale > 0.0) || det.abs() <= 1e-12 * scale.powi(3) {
+        return None;
+    }
+    m.try_inverse()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Half-vectorisation and the B matrix (Rubino et al.; reference notes §3 "The linear system").
+// ---------------------------------------------------------------------------------------------
+
+/// vech order of a symmetric 4×4 quadric: the row-wise upper triangle
+/// `[Q00 Q01 Q02 Q03 Q11 Q12 Q13 Q22 Q23 Q33]` (LfD; Matlab `sym2vec`).
+const QUADRIC_VECH: [(usize, usize); 10] = [
+    (0, 0),
+    (0, 1),
+    (0, 2),
+    (0, 3),
+    (1, 1),
+    (1, 2),
+    (1, 3),
+    (2, 2),
+    (2, 3),
+    (3, 3),
+];
+
+/// vech order of a symmetric 3×3 conic: `[C00 C01 C02 C11 C12 C22]`.
+const CONIC_VECH: [(usize, usize); 6] = [(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)];
+
+fn vech_conic(c: &Matrix3<f64>) -> SVector<f64, 6> {
+    SVector::<f64, 6>::from_fn(|r, _| {
+        let (i, j) = CONIC_VECH[r];
+        c[(i, j)]
+    })
+}
+
+#[cfg(test)]
+fn vech_quadric(q: &Matrix4<f64>) -> SVector<f64, 10> {
+    SVector::<f64, 10>::from_fn(|r, _| {
+        let (i, j) = QUADRIC_VECH[r];
+        q[(i, j)]
+    })
+}
+
+fn unvech_quadric(w: &[f64]) -> Matrix4<f64> {
+    let mut q = Matrix4::zeros();
+    for (k, &(i, j)) in QUADRIC_VECH.iter().enumerate() {
+        q[(i, j)] = w[k];
+        q[(j, i)] = w[k];
+    }
+    q
+}
+
+/// `B` (6×10) with `vech(P Q Pᵀ) = B vech(Q)` for every symmetric `Q`, built from the
+/// definition: `(P Q Pᵀ)ᵢⱼ = Σₖₗ Pᵢₖ Qₖₗ Pⱼₗ`, where an off-diagonal `Qₖₗ = Qₗₖ` appears twice.
+/// Equal to LfD's `compute_B` (notes §3).
+fn b_matrix(p: &Matrix3x4<f64>) -> SMatrix<f64, 6, 10> {
+    SMatrix::<f64, 6, 10>::from_fn(|r, c| {
+        let (i, j) = CONIC_VECH[r];
+        let (k, l) = QUADRIC_VECH[c];
+        if k == l {
+            p[(i, k)] * p[(j, k)]
+        } else {
+            p[(i, k)] * p[(j, l)] + p[(i, l)] * p[(j, k)]
+        }
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Validation and preconditioning.
+// ---------------------------------------------------------------------------------------------
+
+/// A validated view with its preconditioned data.
+struct Prepared {
+    /// `P' = H⁻¹ P` (before the 3-D centring), scaled to unit Frobenius norm.
+    p_pre: Matrix3x4<f64>,
+    /// `vech(C')`, `C' = H⁻¹ C H⁻ᵀ`, normalised so that its last element is −1.
+    c_pre: SVector<f64, 6>,
+}
+
+fn validate_view(index: usize, view: &View) -> Result<Gaussian2, TriangulationError> {
+    let obs = &view.observation;
+    if !obs
+        .mean
+        .iter()
+        .chain(obs.covariance.iter())
+        .chain(view.projection.iter())
+        .all(|v| v.is_finite())
+    {
+        return Err(TriangulationError::NonFinite { view: index });
+    }
+    // The fields are public, so re-validate (symmetric positive definite covariance).
+    let obs =
+        Gaussian2::new(obs.mean, obs.covariance).map_err(|_| TriangulationError::InvalidView {
+            view: index,
+            reason: "the observed covariance is not symmetric positive definite",
+        })?;
+    let (m, _) = split_projection(&view.projection);
+    if invertible_3x3(&m).is_none() {
+        return Err(TriangulationError::InvalidView {
+            view: index,
+            reason: "the camera matrix has a singular left 3×3 block (camera at infinity)",
+        });
+    }
+    Ok(obs)
+}
+
+/// Per-ellipse preconditioning (Rubino et al.; notes §3): with `m` the ellipse centre and
+/// `l = √(a² + b²)`, `H = [[l, 0, mx], [0, l, my], [0, 0, 1]]` maps a unit-size conic at the
+/// origin onto the observed one, so `C' = H⁻¹ C H⁻ᵀ` has entries of order 1 whatever the
+/// ellipse's position and size in pixels, and `P' = H⁻¹ P` keeps `C' = P' Q Pᵀ'`.
+///
+/// `P'` is further scaled to unit Frobenius norm: `B` is quadratic in `P`, so this only rescales
+/// the view's unknown scale `sᵢ` in the exact case, and balances the views' rows otherwise.
+fn precondition(obs: &Gaussian2, p: &Matrix3x4<f64>) -> Prepared {
+    let e = obs.to_ellipse();
+    let l = e.semi_major.hypot(e.semi_minor);
+    let (mx, my) = (obs.mean.x, obs.mean.y);
+    let h_inv = Matrix3::new(1.0 / l, 0.0, -mx / l, 0.0, 1.0 / l, -my / l, 0.0, 0.0, 1.0);
+    let c = obs.to_dual_conic().0;
+    let c_pre = h_inv * c * h_inv.transpose();
+    let c_pre = (c_pre + c_pre.transpose()) * 0.5;
+    // H⁻¹ leaves the (2, 2) entry at −1; normalise anyway, as the notes prescribe.
+    let c_vech = vech_conic(&c_pre) / -c_pre[(2, 2)];
+    let p_pre = h_inv * p;
+    Prepared {
+        p_pre: p_pre / p_pre.norm(),
+        c_pre: c_vech,
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The closed form.
+// ---------------------------------------------------------------------------------------------
+
+/// Result of one linear solve.
+struct Pass {
+    /// The dual quadric in world coordinates, normalised so that `Q[3][3] = −1`.
+    dual_quadric: Matrix4<f64>,
+    /// `σ_min / σ_next` of the system matrix: ≈ 0 when the solution is an isolated null vector.
+    null_ratio: f64,
+}
+
+/// Solves `M w = 0`, `M` the 6n × (10 + n) matrix whose block row i is
+/// `[Bᵢ, 0, …, −vech(C'ᵢ) (column 10 + i), …, 0]` (Rubino et al.), for cameras `P'ᵢ T`:
+/// the quadric `Q''` is then expressed in the frame `X = T X''` and `Q = T Q'' Tᵀ`.
+fn solve_pass(views: &[Prepared], t: &Matrix4<f64>) -> Result<Pass, TriangulationError> {
+    let n = views.len();
+    let cols = 10 + n;
+    let mut m = DMatrix::<f64>::zeros(6 * n, cols);
+    for (i, v) in views.iter().enumerate() {
+        let p = v.p_pre * t;
+        let p = p / p.norm();
+        m.view_mut((6 * i, 0), (6, 10)).copy_from(&b_matrix(&p));
+        m.view_mut((6 * i, 10 + i), (6, 1)).copy_from(&(-v.c_pre));
+    }
+    let svd = SVD::try_new(m, false, true, f64::EPSILON, 0).ok_or(TriangulationError::SvdFailed)?;
+    let v_t = svd.v_t.as_ref().ok_or(TriangulationError::SvdFailed)?;
+    let sv = &svd.singular_values;
+    let k = sv.len();
+    // n ≥ 3 ⇒ 6n ≥ 10 + n, so V has all 10 + n right singular vectors and sv is sorted.
+    if k != cols || v_t.nrows() != cols {
+        return Err(TriangulationError::SvdFailed);
+    }
+    let (s_min, s_next) = (sv[k - 1], sv[k - 2]);
+    // A second (numerically) null direction means the data fit a whole family of quadrics:
+    // report the ratio as 1 then, whatever the rounding noise makes of σ_min / σ_next.
+    let null_ratio = if s_next > 1e-10 * sv[0] {
+        s_min / s_next
+    } else {
+        1.0
+    };
+    let w: Vec<f64> = (0..10).map(|j| v_t[(k - 1, j)]).collect();
+    let q = t * unvech_quadric(&w) * t.transpose();
+    let q = (q + q.transpose()) * 0.5;
+    let s = -q[(3, 3)];
+    if !(s.abs() > 1e-14 * q.abs().max()) || !q.iter().all(|v| v.is_finite()) {
+        return Err(TriangulationError::NotAnEllipsoid);
+    }
+    Ok(Pass {
+        dual_quadric: q / s,
+        null_ratio,
+    })
+}
+
+/// The closed form with its diagnostics (used by [`triangulate`]).
+struct ClosedForm {
+    ellipsoid: Ellipsoid,
+    null_ratio: f64,
+}
+
+fn closed_form(views: &[View], options: &Options) -> Result<ClosedForm, TriangulationError> {
+    options.validate()?;
+    if views.len() < MIN_VIEWS {
+        return Err(TriangulationError::TooFewViews {
+            got: views.len(),
+            min: MIN_VIEWS,
+        });
+    }
+    let mut prepared = Vec::with_capacity(views.len());
+    for (i, v) in views.iter().enumerate() {
+        let obs = validate_view(i, v)?;
+        prepared.push(precondition(&obs, &v.projection));
+    }
+    let angle_deg = baseline_angle(views);
+    if !(angle_deg >= options.min_baseline_deg) {
+        return Err(TriangulationError::SmallBaseline {
+            angle_deg,
+            min_deg: options.min_baseline_deg,
+        });
+    }
+
+    // Pass 1: the world frame as is.
+    let first = solve_pass(&prepared, &Matrix4::identity())?;
+    // Pass 2 (LfD `compute_estimates`, with the sign fixed as in the notes): re-solve in a frame
+    // centred on the first-pass centre c, X = T X'' with T = [[s I, c], [0, 1]], i.e. cameras
+    // P'·T, then Q = T Q'' Tᵀ. (LfD and Zins use P'·[[I, −c], [0, 1]], which puts the ellipsoid
+    // at 2c instead of at the origin; exact data give the same answer either way, but with noise
+    // the +c form is much better conditioned — notes §3.) Beyond the notes, the frame is also
+    // scaled by the first-pass size s (Hartley-style isotropic normalisation), so that Q'' is
+    // close to diag(1, 1, 1, −1) and its 10 entries are of comparable size.
+    let q1 = &first.dual_quadric;
+    let c1 = -q1.fixed_view::<3, 1>(0, 3).into_owned();
+    let shape1 = q1.fixed_view::<3, 3>(0, 0).into_owned() + c1 * c1.transpose();
+    let size1 = (shape1.trace().abs() / 3.0).sqrt();
+    let scale = if size1.is_finite() && size1 > 0.0 {
+        size1
+    } else {
+        1.0
+    };
+    if !c1.iter().all(|v| v.is_finite()) {
+        return Err(TriangulationError::NotAnEllipsoid);
+    }
+    let mut t = Matrix4::identity() * scale;
+    t[(3, 3)] = 1.0;
+    t.fixed_view_mut::<3, 1>(0, 3).copy_from(&c1);
+    let second = solve_pass(&prepared, &t)?;
+
+    if !(second.null_ratio <= options.max_null_ratio) {
+        return Err(TriangulationError::IllConditioned {
+            ratio: second.null_ratio,
+            max: options.max_null_ratio,
+        });
+    }
+    let ellipsoid = Ellipsoid::from_dual_quadric(&second.dual_quadric)
+        .map_err(|_| TriangulationError::NotAnEllipsoid)?;
+    check_in_front(views, &ellipsoid)?;
+    Ok(ClosedForm {
+        ellipsoid,
+        null_ratio: second.null_ratio,
+    })
+}
+
+/// Signed clearance of the ellipsoid in front of the camera's principal plane, relative to its
+/// half-extent: > 0 iff the whole ellipsoid is in front (its image is then an ellipse).
+fn front_clearance(p: &Matrix3x4<f64>, e: &Ellipsoid) -> f64 {
+    let (m, _) = split_projection(p);
+    let sign = m.determinant().signum();
+    let row = p.row(2).transpose() * sign;
+    let normal = Vector3::new(row[0], row[1], row[2]);
+    let depth = row.dot(&Vector4::new(e.center.x, e.center.y, e.center.z, 1.0));
+    depth
+        - (normal.transpose() * e.shape_matrix() * normal)[(0, 0)]
+            .max(0.0)
+            .sqrt()
+}
+
+fn check_in_front(views: &[View], e: &Ellipsoid) -> Result<(), TriangulationError> {
+    for (i, v) in views.iter().enumerate() {
+        if !(front_clearance(&v.projection, e) > 0.0) {
+            return Err(TriangulationError::NotInFront { view: i });
+        }
+    }
+    Ok(())
+}
+
+/// The closed-form ellipsoid of Rubino et al. (TPAMI 2018) from ≥ 3 views, with the default
+/// degeneracy thresholds of [`Options`].
+///
+/// Each view gives `s_i vech(C_i) = B_i vech(Q)` (6 equations, one extra unknown scale); the
+/// stacked 6n × (10 + n) homogeneous system is solved by SVD, after per-ellipse preconditioning
+/// and a second, centred pass (see the module notes and [`Options`] for the checks).
+pub fn triangulate_closed_form(views: &[View]) -> Result<Ellipsoid, TriangulationError> {
+    closed_form(views, &Options::default()).map(|c| c.ellipsoid)
+}
+
+/// The largest angle (degrees, in [0, 90]) between two viewing *lines* — the rays through the
+/// observed ellipse centres (see [`View::viewing_direction`]). Lines, not directions: two views
+/// from opposite sides along the same axis see nearly the same silhouette, and constrain the
+/// extent along that axis only through perspective. 0 for fewer than two usable views.
+pub fn baseline_angle(views: &[View]) -> f64 {
+    let dirs: Vec<Vector3<f64>> = views.iter().filter_map(View::viewing_direction).collect();
+    let mut min_abs_cos: f64 = 1.0;
+    for (i, a) in dirs.iter().enumerate() {
+        for b in &dirs[i + 1..] {
+            min_abs_cos = min_abs_cos.min(a.dot(b).abs());
+        }
+    }
+    min_abs_cos.clamp(0.0, 1.0).acos().to_degrees()
+}
+
+// ---------------------------------------------------------------------------------------------
+// Options and the full pipeline.
+// ---------------------------------------------------------------------------------------------
+
+/// Thresholds and refinement settings.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Options {
+    /// Smallest accepted [`baseline_angle`] (degrees). Default 30°.
+    ///
+    /// When all views look along nearly the same line, the silhouettes hardly constrain the
+    /// ellipsoid's extent along that line (their cones differ only by perspective): exact
+    /// ellipses still give the exact answer, but with pixel noise the closed form returns
+    /// arbitrary extents. Measured on TANGO (10 views at 5–15 m within a cone of directions,
+    /// 20 seeds, ellipses with Gaussian noise on their parameters, closed form, subsets passing
+    /// the `max_null_ratio` check): mean centre error at 0.5 / 1 / 2 px of 0.09 / 0.02 / 0.07 m
+    /// for a 4.7° baseline, 0.004 / 0.55 / 0.77 m at 15.5°, 0.003 / 0.007 / 0.57 m at 23°,
+    /// 0.003 / 0.005 / 0.010 m at 31° and 0.002 / 0.003 / 0.007 m at 62°. Lower it for precise
+    /// ellipses; this is a geometric check done before solving.
+    pub min_baseline_deg: f64,
+    /// Largest accepted `σ_min / σ_next` of the (preconditioned, centred) system matrix
+    /// (taken as 1 when `σ_next ≤ 1e-10 σ_max`: a second null vector). The solution is the
+    /// right singular vector of `σ_min`; when `σ_next` is about as small, another direction
+    /// fits the data almost as well and the solution is not determined. Default 0.5: in the
+    /// measurements above, well-spread views gave ratios ≤ 0.4 at 2 px noise, while
+    /// ambiguous configurations reached 0.5–0.9. Noise-free data give ≈ 1e-13.
+    pub max_null_ratio: f64,
+    /// Run the Levenberg–Marquardt refinement after the closed form. Default true.
+    pub refine: bool,
+    /// Iteration cap of the refinement. Default 100.
+    pub max_iterations: usize,
+    /// Relative decrease of the cost below which the refinement stops. Default 1e-10.
+    pub tolerance: f64,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Self {
+            min_baseline_deg: 30.0,
+            max_null_ratio: 0.5,
+            refine: true,
+            max_iterations: 100,
+            tolerance: 1e-10,
+        }
+    }
+}
+
+impl Options {
+    fn validate(&self) -> Result<(), TriangulationError> {
+        if !(self.min_baseline_deg.is_finite() && self.min_baseline_deg >= 0.0) {
+            return Err(TriangulationError::InvalidOptions(
+                "min_baseline_deg must be finite and ≥ 0",
+            ));
+        }
+        if !(self.max_null_ratio.is_finite() && self.max_null_ratio > 0.0) {
+            return Err(TriangulationError::InvalidOptions(
+                "max_null_ratio must be finite and > 0",
+            ));
+        }
+        if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
+            return Err(TriangulationError::InvalidOptions(
+                "tolerance must be finite and ≥ 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A refined ellipsoid with its uncertainty.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Refined {
+    /// The refined ellipsoid (semi-axes sorted in decreasing order).
+    pub ellipsoid: Ellipsoid,
+    /// Covariance of the centre (m²): the centre block of `σ² (JᵀJ)⁻¹` at the optimum, with
+    /// `σ² = cost / (5n − 9)` the residual variance (Gauss–Newton / Cramér–Rao approximation).
+    pub center_covariance: Matrix3<f64>,
+    /// `√(Σᵢ ‖rᵢ‖² / n)`: RMS over views of the per-view residual norm (px), see [`refine`].
+    pub rms_residual_px: f64,
+    /// `√(Σᵢ W2²ᵢ / n)`: RMS over views of the exact Wasserstein-2 distance between the
+    /// projected and the observed Gaussians (px).
+    pub rms_w2_px: f64,
+    /// Levenberg–Marquardt iterations run (Jacobian evaluations after the first).
+    pub iterations: usize,
+    /// Number of views in the cost.
+    pub views_used: usize,
+}
+
+/// The output of [`triangulate`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// The closed form of Rubino et al.
+    pub closed_form: Ellipsoid,
+    /// The refinement, when [`Options::refine`] is set.
+    pub refined: Option<Refined>,
+    /// [`baseline_angle`] of the views (degrees).
+    pub baseline_deg: f64,
+    /// `σ_min / σ_next` of the closed-form system (see [`Options::max_null_ratio`]).
+    pub null_ratio: f64,
+}
+
+impl Estimate {
+    /// The best available ellipsoid: the refined one if any, else the closed form.
+    pub fn ellipsoid(&self) -> &Ellipsoid {
+        self.refined
+            .as_ref()
+            .map_or(&self.closed_form, |r| &r.ellipsoid)
+    }
+}
+
+/// Triangulates an ellipsoid from ≥ 3 views: the closed form of Rubino et al., then (if
+/// `options.refine`) the Levenberg–Marquardt refinement of [`refine`].
+///
+/// Errors ([`TriangulationError`]): fewer than 3 views, non-finite or invalid views, a baseline
+/// below `options.min_baseline_deg`, an ill-conditioned system, a solution that is no ellipsoid
+/// or not in front of every camera.
+///
+/// ```
+/// use gaussloc::camera::{Camera, Pose};
+/// use gaussloc::geometry::{Ellipsoid, project_ellipsoid};
+/// use gaussloc::triangulation::{triangulate, Options, View};
+/// use nalgebra::{Point3, Rotation3, Vector3};
+///
+/// let tango = Ellipsoid::from_dimensions([0.80, 0.75, 0.32]).unwrap()
+///     .with_center(Point3::new(0.1, -0.05, 0.2)).unwrap();
+/// let camera = Camera::speed();
+/// // Three cameras 8 m away, looking at the origin along −x, −y and −z of the body.
+/// let views: Vec<View> = [
+///     Rotation3::face_towards(&-Vector3::x(), &Vector3::z()),
+///     Rotation3::face_towards(&-Vector3::y(), &Vector3::z()),
+///     Rotation3::face_towards(&-Vector3::z(), &Vector3::y()),
+/// ]
+/// .iter()
+/// .map(|cam_to_world| {
+///     let rotation = cam_to_world.inverse();
+///     let centre = -(cam_to_world * Vector3::new(0.0, 0.0, 8.0));
+///     let pose = Pose::new(rotation, -(rotation * centre)).unwrap();
+///     let ellipse = project_ellipsoid(&tango, &camera, &pose).unwrap();
+///     View::from_camera(ellipse, &camera, &pose)
+/// })
+/// .collect();
+/// let estimate = triangulate(&views, &Options::default()).unwrap();
+/// let e = estimate.ellipsoid();
+/// assert!((e.center - tango.center).norm() < 1e-6);
+/// assert!((e.semi_axes - Vector3::new(0.40, 0.375, 0.16)).norm() < 1e-6);
+/// ```
+pub fn triangulate(views: &[View], options: &Options) -> Result<Estimate, TriangulationError> {
+    let cf = closed_form(views, options)?;
+    let refined = if options.refine {
+        Some(refine(views, &cf.ellipsoid, options)?)
+    } else {
+        None
+    };
+    Ok(Estimate {
+        closed_form: cf.ellipsoid,
+        refined,
+        baseline_deg: baseline_angle(views),
+        null_ratio: cf.null_ratio,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Refinement (beyond the paper).
+// ---------------------------------------------------------------------------------------------
+
+/// `Σ^{1/2}` of a 2×2 SPD matrix in closed form: `(Σ + √det Σ · I) / √(tr Σ + 2√det Σ)`
+/// (Cayley–Hamilton; the same identity as the notes' §1.3 W2 formula).
+fn sqrt_spd2(s: &nalgebra::Matrix2<f64>) -> nalgebra::Matrix2<f64> {
+    let det = (s[(0, 0)] * s[(1, 1)] - s[(0, 1)] * s[(1, 0)]).max(0.0);
+    let sd = det.sqrt();
+    let t = (s.trace() + 2.0 * sd).max(f64::MIN_POSITIVE).sqrt();
+    (s + nalgebra::Matrix2::identity() * sd) / t
+}
+
+/// W2² between two 2-D Gaussians without sqrtm (notes §1.3; mmrotate `gwd_loss`):
+/// `|μ₁ − μ₂|² + tr Σ₁ + tr Σ₂ − 2 √(tr(Σ₁Σ₂) + 2 √(det Σ₁ det Σ₂))`, clamped at each sqrt.
+fn wasserstein2_squared(a: &Gaussian2, b: &Gaussian2) -> f64 {
+    let (s1, s2) = (&a.covariance, &b.covariance);
+    let dets = (s1.determinant() * s2.determinant()).max(0.0);
+    let cross = ((s1 * s2).trace() + 2.0 * dets.sqrt()).max(0.0).sqrt();
+    ((a.mean - b.mean).norm_squared() + s1.trace() + s2.trace() - 2.0 * cross).max(0.0)
+}
+
+/// The 9 parameters: centre (3), rotation-vector increment about `base` (3), log semi-axes (3).
+type Params = SVector<f64, 9>;
+
+fn ellipsoid_at(base: &Rotation3<f64>, x: &Params) -> Ellipsoid {
+    Ellipsoid {
+        semi_axes: Vector3::new(x[6].exp(), x[7].exp(), x[8].exp()),
+        center: Point3::new(x[0], x[1], x[2]),
+        orientation: base * Rotation3::new(Vector3::new(x[3], x[4], x[5])),
+    }
+}
+
+/// `P Q* Pᵀ` as a Gaussian, when the ellipsoid is entirely in front of the camera.
+fn project_with(p: &Matrix3x4<f64>, e: &Ellipsoid) -> Option<Gaussian2> {
+    if !(front_clearance(p, e) > 0.0) {
+        return None;
+    }
+    DualConic::project(p, &e.dual_quadric()).to_gaussian().ok()
+}
+
+/// An observation with its precomputed covariance square root.
+struct Target {
+    obs: Gaussian2,
+    root: nalgebra::Matrix2<f64>,
+}
+
+/// Per-view residual (5): `μ_p − μ_o`, and `Σ_p^{1/2} − Σ_o^{1/2}` as `(d₀₀, √2 d₀₁, d₁₁)`, so
+/// that `‖r‖² = |Δμ|² + ‖Σ_p^{1/2} − Σ_o^{1/2}‖²_F`. That is W2² exactly when the covariances
+/// commute, and an upper bound close to it otherwise (W2's covariance part is the Bures
+/// distance, `min_U ‖Σ_p^{1/2} − Σ_o^{1/2} U‖_F` over rotations U). Unlike W2 itself it is a
+/// smooth sum of squares, which Gauss–Newton needs.
+fn residuals(views: &[View], targets: &[Target], e: &Ellipsoid) -> Option<nalgebra::DVector<f64>> {
+    let mut r = nalgebra::DVector::zeros(5 * views.len());
+    for (i, (v, t)) in views.iter().zip(targets).enumerate() {
+        let g = project_with(&v.projection, e)?;
+        let d_mu = g.mean - t.obs.mean;
+        let d_root = sqrt_spd2(&g.covariance) - t.root;
+        let ri = [
+            d_mu.x,
+            d_mu.y,
+            d_root[(0, 0)],
+            std::f64::consts::SQRT_2 * d_root[(0, 1)],
+            d_root[(1, 1)],
+        ];
+        r.rows_mut(5 * i, 5).copy_from_slice(&ri);
+    }
+    r.iter().all(|v| v.is_finite()).then_some(r)
+}
+
+/// Central-difference Jacobian (5n × 9); one-sided where a perturbed ellipsoid leaves the view
+/// of a camera, zero column if both sides do.
+fn jacobian(
+    views: &[View],
+    targets: &[Target],
+    base: &Rotation3<f64>,
+    x: &Params,
+    r0: &nalgebra::DVector<f64>,
+) -> DMatrix<f64> {
+    let mean_axis = (x[6].exp() + x[7].exp() + x[8].exp()) / 3.0;
+    let mut j = DMatrix::zeros(r0.len(), 9);
+    for k in 0..9 {
+        // Centre steps relative to the ellipsoid size; angles and log-axes are dimensionless.
+        let h = if k < 3 { 1e-6 * mean_axis } else { 1e-6 };
+        let mut xp = *x;
+        xp[k] += h;
+        let mut xm = *x;
+        xm[k] -= h;
+        let rp = residuals(views, targets, &ellipsoid_at(base, &xp));
+        let rm = residuals(views, targets, &ellipsoid_at(base, &xm));
+        let col = match (rp, rm) {
+            (Some(p), Some(m)) => (p - m) / (2.0 * h),
+            (Some(p), None) => (p - r0) / h,
+            (None, Some(m)) => (r0 - m) / h,
+            (None, None) => continue,
+        };
+        j.set_column(k, &col);
+    }
+    j
+}
+
+/// Levenberg–Marquardt refinement of `initial` over the 9 ellipsoid parameters (centre,
+/// rotation-vector increment, log semi-axes — log so that the axes stay positive), minimising
+/// `Σᵢ ‖rᵢ‖²` with the per-view residual `rᵢ = (μ_p − μ_o, Σ_p^{1/2} − Σ_o^{1/2})`, a
+/// sum-of-squares form of the Wasserstein-2 distance between the projected Gaussian
+/// `P Q* Pᵀ` and the observed one (px).
+///
+/// The algebraic closed form weights views by conic entries; this minimises a geometric image
+/// error instead, and so approaches the maximum-likelihood estimate under pixel noise.
+///
+/// Damping: Marquardt's scaled `λ diag(JᵀJ)` with Nielsen's update (λ shrinks by up to 3× on a
+/// good step, doubles-and-more on a rejected one); a step is only accepted if it lowers the
+/// cost, so the result is never worse (in cost) than `initial`. Stops when the relative
+/// decrease falls below `options.tolerance`, the step below 1e-12 of the parameters, the cost
+/// reaches zero, λ blows up, or after `options.max_iterations`.
+pub fn refine(
+    views: &[View],
+    initial: &Ellipsoid,
+    options: &Options,
+) -> Result<Refined, TriangulationError> {
+    options.validate()?;
+    if views.len() < MIN_VIEWS {
+        return Err(TriangulationError::TooFewViews {
+            got: views.len(),
+            min: MIN_VIEWS,
+        });
+    }
+    let mut targets = Vec::with_capacity(views.len());
+    for (i, v) in views.iter().enumerate() {
+        let obs = validate_view(i, v)?;
+        targets.push(Target {
+            root: sqrt_spd2(&obs.covariance),
+            obs,
+        });
+    }
+    let init_ok = initial
+        .semi_axes
+        .iter()
+        .chain(initial.center.iter())
+        .chain(initial.orientation.matrix().iter())
+        .all(|v| v.is_finite())
+        && initial.semi_axes.iter().all(|&a| a > 0.0);
+    if !init_ok {
+        return Err(TriangulationError::InvalidOptions(
+            "the initial ellipsoid must be finite with positive semi-axes",
+        ));
+    }
+    check_in_front(views, initial)?;
+
+    let mut base = initial.orientation;
+    let mut x = Params::zeros();
+    x.fixed_rows_mut::<3>(0).copy_from(&initial.center.coords);
+    for k in 0..3 {
+        x[6 + k] = initial.semi_axes[k].ln();
+    }
+    let mut r = residuals(views, &targets, &ellipsoid_at(&base, &x))
+        .ok_or(TriangulationError::NotAnEllipsoid)?;
+    let mut cost = r.norm_squared();
+    let mut j = jacobian(views, &targets, &base, &x, &r);
+    let mut lambda = -1.0; // set from JᵀJ on the first iteration
+    let mut iterations = 0;
+
+    while iterations < options.max_iterations && cost > 0.0 {
+        let a: SMatrix<f64, 9, 9> = SMatrix::from_iterator((j.transpose() * &j).iter().copied());
+        let g: Params = Params::from_iterator((j.transpose() * &r).iter().copied());
+        let diag_max = (0..9).map(|k| a[(k, k)]).fold(0.0, f64::max);
+        if !(diag_max > 0.0) || !diag_max.is_finite() {
+            break;
+        }
+        if lambda < 0.0 {
+            lambda = 1e-3;
+        }
+        let mut nu = 2.0;
+        let mut accepted = None;
+        let mut converged = false;
+        while lambda < 1e16 {
+            let mut lhs = a;
+            for k in 0..9 {
+                lhs[(k, k)] += lambda * a[(k, k)].max(1e-12 * diag_max);
+            }
+            let Some(chol) = lhs.cholesky() else {
+                lambda *= nu;
+                nu *= 2.0;
+                continue;
+            };
+            let delta = chol.solve(&-g);
+            if delta.norm() <= 1e-12 * (x.norm() + 1e-12) {
+                converged = true;
+                break;
+            }
+            let x_new = x + delta;
+            let r_new = residuals(views, &targets, &ellipsoid_at(&base, &x_new));
+            let cost_new = r_new.as_ref().map_or(f64::INFINITY, |v| v.norm_squared());
+            let predicted = -(2.0 * g.dot(&delta) + (delta.transpose() * a * delta)[(0, 0)]);
+            if cost_new < cost && predicted > 0.0 {
+                let rho = (cost - cost_new) / predicted;
+                lambda *= (1.0 - (2.0 * rho - 1.0).powi(3)).max(1.0 / 3.0);
+                accepted = r_new.map(|rn| (x_new, rn, cost_new));
+                break;
+            }
+            lambda *= nu;
+            nu *= 2.0;
+        }
+        let Some((x_new, r_new, cost_new)) = accepted else {
+            break;
+        };
+        iterations += 1;
+        let decrease = (cost - cost_new) / cost;
+        // Re-base the rotation so the increment stays small (and away from |ω| = π).
+        base *= Rotation3::new(Vector3::new(x_new[3], x_new[4], x_new[5]));
+        x = x_new;
+        x[3] = 0.0;
+        x[4] = 0.0;
+        x[5] = 0.0;
+        r = r_new;
+        cost = cost_new;
+        j = jacobian(views, &targets, &base, &x, &r);
+        if converged || decrease < options.tolerance {
+            break;
+        }
+    }
+
+    let n = views.len();
+    let dof = (5 * n).saturating_sub(9).max(1) as f64;
+    let sigma2 = cost / dof;
+    let jtj = j.transpose() * &j;
+    let inv = jtj
+        .clone()
+        .cholesky()
+        .map(|c| c.inverse())
+        .or_else(|| jtj.pseudo_inverse(1e-12).ok())
+        .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
+    let center_covariance = Matrix3::from_fn(|r, c| sigma2 * inv[(r, c)]);
+
+    let e = ellipsoid_at(&base, &x);
+    // Canonical form: sorted semi-axes, proper rotation.
+    let ellipsoid = Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(e);
+    let w2_sum: f64 = views
+        .iter()
+        .zip(&targets)
+        .map(|(v, t)| {
+            project_with(&v.projection, &ellipsoid)
+                .map_or(f64::INFINITY, |g| wasserstein2_squared(&g, &t.obs))
+        })
+        .sum();
+    Ok(Refined {
+        ellipsoid,
+        center_covariance,
+        rms_residual_px: (cost / n as f64).sqrt(),
+        rms_w2_px: (w2_sum / n as f64).sqrt(),
+        iterations,
+        views_used: n,
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// View selection.
+// ---------------------------------------------------------------------------------------------
+
+/// Picks up to `max_views` candidates spread in viewing direction: greedy farthest-point
+/// sampling on the unit sphere of [`View::viewing_direction`]s (the rays through the observed
+/// ellipse centres, i.e. from each camera centre towards the target). Starts from the view
+/// farthest from the mean direction, then repeatedly adds the view whose smallest angle to the
+/// views already chosen is largest (ties: lowest index). Returns indices into `candidates` in
+/// the order chosen; candidates without a usable direction are skipped. Cost O(n · max_views).
+pub fn select_views(candidates: &[View], max_views: usize) -> Vec<usize> {
+    let dirs: Vec<(usize, Vector3<f64>)> = candidates
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| v.viewing_direction().map(|d| (i, d)))
+        .collect();
+    if max_views == 0 || dirs.is_empty() {
+        return Vec::new();
+    }
+    let mean: Vector3<f64> = dirs.iter().map(|(_, d)| d).sum();
+    let first = if mean.norm() > 1e-9 * dirs.len() as f64 {
+        let m = mean.normalize();
+        // Largest angle to the mean = smallest dot product (first index on ties).
+        (0..dirs.len()).fold(0, |best, k| {
+            if dirs[k].1.dot(&m) < dirs[best].1.dot(&m) {
+                k
+            } else {
+                best
+            }
+        })
+    } else {
+        0
+    };
+    let mut chosen = vec![first];
+    // Largest cosine to the chosen set (= smallest angle), per candidate.
+    let mut max_cos: Vec<f64> = dirs.iter().map(|(_, d)| d.dot(&dirs[first].1)).collect();
+    max_cos[first] = f64::INFINITY;
+    while chosen.len() < max_views.min(dirs.len()) {
+        let next = (0..dirs.len()).fold(None, |best: Option<usize>, k| {
+            if max_cos[k].is_infinite() {
+                return best;
+            }
+            match best {
+                Some(b) if max_cos[b] <= max_cos[k] => Some(b),
+                _ => Some(k),
+            }
+        });
+        let Some(next) = next else { break };
+        chosen.push(next);
+        max_cos[next] = f64::INFINITY;
+        for k in 0..dirs.len() {
+            if max_cos[k].is_finite() {
+                max_cos[k] = max_cos[k].max(dirs[k].1.dot(&dirs[next].1));
+            }
+        }
+    }
+    chosen.into_iter().map(|k| dirs[k].0).collect()
+}
+
+// ---------------------------------------------------------------------------------------------
+// The Table III experiment.
+// ---------------------------------------------------------------------------------------------
+
+/// Errors of a reconstructed ellipsoid against the truth (Table III's columns).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ReconstructionErrors {
+    /// Distance between the centres (m).
+    pub position_m: f64,
+    /// Angle of the smallest rotation between the principal-axis frames (degrees), modulo the
+    /// symmetries of an ellipsoid with distinct axes: both frames have their axes sorted by
+    /// decreasing semi-axis, and the minimum is taken over the 4 proper sign flips
+    /// `diag(±1, ±1, ±1)`, det = +1. (With nearly equal axes — TANGO's 0.400 / 0.375 m — noise
+    /// can swap the sorted order and the error then jumps towards 90°; that is the metric.)
+    pub orientation_deg: f64,
+    /// `‖a_est − a_true‖₂` over the sorted semi-axes (m). The paper does not define "Size";
+    /// this is our choice (the Euclidean norm of the semi-axis differences).
+    pub size_m: f64,
+}
+
+/// [`ReconstructionErrors`] of `estimate` against `truth` (both canonicalised first: sorted
+/// semi-axes, proper rotation).
+pub fn reconstruction_errors(estimate: &Ellipsoid, truth: &Ellipsoid) -> ReconstructionErrors {
+    let canon = |e: &Ellipsoid| Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(*e);
+    let (e, t) = (canon(estimate), canon(truth));
+    let rel = t.orientation.matrix().transpose() * e.orientation.matrix();
+    let flips = [
+        Vector3::new(1.0, 1.0, 1.0),
+        Vector3::new(1.0, -1.0, -1.0),
+        Vector3::new(-1.0, 1.0, -1.0),
+        Vector3::new(-1.0, -1.0, 1.0),
+    ];
+    let orientation_deg = flips
+        .iter()
+        .map(|s| {
+            let m = rel * Matrix3::from_diagonal(s);
+            ((m.trace() - 1.0) / 2.0)
+                .clamp(-1.0, 1.0)
+                .acos()
+                .to_degrees()
+        })
+        .fold(f64::INFINITY, f64::min);
+    ReconstructionErrors {
+        position_m: (e.center - t.center).norm(),
+        orientation_deg,
+        size_m: (e.semi_axes - t.semi_axes).norm(),
+    }
+}
+
+/// Mean and median of a set of [`ReconstructionErrors`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ErrorSummary {
+    pub mean: ReconstructionErrors,
+    pub median: ReconstructionErrors,
+    /// Number of reconstructions summarised.
+    pub count: usize,
+}
+
+impl ErrorSummary {
+    fn of(errors: &[ReconstructionErrors]) -> Option<Self> {
+        if errors.is_empty() {
+            return None;
+        }
+        let stat = |f: fn(&ReconstructionErrors) -> f64| {
+            let mut v: Vec<f64> = errors.iter().map(f).collect();
+            let mean = v.iter().sum::<f64>() / v.len() as f64;
+            v.sort_by(f64::total_cmp);
+            let k = v.len() / 2;
+            let median = if v.len() % 2 == 1 {
+                v[k]
+            } else {
+                0.5 * (v[k - 1] + v[k])
+            };
+            (mean, median)
+        };
+        let (pm, pd) = stat(|e| e.position_m);
+        let (om, od) = stat(|e| e.orientation_deg);
+        let (sm, sd) = stat(|e| e.size_m);
+        Some(Self {
+            mean: ReconstructionErrors {
+                position_m: pm,
+                orientation_deg: om,
+                size_m: sm,
+            },
+            median: ReconstructionErrors {
+                position_m: pd,
+                orientation_deg: od,
+                size_m: sd,
+            },
+            count: errors.len(),
+        })
+    }
+}
+
+/// Settings of [`reconstruction_experiment`]. The paper (§IV, Table III): 200 subsets of 50
+/// images, closed form of Rubino et al. only.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentConfig {
+    /// Number of random subsets.
+    pub subsets: usize,
+    /// Views per subset (≥ 3, ≤ the number of views).
+    pub size: usize,
+    /// Seed of the subset sampler.
+    pub seed: u64,
+    /// Triangulation options; with `refine` the refined errors are reported as well.
+    pub options: Options,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        Self {
+            subsets: 200,
+            size: 50,
+            seed: 0,
+            options: Options {
+                refine: false,
+                ..Options::default()
+            },
+        }
+    }
+}
+
+/// The outcome of [`reconstruction_experiment`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentReport {
+    pub config: ExperimentConfig,
+    /// Subsets whose triangulation succeeded / failed (failures are left out of the stats).
+    pub succeeded: usize,
+    pub failed: usize,
+    /// Errors of the closed form (`None` if every subset failed).
+    pub closed_form: Option<ErrorSummary>,
+    /// Errors after refinement (`None` unless `options.refine`).
+    pub refined: Option<ErrorSummary>,
+}
+
+/// SplitMix64 (Steele, Lea & Flood 2014): hand-written rather than `rand`, so that a seed gives
+/// the same subsets on every platform and with every dependency version (the experiment is a
+/// reproducible protocol), and without a new dependency.
+struct SplitMix64(u64);
+
+impl SplitMix64 {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    /// Uniform in `0..n` (n ≥ 1), unbiased by rejection.
+    fn below(&mut self, n: usize) -> usize {
+        let n = n as u64;
+        let zone = u64::MAX - (u64::MAX % n);
+        loop {
+            let v = self.next_u64();
+            if v < zone {
+                return (v % n) as usize;
+            }
+        }
+    }
+}
+
+/// The Table III protocol: `config.subsets` random subsets of `config.size` distinct views
+/// (partial Fisher–Yates with a seeded SplitMix64), each triangulated with `config.options`;
+/// reports the mean and median position, orientation and size errors against `truth` (see
+/// [`ReconstructionErrors`] for the definitions).
+pub fn reconstruction_experiment(
+    views: &[View],
+    truth: &Ellipsoid,
+    config: &ExperimentConfig,
+) -> Result<ExperimentReport, TriangulationError> {
+    config.options.validate()?;
+    if config.size < MIN_VIEWS {
+        return Err(TriangulationError::TooFewViews {
+            got: config.size,
+            min: MIN_VIEWS,
+        });
+    }
+    if views.len() < config.size {
+        return Err(TriangulationError::TooFewViews {
+            got: views.len(),
+            min: config.size,
+        });
+    }
+    if config.subsets == 0 {
+        return Err(TriangulationError::InvalidOptions("subsets must be ≥ 1"));
+    }
+    let mut rng = SplitMix64(config.seed);
+    let mut indices: Vec<usize> = (0..views.len()).collect();
+    let mut subset = Vec::with_capacity(config.size);
+    let (mut cf_errors, mut ref_errors, mut failed) = (Vec::new(), Vec::new(), 0);
+    for _ in 0..config.subsets {
+        for k in 0..config.size {
+            let pick = k + rng.below(indices.len() - k);
+            indices.swap(k, pick);
+        }
+        subset.clear();
+        subset.extend(indices[..config.size].iter().map(|&i| views[i]));
+        match triangulate(&subset, &config.options) {
+            Ok(est) => {
+                cf_errors.push(reconstruction_errors(&est.closed_form, truth));
+                if let Some(r) = &est.refined {
+                    ref_errors.push(reconstruction_errors(&r.ellipsoid, truth));
+                }
+            }
+            Err(_) => failed += 1,
+        }
+    }
+    Ok(ExperimentReport {
+        config: *config,
+        succeeded: cf_errors.len(),
+        failed,
+        closed_form: ErrorSummary::of(&cf_errors),
+        refined: ErrorSummary::of(&ref_errors),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn some_projection() -> Matrix3x4<f64> {
+        let k = Matrix3::new(3000.0, 0.0, 960.0, 0.0, 3000.0, 600.0, 0.0, 0.0, 1.0);
+        let r = Rotation3::from_euler_angles(0.3, -0.7, 1.9);
+        let mut rt = Matrix3x4::zeros();
+        rt.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+        rt.set_column(3, &Vector3::new(0.4, -0.2, 9.0));
+        k * rt
+    }
+
+    #[test]
+    fn b_matrix_matches_direct_projection() {
+        let p = some_projection();
+        let q = Matrix4::new(
+            0.3, 0.1, -0.2, 0.05, 0.1, 0.7, 0.4, -0.3, -0.2, 0.4, 0.2, 0.6, 0.05, -0.3, 0.6, -1.0,
+        );
+        let direct = vech_conic(&(p * q * p.transpose()));
+        let via_b = b_matrix(&p) * vech_quadric(&q);
+        assert_relative_eq!(direct, via_b, max_relative = 1e-12);
+        assert_relative_eq!(unvech_quadric(vech_quadric(&q).as_slice()), q);
+    }
+
+    #[test]
+    fn b_first_row_is_lfd_compute_b() {
+        // LfD `compute_B`: first row from the column-major entries r = P(1:9), t = P(10:12).
+        let p = some_projection();
+        let (r1, r4, r7, t1) = (p[(0, 0)], p[(0, 1)], p[(0, 2)], p[(0, 3)]);
+        let lfd = [
+            r1 * r1,
+            2.0 * r1 * r4,
+            2.0 * r1 * r7,
+            2.0 * r1 * t1,
+            r4 * r4,
+            2.0 * r4 * r7,
+            2.0 * r4 * t1,
+            r7 * r7,
+            2.0 * r7 * t1,
+            t1 * t1,
+        ];
+        let b = b_matrix(&p);
+        for (k, v) in lfd.iter().enumerate() {
+            assert_relative_eq!(b[(0, k)], *v, max_relative = 1e-14);
+        }
+    }
+
+    #[test]
+    fn preconditioned_conic_is_unit_and_consistent() {
+        let p = some_projection();
+        let e = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let g = DualConic::project(&p, &e.dual_quadric())
+            .to_gaussian()
+            .unwrap();
+        let pre = precondition(&g, &p);
+        assert_relative_eq!(pre.c_pre[5], -1.0);
+        assert_relative_eq!(pre.c_pre[2], 0.0, epsilon = 1e-12);
+        assert_relative_eq!(pre.c_pre[4], 0.0, epsilon = 1e-12);
+        // C' ∝ P' Q Pᵀ'.
+        let c = vech_conic(&(pre.p_pre * e.dual_quadric() * pre.p_pre.transpose()));
+        let c = c / -c[5];
+        assert_relative_eq!(c, pre.c_pre, epsilon = 1e-9);
+        // Unit-size: tr Σ' = (a² + b²)/l² = 1.
+        assert_relative_eq!(pre.c_pre[0] + pre.c_pre[3], 1.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn sqrt_and_w2_closed_forms() {
+        let s = nalgebra::Matrix2::new(5.0, 1.5, 1.5, 2.0);
+        let r = sqrt_spd2(&s);
+        assert_relative_eq!(r * r, s, epsilon = 1e-12);
+        let a = Gaussian2::from_arrays([1.0, 2.0], [[5.0, 1.5], [1.5, 2.0]]).unwrap();
+        let b = Gaussian2::from_arrays([-1.0, 0.5], [[3.0, -0.4], [-0.4, 1.0]]).unwrap();
+        // Reference: |Δμ|² + tr Σa + tr Σb − 2 tr (Σa^{1/2} Σb Σa^{1/2})^{1/2}.
+        let ra = sqrt_spd2(&a.covariance);
+        let inner = sqrt_spd2(&(ra * b.covariance * ra));
+        let reference = (a.mean - b.mean).norm_squared() + a.covariance.trace()
+            - 2.0 * inner.trace()
+            + b.covariance.trace();
+        assert_relative_eq!(wasserstein2_squared(&a, &b), reference, epsilon = 1e-10);
+        assert_eq!(wasserstein2_squared(&a, &a), 0.0);
+    }
+
+    #[test]
+    fn splitmix_is_reproducible_and_in_range() {
+        // First outputs of SplitMix64 with seed 0 (reference implementation by Vigna).
+        let mut r = SplitMix64(0);
+        assert_eq!(r.next_u64(), 0xE220_A839_7B1D_CDAF);
+        assert_eq!(r.next_u64(), 0x6E78_9E6A_A1B9_65F4);
+        let mut r = SplitMix64(42);
+        assert!((0..1000).all(|_| r.below(7) < 7));
+    }
+
+    #[test]
+    fn orientation_error_ignores_axis_signs() {
+        let t = Ellipsoid::from_dimensions([0.8, 0.6, 0.3]).unwrap();
+        let mut e = t;
+        e.orientation = Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        let err = reconstruction_errors(&e, &t);
+        assert!(err.orientation_deg < 1e-6);
+        e.orientation = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.1);
+        assert_relative_eq!(
+            reconstruction_errors(&e, &t).orientation_deg,
+            0.1f64.to_degrees(),
+            epsilon = 1e-9
+        );
+    }
+}

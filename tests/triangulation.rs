@@ -1,0 +1,557 @@
+//! Integration tests of the ellipsoid triangulation (Rubino et al. closed form + LM refinement).
+
+use gaussloc::camera::{Camera, Pose};
+use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
+use gaussloc::triangulation::{
+    ExperimentConfig, Options, TriangulationError, View, baseline_angle, reconstruction_errors,
+    reconstruction_experiment, refine, select_views, triangulate, triangulate_closed_form,
+};
+use nalgebra::{Matrix2, Matrix3, Point3, Rotation3, Vector2, Vector3};
+
+/// Small deterministic RNG for the test scenes (xorshift-multiply; Box–Muller normals).
+struct Rng(u64);
+
+impl Rng {
+    fn u(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (a, b) = (self.u().max(1e-300), self.u());
+        (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+    }
+    fn unit(&mut self) -> Vector3<f64> {
+        loop {
+            let v = Vector3::new(self.normal(), self.normal(), self.normal());
+            if v.norm() > 1e-6 {
+                return v.normalize();
+            }
+        }
+    }
+}
+
+/// TANGO's ellipsoid (semi-axes 0.40, 0.375, 0.16 m), off-centre and rotated.
+fn tango() -> Ellipsoid {
+    Ellipsoid::from_dimensions([0.80, 0.75, 0.32])
+        .unwrap()
+        .with_center(Point3::new(0.12, -0.07, 0.25))
+        .unwrap()
+        .with_orientation(Rotation3::from_euler_angles(0.4, -0.3, 1.2))
+        .unwrap()
+}
+
+/// A camera at `eye` looking at `target`, rolled by `roll` about its optical axis.
+fn look_at(eye: Point3<f64>, target: Point3<f64>, roll: f64) -> Pose {
+    let z = (target - eye).normalize();
+    let up = if z.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let x = up.cross(&z).normalize();
+    let y = z.cross(&x);
+    let (s, c) = roll.sin_cos();
+    let (x, y) = (c * x + s * y, -s * x + c * y);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    Pose::new(r, -(r * eye.coords)).unwrap()
+}
+
+/// `n` SPEED cameras 5–15 m from the target in random directions, aimed within ±0.3 m of it.
+fn poses(rng: &mut Rng, target: &Ellipsoid, n: usize) -> Vec<Pose> {
+    (0..n)
+        .map(|_| {
+            let eye = target.center + rng.unit() * (5.0 + 10.0 * rng.u());
+            let aim = target.center + rng.unit() * 0.3 * rng.u();
+            look_at(eye, aim, 2.0 * std::f64::consts::PI * rng.u())
+        })
+        .collect()
+}
+
+/// Gaussian noise of `sigma` px on the ellipse parameters: centre, semi-axes, and the angle by
+/// `sigma / semi_major` rad (a `sigma`-px displacement of the major-axis end).
+fn perturb(g: &Gaussian2, sigma: f64, rng: &mut Rng) -> Gaussian2 {
+    if sigma == 0.0 {
+        return *g;
+    }
+    let e = g.to_ellipse();
+    let noisy = Ellipse {
+        center: [
+            e.center[0] + sigma * rng.normal(),
+            e.center[1] + sigma * rng.normal(),
+        ],
+        semi_major: (e.semi_major + sigma * rng.normal()).max(0.5),
+        semi_minor: (e.semi_minor + sigma * rng.normal()).max(0.5),
+        angle: e.angle + sigma / e.semi_major * rng.normal(),
+    };
+    noisy.to_gaussian().unwrap()
+}
+
+fn views_of(truth: &Ellipsoid, poses: &[Pose], sigma: f64, rng: &mut Rng) -> Vec<View> {
+    let cam = Camera::speed();
+    poses
+        .iter()
+        .map(|p| {
+            let g = project_ellipsoid(truth, &cam, p).unwrap();
+            View::from_camera(perturb(&g, sigma, rng), &cam, p)
+        })
+        .collect()
+}
+
+fn scene(seed: u64, n: usize, sigma: f64) -> (Ellipsoid, Vec<View>) {
+    let mut rng = Rng(seed);
+    let truth = tango();
+    let poses = poses(&mut rng, &truth, n);
+    let views = views_of(&truth, &poses, sigma, &mut rng);
+    (truth, views)
+}
+
+#[allow(dead_code)]
+fn closed_only() -> Options {
+    Options {
+        refine: false,
+        ..Options::default()
+    }
+}
+
+#[test]
+fn exact_recovery_closed_form_and_refined() {
+    for (seed, n) in [(1, 3), (2, 4), (3, 8), (4, 20)] {
+        let (truth, views) = scene(seed, n, 0.0);
+        let e = triangulate_closed_form(&views).unwrap();
+        let err = reconstruction_errors(&e, &truth);
+        assert!(err.position_m < 1e-6, "n={n}: {err:?}");
+        assert!(err.size_m < 1e-6 * 0.4, "n={n}: {err:?}");
+        assert!(err.orientation_deg < 1e-4, "n={n}: {err:?}");
+        assert!(((e.semi_axes - Vector3::new(0.40, 0.375, 0.16)).abs().max()) < 1e-6);
+        let est = triangulate(&views, &Options::default()).unwrap();
+        let r = est.refined.unwrap();
+        let err = reconstruction_errors(&r.ellipsoid, &truth);
+        assert!(err.position_m < 1e-6, "refined n={n}: {err:?}");
+        assert!(err.orientation_deg < 1e-4, "refined n={n}: {err:?}");
+        assert!(r.rms_residual_px < 1e-5, "{}", r.rms_residual_px);
+        assert_eq!(r.views_used, n);
+    }
+}
+
+#[test]
+fn two_views_are_too_few() {
+    let (_, views) = scene(5, 2, 0.0);
+    assert_eq!(
+        triangulate_closed_form(&views),
+        Err(TriangulationError::TooFewViews { got: 2, min: 3 })
+    );
+    assert!(matches!(
+        triangulate(&[], &Options::default()),
+        Err(TriangulationError::TooFewViews { got: 0, .. })
+    ));
+}
+
+/// Cameras within `half_angle_deg` of one direction, 5–15 m away.
+fn cone_poses(rng: &mut Rng, target: &Ellipsoid, n: usize, half_angle_deg: f64) -> Vec<Pose> {
+    let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+    let u = axis.cross(&Vector3::x()).normalize();
+    let v = axis.cross(&u);
+    (0..n)
+        .map(|_| {
+            let a = half_angle_deg.to_radians() * rng.u();
+            let phi = 2.0 * std::f64::consts::PI * rng.u();
+            let d = axis * a.cos() + (u * phi.cos() + v * phi.sin()) * a.sin();
+            let eye = target.center + d * (5.0 + 10.0 * rng.u());
+            let aim = target.center + rng.unit() * 0.3 * rng.u();
+            look_at(eye, aim, 2.0 * std::f64::consts::PI * rng.u())
+        })
+        .collect()
+}
+
+#[test]
+fn nearly_one_line_of_sight_is_a_small_baseline() {
+    let mut rng = Rng(7);
+    let truth = tango();
+    let p = cone_poses(&mut rng, &truth, 10, 0.5);
+    let views = views_of(&truth, &p, 0.0, &mut rng);
+    let angle = baseline_angle(&views);
+    assert!(angle < 1.5, "{angle}");
+    match triangulate_closed_form(&views) {
+        Err(TriangulationError::SmallBaseline { angle_deg, min_deg }) => {
+            assert_eq!(angle_deg, angle);
+            assert_eq!(min_deg, Options::default().min_baseline_deg);
+        }
+        other => panic!("{other:?}"),
+    }
+    // Well-spread views pass the check.
+    let (_, spread) = scene(8, 10, 0.0);
+    assert!(baseline_angle(&spread) > 60.0);
+}
+
+#[test]
+fn one_camera_centre_is_ill_conditioned() {
+    // Different orientations, same centre: every view gives the same cone, so a whole family
+    // of quadrics fits (null space of dimension > 1), whatever the baseline threshold.
+    let mut rng = Rng(9);
+    let truth = tango();
+    let eye = truth.center + Vector3::new(2.0, -6.0, 5.0);
+    let cam = Camera::speed();
+    let views: Vec<View> = (0..6)
+        .map(|k| {
+            let aim = truth.center + rng.unit() * 0.3;
+            let pose = look_at(eye, aim, k as f64);
+            View::from_camera(project_ellipsoid(&truth, &cam, &pose).unwrap(), &cam, &pose)
+        })
+        .collect();
+    let options = Options {
+        min_baseline_deg: 0.0,
+        ..Options::default()
+    };
+    match triangulate(&views, &options) {
+        Err(TriangulationError::IllConditioned { ratio, max }) => {
+            assert!(ratio > max, "{ratio}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
+fn forged_hyperboloid_is_not_an_ellipsoid() {
+    // Dual quadric of the one-sheet hyperboloid x²/0.16 + y²/0.14 − z²/0.0256 = 1: seen from
+    // within ~60° of its axis its outline is an ellipse, so every view is valid, and the exact
+    // solution of the linear system is that hyperboloid.
+    let q = nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(0.16, 0.14, -0.0256, -1.0));
+    let cam = Camera::speed();
+    let dirs = [
+        Vector3::new(0.0, 0.0, 1.0),
+        Vector3::new(0.6, 0.0, 0.8),
+        Vector3::new(0.0, 0.6, 0.8),
+        Vector3::new(-0.5, -0.4, 0.77),
+        Vector3::new(0.3, -0.5, -0.81),
+    ];
+    let views: Vec<View> = dirs
+        .iter()
+        .enumerate()
+        .map(|(k, d)| {
+            let pose = look_at(
+                Point3::from(d.normalize() * 10.0),
+                Point3::origin(),
+                k as f64,
+            );
+            let p = cam.projection_matrix(&pose);
+            let g = gaussloc::geometry::DualConic::project(&p, &q)
+                .to_gaussian()
+                .unwrap();
+            View::new(g, p)
+        })
+        .collect();
+    assert_eq!(
+        triangulate(&views, &Options::default()),
+        Err(TriangulationError::NotAnEllipsoid)
+    );
+}
+
+#[test]
+fn ellipsoid_behind_a_camera_is_rejected() {
+    // Turning a camera around its centre leaves its dual conic unchanged (same cone), so the
+    // data stay consistent, but the solution is then behind that camera.
+    let (truth, mut views) = scene(11, 5, 0.0);
+    let flip = Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+    let p = views[2].projection;
+    let c = views[2].camera_center().unwrap();
+    let k = Camera::speed().k;
+    let r_old = k.try_inverse().unwrap() * p.fixed_view::<3, 3>(0, 0);
+    let r = flip * Rotation3::from_matrix_unchecked(r_old);
+    let pose = Pose::new(r, -(r * c.coords)).unwrap();
+    let p_new = Camera::speed().projection_matrix(&pose);
+    let g = gaussloc::geometry::DualConic::project(&p_new, &truth.dual_quadric())
+        .to_gaussian()
+        .unwrap();
+    views[2] = View::new(g, p_new);
+    assert_eq!(
+        triangulate(&views, &Options::default()),
+        Err(TriangulationError::NotInFront { view: 2 })
+    );
+}
+
+#[test]
+fn non_finite_and_invalid_inputs_are_typed_errors() {
+    let (truth, views) = scene(12, 4, 0.0);
+    let mut bad = views.clone();
+    bad[1].projection[(0, 3)] = f64::NAN;
+    assert_eq!(
+        triangulate_closed_form(&bad),
+        Err(TriangulationError::NonFinite { view: 1 })
+    );
+    let mut bad = views.clone();
+    bad[3].observation.mean.x = f64::INFINITY;
+    assert_eq!(
+        triangulate(&bad, &Options::default()),
+        Err(TriangulationError::NonFinite { view: 3 })
+    );
+    let mut bad = views.clone();
+    bad[0].observation.covariance = Matrix2::new(1.0, 2.0, 2.0, 1.0);
+    assert!(matches!(
+        triangulate_closed_form(&bad),
+        Err(TriangulationError::InvalidView { view: 0, .. })
+    ));
+    let mut bad = views.clone();
+    bad[2].projection.fixed_view_mut::<3, 3>(0, 0).fill(0.0);
+    assert!(matches!(
+        triangulate_closed_form(&bad),
+        Err(TriangulationError::InvalidView { view: 2, .. })
+    ));
+    let nan_options = Options {
+        max_null_ratio: f64::NAN,
+        ..Options::default()
+    };
+    assert!(matches!(
+        triangulate(&views, &nan_options),
+        Err(TriangulationError::InvalidOptions(_))
+    ));
+    let mut bad_initial = truth;
+    bad_initial.semi_axes.x = -1.0;
+    assert!(matches!(
+        refine(&views, &bad_initial, &Options::default()),
+        Err(TriangulationError::InvalidOptions(_))
+    ));
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
+}
+
+#[test]
+fn noise_sweep_grows_smoothly_and_refinement_does_not_hurt() {
+    let sigmas = [0.1, 0.5, 1.0, 2.0];
+    let seeds = 12;
+    let mut rows = Vec::new();
+    for &sigma in &sigmas {
+        let (mut cf_pos, mut rf_pos, mut cf_size, mut rf_size, mut cf_rot, mut rf_rot) =
+            (vec![], vec![], vec![], vec![], vec![], vec![]);
+        for seed in 0..seeds {
+            let (truth, views) = scene(1000 + seed, 8, sigma);
+            let est = triangulate(&views, &Options::default()).unwrap();
+            let c = reconstruction_errors(&est.closed_form, &truth);
+            let refined = est.refined.unwrap();
+            let r = reconstruction_errors(&refined.ellipsoid, &truth);
+            assert!(refined.rms_residual_px.is_finite());
+            cf_pos.push(c.position_m);
+            rf_pos.push(r.position_m);
+            cf_size.push(c.size_m);
+            rf_size.push(r.size_m);
+            cf_rot.push(c.orientation_deg);
+            rf_rot.push(r.orientation_deg);
+        }
+        let row = [
+            mean(&cf_pos),
+            mean(&rf_pos),
+            mean(&cf_size),
+            mean(&rf_size),
+            mean(&cf_rot),
+            mean(&rf_rot),
+        ];
+        println!(
+            "sigma {sigma:>4} px: position cf {:.5} m, refined {:.5} m | size cf {:.5} m, refined {:.5} m | orientation cf {:.3}°, refined {:.3}°",
+            row[0], row[1], row[2], row[3], row[4], row[5]
+        );
+        rows.push(row);
+    }
+    for k in 0..sigmas.len() {
+        // Refinement no worse than the closed form on average (position and size).
+        assert!(rows[k][1] <= rows[k][0] * 1.02, "{:?}", rows[k]);
+        assert!(rows[k][3] <= rows[k][2] * 1.02, "{:?}", rows[k]);
+        if k > 0 {
+            // Smooth growth: monotone, and roughly linear in sigma (ratio within 0.4×–2.5× of
+            // the ratio of the noise levels).
+            let noise_ratio = sigmas[k] / sigmas[k - 1];
+            for col in [0, 1, 2, 3] {
+                let ratio = rows[k][col] / rows[k - 1][col];
+                assert!(
+                    ratio > 1.0 && ratio > 0.4 * noise_ratio && ratio < 2.5 * noise_ratio,
+                    "sigma {} col {col}: ratio {ratio}",
+                    sigmas[k]
+                );
+            }
+        }
+    }
+    // Small noise, small errors: 0.1 px → well under a centimetre.
+    assert!(rows[0][0] < 0.002 && rows[0][1] < 0.002);
+}
+
+#[test]
+fn centre_covariance_is_calibrated() {
+    // E‖ĉ − c‖² ≈ tr Σ_c over seeds when the noise model holds (here: roughly).
+    let (mut err2, mut tr) = (0.0, 0.0);
+    for seed in 0..16 {
+        let (truth, views) = scene(2000 + seed, 10, 1.0);
+        let r = triangulate(&views, &Options::default())
+            .unwrap()
+            .refined
+            .unwrap();
+        err2 += (r.ellipsoid.center - truth.center).norm_squared();
+        tr += r.center_covariance.trace();
+        assert!(r.center_covariance.iter().all(|v| v.is_finite()));
+        assert!(r.iterations >= 1);
+        assert!(r.rms_w2_px > 0.0 && r.rms_w2_px <= r.rms_residual_px * 1.0001);
+    }
+    let ratio = err2 / tr;
+    assert!((0.1..10.0).contains(&ratio), "{ratio}");
+}
+
+#[test]
+fn table_iii_control_exact_ellipses() {
+    let (truth, views) = scene(3000, 60, 0.0);
+    let config = ExperimentConfig {
+        subsets: 8,
+        size: 20,
+        seed: 42,
+        ..ExperimentConfig::default()
+    };
+    let report = reconstruction_experiment(&views, &truth, &config).unwrap();
+    assert_eq!((report.succeeded, report.failed), (8, 0));
+    let cf = report.closed_form.unwrap();
+    assert!(cf.mean.position_m <= 1e-6, "{cf:?}");
+    assert!(cf.median.position_m <= 1e-6);
+    assert!(cf.mean.size_m <= 1e-6 && cf.mean.orientation_deg <= 1e-4);
+    assert!(report.refined.is_none());
+    // Reproducible, and serialisable.
+    let again = reconstruction_experiment(&views, &truth, &config).unwrap();
+    assert_eq!(report, again);
+    let json = serde_json::to_string(&report).unwrap();
+    let back: gaussloc::triangulation::ExperimentReport = serde_json::from_str(&json).unwrap();
+    assert_eq!(back.succeeded, report.succeeded);
+    assert_eq!(back.config, report.config);
+}
+
+#[test]
+fn table_iii_with_noise_and_refinement() {
+    let (truth, views) = scene(3100, 40, 1.0);
+    let config = ExperimentConfig {
+        subsets: 6,
+        size: 15,
+        seed: 1,
+        options: Options::default(),
+    };
+    let report = reconstruction_experiment(&views, &truth, &config).unwrap();
+    let (cf, rf) = (report.closed_form.unwrap(), report.refined.unwrap());
+    println!("Table III (1 px, 6 × 15 views): closed form {cf:?}\nrefined {rf:?}");
+    assert!(cf.mean.position_m < 0.01 && rf.mean.position_m < 0.01);
+    assert!(matches!(
+        reconstruction_experiment(&views, &truth, &ExperimentConfig { size: 2, ..config }),
+        Err(TriangulationError::TooFewViews { .. })
+    ));
+    assert!(matches!(
+        reconstruction_experiment(&views, &truth, &ExperimentConfig { size: 41, ..config }),
+        Err(TriangulationError::TooFewViews { .. })
+    ));
+}
+
+#[test]
+fn select_views_spreads_directions() {
+    let truth = tango();
+    let cam = Camera::speed();
+    let mut rng = Rng(77);
+    // Clutter near one direction, then the six axis directions.
+    let mut poses = cone_poses(&mut rng, &truth, 20, 10.0);
+    let axes = [
+        Vector3::x(),
+        -Vector3::x(),
+        Vector3::y(),
+        -Vector3::y(),
+        Vector3::z(),
+        -Vector3::z(),
+    ];
+    for (k, a) in axes.iter().enumerate() {
+        poses.push(look_at(truth.center + a * 8.0, truth.center, k as f64));
+    }
+    let views: Vec<View> = poses
+        .iter()
+        .map(|p| View::from_camera(project_ellipsoid(&truth, &cam, p).unwrap(), &cam, p))
+        .collect();
+    let mut picked = select_views(&views, 6);
+    picked.sort();
+    assert_eq!(picked, (20..26).collect::<Vec<_>>());
+    let picked3 = select_views(&views, 3);
+    assert_eq!(picked3.len(), 3);
+    let sub: Vec<View> = picked3.iter().map(|&i| views[i]).collect();
+    assert!(baseline_angle(&sub) > 80.0);
+    assert!(select_views(&views, 0).is_empty());
+    let all = select_views(&views, 100);
+    assert_eq!(all.len(), views.len());
+    let mut dedup = all.clone();
+    dedup.sort();
+    dedup.dedup();
+    assert_eq!(dedup.len(), views.len());
+}
+
+#[test]
+fn camera_centre_and_direction_of_a_view() {
+    let (truth, views) = scene(13, 3, 0.0);
+    for v in &views {
+        let c = v.camera_center().unwrap();
+        let d = v.viewing_direction().unwrap();
+        let to_target = (truth.center - c).normalize();
+        // The ray through the ellipse centre passes close to the ellipsoid centre.
+        assert!(d.dot(&to_target) > 0.99);
+        // −P is the same camera.
+        let neg = View::new(v.observation, -v.projection);
+        assert!((neg.viewing_direction().unwrap() - d).norm() < 1e-12);
+    }
+}
+
+mod properties {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
+
+        /// Any ellipsoid with distinct axes, seen exactly from 4 random cameras, is recovered.
+        #[test]
+        fn exact_recovery_of_random_ellipsoids(
+            a in 0.2f64..1.0, b_frac in 0.3f64..0.9, c_frac in 0.2f64..0.9,
+            cx in -0.5f64..0.5, cy in -0.5f64..0.5, cz in -0.5f64..0.5,
+            r1 in -3.0f64..3.0, r2 in -1.5f64..1.5, r3 in -3.0f64..3.0,
+            seed in 0u64..10_000,
+        ) {
+            let axes = [2.0 * a, 2.0 * a * b_frac, 2.0 * a * b_frac * c_frac];
+            let truth = Ellipsoid::from_dimensions(axes).unwrap()
+                .with_center(Point3::new(cx, cy, cz)).unwrap()
+                .with_orientation(Rotation3::from_euler_angles(r1, r2, r3)).unwrap();
+            let mut rng = Rng(seed);
+            let poses = poses(&mut rng, &truth, 4);
+            let views = views_of(&truth, &poses, 0.0, &mut rng);
+            let options = Options { refine: false, min_baseline_deg: 10.0, ..Options::default() };
+            match triangulate(&views, &options) {
+                Ok(est) => {
+                    let err = reconstruction_errors(&est.closed_form, &truth);
+                    prop_assert!(err.position_m < 1e-6, "{:?}", err);
+                    prop_assert!(err.size_m < 1e-6, "{:?}", err);
+                }
+                // Four random directions can, rarely, all lie within 10° of one line.
+                Err(TriangulationError::SmallBaseline { .. }) => {}
+                Err(e) => prop_assert!(false, "{}", e),
+            }
+        }
+
+        /// Garbage in, typed error (or a valid ellipsoid) out: never a panic.
+        #[test]
+        fn arbitrary_views_never_panic(
+            vals in proptest::collection::vec(-1e3f64..1e3, 3 * 17),
+        ) {
+            let views: Vec<View> = vals.chunks(17).map(|v| View {
+                observation: Gaussian2 {
+                    mean: Vector2::new(v[0], v[1]),
+                    covariance: Matrix2::new(v[2].abs() + 1.0, v[3] * 0.01, v[3] * 0.01, v[4].abs() + 1.0),
+                },
+                projection: nalgebra::Matrix3x4::from_iterator(v[5..17].iter().copied()),
+            }).collect();
+            if let Ok(est) = triangulate(&views, &Options { min_baseline_deg: 0.0, ..Options::default() }) {
+                prop_assert!(est.ellipsoid().semi_axes.iter().all(|x| x.is_finite() && *x > 0.0));
+            }
+        }
+    }
+}
