@@ -1,0 +1,94 @@
+//! Triangulation timings: the closed form of Rubino et al. and closed form + LM refinement,
+//! 50 views of TANGO's ellipsoid at 5–15 m with 1 px noise on the ellipse parameters.
+
+use criterion::{Criterion, black_box, criterion_group, criterion_main};
+use gaussloc::camera::{Camera, Pose};
+use gaussloc::geometry::{Ellipse, Ellipsoid, project_ellipsoid};
+use gaussloc::triangulation::{Options, View, select_views, triangulate, triangulate_closed_form};
+use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
+
+/// SplitMix64 uniforms and Box–Muller normals (deterministic scene).
+struct Rng(u64);
+
+impl Rng {
+    fn u(&mut self) -> f64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn normal(&mut self) -> f64 {
+        let (a, b) = (self.u().max(1e-300), self.u());
+        (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+    }
+    fn unit(&mut self) -> Vector3<f64> {
+        Vector3::new(self.normal(), self.normal(), self.normal()).normalize()
+    }
+}
+
+fn look_at(eye: Point3<f64>, target: Point3<f64>, roll: f64) -> Pose {
+    let z = (target - eye).normalize();
+    let up = if z.z.abs() < 0.9 {
+        Vector3::z()
+    } else {
+        Vector3::x()
+    };
+    let x = up.cross(&z).normalize();
+    let y = z.cross(&x);
+    let (s, c) = roll.sin_cos();
+    let (x, y) = (c * x + s * y, -s * x + c * y);
+    let r = Rotation3::from_matrix_unchecked(Matrix3::from_rows(&[
+        x.transpose(),
+        y.transpose(),
+        z.transpose(),
+    ]));
+    Pose::new(r, -(r * eye.coords)).unwrap()
+}
+
+fn scene(n: usize, sigma: f64) -> Vec<View> {
+    let truth = Ellipsoid::from_dimensions([0.80, 0.75, 0.32])
+        .unwrap()
+        .with_center(Point3::new(0.12, -0.07, 0.25))
+        .unwrap()
+        .with_orientation(Rotation3::from_euler_angles(0.4, -0.3, 1.2))
+        .unwrap();
+    let cam = Camera::speed();
+    let mut rng = Rng(2024);
+    (0..n)
+        .map(|_| {
+            let eye = truth.center + rng.unit() * (5.0 + 10.0 * rng.u());
+            let aim = truth.center + rng.unit() * 0.3 * rng.u();
+            let pose = look_at(eye, aim, 2.0 * std::f64::consts::PI * rng.u());
+            let e = project_ellipsoid(&truth, &cam, &pose).unwrap().to_ellipse();
+            let noisy = Ellipse {
+                center: [
+                    e.center[0] + sigma * rng.normal(),
+                    e.center[1] + sigma * rng.normal(),
+                ],
+                semi_major: e.semi_major + sigma * rng.normal(),
+                semi_minor: e.semi_minor + sigma * rng.normal(),
+                angle: e.angle + sigma / e.semi_major * rng.normal(),
+            };
+            View::from_camera(noisy.to_gaussian().unwrap(), &cam, &pose)
+        })
+        .collect()
+}
+
+fn bench(c: &mut Criterion) {
+    let views = scene(50, 1.0);
+    c.bench_function("triangulation/closed_form_50_views", |b| {
+        b.iter(|| triangulate_closed_form(black_box(&views)).unwrap())
+    });
+    let options = Options::default();
+    c.bench_function("triangulation/closed_form_plus_refinement_50_views", |b| {
+        b.iter(|| triangulate(black_box(&views), &options).unwrap())
+    });
+    let many = scene(500, 1.0);
+    c.bench_function("triangulation/select_50_of_500_views", |b| {
+        b.iter(|| select_views(black_box(&many), 50))
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
