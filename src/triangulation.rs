@@ -23,8 +23,8 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use nalgebra::{
-    DMatrix, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SMatrix, SVD, SVector, Vector3,
-    Vector4,
+    DMatrix, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SMatrix, SVD, SVector, Vector2,
+    Vector3, Vector4,
 };
 use serde::{Deserialize, Serialize};
 
@@ -260,6 +260,12 @@ struct Pass {
     dual_quadric: Matrix4<f64>,
     /// `σ_min / σ_next` of the system matrix: ≈ 0 when the solution is an isolated null vector.
     null_ratio: f64,
+    /// The solution `Q''` in the pass's own frame (before `T · Tᵀ`), unnormalised.
+    #[cfg_attr(not(test), allow(dead_code))]
+    local: Matrix4<f64>,
+    /// `σ_max / σ_min`, the condition number of the system matrix.
+    #[cfg_attr(not(test), allow(dead_code))]
+    condition: f64,
 }
 
 /// Solves `M w = 0`, `M` the 6n × (10 + n) matrix whose block row i is
@@ -292,7 +298,8 @@ fn solve_pass(views: &[Prepared], t: &Matrix4<f64>) -> Result<Pass, Triangulatio
         1.0
     };
     let w: Vec<f64> = (0..10).map(|j| v_t[(k - 1, j)]).collect();
-    let q = t * unvech_quadric(&w) * t.transpose();
+    let local = unvech_quadric(&w);
+    let q = t * local * t.transpose();
     let q = (q + q.transpose()) * 0.5;
     let s = -q[(3, 3)];
     if !(s.abs() > 1e-14 * q.abs().max()) || !q.iter().all(|v| v.is_finite()) {
@@ -301,13 +308,24 @@ fn solve_pass(views: &[Prepared], t: &Matrix4<f64>) -> Result<Pass, Triangulatio
     Ok(Pass {
         dual_quadric: q / s,
         null_ratio,
+        local,
+        condition: sv[0] / s_min,
     })
+}
+
+/// `T = [[s I, c], [0, 1]]`: the frame centred on `c` with unit `s` (`X = T X''`).
+fn centring(c: &Vector3<f64>, s: f64) -> Matrix4<f64> {
+    let mut t = Matrix4::identity() * s;
+    t[(3, 3)] = 1.0;
+    t.fixed_view_mut::<3, 1>(0, 3).copy_from(c);
+    t
 }
 
 /// The closed form with its diagnostics (used by [`triangulate`]).
 struct ClosedForm {
     ellipsoid: Ellipsoid,
     null_ratio: f64,
+    baseline_deg: f64,
 }
 
 fn closed_form(views: &[View], options: &Options) -> Result<ClosedForm, TriangulationError> {
@@ -352,10 +370,7 @@ fn closed_form(views: &[View], options: &Options) -> Result<ClosedForm, Triangul
     if !c1.iter().all(|v| v.is_finite()) {
         return Err(TriangulationError::NotAnEllipsoid);
     }
-    let mut t = Matrix4::identity() * scale;
-    t[(3, 3)] = 1.0;
-    t.fixed_view_mut::<3, 1>(0, 3).copy_from(&c1);
-    let second = solve_pass(&prepared, &t)?;
+    let second = solve_pass(&prepared, &centring(&c1, scale))?;
 
     if !(second.null_ratio <= options.max_null_ratio) {
         return Err(TriangulationError::IllConditioned {
@@ -369,6 +384,7 @@ fn closed_form(views: &[View], options: &Options) -> Result<ClosedForm, Triangul
     Ok(ClosedForm {
         ellipsoid,
         null_ratio: second.null_ratio,
+        baseline_deg: angle_deg,
     })
 }
 
@@ -574,7 +590,7 @@ pub fn triangulate(views: &[View], options: &Options) -> Result<Estimate, Triang
     Ok(Estimate {
         closed_form: cf.ellipsoid,
         refined,
-        baseline_deg: baseline_angle(views),
+        baseline_deg: cf.baseline_deg,
         null_ratio: cf.null_ratio,
     })
 }
@@ -1176,6 +1192,87 @@ mod tests {
         assert_relative_eq!(c, pre.c_pre, epsilon = 1e-9);
         // Unit-size: tr Σ' = (a² + b²)/l² = 1.
         assert_relative_eq!(pre.c_pre[0] + pre.c_pre[3], 1.0, epsilon = 1e-12);
+    }
+
+    /// Exact (or noisy) preconditioned views of `e` from `n` cameras 5–15 m away, plus the
+    /// ellipse-centre noise in px; a minimal generator so the unit tests stay self-contained.
+    fn prepared_views(e: &Ellipsoid, n: usize, sigma: f64, seed: u64) -> Vec<Prepared> {
+        let mut rng = SplitMix64(seed);
+        let mut u = move || (rng.next_u64() >> 11) as f64 / (1u64 << 53) as f64;
+        let k = Matrix3::new(3003.4, 0.0, 960.0, 0.0, 3003.4, 600.0, 0.0, 0.0, 1.0);
+        (0..n)
+            .map(|_| {
+                let d = Vector3::new(u() - 0.5, u() - 0.5, u() - 0.5).normalize();
+                let eye = e.center + d * (5.0 + 10.0 * u());
+                let rot = Rotation3::face_towards(&(e.center - eye), &Vector3::new(u(), u(), 1.0));
+                let r = rot.inverse();
+                let mut rt = Matrix3x4::zeros();
+                rt.fixed_view_mut::<3, 3>(0, 0).copy_from(r.matrix());
+                rt.set_column(3, &-(r * eye.coords));
+                let p = k * rt;
+                let mut g = DualConic::project(&p, &e.dual_quadric())
+                    .to_gaussian()
+                    .unwrap();
+                // Box–Muller-free noise: uniform with standard deviation sigma.
+                let s12 = 12f64.sqrt() * sigma;
+                g.mean += Vector2::new(s12 * (u() - 0.5), s12 * (u() - 0.5));
+                g.covariance[(0, 0)] *= 1.0 + 0.02 * sigma * (u() - 0.5);
+                precondition(&g, &p)
+            })
+            .collect()
+    }
+
+    fn local_centre(q: &Matrix4<f64>) -> Vector3<f64> {
+        -q.fixed_view::<3, 1>(0, 3).into_owned() / -q[(3, 3)]
+    }
+
+    #[test]
+    fn centring_sign_puts_the_ellipsoid_at_the_local_origin() {
+        // Notes §3 sign caveat: with cameras P'·[[I, +c], [0, 1]] the ellipsoid sits at the
+        // origin of the pass's frame; LfD / Zins's P'·[[I, −c], [0, 1]] puts it at 2c.
+        let c = Vector3::new(3.0, -2.0, 5.0);
+        let e = Ellipsoid::from_dimensions([0.8, 0.75, 0.32])
+            .unwrap()
+            .with_center(Point3::from(c))
+            .unwrap()
+            .with_orientation(Rotation3::from_euler_angles(0.4, -0.3, 1.2))
+            .unwrap();
+        let views = prepared_views(&e, 5, 0.0, 3);
+        let plus = solve_pass(&views, &centring(&c, 1.0)).unwrap();
+        assert!(local_centre(&plus.local).norm() < 1e-8);
+        let minus = solve_pass(&views, &centring(&-c, 1.0)).unwrap();
+        assert!((local_centre(&minus.local) - 2.0 * c).norm() < 1e-6);
+        // Same world answer either way for exact data.
+        assert_relative_eq!(plus.dual_quadric, minus.dual_quadric, epsilon = 1e-6);
+        let scaled = solve_pass(&views, &centring(&c, 0.4)).unwrap();
+        assert_relative_eq!(plus.dual_quadric, scaled.dual_quadric, epsilon = 1e-6);
+    }
+
+    #[test]
+    fn centred_pass_is_better_conditioned_than_the_origin_pass() {
+        // Far from the origin, the first pass mixes entries of very different sizes; the
+        // centred, scaled pass is much better conditioned (notes §3: cond(M) 8.9e4 with +c
+        // against 8.2e6 at the origin) and gives a smaller centre error on average.
+        let c = Vector3::new(20.0, -15.0, 30.0);
+        let e = Ellipsoid::from_dimensions([0.8, 0.75, 0.32])
+            .unwrap()
+            .with_center(Point3::from(c))
+            .unwrap();
+        let (mut err_origin, mut err_centred, mut r_origin, mut r_centred) = (0.0, 0.0, 0.0, 0.0);
+        for seed in 0..10 {
+            let views = prepared_views(&e, 8, 1.0, 100 + seed);
+            let first = solve_pass(&views, &Matrix4::identity()).unwrap();
+            let c1 = local_centre(&first.dual_quadric);
+            let second = solve_pass(&views, &centring(&c1, 0.3)).unwrap();
+            err_origin += (local_centre(&first.dual_quadric) - c).norm();
+            err_centred += (local_centre(&second.dual_quadric) - c).norm();
+            r_origin += first.condition.log10();
+            r_centred += second.condition.log10();
+        }
+        assert!(err_centred <= err_origin, "{err_centred} vs {err_origin}");
+        // Measured: mean log10 cond 8.6 at the origin, 2.6 centred; centre error 4.7 mm
+        // against 2.5 mm. Require four orders of magnitude on average.
+        assert!(r_centred < r_origin - 40.0, "{r_centred} vs {r_origin}");
     }
 
     #[test]
