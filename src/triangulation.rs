@@ -23,8 +23,8 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use nalgebra::{
-    DMatrix, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SMatrix, SVD, SVector, Vector2,
-    Vector3, Vector4,
+    DMatrix, Matrix3, Matrix3x4, Matrix4, Point3, Rotation3, SMatrix, SVD, SVector, Vector3,
+    Vector4,
 };
 use serde::{Deserialize, Serialize};
 
@@ -1130,6 +1130,7 @@ pub fn reconstruction_experiment(
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+    use nalgebra::Vector2;
 
     fn some_projection() -> Matrix3x4<f64> {
         let k = Matrix3::new(3000.0, 0.0, 960.0, 0.0, 3000.0, 600.0, 0.0, 0.0, 1.0);
