@@ -60,6 +60,8 @@ pub enum TriangulationError {
     NotInFront { view: usize },
     #[error("invalid options: {0}")]
     InvalidOptions(&'static str),
+    #[error("invalid initial ellipsoid: {0}")]
+    InvalidInitial(&'static str),
 }
 
 /// One observation: the ellipse seen in an image, as the Gaussian `N(μ, Σ)` whose 1-σ contour it
@@ -738,8 +740,8 @@ pub fn refine(
         .all(|v| v.is_finite())
         && initial.semi_axes.iter().all(|&a| a > 0.0);
     if !init_ok {
-        return Err(TriangulationError::InvalidOptions(
-            "the initial ellipsoid must be finite with positive semi-axes",
+        return Err(TriangulationError::InvalidInitial(
+            "it must be finite with positive semi-axes",
         ));
     }
     check_in_front(views, initial)?;

@@ -315,8 +315,58 @@ fn non_finite_and_invalid_inputs_are_typed_errors() {
     bad_initial.semi_axes.x = -1.0;
     assert!(matches!(
         refine(&views, &bad_initial, &Options::default()),
-        Err(TriangulationError::InvalidOptions(_))
+        Err(TriangulationError::InvalidInitial(_))
     ));
+}
+
+#[test]
+fn refinement_converges_from_a_perturbed_start() {
+    let (truth, views) = scene(14, 6, 0.0);
+    let mut start = truth;
+    start.center += Vector3::new(0.05, -0.04, 0.03);
+    start.orientation *= Rotation3::from_euler_angles(0.1, -0.08, 0.15);
+    start
+        .semi_axes
+        .component_mul_assign(&Vector3::new(1.2, 0.85, 1.1));
+    let before = refine(
+        &views,
+        &start,
+        &Options {
+            max_iterations: 0,
+            ..Options::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(before.iterations, 0);
+    assert!(before.rms_residual_px > 1.0);
+    let r = refine(&views, &start, &Options::default()).unwrap();
+    let err = reconstruction_errors(&r.ellipsoid, &truth);
+    assert!(err.position_m < 1e-6 && err.size_m < 1e-6, "{err:?}");
+    assert!(err.orientation_deg < 1e-4, "{err:?}");
+    assert!(r.rms_residual_px < 1e-6 && r.iterations > 1);
+}
+
+#[test]
+fn refinement_never_raises_the_cost() {
+    for seed in 0..6 {
+        let (_, views) = scene(1500 + seed, 5, 2.0);
+        let cf = triangulate_closed_form(&views).unwrap();
+        let at_cf = refine(
+            &views,
+            &cf,
+            &Options {
+                max_iterations: 0,
+                ..Options::default()
+            },
+        )
+        .unwrap();
+        let r = refine(&views, &cf, &Options::default()).unwrap();
+        assert!(r.rms_residual_px <= at_cf.rms_residual_px);
+        println!(
+            "seed {seed}: rms residual closed form {:.3} px → refined {:.3} px ({} iterations)",
+            at_cf.rms_residual_px, r.rms_residual_px, r.iterations
+        );
+    }
 }
 
 fn mean(v: &[f64]) -> f64 {
