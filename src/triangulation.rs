@@ -29,6 +29,7 @@ use nalgebra::{
 use serde::{Deserialize, Serialize};
 
 use crate::camera::{Camera, Pose};
+use crate::distances::wasserstein2_squared;
 use crate::geometry::{DualConic, Ellipsoid, Gaussian2};
 
 /// The fewest views for which the closed form is determined (Rubino et al. §3; LfD skips
@@ -608,15 +609,6 @@ fn sqrt_spd2(s: &nalgebra::Matrix2<f64>) -> nalgebra::Matrix2<f64> {
     let sd = det.sqrt();
     let t = (s.trace() + 2.0 * sd).max(f64::MIN_POSITIVE).sqrt();
     (s + nalgebra::Matrix2::identity() * sd) / t
-}
-
-/// W2² between two 2-D Gaussians without sqrtm (notes §1.3; mmrotate `gwd_loss`):
-/// `|μ₁ − μ₂|² + tr Σ₁ + tr Σ₂ − 2 √(tr(Σ₁Σ₂) + 2 √(det Σ₁ det Σ₂))`, clamped at each sqrt.
-fn wasserstein2_squared(a: &Gaussian2, b: &Gaussian2) -> f64 {
-    let (s1, s2) = (&a.covariance, &b.covariance);
-    let dets = (s1.determinant() * s2.determinant()).max(0.0);
-    let cross = ((s1 * s2).trace() + 2.0 * dets.sqrt()).max(0.0).sqrt();
-    ((a.mean - b.mean).norm_squared() + s1.trace() + s2.trace() - 2.0 * cross).max(0.0)
 }
 
 /// The 9 parameters: centre (3), rotation-vector increment about `base` (3), log semi-axes (3).
@@ -1279,20 +1271,21 @@ mod tests {
     }
 
     #[test]
-    fn sqrt_and_w2_closed_forms() {
+    fn sqrt_closed_form_and_residual_versus_w2() {
         let s = nalgebra::Matrix2::new(5.0, 1.5, 1.5, 2.0);
         let r = sqrt_spd2(&s);
         assert_relative_eq!(r * r, s, epsilon = 1e-12);
+        // The residual's squared norm is W2² for commuting covariances, an upper bound otherwise.
+        let res2 = |a: &Gaussian2, b: &Gaussian2| {
+            let d = sqrt_spd2(&a.covariance) - sqrt_spd2(&b.covariance);
+            (a.mean - b.mean).norm_squared() + d.norm_squared()
+        };
         let a = Gaussian2::from_arrays([1.0, 2.0], [[5.0, 1.5], [1.5, 2.0]]).unwrap();
-        let b = Gaussian2::from_arrays([-1.0, 0.5], [[3.0, -0.4], [-0.4, 1.0]]).unwrap();
-        // Reference: |Δμ|² + tr Σa + tr Σb − 2 tr (Σa^{1/2} Σb Σa^{1/2})^{1/2}.
-        let ra = sqrt_spd2(&a.covariance);
-        let inner = sqrt_spd2(&(ra * b.covariance * ra));
-        let reference = (a.mean - b.mean).norm_squared() + a.covariance.trace()
-            - 2.0 * inner.trace()
-            + b.covariance.trace();
-        assert_relative_eq!(wasserstein2_squared(&a, &b), reference, epsilon = 1e-10);
-        assert_eq!(wasserstein2_squared(&a, &a), 0.0);
+        let b = Gaussian2::from_arrays([-1.0, 0.5], [[10.0, 3.0], [3.0, 4.0]]).unwrap();
+        assert_relative_eq!(res2(&a, &b), wasserstein2_squared(&a, &b), epsilon = 1e-10);
+        let c = Gaussian2::from_arrays([-1.0, 0.5], [[3.0, -0.4], [-0.4, 1.0]]).unwrap();
+        let (r2, w2) = (res2(&a, &c), wasserstein2_squared(&a, &c));
+        assert!(r2 >= w2 && r2 < 1.2 * w2, "{r2} {w2}");
     }
 
     #[test]
