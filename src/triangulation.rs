@@ -32,8 +32,8 @@ use crate::camera::{Camera, Pose};
 use crate::distances::wasserstein2_squared;
 use crate::geometry::{DualConic, Ellipsoid, Gaussian2};
 
-/// The fewest views for which the closed form is determined (Rubino et al. §3; LfD skips
-/// objects seen in fewer than 3 views).
+/// The fewest views for which the closed form is determined (Rubino et al.; their LfD code
+/// skips objects seen in fewer than 3 views, notes §3).
 pub const MIN_VIEWS: usize = 3;
 
 /// Errors of the triangulation.
@@ -755,7 +755,8 @@ pub fn refine(
         let a: SMatrix<f64, 9, 9> = SMatrix::from_iterator((j.transpose() * &j).iter().copied());
         let g: Params = Params::from_iterator((j.transpose() * &r).iter().copied());
         let diag_max = (0..9).map(|k| a[(k, k)]).fold(0.0, f64::max);
-        if !(diag_max > 0.0) || !diag_max.is_finite() {
+        let finite = a.iter().chain(g.iter()).all(|v| v.is_finite());
+        if !finite || !(diag_max > 0.0) || !diag_max.is_finite() {
             break;
         }
         if lambda < 0.0 {

@@ -587,6 +587,24 @@ mod properties {
             }
         }
 
+        /// Extreme magnitudes: typed errors or valid ellipsoids, never a panic or a hang.
+        #[test]
+        fn extreme_scales_never_panic(exp_p in -150i32..150, exp_c in -140i32..140, seed in 0u64..1000) {
+            let (_, views) = scene(seed, 4, 0.5);
+            let sp = 10f64.powi(exp_p);
+            let sc = 10f64.powi(exp_c);
+            let scaled: Vec<View> = views.iter().map(|v| View {
+                observation: Gaussian2 {
+                    mean: v.observation.mean * sc.sqrt(),
+                    covariance: v.observation.covariance * sc,
+                },
+                projection: v.projection * sp,
+            }).collect();
+            if let Ok(est) = triangulate(&scaled, &Options::default()) {
+                prop_assert!(est.ellipsoid().semi_axes.iter().all(|x| x.is_finite() && *x > 0.0));
+            }
+        }
+
         /// Garbage in, typed error (or a valid ellipsoid) out: never a panic.
         #[test]
         fn arbitrary_views_never_panic(
