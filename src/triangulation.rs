@@ -13,6 +13,21 @@
 //! [`reconstruction_experiment`] runs the paper's Table III protocol (random subsets of views,
 //! mean / median position, orientation and size errors).
 //!
+//! Accuracy (test `noise_sweep_grows_smoothly_and_refinement_does_not_hurt`: TANGO's ellipsoid,
+//! 8 SPEED views at 5–15 m in random directions, Gaussian noise σ on the ellipse centre and
+//! semi-axes, σ/a on the angle, mean over 12 seeds; closed form → refined):
+//!
+//! | σ (px) | centre error (mm) | semi-axis error ‖Δa‖ (mm) | orientation (°) |
+//! |---|---|---|---|
+//! | 0.1 | 0.25 → 0.20 | 0.33 → 0.28 | 0.22 → 0.15 |
+//! | 0.5 | 1.24 → 1.00 | 1.67 → 1.42 | 1.09 → 0.72 |
+//! | 1   | 2.48 → 1.99 | 3.37 → 2.84 | 2.14 → 1.41 |
+//! | 2   | 4.97 → 3.99 | 6.84 → 5.69 | 4.11 → 2.72 |
+//!
+//! Errors grow linearly with the noise; the refinement removes about 20 % of the position and
+//! 35 % of the orientation error. (The orientation error is large compared with the others
+//! because TANGO's two largest semi-axes, 0.400 and 0.375 m, are close.)
+//!
 //! Conventions: a [`View`] holds the observed ellipse as the Gaussian `N(μ, Σ)` of its 1-σ
 //! contour (in *undistorted* pixels) and the 3×4 camera matrix `P` that maps homogeneous world
 //! points to those pixels. `P` and `−P` are the same projective camera; which side of the
