@@ -97,6 +97,21 @@ impl View {
         }
     }
 
+    /// A view from an observed dual conic `C*` (any scale and sign) and its camera matrix.
+    /// Errors (as [`TriangulationError::InvalidView`] with index 0) when `C*` is no ellipse.
+    pub fn from_dual_conic(
+        conic: &DualConic,
+        projection: Matrix3x4<f64>,
+    ) -> Result<Self, TriangulationError> {
+        let observation = conic
+            .to_gaussian()
+            .map_err(|_| TriangulationError::InvalidView {
+                view: 0,
+                reason: "the dual conic is not a finite ellipse",
+            })?;
+        Ok(Self::new(observation, projection))
+    }
+
     /// A view from a pinhole camera at `pose` (world → camera): `P = K [R | t]`. Lens
     /// distortion is ignored: `observation` must be in undistorted pixels.
     pub fn from_camera(observation: Gaussian2, camera: &Camera, pose: &Pose) -> Self {
@@ -458,8 +473,9 @@ pub fn baseline_angle(views: &[View]) -> f64 {
 // Options and the full pipeline.
 // ---------------------------------------------------------------------------------------------
 
-/// Thresholds and refinement settings.
+/// Thresholds and refinement settings (missing fields deserialise to their defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct Options {
     /// Smallest accepted [`baseline_angle`] (degrees). Default 30°.
     ///
@@ -1016,6 +1032,7 @@ impl ErrorSummary {
 /// Settings of [`reconstruction_experiment`]. The paper (§IV, Table III): 200 subsets of 50
 /// images, closed form of Rubino et al. only.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct ExperimentConfig {
     /// Number of random subsets.
     pub subsets: usize,

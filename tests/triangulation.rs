@@ -1,7 +1,7 @@
 //! Integration tests of the ellipsoid triangulation (Rubino et al. closed form + LM refinement).
 
 use gaussloc::camera::{Camera, Pose};
-use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
+use gaussloc::geometry::{DualConic, Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
 use gaussloc::triangulation::{
     ExperimentConfig, Options, TriangulationError, View, baseline_angle, reconstruction_errors,
     reconstruction_experiment, refine, select_views, triangulate, triangulate_closed_form,
@@ -474,6 +474,12 @@ fn table_iii_control_exact_ellipses() {
     let back: gaussloc::triangulation::ExperimentReport = serde_json::from_str(&json).unwrap();
     assert_eq!(back.succeeded, report.succeeded);
     assert_eq!(back.config, report.config);
+    // Partial configurations take the defaults.
+    let partial: ExperimentConfig = serde_json::from_str(r#"{"subsets": 5}"#).unwrap();
+    assert_eq!(partial.size, 50);
+    assert!(!partial.options.refine);
+    let options: Options = serde_json::from_str(r#"{"min_baseline_deg": 10.0}"#).unwrap();
+    assert_eq!(options.max_iterations, Options::default().max_iterations);
 }
 
 #[test]
@@ -546,6 +552,13 @@ fn camera_centre_and_direction_of_a_view() {
         let to_target = (truth.center - c).normalize();
         // The ray through the ellipse centre passes close to the ellipsoid centre.
         assert!(d.dot(&to_target) > 0.99);
+        // From the dual conic (any scale), the same view.
+        let from_conic = View::from_dual_conic(
+            &DualConic(v.observation.to_dual_conic().0 * -3.0),
+            v.projection,
+        )
+        .unwrap();
+        assert!((from_conic.observation.mean - v.observation.mean).norm() < 1e-9);
         // −P is the same camera.
         let neg = View::new(v.observation, -v.projection);
         assert!((neg.viewing_direction().unwrap() - d).norm() < 1e-12);
