@@ -1,0 +1,246 @@
+"""Train MA-Net + E-DSNT on a SPEED+-layout data set (paper §III).
+
+    python -m gaussloc_train.train --data ROOT --out RUN_DIR [--encoder resnet18]
+        [--net-size 256x160] [--epochs 30] [--batch-size 8] [--lr 1e-3]
+        [--loss w+js|w|js] [--lambda-js 1.0] [--seed 0] [--threads 2]
+        [--max-train N] [--resume]
+
+Writes RUN_DIR/metrics.jsonl (one line per epoch), RUN_DIR/last.pt after every
+epoch and RUN_DIR/best.pt (lowest validation loss).  ``--resume`` continues
+from last.pt exactly (model, optimiser, scheduler, RNG states; the data order
+and augmentation are functions of (seed, epoch, index)).  The test split is
+never read.
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .augment import AugmentConfig
+from .data import GaussDataset
+from .edsnt import edsnt, flat_softmax, normalized_to_pixels
+from .labels import ellipse_mask
+from .losses import LOSS_MODES, W_TARGETS, GaussLoss
+from .model import DEFAULT_ENCODER, build_model, check_size
+from .transform import MODES
+
+# Arguments that may differ when resuming (paths and machine resources).
+RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "resume", "quiet", "heatmaps")
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    w, h = (int(v) for v in text.lower().split("x"))
+    return w, h
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="SPEED+-layout data set root")
+    ap.add_argument("--out", required=True, help="run directory")
+    ap.add_argument("--encoder", default=DEFAULT_ENCODER)
+    ap.add_argument("--decoder-channels", default="256,128,64,32,16",
+                    help="MA-Net decoder channels (5 comma-separated ints)")
+    ap.add_argument("--net-size", default="256x160", help="network input WIDTHxHEIGHT (multiples of 32)")
+    ap.add_argument("--resize", default="letterbox", choices=MODES)
+    ap.add_argument("--epochs", type=int, default=30)
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--lr", type=float, default=1e-3, help="peak learning rate")
+    ap.add_argument("--weight-decay", type=float, default=1e-4)
+    ap.add_argument("--schedule", default="onecycle", choices=("onecycle", "cosine"))
+    ap.add_argument("--loss", default="w+js", choices=LOSS_MODES)
+    ap.add_argument("--lambda-js", type=float, default=1.0)
+    ap.add_argument("--w-target", default="analytic", choices=W_TARGETS)
+    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--heatmaps", default=None, help="directory of precomputed <stem>.npy label heatmaps")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    ap.add_argument("--max-train", type=int, default=None)
+    ap.add_argument("--max-val", type=int, default=None)
+    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
+    return ap
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict:
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+
+
+def model_from_args(args: dict) -> torch.nn.Module:
+    channels = tuple(int(c) for c in str(args["decoder_channels"]).split(","))
+    return build_model(args["encoder"], in_channels=1, decoder_channels=channels)
+
+
+def raster_iou(mu_a, s_a, mu_b, s_b, width: int, height: int) -> float:
+    """IoU of two 1-sigma ellipses rasterised at the network pixel centres."""
+    a = ellipse_mask(mu_a, s_a, width, height)
+    b = ellipse_mask(mu_b, s_b, width, height)
+    union = np.logical_or(a, b).sum()
+    return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+def save_atomic(obj, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
+def make_loader(ds, batch_size: int, workers: int, order=None):
+    return torch.utils.data.DataLoader(
+        ds, batch_size=batch_size, sampler=order, num_workers=workers, drop_last=False
+    )
+
+
+def evaluate(model, loader, criterion, width: int, height: int) -> dict:
+    model.eval()
+    totals = {"loss": 0.0, "w": 0.0, "js": 0.0, "iou": 0.0}
+    n = 0
+    with torch.no_grad():
+        for batch in loader:
+            logits = model(batch["image"])
+            loss, parts = criterion(logits, batch["heatmap"], batch["mu"], batch["sigma"])
+            k = logits.shape[0]
+            mu_pd, s_pd = normalized_to_pixels(*edsnt(flat_softmax(logits)), width, height)
+            for i in range(k):
+                totals["iou"] += raster_iou(mu_pd[i].numpy(), s_pd[i].numpy(),
+                                            batch["mu"][i].numpy(), batch["sigma"][i].numpy(),
+                                            width, height)
+            totals["loss"] += float(loss) * k
+            totals["w"] += parts["w"] * k
+            totals["js"] += parts["js"] * k
+            n += k
+    return {key: v / n for key, v in totals.items()}
+
+
+def run(args: argparse.Namespace) -> Path:
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    last_path, best_path, log_path = out / "last.pt", out / "best.pt", out / "metrics.jsonl"
+    ckpt = None
+    if args.resume and last_path.exists():
+        ckpt = torch.load(last_path, map_location="cpu", weights_only=False)
+        saved = ckpt["args"]
+        for key, value in saved.items():
+            if key not in RESUME_OVERRIDABLE and getattr(args, key, value) != value:
+                print(f"resume: keeping saved {key}={value!r} (command line said {getattr(args, key)!r})")
+        args = argparse.Namespace(**{**saved, **{k: getattr(args, k) for k in RESUME_OVERRIDABLE}})
+    cfg = vars(args)
+
+    torch.set_num_threads(args.threads)
+    seed_everything(args.seed)
+    net_w, net_h = parse_size(args.net_size)
+    check_size(net_w, net_h)
+
+    train_ds = GaussDataset(args.data, "train", (net_w, net_h), args.resize,
+                            augment_cfg=None if args.no_augment else AugmentConfig(),
+                            seed=args.seed, max_items=args.max_train, heatmaps_dir=args.heatmaps)
+    val_ds = GaussDataset(args.data, "validation", (net_w, net_h), args.resize,
+                          seed=args.seed, max_items=args.max_val, heatmaps_dir=args.heatmaps)
+    val_loader = make_loader(val_ds, args.batch_size, args.workers)
+
+    model = model_from_args(cfg)
+    criterion = GaussLoss(args.lambda_js, args.loss, args.w_target)
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    steps_per_epoch = math.ceil(len(train_ds) / args.batch_size)
+    total_steps = args.epochs * steps_per_epoch
+    if args.schedule == "onecycle":
+        sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=args.lr, total_steps=total_steps, pct_start=0.1)
+    else:
+        sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total_steps)
+
+    start_epoch, best_val = 0, math.inf
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+        sched.load_state_dict(ckpt["scheduler"])
+        set_rng_state(ckpt["rng"])
+        start_epoch, best_val = ckpt["epoch"], ckpt["best_val"]
+        print(f"resumed from {last_path} after epoch {start_epoch}")
+    else:
+        (out / "args.json").write_text(json.dumps(cfg, indent=1))
+    # Drop log lines of epochs that will be (re)computed.
+    if log_path.exists():
+        kept = [l for l in log_path.read_text().splitlines() if l and json.loads(l)["epoch"] <= start_epoch]
+        log_path.write_text("".join(l + "\n" for l in kept))
+
+    for epoch in range(start_epoch, args.epochs):
+        t0 = time.time()
+        train_ds.epoch = epoch
+        order = np.random.default_rng([args.seed, epoch]).permutation(len(train_ds)).tolist()
+        loader = make_loader(train_ds, args.batch_size, args.workers, order)
+        model.train()
+        sums, n = {"loss": 0.0, "w": 0.0, "js": 0.0}, 0
+        bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", disable=args.quiet, leave=False)
+        for batch in bar:
+            loss, parts = criterion(model(batch["image"]), batch["heatmap"], batch["mu"], batch["sigma"])
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            sched.step()
+            k = batch["image"].shape[0]
+            sums["loss"] += float(loss.detach()) * k
+            sums["w"] += parts["w"] * k
+            sums["js"] += parts["js"] * k
+            n += k
+            bar.set_postfix(loss=f"{sums['loss'] / n:.4f}", w=f"{parts['w']:.4f}", js=f"{parts['js']:.4f}")
+        val = evaluate(model, val_loader, criterion, net_w, net_h)
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": sums["loss"] / n,
+            "train_w": sums["w"] / n,
+            "train_js": sums["js"] / n,
+            "val_loss": val["loss"],
+            "val_w": val["w"],
+            "val_js": val["js"],
+            "val_iou": val["iou"],
+            "lr": sched.get_last_lr()[0],
+            "time_s": time.time() - t0,
+        }
+        improved = val["loss"] < best_val
+        best_val = min(best_val, val["loss"])
+        state = {
+            "model": model.state_dict(),
+            "optimizer": opt.state_dict(),
+            "scheduler": sched.state_dict(),
+            "epoch": epoch + 1,
+            "best_val": best_val,
+            "rng": rng_state(),
+            "args": cfg,
+            "train_images": len(train_ds),
+        }
+        with open(log_path, "a") as f:
+            f.write(json.dumps(record) + "\n")
+        save_atomic(state, last_path)
+        if improved:
+            shutil.copyfile(last_path, best_path)
+        print(json.dumps(record), flush=True)
+    return out
+
+
+def main(argv=None) -> Path:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    main()
