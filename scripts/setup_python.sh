@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Set up the Python training environment (idempotent, safe to re-run).
+#
+# * creates <repo>/.venv with `python3 -m venv` if it does not exist;
+# * installs training/requirements.txt into it;
+# * makes the `gaussloc_train` package importable through a .pth file that
+#   points at <repo>/training (an editable install without a build step).
+#
+# A stamp file in the venv holds the hash of the requirements and the repository
+# path; when it matches, nothing is installed again.  Environment overrides:
+# PYTHON (interpreter used to create the venv, default python3).
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+VENV="$ROOT/.venv"
+REQ="$ROOT/training/requirements.txt"
+STAMP="$VENV/.gaussloc-requirements.sha256"
+
+if [ ! -x "$VENV/bin/python" ]; then
+    echo "creating $VENV"
+    "${PYTHON:-python3}" -m venv "$VENV"
+fi
+PY="$VENV/bin/python"
+
+HASH="$( { cat "$REQ"; echo "$ROOT"; } | sha256sum | cut -d' ' -f1)"
+if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
+    echo "python environment up to date ($VENV)"
+else
+    "$PY" -m pip install --disable-pip-version-check -q -r "$REQ"
+    SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
+    echo "$ROOT/training" > "$SITE/gaussloc_train.pth"
+    "$PY" -c "import gaussloc_train"
+    echo "$HASH" > "$STAMP"
+    echo "python environment ready ($VENV)"
+fi
+
+# The onnxruntime shared library the Rust ort crate can load (ORT_DYLIB_PATH).
+ORT_LIB="$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* 2>/dev/null | head -n1 || true)"
+if [ -n "$ORT_LIB" ]; then
+    echo "ORT_DYLIB_PATH=$ORT_LIB"
+fi
