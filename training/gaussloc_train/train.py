@@ -34,7 +34,7 @@ from .model import DEFAULT_ENCODER, build_model, check_size
 from .transform import MODES
 
 # Arguments that may differ when resuming (paths and machine resources).
-RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "resume", "quiet", "heatmaps")
+RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "resume", "quiet", "heatmaps", "stop_after")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -66,7 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
     ap.add_argument("--max-train", type=int, default=None)
     ap.add_argument("--max-val", type=int, default=None)
-    ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    ap.add_argument("--stop-after", type=int, default=None,
+                    help="leave after this many epochs in this invocation (time-sliced jobs; --resume to go on)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
 
@@ -184,7 +186,8 @@ def run(args: argparse.Namespace) -> Path:
         kept = [l for l in log_path.read_text().splitlines() if l and json.loads(l)["epoch"] <= start_epoch]
         log_path.write_text("".join(l + "\n" for l in kept))
 
-    for epoch in range(start_epoch, args.epochs):
+    end_epoch = args.epochs if args.stop_after is None else min(args.epochs, start_epoch + args.stop_after)
+    for epoch in range(start_epoch, end_epoch):
         t0 = time.time()
         train_ds.epoch = epoch
         order = np.random.default_rng([args.seed, epoch]).permutation(len(train_ds)).tolist()

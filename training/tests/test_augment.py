@@ -1,0 +1,74 @@
+import numpy as np
+import torch
+
+from gaussloc_train.augment import AugmentConfig, augment, sample_geometric, warp_affine
+from gaussloc_train.data import GRAY_MEAN, GRAY_STD, GaussDataset
+from gaussloc_train.edsnt import edsnt, normalized_to_pixels
+from gaussloc_train.labels import ellipse_mask, render_heatmap
+from gaussloc_train.synthetic import make_synthetic_dataset
+
+
+def moments(p):
+    mu, cov = normalized_to_pixels(*edsnt(torch.from_numpy(p / p.sum())), p.shape[1], p.shape[0])
+    return mu[0].numpy(), cov[0].numpy()
+
+
+def test_flip_is_an_exact_pixel_mirror():
+    img = np.random.default_rng(0).random((20, 30)).astype(np.float32)
+    a, b = np.diag([-1.0, 1.0]), np.array([29.0, 0.0])
+    np.testing.assert_array_equal(warp_affine(img, a, b), img[:, ::-1])
+    mu, cov = np.array([7.3, 11.0]), np.array([[9.0, 2.0], [2.0, 4.0]])
+    flipped = render_heatmap(a @ mu + b, a @ cov @ a.T, 30, 20)
+    np.testing.assert_allclose(flipped, render_heatmap(mu, cov, 30, 20)[:, ::-1], rtol=1e-9, atol=1e-15)
+
+
+def test_label_follows_geometric_augmentation():
+    """Rendering the transformed (mu, Sigma) equals transforming the rendered density."""
+    w, h = 96, 64
+    mu, cov = np.array([50.0, 30.0]), np.array([[40.0, 12.0], [12.0, 20.0]])
+    heat = render_heatmap(mu, cov, w, h)
+    cfg = AugmentConfig(max_translate=0.05)
+    for seed in range(5):
+        a, b = sample_geometric(np.random.default_rng(seed), w, h, cfg)
+        warped = warp_affine(heat, a, b)
+        warped /= warped.sum()
+        expect = render_heatmap(a @ mu + b, a @ cov @ a.T, w, h)
+        assert np.abs(warped - expect).max() < 0.03 * expect.max()
+        m, c = moments(warped)
+        np.testing.assert_allclose(m, a @ mu + b, atol=0.05)
+        np.testing.assert_allclose(c, a @ cov @ a.T, rtol=0.03, atol=0.3)
+
+
+def test_augment_is_reproducible():
+    img = np.random.default_rng(0).random((32, 48)).astype(np.float32)
+    mu, cov = np.array([20.0, 15.0]), np.eye(2) * 9
+    r1 = augment(img, mu, cov, np.random.default_rng(7), AugmentConfig())
+    r2 = augment(img, mu, cov, np.random.default_rng(7), AugmentConfig())
+    for x, y in zip(r1, r2):
+        np.testing.assert_array_equal(x, y)
+    assert r1[0].min() >= 0 and r1[0].max() <= 1 and r1[0].dtype == np.float32
+
+
+def test_dataset_image_and_label_stay_consistent(tmp_path):
+    """The bright ellipse drawn in each synthetic image coincides with the
+    1-sigma ellipse of the label after resize, augmentation and letterbox."""
+    root = make_synthetic_dataset(tmp_path, width=192, height=120, counts=(6, 2, 0), seed=3)
+    cfg = AugmentConfig(blur_p=0.0, noise_p=0.0, contrast_range=(1.0, 1.0), max_brightness=0.0,
+                        gamma_range=(1.0, 1.0))
+    ds = GaussDataset(root, "train", (128, 96), "letterbox", augment_cfg=cfg, seed=5)
+    assert ds.transform.offset == (0, 8)
+    for epoch in (0, 1):
+        ds.epoch = epoch
+        for i in range(len(ds)):
+            s = ds[i]
+            img = s["image"][0].numpy() * GRAY_STD[0] + GRAY_MEAN[0]
+            bright = img > 0.5
+            label = ellipse_mask(s["mu"].numpy(), s["sigma"].numpy(), 128, 96)
+            iou = (bright & label).sum() / (bright | label).sum()
+            assert iou > 0.8, (epoch, i, iou)
+            assert s["heatmap"].dtype == torch.float32
+            assert np.abs(s["heatmap"].sum().item() - 1) < 1e-4
+    ds.epoch = 0
+    torch.testing.assert_close(ds[2]["image"], ds[2]["image"])
+    ds.epoch = 1
+    assert not torch.equal(ds[2]["mu"], GaussDataset(root, "train", (128, 96), augment_cfg=cfg, seed=5)[2]["mu"])

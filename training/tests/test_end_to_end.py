@@ -1,0 +1,80 @@
+"""Tiny end-to-end run: synthetic data -> 2 epochs -> ONNX -> onnxruntime."""
+
+import json
+import shutil
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from gaussloc_train import train
+from gaussloc_train.edsnt import edsnt, flat_softmax
+from gaussloc_train.tiny import TINY_DECODER_CHANNELS, TINY_ENCODER, make_tiny_model
+
+METADATA_KEYS = {
+    "gaussloc.format_version", "gaussloc.input_name", "gaussloc.output_name",
+    "gaussloc.input_width", "gaussloc.input_height", "gaussloc.input_channels",
+    "gaussloc.color", "gaussloc.layout", "gaussloc.pixel_scale", "gaussloc.mean",
+    "gaussloc.std", "gaussloc.resize", "gaussloc.output", "gaussloc.encoder",
+    "gaussloc.loss", "gaussloc.train_images", "gaussloc.seed",
+}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    return out, make_tiny_model(out)
+
+
+def test_tiny_export_runs_in_onnxruntime(tiny):
+    out, path = tiny
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto)
+    assert proto.ir_version <= 10
+    assert {op.domain: op.version for op in proto.opset_import}.get("", None) == 17
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert set(meta) == METADATA_KEYS
+    assert meta["gaussloc.input_width"] == "96" and meta["gaussloc.input_height"] == "64"
+    assert meta["gaussloc.input_channels"] == "1" and meta["gaussloc.color"] == "gray"
+    assert meta["gaussloc.resize"] == "letterbox" and meta["gaussloc.output"] == "logits"
+    assert float(meta["gaussloc.pixel_scale"]) == pytest.approx(1 / 255)
+    assert meta["gaussloc.train_images"] == "8"
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (inp,), (outp,) = sess.get_inputs(), sess.get_outputs()
+    assert inp.name == "image" and inp.shape == [1, 1, 64, 96]
+    assert outp.name == "logits"
+    x = np.random.default_rng(0).normal(size=(1, 1, 64, 96)).astype(np.float32)
+    logits = sess.run(["logits"], {"image": x})[0]
+    assert logits.shape == (1, 1, 64, 96) and np.isfinite(logits).all()
+    mu, cov = edsnt(flat_softmax(torch.from_numpy(logits)))
+    assert torch.isfinite(mu).all() and (torch.linalg.eigvalsh(cov) > 0).all()
+
+    lines = [json.loads(l) for l in (out / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [1, 2]
+    assert {"train_loss", "train_w", "train_js", "val_loss", "val_iou", "time_s"} <= set(lines[0])
+
+
+def test_resume_continues_exactly(tiny, tmp_path):
+    """Two epochs in one go == one epoch, kill, resume for the second; and the
+    test split is never read."""
+    out, _ = tiny
+    data = tmp_path / "data"
+    shutil.copytree(out / "data", data)
+    (data / "test.json").unlink()
+    (data / "labels" / "test.json").unlink()
+    args = ["--data", str(data), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
+            "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "2",
+            "--batch-size", "4", "--lr", "3e-3", "--threads", "1", "--quiet"]
+    train.main(args + ["--stop-after", "1"])
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
+    train.main(args + ["--resume"])
+    resumed = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    straight = torch.load(out / "run" / "last.pt", weights_only=False)
+    assert resumed["epoch"] == straight["epoch"] == 2
+    for key, value in straight["model"].items():
+        torch.testing.assert_close(resumed["model"][key], value, rtol=0, atol=0, msg=key)
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
