@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from gaussloc_train import train
+from gaussloc_train.augment import AugmentConfig
 from gaussloc_train.edsnt import edsnt, flat_softmax
 from gaussloc_train.tiny import TINY_DECODER_CHANNELS, TINY_ENCODER, make_tiny_model
 
@@ -78,3 +79,28 @@ def test_resume_continues_exactly(tiny, tmp_path):
         torch.testing.assert_close(resumed["model"][key], value, rtol=0, atol=0, msg=key)
     lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
     assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
+
+
+def test_precomputed_heatmaps(tiny, tmp_path):
+    """--heatmaps DIR trains on stored label heatmaps (no augmentation)."""
+    from gaussloc_train.data import GaussDataset
+    from gaussloc_train.labels import render_heatmap
+
+    out, _ = tiny
+    data = out / "data"
+    heat_dir = tmp_path / "heatmaps"
+    heat_dir.mkdir()
+    for split in ("train", "validation"):
+        ds = GaussDataset(data, split, (96, 64))
+        for rec in ds.records:
+            mu, cov = ds.transform.gaussian_to_net(rec["mean"], rec["covariance"])
+            name = rec["filename"].rsplit(".", 1)[0] + ".npy"
+            np.save(heat_dir / name, render_heatmap(mu, cov, 96, 64).astype(np.float32))
+        stored = GaussDataset(data, split, (96, 64), heatmaps_dir=heat_dir)[0]
+        torch.testing.assert_close(stored["heatmap"], ds[0]["heatmap"])
+    with pytest.raises(ValueError):
+        GaussDataset(data, "train", (96, 64), heatmaps_dir=heat_dir, augment_cfg=AugmentConfig())
+    train.main(["--data", str(data), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
+                "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "1",
+                "--batch-size", "4", "--threads", "1", "--quiet", "--no-augment", "--heatmaps", str(heat_dir)])
+    assert (tmp_path / "run" / "best.pt").exists()
