@@ -34,7 +34,7 @@ from .model import DEFAULT_ENCODER, build_model, check_size
 from .transform import MODES
 
 # Arguments that may differ when resuming (paths and machine resources).
-RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "resume", "quiet", "heatmaps", "stop_after")
+RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "device", "resume", "quiet", "heatmaps", "stop_after")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -64,6 +64,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--workers", type=int, default=0, help="DataLoader worker processes")
+    ap.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda")
     ap.add_argument("--max-train", type=int, default=None)
     ap.add_argument("--max-val", type=int, default=None)
     ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
@@ -114,19 +115,24 @@ def make_loader(ds, batch_size: int, workers: int, order=None):
     )
 
 
-def evaluate(model, loader, criterion, width: int, height: int) -> dict:
+def to_device(batch: dict, device) -> dict:
+    return {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def evaluate(model, loader, criterion, width: int, height: int, device) -> dict:
     model.eval()
     totals = {"loss": 0.0, "w": 0.0, "js": 0.0, "iou": 0.0}
     n = 0
     with torch.no_grad():
         for batch in loader:
+            batch = to_device(batch, device)
             logits = model(batch["image"])
             loss, parts = criterion(logits, batch["heatmap"], batch["mu"], batch["sigma"])
             k = logits.shape[0]
             mu_pd, s_pd = normalized_to_pixels(*edsnt(flat_softmax(logits)), width, height)
             for i in range(k):
-                totals["iou"] += raster_iou(mu_pd[i].numpy(), s_pd[i].numpy(),
-                                            batch["mu"][i].numpy(), batch["sigma"][i].numpy(),
+                totals["iou"] += raster_iou(mu_pd[i].cpu().numpy(), s_pd[i].cpu().numpy(),
+                                            batch["mu"][i].cpu().numpy(), batch["sigma"][i].cpu().numpy(),
                                             width, height)
             totals["loss"] += float(loss) * k
             totals["w"] += parts["w"] * k
@@ -161,7 +167,8 @@ def run(args: argparse.Namespace) -> Path:
                           seed=args.seed, max_items=args.max_val, heatmaps_dir=args.heatmaps)
     val_loader = make_loader(val_ds, args.batch_size, args.workers)
 
-    model = model_from_args(cfg)
+    device = torch.device(args.device)
+    model = model_from_args(cfg).to(device)
     criterion = GaussLoss(args.lambda_js, args.loss, args.w_target)
     opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     steps_per_epoch = math.ceil(len(train_ds) / args.batch_size)
@@ -196,6 +203,7 @@ def run(args: argparse.Namespace) -> Path:
         sums, n = {"loss": 0.0, "w": 0.0, "js": 0.0}, 0
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{args.epochs}", disable=args.quiet, leave=False)
         for batch in bar:
+            batch = to_device(batch, device)
             loss, parts = criterion(model(batch["image"]), batch["heatmap"], batch["mu"], batch["sigma"])
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -207,7 +215,7 @@ def run(args: argparse.Namespace) -> Path:
             sums["js"] += parts["js"] * k
             n += k
             bar.set_postfix(loss=f"{sums['loss'] / n:.4f}", w=f"{parts['w']:.4f}", js=f"{parts['js']:.4f}")
-        val = evaluate(model, val_loader, criterion, net_w, net_h)
+        val = evaluate(model, val_loader, criterion, net_w, net_h, device)
         record = {
             "epoch": epoch + 1,
             "train_loss": sums["loss"] / n,
@@ -223,7 +231,7 @@ def run(args: argparse.Namespace) -> Path:
         improved = val["loss"] < best_val
         best_val = min(best_val, val["loss"])
         state = {
-            "model": model.state_dict(),
+            "model": {k: v.cpu() for k, v in model.state_dict().items()},
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
             "epoch": epoch + 1,
