@@ -104,3 +104,23 @@ def test_precomputed_heatmaps(tiny, tmp_path):
                 "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "1",
                 "--batch-size", "4", "--threads", "1", "--quiet", "--no-augment", "--heatmaps", str(heat_dir)])
     assert (tmp_path / "run" / "best.pt").exists()
+
+
+def test_metadata_describes_training_preprocessing(tiny):
+    """A consumer that only reads the metadata feeds the network exactly what
+    training fed it (for an unaugmented sample)."""
+    from PIL import Image
+
+    from gaussloc_train.data import GaussDataset
+    from gaussloc_train.transform import NetTransform
+
+    out, path = tiny
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    ds = GaussDataset(out / "data", "validation", (96, 64))
+    rec = ds.records[0]
+    img = Image.open(out / "data" / "images" / rec["filename"]).convert("L")
+    t = NetTransform(img.width, img.height, int(meta["gaussloc.input_width"]),
+                     int(meta["gaussloc.input_height"]), meta["gaussloc.resize"])
+    p = np.asarray(t.apply_to_image(img), dtype=np.float32)
+    x = (p * float(meta["gaussloc.pixel_scale"]) - float(meta["gaussloc.mean"])) / float(meta["gaussloc.std"])
+    np.testing.assert_allclose(x[None], ds[0]["image"].numpy(), atol=1e-5)
