@@ -1,10 +1,8 @@
 import math
 
-import numpy as np
 import pytest
 import torch
 
-from gaussloc_train.edsnt import flat_softmax
 from gaussloc_train.labels import render_heatmap
 from gaussloc_train.losses import GaussLoss, js, kl, pixel_loss_scale, wasserstein2_sq
 
