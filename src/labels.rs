@@ -141,6 +141,10 @@ impl Heatmap {
 
 /// `N(μ, Σ)` (network pixels) point-sampled at the pixel centres of a `width × height` grid,
 /// `exp(−½ dᵀ Σ⁻¹ d)`, normalised to sum 1.
+///
+/// The exponent is shifted by its maximum over the grid before `exp` (as the Python renderer
+/// does): the normalised result is unchanged, and a Gaussian centred far outside the grid gives
+/// its (tiny, but well-defined) tail instead of underflowing to zero.
 pub fn render_gaussian(g: &Gaussian2, width: usize, height: usize) -> Result<Heatmap, LabelError> {
     if width == 0 || height == 0 {
         return Err(LabelError::EmptyGrid);
@@ -154,15 +158,20 @@ pub fn render_gaussian(g: &Gaussian2, width: usize, height: usize) -> Result<Hea
     // Σ⁻¹ = [[c, −b], [−b, a]] / det; the −½ folded in.
     let (ia, ib, ic) = (-0.5 * c / det, b / det, -0.5 * a / det);
     let mut data = Vec::with_capacity(width * height);
-    let mut sum = 0.0;
+    let mut max = f64::NEG_INFINITY;
     for y in 0..height {
         let dy = y as f64 - g.mean.y;
         for x in 0..width {
             let dx = x as f64 - g.mean.x;
-            let v = (ia * dx * dx + ib * dx * dy + ic * dy * dy).exp();
-            sum += v;
-            data.push(v);
+            let e = ia * dx * dx + ib * dx * dy + ic * dy * dy;
+            max = max.max(e);
+            data.push(e);
         }
+    }
+    let mut sum = 0.0;
+    for v in &mut data {
+        *v = (*v - max).exp();
+        sum += *v;
     }
     if !(sum > 0.0 && sum.is_finite()) {
         return Err(LabelError::ZeroMass { width, height });
@@ -204,10 +213,18 @@ mod tests {
     }
 
     #[test]
-    fn far_away_label_has_no_mass() {
-        let g = Gaussian2::from_arrays([1e6, 1e6], [[1.0, 0.0], [0.0, 1.0]]).unwrap();
+    fn far_away_label_keeps_its_tail() {
+        // Centred far to the right: the heatmap is the tail, heaviest in the last column.
+        let g = Gaussian2::from_arrays([1e3, 4.0], [[1.0, 0.0], [0.0, 1.0]]).unwrap();
+        let h = render_gaussian(&g, 8, 8).unwrap();
+        assert_relative_eq!(h.data.iter().sum::<f64>(), 1.0, epsilon = 1e-12);
+        assert!(h.data[4 * 8 + 7] > h.data[4 * 8 + 6]);
+        let nan = Gaussian2 {
+            mean: nalgebra::Vector2::new(f64::NAN, 0.0),
+            covariance: g.covariance,
+        };
         assert!(matches!(
-            render_gaussian(&g, 8, 8),
+            render_gaussian(&nan, 8, 8),
             Err(LabelError::ZeroMass { .. })
         ));
     }
