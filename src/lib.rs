@@ -20,4 +20,5 @@ pub mod edsnt;
 pub mod geometry;
 pub mod labels;
 pub mod metrics;
+pub mod sim;
 pub mod transform;

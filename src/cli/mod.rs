@@ -3,6 +3,8 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod simulate;
+
 #[derive(Parser)]
 #[command(
     name = "gaussloc",
@@ -15,12 +17,17 @@ struct Cli {
 }
 
 #[derive(Subcommand)]
-enum Command {}
+enum Command {
+    /// Render synthetic data sets and recordings of a TANGO-like target.
+    Simulate(simulate::SimulateArgs),
+}
 
 pub fn main() -> ExitCode {
     init_tracing();
     let cli = Cli::parse();
-    match cli.command {}
+    match cli.command {
+        Command::Simulate(a) => simulate::run(a),
+    }
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`).

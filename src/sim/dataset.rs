@@ -1,0 +1,345 @@
+//! Synthetic data sets in the SPEED+ layout:
+//!
+//! ```text
+//! DIR/images/img000001.png     8-bit grayscale (or RGB) PNG
+//! DIR/train.json               [{"filename", "q_vbs2tango_true", "r_Vo2To_vbs_true",
+//! DIR/validation.json            "silhouette_bbox", "out_of_frame", ...}, ...]
+//! DIR/test.json
+//! DIR/camera.json              SPEED+ camera.json (Nu, Nv, ppx, ppy, fx, fy, ccx, ccy,
+//!                              cameraMatrix, distCoeffs)
+//! ```
+//!
+//! Frame `k` (1-based) is drawn from its own RNG stream, `rng_for(seed, DATASET, k)`, so frames
+//! can be rendered in any order, in parallel, and a frame's content does not depend on `count`.
+
+use std::fs;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use rand::Rng;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::SimError;
+use super::randomize::{
+    PlacementOptions, random_earth_camera, random_lighting, random_sensor, rng_for, sample_pose,
+};
+use super::render::{Encoding, FrameScene, RenderedFrame, render};
+use super::scene::{Materials, Target};
+use crate::camera::{Camera, Distortion};
+
+/// RNG stream id of data-set frames.
+pub const DATASET_STREAM: u64 = 0xDA7A;
+/// SPEED+ pixel pitch (m).
+pub const SPEED_PLUS_PIXEL_PITCH: f64 = 5.86e-6;
+
+/// Options of `gaussloc simulate dataset`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetOptions {
+    pub count: usize,
+    pub seed: u64,
+    /// Image scale relative to SPEED+'s 1920×1200.
+    pub scale: f64,
+    /// Fractions of train / validation / test (normalised).
+    pub split: [f64; 3],
+    /// Fraction of frames where the target is cut by the image border.
+    pub truncated_fraction: f64,
+    /// Fraction of frames with the Earth in the background.
+    pub earth_fraction: f64,
+    /// Render with the SPEED+ lens distortion (and write it to camera.json).
+    pub distortion: bool,
+    pub encoding: Encoding,
+    pub placement: PlacementOptions,
+}
+
+impl Default for DatasetOptions {
+    fn default() -> Self {
+        Self {
+            count: 100,
+            seed: 0,
+            scale: 1.0,
+            split: [0.8, 0.1, 0.1],
+            truncated_fraction: 0.15,
+            earth_fraction: 0.3,
+            distortion: false,
+            encoding: Encoding::Mono8,
+            placement: PlacementOptions::default(),
+        }
+    }
+}
+
+/// One row of `train.json` / `validation.json` / `test.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DatasetRow {
+    pub filename: String,
+    /// Scalar-first quaternion, SPEED convention (`X_cam = dcm(q)ᵀ X_body + r`).
+    pub q_vbs2tango_true: [f64; 4],
+    /// Body origin in the camera frame (m).
+    #[serde(rename = "r_Vo2To_vbs_true")]
+    pub r_vo2to_vbs_true: [f64; 3],
+    /// Tight box `[xmin, ymin, xmax, ymax]` (pixel indices, inclusive) of the pixels the target
+    /// covers; `null` if none.
+    pub silhouette_bbox: Option<[u32; 4]>,
+    /// The silhouette touches the image border.
+    pub out_of_frame: bool,
+    /// Whether the Earth is in the background.
+    #[serde(default)]
+    pub earth_background: bool,
+}
+
+/// SPEED+'s `camera.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[allow(non_snake_case)]
+pub struct CameraJson {
+    pub Nu: u32,
+    pub Nv: u32,
+    pub ppx: f64,
+    pub ppy: f64,
+    pub fx: f64,
+    pub fy: f64,
+    pub ccx: f64,
+    pub ccy: f64,
+    pub cameraMatrix: [[f64; 3]; 3],
+    pub distCoeffs: [f64; 5],
+}
+
+impl CameraJson {
+    /// The camera.json of `camera`, whose pixels are SPEED+'s scaled by `scale`.
+    pub fn from_camera(camera: &Camera, scale: f64) -> Self {
+        let k = camera.k;
+        let ppx = SPEED_PLUS_PIXEL_PITCH * 1920.0 / camera.width as f64;
+        let ppy = SPEED_PLUS_PIXEL_PITCH * 1200.0 / camera.height as f64;
+        let _ = scale;
+        Self {
+            Nu: camera.width,
+            Nv: camera.height,
+            ppx,
+            ppy,
+            fx: k[(0, 0)] * ppx,
+            fy: k[(1, 1)] * ppy,
+            ccx: k[(0, 2)],
+            ccy: k[(1, 2)],
+            cameraMatrix: [
+                [k[(0, 0)], k[(0, 1)], k[(0, 2)]],
+                [k[(1, 0)], k[(1, 1)], k[(1, 2)]],
+                [k[(2, 0)], k[(2, 1)], k[(2, 2)]],
+            ],
+            distCoeffs: camera.distortion.unwrap_or_default().to_opencv(),
+        }
+    }
+
+    pub fn to_camera(&self) -> Result<Camera, SimError> {
+        let m = &self.cameraMatrix;
+        let k = nalgebra::Matrix3::new(
+            m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2],
+        );
+        Ok(Camera::new(
+            self.Nu,
+            self.Nv,
+            k,
+            Some(Distortion::from_opencv(self.distCoeffs)),
+        )?)
+    }
+}
+
+/// The simulator's camera: SPEED+ intrinsics scaled by `scale`; an ideal pinhole unless
+/// `distortion`, then SPEED+'s lens distortion.
+pub fn sim_camera(scale: f64, distortion: bool) -> Result<Camera, SimError> {
+    let sp = Camera::speed_plus();
+    let base = Camera::new(
+        sp.width,
+        sp.height,
+        sp.k,
+        if distortion { sp.distortion } else { None },
+    )?;
+    let cam = base.scaled(scale)?;
+    if cam.width < 8 || cam.height < 8 {
+        return Err(SimError::InvalidArgument(format!(
+            "scale {scale} gives a {}x{} image (need at least 8x8)",
+            cam.width, cam.height
+        )));
+    }
+    Ok(cam)
+}
+
+/// The scene of data-set frame `index` (1-based), and whether it was drawn as truncated.
+pub fn dataset_frame(
+    target: &Target,
+    camera: &Camera,
+    opts: &DatasetOptions,
+    index: u64,
+) -> Result<(FrameScene, bool), SimError> {
+    let mut rng = rng_for(opts.seed, DATASET_STREAM, index);
+    let truncated = rng.random::<f64>() < opts.truncated_fraction;
+    let pose = sample_pose(&mut rng, target, camera, &opts.placement, truncated)?;
+    let materials = Materials::random(&mut rng);
+    let earth = (rng.random::<f64>() < opts.earth_fraction).then(|| random_earth_camera(&mut rng));
+    let lighting = match &earth {
+        // Mostly the day side of the Earth faces the camera (a few tries, then take the last).
+        Some(e) => {
+            let up = -e.center.normalize();
+            let mut l = random_lighting(&mut rng, &nalgebra::Vector3::z());
+            for _ in 0..16 {
+                if l.sun_direction.dot(&up) > -0.1 {
+                    break;
+                }
+                l = random_lighting(&mut rng, &nalgebra::Vector3::z());
+            }
+            l
+        }
+        None => random_lighting(&mut rng, &nalgebra::Vector3::z()),
+    };
+    let sensor = random_sensor(&mut rng);
+    let noise_seed = rng.random();
+    Ok((
+        FrameScene {
+            pose,
+            materials,
+            lighting,
+            earth,
+            sensor,
+            noise_seed,
+        },
+        truncated,
+    ))
+}
+
+/// The file name of frame `index`.
+pub fn image_name(index: u64) -> String {
+    format!("img{index:06}.png")
+}
+
+/// The data-set row of a rendered frame.
+pub fn row_for(index: u64, scene: &FrameScene, frame: &RenderedFrame) -> DatasetRow {
+    let (q, r) = scene.pose.to_speed();
+    DatasetRow {
+        filename: image_name(index),
+        q_vbs2tango_true: q,
+        r_vo2to_vbs_true: r,
+        silhouette_bbox: frame.silhouette_bbox(),
+        out_of_frame: frame.touches_border(),
+        earth_background: scene.earth.is_some(),
+    }
+}
+
+/// Writes an 8-bit PNG (grey or RGB).
+pub fn write_png(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
+    let file = fs::File::create(path).map_err(|e| SimError::io(path, e))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), frame.width, frame.height);
+    enc.set_color(match frame.encoding {
+        Encoding::Mono8 => png::ColorType::Grayscale,
+        Encoding::Rgb8 => png::ColorType::Rgb,
+    });
+    enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Fast);
+    let png_err = |source| SimError::Png {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut w = enc.write_header().map_err(png_err)?;
+    w.write_image_data(&frame.data).map_err(png_err)?;
+    w.finish().map_err(png_err)?;
+    Ok(())
+}
+
+/// Numbers of train / validation / test frames.
+pub fn split_counts(count: usize, split: [f64; 3]) -> Result<[usize; 3], SimError> {
+    let total: f64 = split.iter().sum();
+    if split.iter().any(|s| !(s.is_finite() && *s >= 0.0)) || total <= 0.0 {
+        return Err(SimError::InvalidArgument(format!(
+            "split {split:?} must be three non-negative fractions"
+        )));
+    }
+    let train = ((count as f64) * split[0] / total).round() as usize;
+    let val = (((count as f64) * split[1] / total).round() as usize).min(count - train.min(count));
+    let train = train.min(count);
+    Ok([train, val, count - train - val])
+}
+
+/// Summary of a written data set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DatasetSummary {
+    pub dir: PathBuf,
+    pub counts: [usize; 3],
+    pub truncated: usize,
+    pub out_of_frame: usize,
+    pub earth: usize,
+}
+
+/// Renders and writes a data set; `progress(done, total)` is called as frames complete (from
+/// worker threads, in no particular order).
+pub fn write_dataset(
+    dir: &Path,
+    opts: &DatasetOptions,
+    progress: &(dyn Fn(usize, usize) + Sync),
+) -> Result<DatasetSummary, SimError> {
+    if !(0.0..=1.0).contains(&opts.truncated_fraction) {
+        return Err(SimError::InvalidArgument(format!(
+            "truncated fraction {} not in [0, 1]",
+            opts.truncated_fraction
+        )));
+    }
+    if !(0.0..=1.0).contains(&opts.earth_fraction) {
+        return Err(SimError::InvalidArgument(format!(
+            "earth fraction {} not in [0, 1]",
+            opts.earth_fraction
+        )));
+    }
+    let counts = split_counts(opts.count, opts.split)?;
+    let camera = sim_camera(opts.scale, opts.distortion)?;
+    let target = Target::tango();
+    let images = dir.join("images");
+    fs::create_dir_all(&images).map_err(|e| SimError::io(&images, e))?;
+    let done = AtomicUsize::new(0);
+    let rows: Vec<(DatasetRow, bool)> = (1..=opts.count as u64)
+        .into_par_iter()
+        .map(|k| {
+            let (scene, truncated) = dataset_frame(&target, &camera, opts, k)?;
+            let frame = render(&target, &camera, &scene, opts.encoding)?;
+            write_png(&images.join(image_name(k)), &frame)?;
+            let n = done.fetch_add(1, Ordering::Relaxed) + 1;
+            progress(n, opts.count);
+            Ok((row_for(k, &scene, &frame), truncated))
+        })
+        .collect::<Result<_, SimError>>()?;
+    let mut summary = DatasetSummary {
+        dir: dir.to_path_buf(),
+        counts,
+        truncated: rows.iter().filter(|r| r.1).count(),
+        out_of_frame: rows.iter().filter(|r| r.0.out_of_frame).count(),
+        earth: rows.iter().filter(|r| r.0.earth_background).count(),
+    };
+    let rows: Vec<DatasetRow> = rows.into_iter().map(|r| r.0).collect();
+    let (train, rest) = rows.split_at(counts[0]);
+    let (val, test) = rest.split_at(counts[1]);
+    for (name, part) in [
+        ("train.json", train),
+        ("validation.json", val),
+        ("test.json", test),
+    ] {
+        write_rows(&dir.join(name), part)?;
+    }
+    write_json(
+        &dir.join("camera.json"),
+        &CameraJson::from_camera(&camera, opts.scale),
+    )?;
+    summary.dir = dir.to_path_buf();
+    Ok(summary)
+}
+
+fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), SimError> {
+    let text = serde_json::to_string_pretty(value)?;
+    fs::write(path, text + "\n").map_err(|e| SimError::io(path, e))
+}
+
+/// A JSON array with one row per line.
+fn write_rows(path: &Path, rows: &[DatasetRow]) -> Result<(), SimError> {
+    let mut text = String::from("[");
+    for (i, r) in rows.iter().enumerate() {
+        text.push_str(if i == 0 { "\n  " } else { ",\n  " });
+        text.push_str(&serde_json::to_string(r)?);
+    }
+    text.push_str("\n]\n");
+    fs::write(path, text).map_err(|e| SimError::io(path, e))
+}

@@ -1,0 +1,1 @@
+//! Rendezvous scenarios.
