@@ -10,6 +10,8 @@ use clap::{Args, Subcommand, ValueEnum};
 use gaussloc::sim::Encoding;
 use gaussloc::sim::dataset::{DatasetOptions, write_dataset};
 use gaussloc::sim::randomize::PlacementOptions;
+use gaussloc::sim::recording::{RecordingOptions, write_recording};
+use gaussloc::sim::trajectory::Scenario;
 
 #[derive(Args)]
 pub struct SimulateArgs {
@@ -187,6 +189,43 @@ fn run_dataset(a: DatasetArgs) -> Result<()> {
     Ok(())
 }
 
-fn run_recording(_a: RecordingArgs) -> Result<()> {
-    bail!("recordings are not implemented yet")
+fn run_recording(a: RecordingArgs) -> Result<()> {
+    let opts = RecordingOptions {
+        scenario: match a.scenario {
+            ScenarioArg::Approach => Scenario::Approach,
+            ScenarioArg::Flyaround => Scenario::Flyaround,
+            ScenarioArg::Tumbling => Scenario::Tumbling,
+        },
+        seed: a.seed,
+        frames: a.frames,
+        rate: a.rate,
+        scale: a.scale,
+        encoding: a.encoding.into(),
+        distortion: a.distortion,
+    };
+    let start = Instant::now();
+    let step = (a.frames / 10).max(1);
+    let progress = |done: usize, total: usize| {
+        if done % step == 0 || done == total {
+            eprintln!("  {done}/{total} frames");
+        }
+    };
+    let s = write_recording(&a.out, &opts, &progress)
+        .with_context(|| format!("writing the recording {}", a.out.display()))?;
+    let size = std::fs::metadata(&a.out).map(|m| m.len()).unwrap_or(0);
+    eprintln!(
+        "wrote {} ({} bytes) in {:.1} s: {} frames {}x{} at {} Hz, range {:.2}-{:.2} m, {} ground-truth ellipses ({} truncated)",
+        a.out.display(),
+        size,
+        start.elapsed().as_secs_f64(),
+        s.frames,
+        s.width,
+        s.height,
+        a.rate,
+        s.min_range,
+        s.max_range,
+        s.ground_truth,
+        s.truncated
+    );
+    Ok(())
 }
