@@ -24,5 +24,6 @@ pub mod metrics;
 pub mod msgs;
 pub mod qos;
 pub mod recording;
+pub mod sim;
 pub mod transform;
 pub mod triangulation;
