@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod evaluate;
 mod labels;
 mod simulate;
 
@@ -22,6 +23,8 @@ struct Cli {
 enum Command {
     /// Extend a SPEED/SPEED+ pose list with 3-D-aware Gaussian labels (and heatmaps).
     Labels(labels::LabelsArgs),
+    /// Score predicted ellipses against ground truth: the paper's metrics table.
+    Evaluate(evaluate::EvaluateArgs),
     /// Render synthetic data sets and recordings of a TANGO-like target.
     Simulate(simulate::SimulateArgs),
 }
@@ -31,6 +34,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
         Command::Simulate(a) => Ok(simulate::run(a)),
     };
     match result {

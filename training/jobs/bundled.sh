@@ -7,7 +7,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
 DATA="${DATA:-data/sim6k}"
 RUN="${RUN:-runs/bundled}"
-EPOCHS="${EPOCHS:-6}"
+EPOCHS="${EPOCHS:-4}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
@@ -22,5 +22,5 @@ done
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" \
     --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-    --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads 2 --quiet --resume
+    --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads "${THREADS:-1}" --resume
 .venv/bin/python -m gaussloc_train.export --checkpoint "$RUN/best.pt" --out models/gaussloc.onnx

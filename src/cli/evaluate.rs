@@ -1,0 +1,176 @@
+//! `gaussloc evaluate`: the paper's metrics table for predictions against ground truth.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde_json::Value;
+
+use gaussloc::dataset::read_camera;
+use gaussloc::evaluation::{KeyedEllipse, Scores, read_ellipses, score};
+use gaussloc::geometry::Ellipse;
+use gaussloc::metrics::MetricsSummary;
+use gaussloc::transform::parse_size;
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// Ground truth: a labels JSON (`gaussloc labels`) or an MCAP recording.
+    #[arg(long)]
+    truth: PathBuf,
+    /// Topic of the true `GaussianEllipse` messages in an MCAP truth.
+    #[arg(long, default_value = "/gaussloc/ground_truth")]
+    truth_topic: String,
+    /// Predictions (repeatable): labels-format JSON or MCAP (a replay's output).
+    #[arg(long, required = true)]
+    pred: Vec<PathBuf>,
+    /// Row names for the predictions, in order (default: the file stems).
+    #[arg(long)]
+    name: Vec<String>,
+    /// Topic of the predicted `GaussianEllipse` messages in an MCAP prediction.
+    #[arg(long, default_value = "/gaussloc/ellipse")]
+    pred_topic: String,
+    /// Image size for JSON inputs, WIDTHxHEIGHT (or give --camera).
+    #[arg(long, value_parser = parse_size)]
+    image_size: Option<(u32, u32)>,
+    /// SPEED+ camera.json giving the image size for JSON inputs.
+    #[arg(long)]
+    camera: Option<PathBuf>,
+    /// The data set's pose list of the split: adds the Rubino et al. bounding-box ellipse
+    /// baseline from its `silhouette_bbox` fields.
+    #[arg(long)]
+    poses: Option<PathBuf>,
+    /// Also write the summaries as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+/// Rubino et al.'s baseline: the axis-aligned ellipse inscribed in each true silhouette box.
+fn rubino_baseline(poses: &Path) -> Result<Vec<KeyedEllipse>> {
+    let text =
+        std::fs::read_to_string(poses).with_context(|| format!("reading {}", poses.display()))?;
+    let rows: Vec<Value> =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))?;
+    let mut out = Vec::new();
+    for (i, row) in rows.iter().enumerate() {
+        let (Some(name), Some(bbox)) =
+            (row["filename"].as_str(), row["silhouette_bbox"].as_array())
+        else {
+            continue;
+        };
+        let b: Vec<f64> = bbox.iter().filter_map(Value::as_f64).collect();
+        if b.len() != 4 {
+            eprintln!(
+                "{}: row {i} ({name}): silhouette_bbox needs 4 numbers",
+                poses.display()
+            );
+            continue;
+        }
+        // The silhouette box holds whole pixels [xmin, xmax]: its edges are half a pixel out.
+        match Ellipse::inscribed_in_bbox([b[0] - 0.5, b[1] - 0.5, b[2] + 0.5, b[3] + 0.5]) {
+            Ok(e) => out.push(KeyedEllipse {
+                key: name.to_string(),
+                ellipse: e,
+                image_size: None,
+            }),
+            Err(e) => eprintln!("{}: row {i} ({name}): {e}", poses.display()),
+        }
+    }
+    if out.is_empty() {
+        bail!("{}: no row has a silhouette_bbox", poses.display());
+    }
+    Ok(out)
+}
+
+/// Whether the true 1-σ ellipse's bounding box leaves the image (the target is partly out of
+/// frame, and so is its Gaussian).
+fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
+    let Ok(g) = t.ellipse.to_gaussian() else {
+        return false;
+    };
+    let b = g.bbox();
+    b[0] < -0.5 || b[1] < -0.5 || b[2] > size.0 as f64 - 0.5 || b[3] > size.1 as f64 - 0.5
+}
+
+fn report(
+    name: &str,
+    scores: &Scores,
+    truth: &[KeyedEllipse],
+    size: Option<(u32, u32)>,
+) -> Vec<(String, MetricsSummary)> {
+    for (key, e) in &scores.failed {
+        eprintln!("{name}: frame {key}: not scored: {e}");
+    }
+    if !scores.missing.is_empty() {
+        eprintln!(
+            "{name}: {} true frames have no prediction (first: {})",
+            scores.missing.len(),
+            scores.missing[0]
+        );
+    }
+    let mut rows = vec![(name.to_string(), scores.summary(|_| true))];
+    let cut: std::collections::BTreeSet<&str> = truth
+        .iter()
+        .filter(|t| t.image_size.or(size).is_some_and(|s| truncated(t, s)))
+        .map(|t| t.key.as_str())
+        .collect();
+    if !cut.is_empty() {
+        rows.push((
+            format!("{name} (truncated)"),
+            scores.summary(|k| cut.contains(k)),
+        ));
+    }
+    rows
+}
+
+pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
+    let size = match (&args.image_size, &args.camera) {
+        (Some(s), _) => Some(*s),
+        (None, Some(c)) => {
+            let cam = read_camera(c)?;
+            Some((cam.width, cam.height))
+        }
+        (None, None) => None,
+    };
+    let truth = read_ellipses(&args.truth, &args.truth_topic)?;
+    let mut rows = Vec::new();
+    for (i, pred_path) in args.pred.iter().enumerate() {
+        let name = args.name.get(i).cloned().unwrap_or_else(|| {
+            pred_path
+                .file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        });
+        let pred = read_ellipses(pred_path, &args.pred_topic)?;
+        let scores = score(&pred, &truth, size);
+        if scores.pairs.is_empty() {
+            bail!(
+                "{}: no prediction matches a true frame of {}",
+                pred_path.display(),
+                args.truth.display()
+            );
+        }
+        rows.extend(report(&name, &scores, &truth, size));
+    }
+    if let Some(poses) = &args.poses {
+        let scores = score(&rubino_baseline(poses)?, &truth, size);
+        rows.extend(report(
+            "Rubino et al. (true silhouette box)",
+            &scores,
+            &truth,
+            size,
+        ));
+    }
+    println!("{}", MetricsSummary::markdown_header());
+    for (name, summary) in &rows {
+        println!("{}", summary.markdown_row(name));
+    }
+    if let Some(path) = &args.json {
+        let map: serde_json::Map<String, Value> = rows
+            .iter()
+            .map(|(n, s)| (n.clone(), serde_json::to_value(s).unwrap_or(Value::Null)))
+            .collect();
+        std::fs::write(path, serde_json::to_string_pretty(&map)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
