@@ -7,7 +7,7 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
 DATA="${DATA:-data/sim6k}"
 RUN="${RUN:-runs/bundled}"
-EPOCHS="${EPOCHS:-4}"
+EPOCHS="${EPOCHS:-3}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
