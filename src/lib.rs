@@ -18,6 +18,7 @@ pub mod camera;
 pub mod dataset;
 pub mod distances;
 pub mod edsnt;
+pub mod estimator;
 pub mod evaluation;
 pub mod geometry;
 pub mod labels;

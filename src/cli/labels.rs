@@ -54,7 +54,7 @@ enum HeatmapFormat {
     Png,
 }
 
-fn parse_triple(s: &str) -> Result<[f64; 3], String> {
+pub(crate) fn parse_triple(s: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = s.split(',').collect();
     if parts.len() != 3 {
         return Err(format!("expected three comma-separated numbers, got {s:?}"));

@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod evaluate;
 mod labels;
 mod simulate;
+mod triangulate;
 
 #[derive(Parser)]
 #[command(
@@ -25,6 +26,8 @@ enum Command {
     Labels(labels::LabelsArgs),
     /// Score predicted ellipses against ground truth: the paper's metrics table.
     Evaluate(evaluate::EvaluateArgs),
+    /// Triangulate the target's ellipsoid from many views; the paper's Table III experiment.
+    Triangulate(triangulate::TriangulateArgs),
     /// Render synthetic data sets and recordings of a TANGO-like target.
     Simulate(simulate::SimulateArgs),
 }
@@ -35,6 +38,7 @@ pub fn main() -> ExitCode {
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
         Command::Evaluate(a) => evaluate::run(a),
+        Command::Triangulate(a) => triangulate::run(a),
         Command::Simulate(a) => Ok(simulate::run(a)),
     };
     match result {

@@ -1,0 +1,248 @@
+//! `gaussloc triangulate`: the target's ellipsoid from many views, and the paper's Table III
+//! experiment (random subsets of views) against the true ellipsoid.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use nalgebra::Point3;
+
+use gaussloc::dataset::{read_camera, read_pose_rows};
+use gaussloc::estimator::{intrinsics_from_camera_info, pose_from_camera_in_target};
+use gaussloc::evaluation::{read_ellipses, stamp_key};
+use gaussloc::geometry::Ellipsoid;
+use gaussloc::msgs::{CameraInfo, PoseStamped};
+use gaussloc::recording::RecordingReader;
+use gaussloc::triangulation::{
+    ExperimentConfig, Options, ReconstructionErrors, View, reconstruction_errors,
+    reconstruction_experiment, triangulate,
+};
+
+#[derive(Args, Debug)]
+pub struct TriangulateArgs {
+    /// A recording with `/camera/camera_info` and `/camera/pose` (and, by default, the ellipses
+    /// on `/gaussloc/ground_truth`).
+    #[arg(long, conflicts_with_all = ["camera", "poses"])]
+    recording: Option<PathBuf>,
+    /// SPEED+ camera.json (with --poses: a data-set split instead of a recording).
+    #[arg(long, requires = "poses")]
+    camera: Option<PathBuf>,
+    /// Pose list of a data-set split (filename keys).
+    #[arg(long, requires = "camera")]
+    poses: Option<PathBuf>,
+    /// The ellipses: an MCAP (a replay's output) or a labels-format JSON. Default: the
+    /// recording's own ground truth.
+    #[arg(long)]
+    ellipses: Option<PathBuf>,
+    /// Topic of the ellipses in an MCAP (default: /gaussloc/ground_truth in the recording,
+    /// /gaussloc/ellipse in --ellipses).
+    #[arg(long)]
+    ellipse_topic: Option<String>,
+    /// The true target's dimensions (m) for the errors.
+    #[arg(long, value_parser = super::labels::parse_triple, default_value = "0.80,0.75,0.32")]
+    dims: [f64; 3],
+    /// The true ellipsoid's centre in the body frame (m).
+    #[arg(long, value_parser = super::labels::parse_triple, default_value = "0,0,0")]
+    center: [f64; 3],
+    /// Random subsets of the Table III experiment (0: only triangulate all views).
+    #[arg(long, default_value_t = 200)]
+    subsets: usize,
+    /// Views per subset.
+    #[arg(long, default_value_t = 50)]
+    size: usize,
+    /// Seed of the subset sampler.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Smallest baseline angle accepted (degrees).
+    #[arg(long, default_value_t = Options::default().min_baseline_deg)]
+    min_baseline_deg: f64,
+    /// Keep views whose ellipse leaves the image (truncated Gaussians are biased).
+    #[arg(long)]
+    keep_truncated: bool,
+    /// Also write the results as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn truncated(g: &gaussloc::geometry::Gaussian2, size: (u32, u32)) -> bool {
+    let b = g.bbox();
+    b[0] < -0.5 || b[1] < -0.5 || b[2] > size.0 as f64 - 0.5 || b[3] > size.1 as f64 - 0.5
+}
+
+/// Views from a recording: intrinsics from the first valid `CameraInfo`, poses by stamp.
+fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> {
+    let mut k = None;
+    let mut size = (0, 0);
+    let mut poses = BTreeMap::new();
+    for message in RecordingReader::open(path)? {
+        let message = message?;
+        match message.topic.as_str() {
+            "/camera/camera_info" if k.is_none() => {
+                let info: CameraInfo = message.decode()?;
+                k = Some(intrinsics_from_camera_info(&info)?);
+                size = (info.width, info.height);
+            }
+            "/camera/pose" => {
+                let p: PoseStamped = message.decode()?;
+                let key = stamp_key(p.header.stamp.sec, p.header.stamp.nanosec);
+                match pose_from_camera_in_target(&p.pose) {
+                    Ok(pose) => {
+                        poses.insert(key, pose);
+                    }
+                    Err(e) => eprintln!("{}: pose at {key}: {e}", path.display()),
+                }
+            }
+            _ => {}
+        }
+    }
+    let k = k.with_context(|| format!("{}: no /camera/camera_info", path.display()))?;
+    let (source, topic) = match &args.ellipses {
+        Some(p) => (
+            p,
+            args.ellipse_topic
+                .clone()
+                .unwrap_or_else(|| "/gaussloc/ellipse".into()),
+        ),
+        None => (
+            path,
+            args.ellipse_topic
+                .clone()
+                .unwrap_or_else(|| "/gaussloc/ground_truth".into()),
+        ),
+    };
+    let mut views = Vec::new();
+    for e in read_ellipses(source, &topic)? {
+        let Some(pose) = poses.get(&e.key) else {
+            eprintln!(
+                "{}: ellipse at {} has no pose of the same stamp",
+                source.display(),
+                e.key
+            );
+            continue;
+        };
+        let g = e
+            .ellipse
+            .to_gaussian()
+            .with_context(|| format!("ellipse at {}", e.key))?;
+        if !args.keep_truncated && truncated(&g, e.image_size.unwrap_or(size)) {
+            continue;
+        }
+        views.push(View::new(g, k * pose.extrinsic_matrix()));
+    }
+    Ok(views)
+}
+
+/// Views from a data-set split: camera.json, the pose list and labels-format ellipses.
+fn dataset_views(args: &TriangulateArgs, camera: &PathBuf, poses: &PathBuf) -> Result<Vec<View>> {
+    let cam = read_camera(camera)?;
+    let Some(ellipses) = &args.ellipses else {
+        bail!("--poses needs --ellipses (a labels-format JSON)")
+    };
+    let mut by_name = BTreeMap::new();
+    for row in read_pose_rows(poses)? {
+        match row {
+            Ok(r) => {
+                by_name.insert(r.filename.clone(), r.pose);
+            }
+            Err(e) => eprintln!("{}: {e}", poses.display()),
+        }
+    }
+    let mut views = Vec::new();
+    for e in read_ellipses(ellipses, "")? {
+        let Some(pose) = by_name.get(&e.key) else {
+            eprintln!("{}: {} has no pose", ellipses.display(), e.key);
+            continue;
+        };
+        let g = e
+            .ellipse
+            .to_gaussian()
+            .with_context(|| format!("ellipse of {}", e.key))?;
+        if !args.keep_truncated && truncated(&g, (cam.width, cam.height)) {
+            continue;
+        }
+        views.push(View::from_camera(g, &cam, pose));
+    }
+    Ok(views)
+}
+
+fn row(name: &str, e: &ReconstructionErrors) -> String {
+    format!(
+        "| {name} | {:.3} cm | {:.3}° | {:.3} cm |",
+        100.0 * e.position_m,
+        e.orientation_deg,
+        100.0 * e.size_m
+    )
+}
+
+pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
+    let views = match (&args.recording, &args.camera, &args.poses) {
+        (Some(r), _, _) => recording_views(&args, r)?,
+        (None, Some(c), Some(p)) => dataset_views(&args, c, p)?,
+        _ => bail!("give --recording, or --camera with --poses"),
+    };
+    let truth = Ellipsoid::from_dimensions(args.dims)?.with_center(Point3::from(args.center))?;
+    let options = Options {
+        min_baseline_deg: args.min_baseline_deg,
+        ..Options::default()
+    };
+    println!("{} views", views.len());
+    let all = triangulate(&views, &options).context("triangulating all views")?;
+    let mut results = serde_json::Map::new();
+    println!("| | position | orientation | size |\n|---|---|---|---|");
+    let closed = reconstruction_errors(&all.closed_form, &truth);
+    println!(
+        "{}",
+        row(&format!("closed form, all {} views", views.len()), &closed)
+    );
+    results.insert(
+        "all_views_closed_form".into(),
+        serde_json::to_value(closed)?,
+    );
+    if let Some(r) = &all.refined {
+        let refined = reconstruction_errors(&r.ellipsoid, &truth);
+        println!(
+            "{}",
+            row(&format!("refined, all {} views", views.len()), &refined)
+        );
+        results.insert("all_views_refined".into(), serde_json::to_value(refined)?);
+    }
+    if args.subsets > 0 {
+        if views.len() < args.size {
+            bail!("{} views, fewer than --size {}", views.len(), args.size);
+        }
+        let config = ExperimentConfig {
+            subsets: args.subsets,
+            size: args.size,
+            seed: args.seed,
+            options,
+        };
+        let report = reconstruction_experiment(&views, &truth, &config)?;
+        let label = |what: &str, stat: &str| {
+            format!(
+                "{what}, {} subsets of {} views ({stat})",
+                report.succeeded, args.size
+            )
+        };
+        if let Some(s) = &report.closed_form {
+            println!("{}", row(&label("closed form", "mean"), &s.mean));
+            println!("{}", row(&label("closed form", "median"), &s.median));
+        }
+        if let Some(s) = &report.refined {
+            println!("{}", row(&label("refined", "mean"), &s.mean));
+            println!("{}", row(&label("refined", "median"), &s.median));
+        }
+        if report.failed > 0 {
+            eprintln!(
+                "{} of {} subsets failed to triangulate",
+                report.failed, args.subsets
+            );
+        }
+        results.insert("experiment".into(), serde_json::to_value(&report)?);
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&results)? + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

@@ -1,0 +1,412 @@
+//! Online ellipsoid estimation for the node and the replay: pairs each ellipse with the camera
+//! pose of the same stamp (or the nearest within a tolerance) and the intrinsics from
+//! `CameraInfo`, keeps a sliding window of views, selects a well-spread subset and triangulates
+//! it ([`crate::triangulation`]) at a configurable rate.
+//!
+//! Stamps are nanoseconds (`builtin_interfaces/Time` as `u64`). Poses are world (target) →
+//! camera, `X_cam = R X + t`; [`pose_from_camera_in_target`] converts the `/camera/pose`
+//! message convention (the camera's optical frame in the target frame).
+
+use std::collections::{BTreeMap, VecDeque};
+
+use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+
+use crate::camera::Pose;
+use crate::geometry::Gaussian2;
+use crate::msgs::{self, EllipsoidEstimate, Header, Marker, Time};
+use crate::triangulation::{self, Estimate, Options, TriangulationError, View};
+
+/// Settings of the estimator (node parameters `ellipsoid.*`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct EstimatorConfig {
+    /// Views kept in the sliding window (the newest).
+    pub window: usize,
+    /// Views used per estimate, chosen from the window for spread of viewing direction.
+    pub max_views: usize,
+    /// Largest |ellipse stamp − pose stamp| for a pair (ns).
+    pub pose_tolerance_ns: u64,
+    /// Least time between two estimates (ns); 0 estimates on every new view.
+    pub min_interval_ns: u64,
+    /// Leave out ellipses whose box leaves the image (their Gaussian is truncated, so biased).
+    pub skip_truncated: bool,
+    /// Triangulation options.
+    pub options: Options,
+}
+
+impl Default for EstimatorConfig {
+    fn default() -> Self {
+        Self {
+            window: 200,
+            max_views: 50,
+            pose_tolerance_ns: 5_000_000,
+            min_interval_ns: 1_000_000_000,
+            skip_truncated: true,
+            options: Options::default(),
+        }
+    }
+}
+
+/// Errors of the estimator.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimatorError {
+    #[error("no CameraInfo received yet")]
+    NoIntrinsics,
+    #[error("invalid CameraInfo: {0}")]
+    BadIntrinsics(String),
+    #[error("invalid camera pose at {stamp_ns} ns: {reason}")]
+    BadPose { stamp_ns: u64, reason: String },
+    #[error(transparent)]
+    Triangulation(#[from] TriangulationError),
+}
+
+/// An estimate with what it was made from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct WindowEstimate {
+    pub estimate: Estimate,
+    /// Stamp of the newest view used (ns).
+    pub stamp_ns: u64,
+    pub num_views: usize,
+}
+
+/// The pose `X_cam = R X + t` of a camera whose optical frame sits at `position` with
+/// orientation `orientation` (camera → target) in the target frame.
+pub fn pose_from_camera_in_target(m: &msgs::Pose) -> Result<Pose, String> {
+    let q = nalgebra::Quaternion::new(
+        m.orientation.w,
+        m.orientation.x,
+        m.orientation.y,
+        m.orientation.z,
+    );
+    let values = [q.w, q.i, q.j, q.k, m.position.x, m.position.y, m.position.z];
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err("non-finite pose".into());
+    }
+    if q.norm() < 1e-9 {
+        return Err("zero quaternion".into());
+    }
+    let r_ct = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
+    let c = Vector3::new(m.position.x, m.position.y, m.position.z);
+    let r = r_ct.inverse();
+    Pose::new(r, -(r * c)).map_err(|e| e.to_string())
+}
+
+/// `K` from a `CameraInfo`'s row-major `k`.
+pub fn intrinsics_from_camera_info(
+    info: &msgs::CameraInfo,
+) -> Result<Matrix3<f64>, EstimatorError> {
+    let k = Matrix3::from_row_slice(&info.k);
+    if k.iter().any(|v| !v.is_finite()) || k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 || k[(2, 2)] != 1.0
+    {
+        return Err(EstimatorError::BadIntrinsics(format!("k = {:?}", info.k)));
+    }
+    Ok(k)
+}
+
+/// Pairs ellipses with poses and triangulates over a sliding window.
+#[derive(Debug, Clone)]
+pub struct EllipsoidEstimator {
+    config: EstimatorConfig,
+    intrinsics: Option<Matrix3<f64>>,
+    poses: BTreeMap<u64, Pose>,
+    pending: BTreeMap<u64, Gaussian2>,
+    window: VecDeque<(u64, View)>,
+    last_estimate_ns: Option<u64>,
+    new_views: usize,
+}
+
+impl EllipsoidEstimator {
+    pub fn new(config: EstimatorConfig) -> Self {
+        Self {
+            config,
+            intrinsics: None,
+            poses: BTreeMap::new(),
+            pending: BTreeMap::new(),
+            window: VecDeque::new(),
+            last_estimate_ns: None,
+            new_views: 0,
+        }
+    }
+
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.config
+    }
+
+    /// Views currently in the window.
+    pub fn window_len(&self) -> usize {
+        self.window.len()
+    }
+
+    pub fn set_intrinsics(&mut self, k: Matrix3<f64>) {
+        self.intrinsics = Some(k);
+    }
+
+    /// Adds a camera pose (world → camera) at `stamp_ns`.
+    pub fn add_pose(&mut self, stamp_ns: u64, pose: Pose) {
+        self.poses.insert(stamp_ns, pose);
+        self.pair_pending();
+        // Poses older than anything that could still pair are dropped.
+        let keep_after = self
+            .pending
+            .keys()
+            .next()
+            .copied()
+            .unwrap_or(stamp_ns)
+            .min(stamp_ns);
+        let cut = keep_after.saturating_sub(self.config.pose_tolerance_ns);
+        self.poses = self.poses.split_off(&cut);
+    }
+
+    /// Adds an observed ellipse (source pixels) at `stamp_ns`; it joins the window once a pose
+    /// within the tolerance is known.
+    pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2) {
+        self.pending.insert(stamp_ns, g);
+        // Bound the pending set: an ellipse that no pose matched after `window` newer ones is dropped.
+        while self.pending.len() > self.config.window {
+            self.pending.pop_first();
+        }
+        self.pair_pending();
+    }
+
+    fn nearest_pose(&self, stamp_ns: u64) -> Option<&Pose> {
+        let tol = self.config.pose_tolerance_ns;
+        let lo = stamp_ns.saturating_sub(tol);
+        let hi = stamp_ns.saturating_add(tol);
+        self.poses
+            .range(lo..=hi)
+            .min_by_key(|(s, _)| s.abs_diff(stamp_ns))
+            .map(|(_, p)| p)
+    }
+
+    fn pair_pending(&mut self) {
+        let Some(k) = self.intrinsics else { return };
+        let stamps: Vec<u64> = self.pending.keys().copied().collect();
+        for stamp in stamps {
+            let Some(pose) = self.nearest_pose(stamp).copied() else {
+                continue;
+            };
+            let Some(g) = self.pending.remove(&stamp) else {
+                continue;
+            };
+            let p = k * pose.extrinsic_matrix();
+            self.window.push_back((stamp, View::new(g, p)));
+            self.new_views += 1;
+            while self.window.len() > self.config.window {
+                self.window.pop_front();
+            }
+        }
+    }
+
+    /// Triangulates the window if a new view arrived and the rate allows (`now_ns` is the
+    /// newest stamp seen). `Ok(None)`: nothing to do yet.
+    pub fn maybe_estimate(
+        &mut self,
+        now_ns: u64,
+    ) -> Result<Option<WindowEstimate>, EstimatorError> {
+        if self.intrinsics.is_none() {
+            return Err(EstimatorError::NoIntrinsics);
+        }
+        if self.new_views == 0 || self.window.len() < triangulation::MIN_VIEWS {
+            return Ok(None);
+        }
+        if let Some(last) = self.last_estimate_ns
+            && now_ns.saturating_sub(last) < self.config.min_interval_ns
+        {
+            return Ok(None);
+        }
+        self.last_estimate_ns = Some(now_ns);
+        self.new_views = 0;
+        let views: Vec<View> = self.window.iter().map(|(_, v)| v.clone()).collect();
+        let chosen = triangulation::select_views(&views, self.config.max_views);
+        let subset: Vec<View> = chosen.iter().map(|&i| views[i].clone()).collect();
+        let stamp_ns = chosen
+            .iter()
+            .map(|&i| self.window[i].0)
+            .max()
+            .unwrap_or(now_ns);
+        let estimate = triangulation::triangulate(&subset, &self.config.options)?;
+        Ok(Some(WindowEstimate {
+            estimate,
+            stamp_ns,
+            num_views: subset.len(),
+        }))
+    }
+}
+
+/// Proper rotation of an ellipsoid's axes as a ROS quaternion.
+fn quaternion_of(r: &Rotation3<f64>) -> msgs::Quaternion {
+    let q = UnitQuaternion::from_rotation_matrix(r);
+    msgs::Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    }
+}
+
+/// The `EllipsoidEstimate` message of an estimate, in `frame_id` (the poses' frame).
+pub fn estimate_message(e: &WindowEstimate, frame_id: &str) -> EllipsoidEstimate {
+    let ellipsoid = e.estimate.ellipsoid();
+    let c: Point3<f64> = ellipsoid.center;
+    let (cov, residual) = match &e.estimate.refined {
+        Some(r) => {
+            let m = r.center_covariance;
+            let mut flat = [0.0; 9];
+            for i in 0..3 {
+                for j in 0..3 {
+                    flat[3 * i + j] = m[(i, j)];
+                }
+            }
+            (flat, r.rms_w2_px)
+        }
+        None => ([0.0; 9], f64::NAN),
+    };
+    EllipsoidEstimate {
+        header: Header::new(Time::from_nanos(e.stamp_ns), frame_id),
+        pose: msgs::Pose {
+            position: msgs::Point {
+                x: c.x,
+                y: c.y,
+                z: c.z,
+            },
+            orientation: quaternion_of(&ellipsoid.orientation),
+        },
+        semi_axes: msgs::Vector3 {
+            x: ellipsoid.semi_axes.x,
+            y: ellipsoid.semi_axes.y,
+            z: ellipsoid.semi_axes.z,
+        },
+        num_views: e.num_views as u32,
+        position_covariance: cov,
+        residual,
+        baseline_angle: e.estimate.baseline_deg.to_radians(),
+    }
+}
+
+/// An RViz `SPHERE` marker of the estimate: scaled to the full axis lengths, oriented by the
+/// principal axes.
+pub fn estimate_marker(m: &EllipsoidEstimate) -> Marker {
+    Marker {
+        header: m.header.clone(),
+        ns: "gaussloc/ellipsoid".into(),
+        id: 0,
+        r#type: Marker::SPHERE,
+        action: Marker::ADD,
+        pose: m.pose.clone(),
+        scale: msgs::Vector3 {
+            x: 2.0 * m.semi_axes.x,
+            y: 2.0 * m.semi_axes.y,
+            z: 2.0 * m.semi_axes.z,
+        },
+        color: msgs::ColorRGBA {
+            r: 1.0,
+            g: 0.3,
+            b: 0.1,
+            a: 0.5,
+        },
+        frame_locked: false,
+        ..Marker::default()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Camera;
+    use crate::geometry::{Ellipsoid, project_ellipsoid};
+
+    fn camera_in_target(pose: &Pose) -> msgs::Pose {
+        let inv = pose.inverse();
+        let q = UnitQuaternion::from_rotation_matrix(&inv.rotation);
+        msgs::Pose {
+            position: msgs::Point {
+                x: inv.translation.x,
+                y: inv.translation.y,
+                z: inv.translation.z,
+            },
+            orientation: msgs::Quaternion {
+                x: q.i,
+                y: q.j,
+                z: q.k,
+                w: q.w,
+            },
+        }
+    }
+
+    #[test]
+    fn pose_message_convention_round_trips() {
+        let pose = Pose::from_speed([0.8, 0.1, -0.5, 0.3], [0.2, -0.1, 9.0]).unwrap();
+        let back = pose_from_camera_in_target(&camera_in_target(&pose)).unwrap();
+        approx::assert_relative_eq!(
+            back.rotation.matrix(),
+            pose.rotation.matrix(),
+            epsilon = 1e-12
+        );
+        approx::assert_relative_eq!(back.translation, pose.translation, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn pairs_within_tolerance_and_recovers_the_ellipsoid() {
+        let cam = Camera::speed();
+        let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            min_interval_ns: 0,
+            ..Default::default()
+        });
+        est.set_intrinsics(cam.k);
+        assert_eq!(est.maybe_estimate(0).unwrap(), None);
+        for k in 0..12u64 {
+            let a = k as f64 * 0.25;
+            let eye = Point3::new(9.0 * a.cos(), 9.0 * a.sin(), 2.0 + 0.3 * k as f64);
+            let r = Rotation3::face_towards(&(Point3::origin() - eye), &Vector3::z());
+            // face_towards gives camera→world with +z along the view; our pose is world→camera.
+            let pose = Pose::new(r.inverse(), -(r.inverse() * eye.coords)).unwrap();
+            let stamp = 1_000_000_000 * k;
+            est.add_ellipse(stamp, project_ellipsoid(&tango, &cam, &pose).unwrap());
+            // The pose arrives 2 ms late (and after its ellipse): still paired.
+            est.add_pose(stamp + 2_000_000, pose);
+        }
+        assert_eq!(est.window_len(), 12);
+        let e = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        assert_eq!(e.num_views, 12);
+        let got = e.estimate.ellipsoid();
+        assert!(got.center.coords.norm() < 1e-6, "{:?}", got.center);
+        approx::assert_relative_eq!(
+            got.semi_axes,
+            Vector3::new(0.4, 0.375, 0.16),
+            epsilon = 1e-6
+        );
+        let msg = estimate_message(&e, "target");
+        assert_eq!(msg.header.frame_id, "target");
+        assert_eq!(msg.num_views, 12);
+        let marker = estimate_marker(&msg);
+        assert_eq!(marker.r#type, Marker::SPHERE);
+        approx::assert_relative_eq!(marker.scale.x, 0.8, epsilon = 1e-6);
+        // No new view: nothing to do.
+        assert_eq!(est.maybe_estimate(12_000_000_000).unwrap(), None);
+    }
+
+    #[test]
+    fn unpaired_ellipses_wait_and_bad_input_is_an_error() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        assert_eq!(est.maybe_estimate(0), Err(EstimatorError::NoIntrinsics));
+        est.set_intrinsics(Camera::speed().k);
+        let g = Gaussian2::from_arrays([960.0, 600.0], [[100.0, 0.0], [0.0, 50.0]]).unwrap();
+        est.add_ellipse(10_000_000_000, g);
+        est.add_pose(20_000_000_000, Pose::identity());
+        assert_eq!(est.window_len(), 0);
+        let bad = msgs::Pose {
+            orientation: msgs::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 0.0,
+            },
+            ..Default::default()
+        };
+        assert!(pose_from_camera_in_target(&bad).is_err());
+        let info = msgs::CameraInfo::default();
+        assert!(intrinsics_from_camera_info(&info).is_err());
+    }
+}
