@@ -110,6 +110,9 @@ struct RecordingArgs {
     /// Render with SPEED+'s lens distortion (published in camera_info).
     #[arg(long)]
     distortion: bool,
+    /// Write only the first N frames of the --frames-frame scenario (quick reproducibility checks).
+    #[arg(long, value_name = "N")]
+    only_first: Option<usize>,
 }
 
 pub fn run(args: SimulateArgs) -> ExitCode {
@@ -202,6 +205,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         scale: a.scale,
         encoding: a.encoding.into(),
         distortion: a.distortion,
+        only_first: a.only_first,
     };
     let start = Instant::now();
     let step = (a.frames / 10).max(1);

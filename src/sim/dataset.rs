@@ -153,6 +153,11 @@ pub fn sim_camera(scale: f64, distortion: bool) -> Result<Camera, SimError> {
         sp.k,
         if distortion { sp.distortion } else { None },
     )?;
+    if !(scale.is_finite() && scale > 0.0 && scale <= 4.0) {
+        return Err(SimError::InvalidArgument(format!(
+            "scale {scale} (must be in (0, 4])"
+        )));
+    }
     let cam = base.scaled(scale)?;
     if cam.width < 8 || cam.height < 8 {
         return Err(SimError::InvalidArgument(format!(

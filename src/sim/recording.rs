@@ -57,6 +57,9 @@ pub struct RecordingOptions {
     pub scale: f64,
     pub encoding: Encoding,
     pub distortion: bool,
+    /// Write only the first `n` frames of the `frames`-frame scenario (for quick checks of a
+    /// long recording's beginning); `None` for all.
+    pub only_first: Option<usize>,
 }
 
 /// Everything about a recording except the rendering: camera, per-frame states and scenes.
@@ -69,7 +72,7 @@ pub struct RecordingPlan {
 
 /// Stamp (ns since the epoch) of frame `k`.
 pub fn stamp_ns(k: usize, rate: f64) -> u64 {
-    START_SEC * 1_000_000_000 + (k as f64 * 1e9 / rate).round() as u64
+    (START_SEC * 1_000_000_000).saturating_add((k as f64 * 1e9 / rate).round() as u64)
 }
 
 /// Draws the trajectory and the per-recording randomisation: one sun, one material set, one
@@ -206,7 +209,11 @@ pub fn write_recording(
     opts: &RecordingOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<RecordingSummary, SimError> {
-    let plan = plan(opts)?;
+    let mut plan = plan(opts)?;
+    if let Some(n) = opts.only_first {
+        plan.scenes.truncate(n);
+        plan.states.truncate(n);
+    }
     let rec_err = |e: crate::recording::RecordingError| SimError::Recording(e.to_string());
     let mut w = RecordingWriter::create(path).map_err(rec_err)?;
     let reliable = QosSpec::reliable(10);

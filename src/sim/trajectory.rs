@@ -121,8 +121,10 @@ pub fn scenario_states<R: Rng + ?Sized>(
     rate: f64,
     rng: &mut R,
 ) -> Result<Vec<State>, SimError> {
-    if !(rate.is_finite() && rate > 0.0) {
-        return Err(SimError::InvalidArgument(format!("rate {rate} Hz")));
+    if !(rate.is_finite() && (1e-3..=1e4).contains(&rate)) {
+        return Err(SimError::InvalidArgument(format!(
+            "rate {rate} Hz (must be within 0.001-10000 Hz)"
+        )));
     }
     if frames == 0 {
         return Err(SimError::InvalidArgument("zero frames".into()));

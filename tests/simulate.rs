@@ -1,0 +1,448 @@
+//! Tests of `gaussloc simulate`: determinism, geometric consistency of the renderer, data-set
+//! files and MCAP recordings. Images are kept small (scale 0.1: 192×120) for debug builds.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::Path;
+use std::process::Command;
+
+use gaussloc::camera::{Camera, Pose};
+use gaussloc::geometry::project_ellipsoid;
+use gaussloc::msgs::{CameraInfo, GaussianEllipse, Image, PoseStamped};
+use gaussloc::recording::RecordingReader;
+use gaussloc::sim::dataset::{
+    CameraJson, DatasetOptions, DatasetRow, dataset_frame, sim_camera, write_dataset,
+};
+use gaussloc::sim::randomize::projected_bounds;
+use gaussloc::sim::recording::{RecordingOptions, plan, write_recording};
+use gaussloc::sim::render::{Encoding, RenderedFrame, render};
+use gaussloc::sim::scene::Target;
+use gaussloc::sim::trajectory::Scenario;
+use nalgebra::{Point2, Point3, UnitQuaternion, Vector3};
+
+fn with_threads<T: Send>(n: usize, f: impl FnOnce() -> T + Send) -> T {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(n)
+        .build()
+        .expect("thread pool")
+        .install(f)
+}
+
+fn small_dataset(count: usize, seed: u64) -> DatasetOptions {
+    DatasetOptions {
+        count,
+        seed,
+        scale: 0.1,
+        truncated_fraction: 0.3,
+        earth_fraction: 0.5,
+        ..DatasetOptions::default()
+    }
+}
+
+fn files(dir: &Path) -> BTreeMap<String, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    for sub in ["", "images"] {
+        for e in fs::read_dir(dir.join(sub)).unwrap() {
+            let e = e.unwrap();
+            if e.file_type().unwrap().is_file() {
+                let name = format!("{sub}/{}", e.file_name().to_string_lossy());
+                out.insert(name, fs::read(e.path()).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn dataset_is_deterministic_and_thread_count_independent() {
+    let opts = small_dataset(6, 11);
+    let a = tempfile::tempdir().unwrap();
+    let b = tempfile::tempdir().unwrap();
+    with_threads(1, || write_dataset(a.path(), &opts, &|_, _| {})).unwrap();
+    with_threads(3, || write_dataset(b.path(), &opts, &|_, _| {})).unwrap();
+    let fa = files(a.path());
+    let fb = files(b.path());
+    assert_eq!(fa.len(), 6 + 4, "{:?}", fa.keys().collect::<Vec<_>>());
+    assert_eq!(fa, fb);
+    // Another seed gives other images.
+    let c = tempfile::tempdir().unwrap();
+    write_dataset(c.path(), &small_dataset(6, 12), &|_, _| {}).unwrap();
+    assert_ne!(
+        fa["images/img000001.png"],
+        files(c.path())["images/img000001.png"]
+    );
+}
+
+#[test]
+fn rendering_is_thread_count_independent_rgb_and_distorted() {
+    for distortion in [false, true] {
+        let camera = sim_camera(0.1, distortion).unwrap();
+        let target = Target::tango();
+        let opts = small_dataset(1, 5);
+        let (scene, _) = dataset_frame(&target, &camera, &opts, 3).unwrap();
+        let one = with_threads(1, || render(&target, &camera, &scene, Encoding::Rgb8)).unwrap();
+        let four = with_threads(4, || render(&target, &camera, &scene, Encoding::Rgb8)).unwrap();
+        assert_eq!(one, four);
+        assert_eq!(one.data.len(), 192 * 120 * 3);
+    }
+}
+
+/// Checks a rendered frame against the geometry of its pose.
+fn check_frame(target: &Target, camera: &Camera, pose: &Pose, frame: &RenderedFrame, what: &str) {
+    let bbox = frame
+        .silhouette_bbox()
+        .unwrap_or_else(|| panic!("{what}: empty silhouette"));
+    let pb = projected_bounds(target, camera, pose).expect("target in front");
+    let (w, h) = (camera.width as f64, camera.height as f64);
+    // Silhouette ⊂ projected 3-D box + 1 px (anti-aliasing), clipped to the image.
+    let clip = |v: f64, hi: f64| v.clamp(0.0, hi);
+    assert!(
+        bbox[0] as f64 >= clip(pb[0] - 1.0, w - 1.0),
+        "{what}: {bbox:?} vs {pb:?}"
+    );
+    assert!(
+        bbox[1] as f64 >= clip(pb[1] - 1.0, h - 1.0),
+        "{what}: {bbox:?} vs {pb:?}"
+    );
+    assert!(
+        bbox[2] as f64 <= clip(pb[2] + 1.0, w - 1.0),
+        "{what}: {bbox:?} vs {pb:?}"
+    );
+    assert!(
+        bbox[3] as f64 <= clip(pb[3] + 1.0, h - 1.0),
+        "{what}: {bbox:?} vs {pb:?}"
+    );
+    // The projected ellipsoid's centre lies on the silhouette.
+    let g = project_ellipsoid(&Target::ellipsoid(), camera, pose).unwrap();
+    let (x, y) = (g.mean.x.round(), g.mean.y.round());
+    if (0.0..w).contains(&x) && (0.0..h).contains(&y) {
+        let cov = frame.coverage[y as usize * camera.width as usize + x as usize];
+        assert!(
+            cov > 0,
+            "{what}: no coverage at the ellipse centre ({x}, {y})"
+        );
+    } else {
+        panic!("{what}: ellipse centre ({x}, {y}) outside the image");
+    }
+}
+
+#[test]
+fn rendered_target_lies_where_its_pose_says() {
+    let camera = sim_camera(0.1, false).unwrap();
+    let target = Target::tango();
+    let opts = small_dataset(1, 21);
+    let mut truncated_seen = 0;
+    for k in 1..=12 {
+        let (scene, truncated) = dataset_frame(&target, &camera, &opts, k).unwrap();
+        let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+        check_frame(&target, &camera, &scene.pose, &frame, &format!("frame {k}"));
+        // Drawn in view ⇒ not touching the border; drawn truncated ⇒ cut by it.
+        assert_eq!(frame.touches_border(), truncated, "frame {k}");
+        truncated_seen += usize::from(truncated);
+    }
+    assert!(truncated_seen > 0);
+}
+
+#[test]
+fn close_up_pose_silhouette_matches_the_body_box() {
+    // A face-on view of the -z face (bottom) at 6 m: the silhouette is the body box seen
+    // face-on (0.80 × 0.75 m), the antennas sticking out beyond it in x.
+    let camera = sim_camera(0.1, false).unwrap();
+    let target = Target::tango();
+    let pose = Pose::new(
+        nalgebra::Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        Vector3::new(0.0, 0.0, 6.0),
+    )
+    .unwrap();
+    let opts = small_dataset(1, 1);
+    let (mut scene, _) = dataset_frame(&target, &camera, &opts, 1).unwrap();
+    scene.pose = pose;
+    let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+    check_frame(&target, &camera, &pose, &frame, "face-on");
+    let b = frame.silhouette_bbox().unwrap();
+    let f = camera.k[(0, 0)];
+    let half_w = 0.5427 * f / (6.0 - 0.094); // antennas reach x ±0.5427
+    let half_h = 0.375 * f / (6.0 - 0.16);
+    let c = camera.project(&pose, &Point3::origin()).unwrap();
+    assert!((b[0] as f64 - (c.x - half_w)).abs() <= 1.5, "{b:?}");
+    assert!((b[2] as f64 - (c.x + half_w)).abs() <= 1.5, "{b:?}");
+    // Top (y) edge: the body's +y edge maps up or down depending on the flip; either way ±half_h
+    // (the antenna on −y reaches further, so check only the +y side here).
+    let lo = (c.y - half_h).min(c.y + half_h);
+    let hi = (c.y - half_h).max(c.y + half_h);
+    assert!(b[1] as f64 <= lo + 1.5 && b[3] as f64 >= hi - 1.5, "{b:?}");
+}
+
+#[test]
+fn dataset_rows_round_trip_to_the_rendered_pose_and_camera_json_parses() {
+    let opts = small_dataset(10, 7);
+    let dir = tempfile::tempdir().unwrap();
+    let summary = write_dataset(dir.path(), &opts, &|_, _| {}).unwrap();
+    assert_eq!(summary.counts, [8, 1, 1]);
+    let camera = sim_camera(opts.scale, false).unwrap();
+    let target = Target::tango();
+    let mut all = Vec::new();
+    for name in ["train.json", "validation.json", "test.json"] {
+        let text = fs::read_to_string(dir.path().join(name)).unwrap();
+        let rows: Vec<DatasetRow> = serde_json::from_str(&text).unwrap();
+        // The keys SPEED+ tools read.
+        let raw: serde_json::Value = serde_json::from_str(&text).unwrap();
+        for r in raw.as_array().unwrap() {
+            for key in [
+                "filename",
+                "q_vbs2tango_true",
+                "r_Vo2To_vbs_true",
+                "silhouette_bbox",
+                "out_of_frame",
+            ] {
+                assert!(r.get(key).is_some(), "{name}: missing {key}");
+            }
+        }
+        all.extend(rows);
+    }
+    assert_eq!(all.len(), 10);
+    for (i, row) in all.iter().enumerate() {
+        let k = i as u64 + 1;
+        assert_eq!(row.filename, format!("img{k:06}.png"));
+        assert!(dir.path().join("images").join(&row.filename).is_file());
+        let (scene, _) = dataset_frame(&target, &camera, &opts, k).unwrap();
+        let back = Pose::from_speed(row.q_vbs2tango_true, row.r_vo2to_vbs_true).unwrap();
+        assert!((back.rotation.matrix() - scene.pose.rotation.matrix()).norm() < 1e-12);
+        assert!((back.translation - scene.pose.translation).norm() < 1e-12);
+        // SPEED's convention: X_cam = dcm(q)ᵀ X_body + r.
+        let dcm = gaussloc::camera::speed_dcm(row.q_vbs2tango_true).unwrap();
+        let x = Vector3::new(0.3, -0.2, 0.1);
+        let cam = dcm.transpose() * x + Vector3::from(row.r_vo2to_vbs_true);
+        assert!((cam - scene.pose.transform_point(&Point3::from(x)).coords).norm() < 1e-12);
+        let frame = render(&target, &camera, &scene, opts.encoding).unwrap();
+        assert_eq!(row.silhouette_bbox, frame.silhouette_bbox());
+        assert_eq!(row.out_of_frame, frame.touches_border());
+    }
+    let cj: CameraJson =
+        serde_json::from_str(&fs::read_to_string(dir.path().join("camera.json")).unwrap()).unwrap();
+    assert_eq!((cj.Nu, cj.Nv), (192, 120));
+    assert_eq!(cj.distCoeffs, [0.0; 5]);
+    let cam2 = cj.to_camera().unwrap();
+    assert!((cam2.k - camera.k).abs().max() < 1e-12);
+    assert!(cam2.distortion.is_none());
+    assert!((cj.fx / cj.ppx - camera.k[(0, 0)]).abs() < 1e-9);
+}
+
+#[test]
+fn distortion_flag_writes_speed_plus_coefficients() {
+    let opts = DatasetOptions {
+        distortion: true,
+        ..small_dataset(1, 2)
+    };
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path(), &opts, &|_, _| {}).unwrap();
+    let cj: CameraJson =
+        serde_json::from_str(&fs::read_to_string(dir.path().join("camera.json")).unwrap()).unwrap();
+    // serde_json's default float parser may be off by one ulp.
+    let expect = Camera::speed_plus().distortion.unwrap().to_opencv();
+    for (a, b) in cj.distCoeffs.iter().zip(expect) {
+        assert!((a - b).abs() <= 1e-15 * b.abs(), "{a} vs {b}");
+    }
+}
+
+fn small_recording(scenario: Scenario, frames: usize) -> RecordingOptions {
+    RecordingOptions {
+        scenario,
+        seed: 4,
+        frames,
+        rate: 5.0,
+        scale: 0.1,
+        encoding: Encoding::Mono8,
+        distortion: false,
+        only_first: None,
+    }
+}
+
+#[test]
+fn recording_is_byte_identical_across_runs_and_thread_counts() {
+    // Same file name (rosbag2's metadata names the file), different directories.
+    let (da, db) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let opts = small_recording(Scenario::Tumbling, 3);
+    let (a, b) = (da.path().join("r.mcap"), db.path().join("r.mcap"));
+    with_threads(1, || write_recording(&a, &opts, &|_, _| {})).unwrap();
+    with_threads(3, || write_recording(&b, &opts, &|_, _| {})).unwrap();
+    assert_eq!(fs::read(&a).unwrap(), fs::read(&b).unwrap());
+}
+
+#[test]
+fn recording_ground_truth_is_the_projected_ellipsoid() {
+    for scenario in [Scenario::Approach, Scenario::Flyaround] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let opts = small_recording(scenario, 4);
+        let summary = write_recording(&path, &opts, &|_, _| {}).unwrap();
+        assert_eq!(summary.frames, 4);
+        let plan = plan(&opts).unwrap();
+        let mut counts = BTreeMap::<String, usize>::new();
+        let mut stamps = BTreeMap::<String, Vec<u64>>::new();
+        for m in RecordingReader::open(&path).unwrap() {
+            let m = m.unwrap();
+            *counts.entry(m.topic.clone()).or_default() += 1;
+            let k = stamps.entry(m.topic.clone()).or_default().len();
+            let pose = plan.scenes[k].pose;
+            let stamp_ns = match m.topic.as_str() {
+                "/camera/image_raw" => {
+                    let img: Image = m.decode().unwrap();
+                    assert_eq!(img.header.frame_id, "camera_optical_frame");
+                    assert_eq!(
+                        (img.width, img.height, img.encoding.as_str()),
+                        (192, 120, "mono8")
+                    );
+                    img.header.stamp.to_nanos()
+                }
+                "/camera/camera_info" => {
+                    let info: CameraInfo = m.decode().unwrap();
+                    let k = plan.camera.k;
+                    assert_eq!(info.k[0], k[(0, 0)]);
+                    assert_eq!(info.k[5], k[(1, 2)]);
+                    assert_eq!(info.d, vec![0.0; 5]);
+                    assert_eq!(info.distortion_model, "plumb_bob");
+                    assert_eq!(info.p[3], 0.0);
+                    info.header.stamp.to_nanos()
+                }
+                "/camera/pose" => {
+                    let p: PoseStamped = m.decode().unwrap();
+                    assert_eq!(p.header.frame_id, "target");
+                    let c = pose.camera_center();
+                    let pos = &p.pose.position;
+                    assert!((Vector3::new(pos.x, pos.y, pos.z) - c.coords).norm() < 1e-9);
+                    let o = &p.pose.orientation;
+                    let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                        o.w, o.x, o.y, o.z,
+                    ));
+                    // Orientation: camera → target; the optical axis in target coordinates.
+                    let axis = q * Vector3::z();
+                    let expect = pose.rotation.inverse() * Vector3::z();
+                    assert!((axis - expect).norm() < 1e-9);
+                    p.header.stamp.to_nanos()
+                }
+                "/gaussloc/ground_truth" => {
+                    let gt: GaussianEllipse = m.decode().unwrap();
+                    let g = project_ellipsoid(&Target::ellipsoid(), &plan.camera, &pose).unwrap();
+                    assert_eq!(gt.mean, [g.mean.x, g.mean.y]);
+                    let c = g.covariance;
+                    assert_eq!(gt.covariance, [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]]);
+                    let e = g.to_ellipse();
+                    assert!((gt.semi_major - e.semi_major).abs() < 1e-9);
+                    assert!((gt.semi_minor - e.semi_minor).abs() < 1e-9);
+                    assert_eq!(gt.confidence, 1.0);
+                    assert_eq!((gt.image_width, gt.image_height), (192, 120));
+                    assert_eq!(gt.header.frame_id, "camera_optical_frame");
+                    let b = g.bbox();
+                    let out = b[0] < -0.5 || b[1] < -0.5 || b[2] > 191.5 || b[3] > 119.5;
+                    assert_eq!(gt.truncated, out);
+                    gt.header.stamp.to_nanos()
+                }
+                other => panic!("unexpected topic {other}"),
+            };
+            assert_eq!(stamp_ns, m.log_time);
+            stamps.get_mut(&m.topic).unwrap().push(stamp_ns);
+        }
+        assert_eq!(counts.len(), 4, "{counts:?}");
+        assert!(counts.values().all(|&n| n == 4), "{counts:?}");
+        // Same stamps on all topics, 1/rate apart, from 2026-01-01.
+        let s = &stamps["/camera/image_raw"];
+        assert!(stamps.values().all(|v| v == s));
+        assert_eq!(s[0], 1_767_225_600_000_000_000);
+        assert_eq!(s[1] - s[0], 200_000_000);
+    }
+}
+
+#[test]
+fn recorded_images_show_the_target_where_the_ground_truth_is() {
+    let opts = small_recording(Scenario::Tumbling, 2);
+    let plan = plan(&opts).unwrap();
+    let target = Target::tango();
+    for scene in &plan.scenes {
+        let frame = render(&target, &plan.camera, scene, Encoding::Mono8).unwrap();
+        check_frame(&target, &plan.camera, &scene.pose, &frame, "tumbling");
+    }
+}
+
+#[test]
+fn cli_dataset_and_bad_arguments() {
+    let exe = env!("CARGO_BIN_EXE_gaussloc");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("ds");
+    let st = Command::new(exe)
+        .args([
+            "simulate", "dataset", "--count", "3", "--scale", "0.1", "--seed", "9",
+        ])
+        .args(["--split", "0.34,0.33,0.33", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    for f in ["train.json", "validation.json", "test.json", "camera.json"] {
+        assert!(out.join(f).is_file(), "{f}");
+    }
+    for bad in [
+        vec!["--scale=-1"],
+        vec!["--scale", "NaN"],
+        vec!["--scale", "1000"],
+        vec!["--max-range", "1"],
+        vec!["--split", "1,2"],
+        vec!["--truncated-fraction", "2"],
+        vec!["--min-range", "0"],
+    ] {
+        let st = Command::new(exe)
+            .args(["simulate", "dataset", "--count", "1", "--out"])
+            .arg(dir.path().join("bad"))
+            .args(&bad)
+            .output()
+            .unwrap();
+        assert_eq!(
+            st.status.code(),
+            Some(1),
+            "{bad:?}: {}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+        assert!(String::from_utf8_lossy(&st.stderr).contains("error"));
+    }
+    for bad in [
+        vec!["--frames", "0"],
+        vec!["--rate", "0"],
+        vec!["--rate", "inf"],
+    ] {
+        let st = Command::new(exe)
+            .args([
+                "simulate",
+                "recording",
+                "--scenario",
+                "approach",
+                "--scale",
+                "0.1",
+                "--out",
+            ])
+            .arg(dir.path().join("bad.mcap"))
+            .args(&bad)
+            .output()
+            .unwrap();
+        assert_eq!(
+            st.status.code(),
+            Some(1),
+            "{bad:?}: {}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+    }
+}
+
+#[test]
+fn ellipse_centre_projection_is_consistent_with_camera_project() {
+    // The ground truth ellipse centre is near the projected body origin (perspective shifts it
+    // slightly): a sanity check on the conventions shared with `project_ellipsoid`.
+    let camera = sim_camera(0.25, false).unwrap();
+    let pose = Pose::from_speed([0.9, 0.2, -0.3, 0.1], [0.3, -0.2, 8.0]).unwrap();
+    let g = project_ellipsoid(&Target::ellipsoid(), &camera, &pose).unwrap();
+    let c = camera.project(&pose, &Point3::origin()).unwrap();
+    assert!((Point2::new(g.mean.x, g.mean.y) - c).norm() < 1.0);
+}
