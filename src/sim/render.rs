@@ -235,53 +235,57 @@ pub fn render(
         ],
     };
     let sun_cam = sun;
+    let target_rect = target_screen_rect(target, camera, pose);
 
-    // 1. Trace: linear RGB radiance (averaged over sub-samples) and coverage.
-    let mut radiance = vec![[0f32; 3]; w * h];
+    // 1. Trace: linear radiance (averaged over sub-samples; luminance for mono8, RGB for
+    //    rgb8) and coverage.
+    let ch = encoding.channels();
+    let mut radiance = vec![0f32; w * h * ch];
     let mut coverage = vec![0u8; w * h];
     radiance
-        .par_chunks_mut(w)
+        .par_chunks_mut(w * ch)
         .zip(coverage.par_chunks_mut(w))
         .enumerate()
         .for_each(|(y, (rad_row, cov_row))| {
+            let yf = y as f64;
+            let row_hit = yf + 0.5 >= target_rect[1] && yf - 0.5 <= target_rect[3];
+            if !row_hit && scene.earth.is_none() {
+                return;
+            }
             for x in 0..w {
-                let (rgb, hits) = prep.pixel(x as f64, y as f64, &sun_cam);
-                rad_row[x] = rgb;
+                let xf = x as f64;
+                let may_hit = row_hit && xf + 0.5 >= target_rect[0] && xf - 0.5 <= target_rect[2];
+                if !may_hit && scene.earth.is_none() {
+                    continue;
+                }
+                let (rgb, hits) = prep.pixel(xf, yf, &sun_cam, may_hit);
+                match encoding {
+                    Encoding::Mono8 => {
+                        rad_row[x] = 0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2];
+                    }
+                    Encoding::Rgb8 => rad_row[3 * x..3 * x + 3].copy_from_slice(&rgb),
+                }
                 cov_row[x] = hits;
             }
         });
 
     // 2. Optical blur.
     if scene.sensor.blur_sigma > 0.0 && scene.sensor.blur_sigma.is_finite() {
-        radiance = gaussian_blur(&radiance, w, h, scene.sensor.blur_sigma);
+        radiance = gaussian_blur(&radiance, w, h, ch, scene.sensor.blur_sigma);
     }
 
     // 3. Sensor: exposure, noise, gamma, quantisation.
-    let ch = encoding.channels();
     let mut data = vec![0u8; w * h * ch];
     let sensor = scene.sensor;
     let seed = scene.noise_seed;
+    let quant = Quantizer::new(sensor.gamma);
     data.par_chunks_mut(w * ch)
-        .zip(radiance.par_chunks(w))
+        .zip(radiance.par_chunks(w * ch))
         .enumerate()
         .for_each(|(y, (out, rad))| {
-            for x in 0..w {
-                let idx = (y * w + x) as u64;
-                let rgb = rad[x];
-                match encoding {
-                    Encoding::Mono8 => {
-                        let l = 0.2126 * rgb[0] as f64
-                            + 0.7152 * rgb[1] as f64
-                            + 0.0722 * rgb[2] as f64;
-                        out[x] = sense(l, &sensor, seed, idx);
-                    }
-                    Encoding::Rgb8 => {
-                        for c in 0..3 {
-                            out[3 * x + c] =
-                                sense(rgb[c] as f64, &sensor, seed, idx * 3 + c as u64);
-                        }
-                    }
-                }
+            let base = (y * w * ch) as u64;
+            for (i, (o, &v)) in out.iter_mut().zip(rad).enumerate() {
+                *o = sense(v as f64, &sensor, &quant, seed, base + i as u64);
             }
         });
     Ok(RenderedFrame {
@@ -293,20 +297,91 @@ pub fn render(
     })
 }
 
-/// Exposure, shot + read noise, gamma and 8-bit quantisation of one linear value.
-fn sense(v: f64, s: &Sensor, seed: u64, idx: u64) -> u8 {
+/// Exposure, shot + read noise, gamma and 8-bit quantisation of one linear value. Shot and
+/// read noise are independent Gaussians, so their sum is one Gaussian of variance
+/// `shot·v + read²`.
+fn sense(v: f64, s: &Sensor, q: &Quantizer, seed: u64, idx: u64) -> u8 {
     let mut v = v * s.exposure;
     if s.shot_noise > 0.0 || s.read_noise > 0.0 {
-        let (n1, n2) = gaussian_pair(seed, idx);
-        v += (v.max(0.0) * s.shot_noise).sqrt() * n1 + s.read_noise * n2;
+        let var = v.max(0.0) * s.shot_noise + s.read_noise * s.read_noise;
+        v += var.sqrt() * approx_normal(seed, idx);
     }
-    let v = v.clamp(0.0, 1.0);
-    let g = if s.gamma > 0.0 && s.gamma.is_finite() {
-        v.powf(1.0 / s.gamma)
-    } else {
-        v
-    };
-    (g * 255.0 + 0.5).floor().clamp(0.0, 255.0) as u8
+    q.quantize(v)
+}
+
+/// An approximately standard normal deviate from a counter-based hash: the sum of four
+/// 16-bit uniforms, centred and scaled to unit variance (Irwin–Hall, tails cut at ±3.46σ).
+fn approx_normal(seed: u64, idx: u64) -> f64 {
+    let h = splitmix64(seed ^ splitmix64(idx));
+    let sum = (h & 0xFFFF) + ((h >> 16) & 0xFFFF) + ((h >> 32) & 0xFFFF) + (h >> 48);
+    // Each uniform is (k + ½)/65536: mean ½, variance ≈ 1/12.
+    ((sum as f64 + 2.0) / 65536.0 - 2.0) * 3f64.sqrt()
+}
+
+/// Gamma encoding and rounding to 8 bits, `round(255 · v^(1/γ))`, by comparing the linear
+/// value with the 255 decision thresholds `((j − ½)/255)^γ`.
+struct Quantizer {
+    thresholds: [f64; 255],
+}
+
+impl Quantizer {
+    fn new(gamma: f64) -> Self {
+        let g = if gamma > 0.0 && gamma.is_finite() {
+            gamma
+        } else {
+            1.0
+        };
+        let mut thresholds = [0.0; 255];
+        for (j, t) in thresholds.iter_mut().enumerate() {
+            *t = ((j as f64 + 0.5) / 255.0).powf(g);
+        }
+        Self { thresholds }
+    }
+
+    fn quantize(&self, v: f64) -> u8 {
+        if !(v >= self.thresholds[0]) {
+            return 0; // also NaN
+        }
+        self.thresholds.partition_point(|&t| t <= v) as u8
+    }
+}
+
+/// Pixel rectangle `[xmin, ymin, xmax, ymax]` outside which no ray can hit the target (the
+/// projected corners of its 3-D box, for a pinhole camera); the whole plane when that is not
+/// known (lens distortion, box across the camera plane); empty when the target is behind.
+fn target_screen_rect(target: &Target, camera: &Camera, pose: &Pose) -> [f64; 4] {
+    let all = [
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+        f64::INFINITY,
+        f64::INFINITY,
+    ];
+    if camera.distortion.is_some() {
+        return all;
+    }
+    let corners = target.bounds().corners().map(|c| pose.transform_point(&c));
+    if corners.iter().all(|c| c.z <= 0.0) {
+        return [
+            f64::INFINITY,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NEG_INFINITY,
+        ];
+    }
+    if corners.iter().any(|c| c.z < 1e-6) {
+        return all;
+    }
+    let mut r = [
+        f64::INFINITY,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NEG_INFINITY,
+    ];
+    for c in corners {
+        let p = camera.normalized_to_pixel(&Point2::new(c.x / c.z, c.y / c.z));
+        r = [r[0].min(p.x), r[1].min(p.y), r[2].max(p.x), r[3].max(p.y)];
+    }
+    [r[0] - 1.0, r[1] - 1.0, r[2] + 1.0, r[3] + 1.0]
 }
 
 /// SplitMix64.
@@ -317,51 +392,37 @@ pub(crate) fn splitmix64(mut z: u64) -> u64 {
     z ^ (z >> 31)
 }
 
-/// Two independent standard normal deviates from a counter-based hash (Box–Muller).
-fn gaussian_pair(seed: u64, idx: u64) -> (f64, f64) {
-    let a = splitmix64(seed ^ splitmix64(idx));
-    let b = splitmix64(a);
-    let u1 = ((a >> 11) as f64 + 0.5) / (1u64 << 53) as f64;
-    let u2 = (b >> 11) as f64 / (1u64 << 53) as f64;
-    let r = (-2.0 * u1.ln()).sqrt();
-    let (s, c) = (2.0 * std::f64::consts::PI * u2).sin_cos();
-    (r * c, r * s)
-}
-
-/// Separable Gaussian blur (clamped borders).
-fn gaussian_blur(img: &[[f32; 3]], w: usize, h: usize, sigma: f64) -> Vec<[f32; 3]> {
+/// Separable Gaussian blur of an interleaved `ch`-channel image (clamped borders).
+fn gaussian_blur(img: &[f32], w: usize, h: usize, ch: usize, sigma: f64) -> Vec<f32> {
     let radius = (3.0 * sigma).ceil().clamp(1.0, 16.0) as isize;
     let mut kernel: Vec<f32> = (-radius..=radius)
         .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
         .collect();
     let sum: f32 = kernel.iter().sum();
     kernel.iter_mut().for_each(|k| *k /= sum);
-    let mut tmp = vec![[0f32; 3]; w * h];
-    tmp.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, out) in row.iter_mut().enumerate() {
-            let mut acc = [0f32; 3];
-            for (k, kv) in kernel.iter().enumerate() {
-                let xx = (x as isize + k as isize - radius).clamp(0, w as isize - 1) as usize;
-                let p = img[y * w + xx];
-                for c in 0..3 {
-                    acc[c] += kv * p[c];
+    let (wi, hi) = (w as isize, h as isize);
+    let mut tmp = vec![0f32; w * h * ch];
+    tmp.par_chunks_mut(w * ch).enumerate().for_each(|(y, row)| {
+        let src = &img[y * w * ch..(y + 1) * w * ch];
+        for x in 0..w {
+            for c in 0..ch {
+                let mut acc = 0f32;
+                for (k, kv) in kernel.iter().enumerate() {
+                    let xx = (x as isize + k as isize - radius).clamp(0, wi - 1) as usize;
+                    acc += kv * src[xx * ch + c];
                 }
+                row[x * ch + c] = acc;
             }
-            *out = acc;
         }
     });
-    let mut out = vec![[0f32; 3]; w * h];
-    out.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
-        for (x, o) in row.iter_mut().enumerate() {
-            let mut acc = [0f32; 3];
-            for (k, kv) in kernel.iter().enumerate() {
-                let yy = (y as isize + k as isize - radius).clamp(0, h as isize - 1) as usize;
-                let p = tmp[yy * w + x];
-                for c in 0..3 {
-                    acc[c] += kv * p[c];
-                }
+    let mut out = vec![0f32; w * h * ch];
+    out.par_chunks_mut(w * ch).enumerate().for_each(|(y, row)| {
+        for (k, kv) in kernel.iter().enumerate() {
+            let yy = (y as isize + k as isize - radius).clamp(0, hi - 1) as usize;
+            let src = &tmp[yy * w * ch..(yy + 1) * w * ch];
+            for (o, s) in row.iter_mut().zip(src) {
+                *o += kv * s;
             }
-            *o = acc;
         }
     });
     out
@@ -378,14 +439,15 @@ impl Prepared<'_> {
         Vector3::new(n.x, n.y, 1.0)
     }
 
-    fn pixel(&self, x: f64, y: f64, sun_cam: &Vector3<f64>) -> ([f32; 3], u8) {
+    fn pixel(&self, x: f64, y: f64, sun_cam: &Vector3<f64>, may_hit: bool) -> ([f32; 3], u8) {
         let mut acc = [0f64; 3];
         let mut hits = 0u8;
         let mut earth_albedo: Option<[f64; 3]> = None;
         for off in SAMPLE_OFFSETS {
             let d = self.ray_dir(x + off[0], y + off[1]);
             let d = d / d.norm();
-            let rgb = if let Some(rgb) = self.trace_target(&d) {
+            let target = if may_hit { self.trace_target(&d) } else { None };
+            let rgb = if let Some(rgb) = target {
                 hits += 1;
                 rgb
             } else if let Some(e) = &self.scene.earth {

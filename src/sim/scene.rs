@@ -516,8 +516,9 @@ mod tests {
     fn bounds_cover_all_parts() {
         let t = Target::tango();
         let b = t.bounds();
-        assert!((b.min.x + 0.5427 + ANTENNA_RADIUS).abs() < 1e-3);
-        assert!((b.max.x - 0.5427 - ANTENNA_RADIUS).abs() < 1e-3);
+        // Tilted rods: the tip's end cap adds between 0 and one radius.
+        assert!(b.min.x <= -0.5427 - 0.5 * ANTENNA_RADIUS && b.min.x >= -0.5427 - ANTENNA_RADIUS);
+        assert!(b.max.x >= 0.5427 + 0.5 * ANTENNA_RADIUS && b.max.x <= 0.5427 + ANTENNA_RADIUS);
         assert!((b.min.y + 0.579).abs() < 1e-9);
         assert!((b.max.y - 0.4877).abs() < ANTENNA_RADIUS + 1e-9);
         assert!((b.min.z + 0.16).abs() < 1e-12);
