@@ -23,7 +23,8 @@ use serde::{Deserialize, Serialize};
 
 use super::SimError;
 use super::randomize::{
-    PlacementOptions, random_earth_camera, random_lighting, random_sensor, rng_for, sample_pose,
+    PlacementOptions, auto_expose, random_earth_camera, random_lighting, random_sensor, rng_for,
+    sample_pose, uniform,
 };
 use super::render::{Encoding, FrameScene, RenderedFrame, render};
 use super::scene::{Materials, Target};
@@ -195,7 +196,9 @@ pub fn dataset_frame(
         }
         None => random_lighting(&mut rng, &nalgebra::Vector3::z()),
     };
-    let sensor = random_sensor(&mut rng);
+    let mut sensor = random_sensor(&mut rng);
+    let level = uniform(&mut rng, 0.25, 0.9);
+    auto_expose(&mut sensor, &materials, &lighting, level);
     let noise_seed = rng.random();
     Ok((
         FrameScene {

@@ -9,7 +9,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::SimError;
 use super::render::{Earth, Lighting, Sensor};
-use super::scene::Target;
+use super::scene::{Materials, Target};
 use crate::camera::{Camera, Pose};
 
 /// The RNG of item `index` of stream `purpose` under `seed`: independent streams, so that frame
@@ -81,6 +81,15 @@ pub fn random_sensor<R: Rng + ?Sized>(rng: &mut R) -> Sensor {
         shot_noise: uniform(rng, 0.0, 0.003),
         read_noise: uniform(rng, 0.002, 0.01),
     }
+}
+
+/// Auto-exposure: sets `sensor.exposure` so that a sunlit, face-on patch of the body's foil
+/// reaches `level` (linear, full scale 1), within [0.5, 4].
+pub fn auto_expose(sensor: &mut Sensor, materials: &Materials, lighting: &Lighting, level: f64) {
+    let a = materials.body.albedo;
+    let lum = 0.2126 * a[0] + 0.7152 * a[1] + 0.0722 * a[2];
+    let lit = (lum * lighting.sun_intensity).max(1e-6);
+    sensor.exposure = (level / lit).clamp(0.5, 4.0);
 }
 
 /// Earth parameters with the nadir direction and altitude given (frame of `nadir`).

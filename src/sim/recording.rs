@@ -24,7 +24,7 @@ use rayon::prelude::*;
 
 use super::SimError;
 use super::dataset::sim_camera;
-use super::randomize::{random_earth_params, random_lighting, random_sensor, rng_for};
+use super::randomize::{auto_expose, random_earth_params, random_lighting, random_sensor, rng_for};
 use super::render::{Earth, Encoding, FrameScene, RenderedFrame, render};
 use super::scene::{Materials, Target};
 use super::trajectory::{Scenario, State, scenario_states};
@@ -102,6 +102,8 @@ pub fn plan(opts: &RecordingOptions) -> Result<RecordingPlan, SimError> {
     let (to_fixed, texture_seed, clouds, atmosphere) = random_earth_params(&mut rng);
     let earth_world = Vector3::new(0.0, 0.0, Earth::RADIUS + altitude);
     let mut sensor = random_sensor(&mut rng);
+    let level = 0.45 + 0.35 * rng.random::<f64>();
+    auto_expose(&mut sensor, &materials, &lighting, level);
     // Recordings are meant to be small: keep the noise moderate.
     sensor.read_noise = sensor.read_noise.min(0.004);
     sensor.shot_noise = sensor.shot_noise.min(0.0015);

@@ -147,13 +147,15 @@ pub fn scenario_states<R: Rng + ?Sized>(
             let drift_axis = Unit::new_normalize(unit_vector(rng));
             let drift_rate = uniform(rng, 0.2, 1.0).to_radians();
             let jitter = Jitter::new(rng, 0.4f64.to_radians(), duration);
-            // Final pointing error: the target ends up beyond the image's side.
-            let exit_axis = Unit::new_normalize(Vector3::new(
-                0.0,
-                if rng.random::<bool>() { 1.0 } else { -1.0 },
-                uniform(rng, -0.4, 0.4),
-            ));
-            let exit_angle = uniform(rng, 13f64, 16f64).to_radians();
+            // Final pointing error (a yaw): the body centre ends at 85-95 % of the way from the
+            // image centre to its side (SPEED+'s half field of view: tan = 960 / 2988.6, at any
+            // scale), so the target is cut by the border but still in view.
+            let exit_axis = if rng.random::<bool>() {
+                Vector3::y_axis()
+            } else {
+                -Vector3::y_axis()
+            };
+            let exit_angle = (uniform(rng, 0.85, 0.95) * 960.0 / 2988.58).atan();
             (0..frames)
                 .map(|k| {
                     let s = if frames > 1 {
