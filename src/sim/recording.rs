@@ -24,7 +24,7 @@ use rayon::prelude::*;
 
 use super::SimError;
 use super::dataset::sim_camera;
-use super::randomize::{random_earth_params, random_lighting, random_sensor, rng_for};
+use super::randomize::{auto_expose, random_earth_params, random_lighting, random_sensor, rng_for};
 use super::render::{Earth, Encoding, FrameScene, RenderedFrame, render};
 use super::scene::{Materials, Target};
 use super::trajectory::{Scenario, State, scenario_states};
@@ -57,6 +57,9 @@ pub struct RecordingOptions {
     pub scale: f64,
     pub encoding: Encoding,
     pub distortion: bool,
+    /// Write only the first `n` frames of the `frames`-frame scenario (for quick checks of a
+    /// long recording's beginning); `None` for all.
+    pub only_first: Option<usize>,
 }
 
 /// Everything about a recording except the rendering: camera, per-frame states and scenes.
@@ -69,7 +72,7 @@ pub struct RecordingPlan {
 
 /// Stamp (ns since the epoch) of frame `k`.
 pub fn stamp_ns(k: usize, rate: f64) -> u64 {
-    START_SEC * 1_000_000_000 + (k as f64 * 1e9 / rate).round() as u64
+    (START_SEC * 1_000_000_000).saturating_add((k as f64 * 1e9 / rate).round() as u64)
 }
 
 /// Draws the trajectory and the per-recording randomisation: one sun, one material set, one
@@ -99,6 +102,8 @@ pub fn plan(opts: &RecordingOptions) -> Result<RecordingPlan, SimError> {
     let (to_fixed, texture_seed, clouds, atmosphere) = random_earth_params(&mut rng);
     let earth_world = Vector3::new(0.0, 0.0, Earth::RADIUS + altitude);
     let mut sensor = random_sensor(&mut rng);
+    let level = 0.45 + 0.35 * rng.random::<f64>();
+    auto_expose(&mut sensor, &materials, &lighting, level);
     // Recordings are meant to be small: keep the noise moderate.
     sensor.read_noise = sensor.read_noise.min(0.004);
     sensor.shot_noise = sensor.shot_noise.min(0.0015);
@@ -206,7 +211,11 @@ pub fn write_recording(
     opts: &RecordingOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<RecordingSummary, SimError> {
-    let plan = plan(opts)?;
+    let mut plan = plan(opts)?;
+    if let Some(n) = opts.only_first {
+        plan.scenes.truncate(n);
+        plan.states.truncate(n);
+    }
     let rec_err = |e: crate::recording::RecordingError| SimError::Recording(e.to_string());
     let mut w = RecordingWriter::create(path).map_err(rec_err)?;
     let reliable = QosSpec::reliable(10);
