@@ -168,10 +168,8 @@ fn dataset_views(args: &TriangulateArgs, camera: &PathBuf, poses: &PathBuf) -> R
 
 fn row(name: &str, e: &ReconstructionErrors) -> String {
     format!(
-        "| {name} | {:.3} cm | {:.3}° | {:.3} cm |",
-        100.0 * e.position_m,
-        e.orientation_deg,
-        100.0 * e.size_m
+        "| {name} | {:.3e} m | {:.3e}° | {:.3e} m |",
+        e.position_m, e.orientation_deg, e.size_m
     )
 }
 

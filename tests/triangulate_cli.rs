@@ -1,0 +1,55 @@
+//! `gaussloc triangulate` on a bundled recording with its true ellipses: the control of the
+//! Table III experiment recovers the target's ellipsoid exactly.
+
+use std::path::Path;
+use std::process::Command;
+
+use serde_json::Value;
+
+#[test]
+fn control_recovers_the_true_ellipsoid() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("tri.json");
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--recording"])
+        .arg(root.join("recordings/tumbling.mcap"))
+        .args(["--subsets", "10", "--size", "30", "--json"])
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    for key in ["all_views_closed_form", "all_views_refined"] {
+        assert!(
+            v[key]["position_m"].as_f64().unwrap() < 1e-6,
+            "{key}: {}",
+            v[key]
+        );
+        assert!(
+            v[key]["size_m"].as_f64().unwrap() < 1e-6,
+            "{key}: {}",
+            v[key]
+        );
+    }
+    let mean = &v["experiment"]["closed_form"]["mean"];
+    assert!(mean["position_m"].as_f64().unwrap() < 1e-6, "{mean}");
+    assert_eq!(v["experiment"]["succeeded"], 10);
+}
+
+#[test]
+fn too_few_views_is_a_clear_error() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--recording"])
+        .arg(root.join("recordings/tumbling.mcap"))
+        .args(["--size", "5000"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("fewer than --size 5000"));
+}
