@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod evaluate;
 mod labels;
+mod replay;
 mod simulate;
 mod triangulate;
 
@@ -30,6 +31,8 @@ enum Command {
     Triangulate(triangulate::TriangulateArgs),
     /// Render synthetic data sets and recordings of a TANGO-like target.
     Simulate(simulate::SimulateArgs),
+    /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
+    Replay(replay::ReplayArgs),
 }
 
 pub fn main() -> ExitCode {
@@ -40,6 +43,7 @@ pub fn main() -> ExitCode {
         Command::Evaluate(a) => evaluate::run(a),
         Command::Triangulate(a) => triangulate::run(a),
         Command::Simulate(a) => Ok(simulate::run(a)),
+        Command::Replay(a) => replay::run(a),
     };
     match result {
         Ok(code) => code,
