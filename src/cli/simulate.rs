@@ -161,7 +161,7 @@ fn run_dataset(a: DatasetArgs) -> Result<()> {
     let step = (a.count / 20).max(1);
     let last = Mutex::new(0usize);
     let progress = |done: usize, total: usize| {
-        if done % step == 0 || done == total {
+        if done.is_multiple_of(step) || done == total {
             let mut l = last.lock().unwrap_or_else(|p| p.into_inner());
             if done > *l {
                 *l = done;
@@ -210,7 +210,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let start = Instant::now();
     let step = (a.frames / 10).max(1);
     let progress = |done: usize, total: usize| {
-        if done % step == 0 || done == total {
+        if done.is_multiple_of(step) || done == total {
             eprintln!("  {done}/{total} frames");
         }
     };

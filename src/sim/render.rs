@@ -339,8 +339,8 @@ impl Quantizer {
     }
 
     fn quantize(&self, v: f64) -> u8 {
-        if !(v >= self.thresholds[0]) {
-            return 0; // also NaN
+        if v.is_nan() || v < self.thresholds[0] {
+            return 0;
         }
         self.thresholds.partition_point(|&t| t <= v) as u8
     }
