@@ -579,3 +579,72 @@ fn first_frames_of_the_tumbling_recording_match_the_golden() {
         golden["tumbling_first3.mcap"]
     );
 }
+
+#[test]
+fn distorted_rendering_follows_the_lens_model() {
+    // With --distortion the target appears where `Camera::project` (which distorts) puts it,
+    // not where the pinhole would: place the body near a corner, where SPEED+'s lens moves
+    // points by several pixels (at scale 0.25).
+    let camera = sim_camera(0.25, true).unwrap();
+    let pinhole = sim_camera(0.25, false).unwrap();
+    let target = Target::tango();
+    let n = pinhole.pixel_to_normalized(&Point2::new(30.0, 22.0));
+    let pose = Pose::new(
+        nalgebra::Rotation3::identity(),
+        Vector3::new(n.x, n.y, 1.0) * 25.0,
+    )
+    .unwrap();
+    let opts = small_dataset(1, 3);
+    let (mut scene, _) = dataset_frame(&target, &camera, &opts, 1).unwrap();
+    scene.pose = pose;
+    let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+    let d = camera.project(&pose, &Point3::origin()).unwrap();
+    let p = pinhole.project(&pose, &Point3::origin()).unwrap();
+    assert!((d - p).norm() > 2.0, "distortion shift {}", (d - p).norm());
+    let cov = |q: Point2<f64>| frame.coverage[q.y.round() as usize * 480 + q.x.round() as usize];
+    assert!(cov(d) > 0, "no coverage at the distorted centre {d}");
+    // The silhouette's centre is near the distorted projection.
+    let b = frame.silhouette_bbox().unwrap();
+    let c = Point2::new((b[0] + b[2]) as f64 / 2.0, (b[1] + b[3]) as f64 / 2.0);
+    assert!(
+        (c - d).norm() < (c - p).norm(),
+        "bbox centre {c} vs distorted {d} / pinhole {p}"
+    );
+}
+
+#[test]
+fn rgb_recording_has_rgb_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rgb.mcap");
+    let opts = RecordingOptions {
+        encoding: Encoding::Rgb8,
+        distortion: true,
+        ..small_recording(Scenario::Approach, 2)
+    };
+    write_recording(&path, &opts, &|_, _| {}).unwrap();
+    let mut images = 0;
+    for m in RecordingReader::open(&path).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/camera/image_raw" => {
+                let img: Image = m.decode().unwrap();
+                assert_eq!((img.encoding.as_str(), img.step), ("rgb8", 192 * 3));
+                assert_eq!(img.data.len(), 192 * 120 * 3);
+                images += 1;
+            }
+            "/camera/camera_info" => {
+                let info: CameraInfo = m.decode().unwrap();
+                assert_eq!(
+                    info.d,
+                    Camera::speed_plus()
+                        .distortion
+                        .unwrap()
+                        .to_opencv()
+                        .to_vec()
+                );
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(images, 2);
+}

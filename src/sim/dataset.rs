@@ -106,12 +106,12 @@ pub struct CameraJson {
 }
 
 impl CameraJson {
-    /// The camera.json of `camera`, whose pixels are SPEED+'s scaled by `scale`.
-    pub fn from_camera(camera: &Camera, scale: f64) -> Self {
+    /// The camera.json of `camera`, whose pixels are SPEED+'s resized to its image size (pixel
+    /// pitch 5.86 µm · 1920 / width; `fx`, `fy` in metres).
+    pub fn from_camera(camera: &Camera) -> Self {
         let k = camera.k;
         let ppx = SPEED_PLUS_PIXEL_PITCH * 1920.0 / camera.width as f64;
         let ppy = SPEED_PLUS_PIXEL_PITCH * 1200.0 / camera.height as f64;
-        let _ = scale;
         Self {
             Nu: camera.width,
             Nv: camera.height,
@@ -328,10 +328,7 @@ pub fn write_dataset(
     ] {
         write_rows(&dir.join(name), part)?;
     }
-    write_json(
-        &dir.join("camera.json"),
-        &CameraJson::from_camera(&camera, opts.scale),
-    )?;
+    write_json(&dir.join("camera.json"), &CameraJson::from_camera(&camera))?;
     summary.dir = dir.to_path_buf();
     Ok(summary)
 }
