@@ -648,3 +648,46 @@ fn rgb_recording_has_rgb_images() {
     }
     assert_eq!(images, 2);
 }
+
+#[test]
+fn resume_keeps_written_images_and_gives_the_same_rows() {
+    let opts = small_dataset(6, 13);
+    let a = tempfile::tempdir().unwrap();
+    write_dataset(a.path(), &opts, &|_, _| {}).unwrap();
+    let b = tempfile::tempdir().unwrap();
+    fs::create_dir_all(b.path().join("images")).unwrap();
+    // An "interrupted" run: images 1, 2 and 5 written (1 replaced by a marker to show it is
+    // kept), no JSON yet.
+    for k in [2, 5] {
+        let name = format!("images/img{k:06}.png");
+        fs::copy(a.path().join(&name), b.path().join(&name)).unwrap();
+    }
+    fs::write(b.path().join("images/img000001.png"), b"kept").unwrap();
+    let resumed = DatasetOptions {
+        resume: true,
+        ..opts.clone()
+    };
+    write_dataset(b.path(), &resumed, &|_, _| {}).unwrap();
+    let (fa, mut fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fb["images/img000001.png"], b"kept");
+    fb.insert(
+        "images/img000001.png".into(),
+        fa["images/img000001.png"].clone(),
+    );
+    assert_eq!(fa, fb);
+}
+
+#[test]
+fn coverage_only_pass_equals_the_render_coverage() {
+    for distortion in [false, true] {
+        let camera = sim_camera(0.1, distortion).unwrap();
+        let target = Target::tango();
+        let opts = small_dataset(1, 17);
+        for k in 1..=4 {
+            let (scene, _) = dataset_frame(&target, &camera, &opts, k).unwrap();
+            let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+            let cov = gaussloc::sim::render::render_coverage(&target, &camera, &scene).unwrap();
+            assert_eq!(frame.coverage, cov, "frame {k}");
+        }
+    }
+}

@@ -77,6 +77,10 @@ struct DatasetArgs {
     /// Pixel format of the PNGs.
     #[arg(long, value_enum, default_value = "mono8")]
     encoding: EncodingArg,
+    /// Keep the images already written by an interrupted run with the same options and
+    /// recompute only their labels.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -156,6 +160,7 @@ fn run_dataset(a: DatasetArgs) -> Result<()> {
             max_range: a.max_range,
             ..PlacementOptions::default()
         },
+        resume: a.resume,
     };
     let start = Instant::now();
     let step = (a.count / 20).max(1);

@@ -26,7 +26,9 @@ use super::randomize::{
     PlacementOptions, auto_expose, random_earth_camera, random_lighting, random_sensor, rng_for,
     sample_pose, uniform,
 };
-use super::render::{Encoding, FrameScene, RenderedFrame, render};
+use super::render::{
+    Encoding, FrameScene, RenderedFrame, render, render_coverage, silhouette_bbox,
+};
 use super::scene::{Materials, Target};
 use crate::camera::{Camera, Distortion};
 
@@ -52,6 +54,9 @@ pub struct DatasetOptions {
     pub distortion: bool,
     pub encoding: Encoding,
     pub placement: PlacementOptions,
+    /// Keep the images already in `DIR/images` (from an interrupted run with the same options)
+    /// and recompute only their rows (geometry only, no shading).
+    pub resume: bool,
 }
 
 impl Default for DatasetOptions {
@@ -66,6 +71,7 @@ impl Default for DatasetOptions {
             distortion: false,
             encoding: Encoding::Mono8,
             placement: PlacementOptions::default(),
+            resume: false,
         }
     }
 }
@@ -220,19 +226,41 @@ pub fn image_name(index: u64) -> String {
 
 /// The data-set row of a rendered frame.
 pub fn row_for(index: u64, scene: &FrameScene, frame: &RenderedFrame) -> DatasetRow {
+    row_from_coverage(index, scene, &frame.coverage, frame.width, frame.height)
+}
+
+/// The data-set row of frame `index` from its coverage (see [`RenderedFrame::coverage`]).
+pub fn row_from_coverage(
+    index: u64,
+    scene: &FrameScene,
+    coverage: &[u8],
+    width: u32,
+    height: u32,
+) -> DatasetRow {
     let (q, r) = scene.pose.to_speed();
+    let bbox = silhouette_bbox(coverage, width, height);
     DatasetRow {
         filename: image_name(index),
         q_vbs2tango_true: q,
         r_vo2to_vbs_true: r,
-        silhouette_bbox: frame.silhouette_bbox(),
-        out_of_frame: frame.touches_border(),
+        silhouette_bbox: bbox,
+        out_of_frame: bbox
+            .is_some_and(|b| b[0] == 0 || b[1] == 0 || b[2] + 1 == width || b[3] + 1 == height),
         earth_background: scene.earth.is_some(),
     }
 }
 
-/// Writes an 8-bit PNG (grey or RGB).
+/// Writes an 8-bit PNG (grey or RGB), atomically: to `path` + `.part`, then renamed, so that
+/// an interrupted run leaves no truncated image under the final name.
 pub fn write_png(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
+    let mut part = path.as_os_str().to_owned();
+    part.push(".part");
+    let part = PathBuf::from(part);
+    write_png_to(&part, frame)?;
+    fs::rename(&part, path).map_err(|e| SimError::io(path, e))
+}
+
+fn write_png_to(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
     let file = fs::File::create(path).map_err(|e| SimError::io(path, e))?;
     let mut enc = png::Encoder::new(BufWriter::new(file), frame.width, frame.height);
     enc.set_color(match frame.encoding {
@@ -304,11 +332,18 @@ pub fn write_dataset(
         .into_par_iter()
         .map(|k| {
             let (scene, truncated) = dataset_frame(&target, &camera, opts, k)?;
-            let frame = render(&target, &camera, &scene, opts.encoding)?;
-            write_png(&images.join(image_name(k)), &frame)?;
+            let path = images.join(image_name(k));
+            let row = if opts.resume && path.is_file() {
+                let coverage = render_coverage(&target, &camera, &scene)?;
+                row_from_coverage(k, &scene, &coverage, camera.width, camera.height)
+            } else {
+                let frame = render(&target, &camera, &scene, opts.encoding)?;
+                write_png(&path, &frame)?;
+                row_for(k, &scene, &frame)
+            };
             let n = done.fetch_add(1, Ordering::Relaxed) + 1;
             progress(n, opts.count);
-            Ok((row_for(k, &scene, &frame), truncated))
+            Ok((row, truncated))
         })
         .collect::<Result<_, SimError>>()?;
     let mut summary = DatasetSummary {

@@ -175,6 +175,40 @@ pub fn silhouette_bbox(coverage: &[u8], width: u32, height: u32) -> Option<[u32;
     b
 }
 
+/// The target's coverage only (as [`RenderedFrame::coverage`], identical to what [`render`]
+/// computes, but without shading or sensor): per pixel the number of sub-samples hitting the
+/// target. Cheap: rays are cast only inside the target's projected bounding box (pinhole).
+pub fn render_coverage(
+    target: &Target,
+    camera: &Camera,
+    scene: &FrameScene,
+) -> Result<Vec<u8>, SimError> {
+    let prep = Prepared::new(target, camera, scene)?;
+    let w = camera.width as usize;
+    let rect = target_screen_rect(target, camera, &scene.pose);
+    let mut coverage = vec![0u8; w * camera.height as usize];
+    coverage.par_chunks_mut(w).enumerate().for_each(|(y, row)| {
+        let yf = y as f64;
+        if !(yf + 0.5 >= rect[1] && yf - 0.5 <= rect[3]) {
+            return;
+        }
+        for (x, c) in row.iter_mut().enumerate() {
+            let xf = x as f64;
+            if !(xf + 0.5 >= rect[0] && xf - 0.5 <= rect[2]) {
+                continue;
+            }
+            *c = SAMPLE_OFFSETS
+                .iter()
+                .filter(|off| {
+                    let d = prep.ray_dir(xf + off[0], yf + off[1]);
+                    prep.hit_target(&(d / d.norm())).is_some()
+                })
+                .count() as u8;
+        }
+    });
+    Ok(coverage)
+}
+
 /// Per-frame quantities derived once.
 struct Prepared<'a> {
     target: &'a Target,
@@ -189,6 +223,52 @@ struct Prepared<'a> {
     sphere_center: Vector3<f64>,
     sphere_radius2: f64,
     panel_min: [f64; 2],
+    /// Unit vector towards the sun, camera frame.
+    sun_cam: Vector3<f64>,
+}
+
+impl<'a> Prepared<'a> {
+    fn new(
+        target: &'a Target,
+        camera: &'a Camera,
+        scene: &'a FrameScene,
+    ) -> Result<Self, SimError> {
+        let pose = &scene.pose;
+        let finite = pose
+            .rotation
+            .matrix()
+            .iter()
+            .chain(pose.translation.iter())
+            .chain(scene.lighting.sun_direction.iter())
+            .all(|v| v.is_finite())
+            && scene.lighting.sun_intensity.is_finite()
+            && scene.lighting.ambient.is_finite();
+        if !finite {
+            return Err(SimError::NonFinite("frame scene"));
+        }
+        let bounds = target.bounds();
+        let cam_to_body = pose.rotation.inverse();
+        let sun = scene
+            .lighting
+            .sun_direction
+            .try_normalize(0.0)
+            .unwrap_or(Vector3::z());
+        Ok(Prepared {
+            target,
+            camera,
+            scene,
+            eye_body: pose.camera_center(),
+            cam_to_body,
+            sun_body: cam_to_body * sun,
+            sphere_center: pose.rotation * bounds.center().coords + pose.translation,
+            sphere_radius2: (bounds.radius() * 1.0001).powi(2),
+            panel_min: [
+                -super::scene::PANEL_SIZE[0] / 2.0,
+                -super::scene::PANEL_SIZE[1] / 2.0,
+            ],
+            sun_cam: sun,
+        })
+    }
 }
 
 /// Renders a frame. Errors only on inconsistent input (non-finite pose or lighting).
@@ -199,41 +279,10 @@ pub fn render(
     encoding: Encoding,
 ) -> Result<RenderedFrame, SimError> {
     let pose = &scene.pose;
-    let finite = pose
-        .rotation
-        .matrix()
-        .iter()
-        .chain(pose.translation.iter())
-        .chain(scene.lighting.sun_direction.iter())
-        .all(|v| v.is_finite())
-        && scene.lighting.sun_intensity.is_finite()
-        && scene.lighting.ambient.is_finite();
-    if !finite {
-        return Err(SimError::NonFinite("frame scene"));
-    }
+    let prep = Prepared::new(target, camera, scene)?;
     let w = camera.width as usize;
     let h = camera.height as usize;
-    let bounds = target.bounds();
-    let cam_to_body = pose.rotation.inverse();
-    let sun = scene
-        .lighting
-        .sun_direction
-        .try_normalize(0.0)
-        .unwrap_or(Vector3::z());
-    let prep = Prepared {
-        target,
-        camera,
-        scene,
-        eye_body: pose.camera_center(),
-        cam_to_body,
-        sun_body: cam_to_body * sun,
-        sphere_center: pose.rotation * bounds.center().coords + pose.translation,
-        sphere_radius2: (bounds.radius() * 1.0001).powi(2),
-        panel_min: [
-            -super::scene::PANEL_SIZE[0] / 2.0,
-            -super::scene::PANEL_SIZE[1] / 2.0,
-        ],
-    };
+    let sun = prep.sun_cam;
     let sun_cam = sun;
     let target_rect = target_screen_rect(target, camera, pose);
 
@@ -464,7 +513,8 @@ impl Prepared<'_> {
     }
 
     /// Shades the target along the unit camera-frame direction `d`, if the ray hits it.
-    fn trace_target(&self, d: &Vector3<f64>) -> Option<[f64; 3]> {
+    /// The ray (body frame) and the nearest target hit along the unit camera-frame direction.
+    fn hit_target(&self, d: &Vector3<f64>) -> Option<(Ray, super::scene::Hit)> {
         // Bounding-sphere rejection in the camera frame (ray from the origin).
         let b = d.dot(&self.sphere_center);
         let c2 = self.sphere_center.norm_squared() - b * b;
@@ -476,6 +526,11 @@ impl Prepared<'_> {
             dir: self.cam_to_body * d,
         };
         let hit = self.target.intersect(&ray, 1e-9)?;
+        Some((ray, hit))
+    }
+
+    fn trace_target(&self, d: &Vector3<f64>) -> Option<[f64; 3]> {
+        let (ray, hit) = self.hit_target(d)?;
         let p = ray.at(hit.t);
         let kind = self.target.parts[hit.part].kind;
         let m = &self.scene.materials;
