@@ -691,3 +691,53 @@ fn coverage_only_pass_equals_the_render_coverage() {
         }
     }
 }
+
+#[test]
+fn readme_commands_match_the_golden_test() {
+    // The golden test above regenerates the start of the README's tumbling command: keep them in
+    // step.
+    let readme =
+        fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/README.md"))
+            .unwrap();
+    let line = readme
+        .lines()
+        .find(|l| l.contains("--scenario tumbling") && l.contains("--out tumbling.mcap"))
+        .expect("tumbling command in recordings/README.md");
+    let args: Vec<&str> = line.split_whitespace().collect();
+    let value = |flag: &str| {
+        let i = args.iter().position(|a| *a == flag).expect(flag);
+        args[i + 1]
+    };
+    assert_eq!(value("--seed"), "2");
+    assert_eq!(value("--frames"), "90");
+    assert_eq!(value("--rate"), "2");
+    assert_eq!(value("--scale"), "0.25");
+    assert!(!line.contains("--encoding") && !line.contains("--distortion"));
+}
+
+#[test]
+fn cli_recording_smoke() {
+    let exe = env!("CARGO_BIN_EXE_gaussloc");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t.mcap");
+    let st = Command::new(exe)
+        .args([
+            "simulate",
+            "recording",
+            "--scenario",
+            "flyaround",
+            "--frames",
+            "2",
+        ])
+        .args(["--scale", "0.1", "--rate", "10", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let n = RecordingReader::open(&out).unwrap().count();
+    assert_eq!(n, 8);
+}

@@ -232,3 +232,56 @@ pub fn sample_pose<R: Rng + ?Sized>(
         camera.height
     )))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn uniform_rotations_have_zero_mean() {
+        // For the Haar measure on SO(3), E[R] = 0 and E[R₀₀²] = 1/3.
+        let mut rng = rng_for(1, 2, 3);
+        let n = 4000;
+        let mut mean = nalgebra::Matrix3::<f64>::zeros();
+        let mut sq = 0.0;
+        for _ in 0..n {
+            let r = uniform_rotation(&mut rng);
+            mean += r.matrix();
+            sq += r.matrix()[(0, 0)].powi(2);
+        }
+        mean /= n as f64;
+        assert!(mean.abs().max() < 0.05, "{mean}");
+        assert!((sq / n as f64 - 1.0 / 3.0).abs() < 0.02);
+    }
+
+    #[test]
+    fn streams_are_independent_of_each_other() {
+        let a: u64 = rng_for(5, 1, 7).random();
+        let b: u64 = rng_for(5, 1, 8).random();
+        let c: u64 = rng_for(5, 2, 7).random();
+        let a2: u64 = rng_for(5, 1, 7).random();
+        assert_eq!(a, a2);
+        assert!(a != b && a != c && b != c);
+    }
+
+    #[test]
+    fn impossible_placements_are_errors_not_panics() {
+        let target = Target::tango();
+        let camera = Camera::pinhole(16, 16, 10.0, 10.0, 7.5, 7.5).unwrap();
+        let mut rng = rng_for(0, 0, 0);
+        let opts = PlacementOptions {
+            min_range: 0.5,
+            max_range: 0.6,
+            margin: 1.0,
+        };
+        assert!(matches!(
+            sample_pose(&mut rng, &target, &camera, &opts, false),
+            Err(SimError::Placement(_))
+        ));
+        let bad = PlacementOptions {
+            min_range: f64::NAN,
+            ..opts
+        };
+        assert!(sample_pose(&mut rng, &target, &camera, &bad, false).is_err());
+    }
+}
