@@ -579,3 +579,165 @@ fn first_frames_of_the_tumbling_recording_match_the_golden() {
         golden["tumbling_first3.mcap"]
     );
 }
+
+#[test]
+fn distorted_rendering_follows_the_lens_model() {
+    // With --distortion the target appears where `Camera::project` (which distorts) puts it,
+    // not where the pinhole would: place the body near a corner, where SPEED+'s lens moves
+    // points by several pixels (at scale 0.25).
+    let camera = sim_camera(0.25, true).unwrap();
+    let pinhole = sim_camera(0.25, false).unwrap();
+    let target = Target::tango();
+    let n = pinhole.pixel_to_normalized(&Point2::new(30.0, 22.0));
+    let pose = Pose::new(
+        nalgebra::Rotation3::identity(),
+        Vector3::new(n.x, n.y, 1.0) * 25.0,
+    )
+    .unwrap();
+    let opts = small_dataset(1, 3);
+    let (mut scene, _) = dataset_frame(&target, &camera, &opts, 1).unwrap();
+    scene.pose = pose;
+    let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+    let d = camera.project(&pose, &Point3::origin()).unwrap();
+    let p = pinhole.project(&pose, &Point3::origin()).unwrap();
+    assert!((d - p).norm() > 2.0, "distortion shift {}", (d - p).norm());
+    let cov = |q: Point2<f64>| frame.coverage[q.y.round() as usize * 480 + q.x.round() as usize];
+    assert!(cov(d) > 0, "no coverage at the distorted centre {d}");
+    // The silhouette's centre is near the distorted projection.
+    let b = frame.silhouette_bbox().unwrap();
+    let c = Point2::new((b[0] + b[2]) as f64 / 2.0, (b[1] + b[3]) as f64 / 2.0);
+    assert!(
+        (c - d).norm() < (c - p).norm(),
+        "bbox centre {c} vs distorted {d} / pinhole {p}"
+    );
+}
+
+#[test]
+fn rgb_recording_has_rgb_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("rgb.mcap");
+    let opts = RecordingOptions {
+        encoding: Encoding::Rgb8,
+        distortion: true,
+        ..small_recording(Scenario::Approach, 2)
+    };
+    write_recording(&path, &opts, &|_, _| {}).unwrap();
+    let mut images = 0;
+    for m in RecordingReader::open(&path).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/camera/image_raw" => {
+                let img: Image = m.decode().unwrap();
+                assert_eq!((img.encoding.as_str(), img.step), ("rgb8", 192 * 3));
+                assert_eq!(img.data.len(), 192 * 120 * 3);
+                images += 1;
+            }
+            "/camera/camera_info" => {
+                let info: CameraInfo = m.decode().unwrap();
+                assert_eq!(
+                    info.d,
+                    Camera::speed_plus()
+                        .distortion
+                        .unwrap()
+                        .to_opencv()
+                        .to_vec()
+                );
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(images, 2);
+}
+
+#[test]
+fn resume_keeps_written_images_and_gives_the_same_rows() {
+    let opts = small_dataset(6, 13);
+    let a = tempfile::tempdir().unwrap();
+    write_dataset(a.path(), &opts, &|_, _| {}).unwrap();
+    let b = tempfile::tempdir().unwrap();
+    fs::create_dir_all(b.path().join("images")).unwrap();
+    // An "interrupted" run: images 1, 2 and 5 written (1 replaced by a marker to show it is
+    // kept), no JSON yet.
+    for k in [2, 5] {
+        let name = format!("images/img{k:06}.png");
+        fs::copy(a.path().join(&name), b.path().join(&name)).unwrap();
+    }
+    fs::write(b.path().join("images/img000001.png"), b"kept").unwrap();
+    let resumed = DatasetOptions {
+        resume: true,
+        ..opts.clone()
+    };
+    write_dataset(b.path(), &resumed, &|_, _| {}).unwrap();
+    let (fa, mut fb) = (files(a.path()), files(b.path()));
+    assert_eq!(fb["images/img000001.png"], b"kept");
+    fb.insert(
+        "images/img000001.png".into(),
+        fa["images/img000001.png"].clone(),
+    );
+    assert_eq!(fa, fb);
+}
+
+#[test]
+fn coverage_only_pass_equals_the_render_coverage() {
+    for distortion in [false, true] {
+        let camera = sim_camera(0.1, distortion).unwrap();
+        let target = Target::tango();
+        let opts = small_dataset(1, 17);
+        for k in 1..=4 {
+            let (scene, _) = dataset_frame(&target, &camera, &opts, k).unwrap();
+            let frame = render(&target, &camera, &scene, Encoding::Mono8).unwrap();
+            let cov = gaussloc::sim::render::render_coverage(&target, &camera, &scene).unwrap();
+            assert_eq!(frame.coverage, cov, "frame {k}");
+        }
+    }
+}
+
+#[test]
+fn readme_commands_match_the_golden_test() {
+    // The golden test above regenerates the start of the README's tumbling command: keep them in
+    // step.
+    let readme =
+        fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/README.md"))
+            .unwrap();
+    let line = readme
+        .lines()
+        .find(|l| l.contains("--scenario tumbling") && l.contains("--out tumbling.mcap"))
+        .expect("tumbling command in recordings/README.md");
+    let args: Vec<&str> = line.split_whitespace().collect();
+    let value = |flag: &str| {
+        let i = args.iter().position(|a| *a == flag).expect(flag);
+        args[i + 1]
+    };
+    assert_eq!(value("--seed"), "2");
+    assert_eq!(value("--frames"), "90");
+    assert_eq!(value("--rate"), "2");
+    assert_eq!(value("--scale"), "0.25");
+    assert!(!line.contains("--encoding") && !line.contains("--distortion"));
+}
+
+#[test]
+fn cli_recording_smoke() {
+    let exe = env!("CARGO_BIN_EXE_gaussloc");
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("t.mcap");
+    let st = Command::new(exe)
+        .args([
+            "simulate",
+            "recording",
+            "--scenario",
+            "flyaround",
+            "--frames",
+            "2",
+        ])
+        .args(["--scale", "0.1", "--rate", "10", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let n = RecordingReader::open(&out).unwrap().count();
+    assert_eq!(n, 8);
+}

@@ -77,6 +77,10 @@ struct DatasetArgs {
     /// Pixel format of the PNGs.
     #[arg(long, value_enum, default_value = "mono8")]
     encoding: EncodingArg,
+    /// Keep the images already written by an interrupted run with the same options and
+    /// recompute only their labels.
+    #[arg(long)]
+    resume: bool,
 }
 
 #[derive(Clone, Copy, ValueEnum)]
@@ -156,12 +160,13 @@ fn run_dataset(a: DatasetArgs) -> Result<()> {
             max_range: a.max_range,
             ..PlacementOptions::default()
         },
+        resume: a.resume,
     };
     let start = Instant::now();
     let step = (a.count / 20).max(1);
     let last = Mutex::new(0usize);
     let progress = |done: usize, total: usize| {
-        if done % step == 0 || done == total {
+        if done.is_multiple_of(step) || done == total {
             let mut l = last.lock().unwrap_or_else(|p| p.into_inner());
             if done > *l {
                 *l = done;
@@ -210,7 +215,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
     let start = Instant::now();
     let step = (a.frames / 10).max(1);
     let progress = |done: usize, total: usize| {
-        if done % step == 0 || done == total {
+        if done.is_multiple_of(step) || done == total {
             eprintln!("  {done}/{total} frames");
         }
     };
