@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod evaluate;
 mod labels;
+mod predict;
 mod replay;
 mod simulate;
 mod triangulate;
@@ -31,6 +32,8 @@ enum Command {
     Triangulate(triangulate::TriangulateArgs),
     /// Render synthetic data sets and recordings of a TANGO-like target.
     Simulate(simulate::SimulateArgs),
+    /// Run the pipeline over a data-set split's images; write the ellipses in the labels format.
+    Predict(predict::PredictArgs),
     /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
     Replay(replay::ReplayArgs),
 }
@@ -44,6 +47,7 @@ pub fn main() -> ExitCode {
         Command::Triangulate(a) => triangulate::run(a),
         Command::Simulate(a) => Ok(simulate::run(a)),
         Command::Replay(a) => replay::run(a),
+        Command::Predict(a) => predict::run(a),
     };
     match result {
         Ok(code) => code,

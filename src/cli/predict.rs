@@ -1,0 +1,90 @@
+//! `gaussloc predict`: run the pipeline over the images of a SPEED+-layout data-set split and
+//! write the predicted ellipses in the labels format (to score with `gaussloc evaluate`).
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde_json::Value;
+
+use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_model_path};
+use gaussloc::labels::LabelRecord;
+use gaussloc::msgs::{CompressedImage, Header};
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+
+#[derive(Args, Debug)]
+pub struct PredictArgs {
+    /// Data-set root (`images/`, `<split>.json`).
+    #[arg(long)]
+    data: PathBuf,
+    /// Split to predict (`train`, `validation`, `test`).
+    #[arg(long, default_value = "test")]
+    split: String,
+    /// ONNX model.
+    #[arg(long, default_value = DEFAULT_MODEL_PATH)]
+    model: PathBuf,
+    /// ONNX Runtime intra-op threads (0 = its default).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+    /// Output JSON (labels format).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
+    let options = InferenceOptions {
+        threads: args.threads,
+        ..InferenceOptions::default()
+    };
+    let model = Model::load(resolve_model_path(&args.model), &options)
+        .with_context(|| format!("loading the model {}", args.model.display()))?;
+    let mut pipeline = Pipeline::new(model, PipelineOptions::default());
+    let list = args.data.join(format!("{}.json", args.split));
+    let rows: Vec<Value> = serde_json::from_str(
+        &std::fs::read_to_string(&list).with_context(|| format!("reading {}", list.display()))?,
+    )
+    .with_context(|| format!("parsing {}", list.display()))?;
+    let mut out = Vec::with_capacity(rows.len());
+    let mut failed = 0usize;
+    for (i, row) in rows.iter().enumerate() {
+        let Some(name) = row["filename"].as_str() else {
+            eprintln!("{}: row {i}: missing \"filename\"", list.display());
+            failed += 1;
+            continue;
+        };
+        let path = args.data.join("images").join(name);
+        let result = std::fs::read(&path)
+            .map_err(anyhow::Error::from)
+            .and_then(|data| {
+                let format = if name.to_ascii_lowercase().ends_with(".png") {
+                    "png"
+                } else {
+                    "jpeg"
+                };
+                let msg = CompressedImage {
+                    header: Header::default(),
+                    format: format.into(),
+                    data,
+                };
+                Ok(pipeline.process_compressed(&msg)?)
+            });
+        match result {
+            Ok(r) => out.push(LabelRecord::new(name, &r.gaussian)),
+            Err(e) => {
+                eprintln!("{}: {e:#}", path.display());
+                failed += 1;
+            }
+        }
+    }
+    std::fs::write(&args.out, serde_json::to_string_pretty(&out)? + "\n")
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!(
+        "{} predictions written to {} ({failed} failed)",
+        out.len(),
+        args.out.display()
+    );
+    if failed > 0 {
+        bail!("{failed} of {} images could not be predicted", rows.len());
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}

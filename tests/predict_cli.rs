@@ -1,0 +1,77 @@
+//! `gaussloc predict` over a small simulated data set with a test model: one labels-format row
+//! per image, readable by `gaussloc evaluate`.
+
+use std::path::Path;
+use std::process::Command;
+
+fn gaussloc(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn predicts_every_image_of_a_split() {
+    if gaussloc::inference::onnxruntime_library().is_err() {
+        panic!("ONNX Runtime not found: run scripts/setup.sh");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("ds");
+    let d = data.to_str().unwrap();
+    let out = gaussloc(&[
+        "simulate", "dataset", "--out", d, "--count", "10", "--scale", "0.1", "--seed", "4",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let model =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/gray_letterbox.onnx");
+    let pred = dir.path().join("pred.json");
+    let out = gaussloc(&[
+        "predict",
+        "--data",
+        d,
+        "--split",
+        "train",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        pred.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&pred).unwrap()).unwrap();
+    let train: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(data.join("train.json")).unwrap()).unwrap();
+    assert_eq!(rows.len(), train.len());
+    assert_eq!(rows[0]["filename"], train[0]["filename"]);
+    // A missing image is reported by name and fails the run; the other rows are still written.
+    std::fs::remove_file(
+        data.join("images")
+            .join(train[1]["filename"].as_str().unwrap()),
+    )
+    .unwrap();
+    let out = gaussloc(&[
+        "predict",
+        "--data",
+        d,
+        "--split",
+        "train",
+        "--model",
+        model.to_str().unwrap(),
+        "--out",
+        pred.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains(train[1]["filename"].as_str().unwrap()));
+    let rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&pred).unwrap()).unwrap();
+    assert_eq!(rows.len(), train.len() - 1);
+}
