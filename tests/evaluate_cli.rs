@@ -93,6 +93,11 @@ fn table_rows_and_subsets() {
         stdout.contains("| Rubino et al. (true silhouette box) | 1 |"),
         "{stdout}"
     );
+    // Axis-aligned truths are their own box ellipses.
+    assert!(
+        stdout.contains("| Rubino et al. (true ellipse box) | 2 | 1.00±0.00 |"),
+        "{stdout}"
+    );
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(json_out).unwrap()).unwrap();
     let iou = summary["shifted"]["iou"]["mean"].as_f64().unwrap();
     assert!(iou > 0.5 && iou < 0.9, "{iou}");

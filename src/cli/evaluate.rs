@@ -39,6 +39,10 @@ pub struct EvaluateArgs {
     /// baseline from its `silhouette_bbox` fields.
     #[arg(long)]
     poses: Option<PathBuf>,
+    /// Add the Rubino et al. baseline on the true ellipse's own bounding box (the box a detector
+    /// trained on ellipse boxes would give at best), beside the silhouette-box one.
+    #[arg(long)]
+    rubino_ellipse_box: bool,
     /// Also write the summaries as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -155,6 +159,25 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         let scores = score(&rubino_baseline(poses)?, &truth, size);
         rows.extend(report(
             "Rubino et al. (true silhouette box)",
+            &scores,
+            &truth,
+            size,
+        ));
+    }
+    if args.rubino_ellipse_box {
+        let boxed: Vec<KeyedEllipse> = truth
+            .iter()
+            .filter_map(|t| {
+                let b = t.ellipse.to_gaussian().ok()?.bbox();
+                Some(KeyedEllipse {
+                    ellipse: Ellipse::inscribed_in_bbox(b).ok()?,
+                    ..t.clone()
+                })
+            })
+            .collect();
+        let scores = score(&boxed, &truth, size);
+        rows.extend(report(
+            "Rubino et al. (true ellipse box)",
             &scores,
             &truth,
             size,
