@@ -74,6 +74,7 @@ fn table_rows_and_subsets() {
             d.join("poses.json").to_str().unwrap(),
             "--json",
             json_out.to_str().unwrap(),
+            "--rubino-ellipse-box",
         ],
     );
     assert!(ok, "{stderr}");
@@ -85,6 +86,10 @@ fn table_rows_and_subsets() {
     );
     assert!(stdout.contains("| identical (truncated) | 1 |"), "{stdout}");
     assert!(stdout.contains("| shifted | 1 |"), "{stdout}");
+    assert!(
+        !stdout.contains("shifted (truncated)"),
+        "empty subsets get no row: {stdout}"
+    );
     assert!(
         stderr.contains("shifted: 1 true frames have no prediction (first: b.png)"),
         "{stderr}"
