@@ -117,11 +117,9 @@ fn report(
         .filter(|t| t.image_size.or(size).is_some_and(|s| truncated(t, s)))
         .map(|t| t.key.as_str())
         .collect();
-    if !cut.is_empty() {
-        rows.push((
-            format!("{name} (truncated)"),
-            scores.summary(|k| cut.contains(k)),
-        ));
+    let subset = scores.summary(|k| cut.contains(k));
+    if subset.iou.count > 0 {
+        rows.push((format!("{name} (truncated)"), subset));
     }
     rows
 }
