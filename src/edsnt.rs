@@ -27,7 +27,11 @@
 use nalgebra::{Matrix2, Vector2};
 
 use crate::geometry::{Gaussian2, GeometryError};
-use crate::transform::{NetTransform, normalized_gaussian_to_pixels};
+use crate::transform::{NetTransform, normalized_gaussian_to_pixels, pixel_gaussian_to_normalized};
+
+fn pixel_to_normalized_gaussian(g: &Gaussian2, w: u32, h: u32) -> Result<Gaussian2, EdsntError> {
+    pixel_gaussian_to_normalized(g, w, h).map_err(|_| EdsntError::Degenerate)
+}
 
 /// Why E-DSNT could not extract a Gaussian.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -163,6 +167,101 @@ impl Edsnt {
         let inv = (1.0 / sum) as f32;
         out.iter_mut().for_each(|v| *v *= inv);
         Ok(())
+    }
+
+    /// Truncation-aware extraction: the Gaussian `N(μ, Σ)` whose restriction to this grid has
+    /// the moments `observed` (normalised coordinates, as [`Edsnt::extract`] returns them).
+    ///
+    /// E-DSNT gives the moments of the heatmap *on the grid*. When the target is partly out of
+    /// frame, its label heatmap is a Gaussian cut by the border, whose moments are biased
+    /// towards the inside (the paper's stated weakness on SPEED+, §IV). This inverts the cut by
+    /// moment matching: find θ = (μ, Σ) with `F(θ) = observed`, where `F` renders `N(θ)`
+    /// point-sampled on the grid and takes its E-DSNT moments. It is solved with Broyden's
+    /// method from θ₀ = `observed` and `J₀ = I` (exact without truncation, so an untruncated
+    /// heatmap costs one rendering), in units of the observed spread; steps that would leave Σ
+    /// not positive definite are halved. Stops when the moments agree to `tol` (relative to
+    /// the observed spread) or after `max_iter` renderings.
+    ///
+    /// Returns the corrected Gaussian (normalised coordinates) and the renderings used.
+    pub fn untruncate(
+        &mut self,
+        observed: &Gaussian2,
+        max_iter: usize,
+        tol: f64,
+    ) -> Result<(Gaussian2, usize), EdsntError> {
+        use nalgebra::{SMatrix, SVector};
+        let (w, h) = (self.width as u32, self.height as u32);
+        let to_px = |g: &Gaussian2| {
+            normalized_gaussian_to_pixels(g, w, h).map_err(|_| EdsntError::Degenerate)
+        };
+        let target = to_px(observed)?;
+        // θ in units of the observed spread: means / s, covariances / s².
+        let s = (0.5 * target.covariance.trace())
+            .sqrt()
+            .max(f64::MIN_POSITIVE);
+        let pack = |g: &Gaussian2| {
+            let c = &g.covariance;
+            SVector::<f64, 5>::new(
+                g.mean.x / s,
+                g.mean.y / s,
+                c[(0, 0)] / (s * s),
+                c[(0, 1)] / (s * s),
+                c[(1, 1)] / (s * s),
+            )
+        };
+        let unpack = |v: &SVector<f64, 5>| {
+            Gaussian2::new(
+                Vector2::new(v[0] * s, v[1] * s),
+                Matrix2::new(v[2], v[3], v[3], v[4]) * (s * s),
+            )
+        };
+        let goal = pack(&target);
+        let mut theta = goal;
+        let mut current = target;
+        let mut jac = SMatrix::<f64, 5, 5>::identity();
+        let mut buffer = Vec::new();
+        let mut residual = |g: &Gaussian2, this: &mut Self| -> Option<SVector<f64, 5>> {
+            let rendered = crate::labels::render_gaussian(g, this.width, this.height).ok()?;
+            buffer.clear();
+            buffer.extend(rendered.data.iter().copied());
+            let m = to_px(&this.extract(&buffer).ok()?).ok()?;
+            Some(pack(&m) - goal)
+        };
+        let Some(mut r) = residual(&current, self) else {
+            return Ok((*observed, 1));
+        };
+        let mut renders = 1;
+        while renders < max_iter && r.norm() > tol {
+            let Some(step) = jac.lu().solve(&(-r)) else {
+                break;
+            };
+            let mut t = 1.0;
+            let mut accepted = None;
+            while t > 1e-3 && renders < max_iter {
+                let candidate = theta + step * t;
+                if let Ok(g) = unpack(&candidate) {
+                    renders += 1;
+                    if let Some(r_new) = residual(&g, self) {
+                        accepted = Some((candidate, g, r_new));
+                        break;
+                    }
+                }
+                t *= 0.5;
+            }
+            let Some((candidate, g, r_new)) = accepted else {
+                break;
+            };
+            let ds = candidate - theta;
+            let dr = r_new - r;
+            let denom = ds.norm_squared();
+            if denom > 0.0 {
+                jac += (dr - jac * ds) * ds.transpose() / denom;
+            }
+            theta = candidate;
+            current = g;
+            r = r_new;
+        }
+        Ok((pixel_to_normalized_gaussian(&current, w, h)?, renders))
     }
 
     /// A normalised-coordinate Gaussian of this grid in source-image pixels, through the

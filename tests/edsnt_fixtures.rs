@@ -102,3 +102,47 @@ fn rust_label_renderer_equals_python_renderer() {
     }
     assert_eq!(checked, 2);
 }
+
+/// The truncation-aware extraction recovers the Gaussian that was cut by the border, where
+/// plain E-DSNT is biased towards the inside.
+#[test]
+fn untruncate_recovers_the_cut_gaussian() {
+    use gaussloc::transform::normalized_gaussian_to_pixels;
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/edsnt/expected.json");
+    let expected: Vec<Value> =
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap();
+    for case in expected.iter().filter(|c| c.get("rendered_from").is_some()) {
+        let (data, w, h) = load(case["file"].as_str().unwrap());
+        let src = &case["rendered_from"];
+        let truth =
+            Gaussian2::from_arrays(arr2(&src["mean_px"]), mat2(&src["covariance_px"])).unwrap();
+        let mut layer = Edsnt::new(w, h);
+        let plain = layer.extract(&data).unwrap();
+        let (fixed, iterations) = layer.untruncate(&plain, 30, 1e-7).unwrap();
+        let plain_px = normalized_gaussian_to_pixels(&plain, w as u32, h as u32).unwrap();
+        let fixed_px = normalized_gaussian_to_pixels(&fixed, w as u32, h as u32).unwrap();
+        // Relative to the spread (the heatmaps are stored as float32).
+        let spread = truth.covariance.trace();
+        let err = |g: &Gaussian2| {
+            (g.mean - truth.mean).norm() / spread.sqrt()
+                + (g.covariance - truth.covariance).norm() / spread
+        };
+        assert!(
+            err(&fixed_px) < 1e-6,
+            "{}: {fixed_px:?} vs {truth:?} after {iterations}",
+            case["file"]
+        );
+        if case["file"] == "gauss_truncated_128x80.npy" {
+            assert!(
+                err(&plain_px) > 0.1,
+                "the fixture is truncated: {plain_px:?}"
+            );
+            assert!(iterations > 2 && iterations < 30, "{iterations} renderings");
+        } else {
+            assert!(
+                iterations <= 2,
+                "untruncated input needs (almost) no iteration ({iterations})"
+            );
+        }
+    }
+}
