@@ -11,13 +11,16 @@
 //! [`camera`] (intrinsics, distortion, poses), [`geometry`] (ellipsoid, dual quadric, projection,
 //! Gaussian ⇄ ellipse ⇄ dual conic), [`transform`] (source image ⇄ network grid), [`labels`]
 //! (label heatmaps), [`edsnt`], [`distances`] (W2, KL, JS) and [`metrics`] (IoU, Overlap, Dice, RVD,
-//! MHD). [`dataset`] reads and writes the SPEED / SPEED+ files.
+//! MHD). [`triangulation`] recovers the 3-D ellipsoid from ≥ 3 views (§IV, Rubino et al.).
+//! [`dataset`] reads and writes the SPEED / SPEED+ files.
 
 pub mod camera;
 pub mod dataset;
 pub mod debug_image;
 pub mod distances;
 pub mod edsnt;
+pub mod estimator;
+pub mod evaluation;
 pub mod geometry;
 pub mod inference;
 pub mod labels;
@@ -30,4 +33,6 @@ pub mod preprocess;
 pub mod qos;
 pub mod recording;
 pub mod replay;
+pub mod sim;
 pub mod transform;
+pub mod triangulation;

@@ -4,9 +4,13 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod evaluate;
 mod labels;
 mod node;
+mod predict;
 mod replay;
+mod simulate;
+mod triangulate;
 
 #[derive(Parser)]
 #[command(
@@ -23,6 +27,14 @@ struct Cli {
 enum Command {
     /// Extend a SPEED/SPEED+ pose list with 3-D-aware Gaussian labels (and heatmaps).
     Labels(labels::LabelsArgs),
+    /// Score predicted ellipses against ground truth: the paper's metrics table.
+    Evaluate(evaluate::EvaluateArgs),
+    /// Triangulate the target's ellipsoid from many views; the paper's Table III experiment.
+    Triangulate(triangulate::TriangulateArgs),
+    /// Render synthetic data sets and recordings of a TANGO-like target.
+    Simulate(simulate::SimulateArgs),
+    /// Run the pipeline over a data-set split's images; write the ellipses in the labels format.
+    Predict(predict::PredictArgs),
     /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
     Replay(replay::ReplayArgs),
     /// Run the ROS 2 node (images in, ellipses out).
@@ -34,8 +46,12 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
+        Command::Evaluate(a) => evaluate::run(a),
+        Command::Triangulate(a) => triangulate::run(a),
+        Command::Simulate(a) => Ok(simulate::run(a)),
         Command::Replay(a) => replay::run(a),
         Command::Node(a) => node::run_node(a),
+        Command::Predict(a) => predict::run(a),
     };
     match result {
         Ok(code) => code,

@@ -1,0 +1,126 @@
+"""Tiny end-to-end run: synthetic data -> 2 epochs -> ONNX -> onnxruntime."""
+
+import json
+import shutil
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import pytest
+import torch
+
+from gaussloc_train import train
+from gaussloc_train.augment import AugmentConfig
+from gaussloc_train.edsnt import edsnt, flat_softmax
+from gaussloc_train.tiny import TINY_DECODER_CHANNELS, TINY_ENCODER, make_tiny_model
+
+METADATA_KEYS = {
+    "gaussloc.format_version", "gaussloc.input_name", "gaussloc.output_name",
+    "gaussloc.input_width", "gaussloc.input_height", "gaussloc.input_channels",
+    "gaussloc.color", "gaussloc.layout", "gaussloc.pixel_scale", "gaussloc.mean",
+    "gaussloc.std", "gaussloc.resize", "gaussloc.output", "gaussloc.encoder",
+    "gaussloc.loss", "gaussloc.train_images", "gaussloc.seed",
+}
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
+    return out, make_tiny_model(out)
+
+
+def test_tiny_export_runs_in_onnxruntime(tiny):
+    out, path = tiny
+    proto = onnx.load(str(path))
+    onnx.checker.check_model(proto)
+    assert proto.ir_version <= 10
+    assert {op.domain: op.version for op in proto.opset_import}.get("", None) == 17
+    meta = {p.key: p.value for p in proto.metadata_props}
+    assert set(meta) == METADATA_KEYS
+    assert meta["gaussloc.input_width"] == "96" and meta["gaussloc.input_height"] == "64"
+    assert meta["gaussloc.input_channels"] == "1" and meta["gaussloc.color"] == "gray"
+    assert meta["gaussloc.resize"] == "letterbox" and meta["gaussloc.output"] == "logits"
+    assert float(meta["gaussloc.pixel_scale"]) == pytest.approx(1 / 255)
+    assert meta["gaussloc.train_images"] == "8"
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    (inp,), (outp,) = sess.get_inputs(), sess.get_outputs()
+    assert inp.name == "image" and inp.shape == [1, 1, 64, 96]
+    assert outp.name == "logits"
+    x = np.random.default_rng(0).normal(size=(1, 1, 64, 96)).astype(np.float32)
+    logits = sess.run(["logits"], {"image": x})[0]
+    assert logits.shape == (1, 1, 64, 96) and np.isfinite(logits).all()
+    mu, cov = edsnt(flat_softmax(torch.from_numpy(logits)))
+    assert torch.isfinite(mu).all() and (torch.linalg.eigvalsh(cov) > 0).all()
+
+    lines = [json.loads(l) for l in (out / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["epoch"] for r in lines] == [1, 2]
+    assert {"train_loss", "train_w", "train_js", "val_loss", "val_iou", "time_s"} <= set(lines[0])
+
+
+def test_resume_continues_exactly(tiny, tmp_path):
+    """Two epochs in one go == one epoch, kill, resume for the second; and the
+    test split is never read."""
+    out, _ = tiny
+    data = tmp_path / "data"
+    shutil.copytree(out / "data", data)
+    (data / "test.json").unlink()
+    (data / "labels" / "test.json").unlink()
+    args = ["--data", str(data), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
+            "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "2",
+            "--batch-size", "4", "--lr", "3e-3", "--threads", "1", "--quiet"]
+    train.main(args + ["--stop-after", "1"])
+    assert len((tmp_path / "run" / "metrics.jsonl").read_text().splitlines()) == 1
+    train.main(args + ["--resume"])
+    resumed = torch.load(tmp_path / "run" / "last.pt", weights_only=False)
+    straight = torch.load(out / "run" / "last.pt", weights_only=False)
+    assert resumed["epoch"] == straight["epoch"] == 2
+    for key, value in straight["model"].items():
+        torch.testing.assert_close(resumed["model"][key], value, rtol=0, atol=0, msg=key)
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
+
+
+def test_precomputed_heatmaps(tiny, tmp_path):
+    """--heatmaps DIR trains on stored label heatmaps (no augmentation)."""
+    from gaussloc_train.data import GaussDataset
+    from gaussloc_train.labels import render_heatmap
+
+    out, _ = tiny
+    data = out / "data"
+    heat_dir = tmp_path / "heatmaps"
+    heat_dir.mkdir()
+    for split in ("train", "validation"):
+        ds = GaussDataset(data, split, (96, 64))
+        for rec in ds.records:
+            mu, cov = ds.transform.gaussian_to_net(rec["mean"], rec["covariance"])
+            name = rec["filename"].rsplit(".", 1)[0] + ".npy"
+            np.save(heat_dir / name, render_heatmap(mu, cov, 96, 64).astype(np.float32))
+        stored = GaussDataset(data, split, (96, 64), heatmaps_dir=heat_dir)[0]
+        torch.testing.assert_close(stored["heatmap"], ds[0]["heatmap"])
+    with pytest.raises(ValueError):
+        GaussDataset(data, "train", (96, 64), heatmaps_dir=heat_dir, augment_cfg=AugmentConfig())
+    train.main(["--data", str(data), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
+                "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "1",
+                "--batch-size", "4", "--threads", "1", "--quiet", "--no-augment", "--heatmaps", str(heat_dir)])
+    assert (tmp_path / "run" / "best.pt").exists()
+
+
+def test_metadata_describes_training_preprocessing(tiny):
+    """A consumer that only reads the metadata feeds the network exactly what
+    training fed it (for an unaugmented sample)."""
+    from PIL import Image
+
+    from gaussloc_train.data import GaussDataset
+    from gaussloc_train.transform import NetTransform
+
+    out, path = tiny
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    ds = GaussDataset(out / "data", "validation", (96, 64))
+    rec = ds.records[0]
+    img = Image.open(out / "data" / "images" / rec["filename"]).convert("L")
+    t = NetTransform(img.width, img.height, int(meta["gaussloc.input_width"]),
+                     int(meta["gaussloc.input_height"]), meta["gaussloc.resize"])
+    p = np.asarray(t.apply_to_image(img), dtype=np.float32)
+    x = (p * float(meta["gaussloc.pixel_scale"]) - float(meta["gaussloc.mean"])) / float(meta["gaussloc.std"])
+    np.testing.assert_allclose(x[None], ds[0]["image"].numpy(), atol=1e-5)
