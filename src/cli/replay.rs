@@ -55,6 +55,10 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             .unwrap_or_else(|| "replay".into());
         a.input.with_file_name(format!("{stem}.gaussloc.mcap"))
     });
+    if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the output folder {}", dir.display()))?;
+    }
     let options = InferenceOptions {
         threads: params.threads,
         execution_provider: params.execution_provider,
