@@ -16,6 +16,7 @@ gaussloc:
     execution_provider: "cpu"
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
     confidence: true
+    truncation_aware: true
     marker_depth: 10.0
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"

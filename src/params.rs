@@ -256,6 +256,9 @@ pub struct NodeParams {
     pub resize: Option<ResizeMode>,
     /// `confidence` (default true): compute the JS confidence.
     pub confidence: bool,
+    /// `truncation_aware` (default true): when the extracted Gaussian reaches the grid border,
+    /// invert the cut by moment matching ([`crate::edsnt::Edsnt::untruncate`]).
+    pub truncation_aware: bool,
     /// `marker_depth` (default 10.0 m): distance of the marker's ellipse from the camera.
     pub marker_depth: f64,
     /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
@@ -283,6 +286,7 @@ impl Default for NodeParams {
             execution_provider: ExecutionProvider::Cpu,
             resize: None,
             confidence: true,
+            truncation_aware: true,
             marker_depth: 10.0,
             ground_truth_topic: "/gaussloc/ground_truth".into(),
         }
@@ -416,6 +420,7 @@ impl NodeParams {
                 };
             }
             "confidence" => self.confidence = boolean()?,
+            "truncation_aware" => self.truncation_aware = boolean()?,
             "marker_depth" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
@@ -462,6 +467,10 @@ impl NodeParams {
                 s(&self.resize.map(|r| r.to_string()).unwrap_or_default()),
             ),
             ("confidence".into(), ParamValue::Bool(self.confidence)),
+            (
+                "truncation_aware".into(),
+                ParamValue::Bool(self.truncation_aware),
+            ),
             ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
         ];
         for prefix in QOS_NAMES {
@@ -802,6 +811,20 @@ mod tests {
 
     fn args(s: &[&str]) -> Vec<String> {
         s.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn truncation_aware_is_a_boolean_parameter() {
+        let mut p = NodeParams::default();
+        assert!(p.truncation_aware);
+        p.set("truncation_aware", &ParamValue::Bool(false)).unwrap();
+        assert!(!p.truncation_aware);
+        assert!(p.set("truncation_aware", &ParamValue::Integer(1)).is_err());
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "truncation_aware" && *v == ParamValue::Bool(false))
+        );
     }
 
     #[test]

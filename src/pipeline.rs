@@ -47,6 +47,8 @@ pub struct PipelineOptions {
     pub resize: Option<ResizeMode>,
     /// Compute the confidence (JS divergence); otherwise it is NaN.
     pub confidence: bool,
+    /// Correct Gaussians cut by the grid border ([`Edsnt::untruncate`]).
+    pub truncation_aware: bool,
 }
 
 impl Default for PipelineOptions {
@@ -54,6 +56,7 @@ impl Default for PipelineOptions {
         Self {
             resize: None,
             confidence: true,
+            truncation_aware: true,
         }
     }
 }
@@ -216,6 +219,25 @@ impl Pipeline {
     }
 }
 
+/// Renderings allowed to [`Edsnt::untruncate`] (it typically converges in 5–20).
+const UNTRUNCATE_MAX_RENDERS: usize = 30;
+/// Agreement of the moments (relative to the spread) at which it stops.
+const UNTRUNCATE_TOLERANCE: f64 = 1e-6;
+/// A Gaussian whose 3-σ box stays this far inside the grid loses < 0.3 % of its mass: no cut.
+const BORDER_SIGMAS: f64 = 3.0;
+
+/// Whether the 3-σ box of a normalised-coordinate Gaussian reaches the grid's border.
+fn reaches_border(g: &Gaussian2, w: usize, h: usize) -> bool {
+    let Ok(px) = normalized_gaussian_to_pixels(g, w as u32, h as u32) else {
+        return false;
+    };
+    let (sx, sy) = (px.covariance[(0, 0)].sqrt(), px.covariance[(1, 1)].sqrt());
+    px.mean.x - BORDER_SIGMAS * sx < -0.5
+        || px.mean.y - BORDER_SIGMAS * sy < -0.5
+        || px.mean.x + BORDER_SIGMAS * sx > w as f64 - 0.5
+        || px.mean.y + BORDER_SIGMAS * sy > h as f64 - 0.5
+}
+
 #[allow(clippy::too_many_arguments)]
 fn run_frame(
     model: &mut Model,
@@ -247,13 +269,20 @@ fn run_frame(
         OutputKind::Logits => Edsnt::softmax_into(output, heatmap)?,
         OutputKind::Probabilities => normalise_probabilities(output, heatmap)?,
     }
-    let g_norm = match edsnt.extract(heatmap.as_slice()) {
+    let mut g_norm = match edsnt.extract(heatmap.as_slice()) {
         Ok(g) => g,
         Err(e) => {
             heatmap.clear();
             return Err(e.into());
         }
     };
+    if options.truncation_aware && reaches_border(&g_norm, w, h) {
+        // The heatmap is (the network's estimate of) a Gaussian cut by the border: its moments
+        // are biased inwards. Recover the uncut Gaussian (the paper's SPEED+ weakness, §IV).
+        g_norm = edsnt
+            .untruncate(&g_norm, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
+            .0;
+    }
     let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
     let gaussian = transform.gaussian_to_source(&gaussian_net)?;
     timings.edsnt = t.elapsed();
@@ -310,5 +339,25 @@ pub fn confidence(heatmap: &[f32], g_net: &Gaussian2, w: usize, h: usize) -> f64
     match distances::js_divergence(heatmap, &rendered.data) {
         Ok(js) => (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0),
         Err(_) => 0.0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transform::pixel_gaussian_to_normalized;
+
+    fn normalized(mean: [f64; 2], sigma: f64) -> Gaussian2 {
+        let g = Gaussian2::from_arrays(mean, [[sigma * sigma, 0.0], [0.0, sigma * sigma]]).unwrap();
+        pixel_gaussian_to_normalized(&g, 256, 160).unwrap()
+    }
+
+    #[test]
+    fn border_test_uses_the_three_sigma_box() {
+        assert!(!reaches_border(&normalized([128.0, 80.0], 10.0), 256, 160));
+        // 3σ = 30 px: a mean 29 px from the left edge (x = −0.5) reaches it, 31 px does not.
+        assert!(reaches_border(&normalized([28.5, 80.0], 10.0), 256, 160));
+        assert!(!reaches_border(&normalized([30.6, 80.0], 10.0), 256, 160));
+        assert!(reaches_border(&normalized([128.0, 150.0], 10.0), 256, 160));
     }
 }

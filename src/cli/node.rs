@@ -50,6 +50,7 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
         PipelineOptions {
             resize: params.resize,
             confidence: params.confidence,
+            truncation_aware: params.truncation_aware,
         },
     );
     let stop = Arc::new(AtomicBool::new(false));

@@ -26,6 +26,9 @@ pub struct PredictArgs {
     /// ONNX Runtime intra-op threads (0 = its default).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Do not correct Gaussians cut by the grid border (plain E-DSNT).
+    #[arg(long)]
+    no_truncation_aware: bool,
     /// Output JSON (labels format).
     #[arg(long)]
     out: PathBuf,
@@ -38,7 +41,13 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
     };
     let model = Model::load(resolve_model_path(&args.model), &options)
         .with_context(|| format!("loading the model {}", args.model.display()))?;
-    let mut pipeline = Pipeline::new(model, PipelineOptions::default());
+    let mut pipeline = Pipeline::new(
+        model,
+        PipelineOptions {
+            truncation_aware: !args.no_truncation_aware,
+            ..PipelineOptions::default()
+        },
+    );
     let list = args.data.join(format!("{}.json", args.split));
     let rows: Vec<Value> = serde_json::from_str(
         &std::fs::read_to_string(&list).with_context(|| format!("reading {}", list.display()))?,

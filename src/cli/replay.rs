@@ -73,6 +73,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         PipelineOptions {
             resize: params.resize,
             confidence: params.confidence,
+            truncation_aware: params.truncation_aware,
         },
     );
     let config = ReplayConfig::from_params(&params);
