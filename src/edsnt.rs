@@ -231,6 +231,10 @@ impl Edsnt {
             return Ok((*observed, 1));
         };
         let mut renders = 1;
+        // A candidate far larger than the grid means the heatmap is no cut Gaussian (e.g. a
+        // near-uniform one): the moments would be matched by an ever wider Gaussian.
+        let max_trace = 2.0 * (10.0 * self.width.max(self.height) as f64).powi(2);
+        let mut best = (r.norm(), current);
         while renders < max_iter && r.norm() > tol {
             let Some(step) = jac.lu().solve(&(-r)) else {
                 break;
@@ -239,7 +243,9 @@ impl Edsnt {
             let mut accepted = None;
             while t > 1e-3 && renders < max_iter {
                 let candidate = theta + step * t;
-                if let Ok(g) = unpack(&candidate) {
+                if let Ok(g) = unpack(&candidate)
+                    && g.covariance.trace() <= max_trace
+                {
                     renders += 1;
                     if let Some(r_new) = residual(&g, self) {
                         accepted = Some((candidate, g, r_new));
@@ -260,8 +266,12 @@ impl Edsnt {
             theta = candidate;
             current = g;
             r = r_new;
+            if r.norm() < best.0 {
+                best = (r.norm(), current);
+            }
         }
-        Ok((pixel_to_normalized_gaussian(&current, w, h)?, renders))
+        // The best match found (the observed moments themselves if nothing improved on them).
+        Ok((pixel_to_normalized_gaussian(&best.1, w, h)?, renders))
     }
 
     /// A normalised-coordinate Gaussian of this grid in source-image pixels, through the

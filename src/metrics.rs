@@ -22,13 +22,18 @@
 
 use std::f64::consts::PI;
 
-use kiddo::{KdTree, SquaredEuclidean};
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Ellipse, Gaussian2, GeometryError};
 
 /// Largest distance between neighbouring boundary points in [`mhd`], in pixels.
 pub const MHD_SPACING_PX: f64 = 1.0;
+
+/// Most points per boundary: the spacing bound holds up to a semi-major axis of ≈ 167 000 px;
+/// beyond (a prediction gone wild) the boundary is sampled more coarsely rather than
+/// allocating without bound.
+pub const MAX_BOUNDARY_POINTS: usize = 1 << 20;
 
 /// Errors computing metrics.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -148,7 +153,9 @@ pub fn region_counts(pred: &Gaussian2, truth: &Gaussian2, grid: ImageGrid) -> Re
 
 /// Points on the ellipse at equal parameter steps, at most `spacing` apart.
 pub fn boundary_points(e: &Ellipse, spacing: f64) -> Vec<[f64; 2]> {
-    let n = ((2.0 * PI * e.semi_major.max(e.semi_minor) / spacing).ceil() as usize).max(8);
+    let wanted = (2.0 * PI * e.semi_major.max(e.semi_minor) / spacing).ceil();
+    // `as usize` saturates (NaN → 0), so the clamp bounds every case.
+    let n = (wanted as usize).clamp(8, MAX_BOUNDARY_POINTS);
     (0..n)
         .map(|k| {
             let p = e.point_at(2.0 * PI * k as f64 / n as f64);
@@ -159,7 +166,9 @@ pub fn boundary_points(e: &Ellipse, spacing: f64) -> Vec<[f64; 2]> {
 
 /// Mean distance from each point of `from` to its nearest point of `to` (`mhd(∂P, ∂G)`).
 fn directed_mean_distance(from: &[[f64; 2]], to: &[[f64; 2]]) -> f64 {
-    let tree: KdTree<f64, 2> = (&to.to_vec()).into();
+    // The immutable tree is built balanced from the whole slice (the mutable one, fed points
+    // in boundary order, degenerates into a deep, stack-hungry tree on large boundaries).
+    let tree: ImmutableKdTree<f64, 2> = ImmutableKdTree::new_from_slice(to);
     let sum: f64 = from
         .iter()
         .map(|p| tree.nearest_one::<SquaredEuclidean>(p).distance.sqrt())
@@ -387,6 +396,37 @@ mod tests {
         for w in pts.windows(2) {
             assert!(((w[0][0] - w[1][0]).powi(2) + (w[0][1] - w[1][1]).powi(2)).sqrt() <= 1.0);
         }
+    }
+
+    #[test]
+    fn absurd_ellipses_do_not_allocate_without_bound() {
+        let huge = Ellipse {
+            center: [0.0, 0.0],
+            semi_major: 1e12,
+            semi_minor: 1e11,
+            angle: 0.0,
+        };
+        assert_eq!(
+            boundary_points(&huge, MHD_SPACING_PX).len(),
+            MAX_BOUNDARY_POINTS
+        );
+        let nan = Ellipse {
+            center: [0.0, 0.0],
+            semi_major: f64::NAN,
+            semi_minor: 1.0,
+            angle: 0.0,
+        };
+        assert_eq!(boundary_points(&nan, MHD_SPACING_PX).len(), 8);
+        let grid = ImageGrid::new(100, 100);
+        let truth = Ellipse {
+            center: [50.0, 50.0],
+            semi_major: 20.0,
+            semi_minor: 10.0,
+            angle: 0.0,
+        };
+        let m = evaluate_pair(&huge, &truth, grid).unwrap();
+        // The huge ellipse covers the whole grid: IoU = |G| / 100² ≈ 0.06.
+        assert!(m.iou < 0.1 && m.mhd.is_finite());
     }
 
     #[test]

@@ -263,6 +263,15 @@ pub struct NodeParams {
     pub marker_depth: f64,
     /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
     pub ground_truth_topic: String,
+    /// `ellipsoid_topic` (default `/gaussloc/ellipsoid`): `EllipsoidEstimate` output.
+    pub ellipsoid_topic: String,
+    /// `ellipsoid_marker_topic` (default `/gaussloc/ellipsoid_marker`): its RViz `SPHERE`.
+    pub ellipsoid_marker_topic: String,
+    /// `ellipsoid.enabled` (default true), `ellipsoid.window` (200), `ellipsoid.max_views`
+    /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
+    /// `ellipsoid.min_baseline_deg` (30): the multi-view triangulation.
+    pub ellipsoid_enabled: bool,
+    pub ellipsoid: crate::estimator::EstimatorConfig,
 }
 
 impl Default for NodeParams {
@@ -289,6 +298,10 @@ impl Default for NodeParams {
             truncation_aware: true,
             marker_depth: 10.0,
             ground_truth_topic: "/gaussloc/ground_truth".into(),
+            ellipsoid_topic: "/gaussloc/ellipsoid".into(),
+            ellipsoid_marker_topic: "/gaussloc/ellipsoid_marker".into(),
+            ellipsoid_enabled: true,
+            ellipsoid: crate::estimator::EstimatorConfig::default(),
         }
     }
 }
@@ -421,6 +434,39 @@ impl NodeParams {
             }
             "confidence" => self.confidence = boolean()?,
             "truncation_aware" => self.truncation_aware = boolean()?,
+            "ellipsoid_topic" => self.ellipsoid_topic = string()?,
+            "ellipsoid_marker_topic" => self.ellipsoid_marker_topic = string()?,
+            "ellipsoid.enabled" => self.ellipsoid_enabled = boolean()?,
+            "ellipsoid.window" | "ellipsoid.max_views" => {
+                let n = match value {
+                    ParamValue::Integer(i) if *i >= 3 => *i as usize,
+                    _ => return Err(wrong("an integer ≥ 3")),
+                };
+                if name == "ellipsoid.window" {
+                    self.ellipsoid.window = n;
+                } else {
+                    self.ellipsoid.max_views = n;
+                }
+            }
+            "ellipsoid.rate" | "ellipsoid.pose_tolerance" | "ellipsoid.min_baseline_deg" => {
+                let d = match value {
+                    ParamValue::Double(d) => *d,
+                    ParamValue::Integer(i) => *i as f64,
+                    _ => return Err(wrong("a double")),
+                };
+                if !(d.is_finite() && d >= 0.0) {
+                    return Err(invalid(&d.to_string(), "must be ≥ 0".into()));
+                }
+                match name {
+                    "ellipsoid.rate" => {
+                        self.ellipsoid.min_interval_ns = if d > 0.0 { (1e9 / d) as u64 } else { 0 }
+                    }
+                    "ellipsoid.pose_tolerance" => {
+                        self.ellipsoid.pose_tolerance_ns = (d * 1e9) as u64
+                    }
+                    _ => self.ellipsoid.options.min_baseline_deg = d,
+                }
+            }
             "marker_depth" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
@@ -472,6 +518,39 @@ impl NodeParams {
                 ParamValue::Bool(self.truncation_aware),
             ),
             ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
+            ("ellipsoid_topic".into(), s(&self.ellipsoid_topic)),
+            (
+                "ellipsoid_marker_topic".into(),
+                s(&self.ellipsoid_marker_topic),
+            ),
+            (
+                "ellipsoid.enabled".into(),
+                ParamValue::Bool(self.ellipsoid_enabled),
+            ),
+            (
+                "ellipsoid.window".into(),
+                ParamValue::Integer(self.ellipsoid.window as i64),
+            ),
+            (
+                "ellipsoid.max_views".into(),
+                ParamValue::Integer(self.ellipsoid.max_views as i64),
+            ),
+            (
+                "ellipsoid.rate".into(),
+                ParamValue::Double(if self.ellipsoid.min_interval_ns > 0 {
+                    1e9 / self.ellipsoid.min_interval_ns as f64
+                } else {
+                    0.0
+                }),
+            ),
+            (
+                "ellipsoid.pose_tolerance".into(),
+                ParamValue::Double(self.ellipsoid.pose_tolerance_ns as f64 * 1e-9),
+            ),
+            (
+                "ellipsoid.min_baseline_deg".into(),
+                ParamValue::Double(self.ellipsoid.options.min_baseline_deg),
+            ),
         ];
         for prefix in QOS_NAMES {
             let q = self.qos(prefix);

@@ -14,9 +14,16 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::estimator::{
+    EllipsoidEstimator, EstimatorConfig, EstimatorError, estimate_marker, estimate_message,
+    intrinsics_from_camera_info, pose_from_camera_in_target,
+};
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
-use crate::msgs::{CompressedImage, GaussianEllipse, Image, RosMessage, Time};
+use crate::msgs::{
+    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
+    RosMessage, Time,
+};
 use crate::params::NodeParams;
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
 use crate::qos::QosSpec;
@@ -46,6 +53,20 @@ pub struct ReplayConfig {
     pub ellipse_qos: QosSpec,
     /// Ground-truth topic (`GaussianEllipse`).
     pub ground_truth_topic: String,
+    /// `sensor_msgs/CameraInfo` and `geometry_msgs/PoseStamped` (camera in target) inputs of
+    /// the ellipsoid estimator.
+    pub camera_info_topic: String,
+    pub pose_topic: String,
+    /// `EllipsoidEstimate` and `Marker` outputs; `None` disables the estimator.
+    pub ellipsoid: Option<EllipsoidOutput>,
+}
+
+/// Where and how the replay triangulates the target's ellipsoid.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EllipsoidOutput {
+    pub topic: String,
+    pub marker_topic: String,
+    pub config: EstimatorConfig,
 }
 
 impl ReplayConfig {
@@ -58,6 +79,13 @@ impl ReplayConfig {
             ellipse_topic: p.ellipse_topic.clone(),
             ellipse_qos: p.ellipse_qos,
             ground_truth_topic: p.ground_truth_topic.clone(),
+            camera_info_topic: p.camera_info_topic.clone(),
+            pose_topic: p.pose_topic.clone(),
+            ellipsoid: p.ellipsoid_enabled.then(|| EllipsoidOutput {
+                topic: p.ellipsoid_topic.clone(),
+                marker_topic: p.ellipsoid_marker_topic.clone(),
+                config: p.ellipsoid,
+            }),
         }
     }
 }
@@ -101,6 +129,10 @@ pub struct ReplayReport {
     pub metrics: Option<(MetricsSummary, usize)>,
     /// Total pipeline time.
     pub pipeline_time: Duration,
+    /// Ellipsoid estimates written.
+    pub ellipsoids: u64,
+    /// Triangulation attempts that failed (stamp, reason): e.g. too small a baseline yet.
+    pub ellipsoid_failures: Vec<(Time, String)>,
 }
 
 enum Input {
@@ -141,6 +173,39 @@ fn decode_input(msg: &RecordedMessage, config: &ReplayConfig) -> Option<Result<I
     }
 }
 
+/// Triangulates if due and writes the estimate (and its marker) at `msg`'s times.
+fn write_estimate(
+    est: &mut EllipsoidEstimator,
+    writer: &mut RecordingWriter,
+    topics: Option<(crate::recording::TopicId, crate::recording::TopicId)>,
+    msg: &RecordedMessage,
+    frame: &str,
+    report: &mut ReplayReport,
+) -> Result<(), ReplayError> {
+    let Some((estimate_topic, marker_topic)) = topics else {
+        return Ok(());
+    };
+    let now = msg.log_time;
+    match est.maybe_estimate(now) {
+        Ok(Some(e)) => {
+            let m = estimate_message(&e, frame);
+            writer.write(&estimate_topic, msg.log_time, msg.publish_time, &m)?;
+            writer.write(
+                &marker_topic,
+                msg.log_time,
+                msg.publish_time,
+                &estimate_marker(&m),
+            )?;
+            report.ellipsoids += 1;
+        }
+        Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
+        Err(e) => report
+            .ellipsoid_failures
+            .push((Time::from_nanos(now), e.to_string())),
+    }
+    Ok(())
+}
+
 /// Runs the replay, calling `on_frame` after each image.
 pub fn replay(
     input: &Path,
@@ -160,8 +225,63 @@ pub fn replay(
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    let mut estimator = config
+        .ellipsoid
+        .as_ref()
+        .map(|e| EllipsoidEstimator::new(e.config));
+    let ellipsoid_topics = match &config.ellipsoid {
+        Some(e) => Some((
+            writer.add_topic::<EllipsoidEstimate>(&e.topic, &config.ellipse_qos)?,
+            writer.add_topic::<Marker>(&e.marker_topic, &config.ellipse_qos)?,
+        )),
+        None => None,
+    };
+    let mut pose_frame = String::from("target");
     for msg in reader {
         let msg = msg?;
+        if let Some(est) = estimator.as_mut() {
+            let mut added = false;
+            if msg.topic == config.camera_info_topic {
+                match msg
+                    .decode::<CameraInfo>()
+                    .map_err(|e| e.to_string())
+                    .and_then(|info| intrinsics_from_camera_info(&info).map_err(|e| e.to_string()))
+                {
+                    Ok(k) => est.set_intrinsics(k),
+                    Err(e) => report
+                        .ellipsoid_failures
+                        .push((Time::from_nanos(msg.log_time), e)),
+                }
+                continue;
+            }
+            if msg.topic == config.pose_topic {
+                match msg
+                    .decode::<PoseStamped>()
+                    .map_err(|e| e.to_string())
+                    .and_then(|p| pose_from_camera_in_target(&p.pose).map(|pose| (p.header, pose)))
+                {
+                    Ok((header, pose)) => {
+                        pose_frame = header.frame_id.clone();
+                        est.add_pose(header.stamp.to_nanos(), pose);
+                        added = true;
+                    }
+                    Err(e) => report
+                        .ellipsoid_failures
+                        .push((Time::from_nanos(msg.log_time), e)),
+                }
+            }
+            if added {
+                write_estimate(
+                    est,
+                    &mut writer,
+                    ellipsoid_topics,
+                    &msg,
+                    &pose_frame,
+                    &mut report,
+                )?;
+                continue;
+            }
+        }
         if msg.topic == config.ground_truth_topic {
             if let Ok(gt) = msg.decode::<GaussianEllipse>() {
                 report.ground_truth += 1;
@@ -195,6 +315,19 @@ pub fn replay(
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());
+                if let Some(est) = estimator.as_mut()
+                    && !(est.config().skip_truncated && frame.ellipse.truncated)
+                {
+                    est.add_ellipse(stamp.to_nanos(), frame.gaussian);
+                    write_estimate(
+                        est,
+                        &mut writer,
+                        ellipsoid_topics,
+                        &msg,
+                        &pose_frame,
+                        &mut report,
+                    )?;
+                }
                 (Ok(frame.ellipse), frame.timings)
             }
             Err(e) => {

@@ -114,6 +114,18 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             0.0
         }
     );
+    if report.ellipsoids > 0 || !report.ellipsoid_failures.is_empty() {
+        eprintln!(
+            "{} ellipsoid estimates written; {} triangulation attempts failed{}",
+            report.ellipsoids,
+            report.ellipsoid_failures.len(),
+            report
+                .ellipsoid_failures
+                .last()
+                .map(|(t, e)| format!(" (last at {}.{:09}: {e})", t.sec, t.nanosec))
+                .unwrap_or_default()
+        );
+    }
     if let Some((summary, unevaluated)) = &report.metrics {
         println!();
         println!("{}", MetricsSummary::markdown_header());
