@@ -1,0 +1,83 @@
+//! The replay triangulates the target's ellipsoid from the predicted ellipses and the recorded
+//! camera poses: `/gaussloc/ellipsoid` (`EllipsoidEstimate`, frame of the poses) and its RViz
+//! marker, at the configured rate; `ellipsoid.enabled: false` turns it off.
+
+mod common;
+
+use std::path::Path;
+
+use gaussloc::msgs::{EllipsoidEstimate, Marker};
+use gaussloc::params::NodeParams;
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::recording::RecordingReader;
+use gaussloc::replay::{ReplayConfig, replay};
+
+fn run(params: &NodeParams, out: &Path) -> gaussloc::replay::ReplayReport {
+    let recording = Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
+    let mut pipeline = Pipeline::new(
+        common::load("gray_letterbox.onnx", 1),
+        PipelineOptions::default(),
+    );
+    replay(
+        &recording,
+        out,
+        &mut pipeline,
+        &ReplayConfig::from_params(params),
+        |_| {},
+    )
+    .unwrap()
+}
+
+#[test]
+fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.mcap");
+    let mut params = NodeParams::default();
+    // Every view may trigger an estimate; the test model's ellipses are poor, so accept any
+    // baseline: this checks the plumbing, the estimator's accuracy is tested on exact views.
+    params.ellipsoid.min_interval_ns = 0;
+    params.ellipsoid.options.min_baseline_deg = 0.0;
+    let report = run(&params, &out);
+    let (mut estimates, mut markers) = (Vec::new(), 0);
+    for m in RecordingReader::open(&out).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/gaussloc/ellipsoid" => estimates.push(m.decode::<EllipsoidEstimate>().unwrap()),
+            "/gaussloc/ellipsoid_marker" => {
+                assert_eq!(m.decode::<Marker>().unwrap().r#type, Marker::SPHERE);
+                markers += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(estimates.len() as u64, report.ellipsoids);
+    assert_eq!(markers, estimates.len());
+    assert!(
+        estimates.len() + report.ellipsoid_failures.len() >= 80,
+        "{report:?}"
+    );
+    for e in &estimates {
+        assert_eq!(e.header.frame_id, "target");
+        assert!(e.num_views >= 3);
+    }
+    // Stamps never go backwards.
+    assert!(
+        estimates
+            .windows(2)
+            .all(|w| w[0].header.stamp <= w[1].header.stamp)
+    );
+
+    let mut off = NodeParams::default();
+    off.ellipsoid_enabled = false;
+    let out2 = dir.path().join("off.mcap");
+    let report = run(&off, &out2);
+    assert_eq!(report.ellipsoids, 0);
+    assert!(
+        RecordingReader::open(&out2)
+            .unwrap()
+            .all(|m| m.unwrap().topic == "/gaussloc/ellipse")
+    );
+}
