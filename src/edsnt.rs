@@ -29,6 +29,14 @@ use nalgebra::{Matrix2, Vector2};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::transform::{NetTransform, normalized_gaussian_to_pixels, pixel_gaussian_to_normalized};
 
+/// Largest moment mismatch (relative to the observed spread) at which a correction by
+/// [`Edsnt::untruncate`] is accepted.
+pub const UNTRUNCATE_ACCEPT: f64 = 1e-3;
+/// Largest growth of `tr Σ` that a correction may make.
+pub const UNTRUNCATE_MAX_GROWTH: f64 = 4.0;
+/// Largest shift of the mean that a correction may make, in observed standard deviations.
+pub const UNTRUNCATE_MAX_SHIFT: f64 = 3.0;
+
 fn pixel_to_normalized_gaussian(g: &Gaussian2, w: u32, h: u32) -> Result<Gaussian2, EdsntError> {
     pixel_gaussian_to_normalized(g, w, h).map_err(|_| EdsntError::Degenerate)
 }
@@ -182,6 +190,10 @@ impl Edsnt {
     /// not positive definite are halved. Stops when the moments agree to `tol` (relative to
     /// the observed spread) or after `max_iter` renderings.
     ///
+    /// The correction is kept only if it matches the moments (to [`UNTRUNCATE_ACCEPT`]) and is
+    /// a plausible cut (`tr Σ` grows at most [`UNTRUNCATE_MAX_GROWTH`]×, the mean moves at most
+    /// [`UNTRUNCATE_MAX_SHIFT`] observed σ); otherwise `observed` is returned unchanged.
+    ///
     /// Returns the corrected Gaussian (normalised coordinates) and the renderings used.
     pub fn untruncate(
         &mut self,
@@ -270,7 +282,16 @@ impl Edsnt {
                 best = (r.norm(), current);
             }
         }
-        // The best match found (the observed moments themselves if nothing improved on them).
+        // Accept the correction only when it explains the heatmap (the moments matched) with a
+        // plausible cut: a heatmap that is no cut Gaussian (a poor prediction) could otherwise
+        // be "explained" by a far larger or displaced one. Else keep the observed moments.
+        let spread = target.covariance.trace();
+        let plausible = best.0 <= UNTRUNCATE_ACCEPT
+            && best.1.covariance.trace() <= UNTRUNCATE_MAX_GROWTH * spread
+            && (best.1.mean - target.mean).norm() <= UNTRUNCATE_MAX_SHIFT * spread.sqrt();
+        if !plausible {
+            return Ok((*observed, renders));
+        }
         Ok((pixel_to_normalized_gaussian(&best.1, w, h)?, renders))
     }
 
@@ -471,5 +492,46 @@ mod tests {
         let b = edsnt(&z3, 8, 8).unwrap();
         assert_relative_eq!(a.mean, b.mean, epsilon = 1e-9);
         assert_relative_eq!(a.covariance, b.covariance, epsilon = 1e-9);
+    }
+}
+
+#[cfg(test)]
+mod untruncate_tests {
+    use super::*;
+    use crate::labels::render_gaussian;
+    use crate::transform::pixel_gaussian_to_normalized;
+
+    #[test]
+    fn a_heatmap_that_is_no_cut_gaussian_is_left_alone() {
+        // Uniform mass over the grid: its moments would be "explained" by an ever wider
+        // Gaussian; the correction must be refused.
+        let mut layer = Edsnt::new(64, 40);
+        let uniform = vec![1.0f32; 64 * 40];
+        let observed = layer.extract(&uniform).unwrap();
+        let (out, _) = layer.untruncate(&observed, 30, 1e-7).unwrap();
+        assert_eq!(out, observed);
+    }
+
+    #[test]
+    fn a_cut_gaussian_is_recovered() {
+        let (w, h) = (64usize, 40usize);
+        let truth = Gaussian2::from_arrays([60.0, 20.0], [[36.0, 6.0], [6.0, 25.0]]).unwrap();
+        let heat = render_gaussian(&truth, w, h).unwrap();
+        let mut layer = Edsnt::new(w, h);
+        let observed = layer.extract(&heat.data).unwrap();
+        let (out, renders) = layer.untruncate(&observed, 30, 1e-9).unwrap();
+        let expected = pixel_gaussian_to_normalized(&truth, w as u32, h as u32).unwrap();
+        assert!(
+            (out.mean - expected.mean).norm() < 1e-8,
+            "{out:?} vs {expected:?} ({renders})"
+        );
+        assert!(
+            (out.covariance - expected.covariance).norm()
+                < 1e-8 * expected.covariance.norm() + 1e-12
+        );
+        assert!(
+            (observed.mean - expected.mean).norm() > 1e-3,
+            "the case is truncated"
+        );
     }
 }
