@@ -1,0 +1,40 @@
+#!/usr/bin/env bash
+# Reproduces every figure of docs/ACCURACY.md from the bundled model and the simulated data set
+# (rendered by training/jobs/bundled.sh if absent). Writes its outputs under runs/accuracy/.
+#   scripts/accuracy.sh [MODEL]        (after scripts/setup.sh)
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+MODEL="${1:-models/gaussloc.onnx}"
+DATA="${DATA:-data/sim6k}"
+OUT="${OUT:-runs/accuracy}"
+BIN=target/release/gaussloc
+mkdir -p "$OUT"
+if [ ! -f "$DATA/labels/test.json" ]; then
+    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed 2026 --scale 0.25
+    mkdir -p "$DATA/labels"
+    "$BIN" labels --camera "$DATA/camera.json" --poses "$DATA/test.json" --out "$DATA/labels/test.json"
+fi
+
+# Tables I/II layout on the held-out test split (never read by training).
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --out "$OUT/pred_test.json"
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
+    --out "$OUT/pred_test_plain.json"
+"$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
+    --pred "$OUT/pred_test.json" --name "Ours (L_W + L_JS), truncation-aware" \
+    --pred "$OUT/pred_test_plain.json" --name "Ours (L_W + L_JS), plain E-DSNT" \
+    --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
+
+# Figure: predicted (red) vs true (green) ellipses.
+.venv/bin/python training/tools/ellipse_figure.py --data "$DATA" --split test \
+    --truth "$DATA/labels/test.json" --pred "$OUT/pred_test.json" --out docs/figures/test_ellipses.png
+
+# Table III: triangulation from the fly-around, with the true ellipses (control) and the model's.
+for s in flyaround tumbling; do
+    "$BIN" replay "recordings/$s.mcap" --model "$MODEL" -o "$OUT/$s.gaussloc.mcap" -q --no-progress \
+        | tee "$OUT/replay_$s.md"
+    "$BIN" triangulate --recording "recordings/$s.mcap" --subsets 200 --size 50 --json "$OUT/tri_${s}_control.json" \
+        | tee "$OUT/tri_${s}_control.md"
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model.json" | tee "$OUT/tri_${s}_model.md" || true
+done
