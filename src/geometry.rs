@@ -315,6 +315,14 @@ impl Gaussian2 {
         ]
     }
 
+    /// Whether the 1-σ ellipse's bounding box leaves a `width × height` image (which spans
+    /// `[−½, width − ½] × [−½, height − ½]` in pixel coordinates): the target is partly out of
+    /// frame, and its Gaussian is cut by the border.
+    pub fn leaves_image(&self, width: u32, height: u32) -> bool {
+        let b = self.bbox();
+        b[0] < -0.5 || b[1] < -0.5 || b[2] > width as f64 - 0.5 || b[3] > height as f64 - 0.5
+    }
+
     /// The image of the Gaussian under `x ↦ A x + b`: `N(Aμ + b, A Σ Aᵀ)`.
     pub fn affine(&self, a: &Matrix2<f64>, b: &Vector2<f64>) -> Result<Self, GeometryError> {
         Self::new(a * self.mean + b, a * self.covariance * a.transpose())
@@ -547,6 +555,14 @@ mod tests {
             Ellipsoid::from_dimensions([0.8, f64::NAN, 0.3]),
             Err(GeometryError::NonFinite(_))
         ));
+    }
+
+    #[test]
+    fn leaves_image_uses_the_pixel_extent() {
+        let g = Gaussian2::from_arrays([10.0, 10.0], [[100.0, 0.0], [0.0, 4.0]]).unwrap();
+        assert!(!g.leaves_image(21, 13)); // bbox [0, 8, 20, 12] within [−½, 20½] × [−½, 12½]
+        assert!(g.leaves_image(20, 13));
+        assert!(g.leaves_image(21, 12));
     }
 
     #[test]

@@ -85,14 +85,11 @@ fn rubino_baseline(poses: &Path) -> Result<Vec<KeyedEllipse>> {
     Ok(out)
 }
 
-/// Whether the true 1-σ ellipse's bounding box leaves the image (the target is partly out of
-/// frame, and so is its Gaussian).
+/// Whether the true 1-σ ellipse leaves the image (the target is partly out of frame).
 fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
-    let Ok(g) = t.ellipse.to_gaussian() else {
-        return false;
-    };
-    let b = g.bbox();
-    b[0] < -0.5 || b[1] < -0.5 || b[2] > size.0 as f64 - 0.5 || b[3] > size.1 as f64 - 0.5
+    t.ellipse
+        .to_gaussian()
+        .is_ok_and(|g| g.leaves_image(size.0, size.1))
 }
 
 fn report(

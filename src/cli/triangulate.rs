@@ -65,11 +65,6 @@ pub struct TriangulateArgs {
     json: Option<PathBuf>,
 }
 
-fn truncated(g: &gaussloc::geometry::Gaussian2, size: (u32, u32)) -> bool {
-    let b = g.bbox();
-    b[0] < -0.5 || b[1] < -0.5 || b[2] > size.0 as f64 - 0.5 || b[3] > size.1 as f64 - 0.5
-}
-
 /// Views from a recording: intrinsics from the first valid `CameraInfo`, poses by stamp.
 fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> {
     let mut k = None;
@@ -125,7 +120,10 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             .ellipse
             .to_gaussian()
             .with_context(|| format!("ellipse at {}", e.key))?;
-        if !args.keep_truncated && truncated(&g, e.image_size.unwrap_or(size)) {
+        if !args.keep_truncated && {
+            let (w, h) = e.image_size.unwrap_or(size);
+            g.leaves_image(w, h)
+        } {
             continue;
         }
         views.push(View::new(g, k * pose.extrinsic_matrix()));
@@ -158,7 +156,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &PathBuf, poses: &PathBuf) -> R
             .ellipse
             .to_gaussian()
             .with_context(|| format!("ellipse of {}", e.key))?;
-        if !args.keep_truncated && truncated(&g, (cam.width, cam.height)) {
+        if !args.keep_truncated && g.leaves_image(cam.width, cam.height) {
             continue;
         }
         views.push(View::from_camera(g, &cam, pose));
