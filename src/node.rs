@@ -31,7 +31,13 @@ use ros2_client::{
 };
 
 use crate::debug_image;
-use crate::msgs::{CameraInfo, CompressedImage, GaussianEllipse, Image, Marker};
+use crate::estimator::{
+    EllipsoidEstimator, EstimatorError, estimate_marker, estimate_message,
+    intrinsics_from_camera_info, pose_from_camera_in_target,
+};
+use crate::msgs::{
+    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
+};
 use crate::params::{NodeNames, NodeParams, ParamValue};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError};
 use crate::preprocess::{Decoder, ImageView};
@@ -311,6 +317,19 @@ pub fn run(
         .create_subscription(&info_topic, Some(info_qos))
         .map_err(|e| create_err("the camera_info subscription")(format!("{e:?}")))?;
 
+    // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
+    // estimator, with the camera_info QoS.
+    let pose_topic = node
+        .create_topic(
+            &topic_name(&params.pose_topic)?,
+            MessageTypeName::new("geometry_msgs", "PoseStamped"),
+            &qos_profile(&params.camera_info_qos),
+        )
+        .map_err(|e| create_err("the pose topic")(format!("{e:?}")))?;
+    let pose_sub: Subscription<PoseStamped> = node
+        .create_subscription(&pose_topic, Some(qos_profile(&params.camera_info_qos)))
+        .map_err(|e| create_err("the pose subscription")(format!("{e:?}")))?;
+
     let mk_pub = |node: &mut Node, name: &str, pkg: &str, ty: &str, q: &QosSpec| {
         let qos = qos_profile(q);
         let t = node
@@ -348,6 +367,31 @@ pub fn run(
     let marker_pub: Publisher<Marker> = node
         .create_publisher(&t, Some(q))
         .map_err(|e| create_err("the marker publisher")(format!("{e:?}")))?;
+
+    let (t, q) = mk_pub(
+        &mut node,
+        &params.ellipsoid_topic,
+        "gaussloc_msgs",
+        "EllipsoidEstimate",
+        &params.ellipse_qos,
+    )?;
+    let ellipsoid_pub: Publisher<EllipsoidEstimate> = node
+        .create_publisher(&t, Some(q))
+        .map_err(|e| create_err("the ellipsoid publisher")(format!("{e:?}")))?;
+    let (t, q) = mk_pub(
+        &mut node,
+        &params.ellipsoid_marker_topic,
+        "visualization_msgs",
+        "Marker",
+        &params.marker_qos,
+    )?;
+    let ellipsoid_marker_pub: Publisher<Marker> = node
+        .create_publisher(&t, Some(q))
+        .map_err(|e| create_err("the ellipsoid marker publisher")(format!("{e:?}")))?;
+    let mut estimator = params
+        .ellipsoid_enabled
+        .then(|| EllipsoidEstimator::new(params.ellipsoid));
+    let mut pose_frame = String::from("target");
 
     let spinner = node
         .spinner()
@@ -404,7 +448,29 @@ pub fn run(
             },
         ));
         while let Ok(Some((info, _))) = info_sub.take() {
+            if let Some(est) = estimator.as_mut() {
+                match intrinsics_from_camera_info(&info) {
+                    Ok(k) => est.set_intrinsics(k),
+                    Err(e) => tracing::warn!("camera_info ignored by the ellipsoid estimator: {e}"),
+                }
+            }
             camera_info = Some(info);
+        }
+        while let Ok(Some((p, _))) = pose_sub.take() {
+            let Some(est) = estimator.as_mut() else {
+                continue;
+            };
+            match pose_from_camera_in_target(&p.pose) {
+                Ok(pose) => {
+                    pose_frame.clone_from(&p.header.frame_id);
+                    est.add_pose(p.header.stamp.to_nanos(), pose);
+                }
+                Err(e) => tracing::warn!(
+                    "pose {}.{:09} ignored: {e}",
+                    p.header.stamp.sec,
+                    p.header.stamp.nanosec
+                ),
+            }
         }
         let mut latest = match first {
             None => continue,
@@ -448,6 +514,26 @@ pub fn run(
         match ellipse_pub.publish(frame.ellipse.clone()) {
             Ok(()) => stats.published += 1,
             Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
+        }
+        if let Some(est) = estimator.as_mut() {
+            let stamp = frame.ellipse.header.stamp.to_nanos();
+            if !(est.config().skip_truncated && frame.ellipse.truncated) {
+                est.add_ellipse(stamp, frame.gaussian);
+            }
+            match est.maybe_estimate(stamp) {
+                Ok(Some(e)) => {
+                    let m = estimate_message(&e, &pose_frame);
+                    let marker = estimate_marker(&m);
+                    if let Err(e) = ellipsoid_pub.publish(m) {
+                        tracing::warn!("cannot publish the ellipsoid: {e:?}");
+                    }
+                    if let Err(e) = ellipsoid_marker_pub.publish(marker) {
+                        tracing::debug!("ellipsoid marker not published: {e:?}");
+                    }
+                }
+                Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
+                Err(e) => tracing::debug!("no ellipsoid estimate yet: {e}"),
+            }
         }
         if node.subscription_count(&debug_fq) > 0 {
             let (hm, hw, hh) = pipeline.heatmap();
@@ -501,6 +587,9 @@ pub fn run(
     let _ = spin_thread.join();
     drop(image_sub);
     drop(info_sub);
+    drop(pose_sub);
+    drop(ellipsoid_pub);
+    drop(ellipsoid_marker_pub);
     drop(ellipse_pub);
     drop(debug_pub);
     drop(marker_pub);
