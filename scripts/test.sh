@@ -14,5 +14,10 @@ if [ -x scripts/test-dds.sh ]; then
     scripts/test-dds.sh
 fi
 
+echo "== Tiny end-to-end: train a few steps, export, load and run it from Rust"
+rm -rf target/tiny-e2e
+.venv/bin/python -m gaussloc_train.tiny --out target/tiny-e2e
+GAUSSLOC_TINY_MODEL=target/tiny-e2e/tiny.onnx cargo test --locked --test inference real_model
+
 echo "== Python tests"
 .venv/bin/python -m pytest -q training/tests tests/python

@@ -1,0 +1,134 @@
+//! The bundled model (`models/gaussloc.onnx`): its metadata contract, thread-count invariance,
+//! and golden results of the replay over the bundled tumbling recording (regenerate with
+//! `GAUSSLOC_UPDATE_GOLDEN=1 cargo test --test bundled_model` after retraining).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+
+use gaussloc::inference::{ColorMode, InferenceOptions, Model, OutputKind};
+use gaussloc::msgs::GaussianEllipse;
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::recording::RecordingReader;
+use gaussloc::replay::{ReplayConfig, replay};
+use gaussloc::transform::ResizeMode;
+
+fn root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn bundled() -> PathBuf {
+    root().join("models/gaussloc.onnx")
+}
+
+#[test]
+fn bundled_model_metadata() {
+    if !common::ort_available() {
+        return;
+    }
+    let m = Model::load(bundled(), &InferenceOptions::default()).unwrap();
+    let s = m.spec();
+    assert_eq!((s.width, s.height), (256, 160));
+    assert_eq!(s.color, ColorMode::Gray);
+    assert_eq!(s.output, OutputKind::Logits);
+    assert_eq!(s.resize, ResizeMode::Letterbox);
+    assert!(
+        std::fs::metadata(bundled()).unwrap().len() <= 32 << 20,
+        "bundled model over 32 MB"
+    );
+}
+
+#[test]
+fn bundled_model_output_independent_of_thread_count() {
+    if !common::ort_available() {
+        return;
+    }
+    let mut outs = Vec::new();
+    for threads in [1, 2, 0] {
+        let mut m = Model::load(
+            bundled(),
+            &InferenceOptions {
+                threads,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        let n = m.spec().input_len();
+        let input: Vec<f32> = (0..n)
+            .map(|i| ((i * 7919) % 251) as f32 / 125.0 - 1.0)
+            .collect();
+        let mut out = Vec::new();
+        m.run(&input, &mut out).unwrap();
+        outs.push(out.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
+    assert!(
+        outs.iter().all(|o| o == &outs[0]),
+        "the thread count changes the output"
+    );
+}
+
+#[test]
+fn golden_replay_of_the_tumbling_recording() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.mcap");
+    let model = Model::load(
+        bundled(),
+        &InferenceOptions {
+            threads: 1,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut pipeline = Pipeline::new(model, PipelineOptions::default());
+    let report = replay(
+        &root().join("recordings/tumbling.mcap"),
+        &out,
+        &mut pipeline,
+        &ReplayConfig::default(),
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(report.written, 90);
+    let ellipses: Vec<[f64; 6]> = RecordingReader::open(&out)
+        .unwrap()
+        .filter_map(|m| {
+            let m = m.unwrap();
+            (m.topic == "/gaussloc/ellipse").then(|| {
+                let e: GaussianEllipse = m.decode().unwrap();
+                [
+                    e.mean[0],
+                    e.mean[1],
+                    e.covariance[0],
+                    e.covariance[1],
+                    e.covariance[3],
+                    e.confidence,
+                ]
+            })
+        })
+        .collect();
+    let golden = root().join("tests/fixtures/golden/tumbling_ellipses.json");
+    if std::env::var_os("GAUSSLOC_UPDATE_GOLDEN").is_some() {
+        std::fs::write(
+            &golden,
+            serde_json::to_string_pretty(&ellipses).unwrap() + "\n",
+        )
+        .unwrap();
+    }
+    let expected: Vec<[f64; 6]> =
+        serde_json::from_str(&std::fs::read_to_string(&golden).unwrap()).unwrap();
+    assert_eq!(ellipses.len(), expected.len());
+    for (k, (a, b)) in ellipses.iter().zip(&expected).enumerate() {
+        for i in 0..6 {
+            let tol = 1e-6 * b[i].abs().max(1.0);
+            assert!(
+                (a[i] - b[i]).abs() <= tol,
+                "frame {k}, value {i}: {} vs golden {}",
+                a[i],
+                b[i]
+            );
+        }
+    }
+}
