@@ -43,24 +43,7 @@ fn bundled_model_output_independent_of_thread_count() {
     if !common::ort_available() {
         return;
     }
-    let mut outs = Vec::new();
-    for threads in [1, 2, 0] {
-        let mut m = Model::load(
-            bundled(),
-            &InferenceOptions {
-                threads,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        let n = m.spec().input_len();
-        let input: Vec<f32> = (0..n)
-            .map(|i| ((i * 7919) % 251) as f32 / 125.0 - 1.0)
-            .collect();
-        let mut out = Vec::new();
-        m.run(&input, &mut out).unwrap();
-        outs.push(out.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-    }
+    let outs = common::outputs_by_thread_count(&bundled(), &[1, 2, 0]);
     assert!(
         outs.iter().all(|o| o == &outs[0]),
         "the thread count changes the output"

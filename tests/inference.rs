@@ -2,6 +2,8 @@
 
 mod common;
 
+use std::path::Path;
+
 use common::{load, model_path, ort_available};
 use gaussloc::inference::{
     ColorMode, ExecutionProvider, InferenceError, InferenceOptions, Model, OutputKind,
@@ -186,24 +188,7 @@ fn real_model_output_independent_of_thread_count() {
     if !ort_available() {
         return;
     }
-    let mut outs = Vec::new();
-    for threads in [1, 2, 4, 0] {
-        let mut m = Model::load(
-            &path,
-            &InferenceOptions {
-                threads,
-                ..Default::default()
-            },
-        )
-        .unwrap();
-        let n = m.spec().input_len();
-        let input: Vec<f32> = (0..n)
-            .map(|i| ((i * 7919) % 251) as f32 / 125.0 - 1.0)
-            .collect();
-        let mut out = Vec::new();
-        m.run(&input, &mut out).unwrap();
-        outs.push(out.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-    }
+    let outs = common::outputs_by_thread_count(Path::new(&path), &[1, 2, 4, 0]);
     for (k, o) in outs.iter().enumerate().skip(1) {
         assert!(o == &outs[0], "thread setting #{k} changes the output");
     }

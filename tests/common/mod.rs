@@ -42,6 +42,30 @@ pub fn load(name: &str, threads: usize) -> Model {
     .unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
+/// The raw output bits of `model` on a fixed input, for each ONNX Runtime thread setting.
+pub fn outputs_by_thread_count(model: &std::path::Path, threads: &[usize]) -> Vec<Vec<u32>> {
+    threads
+        .iter()
+        .map(|&threads| {
+            let mut m = Model::load(
+                model,
+                &InferenceOptions {
+                    threads,
+                    ..Default::default()
+                },
+            )
+            .unwrap();
+            let n = m.spec().input_len();
+            let input: Vec<f32> = (0..n)
+                .map(|i| ((i * 7919) % 251) as f32 / 125.0 - 1.0)
+                .collect();
+            let mut out = Vec::new();
+            m.run(&input, &mut out).unwrap();
+            out.iter().map(|v| v.to_bits()).collect()
+        })
+        .collect()
+}
+
 pub fn pipeline(name: &str, threads: usize) -> Pipeline {
     Pipeline::new(load(name, threads), PipelineOptions::default())
 }
