@@ -159,8 +159,12 @@ impl EllipsoidEstimator {
     }
 
     /// Adds an observed ellipse (source pixels) at `stamp_ns`; it joins the window once a pose
-    /// within the tolerance is known.
-    pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2) {
+    /// within the tolerance is known. A `truncated` one (its box leaves the image) is ignored
+    /// when [`EstimatorConfig::skip_truncated`] is set.
+    pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool) {
+        if truncated && self.config.skip_truncated {
+            return;
+        }
         self.pending.insert(stamp_ns, g);
         // Bound the pending set: an ellipse that no pose matched after `window` newer ones is dropped.
         while self.pending.len() > self.config.window {
@@ -363,7 +367,11 @@ mod tests {
             // face_towards gives camera→world with +z along the view; our pose is world→camera.
             let pose = Pose::new(r.inverse(), -(r.inverse() * eye.coords)).unwrap();
             let stamp = 1_000_000_000 * k;
-            est.add_ellipse(stamp, project_ellipsoid(&tango, &cam, &pose).unwrap());
+            est.add_ellipse(
+                stamp,
+                project_ellipsoid(&tango, &cam, &pose).unwrap(),
+                false,
+            );
             // The pose arrives 2 ms late (and after its ellipse): still paired.
             est.add_pose(stamp + 2_000_000, pose);
         }
@@ -393,7 +401,9 @@ mod tests {
         assert_eq!(est.maybe_estimate(0), Err(EstimatorError::NoIntrinsics));
         est.set_intrinsics(Camera::speed().k);
         let g = Gaussian2::from_arrays([960.0, 600.0], [[100.0, 0.0], [0.0, 50.0]]).unwrap();
-        est.add_ellipse(10_000_000_000, g);
+        est.add_ellipse(10_000_000_000, g, false);
+        // Truncated ellipses are left out by default.
+        est.add_ellipse(20_000_000_000, g, true);
         est.add_pose(20_000_000_000, Pose::identity());
         assert_eq!(est.window_len(), 0);
         let bad = msgs::Pose {

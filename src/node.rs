@@ -517,9 +517,7 @@ pub fn run(
         }
         if let Some(est) = estimator.as_mut() {
             let stamp = frame.ellipse.header.stamp.to_nanos();
-            if !(est.config().skip_truncated && frame.ellipse.truncated) {
-                est.add_ellipse(stamp, frame.gaussian);
-            }
+            est.add_ellipse(stamp, frame.gaussian, frame.ellipse.truncated);
             match est.maybe_estimate(stamp) {
                 Ok(Some(e)) => {
                     let m = estimate_message(&e, &pose_frame);

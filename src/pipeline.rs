@@ -101,10 +101,17 @@ pub struct FrameResult {
 /// The pipeline (see the module documentation).
 #[derive(Debug)]
 pub struct Pipeline {
+    stages: Stages,
+    decoder: Decoder,
+}
+
+/// Everything after decoding, with its reused buffers (kept apart from the decoder so that a
+/// decoded view can borrow the decoder while the stages run).
+#[derive(Debug)]
+struct Stages {
     model: Model,
     options: PipelineOptions,
     pre: Preprocessor,
-    decoder: Decoder,
     edsnt: Edsnt,
     input: Vec<f32>,
     output: Vec<f32>,
@@ -117,61 +124,53 @@ impl Pipeline {
         let spec = model.spec();
         let pre = Preprocessor::new(spec, options.resize);
         let edsnt = Edsnt::new(spec.width as usize, spec.height as usize);
-        Self {
+        let stages = Stages {
             input: Vec::with_capacity(spec.input_len()),
             output: Vec::with_capacity(spec.output_len()),
             heatmap: Vec::with_capacity(spec.output_len()),
             model,
             options,
             pre,
-            decoder: Decoder::new(),
             edsnt,
+        };
+        Self {
+            stages,
+            decoder: Decoder::new(),
         }
     }
 
     /// The model's description.
     pub fn spec(&self) -> &ModelSpec {
-        self.model.spec()
+        self.stages.model.spec()
     }
 
     /// The model.
     pub fn model(&self) -> &Model {
-        &self.model
+        &self.stages.model
     }
 
     /// The resize mode in use.
     pub fn resize_mode(&self) -> ResizeMode {
-        self.pre.mode()
+        self.stages.pre.mode()
     }
 
     /// The last frame's heatmap (flat softmax, sum 1), row-major, with its width and height;
     /// empty before the first frame or after a failed one.
     pub fn heatmap(&self) -> (&[f32], usize, usize) {
-        let s = self.model.spec();
-        (&self.heatmap, s.width as usize, s.height as usize)
+        let s = self.stages.model.spec();
+        (&self.stages.heatmap, s.width as usize, s.height as usize)
     }
 
     /// The last frame's network input tensor (planar `C·H·W`).
     pub fn input_tensor(&self) -> &[f32] {
-        &self.input
+        &self.stages.input
     }
 
     /// Processes a raw `sensor_msgs/Image`.
     pub fn process_image(&mut self, img: &Image) -> Result<FrameResult, PipelineError> {
-        self.heatmap.clear();
+        self.stages.heatmap.clear(); // a frame that fails validation leaves no stale heatmap
         let view = ImageView::from_image(img)?;
-        run_frame(
-            &mut self.model,
-            &mut self.pre,
-            &mut self.edsnt,
-            &mut self.input,
-            &mut self.output,
-            &mut self.heatmap,
-            self.options,
-            &view,
-            &img.header,
-            Duration::ZERO,
-        )
+        self.stages.run(&view, &img.header, Duration::ZERO)
     }
 
     /// Processes a JPEG/PNG `sensor_msgs/CompressedImage`.
@@ -179,22 +178,11 @@ impl Pipeline {
         &mut self,
         msg: &CompressedImage,
     ) -> Result<FrameResult, PipelineError> {
-        self.heatmap.clear();
+        self.stages.heatmap.clear();
         let t0 = Instant::now();
         let view = self.decoder.decode(msg)?;
         let decode = t0.elapsed();
-        run_frame(
-            &mut self.model,
-            &mut self.pre,
-            &mut self.edsnt,
-            &mut self.input,
-            &mut self.output,
-            &mut self.heatmap,
-            self.options,
-            &view,
-            &msg.header,
-            decode,
-        )
+        self.stages.run(&view, &msg.header, decode)
     }
 
     /// Processes an already validated view (the caller's header is copied into the message).
@@ -203,19 +191,7 @@ impl Pipeline {
         view: &ImageView<'_>,
         header: &Header,
     ) -> Result<FrameResult, PipelineError> {
-        self.heatmap.clear();
-        run_frame(
-            &mut self.model,
-            &mut self.pre,
-            &mut self.edsnt,
-            &mut self.input,
-            &mut self.output,
-            &mut self.heatmap,
-            self.options,
-            view,
-            header,
-            Duration::ZERO,
-        )
+        self.stages.run(view, header, Duration::ZERO)
     }
 }
 
@@ -238,78 +214,85 @@ fn reaches_border(g: &Gaussian2, w: usize, h: usize) -> bool {
         || px.mean.y + BORDER_SIGMAS * sy > h as f64 - 0.5
 }
 
-#[allow(clippy::too_many_arguments)]
-fn run_frame(
-    model: &mut Model,
-    pre: &mut Preprocessor,
-    edsnt: &mut Edsnt,
-    input: &mut Vec<f32>,
-    output: &mut Vec<f32>,
-    heatmap: &mut Vec<f32>,
-    options: PipelineOptions,
-    view: &ImageView<'_>,
-    header: &Header,
-    decode: Duration,
-) -> Result<FrameResult, PipelineError> {
-    let mut timings = StageTimings {
-        decode,
-        ..Default::default()
-    };
-    let t = Instant::now();
-    let transform = pre.run(view, input)?;
-    timings.preprocess = t.elapsed();
+impl Stages {
+    /// Pre-process, infer, extract and build the message for one decoded frame.
+    fn run(
+        &mut self,
+        view: &ImageView<'_>,
+        header: &Header,
+        decode: Duration,
+    ) -> Result<FrameResult, PipelineError> {
+        let Stages {
+            model,
+            options,
+            pre,
+            edsnt,
+            input,
+            output,
+            heatmap,
+        } = self;
+        let options = *options;
+        heatmap.clear();
+        let mut timings = StageTimings {
+            decode,
+            ..Default::default()
+        };
+        let t = Instant::now();
+        let transform = pre.run(view, input)?;
+        timings.preprocess = t.elapsed();
 
-    let t = Instant::now();
-    model.run(input, output)?;
-    timings.inference = t.elapsed();
+        let t = Instant::now();
+        model.run(input, output)?;
+        timings.inference = t.elapsed();
 
-    let t = Instant::now();
-    let (w, h) = (edsnt.width(), edsnt.height());
-    match model.spec().output {
-        OutputKind::Logits => Edsnt::softmax_into(output, heatmap)?,
-        OutputKind::Probabilities => normalise_probabilities(output, heatmap)?,
-    }
-    let mut g_norm = match edsnt.extract(heatmap.as_slice()) {
-        Ok(g) => g,
-        Err(e) => {
-            heatmap.clear();
-            return Err(e.into());
+        let t = Instant::now();
+        let (w, h) = (edsnt.width(), edsnt.height());
+        match model.spec().output {
+            OutputKind::Logits => Edsnt::softmax_into(output, heatmap)?,
+            OutputKind::Probabilities => normalise_probabilities(output, heatmap)?,
         }
-    };
-    if options.truncation_aware && reaches_border(&g_norm, w, h) {
-        // The heatmap is (the network's estimate of) a Gaussian cut by the border: its moments
-        // are biased inwards. Recover the uncut Gaussian (the paper's SPEED+ weakness, §IV).
-        g_norm = edsnt
-            .untruncate(&g_norm, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
-            .0;
-    }
-    let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
-    let gaussian = transform.gaussian_to_source(&gaussian_net)?;
-    timings.edsnt = t.elapsed();
+        let mut g_norm = match edsnt.extract(heatmap.as_slice()) {
+            Ok(g) => g,
+            Err(e) => {
+                heatmap.clear();
+                return Err(e.into());
+            }
+        };
+        if options.truncation_aware && reaches_border(&g_norm, w, h) {
+            // The heatmap is (the network's estimate of) a Gaussian cut by the border: its moments
+            // are biased inwards. Recover the uncut Gaussian (the paper's SPEED+ weakness, §IV).
+            g_norm = edsnt
+                .untruncate(&g_norm, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
+                .0;
+        }
+        let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
+        let gaussian = transform.gaussian_to_source(&gaussian_net)?;
+        timings.edsnt = t.elapsed();
 
-    let t = Instant::now();
-    let confidence = if options.confidence {
-        confidence(heatmap, &gaussian_net, w, h)
-    } else {
-        f64::NAN
-    };
-    let c = gaussian.covariance;
-    let ellipse = GaussianEllipse::from_gaussian(
-        header.clone(),
-        [gaussian.mean.x, gaussian.mean.y],
-        [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]],
-        confidence,
-        view.width(),
-        view.height(),
-    );
-    timings.postprocess = t.elapsed();
-    Ok(FrameResult {
-        ellipse,
-        gaussian,
-        gaussian_net,
-        transform,
-        timings,
-    })
+        let t = Instant::now();
+        let confidence = if options.confidence {
+            confidence(heatmap, &gaussian_net, w, h)
+        } else {
+            f64::NAN
+        };
+        let c = gaussian.covariance;
+        let ellipse = GaussianEllipse::from_gaussian(
+            header.clone(),
+            [gaussian.mean.x, gaussian.mean.y],
+            [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]],
+            confidence,
+            view.width(),
+            view.height(),
+        );
+        timings.postprocess = t.elapsed();
+        Ok(FrameResult {
+            ellipse,
+            gaussian,
+            gaussian_net,
+            transform,
+            timings,
+        })
+    }
 }
 
 /// A probability output, checked (finite, non-negative) and normalised to sum 1.

@@ -315,10 +315,8 @@ pub fn replay(
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());
-                if let Some(est) = estimator.as_mut()
-                    && !(est.config().skip_truncated && frame.ellipse.truncated)
-                {
-                    est.add_ellipse(stamp.to_nanos(), frame.gaussian);
+                if let Some(est) = estimator.as_mut() {
+                    est.add_ellipse(stamp.to_nanos(), frame.gaussian, frame.ellipse.truncated);
                     write_estimate(
                         est,
                         &mut writer,
