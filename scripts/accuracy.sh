@@ -38,3 +38,5 @@ for s in flyaround tumbling; do
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model.json" | tee "$OUT/tri_${s}_model.md" || true
 done
+"$BIN" triangulate --recording recordings/approach.mcap --subsets 200 --size 50 \
+    --json "$OUT/tri_approach_control.json" | tee "$OUT/tri_approach_control.md"
