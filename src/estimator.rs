@@ -27,6 +27,10 @@ pub struct EstimatorConfig {
     pub max_views: usize,
     /// Largest |ellipse stamp − pose stamp| for a pair (ns).
     pub pose_tolerance_ns: u64,
+    /// How far back from the newest pose poses are kept for pairing (ns). Poses usually arrive
+    /// ahead of the ellipse of the same stamp (the ellipse waits for inference), so this must
+    /// exceed the pipeline's latency plus any camera-to-pose delay.
+    pub pose_history_ns: u64,
     /// Least time between two estimates (ns); 0 estimates on every new view.
     pub min_interval_ns: u64,
     /// Leave out ellipses whose box leaves the image (their Gaussian is truncated, so biased).
@@ -41,6 +45,7 @@ impl Default for EstimatorConfig {
             window: 200,
             max_views: 50,
             pose_tolerance_ns: 5_000_000,
+            pose_history_ns: 2_000_000_000,
             min_interval_ns: 1_000_000_000,
             skip_truncated: true,
             options: Options::default(),
@@ -104,6 +109,9 @@ pub fn intrinsics_from_camera_info(
     Ok(k)
 }
 
+/// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
+pub const MAX_POSES: usize = 10_000;
+
 /// Pairs ellipses with poses and triangulates over a sliding window.
 #[derive(Debug, Clone)]
 pub struct EllipsoidEstimator {
@@ -146,16 +154,19 @@ impl EllipsoidEstimator {
     pub fn add_pose(&mut self, stamp_ns: u64, pose: Pose) {
         self.poses.insert(stamp_ns, pose);
         self.pair_pending();
-        // Poses older than anything that could still pair are dropped.
-        let keep_after = self
-            .pending
-            .keys()
-            .next()
-            .copied()
-            .unwrap_or(stamp_ns)
-            .min(stamp_ns);
-        let cut = keep_after.saturating_sub(self.config.pose_tolerance_ns);
+        // Keep the poses of the last `pose_history_ns` before the newest one: an ellipse whose
+        // inference is still running will look for its pose among them. Bounded in count too,
+        // so that a pose stream with a stalled image stream cannot grow memory.
+        let newest = self.poses.keys().next_back().copied().unwrap_or(stamp_ns);
+        let cut = newest.saturating_sub(
+            self.config
+                .pose_history_ns
+                .max(self.config.pose_tolerance_ns),
+        );
         self.poses = self.poses.split_off(&cut);
+        while self.poses.len() > MAX_POSES {
+            self.poses.pop_first();
+        }
     }
 
     /// Adds an observed ellipse (source pixels) at `stamp_ns`; it joins the window once a pose
@@ -393,6 +404,34 @@ mod tests {
         approx::assert_relative_eq!(marker.scale.x, 0.8, epsilon = 1e-6);
         // No new view: nothing to do.
         assert_eq!(est.maybe_estimate(12_000_000_000).unwrap(), None);
+    }
+
+    /// Regression: poses arriving ahead of their image's ellipse (the usual order in a node,
+    /// where the ellipse waits for inference) were pruned before they could pair.
+    #[test]
+    fn poses_that_arrive_before_their_ellipse_still_pair() {
+        let cam = Camera::speed();
+        let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        est.set_intrinsics(cam.k);
+        let pose = Pose::from_speed([0.8, 0.1, -0.5, 0.3], [0.2, -0.1, 9.0]).unwrap();
+        // A 100 Hz pose stream runs 50 ms ahead of the images.
+        for i in 0..=10u64 {
+            est.add_pose(i * 10_000_000, pose);
+        }
+        let g = project_ellipsoid(&tango, &cam, &pose).unwrap();
+        est.add_ellipse(0, g, false);
+        est.add_ellipse(50_000_000, g, false);
+        assert_eq!(est.window_len(), 2);
+        // Poses older than the history are dropped: an ellipse that old finds none.
+        est.add_pose(10_000_000_000, pose);
+        est.add_ellipse(40_000_000, g, false);
+        assert_eq!(est.window_len(), 2);
+        // The pose buffer is bounded in count.
+        for i in 0..(MAX_POSES as u64 + 10) {
+            est.add_pose(10_000_000_000 + i, pose);
+        }
+        assert_eq!(est.poses.len(), MAX_POSES);
     }
 
     #[test]

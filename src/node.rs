@@ -225,6 +225,31 @@ impl ImageSub {
     }
 }
 
+/// Triangulates the window if the estimator has a new view and the rate allows, and publishes
+/// the estimate with its RViz marker (shared by the ellipse and the pose paths).
+fn publish_estimate(
+    est: &mut EllipsoidEstimator,
+    now_ns: u64,
+    frame_id: &str,
+    estimate_pub: &Publisher<EllipsoidEstimate>,
+    marker_pub: &Publisher<Marker>,
+) {
+    match est.maybe_estimate(now_ns) {
+        Ok(Some(e)) => {
+            let m = estimate_message(&e, frame_id);
+            let marker = estimate_marker(&m);
+            if let Err(e) = estimate_pub.publish(m) {
+                tracing::warn!("cannot publish the ellipsoid: {e:?}");
+            }
+            if let Err(e) = marker_pub.publish(marker) {
+                tracing::debug!("ellipsoid marker not published: {e:?}");
+            }
+        }
+        Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
+        Err(e) => tracing::debug!("no ellipsoid estimate yet: {e}"),
+    }
+}
+
 /// Drains a queue after its first sample `first`: returns the newest sample, how many older
 /// ones were skipped, and the read error that stopped the drain, if any.
 pub fn keep_latest<T, E>(
@@ -463,7 +488,17 @@ pub fn run(
             match pose_from_camera_in_target(&p.pose) {
                 Ok(pose) => {
                     pose_frame.clone_from(&p.header.frame_id);
-                    est.add_pose(p.header.stamp.to_nanos(), pose);
+                    let stamp = p.header.stamp.to_nanos();
+                    est.add_pose(stamp, pose);
+                    // A pose that arrives after its ellipse completes a view now (as in the
+                    // replay), not at the next image.
+                    publish_estimate(
+                        est,
+                        stamp,
+                        &pose_frame,
+                        &ellipsoid_pub,
+                        &ellipsoid_marker_pub,
+                    );
                 }
                 Err(e) => tracing::warn!(
                     "pose {}.{:09} ignored: {e}",
@@ -518,20 +553,13 @@ pub fn run(
         if let Some(est) = estimator.as_mut() {
             let stamp = frame.ellipse.header.stamp.to_nanos();
             est.add_ellipse(stamp, frame.gaussian, frame.ellipse.truncated);
-            match est.maybe_estimate(stamp) {
-                Ok(Some(e)) => {
-                    let m = estimate_message(&e, &pose_frame);
-                    let marker = estimate_marker(&m);
-                    if let Err(e) = ellipsoid_pub.publish(m) {
-                        tracing::warn!("cannot publish the ellipsoid: {e:?}");
-                    }
-                    if let Err(e) = ellipsoid_marker_pub.publish(marker) {
-                        tracing::debug!("ellipsoid marker not published: {e:?}");
-                    }
-                }
-                Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
-                Err(e) => tracing::debug!("no ellipsoid estimate yet: {e}"),
-            }
+            publish_estimate(
+                est,
+                stamp,
+                &pose_frame,
+                &ellipsoid_pub,
+                &ellipsoid_marker_pub,
+            );
         }
         if node.subscription_count(&debug_fq) > 0 {
             let (hm, hw, hh) = pipeline.heatmap();

@@ -269,7 +269,8 @@ pub struct NodeParams {
     pub ellipsoid_marker_topic: String,
     /// `ellipsoid.enabled` (default true), `ellipsoid.window` (200), `ellipsoid.max_views`
     /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
-    /// `ellipsoid.min_baseline_deg` (30): the multi-view triangulation.
+    /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30): the multi-view
+    /// triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
@@ -448,7 +449,10 @@ impl NodeParams {
                     self.ellipsoid.max_views = n;
                 }
             }
-            "ellipsoid.rate" | "ellipsoid.pose_tolerance" | "ellipsoid.min_baseline_deg" => {
+            "ellipsoid.rate"
+            | "ellipsoid.pose_tolerance"
+            | "ellipsoid.pose_history"
+            | "ellipsoid.min_baseline_deg" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
                     ParamValue::Integer(i) => *i as f64,
@@ -464,6 +468,7 @@ impl NodeParams {
                     "ellipsoid.pose_tolerance" => {
                         self.ellipsoid.pose_tolerance_ns = (d * 1e9) as u64
                     }
+                    "ellipsoid.pose_history" => self.ellipsoid.pose_history_ns = (d * 1e9) as u64,
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
@@ -546,6 +551,10 @@ impl NodeParams {
             (
                 "ellipsoid.pose_tolerance".into(),
                 ParamValue::Double(self.ellipsoid.pose_tolerance_ns as f64 * 1e-9),
+            ),
+            (
+                "ellipsoid.pose_history".into(),
+                ParamValue::Double(self.ellipsoid.pose_history_ns as f64 * 1e-9),
             ),
             (
                 "ellipsoid.min_baseline_deg".into(),

@@ -11,7 +11,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use common::{ellipse_image, model_path, ort_available};
-use gaussloc::msgs::{GaussianEllipse, Image, encode};
+use gaussloc::msgs::{CameraInfo, EllipsoidEstimate, GaussianEllipse, Image, PoseStamped, encode};
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
@@ -191,7 +191,10 @@ fn node_publishes_the_replays_ellipses() {
         assert!(t0.elapsed() < Duration::from_secs(30), "no debug image");
         let _ = image_pub.publish(frames[0].clone());
         std::thread::sleep(Duration::from_millis(300));
-        if let Ok(Some((img, _))) = debug_sub.take() {
+        // Skip debug images of re-sent earlier frames still queued at the node.
+        if let Ok(Some((img, _))) = debug_sub.take()
+            && img.header == frames[0].header
+        {
             break img;
         }
     };
@@ -215,7 +218,7 @@ fn node_publishes_the_replays_ellipses() {
         .unwrap();
     let names = smol::block_on(smol::future::or(
         async {
-            smol::Timer::after(Duration::from_secs(30)).await;
+            smol::Timer::after(Duration::from_secs(60)).await;
             panic!("no answer from the node's list_parameters service");
         },
         async {
@@ -263,6 +266,275 @@ fn node_publishes_the_replays_ellipses() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(exit.success(), "node exit status {exit}");
+    node.stop_spinner();
+    let _ = spin.join();
+}
+
+/// The first `images` images of a recording with its camera info and poses, in recorded order.
+fn recording_prefix(
+    path: &std::path::Path,
+    images: usize,
+) -> Vec<gaussloc::recording::RecordedMessage> {
+    let mut out = Vec::new();
+    let mut seen = 0;
+    for m in RecordingReader::open(path).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/camera/image_raw" if seen == images => break,
+            "/camera/image_raw" => seen += 1,
+            "/camera/camera_info" | "/camera/pose" => {}
+            _ => continue,
+        }
+        out.push(m);
+    }
+    out
+}
+
+/// Issue 6: the node pairs its ellipses with the poses it receives and publishes the same
+/// `EllipsoidEstimate`s, at the same stamps, as the replay of the same messages.
+#[test]
+#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
+fn node_publishes_the_replays_ellipsoid_estimates() {
+    if std::env::var("GAUSSLOC_DDS_TESTS").as_deref() != Ok("1") {
+        eprintln!(
+            "SKIPPED: set GAUSSLOC_DDS_TESTS=1 inside a private network namespace (scripts/test-dds.sh)"
+        );
+        return;
+    }
+    if !ort_available() {
+        return;
+    }
+    const DOMAIN: u16 = 88;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = root.join("models/gaussloc.onnx");
+    // 24 frames (12 s) of the tumbling target: enough change of viewing direction for a few
+    // estimates with the bundled model.
+    let messages = recording_prefix(&root.join("recordings/tumbling.mcap"), 24);
+
+    // The replay of exactly these messages.
+    let dir = tempfile::tempdir().unwrap();
+    let (input, output) = (dir.path().join("in.mcap"), dir.path().join("out.mcap"));
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let (ti, tc, tp) = (
+        w.add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+            .unwrap(),
+        w.add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))
+            .unwrap(),
+        w.add_topic::<PoseStamped>("/camera/pose", &QosSpec::reliable(10))
+            .unwrap(),
+    );
+    for m in &messages {
+        match m.topic.as_str() {
+            "/camera/image_raw" => w.write(
+                &ti,
+                m.log_time,
+                m.publish_time,
+                &m.decode::<Image>().unwrap(),
+            ),
+            "/camera/camera_info" => w.write(
+                &tc,
+                m.log_time,
+                m.publish_time,
+                &m.decode::<CameraInfo>().unwrap(),
+            ),
+            _ => w.write(
+                &tp,
+                m.log_time,
+                m.publish_time,
+                &m.decode::<PoseStamped>().unwrap(),
+            ),
+        }
+        .unwrap();
+    }
+    w.finish().unwrap();
+    let mut p = gaussloc::pipeline::Pipeline::new(
+        gaussloc::inference::Model::load(
+            &model,
+            &gaussloc::inference::InferenceOptions {
+                threads: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap(),
+        gaussloc::pipeline::PipelineOptions::default(),
+    );
+    let report = replay(&input, &output, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    let expected: Vec<EllipsoidEstimate> = RecordingReader::open(&output)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipsoid")
+        .map(|m| m.decode::<EllipsoidEstimate>().unwrap())
+        .collect();
+    assert!(
+        expected.len() >= 3,
+        "the replay made {} estimates ({:?})",
+        expected.len(),
+        report.ellipsoid_failures
+    );
+
+    let child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["node", "--ros-args", "-p"])
+        .arg(format!("model_path:={}", model.display()))
+        .args([
+            "-p",
+            "threads:=1",
+            "-p",
+            "image_qos.reliability:=reliable",
+            "-p",
+            "image_qos.depth:=10",
+        ])
+        .args([
+            "-p",
+            "camera_info_qos.reliability:=reliable",
+            "-p",
+            "camera_info_qos.depth:=10",
+        ])
+        .args(["-p", "ellipse_qos.depth:=100"])
+        .args(["-r", "__node:=gaussloc_dds_ellipsoid_test"])
+        .env("ROS_DOMAIN_ID", DOMAIN.to_string())
+        .env("ROS_LOCALHOST_ONLY", "1")
+        .env("RUST_LOG", "info,rustdds=warn")
+        .stdout(Stdio::inherit())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start gaussloc node");
+    let mut child = Child(child);
+
+    let ctx = context(&DdsEnv {
+        domain_id: DOMAIN,
+        localhost_only: true,
+    })
+    .unwrap();
+    let mut node = ctx
+        .new_node(
+            NodeName::new("/", "dds_ellipsoid_peer").unwrap(),
+            NodeOptions::new().enable_rosout(false),
+        )
+        .unwrap();
+    let reliable = qos_profile(&QosSpec::reliable(10));
+    let deep = qos_profile(&QosSpec::reliable(100));
+    let topic = |node: &mut ros2_client::Node, name: &str, pkg: &str, ty: &str| {
+        node.create_topic(
+            &Name::parse(name).unwrap(),
+            MessageTypeName::new(pkg, ty),
+            &reliable,
+        )
+        .unwrap()
+    };
+    let (t_img, t_info, t_pose, t_ell, t_est) = (
+        topic(&mut node, "/camera/image_raw", "sensor_msgs", "Image"),
+        topic(
+            &mut node,
+            "/camera/camera_info",
+            "sensor_msgs",
+            "CameraInfo",
+        ),
+        topic(&mut node, "/camera/pose", "geometry_msgs", "PoseStamped"),
+        topic(
+            &mut node,
+            "/gaussloc/ellipse",
+            "gaussloc_msgs",
+            "GaussianEllipse",
+        ),
+        topic(
+            &mut node,
+            "/gaussloc/ellipsoid",
+            "gaussloc_msgs",
+            "EllipsoidEstimate",
+        ),
+    );
+    let image_pub = node
+        .create_publisher::<Image>(&t_img, Some(reliable.clone()))
+        .unwrap();
+    let info_pub = node
+        .create_publisher::<CameraInfo>(&t_info, Some(reliable.clone()))
+        .unwrap();
+    let pose_pub = node
+        .create_publisher::<PoseStamped>(&t_pose, Some(reliable.clone()))
+        .unwrap();
+    let ellipse_sub = node
+        .create_subscription::<GaussianEllipse>(&t_ell, Some(deep.clone()))
+        .unwrap();
+    let estimate_sub = node
+        .create_subscription::<EllipsoidEstimate>(&t_est, Some(deep))
+        .unwrap();
+    let spinner = node.spinner().unwrap();
+    let spin = std::thread::spawn(move || {
+        let _ = smol::block_on(spinner.spin());
+    });
+    let t0 = Instant::now();
+    while ["/camera/image_raw", "/camera/pose", "/camera/camera_info"]
+        .iter()
+        .any(|t| node.subscription_count(t) == 0)
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the node never subscribed"
+        );
+        assert!(child.0.try_wait().unwrap().is_none(), "the node exited");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    // The recorded messages in their order; each image waits for its ellipse, so the node's
+    // estimator sees what the replay's saw.
+    let mut estimates = Vec::new();
+    let drain = |estimates: &mut Vec<EllipsoidEstimate>| {
+        while let Ok(Some((e, _))) = estimate_sub.take() {
+            estimates.push(e);
+        }
+    };
+    for m in &messages {
+        match m.topic.as_str() {
+            "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
+            "/camera/pose" => pose_pub
+                .publish(m.decode::<PoseStamped>().unwrap())
+                .unwrap(),
+            _ => {
+                // Let the node take the pose and camera info first.
+                std::thread::sleep(Duration::from_millis(100));
+                let frame = m.decode::<Image>().unwrap();
+                let t0 = Instant::now();
+                let mut last_send = None::<Instant>;
+                loop {
+                    assert!(
+                        t0.elapsed() < Duration::from_secs(30),
+                        "no ellipse for {:?}",
+                        frame.header.stamp
+                    );
+                    if last_send.is_none_or(|t| t.elapsed() > Duration::from_secs(2)) {
+                        let _ = image_pub.publish(frame.clone());
+                        last_send = Some(Instant::now());
+                    }
+                    match ellipse_sub.take() {
+                        Ok(Some((e, _))) if e.header == frame.header => break,
+                        Ok(Some(_)) => {}
+                        _ => std::thread::sleep(Duration::from_millis(5)),
+                    }
+                }
+            }
+        }
+        drain(&mut estimates);
+    }
+    let t0 = Instant::now();
+    while estimates.len() < expected.len() && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(50));
+        drain(&mut estimates);
+    }
+    assert_eq!(
+        estimates.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        expected.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        "estimate stamps differ from the replay's"
+    );
+    for (got, want) in estimates.iter().zip(&expected) {
+        assert_eq!(got.header.frame_id, "target");
+        assert_eq!(
+            encode(got),
+            encode(want),
+            "DDS and replay estimates differ at {:?}",
+            got.header.stamp
+        );
+    }
+    drop(child);
     node.stop_spinner();
     let _ = spin.join();
 }

@@ -3,13 +3,15 @@
     python -m gaussloc_train.train --data ROOT --out RUN_DIR [--encoder resnet18]
         [--net-size 256x160] [--epochs 30] [--batch-size 8] [--lr 1e-3]
         [--loss w+js|w|js] [--lambda-js 1.0] [--seed 0] [--threads 2]
-        [--max-train N] [--resume]
+        [--max-train N] [--resume] [--init OTHER_RUN/best.pt]
 
 Writes RUN_DIR/metrics.jsonl (one line per epoch), RUN_DIR/last.pt after every
 epoch and RUN_DIR/best.pt (lowest validation loss).  ``--resume`` continues
 from last.pt exactly (model, optimiser, scheduler, RNG states; the data order
-and augmentation are functions of (seed, epoch, index)).  The test split is
-never read.
+and augmentation are functions of (seed, epoch, index)).  ``--init`` starts a
+new run from another run's weights (fine-tuning a longer schedule on top of a
+shorter one); the architecture arguments must match.  The test split is never
+read.
 """
 
 import argparse
@@ -68,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--max-train", type=int, default=None)
     ap.add_argument("--max-val", type=int, default=None)
     ap.add_argument("--resume", action="store_true", help="continue from RUN_DIR/last.pt")
+    ap.add_argument("--init", default=None,
+                    help="warm start: model weights from this checkpoint (.pt), fresh optimiser and schedule; "
+                         "the architecture must match")
     ap.add_argument("--stop-after", type=int, default=None,
                     help="leave after this many epochs in this invocation (time-sliced jobs; --resume to go on)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -101,6 +106,24 @@ def raster_iou(mu_a, s_a, mu_b, s_b, width: int, height: int) -> float:
     b = ellipse_mask(mu_b, s_b, width, height)
     union = np.logical_or(a, b).sum()
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
+
+
+ARCHITECTURE_ARGS = ("encoder", "decoder_channels", "net_size", "resize")
+
+
+def load_init_weights(model: torch.nn.Module, path: Path, cfg: dict) -> None:
+    """Load only the model weights of another run's checkpoint (``--init``).
+
+    Refuses, naming the argument, a checkpoint whose architecture differs from this run's: a
+    silently partial load would train a different network than the one the args describe."""
+    if not path.is_file():
+        raise SystemExit(f"--init {path}: no such checkpoint")
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    saved = ckpt.get("args", {})
+    for key in ARCHITECTURE_ARGS:
+        if key in saved and str(saved[key]) != str(cfg[key]):
+            raise SystemExit(f"--init {path}: checkpoint has {key}={saved[key]!r}, this run {cfg[key]!r}")
+    model.load_state_dict(ckpt["model"])
 
 
 def save_atomic(obj, path: Path) -> None:
@@ -187,6 +210,9 @@ def run(args: argparse.Namespace) -> Path:
         start_epoch, best_val = ckpt["epoch"], ckpt["best_val"]
         print(f"resumed from {last_path} after epoch {start_epoch}")
     else:
+        if args.init:
+            load_init_weights(model, Path(args.init), cfg)
+            print(f"initialised weights from {args.init}")
         (out / "args.json").write_text(json.dumps(cfg, indent=1))
     # Drop log lines of epochs that will be (re)computed.
     if log_path.exists():

@@ -8,6 +8,10 @@ cd "$ROOT"
 DATA="${DATA:-data/sim6k}"
 RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
+# Second stage: a fresh one-cycle schedule on top of the first stage's weights (--init), so a
+# session-limited CPU budget can extend training without restarting it.  0 = no second stage.
+FT_RUN="${FT_RUN:-runs/bundled-ft}"
+FT_EPOCHS="${FT_EPOCHS:-7}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
@@ -23,4 +27,11 @@ done
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" \
     --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
     --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads "${THREADS:-1}" --resume
-.venv/bin/python -m gaussloc_train.export --checkpoint "$RUN/best.pt" --out models/gaussloc.onnx
+BEST="$RUN/best.pt"
+if [ "$FT_EPOCHS" -gt 0 ]; then
+    .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$FT_RUN" --init "$RUN/best.pt" \
+        --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
+        --epochs "$FT_EPOCHS" --batch-size 8 --lr 1e-3 --loss w+js --lambda-js 1 --seed 1 --threads "${THREADS:-1}" --resume
+    BEST="$FT_RUN/best.pt"
+fi
+.venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
