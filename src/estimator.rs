@@ -141,6 +141,15 @@ impl EllipsoidEstimator {
         &self.config
     }
 
+    /// Changes the settings (a running node's `ros2 param set`); the window and the poses are
+    /// kept, so the next estimate uses the new settings on the views already gathered.
+    pub fn set_config(&mut self, config: EstimatorConfig) {
+        self.config = config;
+        while self.window.len() > self.config.window {
+            self.window.pop_front();
+        }
+    }
+
     /// Views currently in the window.
     pub fn window_len(&self) -> usize {
         self.window.len()

@@ -5,8 +5,9 @@
 //!   participant to the loopback interface ([`DdsEnv::from_env`]). ros2-client reads neither, so
 //!   the node builds the `DomainParticipant` itself.
 //! * **Parameters** ([`crate::params::NodeParams`]) are declared on the node, so `ros2 param
-//!   list/get` shows them; they are read once at start-up (a `set` is refused: restart the node
-//!   to change them).
+//!   list/get` shows them. `ros2 param set` applies the
+//!   [`RUNTIME_PARAMETERS`](crate::params::RUNTIME_PARAMETERS) from the next frame (validated
+//!   first); the others are read once at start-up and a `set` of them is refused.
 //! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
 //!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
@@ -19,8 +20,8 @@
 //!   and the DDS entities are dropped in order so that RustDDS announces the node's departure.
 
 use std::net::{IpAddr, Ipv4Addr};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use ros2_client::dds::rustdds::DomainParticipantBuilder;
@@ -38,8 +39,8 @@ use crate::estimator::{
 use crate::msgs::{
     CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
 };
-use crate::params::{NodeNames, NodeParams, ParamValue};
-use crate::pipeline::{FrameResult, Pipeline, PipelineError};
+use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
+use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
 use crate::preprocess::{Decoder, ImageView};
 use crate::qos::{Durability, QosSpec, Reliability};
 
@@ -153,6 +154,21 @@ fn to_ros_value(v: &ParamValue) -> ParameterValue {
     }
 }
 
+/// A ROS parameter value as ours; `None` for the types no parameter of the node has.
+fn from_ros_value(v: &ParameterValue) -> Option<ParamValue> {
+    Some(match v {
+        ParameterValue::Boolean(b) => ParamValue::Bool(*b),
+        ParameterValue::Integer(i) => ParamValue::Integer(*i),
+        ParameterValue::Double(d) => ParamValue::Double(*d),
+        ParameterValue::String(s) => ParamValue::String(s.clone()),
+        ParameterValue::BooleanArray(v) => ParamValue::BoolArray(v.clone()),
+        ParameterValue::IntegerArray(v) => ParamValue::IntegerArray(v.clone()),
+        ParameterValue::DoubleArray(v) => ParamValue::DoubleArray(v.clone()),
+        ParameterValue::StringArray(v) => ParamValue::StringArray(v.clone()),
+        ParameterValue::NotSet | ParameterValue::ByteArray(_) => return None,
+    })
+}
+
 fn create_err(what: impl Into<String>) -> impl FnOnce(String) -> NodeError {
     let what = what.into();
     move |detail| NodeError::Create { what, detail }
@@ -225,6 +241,34 @@ impl ImageSub {
     }
 }
 
+/// Applies the parameter changes accepted since the last frame (see [`RUNTIME_PARAMETERS`]).
+fn apply_parameter_changes(
+    changes: &Mutex<Vec<(String, ParamValue)>>,
+    live: &mut NodeParams,
+    pipeline: &mut Pipeline,
+    estimator: Option<&mut EllipsoidEstimator>,
+    node: &ros2_client::Node,
+) {
+    let pending = match changes.lock() {
+        Ok(mut q) if !q.is_empty() => std::mem::take(&mut *q),
+        _ => return,
+    };
+    for (name, value) in &pending {
+        match live.set(name, value) {
+            Ok(()) => rosout!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
+            Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
+        }
+    }
+    pipeline.set_options(PipelineOptions {
+        confidence: live.confidence,
+        truncation_aware: live.truncation_aware,
+        ..pipeline.options()
+    });
+    if let Some(est) = estimator {
+        est.set_config(live.ellipsoid);
+    }
+}
+
 /// Triangulates the window if the estimator has a new view and the rate allows, and publishes
 /// the estimate with its RViz marker (shared by the ellipse and the pose paths).
 fn publish_estimate(
@@ -285,17 +329,47 @@ pub fn run(
     for (name, value) in params.to_parameters() {
         options = options.declare_parameter(&name, to_ros_value(&value));
     }
-    // The validator also sees the declarations: accept them until the node exists.
+    // `ros2 param set`: the validator checks a change against a copy of the parameters (so a
+    // bad value is refused with the same message as on the command line), the set action queues
+    // it for the processing loop. Both also see the declarations: accept them until the node
+    // exists.
     let locked = Arc::new(AtomicBool::new(false));
-    let lock = Arc::clone(&locked);
-    options = options.parameter_validator(Box::new(move |name: &str, _v: &ParameterValue| {
+    let accepted = Arc::new(Mutex::new(params.clone()));
+    let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
+    let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
+    options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
-            Ok(())
-        } else {
-            Err(format!(
-                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it"
-            ))
+            return Ok(());
         }
+        if !is_runtime_parameter(name) {
+            return Err(format!(
+                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it \
+                 (changeable while running: {})",
+                RUNTIME_PARAMETERS.join(", ")
+            ));
+        }
+        let value = from_ros_value(v).ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
+        let mut trial = view.lock().map_err(|_| "parameter state poisoned".to_string())?.clone();
+        trial.set(name, &value).map_err(|e| e.to_string())
+    }));
+    let (lock, view, queue) = (
+        Arc::clone(&locked),
+        Arc::clone(&accepted),
+        Arc::clone(&changes),
+    );
+    options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
+        if !lock.load(Ordering::SeqCst) || !is_runtime_parameter(name) {
+            return Ok(());
+        }
+        let value = from_ros_value(v)
+            .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
+        if let Ok(mut p) = view.lock() {
+            p.set(name, &value).map_err(|e| e.to_string())?;
+        }
+        if let Ok(mut q) = queue.lock() {
+            q.push((name.to_string(), value));
+        }
+        Ok(())
     }));
     let node_name = NodeName::new(&names.namespace, &names.name)
         .map_err(|e| create_err("the node name")(format!("{e:?}")))?;
@@ -463,7 +537,15 @@ pub fn run(
     let mut camera_info: Option<CameraInfo> = None;
     let mut debug_decoder = Decoder::new();
     let mut last_report = Instant::now();
+    let mut live = params.clone();
     while !stop.load(Ordering::SeqCst) {
+        apply_parameter_changes(
+            &changes,
+            &mut live,
+            &mut pipeline,
+            estimator.as_mut(),
+            &node,
+        );
         // Wait for a sample (at most 100 ms, to notice the stop flag).
         let first = smol::block_on(smol::future::or(
             async { Some(image_sub.wait().await) },
@@ -576,7 +658,7 @@ pub fn run(
         }
         if node.subscription_count(&marker_fq) > 0
             && let Some(info) = &camera_info
-            && let Some(m) = debug_image::marker(&frame.ellipse, info, params.marker_depth)
+            && let Some(m) = debug_image::marker(&frame.ellipse, info, live.marker_depth)
             && let Err(e) = marker_pub.publish(m)
         {
             tracing::debug!("marker not published: {e:?}");

@@ -275,6 +275,25 @@ pub struct NodeParams {
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
 
+/// The parameters a running node accepts from `ros2 param set` (and applies from the next
+/// frame). The others — model, topics, QoS, threads, execution provider, resize, window size —
+/// build the node's entities at start-up; changing them is refused with a message that says so.
+pub const RUNTIME_PARAMETERS: &[&str] = &[
+    "confidence",
+    "truncation_aware",
+    "marker_depth",
+    "ellipsoid.rate",
+    "ellipsoid.max_views",
+    "ellipsoid.pose_tolerance",
+    "ellipsoid.pose_history",
+    "ellipsoid.min_baseline_deg",
+];
+
+/// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
+pub fn is_runtime_parameter(name: &str) -> bool {
+    RUNTIME_PARAMETERS.contains(&name)
+}
+
 impl Default for NodeParams {
     fn default() -> Self {
         Self {

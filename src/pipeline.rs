@@ -149,6 +149,19 @@ impl Pipeline {
         &self.stages.model
     }
 
+    /// The options in force.
+    pub fn options(&self) -> PipelineOptions {
+        self.stages.options
+    }
+
+    /// Changes the options (a running node's `ros2 param set`), from the next frame on.
+    pub fn set_options(&mut self, options: PipelineOptions) {
+        if options.resize != self.stages.options.resize {
+            self.stages.pre = Preprocessor::new(self.stages.model.spec(), options.resize);
+        }
+        self.stages.options = options;
+    }
+
     /// The resize mode in use.
     pub fn resize_mode(&self) -> ResizeMode {
         self.stages.pre.mode()

@@ -16,7 +16,10 @@ use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
-use ros2_client::rcl_interfaces::{ListParametersRequest, ListParametersResponse};
+use ros2_client::parameters::{Parameter, ParameterValue, raw};
+use ros2_client::rcl_interfaces::{
+    ListParametersRequest, ListParametersResponse, SetParametersRequest, SetParametersResponse,
+};
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
 
 const DOMAIN: u16 = 87;
@@ -247,6 +250,82 @@ fn node_publishes_the_replays_ellipses() {
     ] {
         assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
     }
+
+    // `ros2 param set` (rcl_interfaces/SetParameters): a run-time parameter is applied from the
+    // next frame; a start-up one and an invalid value are refused with a reason.
+    let svc_qos = qos_profile(&QosSpec::reliable(1));
+    let setter = node
+        .create_client::<SetParametersRequest, SetParametersResponse>(
+            ServiceMapping::Enhanced,
+            &Name::new("/gaussloc_dds_test", "set_parameters").unwrap(),
+            &ServiceTypeName::new("rcl_interfaces", "SetParameters"),
+            svc_qos.clone(),
+            svc_qos,
+        )
+        .unwrap();
+    let param = |name: &str, value: ParameterValue| -> raw::Parameter {
+        Parameter {
+            name: name.into(),
+            value,
+        }
+        .into()
+    };
+    let results = smol::block_on(smol::future::or(
+        async {
+            smol::Timer::after(Duration::from_secs(60)).await;
+            panic!("no answer from the node's set_parameters service");
+        },
+        async {
+            setter.wait_for_service(&node).await;
+            let id = setter
+                .async_send_request(SetParametersRequest {
+                    parameter: vec![
+                        param("confidence", ParameterValue::Boolean(false)),
+                        param("threads", ParameterValue::Integer(3)),
+                        param("ellipsoid.rate", ParameterValue::Double(-1.0)),
+                    ],
+                })
+                .await
+                .unwrap();
+            setter.async_receive_response(id).await.unwrap().results
+        },
+    ));
+    assert_eq!(results.len(), 3);
+    assert!(results[0].successful, "confidence: {}", results[0].reason);
+    assert!(!results[1].successful);
+    assert!(
+        results[1].reason.contains("start-up only"),
+        "{}",
+        results[1].reason
+    );
+    assert!(!results[2].successful);
+    assert!(
+        results[2].reason.contains("ellipsoid.rate"),
+        "{}",
+        results[2].reason
+    );
+    // The next ellipse has no confidence (NaN), the values are otherwise the same.
+    let t0 = Instant::now();
+    let after = loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no ellipse after the parameter change"
+        );
+        let _ = image_pub.publish(frames[1].clone());
+        std::thread::sleep(Duration::from_millis(300));
+        let mut newest = None;
+        while let Ok(Some((e, _))) = ellipse_sub.take() {
+            newest = Some(e);
+        }
+        if let Some(e) = newest
+            && e.header == frames[1].header
+            && e.confidence.is_nan()
+        {
+            break e;
+        }
+    };
+    assert_eq!(after.mean, expected[1].mean);
+    assert!(expected[1].confidence.is_finite());
 
     // Clean shutdown on SIGINT.
     let status = Command::new("kill")
