@@ -8,4 +8,12 @@ set -eu
 cd "$(dirname "$0")/.."
 # Build first: there is no registry inside the namespace.
 cargo test --offline --test dds_node --no-run
-exec unshare -n sh -c 'ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; exec env GAUSSLOC_DDS_TESTS=1 cargo test --offline --test dds_node -- --include-ignored --test-threads=1'
+# Inside: the Rust DDS tests, then the Cyclone DDS interop test (a second DDS implementation,
+# the one under rmw_cyclonedds_cpp, talking to the node) when the venv has cyclonedds.
+PYTEST=""
+if [ -x .venv/bin/python ] && .venv/bin/python -c 'import cyclonedds, pytest' 2>/dev/null; then
+    PYTEST="&& GAUSSLOC_BIN=target/debug/gaussloc .venv/bin/python -m pytest -q tests/python/test_dds_interop.py"
+else
+    echo "test-dds.sh: .venv lacks cyclonedds/pytest (scripts/setup.sh installs them); interop test not run" >&2
+fi
+exec unshare -n sh -c "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; export GAUSSLOC_DDS_TESTS=1; cargo test --offline --test dds_node -- --include-ignored --test-threads=1 $PYTEST"
