@@ -965,6 +965,29 @@ other_node:
         assert_eq!(p.image_qos.depth, 1);
     }
 
+    /// Every run-time parameter is a declared parameter that `set` accepts (a typo in the list
+    /// would make it silently unsettable), and start-up ones are not in it.
+    #[test]
+    fn runtime_parameters_are_declared_and_settable() {
+        let declared: std::collections::BTreeMap<String, ParamValue> =
+            NodeParams::default().to_parameters().into_iter().collect();
+        for name in RUNTIME_PARAMETERS {
+            let value = declared
+                .get(*name)
+                .unwrap_or_else(|| panic!("{name} not declared"));
+            NodeParams::default().set(name, value).unwrap();
+        }
+        for name in [
+            "model_path",
+            "image_topic",
+            "threads",
+            "image_qos.depth",
+            "ellipsoid.window",
+        ] {
+            assert!(!is_runtime_parameter(name), "{name}");
+        }
+    }
+
     #[test]
     fn key_matching() {
         assert!(key_matches("/**", "/a/gaussloc"));

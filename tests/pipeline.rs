@@ -152,3 +152,38 @@ fn deterministic_across_runs_and_thread_counts() {
     assert_eq!(one, run(1));
     assert_eq!(one, run(2));
 }
+
+/// `ros2 param set` on a running node goes through `set_options`: the change applies from the
+/// next frame, and a resize change rebuilds the resampling plan (same as a new pipeline).
+#[test]
+fn set_options_applies_from_the_next_frame() {
+    if !ort_available() {
+        return;
+    }
+    use gaussloc::pipeline::PipelineOptions;
+    use gaussloc::transform::ResizeMode;
+    let img = ellipse_image(1, 320, 200, (200.0, 90.0));
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let before = p.process_image(&img).unwrap();
+    assert!(before.ellipse.confidence.is_finite());
+    p.set_options(PipelineOptions {
+        confidence: false,
+        ..p.options()
+    });
+    let after = p.process_image(&img).unwrap();
+    assert!(after.ellipse.confidence.is_nan());
+    assert_eq!(after.ellipse.mean, before.ellipse.mean);
+
+    let stretch = PipelineOptions {
+        resize: Some(ResizeMode::Stretch),
+        ..p.options()
+    };
+    p.set_options(stretch);
+    assert_eq!(p.resize_mode(), ResizeMode::Stretch);
+    let mut fresh =
+        gaussloc::pipeline::Pipeline::new(common::load("gray_letterbox.onnx", 1), stretch);
+    assert_eq!(
+        encode(&p.process_image(&img).unwrap().ellipse),
+        encode(&fresh.process_image(&img).unwrap().ellipse)
+    );
+}
