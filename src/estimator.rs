@@ -35,6 +35,9 @@ pub struct EstimatorConfig {
     pub min_interval_ns: u64,
     /// Leave out ellipses whose box leaves the image (their Gaussian is truncated, so biased).
     pub skip_truncated: bool,
+    /// Leave out ellipses whose `confidence` (1 − JS divergence between the heatmap and its
+    /// Gaussian) is below this; 0 keeps all. A NaN confidence (not computed) is never gated.
+    pub min_confidence: f64,
     /// Triangulation options.
     pub options: Options,
 }
@@ -48,6 +51,7 @@ impl Default for EstimatorConfig {
             pose_history_ns: 2_000_000_000,
             min_interval_ns: 1_000_000_000,
             skip_truncated: true,
+            min_confidence: 0.0,
             options: Options::default(),
         }
     }
@@ -180,9 +184,10 @@ impl EllipsoidEstimator {
 
     /// Adds an observed ellipse (source pixels) at `stamp_ns`; it joins the window once a pose
     /// within the tolerance is known. A `truncated` one (its box leaves the image) is ignored
-    /// when [`EstimatorConfig::skip_truncated`] is set.
-    pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool) {
-        if truncated && self.config.skip_truncated {
+    /// when [`EstimatorConfig::skip_truncated`] is set, one whose `confidence` is below
+    /// [`EstimatorConfig::min_confidence`] always.
+    pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool, confidence: f64) {
+        if (truncated && self.config.skip_truncated) || confidence < self.config.min_confidence {
             return;
         }
         self.pending.insert(stamp_ns, g);
@@ -391,6 +396,7 @@ mod tests {
                 stamp,
                 project_ellipsoid(&tango, &cam, &pose).unwrap(),
                 false,
+                f64::NAN,
             );
             // The pose arrives 2 ms late (and after its ellipse): still paired.
             est.add_pose(stamp + 2_000_000, pose);
@@ -429,12 +435,12 @@ mod tests {
             est.add_pose(i * 10_000_000, pose);
         }
         let g = project_ellipsoid(&tango, &cam, &pose).unwrap();
-        est.add_ellipse(0, g, false);
-        est.add_ellipse(50_000_000, g, false);
+        est.add_ellipse(0, g, false, 0.9);
+        est.add_ellipse(50_000_000, g, false, 0.9);
         assert_eq!(est.window_len(), 2);
         // Poses older than the history are dropped: an ellipse that old finds none.
         est.add_pose(10_000_000_000, pose);
-        est.add_ellipse(40_000_000, g, false);
+        est.add_ellipse(40_000_000, g, false, 0.9);
         assert_eq!(est.window_len(), 2);
         // The pose buffer is bounded in count.
         for i in 0..(MAX_POSES as u64 + 10) {
@@ -449,11 +455,23 @@ mod tests {
         assert_eq!(est.maybe_estimate(0), Err(EstimatorError::NoIntrinsics));
         est.set_intrinsics(Camera::speed().k);
         let g = Gaussian2::from_arrays([960.0, 600.0], [[100.0, 0.0], [0.0, 50.0]]).unwrap();
-        est.add_ellipse(10_000_000_000, g, false);
+        est.add_ellipse(10_000_000_000, g, false, 0.9);
         // Truncated ellipses are left out by default.
-        est.add_ellipse(20_000_000_000, g, true);
+        est.add_ellipse(20_000_000_000, g, true, 0.9);
         est.add_pose(20_000_000_000, Pose::identity());
         assert_eq!(est.window_len(), 0);
+        // Confidence gating: below the threshold left out, NaN (not computed) kept.
+        let mut gated = EllipsoidEstimator::new(EstimatorConfig {
+            min_confidence: 0.95,
+            ..Default::default()
+        });
+        gated.set_intrinsics(Camera::speed().k);
+        gated.add_pose(1_000, Pose::identity());
+        gated.add_ellipse(1_000, g, false, 0.94);
+        assert_eq!(gated.window_len(), 0);
+        gated.add_ellipse(1_000, g, false, 0.96);
+        gated.add_ellipse(1_001, g, false, f64::NAN);
+        assert_eq!(gated.window_len(), 2);
         let bad = msgs::Pose {
             orientation: msgs::Quaternion {
                 x: 0.0,

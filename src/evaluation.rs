@@ -37,6 +37,8 @@ pub struct KeyedEllipse {
     pub key: String,
     pub ellipse: Ellipse,
     pub image_size: Option<(u32, u32)>,
+    /// The message's `confidence` (MCAP input; `None` when NaN, i.e. not computed, or JSON).
+    pub confidence: Option<f64>,
 }
 
 /// The key of a stamped message: `sec.nanosec`.
@@ -75,6 +77,7 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<Vec<KeyedEllipse>, Eval
                 },
                 image_size: (m.image_width > 0 && m.image_height > 0)
                     .then_some((m.image_width, m.image_height)),
+                confidence: m.confidence.is_finite().then_some(m.confidence),
             });
         }
         if out.is_empty() {
@@ -105,6 +108,7 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<Vec<KeyedEllipse>, Eval
                 key: row.filename,
                 ellipse: row.ellipse,
                 image_size: None,
+                confidence: None,
             })
         })
         .collect()
@@ -188,6 +192,7 @@ mod tests {
                 angle: 0.0,
             },
             image_size: None,
+            confidence: None,
         }
     }
 

@@ -634,7 +634,12 @@ pub fn run(
         }
         if let Some(est) = estimator.as_mut() {
             let stamp = frame.ellipse.header.stamp.to_nanos();
-            est.add_ellipse(stamp, frame.gaussian, frame.ellipse.truncated);
+            est.add_ellipse(
+                stamp,
+                frame.gaussian,
+                frame.ellipse.truncated,
+                frame.ellipse.confidence,
+            );
             publish_estimate(
                 est,
                 stamp,

@@ -269,8 +269,8 @@ pub struct NodeParams {
     pub ellipsoid_marker_topic: String,
     /// `ellipsoid.enabled` (default true), `ellipsoid.window` (200), `ellipsoid.max_views`
     /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
-    /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30): the multi-view
-    /// triangulation.
+    /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30),
+    /// `ellipsoid.min_confidence` (0.0): the multi-view triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
@@ -287,6 +287,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.pose_tolerance",
     "ellipsoid.pose_history",
     "ellipsoid.min_baseline_deg",
+    "ellipsoid.min_confidence",
 ];
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
@@ -471,6 +472,7 @@ impl NodeParams {
             "ellipsoid.rate"
             | "ellipsoid.pose_tolerance"
             | "ellipsoid.pose_history"
+            | "ellipsoid.min_confidence"
             | "ellipsoid.min_baseline_deg" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
@@ -488,6 +490,10 @@ impl NodeParams {
                         self.ellipsoid.pose_tolerance_ns = (d * 1e9) as u64
                     }
                     "ellipsoid.pose_history" => self.ellipsoid.pose_history_ns = (d * 1e9) as u64,
+                    "ellipsoid.min_confidence" if d > 1.0 => {
+                        return Err(invalid(&d.to_string(), "must be in [0, 1]".into()));
+                    }
+                    "ellipsoid.min_confidence" => self.ellipsoid.min_confidence = d,
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
@@ -574,6 +580,10 @@ impl NodeParams {
             (
                 "ellipsoid.pose_history".into(),
                 ParamValue::Double(self.ellipsoid.pose_history_ns as f64 * 1e-9),
+            ),
+            (
+                "ellipsoid.min_confidence".into(),
+                ParamValue::Double(self.ellipsoid.min_confidence),
             ),
             (
                 "ellipsoid.min_baseline_deg".into(),

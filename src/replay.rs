@@ -316,7 +316,12 @@ pub fn replay(
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());
                 if let Some(est) = estimator.as_mut() {
-                    est.add_ellipse(stamp.to_nanos(), frame.gaussian, frame.ellipse.truncated);
+                    est.add_ellipse(
+                        stamp.to_nanos(),
+                        frame.gaussian,
+                        frame.ellipse.truncated,
+                        frame.ellipse.confidence,
+                    );
                     write_estimate(
                         est,
                         &mut writer,

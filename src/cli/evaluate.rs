@@ -75,6 +75,7 @@ fn rubino_baseline(poses: &Path) -> Result<Vec<KeyedEllipse>> {
                 key: name.to_string(),
                 ellipse: e,
                 image_size: None,
+                confidence: None,
             }),
             Err(e) => eprintln!("{}: row {i} ({name}): {e}", poses.display()),
         }

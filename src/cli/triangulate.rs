@@ -60,6 +60,10 @@ pub struct TriangulateArgs {
     /// Keep views whose ellipse leaves the image (truncated Gaussians are biased).
     #[arg(long)]
     keep_truncated: bool,
+    /// Leave out views whose ellipse `confidence` is below this (MCAP ellipses only; the node's
+    /// `ellipsoid.min_confidence`).
+    #[arg(long, default_value_t = 0.0)]
+    min_confidence: f64,
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -124,6 +128,9 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             let (w, h) = e.image_size.unwrap_or(size);
             g.leaves_image(w, h)
         } {
+            continue;
+        }
+        if e.confidence.is_some_and(|c| c < args.min_confidence) {
             continue;
         }
         views.push(View::new(g, k * pose.extrinsic_matrix()));
