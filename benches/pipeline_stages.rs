@@ -1,0 +1,119 @@
+//! Where the pipeline's time goes, from its own per-stage clocks (`FrameResult::timings`), with
+//! bare ONNX Runtime inference of the same model on the same tensor interleaved frame by frame
+//! (so both see the same cache and machine state). Complements `benches/pipeline.rs`, whose
+//! stage benches run each stage in isolation.
+//!
+//! ```text
+//! cargo bench --bench pipeline_stages                       # bundled model
+//! GAUSSLOC_BENCH_MODEL=path/to/model.onnx cargo bench --bench pipeline_stages
+//! ```
+//!
+//! Two 1920×1200 mono8 frames: a large blob reaching the image border (the network's Gaussian
+//! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
+//! (plain E-DSNT). One intra-op thread; medians of 60 frames after 5 warm-up.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use gaussloc::inference::{InferenceOptions, Model};
+use gaussloc::msgs::{Header, Image, Time};
+use gaussloc::pipeline::{Pipeline, PipelineOptions};
+
+const W: u32 = 1920;
+const H: u32 = 1200;
+const FRAMES: usize = 60;
+const WARM_UP: usize = 5;
+
+fn model_path() -> PathBuf {
+    std::env::var_os("GAUSSLOC_BENCH_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/gaussloc.onnx"))
+}
+
+/// A blob of standard deviations `sx`, `sy` px at (`cx`, `cy`) over noise.
+fn frame(cx: f32, cy: f32, sx: f32, sy: f32) -> Image {
+    let mut data = Vec::with_capacity((W * H) as usize);
+    let mut rng = 0x2545_f491_u32;
+    for y in 0..H {
+        for x in 0..W {
+            rng ^= rng << 13;
+            rng ^= rng >> 17;
+            rng ^= rng << 5;
+            let (dx, dy) = ((x as f32 - cx) / sx, (y as f32 - cy) / sy);
+            let v = 20.0 + 200.0 * (-(dx * dx + dy * dy)).exp() + (rng % 8) as f32;
+            data.push(v as u8);
+        }
+    }
+    Image::mono8(Header::new(Time::new(1, 0), "camera_optical"), W, H, data)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let options = InferenceOptions {
+        threads: 1,
+        ..Default::default()
+    };
+    let load = || {
+        Model::load(model_path(), &options)
+            .expect("load the benchmark model (is ONNX Runtime installed? scripts/setup_python.sh)")
+    };
+    println!(
+        "model {}, 1 intra-op thread, {FRAMES} frames of 1920×1200 mono8",
+        model_path().display()
+    );
+    println!(
+        "| frame | whole pipeline | pre-process | inference | E-DSNT (+ untruncate) | confidence + message | bare ORT, interleaved | overhead |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for (name, img) in [
+        (
+            "large blob at the border",
+            frame(1100.0, 500.0, 300.0, 180.0),
+        ),
+        ("small centred blob", frame(960.0, 600.0, 60.0, 40.0)),
+    ] {
+        let mut pipeline = Pipeline::new(load(), PipelineOptions::default());
+        let mut bare = load();
+        pipeline.process_image(&img).unwrap();
+        let input = pipeline.input_tensor().to_vec();
+        let mut out = Vec::new();
+        let mut rows: [Vec<f64>; 6] = Default::default();
+        for k in 0..(WARM_UP + FRAMES) {
+            let t = Instant::now();
+            let f = pipeline.process_image(&img).unwrap();
+            let total = t.elapsed().as_secs_f64() * 1e3;
+            let t = Instant::now();
+            bare.run(&input, &mut out).unwrap();
+            let b = t.elapsed().as_secs_f64() * 1e3;
+            if k < WARM_UP {
+                continue;
+            }
+            let ms = |d: std::time::Duration| d.as_secs_f64() * 1e3;
+            for (row, v) in rows.iter_mut().zip([
+                total,
+                ms(f.timings.preprocess),
+                ms(f.timings.inference),
+                ms(f.timings.edsnt),
+                ms(f.timings.postprocess),
+                b,
+            ]) {
+                row.push(v);
+            }
+        }
+        let m: Vec<f64> = rows.into_iter().map(median).collect();
+        println!(
+            "| {name} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % |",
+            m[0],
+            m[1],
+            m[2],
+            m[3],
+            m[4],
+            m[5],
+            100.0 * (m[0] / m[5] - 1.0)
+        );
+    }
+}
