@@ -1,0 +1,117 @@
+//! Test helper (used by `tests/python/test_recording_independent.py`): writes a small,
+//! deterministic multi-topic recording for independent readers to check.
+//!
+//! ```text
+//! cargo run --example write_sample_recording -- OUT.mcap
+//! ```
+//!
+//! Contents (N = 10 frames, frame i at t = 1_700_000_000 s + i × 100 ms):
+//! * `/camera/image_raw` — `sensor_msgs/msg/Image`, 64×48 mono8, pixel (x, y) = (x + y + i) mod 256,
+//!   frame `camera_optical`, QoS sensor data;
+//! * `/camera/camera_info` — `sensor_msgs/msg/CameraInfo`, pinhole fx = fy = 100, cx = 31.5,
+//!   cy = 23.5, QoS reliable 10;
+//! * `/gaussloc/ellipse` — `gaussloc_msgs/msg/GaussianEllipse` from mean (20 + i, 24),
+//!   covariance [16, 2, 2, 9], confidence 0.9, QoS reliable 10;
+//! * `/gaussloc/ellipsoid` — `gaussloc_msgs/msg/EllipsoidEstimate` every 5th frame, frame `world`,
+//!   num_views i + 1, QoS reliable 1 transient local;
+//! * `/gaussloc/markers` — `visualization_msgs/msg/MarkerArray` with one SPHERE marker per frame;
+//! * `/target/pose` — `geometry_msgs/msg/PoseStamped`, frame `world`, position (0, 0, 10 + i).
+//!
+//! Log time = stamp + 1 ms, publish time = stamp.
+
+use gaussloc::{
+    msgs::{
+        CameraInfo, ColorRGBA, EllipsoidEstimate, GaussianEllipse, Header, Image, Marker,
+        MarkerArray, Point, Pose, PoseStamped, Quaternion, Time, Vector3,
+    },
+    qos::{Durability, QosSpec},
+    recording::RecordingWriter,
+};
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let path = std::env::args()
+        .nth(1)
+        .ok_or("usage: write_sample_recording OUT.mcap")?;
+    let mut w = RecordingWriter::create(&path)?;
+    let image_topic = w.add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())?;
+    let info_topic = w.add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))?;
+    let ellipse_topic =
+        w.add_topic::<GaussianEllipse>("/gaussloc/ellipse", &QosSpec::reliable(10))?;
+    let ellipsoid_topic = w.add_topic::<EllipsoidEstimate>(
+        "/gaussloc/ellipsoid",
+        &QosSpec::reliable(1).with_durability(Durability::TransientLocal),
+    )?;
+    let marker_topic = w.add_topic::<MarkerArray>("/gaussloc/markers", &QosSpec::reliable(10))?;
+
+    let pose_topic = w.add_topic::<PoseStamped>("/target/pose", &QosSpec::reliable(10))?;
+    let (width, height) = (64u32, 48u32);
+    for i in 0..10u64 {
+        let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
+        let (log, publish) = (stamp_ns + 1_000_000, stamp_ns);
+        let header = Header::new(Time::from_nanos(stamp_ns), "camera_optical");
+        let data = (0..height)
+            .flat_map(|y| (0..width).map(move |x| ((x as u64 + y as u64 + i) % 256) as u8))
+            .collect();
+        w.write(
+            &image_topic,
+            log,
+            publish,
+            &Image::mono8(header.clone(), width, height, data),
+        )?;
+        let info = CameraInfo::pinhole(header.clone(), width, height, 100.0, 100.0, 31.5, 23.5);
+        w.write(&info_topic, log, publish, &info)?;
+        let ellipse = GaussianEllipse::from_gaussian(
+            header.clone(),
+            [20.0 + i as f64, 24.0],
+            [16.0, 2.0, 2.0, 9.0],
+            0.9,
+            width,
+            height,
+        );
+        w.write(&ellipse_topic, log, publish, &ellipse)?;
+        let world = Header::new(header.stamp, "world");
+        if i % 5 == 0 {
+            let estimate = EllipsoidEstimate {
+                header: world.clone(),
+                pose: Pose {
+                    position: Point::new(0.0, 0.0, 10.0 + i as f64),
+                    orientation: Quaternion::IDENTITY,
+                },
+                semi_axes: Vector3::new(1.5, 1.0, 0.5),
+                num_views: i as u32 + 1,
+                position_covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.04],
+                residual: 0.5,
+                baseline_angle: 0.25,
+            };
+            w.write(&ellipsoid_topic, log, publish, &estimate)?;
+        }
+        let marker = Marker {
+            header: world,
+            ns: "gaussloc".into(),
+            id: 0,
+            r#type: Marker::SPHERE,
+            action: Marker::ADD,
+            pose: Pose {
+                position: Point::new(0.0, 0.0, 10.0),
+                orientation: Quaternion::IDENTITY,
+            },
+            scale: Vector3::new(3.0, 2.0, 1.0),
+            color: ColorRGBA::new(0.0, 1.0, 0.0, 0.5),
+            ..Default::default()
+        };
+        let target = PoseStamped {
+            header: marker.header.clone(),
+            pose: Pose {
+                position: Point::new(0.0, 0.0, 10.0 + i as f64),
+                orientation: Quaternion::IDENTITY,
+            },
+        };
+        let markers = MarkerArray {
+            markers: vec![marker],
+        };
+        w.write(&marker_topic, log, publish, &markers)?;
+        w.write(&pose_topic, log, publish, &target)?;
+    }
+    w.finish()?;
+    Ok(())
+}
