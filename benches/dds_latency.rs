@@ -17,32 +17,23 @@
 //! warm-up frames, for mono8 and rgb8, each with the node's default sensor-data QoS (best
 //! effort) and with reliable QoS.
 
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+mod common;
+
+use common::{FIXTURE_MODEL, frame, rgb};
 use gaussloc::inference::{InferenceOptions, Model};
-use gaussloc::msgs::{GaussianEllipse, Header, Image, Time};
+use gaussloc::msgs::{GaussianEllipse, Image, Time};
 use gaussloc::node::{DdsEnv, context, qos_profile, run};
 use gaussloc::params::{NodeNames, NodeParams};
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 use gaussloc::qos::QosSpec;
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 
-const W: u32 = 1920;
-const H: u32 = 1200;
 const DOMAIN: u16 = 91;
 const WARM_UP: usize = 5;
-
-fn model_path() -> PathBuf {
-    std::env::var_os("GAUSSLOC_BENCH_MODEL")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("tests/fixtures/models/gray_letterbox.onnx")
-        })
-}
 
 fn frames() -> usize {
     std::env::var("GAUSSLOC_BENCH_FRAMES")
@@ -53,7 +44,7 @@ fn frames() -> usize {
 
 fn pipeline() -> Pipeline {
     let model = Model::load(
-        model_path(),
+        common::model_path(FIXTURE_MODEL),
         &InferenceOptions {
             threads: 1,
             ..Default::default()
@@ -61,32 +52,6 @@ fn pipeline() -> Pipeline {
     )
     .expect("load the benchmark model (is ONNX Runtime installed? scripts/setup_python.sh)");
     Pipeline::new(model, PipelineOptions::default())
-}
-
-/// A 1920×1200 frame with a bright blob and noise (as in `benches/pipeline.rs`).
-fn mono8() -> Image {
-    let mut data = Vec::with_capacity((W * H) as usize);
-    let mut rng = 0x2545_f491_u32;
-    for y in 0..H {
-        for x in 0..W {
-            rng ^= rng << 13;
-            rng ^= rng >> 17;
-            rng ^= rng << 5;
-            let (dx, dy) = ((x as f32 - 1100.0) / 300.0, (y as f32 - 500.0) / 180.0);
-            let v = 20.0 + 200.0 * (-(dx * dx + dy * dy)).exp() + (rng % 8) as f32;
-            data.push(v as u8);
-        }
-    }
-    Image::mono8(Header::new(Time::new(1, 0), "camera_optical"), W, H, data)
-}
-
-fn rgb8(img: &Image) -> Image {
-    let data = img
-        .data
-        .iter()
-        .flat_map(|&v| [v, v / 2 + 10, 255 - v])
-        .collect();
-    Image::rgb8(img.header.clone(), W, H, data)
 }
 
 /// Median, first and third quartile, in ms.
@@ -224,12 +189,12 @@ fn main() {
         return;
     }
     let n = frames();
-    let mono = mono8();
-    let rgb = rgb8(&mono);
+    let mono = frame();
+    let rgb = rgb(&mono);
     let spec = pipeline().spec().clone();
     println!(
         "model {} ({}×{}), 1 intra-op thread, {n} frames of 1920×1200 after {WARM_UP} warm-up",
-        model_path().display(),
+        common::model_path(FIXTURE_MODEL).display(),
         spec.width,
         spec.height
     );

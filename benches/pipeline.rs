@@ -13,26 +13,16 @@
 //! intra-op thread (`GAUSSLOC_BENCH_THREADS` to change).
 
 use std::hint::black_box;
-use std::path::PathBuf;
 
+mod common;
+
+use common::{FIXTURE_MODEL, H, W, frame, rgb};
 use criterion::{Criterion, criterion_group, criterion_main};
 use gaussloc::edsnt::Edsnt;
 use gaussloc::inference::{InferenceOptions, Model};
-use gaussloc::msgs::{CompressedImage, Header, Image, Time};
+use gaussloc::msgs::{CompressedImage, Image};
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 use gaussloc::preprocess::{Decoder, ImageView, Preprocessor};
-
-const W: u32 = 1920;
-const H: u32 = 1200;
-
-fn model_path() -> PathBuf {
-    std::env::var_os("GAUSSLOC_BENCH_MODEL")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| {
-            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-                .join("tests/fixtures/models/gray_letterbox.onnx")
-        })
-}
 
 fn threads() -> usize {
     std::env::var("GAUSSLOC_BENCH_THREADS")
@@ -43,38 +33,13 @@ fn threads() -> usize {
 
 fn load() -> Model {
     Model::load(
-        model_path(),
+        common::model_path(FIXTURE_MODEL),
         &InferenceOptions {
             threads: threads(),
             ..Default::default()
         },
     )
     .expect("load the benchmark model (is ONNX Runtime installed? scripts/setup_python.sh)")
-}
-
-fn frame() -> Image {
-    let mut data = Vec::with_capacity((W * H) as usize);
-    let mut rng = 0x2545_f491_u32;
-    for y in 0..H {
-        for x in 0..W {
-            rng ^= rng << 13;
-            rng ^= rng >> 17;
-            rng ^= rng << 5;
-            let (dx, dy) = ((x as f32 - 1100.0) / 300.0, (y as f32 - 500.0) / 180.0);
-            let v = 20.0 + 200.0 * (-(dx * dx + dy * dy)).exp() + (rng % 8) as f32;
-            data.push(v as u8);
-        }
-    }
-    Image::mono8(Header::new(Time::new(1, 0), "camera_optical"), W, H, data)
-}
-
-fn rgb(img: &Image) -> Image {
-    let data = img
-        .data
-        .iter()
-        .flat_map(|&v| [v, v / 2 + 10, 255 - v])
-        .collect();
-    Image::rgb8(img.header.clone(), W, H, data)
 }
 
 fn compressed(img: &Image, png: bool) -> CompressedImage {
@@ -105,7 +70,7 @@ fn bench(c: &mut Criterion) {
     let spec = model.spec().clone();
     eprintln!(
         "model {} ({}×{}, {:?}, {}), {} intra-op thread(s)",
-        model_path().display(),
+        common::model_path(FIXTURE_MODEL).display(),
         spec.width,
         spec.height,
         spec.color,

@@ -12,40 +12,16 @@
 //! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
 //! (plain E-DSNT). One intra-op thread; medians of 60 frames after 5 warm-up.
 
-use std::path::PathBuf;
 use std::time::Instant;
 
+mod common;
+
+use common::blob_frame;
 use gaussloc::inference::{InferenceOptions, Model};
-use gaussloc::msgs::{Header, Image, Time};
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 
-const W: u32 = 1920;
-const H: u32 = 1200;
 const FRAMES: usize = 60;
 const WARM_UP: usize = 5;
-
-fn model_path() -> PathBuf {
-    std::env::var_os("GAUSSLOC_BENCH_MODEL")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/gaussloc.onnx"))
-}
-
-/// A blob of standard deviations `sx`, `sy` px at (`cx`, `cy`) over noise.
-fn frame(cx: f32, cy: f32, sx: f32, sy: f32) -> Image {
-    let mut data = Vec::with_capacity((W * H) as usize);
-    let mut rng = 0x2545_f491_u32;
-    for y in 0..H {
-        for x in 0..W {
-            rng ^= rng << 13;
-            rng ^= rng >> 17;
-            rng ^= rng << 5;
-            let (dx, dy) = ((x as f32 - cx) / sx, (y as f32 - cy) / sy);
-            let v = 20.0 + 200.0 * (-(dx * dx + dy * dy)).exp() + (rng % 8) as f32;
-            data.push(v as u8);
-        }
-    }
-    Image::mono8(Header::new(Time::new(1, 0), "camera_optical"), W, H, data)
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
@@ -58,12 +34,12 @@ fn main() {
         ..Default::default()
     };
     let load = || {
-        Model::load(model_path(), &options)
+        Model::load(common::model_path("models/gaussloc.onnx"), &options)
             .expect("load the benchmark model (is ONNX Runtime installed? scripts/setup_python.sh)")
     };
     println!(
         "model {}, 1 intra-op thread, {FRAMES} frames of 1920×1200 mono8",
-        model_path().display()
+        common::model_path("models/gaussloc.onnx").display()
     );
     println!(
         "| frame | whole pipeline | pre-process | inference | E-DSNT (+ untruncate) | confidence + message | bare ORT, interleaved | overhead |"
@@ -72,9 +48,9 @@ fn main() {
     for (name, img) in [
         (
             "large blob at the border",
-            frame(1100.0, 500.0, 300.0, 180.0),
+            blob_frame(1100.0, 500.0, 300.0, 180.0),
         ),
-        ("small centred blob", frame(960.0, 600.0, 60.0, 40.0)),
+        ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
     ] {
         let mut pipeline = Pipeline::new(load(), PipelineOptions::default());
         let mut bare = load();
