@@ -96,7 +96,7 @@ fn round_trips(img: &Image, image_qos: QosSpec, n: usize, domain: u16) -> (Vec<f
     };
     let stop = Arc::new(AtomicBool::new(false));
     let node_thread = {
-        let (stop, env) = (Arc::clone(&stop), env.clone());
+        let (stop, env) = (Arc::clone(&stop), env);
         let p = pipeline();
         std::thread::spawn(move || run(&params, &names, &env, p, stop))
     };

@@ -95,15 +95,12 @@ fn bench_labels(c: &mut Criterion) {
     });
     group.bench_function("label_record_1000_poses", |b| {
         b.iter(|| {
-            poses
-                .iter()
-                .map(|p| {
-                    LabelRecord::new(
-                        "img",
-                        &project_ellipsoid(&tango, &camera, black_box(p)).unwrap(),
-                    )
-                })
-                .count()
+            for p in &poses {
+                black_box(LabelRecord::new(
+                    "img",
+                    &project_ellipsoid(&tango, &camera, black_box(p)).unwrap(),
+                ));
+            }
         })
     });
     let _ = Point3::<f64>::origin();

@@ -157,8 +157,9 @@ impl Edsnt {
     }
 
     /// Fills `out` with `flat_softmax(logits)` (normalised to sum 1) — for the debug image and
-    /// for confidence measures; [`Edsnt::extract_logits`] does not need it.
-    pub fn softmax_into(logits: &[f32], out: &mut Vec<f32>) -> Result<(), EdsntError> {
+    /// for confidence measures; [`Edsnt::extract_logits`] does not need it. Returns the log of
+    /// the normaliser, `ln Z = ln Σ exp(l)`, so that `ln p_i = l_i − ln Z` needs no logarithm.
+    pub fn softmax_into(logits: &[f32], out: &mut Vec<f32>) -> Result<f64, EdsntError> {
         let mut max = f32::NEG_INFINITY;
         for &l in logits {
             if !l.is_finite() {
@@ -174,7 +175,7 @@ impl Edsnt {
         }
         let inv = (1.0 / sum) as f32;
         out.iter_mut().for_each(|v| *v *= inv);
-        Ok(())
+        Ok(f64::from(max) + sum.ln())
     }
 
     /// Truncation-aware extraction: the Gaussian `N(μ, Σ)` whose restriction to this grid has
@@ -233,9 +234,7 @@ impl Edsnt {
         let mut jac = SMatrix::<f64, 5, 5>::identity();
         let mut buffer = Vec::new();
         let mut residual = |g: &Gaussian2, this: &mut Self| -> Option<SVector<f64, 5>> {
-            let rendered = crate::labels::render_gaussian(g, this.width, this.height).ok()?;
-            buffer.clear();
-            buffer.extend(rendered.data.iter().copied());
+            crate::labels::render_gaussian_into(g, this.width, this.height, &mut buffer).ok()?;
             let m = to_px(&this.extract(&buffer).ok()?).ok()?;
             Some(pack(&m) - goal)
         };
@@ -473,7 +472,14 @@ mod tests {
         let mut layer = Edsnt::new(w, h);
         let a = layer.extract_logits(&logits).unwrap();
         let mut p = Vec::new();
-        Edsnt::softmax_into(&logits, &mut p).unwrap();
+        let ln_z = Edsnt::softmax_into(&logits, &mut p).unwrap();
+        for (&l, &pi) in logits.iter().zip(&p) {
+            assert_relative_eq!(
+                (f64::from(l) - ln_z).exp(),
+                f64::from(pi),
+                max_relative = 1e-6
+            );
+        }
         assert_relative_eq!(
             p.iter().map(|&v| v as f64).sum::<f64>(),
             1.0,

@@ -246,9 +246,9 @@ impl EllipsoidEstimator {
         }
         self.last_estimate_ns = Some(now_ns);
         self.new_views = 0;
-        let views: Vec<View> = self.window.iter().map(|(_, v)| v.clone()).collect();
+        let views: Vec<View> = self.window.iter().map(|(_, v)| *v).collect();
         let chosen = triangulation::select_views(&views, self.config.max_views);
-        let subset: Vec<View> = chosen.iter().map(|&i| views[i].clone()).collect();
+        let subset: Vec<View> = chosen.iter().map(|&i| views[i]).collect();
         let stamp_ns = chosen
             .iter()
             .map(|&i| self.window[i].0)
@@ -322,7 +322,7 @@ pub fn estimate_marker(m: &EllipsoidEstimate) -> Marker {
         id: 0,
         r#type: Marker::SPHERE,
         action: Marker::ADD,
-        pose: m.pose.clone(),
+        pose: m.pose,
         scale: msgs::Vector3 {
             x: 2.0 * m.semi_axes.x,
             y: 2.0 * m.semi_axes.y,

@@ -146,43 +146,118 @@ impl Heatmap {
 /// does): the normalised result is unchanged, and a Gaussian centred far outside the grid gives
 /// its (tiny, but well-defined) tail instead of underflowing to zero.
 pub fn render_gaussian(g: &Gaussian2, width: usize, height: usize) -> Result<Heatmap, LabelError> {
-    if width == 0 || height == 0 {
-        return Err(LabelError::EmptyGrid);
-    }
-    let (a, b, c) = (
-        g.covariance[(0, 0)],
-        g.covariance[(0, 1)],
-        g.covariance[(1, 1)],
-    );
-    let det = a * c - b * b;
-    // Σ⁻¹ = [[c, −b], [−b, a]] / det; the −½ folded in.
-    let (ia, ib, ic) = (-0.5 * c / det, b / det, -0.5 * a / det);
-    let mut data = Vec::with_capacity(width * height);
-    let mut max = f64::NEG_INFINITY;
-    for y in 0..height {
-        let dy = y as f64 - g.mean.y;
-        for x in 0..width {
-            let dx = x as f64 - g.mean.x;
-            let e = ia * dx * dx + ib * dx * dy + ic * dy * dy;
-            max = max.max(e);
-            data.push(e);
-        }
-    }
-    let mut sum = 0.0;
-    for v in &mut data {
-        *v = (*v - max).exp();
-        sum += *v;
-    }
-    if !(sum > 0.0 && sum.is_finite()) {
-        return Err(LabelError::ZeroMass { width, height });
-    }
-    let inv = 1.0 / sum;
-    data.iter_mut().for_each(|v| *v *= inv);
+    let mut data = Vec::new();
+    render_gaussian_into(g, width, height, &mut data)?;
     Ok(Heatmap {
         width,
         height,
         data,
     })
+}
+
+/// The exponent `−½ (x − μ)ᵀ Σ⁻¹ (x − μ)` of a Gaussian, at any point of the grid.
+#[derive(Debug, Clone, Copy)]
+pub struct GaussianExponent {
+    /// `−½ Σ⁻¹` as `ia·dx² + ib·dx·dy + ic·dy²`.
+    ia: f64,
+    ib: f64,
+    ic: f64,
+    mean: (f64, f64),
+}
+
+impl GaussianExponent {
+    /// The exponent of `g` (non-finite coefficients if `Σ` is singular).
+    pub fn new(g: &Gaussian2) -> Self {
+        let (a, b, c) = (
+            g.covariance[(0, 0)],
+            g.covariance[(0, 1)],
+            g.covariance[(1, 1)],
+        );
+        let det = a * c - b * b;
+        // Σ⁻¹ = [[c, −b], [−b, a]] / det; the −½ folded in.
+        Self {
+            ia: -0.5 * c / det,
+            ib: b / det,
+            ic: -0.5 * a / det,
+            mean: (g.mean.x, g.mean.y),
+        }
+    }
+
+    /// The exponent at `(x, y)`.
+    #[inline]
+    pub fn at(&self, x: f64, y: f64) -> f64 {
+        let (dx, dy) = (x - self.mean.0, y - self.mean.1);
+        self.ia * dx * dx + self.ib * dx * dy + self.ic * dy * dy
+    }
+}
+
+/// Pixels between direct evaluations of `exp` in [`render_gaussian_into`]'s recurrence.
+const EXP_REFRESH: usize = 32;
+
+/// [`render_gaussian`] into a reusable buffer (row-major, `width · height` values); returns
+/// `ln Z`, the log of the normaliser: the value at a pixel is
+/// `exp(GaussianExponent::at(x, y) − ln Z)`.
+///
+/// Along a row the exponent is a quadratic in `x`, so successive values obey
+/// `v(x ± 1) = v(x) · r(x)` with `r(x ± 1) = r(x) · exp(2a)` (`a` the `x²` coefficient): two
+/// multiplications per pixel instead of an `exp`, which is what the truncation-aware
+/// extraction and the confidence spend their time on. Each row is walked outwards from its
+/// peak, where values only decrease, so an underflow to 0 is the right answer; `exp` is
+/// re-evaluated directly every [`EXP_REFRESH`] pixels, which bounds the rounding to
+/// ~`EXP_REFRESH²` ulp (≈ 1e-13 relative).
+pub fn render_gaussian_into(
+    g: &Gaussian2,
+    width: usize,
+    height: usize,
+    data: &mut Vec<f64>,
+) -> Result<f64, LabelError> {
+    if width == 0 || height == 0 {
+        return Err(LabelError::EmptyGrid);
+    }
+    let q = GaussianExponent::new(g);
+    let (ia, ib) = (q.ia, q.ib);
+    let (mx, my) = q.mean;
+    // The row's peak: the grid column nearest the vertex of the (concave) row parabola.
+    let last_x = (width - 1) as f64;
+    let row_peak = |y: f64| -> usize {
+        let x = mx - ib * (y - my) / (2.0 * ia);
+        // NaN (a degenerate Gaussian) casts to 0 and fails the mass check below.
+        x.round().clamp(0.0, last_x) as usize
+    };
+    let max = (0..height)
+        .map(|y| q.at(row_peak(y as f64) as f64, y as f64))
+        .fold(f64::NEG_INFINITY, f64::max);
+    let step_ratio = (2.0 * ia).exp();
+    data.clear();
+    data.resize(width * height, 0.0);
+    for (y, row) in data.chunks_exact_mut(width).enumerate() {
+        let yf = y as f64;
+        let x0 = row_peak(yf);
+        let mut walk = |xs: &mut dyn Iterator<Item = usize>, dir: f64| {
+            let (mut v, mut r) = (0.0, 0.0);
+            for (i, x) in xs.enumerate() {
+                if i % EXP_REFRESH == 0 {
+                    v = (q.at(x as f64, yf) - max).exp();
+                    // e(x + dir) − e(x), written out (a difference of exponents would cancel).
+                    let (dx, dy) = (x as f64 - mx, yf - my);
+                    r = (ia * (2.0 * dx * dir + 1.0) + ib * dy * dir).exp();
+                } else {
+                    v *= r;
+                    r *= step_ratio;
+                }
+                row[x] = v;
+            }
+        };
+        walk(&mut (x0..width), 1.0);
+        walk(&mut (0..x0).rev(), -1.0);
+    }
+    let sum: f64 = data.iter().sum();
+    if !(sum > 0.0 && sum.is_finite()) {
+        return Err(LabelError::ZeroMass { width, height });
+    }
+    let inv = 1.0 / sum;
+    data.iter_mut().for_each(|v| *v *= inv);
+    Ok(max + sum.ln())
 }
 
 /// The label heatmap of a source-pixel Gaussian on the network grid of `transform`.
@@ -210,6 +285,55 @@ mod tests {
         let back = normalized_gaussian_to_pixels(&n, 96, 64).unwrap();
         assert_relative_eq!(back.mean, g.mean, max_relative = 1e-9);
         assert_relative_eq!(back.covariance, g.covariance, max_relative = 1e-9);
+    }
+
+    /// The direct formula, one `exp` per pixel.
+    fn render_direct(g: &Gaussian2, w: usize, h: usize) -> Vec<f64> {
+        let inv = g.covariance.try_inverse().unwrap();
+        let e: Vec<f64> = (0..w * h)
+            .map(|k| {
+                let d = nalgebra::Vector2::new((k % w) as f64, (k / w) as f64) - g.mean;
+                -0.5 * (d.transpose() * inv * d)[0]
+            })
+            .collect();
+        let max = e.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let v: Vec<f64> = e.iter().map(|e| (e - max).exp()).collect();
+        let sum: f64 = v.iter().sum();
+        v.iter().map(|v| v / sum).collect()
+    }
+
+    #[test]
+    fn recurrence_equals_direct_exp() {
+        // Wide, narrow, tilted, far outside, on the border; rows longer than EXP_REFRESH.
+        let cases = [
+            ([40.3, 22.7], [[30.0, 8.0], [8.0, 12.0]]),
+            ([100.0, 50.0], [[4000.0, -2500.0], [-2500.0, 2000.0]]),
+            ([3.2, 70.1], [[0.3, 0.1], [0.1, 0.2]]),
+            ([-40.0, 200.0], [[90.0, 60.0], [60.0, 50.0]]),
+            ([255.5, 0.0], [[800.0, 0.0], [0.0, 300.0]]),
+        ];
+        for (mean, cov) in cases {
+            let g = Gaussian2::from_arrays(mean, cov).unwrap();
+            let mut got = Vec::new();
+            let ln_z = render_gaussian_into(&g, 256, 160, &mut got).unwrap();
+            let want = render_direct(&g, 256, 160);
+            let e = GaussianExponent::new(&g);
+            let k = want
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .unwrap()
+                .0;
+            let at_peak = (e.at((k % 256) as f64, (k / 256) as f64) - ln_z).exp();
+            assert!((at_peak / want[k] - 1.0).abs() < 1e-12, "ln Z {ln_z}");
+            let peak = want.iter().copied().fold(0.0, f64::max);
+            for (k, (a, b)) in got.iter().zip(&want).enumerate() {
+                assert!(
+                    (a - b).abs() <= 1e-11 * b + 1e-300 && (a - b).abs() <= 1e-13 * peak,
+                    "{mean:?} {cov:?} pixel {k}: {a:e} vs {b:e}"
+                );
+            }
+        }
     }
 
     #[test]

@@ -128,7 +128,8 @@ pub fn region_counts(pred: &Gaussian2, truth: &Gaussian2, grid: ImageGrid) -> Re
         return counts;
     }
     let (lo, hi) = (pl.min(tl), ph.max(th));
-    if !(lo <= hi) {
+    // Also false for NaN bounds.
+    if lo.partial_cmp(&hi).is_none_or(|o| o.is_gt()) {
         return counts;
     }
     for y in lo as i64..=hi as i64 {

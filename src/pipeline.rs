@@ -14,7 +14,6 @@
 
 use std::time::{Duration, Instant};
 
-use crate::distances;
 use crate::edsnt::{Edsnt, EdsntError};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
@@ -116,6 +115,8 @@ struct Stages {
     input: Vec<f32>,
     output: Vec<f32>,
     heatmap: Vec<f32>,
+    /// The fitted Gaussian rendered on the grid, for the confidence.
+    rendered: Vec<f64>,
 }
 
 impl Pipeline {
@@ -128,6 +129,7 @@ impl Pipeline {
             input: Vec::with_capacity(spec.input_len()),
             output: Vec::with_capacity(spec.output_len()),
             heatmap: Vec::with_capacity(spec.output_len()),
+            rendered: Vec::with_capacity(spec.output_len()),
             model,
             options,
             pre,
@@ -243,6 +245,7 @@ impl Stages {
             input,
             output,
             heatmap,
+            rendered,
         } = self;
         let options = *options;
         heatmap.clear();
@@ -260,10 +263,16 @@ impl Stages {
 
         let t = Instant::now();
         let (w, h) = (edsnt.width(), edsnt.height());
-        match model.spec().output {
-            OutputKind::Logits => Edsnt::softmax_into(output, heatmap)?,
-            OutputKind::Probabilities => normalise_probabilities(output, heatmap)?,
-        }
+        let heatmap_logs = match model.spec().output {
+            OutputKind::Logits => HeatmapLogs::Logits {
+                logits: output,
+                ln_z: Edsnt::softmax_into(output, heatmap)?,
+            },
+            OutputKind::Probabilities => {
+                normalise_probabilities(output, heatmap)?;
+                HeatmapLogs::Computed
+            }
+        };
         let mut g_norm = match edsnt.extract(heatmap.as_slice()) {
             Ok(g) => g,
             Err(e) => {
@@ -284,7 +293,7 @@ impl Stages {
 
         let t = Instant::now();
         let confidence = if options.confidence {
-            confidence(heatmap, &gaussian_net, w, h)
+            confidence(heatmap, heatmap_logs, &gaussian_net, w, h, rendered)
         } else {
             f64::NAN
         };
@@ -326,21 +335,83 @@ fn normalise_probabilities(p: &[f32], out: &mut Vec<f32>) -> Result<(), EdsntErr
     Ok(())
 }
 
-/// `1 − JS(heatmap ‖ N(μ, Σ)) / ln 2`, clamped to `[0, 1]` (0 when the Gaussian cannot be
-/// rendered).
-pub fn confidence(heatmap: &[f32], g_net: &Gaussian2, w: usize, h: usize) -> f64 {
-    let Ok(rendered) = labels::render_gaussian(g_net, w, h) else {
+/// How [`confidence`] gets `ln p` of the heatmap.
+#[derive(Debug, Clone, Copy)]
+pub enum HeatmapLogs<'a> {
+    /// The heatmap is `softmax(logits)`: `ln p_i = logits_i − ln_z` (`ln_z` as
+    /// [`Edsnt::softmax_into`] returns it).
+    Logits {
+        /// The network's output.
+        logits: &'a [f32],
+        /// The softmax's log-normaliser.
+        ln_z: f64,
+    },
+    /// Take the logarithm of each value.
+    Computed,
+}
+
+/// `1 − JS(p ‖ q) / ln 2`, clamped to `[0, 1]`: `p` the heatmap, `q = N(μ, Σ)` point-sampled on
+/// the grid (`rendered` is scratch for it); 0 when `q` cannot be rendered.
+///
+/// `JS = ½ Σ p ln(p/m) + q ln(q/m)`, `m = (p + q)/2` (Eq. 17), exactly, with no ε: both
+/// log-densities are known in closed form — `ln p` from the softmax (see [`HeatmapLogs`]),
+/// `ln q = exponent − ln Z` from the renderer — so only `ln m` costs a logarithm, one per pixel
+/// instead of the three of the generic [`crate::distances::js_divergence`] (which this equals to
+/// ~1e-12; its ε only matters for values below 1e-24, which softmax tails never reach).
+pub fn confidence(
+    heatmap: &[f32],
+    logs: HeatmapLogs<'_>,
+    g_net: &Gaussian2,
+    w: usize,
+    h: usize,
+    rendered: &mut Vec<f64>,
+) -> f64 {
+    let Ok(ln_zq) = labels::render_gaussian_into(g_net, w, h, rendered) else {
         return 0.0;
     };
-    match distances::js_divergence(heatmap, &rendered.data) {
-        Ok(js) => (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0),
-        Err(_) => 0.0,
+    if heatmap.len() != w * h {
+        return 0.0;
+    }
+    let exponent = labels::GaussianExponent::new(g_net);
+    let mut js = 0.0;
+    for y in 0..h {
+        let row = y * w..(y + 1) * w;
+        for (x, (k, (&p, &q))) in row
+            .clone()
+            .zip(heatmap[row.clone()].iter().zip(&rendered[row]))
+            .enumerate()
+        {
+            let p = f64::from(p);
+            let m = 0.5 * (p + q);
+            // Both densities vanish here. (A NaN input makes the sum NaN: confidence 0.)
+            if m <= 0.0 {
+                continue;
+            }
+            let ln_m = m.ln();
+            if p > 0.0 {
+                let ln_p = match logs {
+                    HeatmapLogs::Logits { logits, ln_z } => f64::from(logits[k]) - ln_z,
+                    HeatmapLogs::Computed => p.ln(),
+                };
+                js += p * (ln_p - ln_m);
+            }
+            if q > 0.0 {
+                js += q * (exponent.at(x as f64, y as f64) - ln_zq - ln_m);
+            }
+        }
+    }
+    let js = 0.5 * js;
+    if js.is_finite() {
+        (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0)
+    } else {
+        0.0
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::distances;
     use crate::transform::pixel_gaussian_to_normalized;
 
     fn normalized(mean: [f64; 2], sigma: f64) -> Gaussian2 {
@@ -355,5 +426,55 @@ mod tests {
         assert!(reaches_border(&normalized([28.5, 80.0], 10.0), 256, 160));
         assert!(!reaches_border(&normalized([30.6, 80.0], 10.0), 256, 160));
         assert!(reaches_border(&normalized([128.0, 150.0], 10.0), 256, 160));
+    }
+
+    /// The closed-form-log confidence equals `1 − JS/ln 2` from the generic ε-regularised
+    /// divergence, for both ways of getting `ln p`.
+    #[test]
+    fn confidence_equals_the_generic_js() {
+        use rand::{Rng, SeedableRng};
+        let (w, h) = (64usize, 40usize);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let truth = Gaussian2::from_arrays([30.0, 18.0], [[60.0, 20.0], [20.0, 40.0]]).unwrap();
+        let heat = labels::render_gaussian(&truth, w, h).unwrap();
+        for noise in [0.0, 0.5, 3.0] {
+            // Logits of a noisy Gaussian heatmap (the network's kind of output).
+            let logits: Vec<f32> = heat
+                .data
+                .iter()
+                .map(|&v| (v.ln() + noise * rng.random::<f64>()) as f32)
+                .collect();
+            let mut p = Vec::new();
+            let ln_z = Edsnt::softmax_into(&logits, &mut p).unwrap();
+            let fitted =
+                Gaussian2::from_arrays([31.0, 17.5], [[55.0, 18.0], [18.0, 45.0]]).unwrap();
+            let q = labels::render_gaussian(&fitted, w, h).unwrap();
+            let js = distances::js_divergence(&p, &q.data).unwrap();
+            let want = (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0);
+            let mut scratch = Vec::new();
+            let a = confidence(
+                &p,
+                HeatmapLogs::Logits {
+                    logits: &logits,
+                    ln_z,
+                },
+                &fitted,
+                w,
+                h,
+                &mut scratch,
+            );
+            let b = confidence(&p, HeatmapLogs::Computed, &fitted, w, h, &mut scratch);
+            assert!((a - want).abs() < 1e-7, "noise {noise}: {a} vs {want}");
+            assert!((b - want).abs() < 1e-9, "noise {noise}: {b} vs {want}");
+        }
+        // The heatmap of the fitted Gaussian itself: confidence 1; a wrong size is 0.
+        let q = labels::render_gaussian(&truth, w, h).unwrap().to_f32();
+        let mut scratch = Vec::new();
+        let c = confidence(&q, HeatmapLogs::Computed, &truth, w, h, &mut scratch);
+        assert!((c - 1.0).abs() < 1e-6, "{c}");
+        assert_eq!(
+            confidence(&q[1..], HeatmapLogs::Computed, &truth, w, h, &mut scratch),
+            0.0
+        );
     }
 }

@@ -3,9 +3,11 @@
 //! [`ImageView`] is a checked view of raw pixels (`sensor_msgs/Image` or a decoded
 //! `CompressedImage`): every size is validated **before** anything is allocated. [`Preprocessor`]
 //! writes the network input straight into a reusable `f32` buffer (planar `C·H·W`), in one
-//! separable pass over the source: each source row is converted to the network's colour model
-//! (gray or RGB; no intermediate RGB image for mono input), filtered horizontally, and the
-//! vertical filter writes the normalised values `x = (p · pixel_scale − mean[c]) / std[c]`.
+//! separable pass over the source with one row of scratch: for each network row the vertical
+//! filter sums the source rows it covers (raw samples, straight from the message's bytes), that
+//! row is converted to the network's colour model (gray or RGB; no intermediate RGB image for
+//! mono input), and the horizontal filter writes the normalised values
+//! `x = (p · pixel_scale − mean[c]) / std[c]`.
 //!
 //! # Resampling
 //!
@@ -24,6 +26,7 @@
 use std::io::Cursor;
 
 use image::{ColorType, ImageDecoder};
+use multiversion::multiversion;
 
 use crate::inference::{ColorMode, ModelSpec};
 use crate::msgs::{CompressedImage, Image};
@@ -244,9 +247,13 @@ impl<'a> ImageView<'a> {
 
     /// The pixel at `(x, y)` as 8-bit-unit RGB (gray replicated).
     pub fn rgb(&self, x: u32, y: u32) -> [f32; 3] {
-        let row = self.row(y);
+        let bpp = self.format.bytes_per_pixel();
+        let bytes = &self.row(y)[x as usize * bpp..(x as usize + 1) * bpp];
+        let mut samples = [0.0f32; 4];
+        let spp = samples_per_pixel(self.format);
+        accumulate_row(bytes, self.format, 1.0, &mut samples[..spp]);
         let mut px = [0.0f32; 3];
-        convert_rgb(row, self.format, x as usize, x as usize + 1, &mut px);
+        samples_to_rgb(&samples[..spp], self.format, &mut px);
         px
     }
 }
@@ -420,70 +427,152 @@ fn taps(n_in: u32, n_out: u32) -> Taps {
     t
 }
 
-/// Converts pixels `x0..x1` of a row to 8-bit-unit gray (`out.len() == x1 − x0`).
-#[inline]
-fn convert_gray(row: &[u8], format: PixelFormat, x0: usize, x1: usize, out: &mut [f32]) {
-    const R: f32 = 0.299;
-    const G: f32 = 0.587;
-    const B: f32 = 0.114;
-    let px = |bpp: usize| row[x0 * bpp..x1 * bpp].chunks_exact(bpp);
+/// Samples per pixel of a raw format as [`accumulate_row`] sees it: one per byte, except
+/// `mono16` (one per 16-bit value).
+const fn samples_per_pixel(format: PixelFormat) -> usize {
     match format {
-        PixelFormat::Mono8 => {
-            for (o, &p) in out.iter_mut().zip(&row[x0..x1]) {
-                *o = f32::from(p);
-            }
-        }
+        PixelFormat::Mono16 { .. } => 1,
+        f => f.bytes_per_pixel(),
+    }
+}
+
+/// `acc += w · samples(row)`, the samples in raw byte order (`mono16` decoded to its value).
+///
+/// This is the vertical filter's inner loop: one weight over a contiguous row, which the
+/// compiler vectorises. Filtering the raw samples before the colour conversion is exact because
+/// the conversion is linear.
+#[inline]
+fn accumulate_row(row: &[u8], format: PixelFormat, w: f32, acc: &mut [f32]) {
+    match format {
         PixelFormat::Mono16 { big_endian } => {
-            for (o, p) in out.iter_mut().zip(px(2)) {
+            for (a, p) in acc.iter_mut().zip(row.chunks_exact(2)) {
                 let v = if big_endian {
                     u16::from_be_bytes([p[0], p[1]])
                 } else {
                     u16::from_le_bytes([p[0], p[1]])
                 };
-                *o = f32::from(v) / 257.0;
+                *a += w * f32::from(v);
             }
         }
-        PixelFormat::MonoAlpha8 => {
-            for (o, p) in out.iter_mut().zip(px(2)) {
-                *o = f32::from(p[0]);
-            }
-        }
-        PixelFormat::Rgb8 | PixelFormat::Rgba8 => {
-            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
-                *o = R * f32::from(p[0]) + G * f32::from(p[1]) + B * f32::from(p[2]);
-            }
-        }
-        PixelFormat::Bgr8 | PixelFormat::Bgra8 => {
-            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
-                *o = R * f32::from(p[2]) + G * f32::from(p[1]) + B * f32::from(p[0]);
+        _ => {
+            for (a, &p) in acc.iter_mut().zip(row) {
+                *a += w * f32::from(p);
             }
         }
     }
 }
 
-/// Converts pixels `x0..x1` of a colour row to interleaved 8-bit-unit R, G, B
-/// (`out.len() == 3·(x1 − x0)`); gray formats are replicated.
+/// [`accumulate_row`] for four rows of 8-bit samples at once: a quarter of the accumulator's
+/// loads and stores.
 #[inline]
-fn convert_rgb(row: &[u8], format: PixelFormat, x0: usize, x1: usize, out: &mut [f32]) {
-    let bpp = format.bytes_per_pixel();
-    let px = row[x0 * bpp..x1 * bpp].chunks_exact(bpp);
+fn accumulate_rows4(rows: [&[u8]; 4], w: [f32; 4], acc: &mut [f32]) {
+    let [r0, r1, r2, r3] = rows;
+    for ((((a, &p0), &p1), &p2), &p3) in acc.iter_mut().zip(r0).zip(r1).zip(r2).zip(r3) {
+        *a += w[0] * f32::from(p0)
+            + w[1] * f32::from(p1)
+            + w[2] * f32::from(p2)
+            + w[3] * f32::from(p3);
+    }
+}
+
+/// `acc = Σ_k weights[k] · samples(row start + k)`: one network row's vertical filter.
+///
+/// This is most of the pre-processing's time, bound by the u8 → f32 conversions, which SSE2 (the
+/// x86-64 baseline) does in four instructions per four samples; it is compiled for AVX2 and
+/// SSE4.1 too, the best one picked at run time (`multiversion`). The versions round identically
+/// — separate multiply and add, never fused, in the same order per element — so outputs do not
+/// depend on the CPU.
+#[multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+fn vertical_sum(img: &ImageView<'_>, start: u32, weights: &[f32], acc: &mut [f32]) {
+    acc.fill(0.0);
+    let row = |k: usize| img.row(start + k as u32);
+    let mut k = 0;
+    if !matches!(img.format, PixelFormat::Mono16 { .. }) {
+        while k + 4 <= weights.len() {
+            let w = [weights[k], weights[k + 1], weights[k + 2], weights[k + 3]];
+            accumulate_rows4([row(k), row(k + 1), row(k + 2), row(k + 3)], w, acc);
+            k += 4;
+        }
+    }
+    for (k, &w) in weights.iter().enumerate().skip(k) {
+        accumulate_row(row(k), img.format, w, acc);
+    }
+}
+
+/// `Σ w_i x_i` in four interleaved partial sums: the horizontal filter's taps (≈ 2/scale of
+/// them) are then four independent chains the CPU overlaps, instead of one serial chain of adds.
+#[inline]
+fn dot(w: &[f32], x: &[f32]) -> f32 {
+    let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
+    let mut tail = 0.0f32;
+    for (a, b) in wc.remainder().iter().zip(xc.remainder()) {
+        tail += a * b;
+    }
+    let mut lanes = [0.0f32; 4];
+    for (a, b) in wc.zip(xc) {
+        for i in 0..4 {
+            lanes[i] += a[i] * b[i];
+        }
+    }
+    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
+}
+
+/// Converts raw samples (as [`accumulate_row`] sums them) to 8-bit-unit gray, one per pixel.
+#[inline]
+fn samples_to_gray(samples: &[f32], format: PixelFormat, out: &mut [f32]) {
+    const R: f32 = 0.299;
+    const G: f32 = 0.587;
+    const B: f32 = 0.114;
+    let px = |spp: usize| samples.chunks_exact(spp);
+    match format {
+        PixelFormat::Mono8 => out.copy_from_slice(&samples[..out.len()]),
+        PixelFormat::Mono16 { .. } => {
+            for (o, &v) in out.iter_mut().zip(samples) {
+                *o = v / 257.0;
+            }
+        }
+        PixelFormat::MonoAlpha8 => {
+            for (o, p) in out.iter_mut().zip(px(2)) {
+                *o = p[0];
+            }
+        }
+        PixelFormat::Rgb8 | PixelFormat::Rgba8 => {
+            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
+                *o = R * p[0] + G * p[1] + B * p[2];
+            }
+        }
+        PixelFormat::Bgr8 | PixelFormat::Bgra8 => {
+            for (o, p) in out.iter_mut().zip(px(format.bytes_per_pixel())) {
+                *o = R * p[2] + G * p[1] + B * p[0];
+            }
+        }
+    }
+}
+
+/// Converts raw samples to interleaved 8-bit-unit R, G, B (`out.len() == 3 · pixels`); gray
+/// formats are replicated.
+#[inline]
+fn samples_to_rgb(samples: &[f32], format: PixelFormat, out: &mut [f32]) {
+    if format.is_mono() {
+        let spp = samples_per_pixel(format);
+        for (o, p) in out.chunks_exact_mut(3).zip(samples.chunks_exact(spp)) {
+            let mut g = [0.0f32];
+            samples_to_gray(&p[..spp.min(2)], format, &mut g);
+            o.fill(g[0]);
+        }
+        return;
+    }
     let (ri, gi, bi) = match format {
         PixelFormat::Bgr8 | PixelFormat::Bgra8 => (2, 1, 0),
         _ => (0, 1, 2),
     };
-    if format.is_mono() {
-        let n = x1 - x0;
-        let mut g = vec![0.0f32; n];
-        convert_gray(row, format, x0, x1, &mut g);
-        for (o, v) in out.chunks_exact_mut(3).zip(g) {
-            o.fill(v);
-        }
-        return;
-    }
-    for (o, p) in out.chunks_exact_mut(3).zip(px) {
-        o[0] = f32::from(p[ri]);
-        o[1] = f32::from(p[gi]);
-        o[2] = f32::from(p[bi]);
+    for (o, p) in out
+        .chunks_exact_mut(3)
+        .zip(samples.chunks_exact(format.bytes_per_pixel()))
+    {
+        o[0] = p[ri];
+        o[1] = p[gi];
+        o[2] = p[bi];
     }
 }
 
@@ -493,8 +582,6 @@ struct Plan {
     transform: NetTransform,
     x: Taps,
     y: Taps,
-    /// First and one-past-last source row read.
-    rows: (u32, u32),
 }
 
 /// Writes network inputs for one model (see the module documentation).
@@ -507,8 +594,10 @@ pub struct Preprocessor {
     gain: Vec<f32>,
     bias: Vec<f32>,
     plan: Option<Plan>,
+    /// One output row's vertical sum, raw samples of the full source width.
+    acc: Vec<f32>,
+    /// The same row in working channels (gray or RGB).
     row: Vec<f32>,
-    tmp: Vec<f32>,
 }
 
 impl Preprocessor {
@@ -555,8 +644,8 @@ impl Preprocessor {
             gain,
             bias,
             plan: None,
+            acc: Vec::new(),
             row: Vec::new(),
-            tmp: Vec::new(),
         }
     }
 
@@ -586,20 +675,7 @@ impl Preprocessor {
             let transform = NetTransform::new(source, self.net, self.mode)?;
             let x = taps(source.0, transform.content.0);
             let y = taps(source.1, transform.content.1);
-            let first = y.start.iter().copied().min().unwrap_or(0);
-            let last = y
-                .start
-                .iter()
-                .zip(&y.len)
-                .map(|(s, l)| s + l)
-                .max()
-                .unwrap_or(0);
-            self.plan = Some(Plan {
-                transform,
-                x,
-                y,
-                rows: (first, last),
-            });
+            self.plan = Some(Plan { transform, x, y });
         }
         Ok(self.plan.as_ref().expect("plan set above"))
     }
@@ -629,43 +705,8 @@ impl Preprocessor {
             plan.transform.offset.0 as usize,
             plan.transform.offset.1 as usize,
         );
-        let (r0, r1) = plan.rows;
         let width = img.width as usize;
-
-        // Horizontal pass: source rows r0..r1 → tmp[(y − r0)][x_content][c].
-        self.row.resize(width * wc, 0.0);
-        self.tmp.resize((r1 - r0) as usize * cw * wc, 0.0);
-        for (y, dst) in (r0..r1).zip(self.tmp.chunks_exact_mut(cw * wc)) {
-            let row = img.row(y);
-            if wc == 1 {
-                convert_gray(row, img.format, 0, width, &mut self.row);
-            } else {
-                convert_rgb(row, img.format, 0, width, &mut self.row);
-            }
-            let t = &plan.x;
-            for (xo, d) in dst.chunks_exact_mut(wc).enumerate() {
-                let s = t.start[xo] as usize;
-                let n = t.len[xo] as usize;
-                let w = &t.weights[xo * t.stride..xo * t.stride + n];
-                if wc == 1 {
-                    let src = &self.row[s..s + n];
-                    let mut acc = 0.0f32;
-                    for (a, b) in w.iter().zip(src) {
-                        acc += a * b;
-                    }
-                    d[0] = acc;
-                } else {
-                    let src = &self.row[s * 3..(s + n) * 3];
-                    let mut acc = [0.0f32; 3];
-                    for (a, p) in w.iter().zip(src.chunks_exact(3)) {
-                        acc[0] += a * p[0];
-                        acc[1] += a * p[1];
-                        acc[2] += a * p[2];
-                    }
-                    d.copy_from_slice(&acc);
-                }
-            }
-        }
+        let spp = samples_per_pixel(img.format);
 
         // Padding: pixel value 0, normalised.
         out.clear();
@@ -674,22 +715,44 @@ impl Preprocessor {
             plane.fill(self.bias[c]);
         }
 
-        // Vertical pass + normalisation, into the content box of each plane.
-        let t = &plan.y;
+        // Vertical pass first: each output row is a weighted sum of whole source rows (long,
+        // contiguous, vectorised loops), taken over the raw samples; only then the colour
+        // conversion and the horizontal pass, which run on `content height` rows instead of
+        // every source row. (PIL filters horizontally first; the order changes only f32
+        // rounding.)
+        self.acc.resize(width * spp, 0.0);
+        self.row.resize(width * wc, 0.0);
+        let (ty, tx) = (&plan.y, &plan.x);
         let plane_len = nw * nh;
         for yo in 0..ch {
-            let s = (t.start[yo] - r0) as usize;
-            let n = t.len[yo] as usize;
-            let w = &t.weights[yo * t.stride..yo * t.stride + n];
+            let n = ty.len[yo] as usize;
+            let wy = &ty.weights[yo * ty.stride..yo * ty.stride + n];
+            vertical_sum(img, ty.start[yo], wy, &mut self.acc);
+            if wc == 1 {
+                samples_to_gray(&self.acc, img.format, &mut self.row);
+            } else {
+                samples_to_rgb(&self.acc, img.format, &mut self.row);
+            }
+            let dst = (oy + yo) * nw + ox;
             for xo in 0..cw {
-                for c in 0..channels {
-                    let wcn = if wc == 1 { 0 } else { c };
-                    let mut acc = 0.0f32;
-                    for (k, a) in w.iter().enumerate() {
-                        acc += a * self.tmp[((s + k) * cw + xo) * wc + wcn];
+                let s = tx.start[xo] as usize;
+                let n = tx.len[xo] as usize;
+                let wx = &tx.weights[xo * tx.stride..xo * tx.stride + n];
+                if wc == 1 {
+                    let acc = dot(wx, &self.row[s..s + n]);
+                    for c in 0..channels {
+                        out[c * plane_len + dst + xo] = acc * self.gain[c] + self.bias[c];
                     }
-                    out[c * plane_len + (oy + yo) * nw + ox + xo] =
-                        acc * self.gain[c] + self.bias[c];
+                } else {
+                    let mut acc = [0.0f32; 3];
+                    for (a, p) in wx.iter().zip(self.row[s * 3..(s + n) * 3].chunks_exact(3)) {
+                        acc[0] += a * p[0];
+                        acc[1] += a * p[1];
+                        acc[2] += a * p[2];
+                    }
+                    for (c, v) in acc.iter().enumerate().take(channels) {
+                        out[c * plane_len + dst + xo] = v * self.gain[c] + self.bias[c];
+                    }
                 }
             }
         }
@@ -729,5 +792,125 @@ mod tests {
             (v[0] - 0.75).abs() < 1e-7 && (v[1] - 0.25).abs() < 1e-7,
             "{v:?}"
         );
+    }
+
+    /// The resampling written out in f64 as a plain 2-D sum over the two tap tables:
+    /// `out(c, y, x) = Σ_j Σ_i wy_j · wx_i · p_c(i, j) · gain + bias`, with PIL's order
+    /// (horizontal, then vertical) and per-pixel colour conversion.
+    fn reference(pre: &Preprocessor, img: &ImageView<'_>) -> Vec<f64> {
+        let t = NetTransform::new((img.width(), img.height()), pre.net, pre.mode).unwrap();
+        let (tx, ty) = (
+            taps(img.width(), t.content.0),
+            taps(img.height(), t.content.1),
+        );
+        let (nw, nh) = (pre.net.0 as usize, pre.net.1 as usize);
+        let chans = pre.channels();
+        let pixel = |x: u32, y: u32, c: usize| -> f64 {
+            let [r, g, b] = img.rgb(x, y).map(f64::from);
+            match pre.color {
+                ColorMode::Rgb => [r, g, b][c],
+                ColorMode::Gray if img.format().is_mono() => r,
+                ColorMode::Gray => {
+                    // Luma from the raw channels (img.rgb replicates gray; colour is R, G, B).
+                    0.299 * r + 0.587 * g + 0.114 * b
+                }
+            }
+        };
+        let mut out: Vec<f64> = (0..chans * nw * nh)
+            .map(|k| f64::from(pre.bias[k / (nw * nh)]))
+            .collect();
+        for yo in 0..t.content.1 as usize {
+            for xo in 0..t.content.0 as usize {
+                for c in 0..chans {
+                    let mut acc = 0.0;
+                    for j in 0..ty.len[yo] as usize {
+                        let wy = f64::from(ty.weights[yo * ty.stride + j]);
+                        let mut h = 0.0;
+                        for i in 0..tx.len[xo] as usize {
+                            let wx = f64::from(tx.weights[xo * tx.stride + i]);
+                            h += wx * pixel(tx.start[xo] + i as u32, ty.start[yo] + j as u32, c);
+                        }
+                        acc += wy * h;
+                    }
+                    let k =
+                        c * nw * nh + (t.offset.1 as usize + yo) * nw + t.offset.0 as usize + xo;
+                    out[k] = acc * f64::from(pre.gain[c]) + f64::from(pre.bias[c]);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn vertical_first_pass_equals_the_2d_reference() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let formats = [
+            PixelFormat::Mono8,
+            PixelFormat::Mono16 { big_endian: false },
+            PixelFormat::Mono16 { big_endian: true },
+            PixelFormat::MonoAlpha8,
+            PixelFormat::Rgb8,
+            PixelFormat::Bgr8,
+            PixelFormat::Rgba8,
+            PixelFormat::Bgra8,
+        ];
+        // Downscale (anisotropic), upscale, identity-ish; both resize modes; gray and RGB models.
+        let sizes = [(97, 61), (13, 9), (64, 40), (200, 31)];
+        for &format in &formats {
+            for &(w, h) in &sizes {
+                let step = w * format.bytes_per_pixel() as u32 + 3;
+                let data: Vec<u8> = (0..step * h).map(|_| rng.random()).collect();
+                let img = ImageView::new(&data, w, h, u64::from(step), format).unwrap();
+                for mode in [ResizeMode::Stretch, ResizeMode::Letterbox] {
+                    for color in [ColorMode::Gray, ColorMode::Rgb] {
+                        let mut pre = Preprocessor::with_params(
+                            (32, 20),
+                            mode,
+                            color,
+                            1.0 / 255.0,
+                            &[0.4, 0.5, 0.6],
+                            &[0.2, 0.25, 0.3],
+                        );
+                        let mut out = Vec::new();
+                        pre.run(&img, &mut out).unwrap();
+                        let want = reference(&pre, &img);
+                        assert_eq!(out.len(), want.len());
+                        for (k, (a, b)) in out.iter().zip(&want).enumerate() {
+                            assert!(
+                                (f64::from(*a) - b).abs() < 2e-5,
+                                "{format:?} {w}x{h} {mode:?} {color:?} [{k}]: {a} vs {b}"
+                            );
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// The dispatched (AVX2 / SSE4.1) vertical filter rounds exactly like the plain expression,
+    /// bit for bit, so the network input does not depend on the CPU.
+    #[test]
+    fn vertical_sum_is_bitwise_the_scalar_expression() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let n = 1937; // not a multiple of any vector width
+        let rows: Vec<Vec<u8>> = (0..4)
+            .map(|_| (0..n).map(|_| rng.random()).collect())
+            .collect();
+        let w = [0.123_456_7f32, 0.3, 1.0 / 3.0, 0.05];
+        // Rows 0..4 then 4 (a group of four and a single tap), through the dispatcher.
+        let mut data = rows.concat();
+        data.extend_from_slice(&rows[0]);
+        let img = ImageView::new(&data, n as u32, 5, n as u64, PixelFormat::Mono8).unwrap();
+        let w5 = [w[0], w[1], w[2], w[3], w[0]];
+        let mut acc = vec![0.0f32; n];
+        vertical_sum(&img, 0, &w5, &mut acc);
+        for x in 0..n {
+            let p = |r: usize| f32::from(rows[r][x]);
+            let four = 0.0 + (w[0] * p(0) + w[1] * p(1) + w[2] * p(2) + w[3] * p(3));
+            let want = four + w[0] * p(0);
+            assert_eq!(acc[x].to_bits(), want.to_bits(), "x = {x}");
+        }
     }
 }

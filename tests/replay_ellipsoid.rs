@@ -68,8 +68,10 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
             .all(|w| w[0].header.stamp <= w[1].header.stamp)
     );
 
-    let mut off = NodeParams::default();
-    off.ellipsoid_enabled = false;
+    let off = NodeParams {
+        ellipsoid_enabled: false,
+        ..Default::default()
+    };
     let out2 = dir.path().join("off.mcap");
     let report = run(&off, &out2);
     assert_eq!(report.ellipsoids, 0);

@@ -2,7 +2,7 @@
 //! experiment (random subsets of views) against the true ellipsoid.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -139,7 +139,7 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
 }
 
 /// Views from a data-set split: camera.json, the pose list and labels-format ellipses.
-fn dataset_views(args: &TriangulateArgs, camera: &PathBuf, poses: &PathBuf) -> Result<Vec<View>> {
+fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<Vec<View>> {
     let cam = read_camera(camera)?;
     let Some(ellipses) = &args.ellipses else {
         bail!("--poses needs --ellipses (a labels-format JSON)")

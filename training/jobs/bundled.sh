@@ -12,6 +12,9 @@ EPOCHS="${EPOCHS:-3}"
 # session-limited CPU budget can extend training without restarting it.  0 = no second stage.
 FT_RUN="${FT_RUN:-runs/bundled-ft}"
 FT_EPOCHS="${FT_EPOCHS:-7}"
+# Third stage (session 3): another, gentler one-cycle (peak 5e-4) on the second stage's best weights.
+FT2_RUN="${FT2_RUN:-runs/bundled-ft2}"
+FT2_EPOCHS="${FT2_EPOCHS:-6}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
@@ -33,5 +36,11 @@ if [ "$FT_EPOCHS" -gt 0 ]; then
         --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
         --epochs "$FT_EPOCHS" --batch-size 8 --lr 1e-3 --loss w+js --lambda-js 1 --seed 1 --threads "${THREADS:-1}" --resume
     BEST="$FT_RUN/best.pt"
+    if [ "$FT2_EPOCHS" -gt 0 ]; then
+        .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$FT2_RUN" --init "$FT_RUN/best.pt" \
+            --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
+            --epochs "$FT2_EPOCHS" --batch-size 8 --lr 5e-4 --loss w+js --lambda-js 1 --seed 2 --threads "${THREADS:-1}" --resume
+        BEST="$FT2_RUN/best.pt"
+    fi
 fi
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
