@@ -11,7 +11,7 @@ use nalgebra::{Point3, Rotation3, Vector3};
 use gaussloc::camera::{Camera, Pose};
 use gaussloc::edsnt::Edsnt;
 use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
-use gaussloc::labels::{LabelRecord, render_gaussian};
+use gaussloc::labels::{LabelRecord, render_gaussian, render_gaussian_into};
 use gaussloc::metrics::{ImageGrid, evaluate_pair};
 
 /// The baseline: sum every f32 of the heatmap into f64, with the same 8-lane accumulator
@@ -60,6 +60,23 @@ fn bench_edsnt(c: &mut Criterion) {
             b.iter(|| layer.extract_logits(black_box(d)).unwrap())
         });
     }
+    // The bundled model's grid: rendering a Gaussian (the confidence renders one per frame, the
+    // truncation-aware extraction one per iteration) and a whole truncation-aware extraction of
+    // a Gaussian cut by the right border.
+    let (w, h) = (256usize, 160usize);
+    let cut = Gaussian2::from_arrays([240.0, 90.0], [[900.0, 150.0], [150.0, 400.0]]).unwrap();
+    let mut buffer = Vec::new();
+    group.bench_function("render_gaussian_256x160", |b| {
+        b.iter(|| render_gaussian_into(black_box(&cut), w, h, &mut buffer).unwrap())
+    });
+    let heat = render_gaussian(&cut, w, h).unwrap();
+    let mut layer = Edsnt::new(w, h);
+    let observed = layer.extract(&heat.data).unwrap();
+    let renders = layer.untruncate(&observed, 30, 1e-6).unwrap().1;
+    eprintln!("untruncate of the cut Gaussian: {renders} renderings");
+    group.bench_function("untruncate_256x160", |b| {
+        b.iter(|| layer.untruncate(black_box(&observed), 30, 1e-6).unwrap())
+    });
     group.finish();
 }
 

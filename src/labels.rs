@@ -191,20 +191,23 @@ impl GaussianExponent {
     }
 }
 
-/// Pixels between direct evaluations of `exp` in [`render_gaussian_into`]'s recurrence.
+/// Independent recurrences per row walk (see [`render_gaussian_into`]).
+const LANES: usize = 4;
+/// Steps of each recurrence between direct evaluations of `exp`.
 const EXP_REFRESH: usize = 32;
 
 /// [`render_gaussian`] into a reusable buffer (row-major, `width · height` values); returns
 /// `ln Z`, the log of the normaliser: the value at a pixel is
 /// `exp(GaussianExponent::at(x, y) − ln Z)`.
 ///
-/// Along a row the exponent is a quadratic in `x`, so successive values obey
-/// `v(x ± 1) = v(x) · r(x)` with `r(x ± 1) = r(x) · exp(2a)` (`a` the `x²` coefficient): two
-/// multiplications per pixel instead of an `exp`, which is what the truncation-aware
+/// Along a row the exponent `e` is a quadratic in `x`, so values `d` pixels apart obey
+/// `v(x + d) = v(x) · r(x)` with `r(x + d) = r(x) · exp(2a·d²)` (`a` the `x²` coefficient):
+/// two multiplications per pixel instead of an `exp`, which is what the truncation-aware
 /// extraction and the confidence spend their time on. Each row is walked outwards from its
-/// peak, where values only decrease, so an underflow to 0 is the right answer; `exp` is
-/// re-evaluated directly every [`EXP_REFRESH`] pixels, which bounds the rounding to
-/// ~`EXP_REFRESH²` ulp (≈ 1e-13 relative).
+/// peak, where values only decrease, so an underflow to 0 is the right answer; the walk runs
+/// [`LANES`] interleaved recurrences (`d = LANES`), independent chains of multiplications the
+/// CPU overlaps, each re-evaluated directly with `exp` every [`EXP_REFRESH`] steps, which
+/// bounds the rounding to ~`EXP_REFRESH²` ulp (≈ 1e-13 relative).
 pub fn render_gaussian_into(
     g: &Gaussian2,
     width: usize,
@@ -227,31 +230,68 @@ pub fn render_gaussian_into(
     let max = (0..height)
         .map(|y| q.at(row_peak(y as f64) as f64, y as f64))
         .fold(f64::NEG_INFINITY, f64::max);
-    let step_ratio = (2.0 * ia).exp();
-    data.clear();
+    let d = LANES as f64;
+    // Growth of the ratios per step: of the LANES-pixel ratio along a lane, and of the same
+    // ratio from one lane to the next (r_{l+1} = r_l · exp(2a·d)).
+    let (step_ratio, lane_ratio) = ((2.0 * ia * d * d).exp(), (2.0 * ia * d).exp());
+    let unit_ratio = (2.0 * ia).exp();
+    // `data` is fully overwritten below: no clearing pass.
     data.resize(width * height, 0.0);
     for (y, row) in data.chunks_exact_mut(width).enumerate() {
         let yf = y as f64;
+        let dy = yf - my;
         let x0 = row_peak(yf);
-        let mut walk = |xs: &mut dyn Iterator<Item = usize>, dir: f64| {
-            let (mut v, mut r) = (0.0, 0.0);
-            for (i, x) in xs.enumerate() {
-                if i % EXP_REFRESH == 0 {
-                    v = (q.at(x as f64, yf) - max).exp();
-                    // e(x + dir) − e(x), written out (a difference of exponents would cancel).
-                    let (dx, dy) = (x as f64 - mx, yf - my);
-                    r = (ia * (2.0 * dx * dir + 1.0) + ib * dy * dir).exp();
-                } else {
-                    v *= r;
-                    r *= step_ratio;
+        // e(x + s) − e(x) for a step of s pixels, written out (a difference of exponents
+        // would cancel).
+        let delta = |x: f64, s: f64| ia * (2.0 * (x - mx) * s + s * s) + ib * dy * s;
+        // Pixels `start + dir·i`, i < n, walking away from the peak.
+        let mut walk = |start: isize, n: usize, dir: isize| {
+            let pos = |i: usize| (start + dir * i as isize) as usize;
+            let (unit, step) = (dir as f64, d * dir as f64);
+            let mut i = 0;
+            while i < n {
+                let block = (n - i).min(LANES * EXP_REFRESH);
+                // Three exps start a block: the first value, the unit-step ratio (for the
+                // other lanes' first values) and the first lane's LANES-step ratio. Pixels
+                // past the row's end (not stored) are further from the peak: no overflow.
+                let x = (start + dir * i as isize) as f64;
+                let (mut v, mut r) = ([0.0f64; LANES], [0.0f64; LANES]);
+                v[0] = (q.at(x, yf) - max).exp();
+                r[0] = delta(x, step).exp();
+                let mut r1 = delta(x, unit).exp();
+                for l in 1..LANES {
+                    v[l] = v[l - 1] * r1;
+                    r1 *= unit_ratio;
+                    r[l] = r[l - 1] * lane_ratio;
                 }
-                row[x] = v;
+                let full = block / LANES;
+                for j in 0..full {
+                    for l in 0..LANES {
+                        row[pos(i + j * LANES + l)] = v[l];
+                        v[l] *= r[l];
+                        r[l] *= step_ratio;
+                    }
+                }
+                for (l, &vl) in v.iter().enumerate().take(block % LANES) {
+                    row[pos(i + full * LANES + l)] = vl;
+                }
+                i += block;
             }
         };
-        walk(&mut (x0..width), 1.0);
-        walk(&mut (0..x0).rev(), -1.0);
+        walk(x0 as isize, width - x0, 1);
+        walk(x0 as isize - 1, x0, -1);
     }
-    let sum: f64 = data.iter().sum();
+    // Four partial sums: a single running sum is one serial chain of adds, as slow as the
+    // rendering itself.
+    let mut lanes = [0.0f64; 4];
+    let chunks = data.chunks_exact(4);
+    let tail: f64 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (l, v) in lanes.iter_mut().zip(c) {
+            *l += v;
+        }
+    }
+    let sum = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail;
     if !(sum > 0.0 && sum.is_finite()) {
         return Err(LabelError::ZeroMass { width, height });
     }

@@ -14,7 +14,7 @@ FT_RUN="${FT_RUN:-runs/bundled-ft}"
 FT_EPOCHS="${FT_EPOCHS:-7}"
 # Third stage (session 3): another, gentler one-cycle (peak 5e-4) on the second stage's best weights.
 FT2_RUN="${FT2_RUN:-runs/bundled-ft2}"
-FT2_EPOCHS="${FT2_EPOCHS:-6}"
+FT2_EPOCHS="${FT2_EPOCHS:-3}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
