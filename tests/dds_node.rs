@@ -54,16 +54,176 @@ impl Drop for Child {
     }
 }
 
-#[test]
-#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
-fn node_publishes_the_replays_ellipses() {
+/// Whether DDS may be used (the private-namespace guard, `GAUSSLOC_DDS_TESTS=1`) and ONNX
+/// Runtime is installed; says why not.
+fn dds_allowed() -> bool {
     if std::env::var("GAUSSLOC_DDS_TESTS").as_deref() != Ok("1") {
         eprintln!(
             "SKIPPED: set GAUSSLOC_DDS_TESTS=1 inside a private network namespace (scripts/test-dds.sh)"
         );
-        return;
+        return false;
     }
-    if !ort_available() {
+    ort_available()
+}
+
+/// `gaussloc node` on `domain`, loopback only, with one ONNX Runtime thread, reliable image QoS
+/// (the tests re-send a frame until its ellipse arrives), the given node name, and `extra`
+/// `--ros-args`. Killed when dropped.
+fn start_node(domain: u16, node_name: &str, model: &std::path::Path, extra: &[&str]) -> Child {
+    let child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["node", "--ros-args", "-p"])
+        .arg(format!("model_path:={}", model.display()))
+        .args(["-p", "threads:=1"])
+        .args([
+            "-p",
+            "image_qos.reliability:=reliable",
+            "-p",
+            "image_qos.depth:=10",
+        ])
+        .args(extra)
+        .args(["-r", &format!("__node:={node_name}")])
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env("ROS_LOCALHOST_ONLY", "1")
+        .env("RUST_LOG", "info,rustdds=warn")
+        .stdout(Stdio::inherit())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("start gaussloc node");
+    Child(child)
+}
+
+/// The test's own ros2-client node (loopback only), spinning on a thread until dropped.
+struct Peer {
+    node: ros2_client::Node,
+    spin: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Peer {
+    fn new(domain: u16, name: &str) -> Self {
+        let ctx = context(&DdsEnv {
+            domain_id: domain,
+            localhost_only: true,
+        })
+        .unwrap();
+        let mut node = ctx
+            .new_node(
+                NodeName::new("/", name).unwrap(),
+                NodeOptions::new().enable_rosout(false),
+            )
+            .unwrap();
+        let spinner = node.spinner().unwrap();
+        let spin = std::thread::spawn(move || {
+            let _ = smol::block_on(spinner.spin());
+        });
+        Self {
+            node,
+            spin: Some(spin),
+        }
+    }
+
+    /// A topic (reliable QoS as its default).
+    fn topic(
+        &mut self,
+        name: &str,
+        package: &str,
+        type_name: &str,
+    ) -> ros2_client::dds::rustdds::Topic {
+        self.node
+            .create_topic(
+                &Name::parse(name).unwrap(),
+                MessageTypeName::new(package, type_name),
+                &qos_profile(&QosSpec::reliable(10)),
+            )
+            .unwrap()
+    }
+
+    /// Waits (≤ 60 s) until the node under test subscribes to each of `topics`.
+    fn wait_for_subscriptions(&self, child: &mut Child, topics: &[&str]) {
+        let t0 = Instant::now();
+        while topics.iter().any(|t| self.node.subscription_count(t) == 0) {
+            assert!(
+                t0.elapsed() < Duration::from_secs(60),
+                "the node never subscribed"
+            );
+            assert!(child.0.try_wait().unwrap().is_none(), "the node exited");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Calls an `rcl_interfaces` service of the node under test (`NODE/SERVICE`), failing
+    /// after 60 s.
+    fn call<Req, Resp>(&mut self, node: &str, service: &str, type_name: &str, request: Req) -> Resp
+    where
+        Req: ros2_client::Message + Clone + 'static,
+        Resp: ros2_client::Message + 'static,
+    {
+        let qos = qos_profile(&QosSpec::reliable(1));
+        let client = self
+            .node
+            .create_client::<Req, Resp>(
+                ServiceMapping::Enhanced,
+                &Name::new(node, service).unwrap(),
+                &ServiceTypeName::new("rcl_interfaces", type_name),
+                qos.clone(),
+                qos,
+            )
+            .unwrap();
+        let peer = &self.node;
+        smol::block_on(smol::future::or(
+            async {
+                smol::Timer::after(Duration::from_secs(60)).await;
+                panic!("no answer from the node's {service} service");
+            },
+            async {
+                client.wait_for_service(peer).await;
+                let id = client.async_send_request(request).await.unwrap();
+                client.async_receive_response(id).await.unwrap()
+            },
+        ))
+    }
+}
+
+impl Drop for Peer {
+    fn drop(&mut self) {
+        self.node.stop_spinner();
+        if let Some(spin) = self.spin.take() {
+            let _ = spin.join();
+        }
+    }
+}
+
+/// Publishes `frame` (again every `resend`: the node keeps only the newest frame, and
+/// discovery may still be settling) until the ellipse with its header arrives (≤ 30 s).
+fn ellipse_for(
+    image_pub: &ros2_client::Publisher<Image>,
+    ellipse_sub: &ros2_client::Subscription<GaussianEllipse>,
+    frame: &Image,
+    resend: Duration,
+) -> GaussianEllipse {
+    let t0 = Instant::now();
+    let mut last_send = None::<Instant>;
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no ellipse for {:?}",
+            frame.header.stamp
+        );
+        if last_send.is_none_or(|t| t.elapsed() > resend) {
+            let _ = image_pub.publish(frame.clone());
+            last_send = Some(Instant::now());
+        }
+        match ellipse_sub.take() {
+            Ok(Some((e, _))) if e.header == frame.header => break e,
+            Ok(Some(_)) => {} // an earlier frame's repeat
+            _ => std::thread::sleep(Duration::from_millis(5)),
+        }
+    }
+}
+
+#[test]
+#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
+fn node_publishes_the_replays_ellipses() {
+    if !dds_allowed() {
         return;
     }
     let frames: Vec<Image> = (0..FRAMES)
@@ -79,114 +239,36 @@ fn node_publishes_the_replays_ellipses() {
     let expected = replay_ellipses(&frames);
     assert_eq!(expected.len(), FRAMES as usize);
 
-    let child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .args(["node", "--ros-args", "-p"])
-        .arg(format!(
-            "model_path:={}",
-            model_path("gray_letterbox.onnx").display()
-        ))
-        .args([
-            "-p",
-            "threads:=1",
-            "-p",
-            "image_qos.reliability:=reliable",
-            "-p",
-            "image_qos.depth:=10",
-        ])
-        .args(["-r", "__node:=gaussloc_dds_test"])
-        .env("ROS_DOMAIN_ID", DOMAIN.to_string())
-        .env("ROS_LOCALHOST_ONLY", "1")
-        .env("RUST_LOG", "info,rustdds=warn")
-        .stdout(Stdio::inherit())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start gaussloc node");
-    let mut child = Child(child);
-
-    let ctx = context(&DdsEnv {
-        domain_id: DOMAIN,
-        localhost_only: true,
-    })
-    .unwrap();
-    let mut node = ctx
-        .new_node(
-            NodeName::new("/", "dds_test_peer").unwrap(),
-            NodeOptions::new().enable_rosout(false),
-        )
-        .unwrap();
+    let model = model_path("gray_letterbox.onnx");
+    let mut child = start_node(DOMAIN, "gaussloc_dds_test", &model, &[]);
+    let mut peer = Peer::new(DOMAIN, "dds_test_peer");
     let reliable = qos_profile(&QosSpec::reliable(10));
-    let image_topic = node
-        .create_topic(
-            &Name::parse("/camera/image_raw").unwrap(),
-            MessageTypeName::new("sensor_msgs", "Image"),
-            &reliable,
-        )
-        .unwrap();
-    let ellipse_topic = node
-        .create_topic(
-            &Name::parse("/gaussloc/ellipse").unwrap(),
-            MessageTypeName::new("gaussloc_msgs", "GaussianEllipse"),
-            &reliable,
-        )
-        .unwrap();
-    let image_pub = node
+    let image_topic = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
+    let ellipse_topic = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+    let image_pub = peer
+        .node
         .create_publisher::<Image>(&image_topic, Some(reliable.clone()))
         .unwrap();
-    let ellipse_sub = node
+    let ellipse_sub = peer
+        .node
         .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(reliable.clone()))
         .unwrap();
-    let spinner = node.spinner().unwrap();
-    let spin = std::thread::spawn(move || {
-        let _ = smol::block_on(spinner.spin());
-    });
-
-    // Discovery: wait until the node subscribes to the images.
-    let t0 = Instant::now();
-    while node.subscription_count("/camera/image_raw") == 0 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the node never subscribed"
-        );
-        assert!(child.0.try_wait().unwrap().is_none(), "the node exited");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
 
     // One frame at a time (the node keeps only the newest), re-sent until its ellipse arrives.
-    let mut received = Vec::new();
-    for (i, frame) in frames.iter().enumerate() {
-        let t0 = Instant::now();
-        let mut last_send = None::<Instant>;
-        let got = loop {
-            assert!(
-                t0.elapsed() < Duration::from_secs(30),
-                "no ellipse for frame {i}"
-            );
-            if last_send.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
-                let _ = image_pub.publish(frame.clone());
-                last_send = Some(Instant::now());
-            }
-            match ellipse_sub.take() {
-                Ok(Some((e, _))) if e.header == frame.header => break e,
-                Ok(Some(_)) => {} // an earlier frame's repeat
-                _ => std::thread::sleep(Duration::from_millis(10)),
-            }
-        };
-        received.push(got);
-    }
+    let received: Vec<GaussianEllipse> = frames
+        .iter()
+        .map(|f| ellipse_for(&image_pub, &ellipse_sub, f, Duration::from_secs(1)))
+        .collect();
     for (got, want) in received.iter().zip(&expected) {
         assert_eq!(got.header.stamp, want.header.stamp);
         assert_eq!(encode(got), encode(want), "DDS and replay differ");
     }
 
     // The debug image is published once someone subscribes to it.
-    let debug_topic = node
-        .create_topic(
-            &Name::parse("/gaussloc/debug_image").unwrap(),
-            MessageTypeName::new("sensor_msgs", "Image"),
-            &reliable,
-        )
-        .unwrap();
-    let debug_sub = node
+    let debug_topic = peer.topic("/gaussloc/debug_image", "sensor_msgs", "Image");
+    let debug_sub = peer
+        .node
         .create_subscription::<Image>(&debug_topic, Some(qos_profile(&QosSpec::reliable(1))))
         .unwrap();
     let t0 = Instant::now();
@@ -209,38 +291,18 @@ fn node_publishes_the_replays_ellipses() {
     assert!(debug.is_consistent());
 
     // The parameters are declared: `ros2 param list` (rcl_interfaces/ListParameters) sees them.
-    let svc_qos = qos_profile(&QosSpec::reliable(1));
-    let client = node
-        .create_client::<ListParametersRequest, ListParametersResponse>(
-            ServiceMapping::Enhanced,
-            &Name::new("/gaussloc_dds_test", "list_parameters").unwrap(),
-            &ServiceTypeName::new("rcl_interfaces", "ListParameters"),
-            svc_qos.clone(),
-            svc_qos,
+    let names = peer
+        .call::<_, ListParametersResponse>(
+            "/gaussloc_dds_test",
+            "list_parameters",
+            "ListParameters",
+            ListParametersRequest {
+                depth: 0,
+                prefixes: vec![],
+            },
         )
-        .unwrap();
-    let names = smol::block_on(smol::future::or(
-        async {
-            smol::Timer::after(Duration::from_secs(60)).await;
-            panic!("no answer from the node's list_parameters service");
-        },
-        async {
-            client.wait_for_service(&node).await;
-            let id = client
-                .async_send_request(ListParametersRequest {
-                    depth: 0,
-                    prefixes: vec![],
-                })
-                .await
-                .unwrap();
-            client
-                .async_receive_response(id)
-                .await
-                .unwrap()
-                .result
-                .names
-        },
-    ));
+        .result
+        .names;
     for want in [
         "model_path",
         "image_topic",
@@ -253,16 +315,6 @@ fn node_publishes_the_replays_ellipses() {
 
     // `ros2 param set` (rcl_interfaces/SetParameters): a run-time parameter is applied from the
     // next frame; a start-up one and an invalid value are refused with a reason.
-    let svc_qos = qos_profile(&QosSpec::reliable(1));
-    let setter = node
-        .create_client::<SetParametersRequest, SetParametersResponse>(
-            ServiceMapping::Enhanced,
-            &Name::new("/gaussloc_dds_test", "set_parameters").unwrap(),
-            &ServiceTypeName::new("rcl_interfaces", "SetParameters"),
-            svc_qos.clone(),
-            svc_qos,
-        )
-        .unwrap();
     let param = |name: &str, value: ParameterValue| -> raw::Parameter {
         Parameter {
             name: name.into(),
@@ -270,26 +322,20 @@ fn node_publishes_the_replays_ellipses() {
         }
         .into()
     };
-    let results = smol::block_on(smol::future::or(
-        async {
-            smol::Timer::after(Duration::from_secs(60)).await;
-            panic!("no answer from the node's set_parameters service");
-        },
-        async {
-            setter.wait_for_service(&node).await;
-            let id = setter
-                .async_send_request(SetParametersRequest {
-                    parameter: vec![
-                        param("confidence", ParameterValue::Boolean(false)),
-                        param("threads", ParameterValue::Integer(3)),
-                        param("ellipsoid.rate", ParameterValue::Double(-1.0)),
-                    ],
-                })
-                .await
-                .unwrap();
-            setter.async_receive_response(id).await.unwrap().results
-        },
-    ));
+    let results = peer
+        .call::<_, SetParametersResponse>(
+            "/gaussloc_dds_test",
+            "set_parameters",
+            "SetParameters",
+            SetParametersRequest {
+                parameter: vec![
+                    param("confidence", ParameterValue::Boolean(false)),
+                    param("threads", ParameterValue::Integer(3)),
+                    param("ellipsoid.rate", ParameterValue::Double(-1.0)),
+                ],
+            },
+        )
+        .results;
     assert_eq!(results.len(), 3);
     assert!(results[0].successful, "confidence: {}", results[0].reason);
     assert!(!results[1].successful);
@@ -345,8 +391,6 @@ fn node_publishes_the_replays_ellipses() {
         std::thread::sleep(Duration::from_millis(50));
     };
     assert!(exit.success(), "node exit status {exit}");
-    node.stop_spinner();
-    let _ = spin.join();
 }
 
 /// The first `images` images of a recording with its camera info and poses, in recorded order.
@@ -374,13 +418,7 @@ fn recording_prefix(
 #[test]
 #[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
 fn node_publishes_the_replays_ellipsoid_estimates() {
-    if std::env::var("GAUSSLOC_DDS_TESTS").as_deref() != Ok("1") {
-        eprintln!(
-            "SKIPPED: set GAUSSLOC_DDS_TESTS=1 inside a private network namespace (scripts/test-dds.sh)"
-        );
-        return;
-    }
-    if !ort_available() {
+    if !dds_allowed() {
         return;
     }
     const DOMAIN: u16 = 88;
@@ -451,77 +489,28 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         report.ellipsoid_failures
     );
 
-    let child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .args(["node", "--ros-args", "-p"])
-        .arg(format!("model_path:={}", model.display()))
-        .args([
-            "-p",
-            "threads:=1",
-            "-p",
-            "image_qos.reliability:=reliable",
-            "-p",
-            "image_qos.depth:=10",
-        ])
-        .args([
+    let mut child = start_node(
+        DOMAIN,
+        "gaussloc_dds_ellipsoid_test",
+        &model,
+        &[
             "-p",
             "camera_info_qos.reliability:=reliable",
             "-p",
             "camera_info_qos.depth:=10",
-        ])
-        .args(["-p", "ellipse_qos.depth:=100"])
-        .args(["-r", "__node:=gaussloc_dds_ellipsoid_test"])
-        .env("ROS_DOMAIN_ID", DOMAIN.to_string())
-        .env("ROS_LOCALHOST_ONLY", "1")
-        .env("RUST_LOG", "info,rustdds=warn")
-        .stdout(Stdio::inherit())
-        .stderr(Stdio::inherit())
-        .spawn()
-        .expect("start gaussloc node");
-    let mut child = Child(child);
-
-    let ctx = context(&DdsEnv {
-        domain_id: DOMAIN,
-        localhost_only: true,
-    })
-    .unwrap();
-    let mut node = ctx
-        .new_node(
-            NodeName::new("/", "dds_ellipsoid_peer").unwrap(),
-            NodeOptions::new().enable_rosout(false),
-        )
-        .unwrap();
+            "-p",
+            "ellipse_qos.depth:=100",
+        ],
+    );
+    let mut peer = Peer::new(DOMAIN, "dds_ellipsoid_peer");
     let reliable = qos_profile(&QosSpec::reliable(10));
     let deep = qos_profile(&QosSpec::reliable(100));
-    let topic = |node: &mut ros2_client::Node, name: &str, pkg: &str, ty: &str| {
-        node.create_topic(
-            &Name::parse(name).unwrap(),
-            MessageTypeName::new(pkg, ty),
-            &reliable,
-        )
-        .unwrap()
-    };
-    let (t_img, t_info, t_pose, t_ell, t_est) = (
-        topic(&mut node, "/camera/image_raw", "sensor_msgs", "Image"),
-        topic(
-            &mut node,
-            "/camera/camera_info",
-            "sensor_msgs",
-            "CameraInfo",
-        ),
-        topic(&mut node, "/camera/pose", "geometry_msgs", "PoseStamped"),
-        topic(
-            &mut node,
-            "/gaussloc/ellipse",
-            "gaussloc_msgs",
-            "GaussianEllipse",
-        ),
-        topic(
-            &mut node,
-            "/gaussloc/ellipsoid",
-            "gaussloc_msgs",
-            "EllipsoidEstimate",
-        ),
-    );
+    let t_img = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
+    let t_info = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
+    let t_pose = peer.topic("/camera/pose", "geometry_msgs", "PoseStamped");
+    let t_ell = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+    let t_est = peer.topic("/gaussloc/ellipsoid", "gaussloc_msgs", "EllipsoidEstimate");
+    let node = &mut peer.node;
     let image_pub = node
         .create_publisher::<Image>(&t_img, Some(reliable.clone()))
         .unwrap();
@@ -537,22 +526,10 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
     let estimate_sub = node
         .create_subscription::<EllipsoidEstimate>(&t_est, Some(deep))
         .unwrap();
-    let spinner = node.spinner().unwrap();
-    let spin = std::thread::spawn(move || {
-        let _ = smol::block_on(spinner.spin());
-    });
-    let t0 = Instant::now();
-    while ["/camera/image_raw", "/camera/pose", "/camera/camera_info"]
-        .iter()
-        .any(|t| node.subscription_count(t) == 0)
-    {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the node never subscribed"
-        );
-        assert!(child.0.try_wait().unwrap().is_none(), "the node exited");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    peer.wait_for_subscriptions(
+        &mut child,
+        &["/camera/image_raw", "/camera/pose", "/camera/camera_info"],
+    );
 
     // The recorded messages in their order; each image waits for its ellipse, so the node's
     // estimator sees what the replay's saw.
@@ -572,24 +549,7 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
                 // Let the node take the pose and camera info first.
                 std::thread::sleep(Duration::from_millis(100));
                 let frame = m.decode::<Image>().unwrap();
-                let t0 = Instant::now();
-                let mut last_send = None::<Instant>;
-                loop {
-                    assert!(
-                        t0.elapsed() < Duration::from_secs(30),
-                        "no ellipse for {:?}",
-                        frame.header.stamp
-                    );
-                    if last_send.is_none_or(|t| t.elapsed() > Duration::from_secs(2)) {
-                        let _ = image_pub.publish(frame.clone());
-                        last_send = Some(Instant::now());
-                    }
-                    match ellipse_sub.take() {
-                        Ok(Some((e, _))) if e.header == frame.header => break,
-                        Ok(Some(_)) => {}
-                        _ => std::thread::sleep(Duration::from_millis(5)),
-                    }
-                }
+                ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
             }
         }
         drain(&mut estimates);
@@ -614,6 +574,4 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         );
     }
     drop(child);
-    node.stop_spinner();
-    let _ = spin.join();
 }
