@@ -24,7 +24,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use ros2_client::dds::rustdds::DomainParticipantBuilder;
+use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
 use ros2_client::log::LogLevel;
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher,
@@ -172,6 +172,47 @@ fn from_ros_value(v: &ParameterValue) -> Option<ParamValue> {
 fn create_err(what: impl Into<String>) -> impl FnOnce(String) -> NodeError {
     let what = what.into();
     move |detail| NodeError::Create { what, detail }
+}
+
+/// The topic `name` of ROS type `package/type_name`.
+fn topic(
+    node: &mut Node,
+    name: &str,
+    (package, type_name): (&str, &str),
+    qos: &QosProfile,
+) -> Result<Topic, NodeError> {
+    node.create_topic(
+        &topic_name(name)?,
+        MessageTypeName::new(package, type_name),
+        qos,
+    )
+    .map_err(|e| create_err(format!("topic {name}"))(format!("{e:?}")))
+}
+
+/// A publisher on topic `name` of ROS type `ty` with QoS `q`.
+fn publisher<M: serde::Serialize>(
+    node: &mut Node,
+    name: &str,
+    ty: (&str, &str),
+    q: &QosSpec,
+) -> Result<Publisher<M>, NodeError> {
+    let qos = qos_profile(q);
+    let t = topic(node, name, ty, &qos)?;
+    node.create_publisher(&t, Some(qos))
+        .map_err(|e| create_err(format!("the publisher on {name}"))(format!("{e:?}")))
+}
+
+/// A subscription to topic `name` of ROS type `ty` with QoS `q`.
+fn subscription<M: 'static>(
+    node: &mut Node,
+    name: &str,
+    ty: (&str, &str),
+    q: &QosSpec,
+) -> Result<Subscription<M>, NodeError> {
+    let qos = qos_profile(q);
+    let t = topic(node, name, ty, &qos)?;
+    node.create_subscription(&t, Some(qos))
+        .map_err(|e| create_err(format!("the subscription to {name}"))(format!("{e:?}")))
 }
 
 /// Creates the DDS context for `env` (loopback-only participant when asked).
@@ -378,115 +419,65 @@ pub fn run(
         .map_err(|e| create_err("the node")(format!("{e:?}")))?;
     locked.store(true, Ordering::SeqCst);
 
-    let image_qos = qos_profile(&params.image_qos);
     let image_sub = if params.use_compressed {
-        let t = node
-            .create_topic(
-                &topic_name(&params.compressed_topic)?,
-                MessageTypeName::new("sensor_msgs", "CompressedImage"),
-                &image_qos,
-            )
-            .map_err(|e| create_err("the image topic")(format!("{e:?}")))?;
-        ImageSub::Compressed(
-            node.create_subscription(&t, Some(image_qos.clone()))
-                .map_err(|e| create_err("the image subscription")(format!("{e:?}")))?,
-        )
+        ImageSub::Compressed(subscription(
+            &mut node,
+            &params.compressed_topic,
+            ("sensor_msgs", "CompressedImage"),
+            &params.image_qos,
+        )?)
     } else {
-        let t = node
-            .create_topic(
-                &topic_name(&params.image_topic)?,
-                MessageTypeName::new("sensor_msgs", "Image"),
-                &image_qos,
-            )
-            .map_err(|e| create_err("the image topic")(format!("{e:?}")))?;
-        ImageSub::Raw(
-            node.create_subscription(&t, Some(image_qos.clone()))
-                .map_err(|e| create_err("the image subscription")(format!("{e:?}")))?,
-        )
+        ImageSub::Raw(subscription(
+            &mut node,
+            &params.image_topic,
+            ("sensor_msgs", "Image"),
+            &params.image_qos,
+        )?)
     };
-    let info_qos = qos_profile(&params.camera_info_qos);
-    let info_topic = node
-        .create_topic(
-            &topic_name(&params.camera_info_topic)?,
-            MessageTypeName::new("sensor_msgs", "CameraInfo"),
-            &info_qos,
-        )
-        .map_err(|e| create_err("the camera_info topic")(format!("{e:?}")))?;
-    let info_sub: Subscription<CameraInfo> = node
-        .create_subscription(&info_topic, Some(info_qos))
-        .map_err(|e| create_err("the camera_info subscription")(format!("{e:?}")))?;
-
+    let info_sub: Subscription<CameraInfo> = subscription(
+        &mut node,
+        &params.camera_info_topic,
+        ("sensor_msgs", "CameraInfo"),
+        &params.camera_info_qos,
+    )?;
     // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
     // estimator, with the camera_info QoS.
-    let pose_topic = node
-        .create_topic(
-            &topic_name(&params.pose_topic)?,
-            MessageTypeName::new("geometry_msgs", "PoseStamped"),
-            &qos_profile(&params.camera_info_qos),
-        )
-        .map_err(|e| create_err("the pose topic")(format!("{e:?}")))?;
-    let pose_sub: Subscription<PoseStamped> = node
-        .create_subscription(&pose_topic, Some(qos_profile(&params.camera_info_qos)))
-        .map_err(|e| create_err("the pose subscription")(format!("{e:?}")))?;
-
-    let mk_pub = |node: &mut Node, name: &str, pkg: &str, ty: &str, q: &QosSpec| {
-        let qos = qos_profile(q);
-        let t = node
-            .create_topic(&topic_name(name)?, MessageTypeName::new(pkg, ty), &qos)
-            .map_err(|e| create_err(format!("topic {name}"))(format!("{e:?}")))?;
-        Ok::<_, NodeError>((t, qos))
-    };
-    let (t, q) = mk_pub(
+    let pose_sub: Subscription<PoseStamped> = subscription(
+        &mut node,
+        &params.pose_topic,
+        ("geometry_msgs", "PoseStamped"),
+        &params.camera_info_qos,
+    )?;
+    let ellipse_pub: Publisher<GaussianEllipse> = publisher(
         &mut node,
         &params.ellipse_topic,
-        "gaussloc_msgs",
-        "GaussianEllipse",
+        ("gaussloc_msgs", "GaussianEllipse"),
         &params.ellipse_qos,
     )?;
-    let ellipse_pub: Publisher<GaussianEllipse> = node
-        .create_publisher(&t, Some(q))
-        .map_err(|e| create_err("the ellipse publisher")(format!("{e:?}")))?;
-    let (t, q) = mk_pub(
+    let debug_pub: Publisher<Image> = publisher(
         &mut node,
         &params.debug_image_topic,
-        "sensor_msgs",
-        "Image",
+        ("sensor_msgs", "Image"),
         &params.debug_image_qos,
     )?;
-    let debug_pub: Publisher<Image> = node
-        .create_publisher(&t, Some(q))
-        .map_err(|e| create_err("the debug image publisher")(format!("{e:?}")))?;
-    let (t, q) = mk_pub(
+    let marker_pub: Publisher<Marker> = publisher(
         &mut node,
         &params.marker_topic,
-        "visualization_msgs",
-        "Marker",
+        ("visualization_msgs", "Marker"),
         &params.marker_qos,
     )?;
-    let marker_pub: Publisher<Marker> = node
-        .create_publisher(&t, Some(q))
-        .map_err(|e| create_err("the marker publisher")(format!("{e:?}")))?;
-
-    let (t, q) = mk_pub(
+    let ellipsoid_pub: Publisher<EllipsoidEstimate> = publisher(
         &mut node,
         &params.ellipsoid_topic,
-        "gaussloc_msgs",
-        "EllipsoidEstimate",
+        ("gaussloc_msgs", "EllipsoidEstimate"),
         &params.ellipse_qos,
     )?;
-    let ellipsoid_pub: Publisher<EllipsoidEstimate> = node
-        .create_publisher(&t, Some(q))
-        .map_err(|e| create_err("the ellipsoid publisher")(format!("{e:?}")))?;
-    let (t, q) = mk_pub(
+    let ellipsoid_marker_pub: Publisher<Marker> = publisher(
         &mut node,
         &params.ellipsoid_marker_topic,
-        "visualization_msgs",
-        "Marker",
+        ("visualization_msgs", "Marker"),
         &params.marker_qos,
     )?;
-    let ellipsoid_marker_pub: Publisher<Marker> = node
-        .create_publisher(&t, Some(q))
-        .map_err(|e| create_err("the ellipsoid marker publisher")(format!("{e:?}")))?;
     let mut estimator = params
         .ellipsoid_enabled
         .then(|| EllipsoidEstimator::new(params.ellipsoid));
