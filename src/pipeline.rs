@@ -356,8 +356,9 @@ pub enum HeatmapLogs<'a> {
 /// `JS = ½ Σ p ln(p/m) + q ln(q/m)`, `m = (p + q)/2` (Eq. 17), exactly, with no ε: both
 /// log-densities are known in closed form — `ln p` from the softmax (see [`HeatmapLogs`]),
 /// `ln q = exponent − ln Z` from the renderer — so only `ln m` costs a logarithm, one per pixel
-/// instead of the three of the generic [`crate::distances::js_divergence`] (which this equals to
-/// ~1e-12; its ε only matters for values below 1e-24, which softmax tails never reach).
+/// instead of the three of the generic [`crate::distances::js_divergence`]. The two agree to
+/// ~1e-7, the f32 rounding of the heatmap (the generic one's ε only matters for values below
+/// 1e-24, which softmax tails never reach). Mismatched lengths give 0.
 pub fn confidence(
     heatmap: &[f32],
     logs: HeatmapLogs<'_>,
@@ -369,7 +370,11 @@ pub fn confidence(
     let Ok(ln_zq) = labels::render_gaussian_into(g_net, w, h, rendered) else {
         return 0.0;
     };
-    if heatmap.len() != w * h {
+    let logits_fit = match logs {
+        HeatmapLogs::Logits { logits, .. } => logits.len() == heatmap.len(),
+        HeatmapLogs::Computed => true,
+    };
+    if heatmap.len() != w * h || !logits_fit {
         return 0.0;
     }
     let exponent = labels::GaussianExponent::new(g_net);
@@ -476,5 +481,10 @@ mod tests {
             confidence(&q[1..], HeatmapLogs::Computed, &truth, w, h, &mut scratch),
             0.0
         );
+        let short = HeatmapLogs::Logits {
+            logits: &[0.0; 3],
+            ln_z: 0.0,
+        };
+        assert_eq!(confidence(&q, short, &truth, w, h, &mut scratch), 0.0);
     }
 }
