@@ -424,9 +424,10 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
     const DOMAIN: u16 = 88;
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     let model = root.join("models/gaussloc.onnx");
-    // 24 frames (12 s) of the tumbling target: enough change of viewing direction for a few
-    // estimates with the bundled model.
-    let messages = recording_prefix(&root.join("recordings/tumbling.mcap"), 24);
+    // 40 frames (20 s) of the tumbling target: enough change of viewing direction for several
+    // estimates with the bundled model (the first ~10 s are refused for a small baseline or as
+    // ill-conditioned; session 3's model makes its third estimate after 24 frames).
+    let messages = recording_prefix(&root.join("recordings/tumbling.mcap"), 40);
 
     // The replay of exactly these messages.
     let dir = tempfile::tempdir().unwrap();
