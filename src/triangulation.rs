@@ -304,6 +304,9 @@ struct Pass {
 /// Solves `M w = 0`, `M` the 6n × (10 + n) matrix whose block row i is
 /// `[Bᵢ, 0, …, −vech(C'ᵢ) (column 10 + i), …, 0]` (Rubino et al.), for cameras `P'ᵢ T`:
 /// the quadric `Q''` is then expressed in the frame `X = T X''` and `Q = T Q'' Tᵀ`.
+/// Iterations allowed to the SVD of the stacked system (it converges in a few hundred).
+const SVD_MAX_ITERATIONS: usize = 10_000;
+
 fn solve_pass(views: &[Prepared], t: &Matrix4<f64>) -> Result<Pass, TriangulationError> {
     let n = views.len();
     let cols = 10 + n;
@@ -314,7 +317,14 @@ fn solve_pass(views: &[Prepared], t: &Matrix4<f64>) -> Result<Pass, Triangulatio
         m.view_mut((6 * i, 0), (6, 10)).copy_from(&b_matrix(&p));
         m.view_mut((6 * i, 10 + i), (6, 1)).copy_from(&(-v.c_pre));
     }
-    let svd = SVD::try_new(m, false, true, f64::EPSILON, 0).ok_or(TriangulationError::SvdFailed)?;
+    // Non-finite entries (extreme input scales overflow) never converge: refuse them, and cap
+    // the iterations (nalgebra's 0 means "until convergence", which denormal-ridden matrices
+    // may not reach: a hang found by the `extreme_scales_never_panic` property test).
+    if !m.iter().all(|v| v.is_finite()) {
+        return Err(TriangulationError::SvdFailed);
+    }
+    let svd = SVD::try_new(m, false, true, f64::EPSILON, SVD_MAX_ITERATIONS)
+        .ok_or(TriangulationError::SvdFailed)?;
     let v_t = svd.v_t.as_ref().ok_or(TriangulationError::SvdFailed)?;
     let sv = &svd.singular_values;
     let k = sv.len();
@@ -621,6 +631,15 @@ pub fn triangulate(views: &[View], options: &Options) -> Result<Estimate, Triang
     } else {
         None
     };
+    // Extreme input scales can overflow the solution (e.g. exp of a log semi-axis): a typed
+    // error, not an "ellipsoid" with infinite or zero axes (found by a property test).
+    let usable = |e: &Ellipsoid| {
+        e.semi_axes.iter().all(|a| a.is_finite() && *a > 0.0)
+            && e.center.iter().all(|c| c.is_finite())
+    };
+    if !usable(&cf.ellipsoid) || refined.as_ref().is_some_and(|r| !usable(&r.ellipsoid)) {
+        return Err(TriangulationError::NotAnEllipsoid);
+    }
     Ok(Estimate {
         closed_form: cf.ellipsoid,
         refined,

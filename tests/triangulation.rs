@@ -569,6 +569,31 @@ mod properties {
     use super::*;
     use proptest::prelude::*;
 
+    /// Regression (found by `extreme_scales_never_panic` with more cases): at these scales the
+    /// solution overflowed into an "ellipsoid" with non-finite or zero semi-axes.
+    #[test]
+    fn overflowing_solution_is_a_typed_error() {
+        let (_, views) = scene(87, 4, 0.5);
+        let (sp, sc) = (1e-80f64, 1e-15f64);
+        let scaled: Vec<View> = views
+            .iter()
+            .map(|v| View {
+                observation: Gaussian2 {
+                    mean: v.observation.mean * sc.sqrt(),
+                    covariance: v.observation.covariance * sc,
+                },
+                projection: v.projection * sp,
+            })
+            .collect();
+        if let Ok(est) = triangulate(&scaled, &Options::default()) {
+            let e = est.ellipsoid();
+            assert!(
+                e.semi_axes.iter().all(|x| x.is_finite() && *x > 0.0),
+                "{e:?}"
+            );
+        }
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig { cases: 24, failure_persistence: None, ..ProptestConfig::default() })]
 
