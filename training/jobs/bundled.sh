@@ -8,13 +8,12 @@ cd "$ROOT"
 DATA="${DATA:-data/sim6k}"
 RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
-# Second stage: a fresh one-cycle schedule on top of the first stage's weights (--init), so a
-# session-limited CPU budget can extend training without restarting it.  0 = no second stage.
-FT_RUN="${FT_RUN:-runs/bundled-ft}"
-FT_EPOCHS="${FT_EPOCHS:-7}"
-# Third stage (session 3): another, gentler one-cycle (peak 5e-4) on the second stage's best weights.
-FT2_RUN="${FT2_RUN:-runs/bundled-ft2}"
-FT2_EPOCHS="${FT2_EPOCHS:-3}"
+# Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
+# session-limited CPU budget extends training without restarting it.  Each line is
+# "run epochs peak-lr seed"; set STAGES="" for the first stage only.  Sessions 2, 3 and 4 added one each.
+STAGES="${STAGES:-runs/bundled-ft 7 1e-3 1
+runs/bundled-ft2 3 5e-4 2
+runs/bundled-ft3 7 5e-4 3}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
@@ -31,16 +30,11 @@ done
     --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
     --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads "${THREADS:-1}" --resume
 BEST="$RUN/best.pt"
-if [ "$FT_EPOCHS" -gt 0 ]; then
-    .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$FT_RUN" --init "$RUN/best.pt" \
+while read -r stage epochs lr seed; do
+    [ -n "$stage" ] || continue
+    .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" \
         --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-        --epochs "$FT_EPOCHS" --batch-size 8 --lr 1e-3 --loss w+js --lambda-js 1 --seed 1 --threads "${THREADS:-1}" --resume
-    BEST="$FT_RUN/best.pt"
-    if [ "$FT2_EPOCHS" -gt 0 ]; then
-        .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$FT2_RUN" --init "$FT_RUN/best.pt" \
-            --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-            --epochs "$FT2_EPOCHS" --batch-size 8 --lr 5e-4 --loss w+js --lambda-js 1 --seed 2 --threads "${THREADS:-1}" --resume
-        BEST="$FT2_RUN/best.pt"
-    fi
-fi
+        --epochs "$epochs" --batch-size 8 --lr "$lr" --loss w+js --lambda-js 1 --seed "$seed" --threads "${THREADS:-1}" --resume < /dev/null
+    BEST="$stage/best.pt"
+done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
