@@ -77,6 +77,33 @@ fn bench_edsnt(c: &mut Criterion) {
     group.bench_function("untruncate_256x160", |b| {
         b.iter(|| layer.untruncate(black_box(&observed), 30, 1e-6).unwrap())
     });
+    // The per-frame JS confidence of a fit against a noisy network-like heatmap (logits given,
+    // as the pipeline passes them).
+    let fitted = Gaussian2::from_arrays([236.0, 92.0], [[850.0, 140.0], [140.0, 420.0]]).unwrap();
+    let noisy: Vec<f32> = heat
+        .data
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| (v.max(1e-30).ln() + 0.3 * ((i * 7919 % 101) as f64 / 101.0)) as f32)
+        .collect();
+    let mut p = Vec::new();
+    let ln_z = Edsnt::softmax_into(&noisy, &mut p).unwrap();
+    let mut scratch = Vec::new();
+    group.bench_function("confidence_256x160", |b| {
+        b.iter(|| {
+            gaussloc::pipeline::confidence(
+                black_box(&p),
+                gaussloc::pipeline::HeatmapLogs::Logits {
+                    logits: &noisy,
+                    ln_z,
+                },
+                &fitted,
+                w,
+                h,
+                &mut scratch,
+            )
+        })
+    });
     group.finish();
 }
 

@@ -148,8 +148,7 @@ impl Edsnt {
             }
             max = max.max(l);
         }
-        self.scratch.clear();
-        self.scratch.extend(logits.iter().map(|&l| (l - max).exp()));
+        exp_shifted(logits, max, &mut self.scratch);
         let scratch = std::mem::take(&mut self.scratch);
         let result = self.extract(&scratch);
         self.scratch = scratch;
@@ -167,8 +166,7 @@ impl Edsnt {
             }
             max = max.max(l);
         }
-        out.clear();
-        out.extend(logits.iter().map(|&l| (l - max).exp()));
+        exp_shifted(logits, max, out);
         let sum: f64 = out.iter().map(|&v| v as f64).sum();
         if sum <= 0.0 {
             return Err(EdsntError::ZeroMass(sum));
@@ -396,6 +394,29 @@ fn moments_from_marginals(
         .map_err(|_| EdsntError::Degenerate)
 }
 
+/// `out = exp(logits − max)`, eight at a time with `wide`'s vector exponential (Cephes' expf
+/// polynomial): the scalar libm call per cell was most of the softmax's time. `wide` picks its
+/// instructions when the crate is compiled, so one binary gives the same bits on every x86-64
+/// CPU. Differences below 2^-126 flush to 0 (libm would return a subnormal ≤ 1e-38; neither
+/// moves a moment). The tail is padded into one more vector so every cell takes the same path.
+fn exp_shifted(logits: &[f32], max: f32, out: &mut Vec<f32>) {
+    use wide::f32x8;
+    let shift = f32x8::splat(max);
+    out.clear();
+    out.reserve(logits.len());
+    let chunks = logits.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        let v = f32x8::from([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
+        out.extend_from_slice(&(v - shift).exp().to_array());
+    }
+    if !tail.is_empty() {
+        let mut v = [max; 8];
+        v[..tail.len()].copy_from_slice(tail);
+        out.extend_from_slice(&(f32x8::from(v) - shift).exp().to_array()[..tail.len()]);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -539,5 +560,42 @@ mod untruncate_tests {
             (observed.mean - expected.mean).norm() > 1e-3,
             "the case is truncated"
         );
+    }
+}
+
+#[cfg(test)]
+mod exp_tests {
+    use super::exp_shifted;
+
+    /// The vector exponential agrees with f64 `exp` to f32 precision over the softmax's whole
+    /// range, in full vectors and in the padded tail alike.
+    #[test]
+    fn exp_shifted_matches_f64_exp() {
+        for n in 0..=17 {
+            let logits: Vec<f32> = (0..n).map(|i| 3.0 - 5.4 * i as f32).collect();
+            let mut out = vec![9.0; 3];
+            exp_shifted(&logits, 3.0, &mut out);
+            assert_eq!(out.len(), n);
+            for (&l, &e) in logits.iter().zip(&out) {
+                let want = f64::from(l - 3.0).exp();
+                assert!(
+                    ((f64::from(e) - want) / want).abs() < 4e-7,
+                    "n {n}: {l} → {e} vs {want}"
+                );
+            }
+        }
+        let dense: Vec<f32> = (0..8000).map(|i| -87.0 * i as f32 / 8000.0).collect();
+        let mut out = Vec::new();
+        exp_shifted(&dense, 0.0, &mut out);
+        for (&l, &e) in dense.iter().zip(&out) {
+            let want = f64::from(l).exp();
+            assert!(
+                ((f64::from(e) - want) / want).abs() < 4e-7,
+                "{l} → {e} vs {want}"
+            );
+        }
+        // Far below the maximum the result flushes to 0 instead of a subnormal.
+        exp_shifted(&[-200.0, 0.0], 0.0, &mut out);
+        assert_eq!(out, vec![0.0, 1.0]);
     }
 }

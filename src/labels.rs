@@ -189,6 +189,17 @@ impl GaussianExponent {
         let (dx, dy) = (x - self.mean.0, y - self.mean.1);
         self.ia * dx * dx + self.ib * dx * dy + self.ic * dy * dy
     }
+
+    /// [`GaussianExponent::at`] at four `x` on one row (the same operations, lane by lane).
+    #[inline]
+    pub fn at_x4(&self, x: wide::f64x4, y: f64) -> wide::f64x4 {
+        use wide::f64x4;
+        let dx = x - f64x4::splat(self.mean.0);
+        let dy = f64x4::splat(y - self.mean.1);
+        f64x4::splat(self.ia) * dx * dx
+            + f64x4::splat(self.ib) * dx * dy
+            + f64x4::splat(self.ic) * dy * dy
+    }
 }
 
 /// Independent recurrences per row walk (see [`render_gaussian_into`]).

@@ -21,6 +21,7 @@ use crate::labels;
 use crate::msgs::{CompressedImage, GaussianEllipse, Header, Image};
 use crate::preprocess::{Decoder, ImageView, PreprocessError, Preprocessor};
 use crate::transform::{NetTransform, ResizeMode, normalized_gaussian_to_pixels};
+use wide::f64x4;
 
 /// Why a frame could not be processed. The pipeline stays usable after any of them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -378,39 +379,63 @@ pub fn confidence(
         return 0.0;
     }
     let exponent = labels::GaussianExponent::new(g_net);
-    let mut js = 0.0;
-    for y in 0..h {
-        let row = y * w..(y + 1) * w;
-        for (x, (k, (&p, &q))) in row
-            .clone()
-            .zip(heatmap[row.clone()].iter().zip(&rendered[row]))
-            .enumerate()
-        {
-            let p = f64::from(p);
-            let m = 0.5 * (p + q);
-            // Both densities vanish here. (A NaN input makes the sum NaN: confidence 0.)
-            if m <= 0.0 {
-                continue;
-            }
-            let ln_m = m.ln();
-            if p > 0.0 {
-                let ln_p = match logs {
-                    HeatmapLogs::Logits { logits, ln_z } => f64::from(logits[k]) - ln_z,
-                    HeatmapLogs::Computed => p.ln(),
-                };
-                js += p * (ln_p - ln_m);
-            }
-            if q > 0.0 {
-                js += q * (exponent.at(x as f64, y as f64) - ln_zq - ln_m);
-            }
-        }
-    }
+    let js = js_sum(heatmap, logs, rendered, &exponent, ln_zq, w, h);
     let js = 0.5 * js;
     if js.is_finite() {
         (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0)
     } else {
         0.0
     }
+}
+
+/// `Σ p (ln p − ln m) + q (ln q − ln m)` over the grid: [`confidence`]'s inner loop.
+///
+/// Four pixels at a time with `wide`'s vector logarithm (Cephes' `ln`, ~2e-16 relative down to
+/// `f64::MIN_POSITIVE` in wide 1.x; wide 0.7, which nalgebra pulls in, returns NaN below 1.2e-38
+/// — heatmap tails go lower — hence rust-version 1.89): the scalar libm call per pixel was most
+/// of the confidence's time. Branch-free: a zero density contributes `0 · (finite log)` = 0, and
+/// `ln m` is taken of `max(m, MIN_POSITIVE)`, so a pixel where both vanish adds nothing (a NaN
+/// still propagates through `p` or `q`). The row tail is padded with zero densities. `wide`
+/// picks its instructions when the crate is compiled, so one binary gives the same bits on
+/// every x86-64 CPU.
+fn js_sum(
+    heatmap: &[f32],
+    logs: HeatmapLogs<'_>,
+    rendered: &[f64],
+    exponent: &labels::GaussianExponent,
+    ln_zq: f64,
+    w: usize,
+    h: usize,
+) -> f64 {
+    let tiny = f64x4::splat(f64::MIN_POSITIVE);
+    let half = f64x4::splat(0.5);
+    let ln_zq = f64x4::splat(ln_zq);
+    let lanes = f64x4::from([0.0, 1.0, 2.0, 3.0]);
+    let mut acc = f64x4::ZERO;
+    for y in 0..h {
+        let row = y * w;
+        for x0 in (0..w).step_by(4) {
+            let n = (w - x0).min(4);
+            let (mut p, mut q, mut ln_p) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+            for i in 0..n {
+                let k = row + x0 + i;
+                p[i] = f64::from(heatmap[k]);
+                q[i] = rendered[k];
+                if let HeatmapLogs::Logits { logits, ln_z } = logs {
+                    ln_p[i] = f64::from(logits[k]) - ln_z;
+                }
+            }
+            let (p, q) = (f64x4::from(p), f64x4::from(q));
+            let ln_p = match logs {
+                HeatmapLogs::Logits { .. } => f64x4::from(ln_p),
+                HeatmapLogs::Computed => p.max(tiny).ln(),
+            };
+            let ln_q = exponent.at_x4(lanes + f64x4::splat(x0 as f64), y as f64) - ln_zq;
+            let ln_m = (half * (p + q)).max(tiny).ln();
+            acc += p * (ln_p - ln_m) + q * (ln_q - ln_m);
+        }
+    }
+    acc.reduce_add()
 }
 
 #[cfg(test)]
@@ -437,8 +462,36 @@ mod tests {
     /// divergence, for both ways of getting `ln p`.
     #[test]
     fn confidence_equals_the_generic_js() {
-        use rand::{Rng, SeedableRng};
+        // 64 wide: whole vectors; 63: every row ends in a padded partial vector.
+        for w in [64usize, 63] {
+            confidence_equals_the_generic_js_on(w, 40);
+        }
+    }
+
+    /// A sharp Gaussian's tails reach 1e-300 and below (and f32 subnormals in the heatmap): the
+    /// vector logarithm must stay finite there (wide 0.7's returned NaN below 1.2e-38, which made
+    /// every confidence 0).
+    #[test]
+    fn confidence_survives_tiny_densities() {
         let (w, h) = (64usize, 40usize);
+        let g = Gaussian2::from_arrays([20.0, 15.0], [[1.5, 0.2], [0.2, 1.0]]).unwrap();
+        let q = labels::render_gaussian(&g, w, h).unwrap();
+        assert!(q.data.iter().any(|&v| v > 0.0 && v < 1e-300));
+        let p = q.to_f32();
+        assert!(p.iter().any(|&v| v > 0.0 && v < 1e-38));
+        let mut scratch = Vec::new();
+        let c = confidence(&p, HeatmapLogs::Computed, &g, w, h, &mut scratch);
+        assert!((c - 1.0).abs() < 1e-6, "{c}");
+        let shifted = Gaussian2::from_arrays([21.0, 15.0], [[1.5, 0.2], [0.2, 1.0]]).unwrap();
+        let pd: Vec<f64> = p.iter().map(|&v| f64::from(v)).collect();
+        let qd = labels::render_gaussian(&shifted, w, h).unwrap();
+        let want = 1.0 - distances::js_divergence(&pd, &qd.data).unwrap() / std::f64::consts::LN_2;
+        let c = confidence(&p, HeatmapLogs::Computed, &shifted, w, h, &mut scratch);
+        assert!((c - want).abs() < 1e-6, "{c} vs {want}");
+    }
+
+    fn confidence_equals_the_generic_js_on(w: usize, h: usize) {
+        use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let truth = Gaussian2::from_arrays([30.0, 18.0], [[60.0, 20.0], [20.0, 40.0]]).unwrap();
         let heat = labels::render_gaussian(&truth, w, h).unwrap();

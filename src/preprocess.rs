@@ -482,7 +482,7 @@ fn accumulate_rows4(rows: [&[u8]; 4], w: [f32; 4], acc: &mut [f32]) {
 /// SSE4.1 too, the best one picked at run time (`multiversion`). The versions round identically
 /// — separate multiply and add, never fused, in the same order per element — so outputs do not
 /// depend on the CPU.
-#[multiversion(targets("x86_64+avx2", "x86_64+sse4.1"))]
+#[multiversion(targets("x86_64+avx512f+avx512bw", "x86_64+avx2", "x86_64+sse4.1"))]
 fn vertical_sum(img: &ImageView<'_>, start: u32, weights: &[f32], acc: &mut [f32]) {
     acc.fill(0.0);
     let row = |k: usize| img.row(start + k as u32);
