@@ -13,7 +13,7 @@ EPOCHS="${EPOCHS:-3}"
 # "run epochs peak-lr seed"; set STAGES="" for the first stage only.  Sessions 2, 3 and 4 added one each.
 STAGES="${STAGES:-runs/bundled-ft 7 1e-3 1
 runs/bundled-ft2 3 5e-4 2
-runs/bundled-ft3 7 5e-4 3}"
+runs/bundled-ft3 5 5e-4 3}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
