@@ -1,6 +1,7 @@
 //! Where the pipeline's time goes, from its own per-stage clocks (`FrameResult::timings`), with
-//! bare ONNX Runtime inference of the same model on the same tensor interleaved frame by frame
-//! (so both see the same cache and machine state). Complements `benches/pipeline.rs`, whose
+//! bare ONNX Runtime inference — the pipeline's own session on the same tensor — interleaved
+//! frame by frame, before and after the pipeline in turn (so both see the same weights, cache
+//! and machine state). Complements `benches/pipeline.rs`, whose
 //! stage benches run each stage in isolation.
 //!
 //! ```text
@@ -53,18 +54,23 @@ fn main() {
         ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
     ] {
         let mut pipeline = Pipeline::new(load(), PipelineOptions::default());
-        let mut bare = load();
         pipeline.process_image(&img).unwrap();
         let input = pipeline.input_tensor().to_vec();
         let mut out = Vec::new();
         let mut rows: [Vec<f64>; 6] = Default::default();
         for k in 0..(WARM_UP + FRAMES) {
+            // Bare inference runs the pipeline's own session (same weights, same caches), and the
+            // order alternates, so neither side always runs just after the other.
+            let mut bare = |pipeline: &mut Pipeline| {
+                let t = Instant::now();
+                pipeline.model_mut().run(&input, &mut out).unwrap();
+                t.elapsed().as_secs_f64() * 1e3
+            };
+            let b0 = if k % 2 == 1 { bare(&mut pipeline) } else { 0.0 };
             let t = Instant::now();
             let f = pipeline.process_image(&img).unwrap();
             let total = t.elapsed().as_secs_f64() * 1e3;
-            let t = Instant::now();
-            bare.run(&input, &mut out).unwrap();
-            let b = t.elapsed().as_secs_f64() * 1e3;
+            let b = if k % 2 == 0 { bare(&mut pipeline) } else { b0 };
             if k < WARM_UP {
                 continue;
             }

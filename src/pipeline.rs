@@ -152,6 +152,13 @@ impl Pipeline {
         &self.stages.model
     }
 
+    /// The model, mutably: to run the pipeline's own ONNX Runtime session on a tensor of one's
+    /// own (e.g. bare inference in `benches/pipeline_stages.rs`, which then shares the session's
+    /// weights and caches with the pipeline instead of a second copy).
+    pub fn model_mut(&mut self) -> &mut Model {
+        &mut self.stages.model
+    }
+
     /// The options in force.
     pub fn options(&self) -> PipelineOptions {
         self.stages.options
