@@ -23,6 +23,8 @@ pub enum LabelError {
     ZeroMass { width: usize, height: usize },
     #[error("grid size must be positive")]
     EmptyGrid,
+    #[error("the Gaussian's covariance [[{a}, {b}], [{b}, {c}]] is not positive definite")]
+    NotPositiveDefinite { a: f64, b: f64, c: f64 },
     #[error("writing {path}: {source}")]
     Io {
         path: String,
@@ -228,6 +230,16 @@ pub fn render_gaussian_into(
     if width == 0 || height == 0 {
         return Err(LabelError::EmptyGrid);
     }
+    // `Gaussian2::new` validates, but the fields are public: an indefinite covariance would
+    // render a saddle (normalised, finite — and meaningless) and a singular one NaN, so refuse.
+    let (a, b, c) = (
+        g.covariance[(0, 0)],
+        g.covariance[(0, 1)],
+        g.covariance[(1, 1)],
+    );
+    if !(a > 0.0 && c > 0.0 && a * c - b * b > 0.0 && a.is_finite() && c.is_finite()) {
+        return Err(LabelError::NotPositiveDefinite { a, b, c });
+    }
     let q = GaussianExponent::new(g);
     let (ia, ib) = (q.ia, q.ib);
     let (mx, my) = q.mean;
@@ -402,6 +414,37 @@ mod tests {
             render_gaussian(&nan, 8, 8),
             Err(LabelError::ZeroMass { .. })
         ));
+    }
+
+    /// A covariance set through the public fields that is not positive definite — indefinite
+    /// (a saddle, which would otherwise render as a finite, normalised, meaningless heatmap),
+    /// singular, negative or NaN — is a typed error, never a panic or a NaN heatmap.
+    #[test]
+    fn non_positive_definite_covariance_is_refused() {
+        let with = |c: [[f64; 2]; 2]| Gaussian2 {
+            mean: nalgebra::Vector2::new(4.0, 4.0),
+            covariance: nalgebra::Matrix2::new(c[0][0], c[0][1], c[1][0], c[1][1]),
+        };
+        for c in [
+            [[1.0, 0.0], [0.0, -1.0]],
+            [[-1.0, 0.0], [0.0, 1.0]],
+            [[1.0, 2.0], [2.0, 1.0]],
+            [[1.0, 1.0], [1.0, 1.0]],
+            [[-1.0, 0.0], [0.0, -1.0]],
+            [[f64::NAN, 0.0], [0.0, 1.0]],
+            [[f64::INFINITY, 0.0], [0.0, 1.0]],
+        ] {
+            let mut buf = Vec::new();
+            assert!(
+                matches!(
+                    render_gaussian_into(&with(c), 8, 8, &mut buf),
+                    Err(LabelError::NotPositiveDefinite { .. })
+                ),
+                "{c:?}"
+            );
+        }
+        let mut buf = Vec::new();
+        assert!(render_gaussian_into(&with([[2.0, 0.5], [0.5, 1.0]]), 8, 8, &mut buf).is_ok());
     }
 
     #[test]
