@@ -141,13 +141,7 @@ impl Edsnt {
     /// `flat_softmax`): the heatmap regressed by the network's last layer (paper §III-A).
     pub fn extract_logits(&mut self, logits: &[f32]) -> Result<Gaussian2, EdsntError> {
         self.check_shape(logits.len())?;
-        let mut max = f32::NEG_INFINITY;
-        for &l in logits {
-            if !l.is_finite() {
-                return Err(EdsntError::NonFinite);
-            }
-            max = max.max(l);
-        }
+        let max = finite_max(logits)?;
         exp_shifted(logits, max, &mut self.scratch);
         let scratch = std::mem::take(&mut self.scratch);
         let result = self.extract(&scratch);
@@ -159,15 +153,8 @@ impl Edsnt {
     /// for confidence measures; [`Edsnt::extract_logits`] does not need it. Returns the log of
     /// the normaliser, `ln Z = ln Σ exp(l)`, so that `ln p_i = l_i − ln Z` needs no logarithm.
     pub fn softmax_into(logits: &[f32], out: &mut Vec<f32>) -> Result<f64, EdsntError> {
-        let mut max = f32::NEG_INFINITY;
-        for &l in logits {
-            if !l.is_finite() {
-                return Err(EdsntError::NonFinite);
-            }
-            max = max.max(l);
-        }
-        exp_shifted(logits, max, out);
-        let sum: f64 = out.iter().map(|&v| v as f64).sum();
+        let max = finite_max(logits)?;
+        let sum = exp_shifted(logits, max, out);
         if sum <= 0.0 {
             return Err(EdsntError::ZeroMass(sum));
         }
@@ -397,24 +384,57 @@ fn moments_from_marginals(
 /// `out = exp(logits − max)`, eight at a time with `wide`'s vector exponential (Cephes' expf
 /// polynomial): the scalar libm call per cell was most of the softmax's time. `wide` picks its
 /// instructions when the crate is compiled, so one binary gives the same bits on every x86-64
-/// CPU. Differences below 2^-126 flush to 0 (libm would return a subnormal ≤ 1e-38; neither
-/// moves a moment). The tail is padded into one more vector so every cell takes the same path.
-fn exp_shifted(logits: &[f32], max: f32, out: &mut Vec<f32>) {
+/// CPU. The tail is padded into one more vector so every cell takes the same path. Returns the
+/// sum of `out` in f64, in eight lane sums (one running sum is a serial chain of adds).
+fn exp_shifted(logits: &[f32], max: f32, out: &mut Vec<f32>) -> f64 {
     use wide::f32x8;
     let shift = f32x8::splat(max);
     out.clear();
     out.reserve(logits.len());
+    let mut sums = [0.0f64; 8];
+    let mut push = |v: [f32; 8], n: usize| {
+        let e = (f32x8::from(v) - shift).exp().to_array();
+        for (s, &x) in sums.iter_mut().zip(&e[..n]) {
+            *s += f64::from(x);
+        }
+        out.extend_from_slice(&e[..n]);
+    };
     let chunks = logits.chunks_exact(8);
     let tail = chunks.remainder();
     for c in chunks {
-        let v = f32x8::from([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]);
-        out.extend_from_slice(&(v - shift).exp().to_array());
+        push([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]], 8);
     }
     if !tail.is_empty() {
         let mut v = [max; 8];
         v[..tail.len()].copy_from_slice(tail);
-        out.extend_from_slice(&(f32x8::from(v) - shift).exp().to_array()[..tail.len()]);
+        push(v, tail.len());
     }
+    ((sums[0] + sums[1]) + (sums[2] + sums[3])) + ((sums[4] + sums[5]) + (sums[6] + sums[7]))
+}
+
+/// The largest logit, or `NonFinite` if any is NaN or infinite — in eight lanes (a single
+/// running `max` is a serial chain, as slow as the exponentials).
+fn finite_max(logits: &[f32]) -> Result<f32, EdsntError> {
+    const EXPONENT: u32 = 0x7f80_0000;
+    let mut lanes = [f32::NEG_INFINITY; 8];
+    // Any all-ones exponent (NaN or ±∞) sets this.
+    let mut non_finite = 0u32;
+    let chunks = logits.chunks_exact(8);
+    let tail = chunks.remainder();
+    for c in chunks {
+        for (m, &l) in lanes.iter_mut().zip(c) {
+            *m = m.max(l);
+            non_finite |= u32::from(l.to_bits() & EXPONENT == EXPONENT);
+        }
+    }
+    for &l in tail {
+        lanes[0] = lanes[0].max(l);
+        non_finite |= u32::from(l.to_bits() & EXPONENT == EXPONENT);
+    }
+    if non_finite != 0 {
+        return Err(EdsntError::NonFinite);
+    }
+    Ok(lanes.into_iter().fold(f32::NEG_INFINITY, f32::max))
 }
 
 #[cfg(test)]
@@ -574,8 +594,13 @@ mod exp_tests {
         for n in 0..=17 {
             let logits: Vec<f32> = (0..n).map(|i| 3.0 - 5.4 * i as f32).collect();
             let mut out = vec![9.0; 3];
-            exp_shifted(&logits, 3.0, &mut out);
+            let sum = exp_shifted(&logits, 3.0, &mut out);
             assert_eq!(out.len(), n);
+            let plain: f64 = out.iter().map(|&v| f64::from(v)).sum();
+            assert!(
+                (sum - plain).abs() <= 1e-15 * plain.max(1.0),
+                "n {n}: {sum} vs {plain}"
+            );
             for (&l, &e) in logits.iter().zip(&out) {
                 let want = f64::from(l - 3.0).exp();
                 assert!(
@@ -594,8 +619,27 @@ mod exp_tests {
                 "{l} → {e} vs {want}"
             );
         }
-        // Far below the maximum the result flushes to 0 instead of a subnormal.
+        // Far below the maximum (under f32's smallest subnormal) the result is 0.
         exp_shifted(&[-200.0, 0.0], 0.0, &mut out);
         assert_eq!(out, vec![0.0, 1.0]);
+    }
+
+    /// The eight-lane maximum finds the largest logit wherever it sits (any lane, the tail) and
+    /// refuses NaN and ±∞ anywhere.
+    #[test]
+    fn finite_max_finds_the_maximum_and_refuses_non_finite() {
+        use super::{EdsntError, finite_max};
+        for n in 1..=19 {
+            for at in 0..n {
+                let mut v: Vec<f32> = (0..n).map(|i| -(i as f32) - 1.0).collect();
+                v[at] = 5.0;
+                assert_eq!(finite_max(&v).unwrap(), 5.0, "n {n} at {at}");
+                for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
+                    let mut w = v.clone();
+                    w[at] = bad;
+                    assert_eq!(finite_max(&w), Err(EdsntError::NonFinite), "n {n} at {at}");
+                }
+            }
+        }
     }
 }
