@@ -12,6 +12,11 @@
 //! Two 1920×1200 mono8 frames: a large blob reaching the image border (the network's Gaussian
 //! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
 //! (plain E-DSNT). One intra-op thread; medians of 60 frames after 5 warm-up.
+//!
+//! Each frame is run twice over: as a **fresh message** — the image copied into a new buffer
+//! just before (untimed), as the node's CDR deserialisation and the replay's MCAP decode hand
+//! the pipeline freshly written bytes — and from a **stale buffer**, the same allocation every
+//! frame, which the previous inference has evicted from the caches (the pessimistic case).
 
 use std::time::Instant;
 
@@ -46,15 +51,24 @@ fn main() {
         "| frame | whole pipeline | pre-process | inference | E-DSNT (+ untruncate) | confidence + message | bare ORT, interleaved | overhead |"
     );
     println!("|---|---|---|---|---|---|---|---|");
-    for (name, img) in [
+    let frames = [
         (
             "large blob at the border",
             blob_frame(1100.0, 500.0, 300.0, 180.0),
         ),
         ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
-    ] {
+    ];
+    for (fresh, (name, img)) in [true, false]
+        .into_iter()
+        .flat_map(|fresh| frames.iter().map(move |f| (fresh, f)))
+    {
+        let kind = if fresh {
+            "fresh message"
+        } else {
+            "stale buffer"
+        };
         let mut pipeline = Pipeline::new(load(), PipelineOptions::default());
-        pipeline.process_image(&img).unwrap();
+        pipeline.process_image(img).unwrap();
         let input = pipeline.input_tensor().to_vec();
         let mut out = Vec::new();
         let mut rows: [Vec<f64>; 6] = Default::default();
@@ -67,8 +81,10 @@ fn main() {
                 t.elapsed().as_secs_f64() * 1e3
             };
             let b0 = if k % 2 == 1 { bare(&mut pipeline) } else { 0.0 };
+            let copy = fresh.then(|| img.clone());
+            let frame = copy.as_ref().unwrap_or(img);
             let t = Instant::now();
-            let f = pipeline.process_image(&img).unwrap();
+            let f = pipeline.process_image(frame).unwrap();
             let total = t.elapsed().as_secs_f64() * 1e3;
             let b = if k % 2 == 0 { bare(&mut pipeline) } else { b0 };
             if k < WARM_UP {
@@ -88,7 +104,7 @@ fn main() {
         }
         let m: Vec<f64> = rows.into_iter().map(median).collect();
         println!(
-            "| {name} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % |",
+            "| {name}, {kind} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % |",
             m[0],
             m[1],
             m[2],

@@ -192,15 +192,10 @@ impl GaussianExponent {
         self.ia * dx * dx + self.ib * dx * dy + self.ic * dy * dy
     }
 
-    /// [`GaussianExponent::at`] at four `x` on one row (the same operations, lane by lane).
-    #[inline]
-    pub fn at_x4(&self, x: wide::f64x4, y: f64) -> wide::f64x4 {
-        use wide::f64x4;
-        let dx = x - f64x4::splat(self.mean.0);
-        let dy = f64x4::splat(y - self.mean.1);
-        f64x4::splat(self.ia) * dx * dx
-            + f64x4::splat(self.ib) * dx * dy
-            + f64x4::splat(self.ic) * dy * dy
+    /// `(a, b, c, mean)` with the exponent `a·dx² + b·dx·dy + c·dy²`, `dx = x − mean.0`,
+    /// `dy = y − mean.1` (for loops that evaluate it in their own order).
+    pub fn coefficients(&self) -> (f64, f64, f64, (f64, f64)) {
+        (self.ia, self.ib, self.ic, self.mean)
     }
 }
 

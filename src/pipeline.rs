@@ -14,6 +14,8 @@
 
 use std::time::{Duration, Instant};
 
+use multiversion::multiversion;
+
 use crate::edsnt::{Edsnt, EdsntError};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
@@ -21,7 +23,6 @@ use crate::labels;
 use crate::msgs::{CompressedImage, GaussianEllipse, Header, Image};
 use crate::preprocess::{Decoder, ImageView, PreprocessError, Preprocessor};
 use crate::transform::{NetTransform, ResizeMode, normalized_gaussian_to_pixels};
-use wide::f64x4;
 
 /// Why a frame could not be processed. The pipeline stays usable after any of them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -395,16 +396,20 @@ pub fn confidence(
     }
 }
 
+/// Lanes of [`js_sum`]'s accumulators: eight f64 fill an AVX-512 register.
+const JS_LANES: usize = 8;
+
 /// `Σ p (ln p − ln m) + q (ln q − ln m)` over the grid: [`confidence`]'s inner loop.
 ///
-/// Four pixels at a time with `wide`'s vector logarithm (Cephes' `ln`, ~2e-16 relative down to
-/// `f64::MIN_POSITIVE` in wide 1.x; wide 0.7, which nalgebra pulls in, returns NaN below 1.2e-38
-/// — heatmap tails go lower — hence rust-version 1.89): the scalar libm call per pixel was most
-/// of the confidence's time. Branch-free: a zero density contributes `0 · (finite log)` = 0, and
-/// `ln m` is taken of `max(m, MIN_POSITIVE)`, so a pixel where both vanish adds nothing (a NaN
-/// still propagates through `p` or `q`). The row tail is padded with zero densities. `wide`
-/// picks its instructions when the crate is compiled, so one binary gives the same bits on
-/// every x86-64 CPU.
+/// Written as plain per-lane f64 arithmetic over blocks of [`JS_LANES`] pixels, with the
+/// logarithm [`ln_lanewise`] instead of libm's scalar call (which was most of this function's
+/// time), so that the compiler vectorises the whole block; it is compiled for AVX-512, AVX2 and
+/// baseline x86-64 and picked at run time. Every version does the same IEEE operations per lane
+/// (no fused multiply-add, the lane sums added in a fixed order), so the result does not depend
+/// on the CPU. Branch-free: a zero density contributes `0 · (finite log)` = 0 and `ln m` is
+/// taken of `max(m, MIN_POSITIVE)`, so a pixel where both vanish adds nothing (a NaN still
+/// propagates through `p` or `q`); the row tail is padded with zero densities.
+#[multiversion(targets("x86_64+avx512f+avx512dq", "x86_64+avx2", "x86_64+sse4.1"))]
 fn js_sum(
     heatmap: &[f32],
     logs: HeatmapLogs<'_>,
@@ -414,35 +419,84 @@ fn js_sum(
     w: usize,
     h: usize,
 ) -> f64 {
-    let tiny = f64x4::splat(f64::MIN_POSITIVE);
-    let half = f64x4::splat(0.5);
-    let ln_zq = f64x4::splat(ln_zq);
-    let lanes = f64x4::from([0.0, 1.0, 2.0, 3.0]);
-    let mut acc = f64x4::ZERO;
+    const L: usize = JS_LANES;
+    let (ia, ib, ic, (mx, my)) = exponent.coefficients();
+    let mut acc = [0.0f64; L];
+    let (mut p, mut q, mut lp) = ([0.0f64; L], [0.0f64; L], [0.0f64; L]);
     for y in 0..h {
         let row = y * w;
-        for x0 in (0..w).step_by(4) {
-            let n = (w - x0).min(4);
-            let (mut p, mut q, mut ln_p) = ([0.0; 4], [0.0; 4], [0.0; 4]);
+        let dy = y as f64 - my;
+        // The exponent's terms constant along the row.
+        let (bdy, cdy2) = (ib * dy, ic * dy * dy);
+        for x0 in (0..w).step_by(L) {
+            let n = (w - x0).min(L);
+            let k = row + x0;
+            p.fill(0.0);
+            q.fill(0.0);
+            lp.fill(0.0);
             for i in 0..n {
-                let k = row + x0 + i;
-                p[i] = f64::from(heatmap[k]);
-                q[i] = rendered[k];
-                if let HeatmapLogs::Logits { logits, ln_z } = logs {
-                    ln_p[i] = f64::from(logits[k]) - ln_z;
+                p[i] = f64::from(heatmap[k + i]);
+                q[i] = rendered[k + i];
+            }
+            match logs {
+                HeatmapLogs::Logits { logits, ln_z } => {
+                    for i in 0..n {
+                        lp[i] = f64::from(logits[k + i]) - ln_z;
+                    }
+                }
+                HeatmapLogs::Computed => {
+                    for i in 0..L {
+                        lp[i] = ln_lanewise(p[i].max(f64::MIN_POSITIVE));
+                    }
                 }
             }
-            let (p, q) = (f64x4::from(p), f64x4::from(q));
-            let ln_p = match logs {
-                HeatmapLogs::Logits { .. } => f64x4::from(ln_p),
-                HeatmapLogs::Computed => p.max(tiny).ln(),
-            };
-            let ln_q = exponent.at_x4(lanes + f64x4::splat(x0 as f64), y as f64) - ln_zq;
-            let ln_m = (half * (p + q)).max(tiny).ln();
-            acc += p * (ln_p - ln_m) + q * (ln_q - ln_m);
+            for i in 0..L {
+                let dx = (x0 + i) as i32 as f64 - mx;
+                let ln_q = ia * dx * dx + bdy * dx + cdy2 - ln_zq;
+                let ln_m = ln_lanewise((0.5 * (p[i] + q[i])).max(f64::MIN_POSITIVE));
+                acc[i] += p[i] * (lp[i] - ln_m) + q[i] * (ln_q - ln_m);
+            }
         }
     }
-    acc.reduce_add()
+    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+}
+
+/// Natural logarithm of a positive normal `x` (≥ `f64::MIN_POSITIVE`, finite), within 1 ulp:
+/// fdlibm's `__ieee754_log` (Sun Microsystems, 1993) made branch-free — the same reduction
+/// `x = 2^k · z`, `z ∈ [√½, √2)` (done with integer arithmetic on the bits, as musl's `log`
+/// does), `s = (z − 1)/(z + 1)` and the same degree-14 minimax polynomial `Lg1…Lg7`.
+/// Hand-written because libm's `ln` is one scalar call per value and `wide`'s vector `ln` picks
+/// its instructions when the crate is compiled (two SSE2 lanes in a baseline build); this
+/// compiles to whatever the calling (multiversioned) function is built for. Other inputs give
+/// garbage, not a panic: callers clamp.
+#[inline(always)]
+#[allow(clippy::excessive_precision)] // fdlibm's constants, kept digit for digit
+fn ln_lanewise(x: f64) -> f64 {
+    const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-01;
+    const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+    const LG1: f64 = 6.666_666_666_666_735_130e-01;
+    const LG2: f64 = 3.999_999_999_940_941_908e-01;
+    const LG3: f64 = 2.857_142_874_366_239_149e-01;
+    const LG4: f64 = 2.222_219_843_214_978_396e-01;
+    const LG5: f64 = 1.818_357_216_161_805_012e-01;
+    const LG6: f64 = 1.531_383_769_920_937_332e-01;
+    const LG7: f64 = 1.479_819_860_511_658_591e-01;
+    /// The bits of √½: `x`'s bits minus these have, in their top 12 bits, the exponent `k`.
+    const SQRT_HALF_BITS: u64 = 0x3fe6_a09e_667f_3bcd;
+    let bits = x.to_bits();
+    let t = bits.wrapping_sub(SQRT_HALF_BITS);
+    let k = (t as i64 >> 52) as i32;
+    let z = f64::from_bits(bits.wrapping_sub(t & (0xfff << 52)));
+    let f = z - 1.0;
+    let s = f / (2.0 + f);
+    let kf = f64::from(k);
+    let hfsq = 0.5 * f * f;
+    let z2 = s * s;
+    let w4 = z2 * z2;
+    let t1 = w4 * (LG2 + w4 * (LG4 + w4 * LG6));
+    let t2 = z2 * (LG1 + w4 * (LG3 + w4 * (LG5 + w4 * LG7)));
+    let r = t2 + t1;
+    kf * LN2_HI - ((hfsq - (s * (hfsq + r) + kf * LN2_LO)) - f)
 }
 
 #[cfg(test)]
@@ -475,9 +529,93 @@ mod tests {
         }
     }
 
+    /// The lane-wise logarithm is within 1 ulp of libm's over the whole normal range, densely
+    /// around 1 (where `ln` → 0) and at the reduction's boundaries (powers of two, √½·2^k).
+    #[test]
+    fn ln_lanewise_matches_libm() {
+        let ulps = |x: f64| {
+            let (a, b) = (ln_lanewise(x), x.ln());
+            if a == b {
+                return 0.0;
+            }
+            let ulp = f64::from_bits(b.abs().to_bits() + 1) - b.abs();
+            (a - b).abs() / ulp
+        };
+        let mut worst = 0.0f64;
+        let mut x = f64::MIN_POSITIVE;
+        while x < 1e308 {
+            worst = worst.max(ulps(x));
+            x *= 1.000_731;
+        }
+        for i in 0..200_000 {
+            let x = 0.5 + 1.5 * (i as f64) / 200_000.0;
+            worst = worst.max(ulps(x));
+            worst = worst.max(ulps(1.0 + (i as f64 - 100_000.0) * 1e-12));
+        }
+        for k in -1020..1020 {
+            for base in [1.0, std::f64::consts::FRAC_1_SQRT_2] {
+                let x = base * 2f64.powi(k);
+                for y in [
+                    x,
+                    f64::from_bits(x.to_bits() - 1),
+                    f64::from_bits(x.to_bits() + 1),
+                ] {
+                    worst = worst.max(ulps(y));
+                }
+            }
+        }
+        assert!(worst <= 1.0, "worst {worst} ulp");
+        assert_eq!(ln_lanewise(1.0), 0.0);
+    }
+
+    /// The dispatched (AVX-512 / AVX2 / SSE4.1) JS sum is bit for bit the plain per-pixel
+    /// expression summed into the same eight lanes, so the confidence does not depend on the CPU.
+    #[test]
+    fn js_sum_is_bitwise_the_scalar_expression() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (w, h) = (61usize, 7usize);
+        let g = Gaussian2::from_arrays([25.0, 3.0], [[40.0, 5.0], [5.0, 9.0]]).unwrap();
+        let mut rendered = Vec::new();
+        let ln_zq = labels::render_gaussian_into(&g, w, h, &mut rendered).unwrap();
+        let logits: Vec<f32> = (0..w * h).map(|_| rng.random_range(-30.0..0.0)).collect();
+        let mut p = Vec::new();
+        let ln_z = Edsnt::softmax_into(&logits, &mut p).unwrap();
+        let e = labels::GaussianExponent::new(&g);
+        let (ia, ib, ic, (mx, my)) = e.coefficients();
+        for logs in [
+            HeatmapLogs::Logits {
+                logits: &logits,
+                ln_z,
+            },
+            HeatmapLogs::Computed,
+        ] {
+            let mut acc = [0.0f64; JS_LANES];
+            for y in 0..h {
+                let dy = y as f64 - my;
+                for x in 0..w {
+                    let k = y * w + x;
+                    let (pk, qk) = (f64::from(p[k]), rendered[k]);
+                    let lp = match logs {
+                        HeatmapLogs::Logits { .. } => f64::from(logits[k]) - ln_z,
+                        HeatmapLogs::Computed => ln_lanewise(pk.max(f64::MIN_POSITIVE)),
+                    };
+                    let dx = x as f64 - mx;
+                    let ln_q = ia * dx * dx + (ib * dy) * dx + (ic * dy * dy) - ln_zq;
+                    let ln_m = ln_lanewise((0.5 * (pk + qk)).max(f64::MIN_POSITIVE));
+                    acc[x % JS_LANES] += pk * (lp - ln_m) + qk * (ln_q - ln_m);
+                }
+            }
+            let want =
+                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
+            let got = js_sum(&p, logs, &rendered, &e, ln_zq, w, h);
+            assert_eq!(got.to_bits(), want.to_bits(), "{got} vs {want}");
+        }
+    }
+
     /// A sharp Gaussian's tails reach 1e-300 and below (and f32 subnormals in the heatmap): the
-    /// vector logarithm must stay finite there (wide 0.7's returned NaN below 1.2e-38, which made
-    /// every confidence 0).
+    /// logarithm must stay finite there (an earlier vector `ln`, wide 0.7's, returned NaN below
+    /// 1.2e-38, which made every confidence 0).
     #[test]
     fn confidence_survives_tiny_densities() {
         let (w, h) = (64usize, 40usize);
