@@ -9,6 +9,11 @@ scripts/setup.sh
 echo "== Rust tests"
 cargo test --locked
 
+# The SIMD-multiversioned loops (pre-processing's vertical filter, the JS confidence) must round
+# exactly like their scalar expressions; only an optimised build vectorises them, so check there.
+echo "== Bit-exactness of the vectorised loops (release build)"
+cargo test --locked --release --lib -- bitwise_the_scalar_expression
+
 if [ -x scripts/test-dds.sh ]; then
     echo "== DDS tests (private network namespace)"
     scripts/test-dds.sh

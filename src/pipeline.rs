@@ -367,7 +367,10 @@ pub enum HeatmapLogs<'a> {
 /// `ln q = exponent − ln Z` from the renderer — so only `ln m` costs a logarithm, one per pixel
 /// instead of the three of the generic [`crate::distances::js_divergence`]. The two agree to
 /// ~1e-7, the f32 rounding of the heatmap (the generic one's ε only matters for values below
-/// 1e-24, which softmax tails never reach). Mismatched lengths give 0.
+/// 1e-24, which softmax tails never reach). Mismatched lengths give 0. `heatmap` is a
+/// probability map (non-negative; the pipeline's softmax or clamped normalisation makes it so);
+/// a NaN or infinite value gives 0. With `HeatmapLogs::Computed` each pixel takes a second `ln`,
+/// of `p`.
 pub fn confidence(
     heatmap: &[f32],
     logs: HeatmapLogs<'_>,
@@ -403,8 +406,8 @@ const JS_LANES: usize = 8;
 ///
 /// Written as plain per-lane f64 arithmetic over blocks of [`JS_LANES`] pixels, with the
 /// logarithm [`ln_lanewise`] instead of libm's scalar call (which was most of this function's
-/// time), so that the compiler vectorises the whole block; it is compiled for AVX-512, AVX2 and
-/// baseline x86-64 and picked at run time. Every version does the same IEEE operations per lane
+/// time), so that the compiler vectorises the whole block; it is compiled for AVX-512, AVX2,
+/// SSE4.1 and baseline x86-64 and the best one is picked at run time. Every version does the same IEEE operations per lane
 /// (no fused multiply-add, the lane sums added in a fixed order), so the result does not depend
 /// on the CPU. Branch-free: a zero density contributes `0 · (finite log)` = 0 and `ln m` is
 /// taken of `max(m, MIN_POSITIVE)`, so a pixel where both vanish adds nothing (a NaN still
@@ -575,12 +578,25 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
         let (w, h) = (61usize, 7usize);
-        let g = Gaussian2::from_arrays([25.0, 3.0], [[40.0, 5.0], [5.0, 9.0]]).unwrap();
+        // σ ≈ 0.8 px: far from the mean the rendering underflows to exactly 0.
+        let g = Gaussian2::from_arrays([25.0, 3.0], [[0.64, 0.1], [0.1, 0.5]]).unwrap();
         let mut rendered = Vec::new();
         let ln_zq = labels::render_gaussian_into(&g, w, h, &mut rendered).unwrap();
-        let logits: Vec<f32> = (0..w * h).map(|_| rng.random_range(-30.0..0.0)).collect();
+        assert!(rendered.contains(&0.0));
+        // Logits down to −120: their softmax underflows to exactly 0 in f32 (the zero-density
+        // path).
+        let logits: Vec<f32> = (0..w * h)
+            .map(|k| {
+                if k % 5 == 0 {
+                    -120.0
+                } else {
+                    rng.random_range(-30.0..0.0)
+                }
+            })
+            .collect();
         let mut p = Vec::new();
         let ln_z = Edsnt::softmax_into(&logits, &mut p).unwrap();
+        assert!(p.contains(&0.0));
         let e = labels::GaussianExponent::new(&g);
         let (ia, ib, ic, (mx, my)) = e.coefficients();
         for logs in [
@@ -610,6 +626,37 @@ mod tests {
                 ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
             let got = js_sum(&p, logs, &rendered, &e, ln_zq, w, h);
             assert_eq!(got.to_bits(), want.to_bits(), "{got} vs {want}");
+        }
+    }
+
+    /// A NaN or infinite heatmap value gives confidence 0 on both paths (the branch-free loop
+    /// must let it through, not clamp it away).
+    #[test]
+    fn non_finite_heatmap_gives_zero_confidence() {
+        let (w, h) = (20usize, 12usize);
+        let g = Gaussian2::from_arrays([9.0, 6.0], [[8.0, 1.0], [1.0, 5.0]]).unwrap();
+        let q = labels::render_gaussian(&g, w, h).unwrap().to_f32();
+        let logits: Vec<f32> = q.iter().map(|&v| v.max(1e-30).ln()).collect();
+        let mut scratch = Vec::new();
+        for bad in [f32::NAN, f32::INFINITY] {
+            for at in [0, 7 * w + 9, w * h - 1] {
+                let mut p = q.clone();
+                p[at] = bad;
+                let logs = HeatmapLogs::Logits {
+                    logits: &logits,
+                    ln_z: 0.0,
+                };
+                assert_eq!(
+                    confidence(&p, logs, &g, w, h, &mut scratch),
+                    0.0,
+                    "{bad} at {at}"
+                );
+                assert_eq!(
+                    confidence(&p, HeatmapLogs::Computed, &g, w, h, &mut scratch),
+                    0.0,
+                    "{bad} at {at}"
+                );
+            }
         }
     }
 

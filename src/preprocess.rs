@@ -478,8 +478,8 @@ fn accumulate_rows4(rows: [&[u8]; 4], w: [f32; 4], acc: &mut [f32]) {
 /// `acc = Σ_k weights[k] · samples(row start + k)`: one network row's vertical filter.
 ///
 /// This is most of the pre-processing's time, bound by the u8 → f32 conversions, which SSE2 (the
-/// x86-64 baseline) does in four instructions per four samples; it is compiled for AVX2 and
-/// SSE4.1 too, the best one picked at run time (`multiversion`). The versions round identically
+/// x86-64 baseline) does in four instructions per four samples; it is compiled for AVX-512,
+/// AVX2 and SSE4.1 too, the best one picked at run time (`multiversion`). The versions round identically
 /// — separate multiply and add, never fused, in the same order per element — so outputs do not
 /// depend on the CPU.
 #[multiversion(targets("x86_64+avx512f+avx512bw", "x86_64+avx2", "x86_64+sse4.1"))]
