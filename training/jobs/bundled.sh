@@ -10,8 +10,8 @@ RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
-# "run epochs peak-lr seed"; set STAGES="" for the first stage only.  Sessions 2, 3 and 4 added one each.
-STAGES="${STAGES:-runs/bundled-ft 7 1e-3 1
+# "run epochs peak-lr seed"; STAGES="" (set and empty) runs the first stage only.  Sessions 2, 3 and 4 added one each.
+STAGES="${STAGES-runs/bundled-ft 7 1e-3 1
 runs/bundled-ft2 3 5e-4 2
 runs/bundled-ft3 5 5e-4 3}"
 BIN=target/release/gaussloc
