@@ -104,6 +104,36 @@ fn bench_edsnt(c: &mut Criterion) {
             )
         })
     });
+    // The same for a small target (σ ≈ 5 px, the typical far-range case): most of the grid
+    // lies outside the fit's 8.9-σ support box.
+    let small = Gaussian2::from_arrays([120.0, 70.0], [[30.0, 6.0], [6.0, 20.0]]).unwrap();
+    let small_heat = render_gaussian(&small, w, h).unwrap();
+    let small_noisy: Vec<f32> = small_heat
+        .data
+        .iter()
+        .enumerate()
+        .map(|(i, &v)| {
+            (v.max(1e-30).ln().max(-60.0) + 0.3 * ((i * 7919 % 101) as f64 / 101.0)) as f32
+        })
+        .collect();
+    let mut small_p = Vec::new();
+    let small_ln_z = Edsnt::softmax_into(&small_noisy, &mut small_p).unwrap();
+    let small_fit = Gaussian2::from_arrays([121.0, 69.5], [[28.0, 5.0], [5.0, 22.0]]).unwrap();
+    group.bench_function("confidence_256x160_small", |b| {
+        b.iter(|| {
+            gaussloc::pipeline::confidence(
+                black_box(&small_p),
+                gaussloc::pipeline::HeatmapLogs::Logits {
+                    logits: &small_noisy,
+                    ln_z: small_ln_z,
+                },
+                &small_fit,
+                w,
+                h,
+                &mut scratch,
+            )
+        })
+    });
     group.finish();
 }
 

@@ -13,6 +13,11 @@
 //! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
 //! (plain E-DSNT). One intra-op thread; medians of 60 frames after 5 warm-up.
 //!
+//! Two overhead figures: `whole / bare − 1` from the two medians, and the median of the
+//! pipeline's own per-frame work (its time minus its own inference call) over the bare median,
+//! which pairs each frame's stages with the inference of the same frame and so leaves out the
+//! jitter between two separately timed inference calls.
+//!
 //! Each frame is run twice over: as a **fresh message** — the image copied into a new buffer
 //! just before (untimed), as the node's CDR deserialisation and the replay's MCAP decode hand
 //! the pipeline freshly written bytes — and from a **stale buffer**, the same allocation every
@@ -48,9 +53,9 @@ fn main() {
         common::model_path("models/gaussloc.onnx").display()
     );
     println!(
-        "| frame | whole pipeline | pre-process | inference | E-DSNT (+ untruncate) | confidence + message | bare ORT, interleaved | overhead |"
+        "| frame | whole pipeline | pre-process | inference | E-DSNT (+ untruncate) | confidence + message | bare ORT, interleaved | overhead | own stages / bare |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let frames = [
         (
             "large blob at the border",
@@ -71,7 +76,7 @@ fn main() {
         pipeline.process_image(img).unwrap();
         let input = pipeline.input_tensor().to_vec();
         let mut out = Vec::new();
-        let mut rows: [Vec<f64>; 6] = Default::default();
+        let mut rows: [Vec<f64>; 7] = Default::default();
         for k in 0..(WARM_UP + FRAMES) {
             // Bare inference runs the pipeline's own session (same weights, same caches), and the
             // order alternates, so neither side always runs just after the other.
@@ -98,20 +103,25 @@ fn main() {
                 ms(f.timings.edsnt),
                 ms(f.timings.postprocess),
                 b,
+                // The pipeline's own work this frame: everything but its inference call, which
+                // is the bare call on the same session and tensor. Paired per frame, so the
+                // run-to-run jitter of inference (±1 ms here) does not enter it.
+                total - ms(f.timings.inference),
             ]) {
                 row.push(v);
             }
         }
         let m: Vec<f64> = rows.into_iter().map(median).collect();
         println!(
-            "| {name}, {kind} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % |",
+            "| {name}, {kind} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % | {:.1} % |",
             m[0],
             m[1],
             m[2],
             m[3],
             m[4],
             m[5],
-            100.0 * (m[0] / m[5] - 1.0)
+            100.0 * (m[0] / m[5] - 1.0),
+            100.0 * m[6] / m[5]
         );
     }
 }

@@ -409,7 +409,14 @@ fn exp_shifted(logits: &[f32], max: f32, out: &mut Vec<f32>) -> f64 {
         v[..tail.len()].copy_from_slice(tail);
         push(v, tail.len());
     }
-    ((sums[0] + sums[1]) + (sums[2] + sums[3])) + ((sums[4] + sums[5]) + (sums[6] + sums[7]))
+    sum_lanes(&sums)
+}
+
+/// The sum of eight lane accumulators, pairwise in a fixed order: what keeps the vectorised
+/// loops here and in the pipeline's JS confidence deterministic whatever the vector width.
+#[inline(always)]
+pub(crate) fn sum_lanes(a: &[f64; 8]) -> f64 {
+    ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]))
 }
 
 /// The largest logit, or `NonFinite` if any is NaN or infinite — in eight lanes (a single

@@ -370,7 +370,9 @@ pub enum HeatmapLogs<'a> {
 /// 1e-24, which softmax tails never reach). Mismatched lengths give 0. `heatmap` is a
 /// probability map (non-negative; the pipeline's softmax or clamped normalisation makes it so);
 /// a NaN or infinite value gives 0. With `HeatmapLogs::Computed` each pixel takes a second `ln`,
-/// of `p`.
+/// of `p`. The per-pixel terms are computed only in [`support_box`], the 8.9-σ box of `q`;
+/// beyond it `q`'s mass is e^−40 and each term is `p·ln 2` (to 2e-17 in all), summed in closed
+/// form.
 pub fn confidence(
     heatmap: &[f32],
     logs: HeatmapLogs<'_>,
@@ -390,8 +392,13 @@ pub fn confidence(
         return 0.0;
     }
     let exponent = labels::GaussianExponent::new(g_net);
-    let js = js_sum(heatmap, logs, rendered, &exponent, ln_zq, w, h);
-    let js = 0.5 * js;
+    let (cols, rows) = support_box(g_net, w, h);
+    let js_in = js_sum(heatmap, logs, rendered, &exponent, ln_zq, w, (cols, rows));
+    // Outside the box q has mass e^−40: each pixel's term is p·ln 2 to within q·(1 + ln 2), so
+    // the rest of the grid adds ln 2 · (its mass of p), to within 2e−17 in all. (A NaN or ∞
+    // there propagates through the sum, as inside through the loop.)
+    let p_out = mass_outside(heatmap, w, h, cols, rows);
+    let js = 0.5 * (js_in + std::f64::consts::LN_2 * p_out);
     if js.is_finite() {
         (1.0 - js / std::f64::consts::LN_2).clamp(0.0, 1.0)
     } else {
@@ -402,7 +409,60 @@ pub fn confidence(
 /// Lanes of [`js_sum`]'s accumulators: eight f64 fill an AVX-512 register.
 const JS_LANES: usize = 8;
 
-/// `Σ p (ln p − ln m) + q (ln q − ln m)` over the grid: [`confidence`]'s inner loop.
+/// Half the squared Mahalanobis radius of [`support_box`]: `q = N(μ, Σ)` has mass e^−40
+/// (4e−18) outside the ellipse `dᵀΣ⁻¹d = 80` (8.9 σ).
+const SUPPORT_EXPONENT: f64 = 40.0;
+
+/// The columns `[x0, x1)` and rows `[y0, y1)` of the grid holding the 8.9-σ ellipse of
+/// `g` (the bounding box of `dᵀΣ⁻¹d ≤ 2·40`), `x0` a multiple of [`JS_LANES`] so the lanes
+/// line up with the grid's columns; the whole grid if `g` is not finite.
+///
+/// Why: [`confidence`] computes the JS terms exactly only there — for a target a few pixels
+/// wide on a 256×160 grid that is a tenth of the pixels — and the rest in closed form.
+fn support_box(g: &Gaussian2, w: usize, h: usize) -> ((usize, usize), (usize, usize)) {
+    let c = &g.covariance;
+    let r = 2.0 * SUPPORT_EXPONENT;
+    let (sx, sy) = ((r * c[(0, 0)]).sqrt(), (r * c[(1, 1)]).sqrt());
+    let span = |m: f64, s: f64, n: usize| -> (usize, usize) {
+        let (lo, hi) = ((m - s).floor(), (m + s).ceil() + 1.0);
+        if !(lo.is_finite() && hi.is_finite()) {
+            return (0, n);
+        }
+        // Saturating float → integer casts; clamped to the grid.
+        ((lo.max(0.0) as usize).min(n), (hi.max(0.0) as usize).min(n))
+    };
+    let (x0, x1) = span(g.mean.x, sx, w);
+    let (y0, y1) = span(g.mean.y, sy, h);
+    ((x0 / JS_LANES * JS_LANES, x1), (y0, y1))
+}
+
+/// `Σ p` over the grid outside columns `cols` × rows `rows` (`w` columns a row).
+fn mass_outside(p: &[f32], w: usize, h: usize, cols: (usize, usize), rows: (usize, usize)) -> f64 {
+    let (y0, y1) = (rows.0.min(h), rows.1.min(h).max(rows.0.min(h)));
+    let (x0, x1) = (cols.0.min(w), cols.1.min(w).max(cols.0.min(w)));
+    let mut sum = sum_f32(&p[..y0 * w]) + sum_f32(&p[y1 * w..h * w]);
+    for y in y0..y1 {
+        let row = &p[y * w..(y + 1) * w];
+        sum += sum_f32(&row[..x0]) + sum_f32(&row[x1..]);
+    }
+    sum
+}
+
+/// `Σ p` in f64, eight lanes summed in a fixed order (deterministic, vectorised).
+fn sum_f32(p: &[f32]) -> f64 {
+    let mut lanes = [0.0f64; JS_LANES];
+    let chunks = p.chunks_exact(JS_LANES);
+    let tail: f64 = chunks.remainder().iter().map(|&v| f64::from(v)).sum();
+    for c in chunks {
+        for (l, &v) in lanes.iter_mut().zip(c) {
+            *l += f64::from(v);
+        }
+    }
+    crate::edsnt::sum_lanes(&lanes) + tail
+}
+
+/// `Σ p (ln p − ln m) + q (ln q − ln m)` over columns `cols` and rows `rows` of the grid
+/// (`cols.0` a multiple of [`JS_LANES`]): [`confidence`]'s inner loop.
 ///
 /// Written as plain per-lane f64 arithmetic over blocks of [`JS_LANES`] pixels, with the
 /// logarithm [`ln_lanewise`] instead of libm's scalar call (which was most of this function's
@@ -420,19 +480,20 @@ fn js_sum(
     exponent: &labels::GaussianExponent,
     ln_zq: f64,
     w: usize,
-    h: usize,
+    (cols, rows): ((usize, usize), (usize, usize)),
 ) -> f64 {
     const L: usize = JS_LANES;
     let (ia, ib, ic, (mx, my)) = exponent.coefficients();
     let mut acc = [0.0f64; L];
     let (mut p, mut q, mut lp) = ([0.0f64; L], [0.0f64; L], [0.0f64; L]);
-    for y in 0..h {
+    let x_end = cols.1.min(w);
+    for y in rows.0..rows.1 {
         let row = y * w;
         let dy = y as f64 - my;
         // The exponent's terms constant along the row.
         let (bdy, cdy2) = (ib * dy, ic * dy * dy);
-        for x0 in (0..w).step_by(L) {
-            let n = (w - x0).min(L);
+        for x0 in (cols.0..x_end).step_by(L) {
+            let n = (x_end - x0).min(L);
             let k = row + x0;
             p.fill(0.0);
             q.fill(0.0);
@@ -461,7 +522,7 @@ fn js_sum(
             }
         }
     }
-    ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]))
+    crate::edsnt::sum_lanes(&acc)
 }
 
 /// Natural logarithm of a positive normal `x` (≥ `f64::MIN_POSITIVE`, finite), within 1 ulp:
@@ -622,10 +683,10 @@ mod tests {
                     acc[x % JS_LANES] += pk * (lp - ln_m) + qk * (ln_q - ln_m);
                 }
             }
-            let want =
-                ((acc[0] + acc[1]) + (acc[2] + acc[3])) + ((acc[4] + acc[5]) + (acc[6] + acc[7]));
-            let got = js_sum(&p, logs, &rendered, &e, ln_zq, w, h);
-            assert_eq!(got.to_bits(), want.to_bits(), "{got} vs {want}");
+            let sum8 =
+                |a: [f64; 8]| ((a[0] + a[1]) + (a[2] + a[3])) + ((a[4] + a[5]) + (a[6] + a[7]));
+            let got = js_sum(&p, logs, &rendered, &e, ln_zq, w, ((0, w), (0, h)));
+            assert_eq!(got.to_bits(), sum8(acc).to_bits(), "{got} vs {}", sum8(acc));
         }
     }
 
@@ -731,5 +792,69 @@ mod tests {
             ln_z: 0.0,
         };
         assert_eq!(confidence(&q, short, &truth, w, h, &mut scratch), 0.0);
+    }
+
+    /// The support box agrees with the whole-grid sum for a small target (box a fraction of
+    /// the grid), one at the border and a tiny one; a NaN outside the box still gives 0. Not to
+    /// 1e-15: outside the box the whole-grid loop computes `p·(ln p_exact − ln(p_f32/2))`,
+    /// which differs from `p·ln 2` by the f32 rounding of `p` (≤ 6e-8 relative) — the box's
+    /// closed form is the consistent one. Both are within the ~1e-7 of the generic JS.
+    #[test]
+    fn support_box_agrees_with_the_whole_grid() {
+        let (w, h) = (256usize, 160usize);
+        for (mean, cov) in [
+            ([100.3, 60.7], [[9.0, 2.0], [2.0, 4.0]]),
+            ([2.0, 150.0], [[30.0, -5.0], [-5.0, 12.0]]),
+            ([128.0, 80.0], [[0.3, 0.0], [0.0, 0.2]]),
+        ] {
+            let g = Gaussian2::from_arrays(mean, cov).unwrap();
+            // A heatmap near but not equal to g, with mass everywhere (softmax of a noisy bowl).
+            let logits: Vec<f32> = (0..w * h)
+                .map(|k| {
+                    let (x, y) = ((k % w) as f64, (k / w) as f64);
+                    let d = ((x - mean[0] - 1.0).powi(2) + (y - mean[1]).powi(2)).sqrt();
+                    (-0.3 * d + 0.01 * ((k * 7919) % 13) as f64) as f32
+                })
+                .collect();
+            let mut p = Vec::new();
+            let ln_z = Edsnt::softmax_into(&logits, &mut p).unwrap();
+            let logs = HeatmapLogs::Logits {
+                logits: &logits,
+                ln_z,
+            };
+            let mut rendered = Vec::new();
+            let got = confidence(&p, logs, &g, w, h, &mut rendered);
+            let ln_zq = labels::render_gaussian_into(&g, w, h, &mut rendered).unwrap();
+            let e = labels::GaussianExponent::new(&g);
+            let js = js_sum(&p, logs, &rendered, &e, ln_zq, w, ((0, w), (0, h)));
+            let want = (1.0 - 0.5 * js / std::f64::consts::LN_2).clamp(0.0, 1.0);
+            // |Σ p·(ln p_exact − ln p_f32)| ≤ 2^-24 → ≤ ½·6e-8/ln 2 = 4.3e-8 in the confidence.
+            assert!((got - want).abs() < 5e-8, "{mean:?}: {got} vs {want}");
+            assert!(got > 0.05 && got < 0.99, "{mean:?}: {got}");
+            let ((x0, x1), (y0, y1)) = support_box(&g, w, h);
+            assert!(
+                (x1 - x0) * (y1 - y0) < w * h / 4,
+                "{mean:?}: box {x0}..{x1} × {y0}..{y1}"
+            );
+            assert_eq!(x0 % JS_LANES, 0);
+        }
+        // The outside mass is the whole grid's minus the box's.
+        let p: Vec<f32> = (0..w * h).map(|k| (k % 97) as f32).collect();
+        let total: f64 = p.iter().map(|&v| f64::from(v)).sum();
+        let inside: f64 = (20..50)
+            .flat_map(|y| (16..70).map(move |x| y * w + x))
+            .map(|k| f64::from(p[k]))
+            .sum();
+        assert_eq!(mass_outside(&p, w, h, (16, 70), (20, 50)), total - inside);
+        assert_eq!(mass_outside(&p, w, h, (0, w), (0, h)), 0.0);
+        // A NaN outside the box still makes the confidence 0.
+        let g = Gaussian2::from_arrays([50.0, 50.0], [[4.0, 0.0], [0.0, 4.0]]).unwrap();
+        let mut p = vec![1.0 / (w * h) as f32; w * h];
+        p[w * h - 1] = f32::NAN;
+        let mut scratch = Vec::new();
+        assert_eq!(
+            confidence(&p, HeatmapLogs::Computed, &g, w, h, &mut scratch),
+            0.0
+        );
     }
 }

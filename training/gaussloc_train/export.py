@@ -48,6 +48,8 @@ def metadata(ckpt: dict) -> dict[str, str]:
         "gaussloc.resize": args["resize"],
         "gaussloc.output": "logits",
         "gaussloc.encoder": args["encoder"],
+        # Not read by the Rust side: lets import_onnx rebuild the network from the file alone.
+        "gaussloc.decoder_channels": str(args["decoder_channels"]),
         "gaussloc.loss": args["loss"],
         "gaussloc.train_images": str(ckpt["train_images"]),
         "gaussloc.seed": str(args["seed"]),

@@ -19,7 +19,7 @@ METADATA_KEYS = {
     "gaussloc.input_width", "gaussloc.input_height", "gaussloc.input_channels",
     "gaussloc.color", "gaussloc.layout", "gaussloc.pixel_scale", "gaussloc.mean",
     "gaussloc.std", "gaussloc.resize", "gaussloc.output", "gaussloc.encoder",
-    "gaussloc.loss", "gaussloc.train_images", "gaussloc.seed",
+    "gaussloc.loss", "gaussloc.train_images", "gaussloc.seed", "gaussloc.decoder_channels",
 }
 
 
@@ -124,3 +124,52 @@ def test_metadata_describes_training_preprocessing(tiny):
     p = np.asarray(t.apply_to_image(img), dtype=np.float32)
     x = (p * float(meta["gaussloc.pixel_scale"]) - float(meta["gaussloc.mean"])) / float(meta["gaussloc.std"])
     np.testing.assert_allclose(x[None], ds[0]["image"].numpy(), atol=1e-5)
+
+
+def test_import_onnx_recovers_a_trainable_checkpoint(tiny, tmp_path):
+    """The exported file (BatchNorm folded into the convolutions) turns back into a checkpoint
+    whose eval-mode output is the original's, whose BatchNorm statistics are those of the
+    calibration images, and which `train --init` accepts."""
+    from gaussloc_train import import_onnx
+    from gaussloc_train.data import GaussDataset
+
+    out, path = tiny
+    ckpt_path = import_onnx.main(["--onnx", str(path), "--data", str(out / "data"),
+                                  "--out", str(tmp_path / "imported.pt")])
+    ckpt = torch.load(ckpt_path, map_location="cpu", weights_only=False)
+    assert ckpt["args"]["decoder_channels"] == TINY_DECODER_CHANNELS
+    assert ckpt["import_check"]["max_abs_diff"] < 1e-3
+
+    original = torch.load(out / "run" / "best.pt", map_location="cpu", weights_only=False)
+    a, b = train.model_from_args(original["args"]), train.model_from_args(ckpt["args"])
+    a.load_state_dict(original["model"])
+    b.load_state_dict(ckpt["model"])
+    a.eval(), b.eval()
+    x = GaussDataset(out / "data", "validation", (96, 64))[0]["image"][None]
+    with torch.no_grad():
+        np.testing.assert_allclose(b(x).numpy(), a(x).numpy(), atol=1e-3, rtol=1e-4)
+
+    # A BatchNorm's running statistics are its input's over the calibration images: in train
+    # mode on those images the recovered network normalises as in eval mode.
+    calib = torch.stack([s["image"] for s in GaussDataset(out / "data", "train", (96, 64))])
+    b.train()
+    with torch.no_grad():
+        train_mode = b(calib).numpy()
+    b.eval()
+    with torch.no_grad():
+        eval_mode = b(calib).numpy()
+    np.testing.assert_allclose(train_mode, eval_mode, atol=1e-2 * max(1.0, float(np.abs(eval_mode).max())))
+
+    train.main(["--data", str(out / "data"), "--out", str(tmp_path / "ft"), "--init", str(ckpt_path),
+                "--encoder", TINY_ENCODER, "--decoder-channels", TINY_DECODER_CHANNELS,
+                "--net-size", "96x64", "--epochs", "1", "--batch-size", "4", "--threads", "1", "--quiet"])
+    assert (tmp_path / "ft" / "best.pt").exists()
+
+
+def test_import_onnx_refuses_a_contradicting_decoder(tiny, tmp_path):
+    from gaussloc_train import import_onnx
+
+    out, path = tiny
+    with pytest.raises(SystemExit, match="decoder channels"):
+        import_onnx.main(["--onnx", str(path), "--data", str(out / "data"), "--out", str(tmp_path / "x.pt"),
+                          "--decoder-channels", "64,32,16,8,8"])
