@@ -370,9 +370,9 @@ pub enum HeatmapLogs<'a> {
 /// 1e-24, which softmax tails never reach). Mismatched lengths give 0. `heatmap` is a
 /// probability map (non-negative; the pipeline's softmax or clamped normalisation makes it so);
 /// a NaN or infinite value gives 0. With `HeatmapLogs::Computed` each pixel takes a second `ln`,
-/// of `p`. The per-pixel terms are computed only in [`support_box`], the 8.9-σ box of `q`;
-/// beyond it `q`'s mass is e^−40 and each term is `p·ln 2` (to 2e-17 in all), summed in closed
-/// form.
+/// of `p`. The per-pixel terms are computed only in [`support_box`], the 8.9-σ box of `q`,
+/// when the rendered `q` has at most 1e-15 of its mass outside it; there each term is `p·ln 2`
+/// (to 4e-14 in all), summed in closed form.
 pub fn confidence(
     heatmap: &[f32],
     logs: HeatmapLogs<'_>,
@@ -392,11 +392,18 @@ pub fn confidence(
         return 0.0;
     }
     let exponent = labels::GaussianExponent::new(g_net);
-    let (cols, rows) = support_box(g_net, w, h);
+    let (mut cols, mut rows) = support_box(g_net, w, h);
+    // Outside the box the plane Gaussian has mass e^−40; but `q` is normalised over the grid and
+    // point-sampled, so for a mean far off the grid or a sub-pixel-thin Gaussian its mass there
+    // can be anything. Check it (the rendering is at hand) and fall back to the whole grid.
+    if mass_outside(rendered, w, h, cols, rows) > Q_OUTSIDE_MAX {
+        (cols, rows) = ((0, w), (0, h));
+    }
     let js_in = js_sum(heatmap, logs, rendered, &exponent, ln_zq, w, (cols, rows));
-    // Outside the box q has mass e^−40: each pixel's term is p·ln 2 to within q·(1 + ln 2), so
-    // the rest of the grid adds ln 2 · (its mass of p), to within 2e−17 in all. (A NaN or ∞
-    // there propagates through the sum, as inside through the loop.)
+    // With q's mass outside the box Q ≤ 1e−15, each pixel's term there differs from p·ln 2 by
+    // −p·ln(1 + q/p) + q·ln(2q/(p + q)), in all at most Q·(1 + ln 2 + ln(1/Q)) < 4e−14 (the
+    // log-sum inequality): the rest of the grid adds ln 2 · (its mass of p). A NaN or ∞ there
+    // propagates through the sum, as inside through the loop.
     let p_out = mass_outside(heatmap, w, h, cols, rows);
     let js = 0.5 * (js_in + std::f64::consts::LN_2 * p_out);
     if js.is_finite() {
@@ -412,6 +419,9 @@ const JS_LANES: usize = 8;
 /// Half the squared Mahalanobis radius of [`support_box`]: `q = N(μ, Σ)` has mass e^−40
 /// (4e−18) outside the ellipse `dᵀΣ⁻¹d = 80` (8.9 σ).
 const SUPPORT_EXPONENT: f64 = 40.0;
+
+/// The most mass of the rendered `q` that [`confidence`] leaves outside its support box.
+const Q_OUTSIDE_MAX: f64 = 1e-15;
 
 /// The columns `[x0, x1)` and rows `[y0, y1)` of the grid holding the 8.9-σ ellipse of
 /// `g` (the bounding box of `dᵀΣ⁻¹d ≤ 2·40`), `x0` a multiple of [`JS_LANES`] so the lanes
@@ -437,7 +447,13 @@ fn support_box(g: &Gaussian2, w: usize, h: usize) -> ((usize, usize), (usize, us
 }
 
 /// `Σ p` over the grid outside columns `cols` × rows `rows` (`w` columns a row).
-fn mass_outside(p: &[f32], w: usize, h: usize, cols: (usize, usize), rows: (usize, usize)) -> f64 {
+fn mass_outside<T: Copy + Into<f64>>(
+    p: &[T],
+    w: usize,
+    h: usize,
+    cols: (usize, usize),
+    rows: (usize, usize),
+) -> f64 {
     let (y0, y1) = (rows.0.min(h), rows.1.min(h).max(rows.0.min(h)));
     let (x0, x1) = (cols.0.min(w), cols.1.min(w).max(cols.0.min(w)));
     let mut sum = sum_f32(&p[..y0 * w]) + sum_f32(&p[y1 * w..h * w]);
@@ -449,13 +465,13 @@ fn mass_outside(p: &[f32], w: usize, h: usize, cols: (usize, usize), rows: (usiz
 }
 
 /// `Σ p` in f64, eight lanes summed in a fixed order (deterministic, vectorised).
-fn sum_f32(p: &[f32]) -> f64 {
+fn sum_f32<T: Copy + Into<f64>>(p: &[T]) -> f64 {
     let mut lanes = [0.0f64; JS_LANES];
     let chunks = p.chunks_exact(JS_LANES);
-    let tail: f64 = chunks.remainder().iter().map(|&v| f64::from(v)).sum();
+    let tail: f64 = chunks.remainder().iter().map(|&v| v.into()).sum();
     for c in chunks {
         for (l, &v) in lanes.iter_mut().zip(c) {
-            *l += f64::from(v);
+            *l += v.into();
         }
     }
     crate::edsnt::sum_lanes(&lanes) + tail
@@ -795,7 +811,9 @@ mod tests {
     }
 
     /// The support box agrees with the whole-grid sum for a small target (box a fraction of
-    /// the grid), one at the border and a tiny one; a NaN outside the box still gives 0. Not to
+    /// the grid), one at the border and a tiny one; a mean far off the grid (whose rendered mass
+    /// is not in the box) falls back to the whole grid; a NaN outside the box still gives 0.
+    /// Not to
     /// 1e-15: outside the box the whole-grid loop computes `p·(ln p_exact − ln(p_f32/2))`,
     /// which differs from `p·ln 2` by the f32 rounding of `p` (≤ 6e-8 relative) — the box's
     /// closed form is the consistent one. Both are within the ~1e-7 of the generic JS.
@@ -838,6 +856,25 @@ mod tests {
             );
             assert_eq!(x0 % JS_LANES, 0);
         }
+        // Rendered mass outside the box: a mean 12 σ off the grid (the box is empty). The
+        // fallback makes it the whole-grid sum, bit for bit.
+        for (mean, cov) in [([-50.0, 80.0], [[16.0, 0.0], [0.0, 16.0]])] {
+            let g = Gaussian2::from_arrays(mean, cov).unwrap();
+            let p = vec![1.0 / (w * h) as f32; w * h];
+            let logs = HeatmapLogs::Computed;
+            let mut rendered = Vec::new();
+            let Ok(ln_zq) = labels::render_gaussian_into(&g, w, h, &mut rendered) else {
+                continue;
+            };
+            let (cols, rows) = support_box(&g, w, h);
+            assert!(mass_outside(&rendered, w, h, cols, rows) > Q_OUTSIDE_MAX);
+            let got = confidence(&p, logs, &g, w, h, &mut rendered);
+            let e = labels::GaussianExponent::new(&g);
+            let js = js_sum(&p, logs, &rendered, &e, ln_zq, w, ((0, w), (0, h)));
+            let want = (1.0 - 0.5 * js / std::f64::consts::LN_2).clamp(0.0, 1.0);
+            assert_eq!(got.to_bits(), want.to_bits(), "{mean:?}: {got} vs {want}");
+        }
+
         // The outside mass is the whole grid's minus the box's.
         let p: Vec<f32> = (0..w * h).map(|k| (k % 97) as f32).collect();
         let total: f64 = p.iter().map(|&v| f64::from(v)).sum();

@@ -55,6 +55,9 @@ def onnx_convs(proto) -> list[tuple[str, np.ndarray, np.ndarray | None]]:
                     inits[node.output[0]] = numpy_helper.to_array(attr.t)
     convs = []
     for node in proto.graph.node:
+        if node.op_type == "BatchNormalization":
+            raise ImportError_(f"{node.name}: BatchNormalization left unfolded; this importer expects "
+                               "an eval-mode TorchScript export (export.py)")
         if node.op_type != "Conv":
             continue
         if node.input[1] not in inits:
@@ -75,6 +78,12 @@ def execution_order(model: torch.nn.Module, x: torch.Tensor) -> list[tuple[str, 
         model(x)
     for h in hooks:
         h.remove()
+    seen = set()
+    for name, _ in order:
+        if name in seen:
+            # A module called twice would be calibrated on its last call only.
+            raise ImportError_(f"{name} is called more than once per forward pass: cannot pair it")
+        seen.add(name)
     return order
 
 
@@ -104,7 +113,8 @@ def calibration_batch(data: Path, net_size, resize: str, count: int) -> torch.Te
 
 
 def recover(onnx_path: Path, data: Path, decoder_channels, calibration_images: int = 64):
-    """Returns (checkpoint dict, max |Δ logits| against onnxruntime, max |logit|)."""
+    """Returns (checkpoint dict, max |Δ logits| against onnxruntime, max |logit|).  The caller
+    judges the difference (``main`` refuses beyond ``--atol``)."""
     proto = onnx.load(str(onnx_path))
     meta = read_metadata(proto)
     for key in ("gaussloc.encoder", "gaussloc.input_width", "gaussloc.input_height", "gaussloc.resize"):

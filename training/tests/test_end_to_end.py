@@ -152,12 +152,12 @@ def test_import_onnx_recovers_a_trainable_checkpoint(tiny, tmp_path):
     # A BatchNorm's running statistics are its input's over the calibration images: in train
     # mode on those images the recovered network normalises as in eval mode.
     calib = torch.stack([s["image"] for s in GaussDataset(out / "data", "train", (96, 64))])
+    # Eval first: a train-mode pass updates the running statistics.
+    with torch.no_grad():
+        eval_mode = b(calib).numpy()
     b.train()
     with torch.no_grad():
         train_mode = b(calib).numpy()
-    b.eval()
-    with torch.no_grad():
-        eval_mode = b(calib).numpy()
     np.testing.assert_allclose(train_mode, eval_mode, atol=1e-2 * max(1.0, float(np.abs(eval_mode).max())))
 
     train.main(["--data", str(out / "data"), "--out", str(tmp_path / "ft"), "--init", str(ckpt_path),
