@@ -10,13 +10,14 @@ RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
-# "run epochs peak-lr seed"; STAGES="" (set and empty) runs the first stage only.  Sessions 2-5 added one each.
+# "run epochs peak-lr seed [stop-after]" (stop-after: leave after that many epochs of the schedule,
+# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-5 added one each.
 # (Session 5 started its stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1
 runs/bundled-ft2 3 5e-4 2
 runs/bundled-ft3 5 5e-4 3
-runs/bundled-ft4 6 3e-4 4}"
+runs/bundled-ft4 6 3e-4 4 5}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
@@ -33,11 +34,11 @@ done
     --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
     --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads "${THREADS:-1}" --resume
 BEST="$RUN/best.pt"
-while read -r stage epochs lr seed; do
+while read -r stage epochs lr seed stop; do
     [ -n "$stage" ] || continue
     .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" \
         --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-        --epochs "$epochs" --batch-size 8 --lr "$lr" --loss w+js --lambda-js 1 --seed "$seed" --threads "${THREADS:-1}" --resume < /dev/null
+        --epochs "$epochs" --batch-size 8 --lr "$lr" --loss w+js --lambda-js 1 --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
