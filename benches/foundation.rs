@@ -79,61 +79,47 @@ fn bench_edsnt(c: &mut Criterion) {
     });
     // The per-frame JS confidence of a fit against a noisy network-like heatmap (logits given,
     // as the pipeline passes them).
-    let fitted = Gaussian2::from_arrays([236.0, 92.0], [[850.0, 140.0], [140.0, 420.0]]).unwrap();
-    let noisy: Vec<f32> = heat
-        .data
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| (v.max(1e-30).ln() + 0.3 * ((i * 7919 % 101) as f64 / 101.0)) as f32)
-        .collect();
-    let mut p = Vec::new();
-    let ln_z = Edsnt::softmax_into(&noisy, &mut p).unwrap();
-    let mut scratch = Vec::new();
-    group.bench_function("confidence_256x160", |b| {
-        b.iter(|| {
-            gaussloc::pipeline::confidence(
-                black_box(&p),
-                gaussloc::pipeline::HeatmapLogs::Logits {
-                    logits: &noisy,
-                    ln_z,
-                },
-                &fitted,
-                w,
-                h,
-                &mut scratch,
-            )
-        })
-    });
-    // The same for a small target (σ ≈ 5 px, the typical far-range case): most of the grid
-    // lies outside the fit's 8.9-σ support box.
+    // Logits of a noisy network-like heatmap: log-density (floored) plus a fixed ripple.
+    let noisy_logits = |heat: &[f64], floor: f64| -> Vec<f32> {
+        heat.iter()
+            .enumerate()
+            .map(|(i, &v)| {
+                (v.max(1e-30).ln().max(floor) + 0.3 * ((i * 7919 % 101) as f64 / 101.0)) as f32
+            })
+            .collect()
+    };
+    // The large target reaching the border (its support box is the whole grid), and a small
+    // one (σ ≈ 5 px, the typical far-range case: most of the grid lies outside the box).
     let small = Gaussian2::from_arrays([120.0, 70.0], [[30.0, 6.0], [6.0, 20.0]]).unwrap();
-    let small_heat = render_gaussian(&small, w, h).unwrap();
-    let small_noisy: Vec<f32> = small_heat
-        .data
-        .iter()
-        .enumerate()
-        .map(|(i, &v)| {
-            (v.max(1e-30).ln().max(-60.0) + 0.3 * ((i * 7919 % 101) as f64 / 101.0)) as f32
-        })
-        .collect();
-    let mut small_p = Vec::new();
-    let small_ln_z = Edsnt::softmax_into(&small_noisy, &mut small_p).unwrap();
-    let small_fit = Gaussian2::from_arrays([121.0, 69.5], [[28.0, 5.0], [5.0, 22.0]]).unwrap();
-    group.bench_function("confidence_256x160_small", |b| {
-        b.iter(|| {
-            gaussloc::pipeline::confidence(
-                black_box(&small_p),
-                gaussloc::pipeline::HeatmapLogs::Logits {
-                    logits: &small_noisy,
-                    ln_z: small_ln_z,
-                },
-                &small_fit,
-                w,
-                h,
-                &mut scratch,
-            )
-        })
-    });
+    let cases = [
+        (
+            "confidence_256x160",
+            noisy_logits(&heat.data, f64::NEG_INFINITY),
+            Gaussian2::from_arrays([236.0, 92.0], [[850.0, 140.0], [140.0, 420.0]]).unwrap(),
+        ),
+        (
+            "confidence_256x160_small",
+            noisy_logits(&render_gaussian(&small, w, h).unwrap().data, -60.0),
+            Gaussian2::from_arrays([121.0, 69.5], [[28.0, 5.0], [5.0, 22.0]]).unwrap(),
+        ),
+    ];
+    let mut scratch = Vec::new();
+    for (name, logits, fitted) in &cases {
+        let mut p = Vec::new();
+        let ln_z = Edsnt::softmax_into(logits, &mut p).unwrap();
+        group.bench_function(*name, |b| {
+            b.iter(|| {
+                gaussloc::pipeline::confidence(
+                    black_box(&p),
+                    gaussloc::pipeline::HeatmapLogs::Logits { logits, ln_z },
+                    fitted,
+                    w,
+                    h,
+                    &mut scratch,
+                )
+            })
+        });
+    }
     group.finish();
 }
 

@@ -456,16 +456,16 @@ fn mass_outside<T: Copy + Into<f64>>(
 ) -> f64 {
     let (y0, y1) = (rows.0.min(h), rows.1.min(h).max(rows.0.min(h)));
     let (x0, x1) = (cols.0.min(w), cols.1.min(w).max(cols.0.min(w)));
-    let mut sum = sum_f32(&p[..y0 * w]) + sum_f32(&p[y1 * w..h * w]);
+    let mut sum = sum_to_f64(&p[..y0 * w]) + sum_to_f64(&p[y1 * w..h * w]);
     for y in y0..y1 {
         let row = &p[y * w..(y + 1) * w];
-        sum += sum_f32(&row[..x0]) + sum_f32(&row[x1..]);
+        sum += sum_to_f64(&row[..x0]) + sum_to_f64(&row[x1..]);
     }
     sum
 }
 
 /// `Σ p` in f64, eight lanes summed in a fixed order (deterministic, vectorised).
-fn sum_f32<T: Copy + Into<f64>>(p: &[T]) -> f64 {
+fn sum_to_f64<T: Copy + Into<f64>>(p: &[T]) -> f64 {
     let mut lanes = [0.0f64; JS_LANES];
     let chunks = p.chunks_exact(JS_LANES);
     let tail: f64 = chunks.remainder().iter().map(|&v| v.into()).sum();

@@ -173,3 +173,32 @@ def test_import_onnx_refuses_a_contradicting_decoder(tiny, tmp_path):
     with pytest.raises(SystemExit, match="decoder channels"):
         import_onnx.main(["--onnx", str(path), "--data", str(out / "data"), "--out", str(tmp_path / "x.pt"),
                           "--decoder-channels", "64,32,16,8,8"])
+
+
+def test_import_onnx_refuses_what_it_cannot_unfold():
+    """A module called twice per forward pass, a BatchNorm not right after a convolution, and an
+    unfolded BatchNormalization node in the graph are refused by name, not mis-paired."""
+    import onnx.helper as oh
+
+    from gaussloc_train import import_onnx
+
+    class Twice(torch.nn.Module):
+        def __init__(self):
+            super().__init__()
+            self.conv = torch.nn.Conv2d(1, 1, 1)
+
+        def forward(self, x):
+            return self.conv(self.conv(x))
+
+    x = torch.zeros(1, 1, 4, 4)
+    with pytest.raises(import_onnx.ImportError_, match="more than once"):
+        import_onnx.execution_order(Twice(), x)
+
+    bn_first = torch.nn.Sequential(torch.nn.BatchNorm2d(1), torch.nn.Conv2d(1, 1, 1)).eval()
+    with pytest.raises(import_onnx.ImportError_, match="does not follow a convolution"):
+        import_onnx.pair_convs_with_batchnorms(import_onnx.execution_order(bn_first, x))
+
+    graph = oh.make_graph([oh.make_node("BatchNormalization", ["x", "s", "b", "m", "v"], ["y"], name="bn0")],
+                          "g", [], [])
+    with pytest.raises(import_onnx.ImportError_, match="bn0: BatchNormalization left unfolded"):
+        import_onnx.onnx_convs(oh.make_model(graph))
