@@ -389,7 +389,9 @@ fn taps(n_in: u32, n_out: u32) -> Taps {
     let scale = n_in as f64 / n_out as f64;
     let filterscale = scale.max(1.0);
     let support = filterscale; // the triangle's support is 1
-    let stride = (support.ceil() as usize) * 2 + 1;
+    // Rounded up to whole lanes of the horizontal pass, whose dot products run over zero-padded
+    // taps (see `horizontal_pass`); the padding weights stay 0.
+    let stride = ((support.ceil() as usize) * 2 + 1).next_multiple_of(LANES);
     let ss = 1.0 / filterscale;
     let mut t = Taps {
         start: Vec::with_capacity(n_out as usize),
@@ -499,22 +501,35 @@ fn vertical_sum(img: &ImageView<'_>, start: u32, weights: &[f32], acc: &mut [f32
     }
 }
 
-/// `Σ w_i x_i` in four interleaved partial sums: the horizontal filter's taps (≈ 2/scale of
-/// them) are then four independent chains the CPU overlaps, instead of one serial chain of adds.
-#[inline]
-fn dot(w: &[f32], x: &[f32]) -> f32 {
-    let (wc, xc) = (w.chunks_exact(4), x.chunks_exact(4));
-    let mut tail = 0.0f32;
-    for (a, b) in wc.remainder().iter().zip(xc.remainder()) {
-        tail += a * b;
-    }
-    let mut lanes = [0.0f32; 4];
-    for (a, b) in wc.zip(xc) {
-        for i in 0..4 {
-            lanes[i] += a[i] * b[i];
+/// Lanes of the horizontal pass's dot products (and the padding of its taps and rows).
+const LANES: usize = 8;
+
+/// The horizontal filter of one row: `out[x] = Σ_k w[x,k] · row[start[x] + k]` for each network
+/// column, each a fixed-order eight-lane dot product over whole lanes of taps.
+///
+/// Why not a plain loop over each output's `len` taps (≈ 2 × the scale factor: 15–16 at 7.5×):
+/// its trip count varies per output, so it compiled to one serial chain of scalar adds and was
+/// ≈ 40 % of the pre-processing. Here `taps.weights` is zero beyond `len` up to whole lanes and
+/// `row` carries `LANES` zeros past its end, so every output is `⌈len/8⌉` vector multiply-adds
+/// with no remainder loop. Each lane is a separate multiply and add (never fused) in the same
+/// order and the lanes are combined in a fixed tree, so the result does not depend on which
+/// of the versions (AVX-512, AVX2, SSE4.1, baseline; picked at run time) runs.
+#[multiversion(targets("x86_64+avx512f+avx512bw", "x86_64+avx2", "x86_64+sse4.1"))]
+fn horizontal_pass(row: &[f32], taps: &Taps, out: &mut [f32]) {
+    for (xo, o) in out.iter_mut().enumerate() {
+        let s = taps.start[xo] as usize;
+        let n = (taps.len[xo] as usize).div_ceil(LANES) * LANES;
+        let w = &taps.weights[xo * taps.stride..][..n];
+        let x = &row[s..s + n];
+        let mut lanes = [0.0f32; LANES];
+        for (wc, xc) in w.chunks_exact(LANES).zip(x.chunks_exact(LANES)) {
+            for i in 0..LANES {
+                lanes[i] += wc[i] * xc[i];
+            }
         }
+        *o = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+            + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
     }
-    (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]) + tail
 }
 
 /// Converts raw samples (as [`accumulate_row`] sums them) to 8-bit-unit gray, one per pixel.
@@ -594,10 +609,13 @@ pub struct Preprocessor {
     gain: Vec<f32>,
     bias: Vec<f32>,
     plan: Option<Plan>,
-    /// One output row's vertical sum, raw samples of the full source width.
+    /// One output row's vertical sum, raw samples of the full source width (and `LANES`
+    /// zeros past it: for `mono8` this is the gray row the horizontal pass reads).
     acc: Vec<f32>,
-    /// The same row in working channels (gray or RGB).
+    /// The same row in working channels (gray or RGB; gray with `LANES` zeros past it).
     row: Vec<f32>,
+    /// One output row of the gray horizontal pass, before the normalisation.
+    filtered: Vec<f32>,
 }
 
 impl Preprocessor {
@@ -646,6 +664,7 @@ impl Preprocessor {
             plan: None,
             acc: Vec::new(),
             row: Vec::new(),
+            filtered: Vec::new(),
         }
     }
 
@@ -720,30 +739,40 @@ impl Preprocessor {
         // conversion and the horizontal pass, which run on `content height` rows instead of
         // every source row. (PIL filters horizontally first; the order changes only f32
         // rounding.)
-        self.acc.resize(width * spp, 0.0);
-        self.row.resize(width * wc, 0.0);
+        // The padding past each row stays 0: `vertical_sum` and the colour conversions write
+        // only the first `width · spp` (or `width`) entries.
+        self.acc.resize(width * spp + LANES, 0.0);
+        self.row.resize(width * wc + LANES, 0.0);
+        self.filtered.resize(cw, 0.0);
         let (ty, tx) = (&plan.y, &plan.x);
         let plane_len = nw * nh;
         for yo in 0..ch {
             let n = ty.len[yo] as usize;
             let wy = &ty.weights[yo * ty.stride..yo * ty.stride + n];
-            vertical_sum(img, ty.start[yo], wy, &mut self.acc);
-            if wc == 1 {
-                samples_to_gray(&self.acc, img.format, &mut self.row);
-            } else {
-                samples_to_rgb(&self.acc, img.format, &mut self.row);
-            }
+            vertical_sum(img, ty.start[yo], wy, &mut self.acc[..width * spp]);
             let dst = (oy + yo) * nw + ox;
-            for xo in 0..cw {
-                let s = tx.start[xo] as usize;
-                let n = tx.len[xo] as usize;
-                let wx = &tx.weights[xo * tx.stride..xo * tx.stride + n];
-                if wc == 1 {
-                    let acc = dot(wx, &self.row[s..s + n]);
-                    for c in 0..channels {
-                        out[c * plane_len + dst + xo] = acc * self.gain[c] + self.bias[c];
-                    }
+            if wc == 1 {
+                // `mono8` samples are already gray: filter the vertical sum itself.
+                let gray = if img.format == PixelFormat::Mono8 {
+                    &self.acc[..]
                 } else {
+                    samples_to_gray(&self.acc, img.format, &mut self.row[..width]);
+                    &self.row[..]
+                };
+                horizontal_pass(gray, tx, &mut self.filtered);
+                for c in 0..channels {
+                    let out = &mut out[c * plane_len + dst..][..cw];
+                    let (gain, bias) = (self.gain[c], self.bias[c]);
+                    for (o, &v) in out.iter_mut().zip(&self.filtered) {
+                        *o = v * gain + bias;
+                    }
+                }
+            } else {
+                samples_to_rgb(&self.acc, img.format, &mut self.row[..width * 3]);
+                for xo in 0..cw {
+                    let s = tx.start[xo] as usize;
+                    let n = tx.len[xo] as usize;
+                    let wx = &tx.weights[xo * tx.stride..xo * tx.stride + n];
                     let mut acc = [0.0f32; 3];
                     for (a, p) in wx.iter().zip(self.row[s * 3..(s + n) * 3].chunks_exact(3)) {
                         acc[0] += a * p[0];
@@ -911,6 +940,40 @@ mod tests {
             let four = 0.0 + (w[0] * p(0) + w[1] * p(1) + w[2] * p(2) + w[3] * p(3));
             let want = four + w[0] * p(0);
             assert_eq!(acc[x].to_bits(), want.to_bits(), "x = {x}");
+        }
+    }
+
+    /// The multiversioned horizontal pass gives, bit for bit, its scalar expression: per lane
+    /// `Σ` over whole lanes of zero-padded taps in tap order, the lanes combined in the fixed
+    /// tree. Run in a release build too (`scripts/test.sh`), where the vector versions are used.
+    #[test]
+    fn horizontal_pass_is_bitwise_the_scalar_expression() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(12);
+        // 1937 → 259 (7.48×: 15–16 taps, two lanes) and 1937 → 2003 (upsampling: one lane).
+        for n_out in [259u32, 2003] {
+            let n = 1937usize;
+            let t = taps(n as u32, n_out);
+            assert_eq!(t.stride % LANES, 0);
+            let mut row: Vec<f32> = (0..n).map(|_| rng.random_range(0.0..255.0)).collect();
+            row.resize(n + LANES, 0.0);
+            let mut out = vec![0.0f32; n_out as usize];
+            horizontal_pass(&row, &t, &mut out);
+            for (xo, &got) in out.iter().enumerate() {
+                let (s, len) = (t.start[xo] as usize, t.len[xo] as usize);
+                let mut lanes = [0.0f32; LANES];
+                for k in 0..len.div_ceil(LANES) * LANES {
+                    lanes[k % LANES] += t.weights[xo * t.stride + k] * row[s + k];
+                }
+                let want = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+                    + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
+                assert_eq!(got.to_bits(), want.to_bits(), "n_out = {n_out}, x = {xo}");
+                // The padding taps are zero: the same sum as over the `len` taps alone.
+                let plain: f64 = (0..len)
+                    .map(|k| f64::from(t.weights[xo * t.stride + k]) * f64::from(row[s + k]))
+                    .sum();
+                assert!((f64::from(got) - plain).abs() <= 1e-4 * plain.abs().max(1.0));
+            }
         }
     }
 }
