@@ -14,6 +14,11 @@ cargo test --locked
 echo "== Bit-exactness of the vectorised loops (release build)"
 cargo test --locked --release --lib -- bitwise_the_scalar_expression
 
+# The cargo features no default build compiles: ROS 2 Humble, and the CUDA / TensorRT execution
+# providers (not runnable here: no GPU; this catches their code rotting).
+echo "== Feature builds compile (humble, cuda, tensorrt)"
+cargo check --locked --no-default-features --features humble,cuda,tensorrt --all-targets
+
 if [ -x scripts/test-dds.sh ]; then
     echo "== DDS tests (private network namespace)"
     scripts/test-dds.sh
