@@ -739,10 +739,13 @@ impl Preprocessor {
         // conversion and the horizontal pass, which run on `content height` rows instead of
         // every source row. (PIL filters horizontally first; the order changes only f32
         // rounding.)
-        // The padding past each row stays 0: `vertical_sum` and the colour conversions write
-        // only the first `width · spp` (or `width`) entries.
+        // The padding past each row is 0 (a resize can leave an earlier frame's values there)
+        // and stays 0: `vertical_sum` and the colour conversions write only the first
+        // `width · spp` (or `width · wc`) entries.
         self.acc.resize(width * spp + LANES, 0.0);
+        self.acc[width * spp..].fill(0.0);
         self.row.resize(width * wc + LANES, 0.0);
+        self.row[width * wc..].fill(0.0);
         self.filtered.resize(cw, 0.0);
         let (ty, tx) = (&plan.y, &plan.x);
         let plane_len = nw * nh;

@@ -205,6 +205,22 @@ fn reuses_its_plan_across_sizes() {
     assert_eq!(a, c);
 }
 
+/// A frame's tensor does not depend on the frames before it: earlier, larger or colour frames
+/// leave values in the reused row buffers, past the end of this frame's rows, where the
+/// horizontal pass reads its zero-weighted padding taps.
+#[test]
+fn output_does_not_depend_on_earlier_frames() {
+    let data = (0..48u32).map(|i| (i * 37 % 251) as u8).collect();
+    let frame = image("mono16", 6, 4, 12, data);
+    let fresh = run(&mut gray_pre((3, 2), ResizeMode::Letterbox), &frame);
+    let mut pre = gray_pre((3, 2), ResizeMode::Letterbox);
+    run(&mut pre, &image("rgb8", 9, 4, 27, vec![255; 108]));
+    run(&mut pre, &image("mono8", 7, 3, 7, vec![200; 21]));
+    let after = run(&mut pre, &frame);
+    let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&fresh), bits(&after));
+}
+
 #[test]
 fn bad_raw_images() {
     let e = |img: Image| ImageView::from_image(&img).map(|_| ()).unwrap_err();
