@@ -11,13 +11,14 @@ EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
 # "run epochs peak-lr seed [stop-after]" (stop-after: leave after that many epochs of the schedule,
-# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-5 added one each.
+# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each.
 # (Session 5 started its stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1
 runs/bundled-ft2 3 5e-4 2
 runs/bundled-ft3 5 5e-4 3
-runs/bundled-ft4 6 3e-4 4 5}"
+runs/bundled-ft4 6 3e-4 4 5
+runs/bundled-ft5 8 2e-4 5}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
