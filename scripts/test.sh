@@ -9,13 +9,13 @@ scripts/setup.sh
 echo "== Rust tests"
 cargo test --locked
 
-# The SIMD-multiversioned loops (pre-processing's vertical filter, the JS confidence) must round
+# The SIMD-multiversioned loops (pre-processing's vertical and horizontal filters, the JS confidence) must round
 # exactly like their scalar expressions; only an optimised build vectorises them, so check there.
 echo "== Bit-exactness of the vectorised loops (release build)"
 cargo test --locked --release --lib -- bitwise_the_scalar_expression
 
-# The cargo features no default build compiles: ROS 2 Humble, and the CUDA / TensorRT execution
-# providers (not runnable here: no GPU; this catches their code rotting).
+# The cargo features the default build leaves out: ROS 2 Humble and the CUDA / TensorRT execution
+# providers (not runnable here: no GPU; compiling them catches their code rotting).
 echo "== Feature builds compile (humble, cuda, tensorrt)"
 cargo check --locked --no-default-features --features humble,cuda,tensorrt --all-targets
 
