@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Reproduces every figure of docs/ACCURACY.md from the bundled model and the simulated data set
-# (rendered by training/jobs/bundled.sh if absent). Writes its outputs under runs/accuracy/.
+# (rendered by training/jobs/data.sh if absent). Writes its outputs under runs/accuracy/.
 #   scripts/accuracy.sh [MODEL]        (after scripts/setup.sh)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -10,11 +10,7 @@ DATA="${DATA:-data/sim6k}"
 OUT="${OUT:-runs/accuracy}"
 BIN=target/release/gaussloc
 mkdir -p "$OUT"
-if [ ! -f "$DATA/labels/test.json" ]; then
-    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed 2026 --scale 0.25
-    mkdir -p "$DATA/labels"
-    "$BIN" labels --camera "$DATA/camera.json" --poses "$DATA/test.json" --out "$DATA/labels/test.json"
-fi
+[ -f "$DATA/labels/test.json" ] || DATA="$DATA" training/jobs/data.sh
 
 # Tables I/II layout on the held-out test split (never read by training).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --out "$OUT/pred_test.json"

@@ -19,17 +19,7 @@ runs/bundled-ft2 3 5e-4 2
 runs/bundled-ft3 5 5e-4 3
 runs/bundled-ft4 6 3e-4 4 5
 runs/bundled-ft5 8 2e-4 5}"
-BIN=target/release/gaussloc
-[ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
-
-if [ ! -f "$DATA/test.json" ]; then
-    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed 2026 --scale 0.25
-fi
-mkdir -p "$DATA/labels"
-for split in train validation test; do
-    [ -f "$DATA/labels/$split.json" ] || "$BIN" labels --camera "$DATA/camera.json" \
-        --poses "$DATA/$split.json" --dims 0.80,0.75,0.32 --out "$DATA/labels/$split.json"
-done
+DATA="$DATA" training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" \
     --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# The simulated data set every training job and the accuracy report use: rendered once, labelled
+# once; each step is skipped when its output exists, so it is safe to re-run.
+#   training/jobs/data.sh            (from the repository root, after scripts/setup.sh; DATA=... to move it)
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
+cd "$ROOT"
+DATA="${DATA:-data/sim6k}"
+BIN=target/release/gaussloc
+[ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
+
+if [ ! -f "$DATA/test.json" ]; then
+    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed 2026 --scale 0.25
+fi
+mkdir -p "$DATA/labels"
+for split in train validation test; do
+    [ -f "$DATA/labels/$split.json" ] || "$BIN" labels --camera "$DATA/camera.json" \
+        --poses "$DATA/$split.json" --dims 0.80,0.75,0.32 --out "$DATA/labels/$split.json"
+done
