@@ -12,12 +12,24 @@ gaussloc:
     debug_image_topic: "/gaussloc/debug_image"
     marker_topic: "/gaussloc/marker"
     ground_truth_topic: "/gaussloc/ground_truth"
+    ellipsoid_topic: "/gaussloc/ellipsoid"
+    ellipsoid_marker_topic: "/gaussloc/ellipsoid_marker"
     threads: 0
     execution_provider: "cpu"
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
     confidence: true
     truncation_aware: true
     marker_depth: 10.0
+    ellipsoid:            # multi-view triangulation (docs/NODE.md)
+      enabled: true
+      window: 200         # views kept (the newest)
+      max_views: 50       # views per estimate, spread in viewing direction
+      rate: 1.0           # estimates per second of stamp time at most (0: every view)
+      pose_tolerance: 0.005   # s between an ellipse's stamp and its pose's
+      pose_history: 2.0   # s of poses kept
+      min_confidence: 0.0
+      min_baseline_deg: 30.0
+      robust_scale_px: 3.0    # Cauchy scale of the refinement (0: least squares)
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"
       durability: "volatile"

@@ -33,6 +33,9 @@ for s in flyaround tumbling; do
         | tee "$OUT/tri_${s}_control.md"
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model.json" | tee "$OUT/tri_${s}_model.md" || true
+    # The refinement as plain least squares (the default is a 3-px Cauchy loss).
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --robust-scale-px 0 \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_ls.json" | tee "$OUT/tri_${s}_model_ls.md" || true
 done
 "$BIN" triangulate --recording recordings/approach.mcap --subsets 200 --size 50 \
     --json "$OUT/tri_approach_control.json" | tee "$OUT/tri_approach_control.md"

@@ -270,7 +270,8 @@ pub struct NodeParams {
     /// `ellipsoid.enabled` (default true), `ellipsoid.window` (200), `ellipsoid.max_views`
     /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
     /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30),
-    /// `ellipsoid.min_confidence` (0.0): the multi-view triangulation.
+    /// `ellipsoid.min_confidence` (0.0), `ellipsoid.robust_scale_px` (3.0): the multi-view
+    /// triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
@@ -288,6 +289,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.pose_history",
     "ellipsoid.min_baseline_deg",
     "ellipsoid.min_confidence",
+    "ellipsoid.robust_scale_px",
 ];
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
@@ -473,6 +475,7 @@ impl NodeParams {
             | "ellipsoid.pose_tolerance"
             | "ellipsoid.pose_history"
             | "ellipsoid.min_confidence"
+            | "ellipsoid.robust_scale_px"
             | "ellipsoid.min_baseline_deg" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
@@ -494,6 +497,7 @@ impl NodeParams {
                         return Err(invalid(&d.to_string(), "must be in [0, 1]".into()));
                     }
                     "ellipsoid.min_confidence" => self.ellipsoid.min_confidence = d,
+                    "ellipsoid.robust_scale_px" => self.ellipsoid.options.robust_scale_px = d,
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
@@ -588,6 +592,10 @@ impl NodeParams {
             (
                 "ellipsoid.min_baseline_deg".into(),
                 ParamValue::Double(self.ellipsoid.options.min_baseline_deg),
+            ),
+            (
+                "ellipsoid.robust_scale_px".into(),
+                ParamValue::Double(self.ellipsoid.options.robust_scale_px),
             ),
         ];
         for prefix in QOS_NAMES {
@@ -987,6 +995,14 @@ other_node:
                 .unwrap_or_else(|| panic!("{name} not declared"));
             NodeParams::default().set(name, value).unwrap();
         }
+        let mut p = NodeParams::default();
+        p.set("ellipsoid.robust_scale_px", &ParamValue::Double(0.0))
+            .unwrap();
+        assert_eq!(p.ellipsoid.options.robust_scale_px, 0.0);
+        assert!(
+            p.set("ellipsoid.robust_scale_px", &ParamValue::Double(-1.0))
+                .is_err()
+        );
         for name in [
             "model_path",
             "image_topic",

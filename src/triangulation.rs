@@ -512,6 +512,14 @@ pub struct Options {
     pub max_iterations: usize,
     /// Relative decrease of the cost below which the refinement stops. Default 1e-10.
     pub tolerance: f64,
+    /// Scale `k` (px) of a Cauchy loss on each view's residual in the refinement: the cost is
+    /// `Σᵢ k² ln(1 + ‖rᵢ‖²/k²)` instead of `Σᵢ ‖rᵢ‖²`, so a view whose ellipse is off by many
+    /// `k` (a gross miss of the network) pulls with a force that falls as `1/‖rᵢ‖` instead of
+    /// growing with it. 0: plain least squares. Default 3 px: with the bundled model's ellipses
+    /// (Table III in docs/ACCURACY.md) it halves the fly-around's centre error (11.8 → 5.7 cm)
+    /// and costs the tumbling recording 1.5 → 1.6 cm; exact ellipses are unaffected (zero
+    /// residuals are where the loss is quadratic).
+    pub robust_scale_px: f64,
 }
 
 impl Default for Options {
@@ -522,6 +530,7 @@ impl Default for Options {
             refine: true,
             max_iterations: 100,
             tolerance: 1e-10,
+            robust_scale_px: 3.0,
         }
     }
 }
@@ -541,6 +550,11 @@ impl Options {
         if !(self.tolerance.is_finite() && self.tolerance >= 0.0) {
             return Err(TriangulationError::InvalidOptions(
                 "tolerance must be finite and ≥ 0",
+            ));
+        }
+        if !(self.robust_scale_px.is_finite() && self.robust_scale_px >= 0.0) {
+            return Err(TriangulationError::InvalidOptions(
+                "robust_scale_px must be finite and ≥ 0",
             ));
         }
         Ok(())
@@ -691,7 +705,18 @@ struct Target {
 /// commute, and an upper bound close to it otherwise (W2's covariance part is the Bures
 /// distance, `min_U ‖Σ_p^{1/2} − Σ_o^{1/2} U‖_F` over rotations U). Unlike W2 itself it is a
 /// smooth sum of squares, which Gauss–Newton needs.
-fn residuals(views: &[View], targets: &[Target], e: &Ellipsoid) -> Option<nalgebra::DVector<f64>> {
+///
+/// With a robust scale `k > 0` each view's block is scaled by `√(ρ(s)/s)`, `s = ‖rᵢ‖²`,
+/// `ρ(s) = k² ln(1 + s/k²)` (Cauchy), so that the block's squared norm is `ρ(s)`: least squares
+/// on the scaled residuals minimises the robust cost exactly, and the numeric Jacobian of
+/// [`jacobian`] differentiates the scaling too (the "square-rooted ρ" form of a robust loss,
+/// rather than iteratively reweighted least squares, which would need its own convergence test).
+fn residuals(
+    views: &[View],
+    targets: &[Target],
+    e: &Ellipsoid,
+    robust_scale_px: f64,
+) -> Option<nalgebra::DVector<f64>> {
     let mut r = nalgebra::DVector::zeros(5 * views.len());
     for (i, (v, t)) in views.iter().zip(targets).enumerate() {
         let g = project_with(&v.projection, e)?;
@@ -704,9 +729,21 @@ fn residuals(views: &[View], targets: &[Target], e: &Ellipsoid) -> Option<nalgeb
             std::f64::consts::SQRT_2 * d_root[(0, 1)],
             d_root[(1, 1)],
         ];
-        r.rows_mut(5 * i, 5).copy_from_slice(&ri);
+        let mut block = nalgebra::SVector::<f64, 5>::from(ri);
+        block *= cauchy_scale(block.norm_squared(), robust_scale_px);
+        r.rows_mut(5 * i, 5).copy_from(&block);
     }
     r.iter().all(|v| v.is_finite()).then_some(r)
+}
+
+/// `√(ρ(s)/s)` of the Cauchy loss `ρ(s) = k² ln(1 + s/k²)`; 1 for `k = 0` (no robust loss).
+/// Near `s = 0` it is `√(1 − s/(2k²) + …)`: `ln_1p` keeps it accurate there.
+fn cauchy_scale(s: f64, k: f64) -> f64 {
+    if k == 0.0 || s == 0.0 {
+        return 1.0;
+    }
+    let k2 = k * k;
+    (k2 * (s / k2).ln_1p() / s).sqrt()
 }
 
 /// Central-difference Jacobian (5n × 9); one-sided where a perturbed ellipsoid leaves the view
@@ -717,6 +754,7 @@ fn jacobian(
     base: &Rotation3<f64>,
     x: &Params,
     r0: &nalgebra::DVector<f64>,
+    robust: f64,
 ) -> DMatrix<f64> {
     let mean_axis = (x[6].exp() + x[7].exp() + x[8].exp()) / 3.0;
     let mut j = DMatrix::zeros(r0.len(), 9);
@@ -727,8 +765,8 @@ fn jacobian(
         xp[k] += h;
         let mut xm = *x;
         xm[k] -= h;
-        let rp = residuals(views, targets, &ellipsoid_at(base, &xp));
-        let rm = residuals(views, targets, &ellipsoid_at(base, &xm));
+        let rp = residuals(views, targets, &ellipsoid_at(base, &xp), robust);
+        let rm = residuals(views, targets, &ellipsoid_at(base, &xm), robust);
         let col = match (rp, rm) {
             (Some(p), Some(m)) => (p - m) / (2.0 * h),
             (Some(p), None) => (p - r0) / h,
@@ -748,6 +786,11 @@ fn jacobian(
 ///
 /// The algebraic closed form weights views by conic entries; this minimises a geometric image
 /// error instead, and so approaches the maximum-likelihood estimate under pixel noise.
+///
+/// With `options.robust_scale_px = k > 0` (the default, 3 px) the cost is `Σᵢ ρ(‖rᵢ‖²)` with
+/// the Cauchy loss `ρ(s) = k² ln(1 + s/k²)`: quadratic for residuals well below `k`, so small
+/// Gaussian noise is treated as above, logarithmic far beyond it, so that a few grossly wrong
+/// ellipses do not drag the estimate (the network's error tail; docs/ACCURACY.md Table III).
 ///
 /// Damping: Marquardt's scaled `λ diag(JᵀJ)` with Nielsen's update (λ shrinks by up to 3× on a
 /// good step, doubles-and-more on a rejected one); a step is only accepted if it lowers the
@@ -794,10 +837,11 @@ pub fn refine(
     for k in 0..3 {
         x[6 + k] = initial.semi_axes[k].ln();
     }
-    let mut r = residuals(views, &targets, &ellipsoid_at(&base, &x))
+    let robust = options.robust_scale_px;
+    let mut r = residuals(views, &targets, &ellipsoid_at(&base, &x), robust)
         .ok_or(TriangulationError::NotAnEllipsoid)?;
     let mut cost = r.norm_squared();
-    let mut j = jacobian(views, &targets, &base, &x, &r);
+    let mut j = jacobian(views, &targets, &base, &x, &r, robust);
     let mut lambda = -1.0; // set from JᵀJ on the first iteration
     let mut iterations = 0;
 
@@ -831,7 +875,7 @@ pub fn refine(
                 break;
             }
             let x_new = x + delta;
-            let r_new = residuals(views, &targets, &ellipsoid_at(&base, &x_new));
+            let r_new = residuals(views, &targets, &ellipsoid_at(&base, &x_new), robust);
             let cost_new = r_new.as_ref().map_or(f64::INFINITY, |v| v.norm_squared());
             let predicted = -(2.0 * g.dot(&delta) + (delta.transpose() * a * delta)[(0, 0)]);
             if cost_new < cost && predicted > 0.0 {
@@ -856,7 +900,7 @@ pub fn refine(
         x[5] = 0.0;
         r = r_new;
         cost = cost_new;
-        j = jacobian(views, &targets, &base, &x, &r);
+        j = jacobian(views, &targets, &base, &x, &r, robust);
         if converged || decrease < options.tolerance {
             break;
         }
@@ -864,6 +908,9 @@ pub fn refine(
 
     let n = views.len();
     let dof = (5 * n).saturating_sub(9).max(1) as f64;
+    // With a robust loss, `cost` and `j` are those of the scaled residuals: σ² (JᵀJ)⁻¹ is then
+    // the usual first-order covariance of the M-estimate (views far out count as the few
+    // pixels they are allowed to pull with), and the RMS residual below is the plain one.
     let sigma2 = cost / dof;
     let jtj = j.transpose() * &j;
     let inv = jtj
@@ -877,6 +924,12 @@ pub fn refine(
     let e = ellipsoid_at(&base, &x);
     // Canonical form: sorted semi-axes, proper rotation.
     let ellipsoid = Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(e);
+    let plain_cost = if robust > 0.0 {
+        residuals(views, &targets, &e, 0.0).map_or(f64::INFINITY, |r| r.norm_squared())
+    } else {
+        cost
+    };
+    let rms_residual_px = (plain_cost / n as f64).sqrt();
     let w2_sum: f64 = views
         .iter()
         .zip(&targets)
@@ -888,7 +941,7 @@ pub fn refine(
     Ok(Refined {
         ellipsoid,
         center_covariance,
-        rms_residual_px: (cost / n as f64).sqrt(),
+        rms_residual_px,
         rms_w2_px: (w2_sum / n as f64).sqrt(),
         iterations,
         views_used: n,
@@ -1177,6 +1230,24 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use nalgebra::Vector2;
+
+    /// `cauchy_scale(s)² · s` is the Cauchy loss `k² ln(1 + s/k²)`; quadratic near 0 (so exact
+    /// ellipses keep their exact solution), logarithmic far out; `k = 0` is least squares.
+    #[test]
+    fn cauchy_scale_gives_the_cauchy_loss() {
+        for k in [0.5, 3.0, 10.0] {
+            for s in [1e-12, 1e-3, 0.7, 9.0, 1e4, 1e12] {
+                let rho = cauchy_scale(s, k).powi(2) * s;
+                let want = k * k * (s / (k * k)).ln_1p();
+                assert_relative_eq!(rho, want, max_relative = 1e-12);
+            }
+            assert_eq!(cauchy_scale(0.0, k), 1.0);
+            assert_relative_eq!(cauchy_scale(1e-10, k), 1.0, max_relative = 1e-9);
+            // A view 100 k out weighs like ln(1e4) ≈ 9 k², not 1e4 k².
+            assert!(cauchy_scale(1e4 * k * k, k).powi(2) * 1e4 < 10.0);
+        }
+        assert_eq!(cauchy_scale(123.0, 0.0), 1.0);
+    }
 
     fn some_projection() -> Matrix3x4<f64> {
         let k = Matrix3::new(3000.0, 0.0, 960.0, 0.0, 3000.0, 600.0, 0.0, 0.0, 1.0);

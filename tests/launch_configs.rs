@@ -42,3 +42,24 @@ fn launch_file_passes_the_params_file() {
             && text.contains("\"params\"")
     );
 }
+
+/// `default.yaml` is the user's template: it spells out every declared parameter, not only the
+/// ones whose defaults happen to be written down (a missing one would still load as its default
+/// and pass `default_yaml_is_the_defaults`).
+#[test]
+fn default_yaml_names_every_parameter() {
+    let text = std::fs::read_to_string(config("default.yaml")).unwrap();
+    let in_file: std::collections::BTreeSet<String> =
+        gaussloc::params::parse_params_yaml(&text, "/gaussloc")
+            .unwrap()
+            .into_iter()
+            .map(|(name, _)| name)
+            .collect();
+    let missing: Vec<String> = NodeParams::default()
+        .to_parameters()
+        .into_iter()
+        .map(|(name, _)| name)
+        .filter(|name| !in_file.contains(name))
+        .collect();
+    assert!(missing.is_empty(), "default.yaml lacks {missing:?}");
+}

@@ -348,6 +348,11 @@ fn refinement_converges_from_a_perturbed_start() {
 
 #[test]
 fn refinement_never_raises_the_cost() {
+    // Least squares, so that the reported RMS residual is the cost it minimises.
+    let ls = Options {
+        robust_scale_px: 0.0,
+        ..Options::default()
+    };
     for seed in 0..6 {
         let (_, views) = scene(1500 + seed, 5, 2.0);
         let cf = triangulate_closed_form(&views).unwrap();
@@ -356,15 +361,79 @@ fn refinement_never_raises_the_cost() {
             &cf,
             &Options {
                 max_iterations: 0,
-                ..Options::default()
+                ..ls
             },
         )
         .unwrap();
-        let r = refine(&views, &cf, &Options::default()).unwrap();
+        let r = refine(&views, &cf, &ls).unwrap();
         assert!(r.rms_residual_px <= at_cf.rms_residual_px);
         println!(
             "seed {seed}: rms residual closed form {:.3} px → refined {:.3} px ({} iterations)",
             at_cf.rms_residual_px, r.rms_residual_px, r.iterations
+        );
+    }
+}
+
+/// The refinement's Cauchy loss (`robust_scale_px`, default 3 px) discounts gross misses —
+/// a network locking onto the Earth's limb — which pull the least-squares solution away.
+#[test]
+fn robust_loss_discounts_gross_misses() {
+    let mut rng = Rng(4000);
+    let truth = tango();
+    let poses = poses(&mut rng, &truth, 30);
+    let mut views = views_of(&truth, &poses, 0.5, &mut rng);
+    // 5 of 30 views off by 40 px, their ellipses 30 % too large.
+    for v in views.iter_mut().take(5) {
+        v.observation.mean += Vector2::new(40.0, -25.0);
+        v.observation.covariance *= 1.3 * 1.3;
+    }
+    let options = Options {
+        min_baseline_deg: 0.0,
+        ..Options::default()
+    };
+    let ls = triangulate(
+        &views,
+        &Options {
+            robust_scale_px: 0.0,
+            ..options
+        },
+    )
+    .unwrap();
+    let robust = triangulate(&views, &options).unwrap();
+    assert_eq!(ls.closed_form, robust.closed_form);
+    let cf = reconstruction_errors(&ls.closed_form, &truth);
+    let ls = reconstruction_errors(&ls.refined.unwrap().ellipsoid, &truth);
+    let rb = robust.refined.unwrap();
+    let robust = reconstruction_errors(&rb.ellipsoid, &truth);
+    println!("closed form {cf:?}\nleast squares {ls:?}\nCauchy 3 px {robust:?}");
+    assert!(
+        robust.position_m < 0.2 * ls.position_m,
+        "{robust:?} vs {ls:?}"
+    );
+    assert!(robust.size_m < 0.2 * ls.size_m, "{robust:?} vs {ls:?}");
+    assert!(robust.position_m < 0.005, "{robust:?}");
+    // The reported RMS residual stays the plain one: the outliers' 40+ px are in it.
+    assert!(
+        rb.rms_residual_px > 40.0 * (5.0f64 / 30.0).sqrt(),
+        "{}",
+        rb.rms_residual_px
+    );
+}
+
+#[test]
+fn negative_robust_scale_is_refused() {
+    let (_, views) = scene(5, 6, 0.0);
+    for bad in [-1.0, f64::NAN, f64::INFINITY] {
+        let r = triangulate(
+            &views,
+            &Options {
+                robust_scale_px: bad,
+                ..Options::default()
+            },
+        );
+        assert!(
+            matches!(r, Err(TriangulationError::InvalidOptions(_))),
+            "{bad}: {r:?}"
         );
     }
 }

@@ -57,6 +57,10 @@ pub struct TriangulateArgs {
     /// Smallest baseline angle accepted (degrees).
     #[arg(long, default_value_t = Options::default().min_baseline_deg)]
     min_baseline_deg: f64,
+    /// Scale (px) of the refinement's Cauchy loss on each view's residual (0: least squares);
+    /// the node's `ellipsoid.robust_scale_px`.
+    #[arg(long, default_value_t = Options::default().robust_scale_px)]
+    robust_scale_px: f64,
     /// Keep views whose ellipse leaves the image (truncated Gaussians are biased).
     #[arg(long)]
     keep_truncated: bool,
@@ -187,6 +191,7 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
     let truth = Ellipsoid::from_dimensions(args.dims)?.with_center(Point3::from(args.center))?;
     let options = Options {
         min_baseline_deg: args.min_baseline_deg,
+        robust_scale_px: args.robust_scale_px,
         ..Options::default()
     };
     println!("{} views", views.len());
