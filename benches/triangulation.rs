@@ -84,6 +84,15 @@ fn bench(c: &mut Criterion) {
     c.bench_function("triangulation/closed_form_plus_refinement_50_views", |b| {
         b.iter(|| triangulate(black_box(&views), &options).unwrap())
     });
+    // The same with the refinement as plain least squares (the default is a 3-px Cauchy loss).
+    let least_squares = Options {
+        robust_scale_px: 0.0,
+        ..Options::default()
+    };
+    c.bench_function(
+        "triangulation/closed_form_plus_least_squares_refinement_50_views",
+        |b| b.iter(|| triangulate(black_box(&views), &least_squares).unwrap()),
+    );
     let many = scene(500, 1.0);
     c.bench_function("triangulation/select_50_of_500_views", |b| {
         b.iter(|| select_views(black_box(&many), 50))
