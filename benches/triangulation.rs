@@ -89,6 +89,14 @@ fn bench(c: &mut Criterion) {
         robust_scale_px: 0.0,
         ..Options::default()
     };
+    // What the time difference comes from (docs/PERFORMANCE.md quotes it): LM iterations.
+    for (name, o) in [("Cauchy 3 px", &options), ("least squares", &least_squares)] {
+        let iterations = triangulate(&views, o)
+            .ok()
+            .and_then(|e| e.refined)
+            .map(|r| r.iterations);
+        println!("refinement iterations, {name}: {iterations:?}");
+    }
     c.bench_function(
         "triangulation/closed_form_plus_least_squares_refinement_50_views",
         |b| b.iter(|| triangulate(black_box(&views), &least_squares).unwrap()),
