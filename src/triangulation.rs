@@ -730,7 +730,7 @@ fn residuals(
             d_root[(1, 1)],
         ];
         let mut block = nalgebra::SVector::<f64, 5>::from(ri);
-        block *= cauchy_scale(block.norm_squared(), robust_scale_px);
+        block *= cauchy_scale_of(&block, robust_scale_px);
         r.rows_mut(5 * i, 5).copy_from(&block);
     }
     r.iter().all(|v| v.is_finite()).then_some(r)
@@ -744,6 +744,22 @@ fn cauchy_scale(s: f64, k: f64) -> f64 {
     }
     let k2 = k * k;
     (k2 * (s / k2).ln_1p() / s).sqrt()
+}
+
+/// [`cauchy_scale`] of a residual block, also when `‖r‖²` overflows although `r` is finite (a
+/// view absurdly far off): then `ρ(s)/s` is taken through `ln s = 2 ln m + ln ‖r/m‖²`, `m` the
+/// largest |rᵢ| (and `ln(1 + s/k²) = ln s − ln k²` to double precision), so the robust loss
+/// still discounts the view instead of turning the whole residual non-finite. A non-finite
+/// entry gives NaN, which [`residuals`] reports as no residual.
+fn cauchy_scale_of(block: &nalgebra::SVector<f64, 5>, k: f64) -> f64 {
+    let s = block.norm_squared();
+    if s.is_finite() || k == 0.0 {
+        return cauchy_scale(s, k);
+    }
+    let m = block.amax();
+    let t = (block / m).norm_squared();
+    let ln_term = 2.0 * m.ln() + t.ln() - 2.0 * k.ln();
+    k * ln_term.sqrt() / (m * t.sqrt())
 }
 
 /// Central-difference Jacobian (5n × 9); one-sided where a perturbed ellipsoid leaves the view
@@ -1247,6 +1263,27 @@ mod tests {
             assert!(cauchy_scale(1e4 * k * k, k).powi(2) * 1e4 < 10.0);
         }
         assert_eq!(cauchy_scale(123.0, 0.0), 1.0);
+        // A block whose squared norm overflows: its scaled norm² is still the Cauchy loss.
+        let k: f64 = 3.0;
+        let block = nalgebra::SVector::<f64, 5>::from([1e200, -2e200, 0.0, 1.0, 0.0]);
+        assert!(block.norm_squared().is_infinite());
+        let scaled = block * cauchy_scale_of(&block, k);
+        let ln_s = 2.0 * 1e200f64.ln() + 5.0f64.ln();
+        assert_relative_eq!(
+            scaled.norm_squared(),
+            k * k * (ln_s - 2.0 * k.ln()),
+            max_relative = 1e-12
+        );
+        // Continuous across the overflow: just below it (plain formula) and just above it.
+        let rho = |m: f64| {
+            let b = nalgebra::SVector::<f64, 5>::from([m, -2.0 * m, 0.0, 0.0, 0.0]);
+            (b * cauchy_scale_of(&b, k)).norm_squared()
+        };
+        assert!(5.0 * 5e153f64.powi(2) < f64::MAX && 5.0 * 1e155f64.powi(2) > f64::MAX);
+        assert_relative_eq!(rho(5e153), rho(1e155), max_relative = 0.02);
+        assert!(rho(5e153) < rho(1e155));
+        let inf = nalgebra::SVector::<f64, 5>::from([f64::INFINITY, 0.0, 0.0, 0.0, 0.0]);
+        assert!(cauchy_scale_of(&inf, k).is_nan());
     }
 
     fn some_projection() -> Matrix3x4<f64> {

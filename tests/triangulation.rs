@@ -420,6 +420,39 @@ fn robust_loss_discounts_gross_misses() {
     );
 }
 
+/// A view whose residual's squared norm overflows f64 (an observation ~1e200 px off: finite,
+/// so it passes validation) is discounted by the robust loss like any gross miss, instead of
+/// making the whole residual non-finite; least squares cannot move from such a start.
+#[test]
+fn robust_refinement_survives_an_overflowing_residual() {
+    let (truth, mut views) = scene(14, 6, 0.0);
+    views[3].observation.mean += Vector2::new(1e200, -1e200);
+    let mut start = truth;
+    start.center += Vector3::new(0.05, -0.04, 0.03);
+    start
+        .semi_axes
+        .component_mul_assign(&Vector3::new(1.2, 0.85, 1.1));
+    let r = refine(&views, &start, &Options::default()).unwrap();
+    let err = reconstruction_errors(&r.ellipsoid, &truth);
+    assert!(err.position_m < 1e-6 && err.size_m < 1e-6, "{err:?}");
+    assert!(r.iterations > 1);
+    assert!(r.center_covariance.iter().all(|v| v.is_finite()));
+    // The plain RMS residual is honest about the absurd view: it overflows.
+    assert!(r.rms_residual_px.is_infinite());
+    let ls = refine(
+        &views,
+        &start,
+        &Options {
+            robust_scale_px: 0.0,
+            ..Options::default()
+        },
+    );
+    assert!(
+        ls.as_ref().map_or(true, |r| r.iterations == 0),
+        "least squares moved: {ls:?}"
+    );
+}
+
 #[test]
 fn negative_robust_scale_is_refused() {
     let (_, views) = scene(5, 6, 0.0);

@@ -11,6 +11,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
+source training/jobs/recipe.sh
 DATA="${DATA:-data/sim6k}"
 OUT="${OUT:-runs/ablation}"
 EPOCHS="${EPOCHS:-2}"
@@ -21,10 +22,8 @@ DATA="$DATA" training/jobs/data.sh
 for loss in $LOSSES; do
     run="$OUT/${loss/+/-}"
     if [ ! -f "$run/model.onnx" ]; then
-        .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$run" \
-            --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-            --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss "$loss" --lambda-js 1 --seed 0 \
-            --threads "${THREADS:-2}" --resume --quiet < /dev/null
+        .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$run" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
+            --epochs "$EPOCHS" --loss "$loss" --threads "${THREADS:-2}" --resume --quiet < /dev/null
         .venv/bin/python -m gaussloc_train.export --checkpoint "$run/best.pt" --out "$run/model.onnx"
     fi
     [ -f "$run/pred_test.json" ] || "$BIN" predict --data "$DATA" --split test --model "$run/model.onnx" \

@@ -5,6 +5,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
+source training/jobs/recipe.sh
 DATA="${DATA:-data/sim6k}"
 RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
@@ -21,15 +22,13 @@ runs/bundled-ft4 6 3e-4 4 5
 runs/bundled-ft5 8 2e-4 5}"
 DATA="$DATA" training/jobs/data.sh
 
-.venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" \
-    --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-    --epochs "$EPOCHS" --batch-size 8 --lr 2e-3 --loss w+js --lambda-js 1 --seed 0 --threads "${THREADS:-1}" --resume
+.venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
+    --epochs "$EPOCHS" --loss w+js --threads "${THREADS:-1}" --resume
 BEST="$RUN/best.pt"
 while read -r stage epochs lr seed stop; do
     [ -n "$stage" ] || continue
-    .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" \
-        --encoder efficientnet-b0 --decoder-channels 128,64,32,16,16 --net-size 256x160 --resize letterbox \
-        --epochs "$epochs" --batch-size 8 --lr "$lr" --loss w+js --lambda-js 1 --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
+    .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" "${NET_ARGS[@]}" "${STAGE_ARGS[@]}" \
+        --epochs "$epochs" --lr "$lr" --loss w+js --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx

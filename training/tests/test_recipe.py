@@ -1,0 +1,42 @@
+"""The job scripts' shared recipe (training/jobs/recipe.sh) is valid for the trainer and
+describes the network that models/gaussloc.onnx actually is."""
+
+import subprocess
+from pathlib import Path
+
+import onnx
+
+from gaussloc_train import train
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def recipe_array(name: str) -> list[str]:
+    out = subprocess.run(
+        ["bash", "-c", f'source training/jobs/recipe.sh && printf "%s\\n" "${{{name}[@]}}"'],
+        cwd=ROOT, check=True, capture_output=True, text=True,
+    ).stdout
+    return out.splitlines()
+
+
+def parse(*arrays: str):
+    argv = ["--data", "d", "--out", "o"]
+    for a in arrays:
+        argv += recipe_array(a)
+    return train.build_parser().parse_args(argv)
+
+
+def test_recipe_parses_for_every_stage():
+    first = parse("NET_ARGS", "STAGE1_ARGS")
+    later = parse("NET_ARGS", "STAGE_ARGS")
+    assert first.lr == 2e-3 and first.seed == 0
+    assert first.batch_size == later.batch_size and first.lambda_js == later.lambda_js
+
+
+def test_recipe_is_the_bundled_network():
+    meta = {p.key: p.value for p in onnx.load(str(ROOT / "models/gaussloc.onnx"), load_external_data=False).metadata_props}
+    args = parse("NET_ARGS", "STAGE1_ARGS")
+    assert args.encoder == meta["gaussloc.encoder"]
+    assert args.decoder_channels == meta["gaussloc.decoder_channels"]
+    assert args.net_size == f'{meta["gaussloc.input_width"]}x{meta["gaussloc.input_height"]}'
+    assert args.resize == meta["gaussloc.resize"]
