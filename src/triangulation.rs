@@ -748,7 +748,7 @@ fn cauchy_scale(s: f64, k: f64) -> f64 {
 
 /// [`cauchy_scale`] of a residual block, also when `‖r‖²` overflows although `r` is finite (a
 /// view absurdly far off): then `ρ(s)/s` is taken through `ln s = 2 ln m + ln ‖r/m‖²`, `m` the
-/// largest |rᵢ| (and `ln(1 + s/k²) = ln s − ln k²` to double precision), so the robust loss
+/// largest |rᵢ| (and `ln(1 + s/k²) = ln s − ln k²` to double precision once `s/k² > e⁴⁰`), so the robust loss
 /// still discounts the view instead of turning the whole residual non-finite. A non-finite
 /// entry gives NaN, which [`residuals`] reports as no residual.
 fn cauchy_scale_of(block: &nalgebra::SVector<f64, 5>, k: f64) -> f64 {
@@ -758,7 +758,12 @@ fn cauchy_scale_of(block: &nalgebra::SVector<f64, 5>, k: f64) -> f64 {
     }
     let m = block.amax();
     let t = (block / m).norm_squared();
-    let ln_term = 2.0 * m.ln() + t.ln() - 2.0 * k.ln();
+    let ln_x = 2.0 * (m / k).ln() + t.ln(); // ln(s/k²)
+    let ln_term = if ln_x > 40.0 {
+        ln_x
+    } else {
+        ln_x.exp().ln_1p()
+    };
     k * ln_term.sqrt() / (m * t.sqrt())
 }
 
@@ -1282,6 +1287,8 @@ mod tests {
         assert!(5.0 * 5e153f64.powi(2) < f64::MAX && 5.0 * 1e155f64.powi(2) > f64::MAX);
         assert_relative_eq!(rho(5e153), rho(1e155), max_relative = 0.02);
         assert!(rho(5e153) < rho(1e155));
+        // A scale far beyond the residual: quadratic, scale 1, even where ‖r‖² overflows.
+        assert_relative_eq!(cauchy_scale_of(&block, 1e250), 1.0, max_relative = 1e-12);
         let inf = nalgebra::SVector::<f64, 5>::from([f64::INFINITY, 0.0, 0.0, 0.0, 0.0]);
         assert!(cauchy_scale_of(&inf, k).is_nan());
     }
