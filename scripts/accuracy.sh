@@ -17,8 +17,8 @@ mkdir -p "$OUT"
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
     --out "$OUT/pred_test_plain.json"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
-    --pred "$OUT/pred_test.json" --name "Ours (L_W + L_JS), truncation-aware" \
-    --pred "$OUT/pred_test_plain.json" --name "Ours (L_W + L_JS), plain E-DSNT" \
+    --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
+    --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
 
 # Figure: predicted (red) vs true (green) ellipses.

@@ -11,24 +11,27 @@ RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
-# "run epochs peak-lr seed [stop-after]" (stop-after: leave after that many epochs of the schedule,
-# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each.
-# (Session 5 started its stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
+# "run epochs peak-lr seed loss [stop-after]" (stop-after: leave after that many epochs of the schedule,
+# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one
+# each, session 8 two (with L_JS alone: the ablation's best loss, docs/ACCURACY.md).
+# (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
-STAGES="${STAGES-runs/bundled-ft 7 1e-3 1
-runs/bundled-ft2 3 5e-4 2
-runs/bundled-ft3 5 5e-4 3
-runs/bundled-ft4 6 3e-4 4 5
-runs/bundled-ft5 8 2e-4 5}"
+STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
+runs/bundled-ft2 3 5e-4 2 w+js
+runs/bundled-ft3 5 5e-4 3 w+js
+runs/bundled-ft4 6 3e-4 4 w+js 5
+runs/bundled-ft5 8 2e-4 5 w+js
+runs/bundled-ft6 6 2e-4 6 js
+runs/bundled-ft7 4 1e-4 7 js}"
 DATA="$DATA" training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
     --epochs "$EPOCHS" --loss w+js --threads "${THREADS:-1}" --resume
 BEST="$RUN/best.pt"
-while read -r stage epochs lr seed stop; do
+while read -r stage epochs lr seed loss stop; do
     [ -n "$stage" ] || continue
     .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" "${NET_ARGS[@]}" "${STAGE_ARGS[@]}" \
-        --epochs "$epochs" --lr "$lr" --loss w+js --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
+        --epochs "$epochs" --lr "$lr" --loss "$loss" --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
