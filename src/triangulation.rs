@@ -748,9 +748,9 @@ fn cauchy_scale(s: f64, k: f64) -> f64 {
 
 /// [`cauchy_scale`] of a residual block, also when `‖r‖²` overflows although `r` is finite (a
 /// view absurdly far off): then `ρ(s)/s` is taken through `ln s = 2 ln m + ln ‖r/m‖²`, `m` the
-/// largest |rᵢ| (and `ln(1 + s/k²) = ln s − ln k²` to double precision once `s/k² > e⁴⁰`), so the robust loss
-/// still discounts the view instead of turning the whole residual non-finite. A non-finite
-/// entry gives NaN, which [`residuals`] reports as no residual.
+/// largest |rᵢ| (and `ln(1 + s/k²) = ln s − ln k²` to double precision once `s/k² > e⁴⁰`), so
+/// the robust loss still discounts the view instead of turning the whole residual non-finite.
+/// A non-finite entry gives NaN, which [`residuals`] reports as no residual.
 fn cauchy_scale_of(block: &nalgebra::SVector<f64, 5>, k: f64) -> f64 {
     let s = block.norm_squared();
     if s.is_finite() || k == 0.0 {
