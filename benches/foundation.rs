@@ -77,6 +77,29 @@ fn bench_edsnt(c: &mut Criterion) {
     group.bench_function("untruncate_256x160", |b| {
         b.iter(|| layer.untruncate(black_box(&observed), 30, 1e-6).unwrap())
     });
+    // The distractor-robust adaptive moments (the pipeline's default, s = 2) on the same grid:
+    // a target with a fainter, wide blob beside it, against plain E-DSNT of that heatmap.
+    let target = Gaussian2::from_arrays([90.0, 70.0], [[60.0, 15.0], [15.0, 40.0]]).unwrap();
+    let blob = Gaussian2::from_arrays([180.0, 110.0], [[400.0, 0.0], [0.0, 400.0]]).unwrap();
+    let (t, d) = (
+        render_gaussian(&target, w, h).unwrap(),
+        render_gaussian(&blob, w, h).unwrap(),
+    );
+    let mixed: Vec<f32> = t
+        .data
+        .iter()
+        .zip(&d.data)
+        .map(|(t, d)| (0.8 * t + 0.2 * d) as f32)
+        .collect();
+    let whole = layer.extract(&mixed).unwrap();
+    let passes = layer.adaptive(&mixed, &whole, 2.0, 20).unwrap().1;
+    eprintln!("adaptive moments of the distracted heatmap: {passes} passes");
+    group.bench_function("edsnt_distracted_256x160", |b| {
+        b.iter(|| layer.extract(black_box(&mixed)).unwrap())
+    });
+    group.bench_function("adaptive_256x160", |b| {
+        b.iter(|| layer.adaptive(black_box(&mixed), &whole, 2.0, 20).unwrap())
+    });
     // The per-frame JS confidence of a fit against a noisy network-like heatmap (logits given,
     // as the pipeline passes them).
     // Logits of a noisy network-like heatmap: log-density (floored) plus a fixed ripple.

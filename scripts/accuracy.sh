@@ -20,6 +20,10 @@ mkdir -p "$OUT"
     --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
     --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
+# The same model's rows by range and by background (where it fails: docs/ACCURACY.md).
+"$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
+    --pred "$OUT/pred_test.json" --name "Ours (bundled model)" --poses "$DATA/test.json" --breakdown \
+    --json "$OUT/breakdown.json" | grep -v '^| Rubino' | tee "$OUT/breakdown.md"
 
 # Figure: predicted (red) vs true (green) ellipses.
 .venv/bin/python training/tools/ellipse_figure.py --data "$DATA" --split test \

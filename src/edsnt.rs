@@ -37,6 +37,28 @@ pub const UNTRUNCATE_MAX_GROWTH: f64 = 4.0;
 /// Largest shift of the mean that a correction may make, in observed standard deviations.
 pub const UNTRUNCATE_MAX_SHIFT: f64 = 3.0;
 
+/// Smallest share of the heatmap's mass, relative to what a clean Gaussian gives, that the
+/// weighted heatmap must keep for [`Edsnt::adaptive`] to trust it; below it the start is kept.
+pub const ADAPTIVE_MIN_MASS: f64 = 0.25;
+/// [`Edsnt::adaptive`] stops when a pass moves the estimate by less than this (mean in σ plus
+/// covariance relative to its trace).
+pub const ADAPTIVE_TOLERANCE: f64 = 1e-10;
+/// Smallest σ, in grid cells, of a Gaussian that [`Edsnt::adaptive`] returns: the weighted
+/// moments of a blob only a few cells wide are dominated by the grid's sampling (its peak cell)
+/// and cannot be deconvolved, so a narrower result gives way to the start.
+pub const ADAPTIVE_MIN_SIGMA_CELLS: f64 = 1.5;
+/// Cells farther than this many weight-σ from the centre get no weight (`e^{−18}` ≈ 1.5e-8).
+const ADAPTIVE_CUTOFF_SIGMAS: f64 = 6.0;
+
+/// `c(k)`: the covariance of a 2-D Gaussian restricted to its own k-σ ellipse, as a multiple of
+/// Σ (used by [`Edsnt::windowed`]). With `r² ~ χ²₂` (density `e^{−r²/2}/2`),
+/// `E[r² | r² ≤ k²] = 2 − k² e^{−k²/2}/(1 − e^{−k²/2})`, and the restriction keeps Σ's shape,
+/// so `c(k) = E[r² | r² ≤ k²] / 2`.
+pub fn window_covariance_factor(k: f64) -> f64 {
+    let e = (-0.5 * k * k).exp();
+    1.0 - 0.5 * k * k * e / (1.0 - e)
+}
+
 fn pixel_to_normalized_gaussian(g: &Gaussian2, w: u32, h: u32) -> Result<Gaussian2, EdsntError> {
     pixel_gaussian_to_normalized(g, w, h).map_err(|_| EdsntError::Degenerate)
 }
@@ -69,6 +91,8 @@ pub struct Edsnt {
     xs: Vec<f64>,
     ys: Vec<f64>,
     scratch: Vec<f32>,
+    /// The weighted heatmap of [`Edsnt::adaptive`] and [`Edsnt::windowed`].
+    core: Vec<f64>,
     col_mass: Vec<f64>,
     row_mass: Vec<f64>,
     row_moment: Vec<f64>,
@@ -88,6 +112,7 @@ impl Edsnt {
             xs: grid(width),
             ys: grid(height),
             scratch: Vec::new(),
+            core: Vec::new(),
             col_mass: Vec::with_capacity(width),
             row_mass: Vec::with_capacity(height),
             row_moment: Vec::with_capacity(height),
@@ -161,6 +186,204 @@ impl Edsnt {
         let inv = (1.0 / sum) as f32;
         out.iter_mut().for_each(|v| *v *= inv);
         Ok(f64::from(max) + sum.ln())
+    }
+
+    /// Distractor-robust extraction: Gaussian-weighted ("adaptive") moments of the heatmap,
+    /// iterated from `start` (the whole heatmap's moments, [`Edsnt::extract`]).
+    ///
+    /// Beyond the paper. The flat softmax gives every cell some mass, and a network unsure of
+    /// the target (the Earth behind it, a bright limb) puts a second, fainter blob on the
+    /// distractor; the moments of the whole heatmap (Eq. 11–15) average the two, pulling μ and
+    /// widening Σ, which is where much of the error behind the Earth comes from
+    /// (docs/ACCURACY.md). As the adaptive moments of galaxy shapes (Bernstein & Jarvis 2002),
+    /// each pass weights the heatmap by `w = exp(−½ (x − μₑ)ᵀ Σ_w⁻¹ (x − μₑ))`, a Gaussian of
+    /// covariance `Σ_w = s² Σₑ` about the current estimate (μₑ, Σₑ), takes the E-DSNT moments
+    /// (μₚ, Σₚ) of `heatmap · w`, and undoes the weighting exactly: the product of `N(μ, Σ)`
+    /// and that weight is a Gaussian of covariance `Σₚ = (Σ⁻¹ + Σ_w⁻¹)⁻¹` and mean
+    /// `Σₚ (Σ⁻¹ μ + Σ_w⁻¹ μₑ)`, so `Σ = (Σₚ⁻¹ − Σ_w⁻¹)⁻¹`, `μ = Σ (Σₚ⁻¹ μₚ − Σ_w⁻¹ μₑ)`. A
+    /// clean Gaussian heatmap is therefore recovered in one pass (up to the grid's sampling,
+    /// which smooth weights keep tiny), while a blob `d` estimate-σ away keeps only
+    /// `e^{−d²/(2s²)}` of its pull. When the heatmap is no Gaussian and `Σₚ⁻¹ − Σ_w⁻¹` is not
+    /// positive definite, the pass takes the damped update `Σ = Σₚ (1 + s²)/s²`, `μ = μₚ`
+    /// (the same fixed point). It stops when a pass moves the estimate by less than
+    /// [`ADAPTIVE_TOLERANCE`], or after `max_iter` passes.
+    ///
+    /// `start` is returned unchanged when the weighted heatmap keeps under
+    /// [`ADAPTIVE_MIN_MASS`] of the share a clean Gaussian keeps (`s²/(1 + s²)`: the heatmap
+    /// has no dominant blob), when a pass's moments are degenerate, when the result is
+    /// narrower than [`ADAPTIVE_MIN_SIGMA_CELLS`] (a peak of a few cells: the weighting would
+    /// keep the peak cell and drop the blob's skirt), or when `s` is not a positive number. Deterministic: the same heatmap gives the same bits. Returns the
+    /// Gaussian (normalised coordinates) and the passes made.
+    ///
+    /// ```
+    /// use gaussloc::edsnt::Edsnt;
+    /// use gaussloc::geometry::Gaussian2;
+    /// use gaussloc::labels::render_gaussian_into;
+    /// use gaussloc::transform::normalized_gaussian_to_pixels;
+    /// use nalgebra::{Matrix2, Vector2};
+    /// // A Gaussian target at (40, 30) px plus a fainter, wide blob (a distractor) at (100, 60).
+    /// let (w, h) = (128, 80);
+    /// let (mut target, mut distractor) = (Vec::new(), Vec::new());
+    /// let g = Gaussian2::new(Vector2::new(40.0, 30.0), Matrix2::new(36.0, 8.0, 8.0, 25.0)).unwrap();
+    /// let d = Gaussian2::new(Vector2::new(100.0, 60.0), Matrix2::new(100.0, 0.0, 0.0, 100.0)).unwrap();
+    /// render_gaussian_into(&g, w, h, &mut target).unwrap();
+    /// render_gaussian_into(&d, w, h, &mut distractor).unwrap();
+    /// let heatmap: Vec<f32> =
+    ///     target.iter().zip(&distractor).map(|(t, d)| (0.8 * t + 0.2 * d) as f32).collect();
+    /// let mut layer = Edsnt::new(w, h);
+    /// let whole = layer.extract(&heatmap).unwrap();
+    /// let (robust, passes) = layer.adaptive(&heatmap, &whole, 1.0, 20).unwrap();
+    /// assert!(passes < 20);
+    /// let px = |g| normalized_gaussian_to_pixels(&g, w as u32, h as u32).unwrap();
+    /// let (whole, robust) = (px(whole), px(robust));
+    /// assert!((whole.mean - g.mean).norm() > 10.0); // pulled 12 px towards the distractor
+    /// assert!((robust.mean - g.mean).norm() < 0.1);
+    /// assert!((robust.covariance - g.covariance).norm() < 0.5);
+    /// ```
+    pub fn adaptive(
+        &mut self,
+        heatmap: &[f32],
+        start: &Gaussian2,
+        s: f64,
+        max_iter: usize,
+    ) -> Result<(Gaussian2, usize), EdsntError> {
+        self.check_shape(heatmap.len())?;
+        if !(s.is_finite() && s > 0.0) {
+            return Ok((*start, 0));
+        }
+        let beta = s * s;
+        let total: f64 = heatmap.iter().map(|&v| f64::from(v)).sum();
+        if !(total.is_finite() && total > 0.0) {
+            return Ok((*start, 0));
+        }
+        let min_mass = ADAPTIVE_MIN_MASS * beta / (1.0 + beta) * total;
+        let (dx_cell, dy_cell) = (2.0 / self.width as f64, 2.0 / self.height as f64);
+        let mut weighted = std::mem::take(&mut self.core);
+        let mut estimate = *start;
+        let mut passes = 0;
+        let result = 'passes: {
+            while passes < max_iter {
+                passes += 1;
+                let sw = estimate.covariance * beta;
+                let Some(sw_inv) = sw.try_inverse() else {
+                    break 'passes estimate;
+                };
+                let (ia, ib, ic) = (sw_inv[(0, 0)], sw_inv[(0, 1)], sw_inv[(1, 1)]);
+                let (mx, my) = (estimate.mean.x, estimate.mean.y);
+                // Only the cells within the cutoff ellipse's bounding box get a weight.
+                let cut = ADAPTIVE_CUTOFF_SIGMAS;
+                let (hx, hy) = (cut * sw[(0, 0)].sqrt(), cut * sw[(1, 1)].sqrt());
+                let cols = cell_range(mx - hx, mx + hx, dx_cell, self.width);
+                let rows = cell_range(my - hy, my + hy, dy_cell, self.height);
+                weighted.clear();
+                weighted.resize(heatmap.len(), 0.0);
+                let mut mass = 0.0;
+                for i in rows {
+                    let dy = self.ys[i] - my;
+                    let base = i * self.width;
+                    for j in cols.clone() {
+                        let dx = self.xs[j] - mx;
+                        let d2 = ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy;
+                        if d2 <= cut * cut {
+                            let v = f64::from(heatmap[base + j]) * (-0.5 * d2).exp();
+                            weighted[base + j] = v;
+                            mass += v;
+                        }
+                    }
+                }
+                if mass < min_mass {
+                    break 'passes *start;
+                }
+                let Ok(product) = self.extract(&weighted) else {
+                    break 'passes *start;
+                };
+                let Some(sp_inv) = product.covariance.try_inverse() else {
+                    break 'passes *start;
+                };
+                let a = sp_inv - sw_inv;
+                let deconvolved = a.try_inverse().and_then(|cov| {
+                    let mean = cov * (sp_inv * product.mean - sw_inv * estimate.mean);
+                    Gaussian2::new(mean, cov).ok()
+                });
+                let next = match deconvolved {
+                    Some(g) => g,
+                    None => match Gaussian2::new(
+                        product.mean,
+                        product.covariance * ((1.0 + beta) / beta),
+                    ) {
+                        Ok(g) => g,
+                        Err(_) => break 'passes *start,
+                    },
+                };
+                let trace = estimate.covariance.trace();
+                let moved = (next.mean - estimate.mean).norm() / trace.sqrt()
+                    + (next.covariance - estimate.covariance).norm() / trace;
+                estimate = next;
+                if moved < ADAPTIVE_TOLERANCE {
+                    break;
+                }
+            }
+            estimate
+        };
+        self.core = weighted;
+        // The smallest σ in cells: Σ in pixels is D Σ D, D = diag(W/2, H/2).
+        let c = result.covariance;
+        let (sx, sy) = (self.width as f64 / 2.0, self.height as f64 / 2.0);
+        let (a, b, d) = (c[(0, 0)] * sx * sx, c[(0, 1)] * sx * sy, c[(1, 1)] * sy * sy);
+        let smallest = 0.5 * (a + d) - (0.25 * (a - d) * (a - d) + b * b).sqrt();
+        if smallest < ADAPTIVE_MIN_SIGMA_CELLS * ADAPTIVE_MIN_SIGMA_CELLS {
+            return Ok((*start, passes));
+        }
+        Ok((result, passes))
+    }
+
+    /// The moments of the heatmap within Mahalanobis distance `k` of `about` (cells beyond it
+    /// get no weight), with Σ divided by [`window_covariance_factor`]`(k)` so that a Gaussian
+    /// heatmap centred on `about` gives its own moments.
+    ///
+    /// What the pipeline measures after [`Edsnt::adaptive`] has located the target: the
+    /// adaptive moments remove a distractor's pull but assume a Gaussian heatmap (their
+    /// deconvolution inflates a flat-topped blob), while plain moments over a wide window
+    /// (k = 4: c = 0.997) hold for any blob shape the window contains and still leave out what
+    /// lies farther, where a distractor's pull on Σ, growing with the squared distance, is
+    /// largest. Returns `about` when the window is empty or its moments are degenerate.
+    pub fn windowed(
+        &mut self,
+        heatmap: &[f32],
+        about: &Gaussian2,
+        k: f64,
+    ) -> Result<Gaussian2, EdsntError> {
+        self.check_shape(heatmap.len())?;
+        let Some(inv) = about.covariance.try_inverse() else {
+            return Ok(*about);
+        };
+        if !(k.is_finite() && k > 0.0) {
+            return Ok(*about);
+        }
+        let (ia, ib, ic) = (inv[(0, 0)], inv[(0, 1)], inv[(1, 1)]);
+        let (mx, my) = (about.mean.x, about.mean.y);
+        let mut window = std::mem::take(&mut self.core);
+        window.clear();
+        window.resize(heatmap.len(), 0.0);
+        for ((row, out), &y) in heatmap
+            .chunks_exact(self.width)
+            .zip(window.chunks_exact_mut(self.width))
+            .zip(&self.ys)
+        {
+            let dy = y - my;
+            for ((&z, o), &x) in row.iter().zip(out.iter_mut()).zip(&self.xs) {
+                let dx = x - mx;
+                if ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy <= k * k {
+                    *o = f64::from(z);
+                }
+            }
+        }
+        let moments = self.extract(&window);
+        self.core = window;
+        Ok(moments
+            .ok()
+            .and_then(|m| Gaussian2::new(m.mean, m.covariance / window_covariance_factor(k)).ok())
+            .unwrap_or(*about))
     }
 
     /// Truncation-aware extraction: the Gaussian `N(μ, Σ)` whose restriction to this grid has
@@ -289,6 +512,16 @@ impl Edsnt {
         let net = normalized_gaussian_to_pixels(g, self.width as u32, self.height as u32)?;
         transform.gaussian_to_source(&net)
     }
+}
+
+/// The cells of a DSNT axis of `n` cells (centres `(2j + 1)/n − 1`, `j` from 0, spacing `step`)
+/// whose centres may fall in `[lo, hi]` (normalised coordinates), clamped to the axis.
+fn cell_range(lo: f64, hi: f64, step: f64, n: usize) -> std::ops::Range<usize> {
+    let index = |x: f64| ((x + 1.0) / step - 0.5).clamp(0.0, n as f64);
+    if !(lo.is_finite() && hi.is_finite()) {
+        return 0..n;
+    }
+    (index(lo).floor() as usize)..((index(hi).ceil() as usize + 1).min(n))
 }
 
 /// E-DSNT of a row-major `width × height` heatmap, in normalised coordinates.
@@ -587,6 +820,214 @@ mod untruncate_tests {
             (observed.mean - expected.mean).norm() > 1e-3,
             "the case is truncated"
         );
+    }
+}
+
+#[cfg(test)]
+mod adaptive_tests {
+    use super::*;
+
+    /// A pixel-coordinate Gaussian rendered on a `w × h` grid, as f32 (the pipeline's type).
+    fn rendered(mean: [f64; 2], cov: [f64; 3], w: usize, h: usize) -> (Gaussian2, Vec<f32>) {
+        let g = Gaussian2::new(
+            Vector2::new(mean[0], mean[1]),
+            Matrix2::new(cov[0], cov[1], cov[1], cov[2]),
+        )
+        .unwrap();
+        let mut data = Vec::new();
+        crate::labels::render_gaussian_into(&g, w, h, &mut data).unwrap();
+        (g, data.iter().map(|&v| v as f32).collect())
+    }
+
+    fn to_px(g: &Gaussian2, w: usize, h: usize) -> Gaussian2 {
+        normalized_gaussian_to_pixels(g, w as u32, h as u32).unwrap()
+    }
+
+    /// Error of `g` against `truth`, relative to the truth's spread.
+    fn rel_err(g: &Gaussian2, truth: &Gaussian2) -> f64 {
+        let spread = truth.covariance.trace();
+        (g.mean - truth.mean).norm() / spread.sqrt()
+            + (g.covariance - truth.covariance).norm() / spread
+    }
+
+    #[test]
+    fn window_covariance_factor_is_the_truncated_chi_square_mean() {
+        // E[r² | r² ≤ k²] / 2 for r² ~ χ²₂, by the midpoint rule on the radial density r e^{−r²/2}.
+        for k in [1.0, 1.5, 2.0, 3.0, 5.0] {
+            let n = 200_000;
+            let dr = k / n as f64;
+            let (mut num, mut den) = (0.0, 0.0);
+            for i in 0..n {
+                let r = (i as f64 + 0.5) * dr;
+                let p = r * (-0.5 * r * r).exp();
+                num += r * r * p;
+                den += p;
+            }
+            let c = window_covariance_factor(k);
+            assert!((c - num / den / 2.0).abs() < 1e-8 * c, "k={k}: {c}");
+        }
+        assert!((window_covariance_factor(4.0) - 0.997_316).abs() < 1e-6);
+        assert!(window_covariance_factor(40.0) == 1.0);
+    }
+
+    #[test]
+    fn windowed_moments_of_a_gaussian_and_of_a_disk() {
+        let (w, h) = (128, 80);
+        let mut layer = Edsnt::new(w, h);
+        // A Gaussian about its own moments: itself, whatever the window.
+        let (truth, data) = rendered([50.3, 33.7], [60.0, 20.0, 30.0], w, h);
+        let whole = layer.extract(&data).unwrap();
+        for k in [2.0, 3.0, 4.0] {
+            let g = to_px(&layer.windowed(&data, &whole, k).unwrap(), w, h);
+            assert!(rel_err(&g, &truth) < 3e-2 / k.powi(2), "k={k}: {g:?}");
+        }
+        // A flat disk inside the window keeps its own moments (up to c(4) = 0.997), which the
+        // adaptive moments, assuming a Gaussian, overstate.
+        let mut disk = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - 64.0, y as f64 - 40.0);
+                if dx * dx + dy * dy <= 144.0 {
+                    disk[y * w + x] = 1.0;
+                }
+            }
+        }
+        let whole = layer.extract(&disk).unwrap();
+        let (adaptive, _) = layer.adaptive(&disk, &whole, 2.0, 20).unwrap();
+        let windowed = layer.windowed(&disk, &adaptive, 4.0).unwrap();
+        let (whole, adaptive, windowed) = (
+            to_px(&whole, w, h),
+            to_px(&adaptive, w, h),
+            to_px(&windowed, w, h),
+        );
+        assert!(adaptive.covariance.trace() > 1.1 * whole.covariance.trace());
+        assert!(
+            rel_err(&windowed, &whole) < 4e-3,
+            "{windowed:?} vs {whole:?}"
+        );
+        // An empty window, a singular centre or a bad radius leave `about` unchanged.
+        let far =
+            Gaussian2::new(Vector2::new(5.0, 5.0), Matrix2::new(1e-4, 0.0, 0.0, 1e-4)).unwrap();
+        assert_eq!(layer.windowed(&disk, &far, 4.0).unwrap(), far);
+        for k in [0.0, -1.0, f64::NAN] {
+            assert_eq!(layer.windowed(&disk, &whole, k).unwrap(), whole);
+        }
+    }
+
+    #[test]
+    fn adaptive_keeps_a_clean_gaussian() {
+        let (w, h) = (128, 80);
+        // Round, elongated, tilted, small (σ ≈ 2 px): the weighted moments, deconvolved, are
+        // the Gaussian's up to the grid's sampling (and the f32 heatmap).
+        for (mean, cov, tol) in [
+            ([64.0, 40.0], [36.0, 0.0, 36.0], 1e-5),
+            ([50.3, 33.7], [120.0, 40.0, 30.0], 2e-4),
+            ([70.0, 45.0], [20.0, -15.0, 25.0], 1e-5),
+            ([60.5, 41.2], [4.0, 1.0, 5.0], 1e-3),
+        ] {
+            let (truth, data) = rendered(mean, cov, w, h);
+            let mut layer = Edsnt::new(w, h);
+            let whole = layer.extract(&data).unwrap();
+            for s in [0.5, 1.0, 2.0, 4.0] {
+                let (robust, passes) = layer.adaptive(&data, &whole, s, 20).unwrap();
+                // Exact in one pass for a Gaussian: the next ones only confirm it.
+                assert!(passes <= 4, "s={s}: {passes} passes");
+                let robust = to_px(&robust, w, h);
+                assert!(
+                    rel_err(&robust, &truth) < tol,
+                    "s={s}: {robust:?} vs {truth:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn adaptive_discounts_a_distractor() {
+        let (w, h) = (128, 80);
+        let (truth, target) = rendered([40.0, 30.0], [36.0, 8.0, 25.0], w, h);
+        let mut layer = Edsnt::new(w, h);
+        for (at, spread) in [
+            ([100.0, 60.0], 100.0),
+            ([90.0, 20.0], 30.0),
+            ([20.0, 70.0], 200.0),
+        ] {
+            let (_, blob) = rendered(at, [spread, 0.0, spread], w, h);
+            // (At 40 % a distractor is a second target, not a faint blob: no longer discounted.)
+            for weight in [0.1f32, 0.2, 0.3] {
+                let data: Vec<f32> = target
+                    .iter()
+                    .zip(&blob)
+                    .map(|(t, d)| (1.0 - weight) * t + weight * d)
+                    .collect();
+                let whole = layer.extract(&data).unwrap();
+                let (robust, passes) = layer.adaptive(&data, &whole, 1.0, 20).unwrap();
+                assert!(passes < 20, "converged: {passes} passes");
+                let (whole, robust) = (to_px(&whole, w, h), to_px(&robust, w, h));
+                assert!(rel_err(&whole, &truth) > 0.5, "{whole:?}");
+                assert!(
+                    rel_err(&robust, &truth) < 0.02,
+                    "distractor at {at:?} weight {weight}: {robust:?} vs {truth:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn adaptive_without_a_dominant_blob_keeps_the_start() {
+        // Four equal point masses at (±a, ±a): the whole heatmap's Σ is a²·I and each mass lies
+        // √2 σ out, so a weight of width ½ σ keeps e^{−4} of the mass, under a quarter of the
+        // share s²/(1 + s²) = 0.2 a Gaussian would keep.
+        let (w, h) = (16, 16);
+        let mut data = vec![0.0f32; w * h];
+        for (x, y) in [(3, 3), (12, 3), (3, 12), (12, 12)] {
+            data[y * w + x] = 1.0;
+        }
+        let mut layer = Edsnt::new(w, h);
+        let whole = layer.extract(&data).unwrap();
+        assert_eq!(layer.adaptive(&data, &whole, 0.5, 20).unwrap().0, whole);
+        // The same for a radius that is no radius, and for a heatmap without mass.
+        for k in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert_eq!(layer.adaptive(&data, &whole, k, 20).unwrap().0, whole);
+        }
+        assert_eq!(
+            layer.adaptive(&[0.0f32; 256], &whole, 2.0, 20).unwrap(),
+            (whole, 0)
+        );
+        assert!(matches!(
+            layer.adaptive(&data[..10], &whole, 2.0, 20),
+            Err(EdsntError::ShapeMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn adaptive_leaves_a_peak_of_few_cells_alone() {
+        // A blob of σ ≈ 0.8 cell on a sharper peak: its weighted moments are the peak cell's.
+        let (w, h) = (64, 48);
+        let (_, skirt) = rendered([30.0, 24.0], [2.5, 0.0, 1.2], w, h);
+        let (_, peak) = rendered([30.0, 24.0], [0.3, 0.0, 0.3], w, h);
+        let data: Vec<f32> = skirt.iter().zip(&peak).map(|(s, p)| 0.5 * s + 0.5 * p).collect();
+        let mut layer = Edsnt::new(w, h);
+        let whole = layer.extract(&data).unwrap();
+        assert_eq!(layer.adaptive(&data, &whole, 2.0, 20).unwrap().0, whole);
+    }
+
+    #[test]
+    fn adaptive_is_deterministic() {
+        let (w, h) = (96, 64);
+        let (_, a) = rendered([30.0, 30.0], [40.0, 10.0, 30.0], w, h);
+        let (_, b) = rendered([70.0, 20.0], [150.0, 0.0, 150.0], w, h);
+        let data: Vec<f32> = a.iter().zip(&b).map(|(a, b)| 0.7 * a + 0.3 * b).collect();
+        let mut first = Edsnt::new(w, h);
+        let whole = first.extract(&data).unwrap();
+        let once = first.adaptive(&data, &whole, 2.0, 20).unwrap().0;
+        // A fresh layer and a reused one give the same bits; a converged result stays put.
+        assert_eq!(
+            Edsnt::new(w, h).adaptive(&data, &whole, 2.0, 20).unwrap().0,
+            once
+        );
+        assert_eq!(first.adaptive(&data, &whole, 2.0, 20).unwrap().0, once);
+        let again = first.adaptive(&data, &once, 2.0, 20).unwrap().0;
+        assert!(rel_err(&to_px(&again, w, h), &to_px(&once, w, h)) < 1e-8);
     }
 }
 

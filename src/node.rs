@@ -303,6 +303,7 @@ fn apply_parameter_changes(
     pipeline.set_options(PipelineOptions {
         confidence: live.confidence,
         truncation_aware: live.truncation_aware,
+        adaptive_sigmas: live.adaptive_sigmas,
         ..pipeline.options()
     });
     if let Some(est) = estimator {

@@ -259,6 +259,11 @@ pub struct NodeParams {
     /// `truncation_aware` (default true): when the extracted Gaussian reaches the grid border,
     /// invert the cut by moment matching ([`crate::edsnt::Edsnt::untruncate`]).
     pub truncation_aware: bool,
+    /// `adaptive_sigmas` (default [`crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS`]; 0 = off): width,
+    /// in σ of the estimate, of the Gaussian weight of the adaptive moments
+    /// ([`crate::edsnt::Edsnt::adaptive`]), so a faint second blob on a distractor does not pull
+    /// the ellipse.
+    pub adaptive_sigmas: f64,
     /// `marker_depth` (default 10.0 m): distance of the marker's ellipse from the camera.
     pub marker_depth: f64,
     /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
@@ -282,6 +287,7 @@ pub struct NodeParams {
 pub const RUNTIME_PARAMETERS: &[&str] = &[
     "confidence",
     "truncation_aware",
+    "adaptive_sigmas",
     "marker_depth",
     "ellipsoid.rate",
     "ellipsoid.max_views",
@@ -319,6 +325,7 @@ impl Default for NodeParams {
             resize: None,
             confidence: true,
             truncation_aware: true,
+            adaptive_sigmas: crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS,
             marker_depth: 10.0,
             ground_truth_topic: "/gaussloc/ground_truth".into(),
             ellipsoid_topic: "/gaussloc/ellipsoid".into(),
@@ -501,6 +508,21 @@ impl NodeParams {
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
+            "adaptive_sigmas" => {
+                use crate::pipeline::MIN_ADAPTIVE_SIGMAS;
+                let d = match value {
+                    ParamValue::Double(d) => *d,
+                    ParamValue::Integer(i) => *i as f64,
+                    _ => return Err(wrong("a double")),
+                };
+                if !(d == 0.0 || (d.is_finite() && d >= MIN_ADAPTIVE_SIGMAS)) {
+                    return Err(invalid(
+                        &d.to_string(),
+                        format!("must be 0 (off) or ≥ {MIN_ADAPTIVE_SIGMAS}"),
+                    ));
+                }
+                self.adaptive_sigmas = d;
+            }
             "marker_depth" => {
                 let d = match value {
                     ParamValue::Double(d) => *d,
@@ -550,6 +572,10 @@ impl NodeParams {
             (
                 "truncation_aware".into(),
                 ParamValue::Bool(self.truncation_aware),
+            ),
+            (
+                "adaptive_sigmas".into(),
+                ParamValue::Double(self.adaptive_sigmas),
             ),
             ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
             ("ellipsoid_topic".into(), s(&self.ellipsoid_topic)),
@@ -936,6 +962,30 @@ mod tests {
 
     fn args(s: &[&str]) -> Vec<String> {
         s.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn adaptive_sigmas_is_a_checked_double() {
+        let mut p = NodeParams::default();
+        assert_eq!(p.adaptive_sigmas, crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS);
+        p.set("adaptive_sigmas", &ParamValue::Double(0.0)).unwrap();
+        assert_eq!(p.adaptive_sigmas, 0.0);
+        p.set("adaptive_sigmas", &ParamValue::Integer(2)).unwrap();
+        assert_eq!(p.adaptive_sigmas, 2.0);
+        for bad in [0.2, -1.0, f64::NAN, f64::INFINITY] {
+            let e = p
+                .set("adaptive_sigmas", &ParamValue::Double(bad))
+                .unwrap_err();
+            assert!(e.to_string().contains("adaptive_sigmas"), "{e}");
+        }
+        assert!(p.set("adaptive_sigmas", &ParamValue::Bool(true)).is_err());
+        assert_eq!(p.adaptive_sigmas, 2.0, "a refused value changes nothing");
+        assert!(is_runtime_parameter("adaptive_sigmas"));
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "adaptive_sigmas" && *v == ParamValue::Double(2.0))
+        );
     }
 
     #[test]

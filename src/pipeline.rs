@@ -42,7 +42,7 @@ pub enum PipelineError {
 }
 
 /// Options of a [`Pipeline`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PipelineOptions {
     /// Overrides the model's resize mode.
     pub resize: Option<ResizeMode>,
@@ -50,7 +50,22 @@ pub struct PipelineOptions {
     pub confidence: bool,
     /// Correct Gaussians cut by the grid border ([`Edsnt::untruncate`]).
     pub truncation_aware: bool,
+    /// Width, in σ of the estimate, of the Gaussian weight of the distractor-robust adaptive
+    /// moments ([`Edsnt::adaptive`]); 0 = off (the whole heatmap's moments, plain E-DSNT).
+    pub adaptive_sigmas: f64,
 }
+
+/// The default of [`PipelineOptions::adaptive_sigmas`], chosen on the validation split
+/// (docs/ACCURACY.md, "Distractors").
+pub const DEFAULT_ADAPTIVE_SIGMAS: f64 = 2.0;
+/// The narrowest weight accepted (a narrower one sees only the peak's few cells).
+pub const MIN_ADAPTIVE_SIGMAS: f64 = 0.5;
+/// Passes allowed to [`Edsnt::adaptive`] (a clean Gaussian needs 2–4; the cap bounds the cost of
+/// a heatmap that never settles).
+const ADAPTIVE_MAX_PASSES: usize = 20;
+/// Half-width, in σ, of the window in which the located Gaussian is measured
+/// ([`Edsnt::windowed`]): a Gaussian loses 0.03 % of its mass beyond it.
+const WINDOW_SIGMAS: f64 = 4.0;
 
 impl Default for PipelineOptions {
     fn default() -> Self {
@@ -58,6 +73,7 @@ impl Default for PipelineOptions {
             resize: None,
             confidence: true,
             truncation_aware: true,
+            adaptive_sigmas: DEFAULT_ADAPTIVE_SIGMAS,
         }
     }
 }
@@ -282,18 +298,36 @@ impl Stages {
                 HeatmapLogs::Computed
             }
         };
-        let mut g_norm = match edsnt.extract(heatmap.as_slice()) {
+        let whole = match edsnt.extract(heatmap.as_slice()) {
             Ok(g) => g,
             Err(e) => {
                 heatmap.clear();
                 return Err(e.into());
             }
         };
+        let mut g_norm = whole;
+        if options.adaptive_sigmas > 0.0 {
+            // A faint second blob (a distractor) pulls the whole heatmap's moments: weight it down.
+            let (located, _) = edsnt.adaptive(
+                heatmap,
+                &whole,
+                options.adaptive_sigmas,
+                ADAPTIVE_MAX_PASSES,
+            )?;
+            // Measured with plain moments in a wide window about it: exact for any blob shape
+            // the window holds (the adaptive step assumes a Gaussian). Where the adaptive step
+            // declined (it returns its start), the plain moments stand.
+            if located != whole {
+                g_norm = edsnt.windowed(heatmap, &located, WINDOW_SIGMAS)?;
+            }
+        }
         if options.truncation_aware && reaches_border(&g_norm, w, h) {
             // The heatmap is (the network's estimate of) a Gaussian cut by the border: its moments
             // are biased inwards. Recover the uncut Gaussian (the paper's SPEED+ weakness, §IV).
+            // This matches the whole heatmap's moments: the weighted ones, cut by the border too,
+            // would need their own forward model.
             g_norm = edsnt
-                .untruncate(&g_norm, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
+                .untruncate(&whole, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
                 .0;
         }
         let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;

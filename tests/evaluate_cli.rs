@@ -151,3 +151,98 @@ fn errors_name_the_input() {
     assert!(!ok);
     assert!(stderr.contains("no prediction matches"), "{stderr}");
 }
+
+#[test]
+fn breakdown_rows_by_range_and_background() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let truth = json!([
+        row("a.png", 100.0, 40.0, 20.0),
+        row("b.png", 60.0, 30.0, 20.0)
+    ]);
+    write(&d.join("truth.json"), &truth);
+    // Only a.png is predicted off its truth, so its rows are the ones below 1.
+    write(
+        &d.join("pred.json"),
+        &json!([
+            row("a.png", 110.0, 40.0, 20.0),
+            row("b.png", 60.0, 30.0, 20.0)
+        ]),
+    );
+    write(
+        &d.join("poses.json"),
+        &json!([
+            {"filename": "a.png", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 3, 4],
+             "earth_background": true, "silhouette_bbox": [60, 40, 140, 80]},
+            {"filename": "b.png", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 12],
+             "earth_background": false, "silhouette_bbox": [30, 40, 90, 80]},
+            {"filename": "c.png", "q_vbs2tango_true": [1, 0, 0, 0]}
+        ]),
+    );
+    let pred = d.join("pred.json");
+    let poses = d.join("poses.json");
+    let args = [
+        "--pred",
+        pred.to_str().unwrap(),
+        "--name",
+        "m",
+        "--image-size",
+        "200x120",
+        "--poses",
+        poses.to_str().unwrap(),
+        "--breakdown",
+    ];
+    let (ok, stdout, stderr) = evaluate(d, &args);
+    assert!(ok, "{stderr}");
+    // a.png is at 5 m exactly: bins are closed below, so it falls in 5–10 m.
+    assert!(stdout.contains("| m (range 5–10 m) | 1 |"), "{stdout}");
+    assert!(
+        stdout.contains("| m (range 10–20 m) | 1 | 1.00±0.00 |"),
+        "{stdout}"
+    );
+    assert!(
+        !stdout.contains("range < 5 m") && !stdout.contains("range ≥ 20 m"),
+        "empty bins get no row: {stdout}"
+    );
+    assert!(
+        stdout.contains("| m (black sky) | 1 | 1.00±0.00 |"),
+        "{stdout}"
+    );
+    let earth = stdout
+        .lines()
+        .find(|l| l.starts_with("| m (Earth behind) | 1 |"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!(!earth.contains("| 1.00±0.00 |"), "{earth}");
+    // The baseline gets the same rows.
+    assert!(
+        stdout.contains("| Rubino et al. (true silhouette box) (black sky) | 1 |"),
+        "{stdout}"
+    );
+    assert!(
+        stderr.contains("poses.json: row 2 (c.png)") && stderr.contains("r_Vo2To_vbs_true"),
+        "the unreadable row is named: {stderr}"
+    );
+
+    // Custom edges; bad edges and --breakdown without --poses are refused.
+    let mut custom = args.to_vec();
+    custom.extend(["--range-edges", "8"]);
+    let (ok, stdout, stderr) = evaluate(d, &custom);
+    assert!(ok, "{stderr}");
+    assert!(stdout.contains("| m (range < 8 m) | 1 |"), "{stdout}");
+    assert!(stdout.contains("| m (range ≥ 8 m) | 1 |"), "{stdout}");
+    let mut bad = args.to_vec();
+    bad.extend(["--range-edges", "10,5"]);
+    let (ok, _, stderr) = evaluate(d, &bad);
+    assert!(!ok && stderr.contains("--range-edges"), "{stderr}");
+    let (ok, _, stderr) = evaluate(
+        d,
+        &[
+            "--pred",
+            pred.to_str().unwrap(),
+            "--image-size",
+            "200x120",
+            "--breakdown",
+        ],
+    );
+    assert!(!ok && stderr.contains("--poses"), "{stderr}");
+}

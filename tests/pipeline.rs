@@ -187,3 +187,46 @@ fn set_options_applies_from_the_next_frame() {
         encode(&fresh.process_image(&img).unwrap().ellipse)
     );
 }
+
+/// `adaptive_sigmas` selects the extraction: 0 gives plain E-DSNT of the heatmap, a width
+/// gives `Edsnt::adaptive` from it measured by `Edsnt::windowed` (4 σ); `ros2 param set`
+/// reaches it through `set_options`.
+#[test]
+fn adaptive_sigmas_selects_the_extraction() {
+    if !ort_available() {
+        return;
+    }
+    use gaussloc::edsnt::Edsnt;
+    use gaussloc::pipeline::PipelineOptions;
+    use gaussloc::transform::normalized_gaussian_to_pixels;
+    // A large target (18 × 10 grid cells), so that the adaptive step engages.
+    let pixels = common::ellipse_pixels(320, 200, (150.0, 100.0), (90.0, 50.0), 0.3);
+    let img = Image::mono8(header(2), 320, 200, pixels);
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let expect = |p: &gaussloc::pipeline::Pipeline, sigmas: f64| {
+        let (hm, w, h) = p.heatmap();
+        let mut layer = Edsnt::new(w, h);
+        let whole = layer.extract(hm).unwrap();
+        let g = if sigmas > 0.0 {
+            let located = layer.adaptive(hm, &whole, sigmas, 20).unwrap().0;
+            assert_ne!(located, whole, "the adaptive step engaged");
+            layer.windowed(hm, &located, 4.0).unwrap()
+        } else {
+            whole
+        };
+        normalized_gaussian_to_pixels(&g, w as u32, h as u32).unwrap()
+    };
+    assert_eq!(p.options().adaptive_sigmas, 2.0, "on by default");
+    for sigmas in [2.0, 0.0, 1.0] {
+        p.set_options(PipelineOptions {
+            adaptive_sigmas: sigmas,
+            ..p.options()
+        });
+        let f = p.process_image(&img).unwrap();
+        assert_eq!(
+            f.gaussian_net,
+            expect(&p, sigmas),
+            "adaptive_sigmas {sigmas}"
+        );
+    }
+}

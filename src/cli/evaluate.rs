@@ -1,12 +1,13 @@
 //! `gaussloc evaluate`: the paper's metrics table for predictions against ground truth.
 
+use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde_json::Value;
 
-use gaussloc::dataset::read_camera;
+use gaussloc::dataset::{parse_pose_row, read_camera};
 use gaussloc::evaluation::{KeyedEllipse, Scores, read_ellipses, score};
 use gaussloc::geometry::Ellipse;
 use gaussloc::metrics::MetricsSummary;
@@ -43,6 +44,14 @@ pub struct EvaluateArgs {
     /// trained on ellipse boxes would give at best), beside the silhouette-box one.
     #[arg(long)]
     rubino_ellipse_box: bool,
+    /// Add rows per condition from the --poses list: by range (see --range-edges) and, where the
+    /// rows carry the simulator's `earth_background` flag, Earth behind vs black sky.
+    #[arg(long, requires = "poses")]
+    breakdown: bool,
+    /// Range-bin edges in metres for --breakdown, increasing (bins below the first, between
+    /// each pair, and from the last up).
+    #[arg(long, value_delimiter = ',', default_value = "5,10,20")]
+    range_edges: Vec<f64>,
     /// Also write the summaries as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -86,6 +95,75 @@ fn rubino_baseline(poses: &Path) -> Result<Vec<KeyedEllipse>> {
     Ok(out)
 }
 
+/// A named subset of frames (by key) that gets its own row per prediction set.
+struct Subset {
+    label: String,
+    keys: BTreeSet<String>,
+}
+
+/// The --breakdown subsets from a pose list: range bins on `‖r_Vo2To_vbs_true‖` and, if any row
+/// has `earth_background`, the two backgrounds. A row that cannot be read is reported (file and
+/// row) and left out of every bin.
+fn condition_subsets(poses: &Path, edges: &[f64]) -> Result<Vec<Subset>> {
+    if edges.is_empty()
+        || edges.iter().any(|e| !e.is_finite() || *e <= 0.0)
+        || edges.windows(2).any(|w| w[0] >= w[1])
+    {
+        bail!("--range-edges must be positive, finite and increasing: {edges:?}");
+    }
+    let text =
+        std::fs::read_to_string(poses).with_context(|| format!("reading {}", poses.display()))?;
+    let rows: Vec<Value> =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))?;
+    let mut bins: Vec<Subset> = (0..=edges.len())
+        .map(|i| Subset {
+            label: match i {
+                0 => format!("range < {} m", edges[0]),
+                i if i == edges.len() => format!("range ≥ {} m", edges[i - 1]),
+                i => format!("range {}–{} m", edges[i - 1], edges[i]),
+            },
+            keys: BTreeSet::new(),
+        })
+        .collect();
+    let mut earth = Subset {
+        label: "Earth behind".into(),
+        keys: BTreeSet::new(),
+    };
+    let mut black = Subset {
+        label: "black sky".into(),
+        keys: BTreeSet::new(),
+    };
+    for (i, row) in rows.iter().enumerate() {
+        let pose = match parse_pose_row(i, row) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("{}: {e}", poses.display());
+                continue;
+            }
+        };
+        let range = pose.r.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let bin = edges.iter().take_while(|e| range >= **e).count();
+        bins[bin].keys.insert(pose.filename.clone());
+        match row.get("earth_background").map(Value::as_bool) {
+            Some(Some(true)) => earth.keys.insert(pose.filename),
+            Some(Some(false)) => black.keys.insert(pose.filename),
+            Some(None) => {
+                eprintln!(
+                    "{}: row {i} ({}): earth_background is not a boolean",
+                    poses.display(),
+                    pose.filename
+                );
+                false
+            }
+            None => false,
+        };
+    }
+    if !earth.keys.is_empty() || !black.keys.is_empty() {
+        bins.extend([earth, black]);
+    }
+    Ok(bins)
+}
+
 /// Whether the true 1-σ ellipse leaves the image (the target is partly out of frame).
 fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
     t.ellipse
@@ -93,12 +171,7 @@ fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
         .is_ok_and(|g| g.leaves_image(size.0, size.1))
 }
 
-fn report(
-    name: &str,
-    scores: &Scores,
-    truth: &[KeyedEllipse],
-    size: Option<(u32, u32)>,
-) -> Vec<(String, MetricsSummary)> {
+fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, MetricsSummary)> {
     for (key, e) in &scores.failed {
         eprintln!("{name}: frame {key}: not scored: {e}");
     }
@@ -110,14 +183,11 @@ fn report(
         );
     }
     let mut rows = vec![(name.to_string(), scores.summary(|_| true))];
-    let cut: std::collections::BTreeSet<&str> = truth
-        .iter()
-        .filter(|t| t.image_size.or(size).is_some_and(|s| truncated(t, s)))
-        .map(|t| t.key.as_str())
-        .collect();
-    let subset = scores.summary(|k| cut.contains(k));
-    if subset.iou.count > 0 {
-        rows.push((format!("{name} (truncated)"), subset));
+    for s in subsets {
+        let summary = scores.summary(|k| s.keys.contains(k));
+        if summary.iou.count > 0 {
+            rows.push((format!("{name} ({})", s.label), summary));
+        }
     }
     rows
 }
@@ -132,6 +202,17 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         (None, None) => None,
     };
     let truth = read_ellipses(&args.truth, &args.truth_topic)?;
+    let mut subsets = vec![Subset {
+        label: "truncated".into(),
+        keys: truth
+            .iter()
+            .filter(|t| t.image_size.or(size).is_some_and(|s| truncated(t, s)))
+            .map(|t| t.key.clone())
+            .collect(),
+    }];
+    if let (true, Some(poses)) = (args.breakdown, &args.poses) {
+        subsets.extend(condition_subsets(poses, &args.range_edges)?);
+    }
     let mut rows = Vec::new();
     for (i, pred_path) in args.pred.iter().enumerate() {
         let name = args.name.get(i).cloned().unwrap_or_else(|| {
@@ -149,15 +230,14 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
                 args.truth.display()
             );
         }
-        rows.extend(report(&name, &scores, &truth, size));
+        rows.extend(report(&name, &scores, &subsets));
     }
     if let Some(poses) = &args.poses {
         let scores = score(&rubino_baseline(poses)?, &truth, size);
         rows.extend(report(
             "Rubino et al. (true silhouette box)",
             &scores,
-            &truth,
-            size,
+            &subsets,
         ));
     }
     if args.rubino_ellipse_box {
@@ -175,8 +255,7 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         rows.extend(report(
             "Rubino et al. (true ellipse box)",
             &scores,
-            &truth,
-            size,
+            &subsets,
         ));
     }
     println!("{}", MetricsSummary::markdown_header());

@@ -51,6 +51,7 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
             resize: params.resize,
             confidence: params.confidence,
             truncation_aware: params.truncation_aware,
+            adaptive_sigmas: params.adaptive_sigmas,
         },
     );
     let stop = Arc::new(AtomicBool::new(false));

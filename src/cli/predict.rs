@@ -10,7 +10,7 @@ use serde_json::Value;
 use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_model_path};
 use gaussloc::labels::LabelRecord;
 use gaussloc::msgs::{CompressedImage, Header};
-use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::pipeline::{DEFAULT_ADAPTIVE_SIGMAS, MIN_ADAPTIVE_SIGMAS, Pipeline, PipelineOptions};
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
@@ -29,12 +29,19 @@ pub struct PredictArgs {
     /// Do not correct Gaussians cut by the grid border (plain E-DSNT).
     #[arg(long)]
     no_truncation_aware: bool,
+    /// Width (in σ of the estimate) of the adaptive moments' weight; 0 = plain E-DSNT.
+    #[arg(long, default_value_t = DEFAULT_ADAPTIVE_SIGMAS)]
+    adaptive_sigmas: f64,
     /// Output JSON (labels format).
     #[arg(long)]
     out: PathBuf,
 }
 
 pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
+    let s = args.adaptive_sigmas;
+    if !(s == 0.0 || (s.is_finite() && s >= MIN_ADAPTIVE_SIGMAS)) {
+        bail!("--adaptive-sigmas {s}: must be 0 (off) or ≥ {MIN_ADAPTIVE_SIGMAS}");
+    }
     let options = InferenceOptions {
         threads: args.threads,
         ..InferenceOptions::default()
@@ -45,6 +52,7 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
         model,
         PipelineOptions {
             truncation_aware: !args.no_truncation_aware,
+            adaptive_sigmas: args.adaptive_sigmas,
             ..PipelineOptions::default()
         },
     );

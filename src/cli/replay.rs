@@ -74,6 +74,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             resize: params.resize,
             confidence: params.confidence,
             truncation_aware: params.truncation_aware,
+            adaptive_sigmas: params.adaptive_sigmas,
         },
     );
     let config = ReplayConfig::from_params(&params);
