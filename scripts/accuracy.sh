@@ -14,10 +14,14 @@ mkdir -p "$OUT"
 
 # Tables I/II layout on the held-out test split (never read by training).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --out "$OUT/pred_test.json"
-"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
-    --out "$OUT/pred_test_plain.json"
+# The extraction's two additions switched off in turn: the adaptive moments, then both.
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 0 \
+    --out "$OUT/pred_test_no_adaptive.json"
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 0 \
+    --no-truncation-aware --out "$OUT/pred_test_plain.json"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
-    --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
+    --pred "$OUT/pred_test.json" --name "Ours (bundled model), default extraction" \
+    --pred "$OUT/pred_test_no_adaptive.json" --name "Ours (bundled model), no adaptive moments" \
     --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
 # The same model's rows by range and by background (where it fails: docs/ACCURACY.md).

@@ -91,8 +91,6 @@ pub struct Edsnt {
     xs: Vec<f64>,
     ys: Vec<f64>,
     scratch: Vec<f32>,
-    /// The weighted heatmap of [`Edsnt::adaptive`] and [`Edsnt::windowed`].
-    core: Vec<f64>,
     col_mass: Vec<f64>,
     row_mass: Vec<f64>,
     row_moment: Vec<f64>,
@@ -112,7 +110,6 @@ impl Edsnt {
             xs: grid(width),
             ys: grid(height),
             scratch: Vec::new(),
-            core: Vec::new(),
             col_mass: Vec::with_capacity(width),
             row_mass: Vec::with_capacity(height),
             row_moment: Vec::with_capacity(height),
@@ -257,8 +254,6 @@ impl Edsnt {
             return Ok((*start, 0));
         }
         let min_mass = ADAPTIVE_MIN_MASS * beta / (1.0 + beta) * total;
-        let (dx_cell, dy_cell) = (2.0 / self.width as f64, 2.0 / self.height as f64);
-        let mut weighted = std::mem::take(&mut self.core);
         let mut estimate = *start;
         let mut passes = 0;
         let result = 'passes: {
@@ -268,35 +263,19 @@ impl Edsnt {
                 let Some(sw_inv) = sw.try_inverse() else {
                     break 'passes estimate;
                 };
-                let (ia, ib, ic) = (sw_inv[(0, 0)], sw_inv[(0, 1)], sw_inv[(1, 1)]);
-                let (mx, my) = (estimate.mean.x, estimate.mean.y);
-                // Only the cells within the cutoff ellipse's bounding box get a weight.
-                let cut = ADAPTIVE_CUTOFF_SIGMAS;
-                let (hx, hy) = (cut * sw[(0, 0)].sqrt(), cut * sw[(1, 1)].sqrt());
-                let cols = cell_range(mx - hx, mx + hx, dx_cell, self.width);
-                let rows = cell_range(my - hy, my + hy, dy_cell, self.height);
-                weighted.clear();
-                weighted.resize(heatmap.len(), 0.0);
-                let mut mass = 0.0;
-                for i in rows {
-                    let dy = self.ys[i] - my;
-                    let base = i * self.width;
-                    for j in cols.clone() {
-                        let dx = self.xs[j] - mx;
-                        let d2 = ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy;
-                        if d2 <= cut * cut {
-                            let v = f64::from(heatmap[base + j]) * (-0.5 * d2).exp();
-                            weighted[base + j] = v;
-                            mass += v;
-                        }
-                    }
-                }
+                let Some((mass, product)) = self.local_moments(
+                    heatmap,
+                    &estimate.mean,
+                    &sw,
+                    &sw_inv,
+                    ADAPTIVE_CUTOFF_SIGMAS,
+                    |d2| (-0.5 * d2).exp(),
+                ) else {
+                    break 'passes *start;
+                };
                 if mass < min_mass {
                     break 'passes *start;
                 }
-                let Ok(product) = self.extract(&weighted) else {
-                    break 'passes *start;
-                };
                 let Some(sp_inv) = product.covariance.try_inverse() else {
                     break 'passes *start;
                 };
@@ -325,11 +304,14 @@ impl Edsnt {
             }
             estimate
         };
-        self.core = weighted;
         // The smallest σ in cells: Σ in pixels is D Σ D, D = diag(W/2, H/2).
         let c = result.covariance;
         let (sx, sy) = (self.width as f64 / 2.0, self.height as f64 / 2.0);
-        let (a, b, d) = (c[(0, 0)] * sx * sx, c[(0, 1)] * sx * sy, c[(1, 1)] * sy * sy);
+        let (a, b, d) = (
+            c[(0, 0)] * sx * sx,
+            c[(0, 1)] * sx * sy,
+            c[(1, 1)] * sy * sy,
+        );
         let smallest = 0.5 * (a + d) - (0.25 * (a - d) * (a - d) + b * b).sqrt();
         if smallest < ADAPTIVE_MIN_SIGMA_CELLS * ADAPTIVE_MIN_SIGMA_CELLS {
             return Ok((*start, passes));
@@ -360,30 +342,64 @@ impl Edsnt {
         if !(k.is_finite() && k > 0.0) {
             return Ok(*about);
         }
+        Ok(self
+            .local_moments(heatmap, &about.mean, &about.covariance, &inv, k, |_| 1.0)
+            .and_then(|(_, m)| {
+                Gaussian2::new(m.mean, m.covariance / window_covariance_factor(k)).ok()
+            })
+            .unwrap_or(*about))
+    }
+
+    /// Mass, mean and covariance of `heatmap · weight(d²)` over the cells within Mahalanobis
+    /// distance `cut` of `center` (`d²` under `cov`, whose inverse is `inv`), visiting only the
+    /// bounding box of that ellipse: the local steps cost what the target covers, not the grid.
+    /// The sums are taken about `center`, close to their mean, so the one pass keeps the
+    /// central moments' precision (its cancellation is bounded by the squared offset of the
+    /// mean in σ, a few at most). `None` without mass or for degenerate moments.
+    fn local_moments(
+        &self,
+        heatmap: &[f32],
+        center: &Vector2<f64>,
+        cov: &Matrix2<f64>,
+        inv: &Matrix2<f64>,
+        cut: f64,
+        weight: impl Fn(f64) -> f64,
+    ) -> Option<(f64, Gaussian2)> {
         let (ia, ib, ic) = (inv[(0, 0)], inv[(0, 1)], inv[(1, 1)]);
-        let (mx, my) = (about.mean.x, about.mean.y);
-        let mut window = std::mem::take(&mut self.core);
-        window.clear();
-        window.resize(heatmap.len(), 0.0);
-        for ((row, out), &y) in heatmap
-            .chunks_exact(self.width)
-            .zip(window.chunks_exact_mut(self.width))
-            .zip(&self.ys)
-        {
-            let dy = y - my;
-            for ((&z, o), &x) in row.iter().zip(out.iter_mut()).zip(&self.xs) {
-                let dx = x - mx;
-                if ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy <= k * k {
-                    *o = f64::from(z);
+        let (mx, my) = (center.x, center.y);
+        let (hx, hy) = (cut * cov[(0, 0)].sqrt(), cut * cov[(1, 1)].sqrt());
+        let cols = cell_range(mx - hx, mx + hx, 2.0 / self.width as f64, self.width);
+        let rows = cell_range(my - hy, my + hy, 2.0 / self.height as f64, self.height);
+        let (mut m0, mut mx1, mut my1, mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for i in rows {
+            let dy = self.ys[i] - my;
+            let row = &heatmap[i * self.width..(i + 1) * self.width];
+            for j in cols.clone() {
+                let dx = self.xs[j] - mx;
+                let d2 = ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy;
+                if d2 <= cut * cut {
+                    let v = f64::from(row[j]) * weight(d2);
+                    m0 += v;
+                    mx1 += v * dx;
+                    my1 += v * dy;
+                    mxx += v * dx * dx;
+                    mxy += v * dx * dy;
+                    myy += v * dy * dy;
                 }
             }
         }
-        let moments = self.extract(&window);
-        self.core = window;
-        Ok(moments
-            .ok()
-            .and_then(|m| Gaussian2::new(m.mean, m.covariance / window_covariance_factor(k)).ok())
-            .unwrap_or(*about))
+        if !(m0.is_finite() && m0 > f64::MIN_POSITIVE) {
+            return None;
+        }
+        let (ox, oy) = (mx1 / m0, my1 / m0);
+        let covariance = Matrix2::new(
+            mxx / m0 - ox * ox,
+            mxy / m0 - ox * oy,
+            mxy / m0 - ox * oy,
+            myy / m0 - oy * oy,
+        );
+        let g = Gaussian2::new(Vector2::new(mx + ox, my + oy), covariance).ok()?;
+        Some((m0, g))
     }
 
     /// Truncation-aware extraction: the Gaussian `N(μ, Σ)` whose restriction to this grid has
@@ -1005,7 +1021,11 @@ mod adaptive_tests {
         let (w, h) = (64, 48);
         let (_, skirt) = rendered([30.0, 24.0], [2.5, 0.0, 1.2], w, h);
         let (_, peak) = rendered([30.0, 24.0], [0.3, 0.0, 0.3], w, h);
-        let data: Vec<f32> = skirt.iter().zip(&peak).map(|(s, p)| 0.5 * s + 0.5 * p).collect();
+        let data: Vec<f32> = skirt
+            .iter()
+            .zip(&peak)
+            .map(|(s, p)| 0.5 * s + 0.5 * p)
+            .collect();
         let mut layer = Edsnt::new(w, h);
         let whole = layer.extract(&data).unwrap();
         assert_eq!(layer.adaptive(&data, &whole, 2.0, 20).unwrap().0, whole);
