@@ -11,7 +11,8 @@
 //!
 //! Two 1920×1200 mono8 frames: a large blob reaching the image border (the network's Gaussian
 //! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
-//! (plain E-DSNT). One intra-op thread; medians of 60 frames after 5 warm-up.
+//! (plain E-DSNT), each with the default extraction and with the opt-in adaptive moments
+//! (`adaptive_sigmas: 2`). One intra-op thread; medians of 60 frames after 5 warm-up.
 //!
 //! Two overhead figures: `whole / bare − 1` from the two medians, and the median of the
 //! pipeline's own per-frame work (its time minus its own inference call) over the bare median,
@@ -29,7 +30,7 @@ mod common;
 
 use common::blob_frame;
 use gaussloc::inference::{InferenceOptions, Model};
-use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::pipeline::{Pipeline, PipelineOptions, RECOMMENDED_ADAPTIVE_SIGMAS};
 
 const FRAMES: usize = 60;
 const WARM_UP: usize = 5;
@@ -63,16 +64,30 @@ fn main() {
         ),
         ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
     ];
-    for (fresh, (name, img)) in [true, false]
-        .into_iter()
-        .flat_map(|fresh| frames.iter().map(move |f| (fresh, f)))
-    {
+    // The default extraction, then with the opt-in adaptive moments (`adaptive_sigmas: 2`).
+    let extractions = [
+        ("", PipelineOptions::default()),
+        (
+            ", adaptive_sigmas 2",
+            PipelineOptions {
+                adaptive_sigmas: RECOMMENDED_ADAPTIVE_SIGMAS,
+                ..Default::default()
+            },
+        ),
+    ];
+    let frames = &frames;
+    let runs = extractions.iter().flat_map(|e| {
+        [true, false]
+            .into_iter()
+            .flat_map(move |fresh| frames.iter().map(move |f| (e, fresh, f)))
+    });
+    for ((label, extraction), fresh, (name, img)) in runs {
         let kind = if fresh {
             "fresh message"
         } else {
             "stale buffer"
         };
-        let mut pipeline = Pipeline::new(load(), PipelineOptions::default());
+        let mut pipeline = Pipeline::new(load(), *extraction);
         pipeline.process_image(img).unwrap();
         let input = pipeline.input_tensor().to_vec();
         let mut out = Vec::new();
@@ -113,7 +128,7 @@ fn main() {
         }
         let m: Vec<f64> = rows.into_iter().map(median).collect();
         println!(
-            "| {name}, {kind} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % | {:.1} % |",
+            "| {name}, {kind}{label} | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:.2} ms | {:+.1} % | {:.1} % |",
             m[0],
             m[1],
             m[2],

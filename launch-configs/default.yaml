@@ -19,7 +19,7 @@ gaussloc:
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
     confidence: true
     truncation_aware: true
-    adaptive_sigmas: 2.0  # distractor-robust moments' weight width in σ (0: plain E-DSNT)
+    adaptive_sigmas: 0.0  # distractor-robust moments: weight width in σ (0: off; 2 where a distractor is likely)
     marker_depth: 10.0
     ellipsoid:            # multi-view triangulation (docs/NODE.md)
       enabled: true

@@ -14,20 +14,23 @@ mkdir -p "$OUT"
 
 # Tables I/II layout on the held-out test split (never read by training).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --out "$OUT/pred_test.json"
-# The extraction's two additions switched off in turn: the adaptive moments, then both.
-"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 0 \
-    --out "$OUT/pred_test_no_adaptive.json"
-"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 0 \
-    --no-truncation-aware --out "$OUT/pred_test_plain.json"
+# The extraction with the opt-in adaptive moments (adaptive_sigmas 2), and without the default
+# truncation-aware extraction (plain E-DSNT, the paper's).
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 2 \
+    --out "$OUT/pred_test_adaptive.json"
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
+    --out "$OUT/pred_test_plain.json"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
-    --pred "$OUT/pred_test.json" --name "Ours (bundled model), default extraction" \
-    --pred "$OUT/pred_test_no_adaptive.json" --name "Ours (bundled model), no adaptive moments" \
+    --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
+    --pred "$OUT/pred_test_adaptive.json" --name "Ours (bundled model), + adaptive moments" \
     --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
 # The same model's rows by range and by background (where it fails: docs/ACCURACY.md).
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
-    --pred "$OUT/pred_test.json" --name "Ours (bundled model)" --poses "$DATA/test.json" --breakdown \
+    --pred "$OUT/pred_test.json" --name "Ours" --pred "$OUT/pred_test_adaptive.json" \
+    --name "Ours + adaptive" --poses "$DATA/test.json" --breakdown \
     --json "$OUT/breakdown.json" | grep -v '^| Rubino' | tee "$OUT/breakdown.md"
+printf '/**:\n  ros__parameters:\n    adaptive_sigmas: 2.0\n' > "$OUT/adaptive.yaml"
 
 # Figure: predicted (red) vs true (green) ellipses.
 .venv/bin/python training/tools/ellipse_figure.py --data "$DATA" --split test \
@@ -44,6 +47,11 @@ for s in flyaround tumbling; do
     # The refinement as plain least squares (the default is a 3-px Cauchy loss).
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --robust-scale-px 0 \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model_ls.json" | tee "$OUT/tri_${s}_model_ls.md" || true
+    # With the adaptive moments.
+    "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive.yaml" \
+        -o "$OUT/$s.adaptive.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive.md"
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive.gaussloc.mcap" \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_adaptive.json" | tee "$OUT/tri_${s}_model_adaptive.md" || true
 done
 "$BIN" triangulate --recording recordings/approach.mcap --subsets 200 --size 50 \
     --json "$OUT/tri_approach_control.json" | tee "$OUT/tri_approach_control.md"

@@ -42,12 +42,13 @@ pub const UNTRUNCATE_MAX_SHIFT: f64 = 3.0;
 pub const ADAPTIVE_MIN_MASS: f64 = 0.25;
 /// [`Edsnt::adaptive`] stops when a pass moves the estimate by less than this (mean in σ plus
 /// covariance relative to its trace).
-pub const ADAPTIVE_TOLERANCE: f64 = 1e-10;
+pub const ADAPTIVE_TOLERANCE: f64 = 1e-6;
 /// Smallest σ, in grid cells, of a Gaussian that [`Edsnt::adaptive`] returns: the weighted
 /// moments of a blob only a few cells wide are dominated by the grid's sampling (its peak cell)
 /// and cannot be deconvolved, so a narrower result gives way to the start.
 pub const ADAPTIVE_MIN_SIGMA_CELLS: f64 = 1.5;
-/// Cells farther than this many weight-σ from the centre get no weight (`e^{−18}` ≈ 1.5e-8).
+/// Cells farther than this many σ of the weighted blob (at convergence, `Σ s²/(1 + s²)`) from
+/// the centre get no weight: it loses `e^{−18}` ≈ 1.5e-8 of its mass.
 const ADAPTIVE_CUTOFF_SIGMAS: f64 = 6.0;
 
 /// `c(k)`: the covariance of a 2-D Gaussian restricted to its own k-σ ellipse, as a multiple of
@@ -209,8 +210,10 @@ impl Edsnt {
     /// [`ADAPTIVE_MIN_MASS`] of the share a clean Gaussian keeps (`s²/(1 + s²)`: the heatmap
     /// has no dominant blob), when a pass's moments are degenerate, when the result is
     /// narrower than [`ADAPTIVE_MIN_SIGMA_CELLS`] (a peak of a few cells: the weighting would
-    /// keep the peak cell and drop the blob's skirt), or when `s` is not a positive number. Deterministic: the same heatmap gives the same bits. Returns the
-    /// Gaussian (normalised coordinates) and the passes made.
+    /// keep the peak cell and drop the blob's skirt), or when `s` is not a positive number.
+    /// Deterministic: the same heatmap gives the same bits. Returns the Gaussian (normalised
+    /// coordinates) and the passes made. Visits only the cells near the estimate, so a pass
+    /// costs what the target covers, not the grid.
     ///
     /// ```
     /// use gaussloc::edsnt::Edsnt;
@@ -238,7 +241,7 @@ impl Edsnt {
     /// assert!((robust.covariance - g.covariance).norm() < 0.5);
     /// ```
     pub fn adaptive(
-        &mut self,
+        &self,
         heatmap: &[f32],
         start: &Gaussian2,
         s: f64,
@@ -254,6 +257,9 @@ impl Edsnt {
             return Ok((*start, 0));
         }
         let min_mass = ADAPTIVE_MIN_MASS * beta / (1.0 + beta) * total;
+        // The weighted blob has σ = 1/√(1 + s²) weight-σ: the cutoff leaves it
+        // ADAPTIVE_CUTOFF_SIGMAS of its own σ.
+        let cutoff = ADAPTIVE_CUTOFF_SIGMAS / (1.0 + beta).sqrt();
         let mut estimate = *start;
         let mut passes = 0;
         let result = 'passes: {
@@ -263,14 +269,9 @@ impl Edsnt {
                 let Some(sw_inv) = sw.try_inverse() else {
                     break 'passes estimate;
                 };
-                let Some((mass, product)) = self.local_moments(
-                    heatmap,
-                    &estimate.mean,
-                    &sw,
-                    &sw_inv,
-                    ADAPTIVE_CUTOFF_SIGMAS,
-                    |d2| (-0.5 * d2).exp(),
-                ) else {
+                let Some((mass, product)) =
+                    self.local_moments(heatmap, &estimate.mean, &sw, &sw_inv, cutoff, true)
+                else {
                     break 'passes *start;
                 };
                 if mass < min_mass {
@@ -330,7 +331,7 @@ impl Edsnt {
     /// lies farther, where a distractor's pull on Σ, growing with the squared distance, is
     /// largest. Returns `about` when the window is empty or its moments are degenerate.
     pub fn windowed(
-        &mut self,
+        &self,
         heatmap: &[f32],
         about: &Gaussian2,
         k: f64,
@@ -343,19 +344,22 @@ impl Edsnt {
             return Ok(*about);
         }
         Ok(self
-            .local_moments(heatmap, &about.mean, &about.covariance, &inv, k, |_| 1.0)
+            .local_moments(heatmap, &about.mean, &about.covariance, &inv, k, false)
             .and_then(|(_, m)| {
                 Gaussian2::new(m.mean, m.covariance / window_covariance_factor(k)).ok()
             })
             .unwrap_or(*about))
     }
 
-    /// Mass, mean and covariance of `heatmap · weight(d²)` over the cells within Mahalanobis
-    /// distance `cut` of `center` (`d²` under `cov`, whose inverse is `inv`), visiting only the
-    /// bounding box of that ellipse: the local steps cost what the target covers, not the grid.
-    /// The sums are taken about `center`, close to their mean, so the one pass keeps the
-    /// central moments' precision (its cancellation is bounded by the squared offset of the
-    /// mean in σ, a few at most). `None` without mass or for degenerate moments.
+    /// Mass, mean and covariance of `heatmap · w` over the cells within Mahalanobis distance
+    /// `cut` of `center` (`d²` under `cov`, whose inverse is `inv`), where `w = e^{−d²/2}` if
+    /// `gaussian_weight`, else 1. Each row visits only its chord of that ellipse (solved from
+    /// the quadratic `d² = cut²`), and the Gaussian weight follows the row by the recurrence
+    /// `w_{j+1} = w_j r_j`, `r_{j+1} = r_j q` (d² is quadratic in j: three `exp` per row, as
+    /// the label renderer), so a pass costs two multiplications and six multiply-adds per cell
+    /// the target covers. The sums are taken about `center`, close to their mean, so the one
+    /// pass keeps the central moments' precision (its cancellation is bounded by the squared
+    /// offset of the mean in σ, a few at most). `None` without mass or for degenerate moments.
     fn local_moments(
         &self,
         heatmap: &[f32],
@@ -363,29 +367,51 @@ impl Edsnt {
         cov: &Matrix2<f64>,
         inv: &Matrix2<f64>,
         cut: f64,
-        weight: impl Fn(f64) -> f64,
+        gaussian_weight: bool,
     ) -> Option<(f64, Gaussian2)> {
         let (ia, ib, ic) = (inv[(0, 0)], inv[(0, 1)], inv[(1, 1)]);
+        if !(ia > 0.0 && ia.is_finite()) {
+            return None;
+        }
         let (mx, my) = (center.x, center.y);
-        let (hx, hy) = (cut * cov[(0, 0)].sqrt(), cut * cov[(1, 1)].sqrt());
-        let cols = cell_range(mx - hx, mx + hx, 2.0 / self.width as f64, self.width);
+        let step = 2.0 / self.width as f64;
+        let hy = cut * cov[(1, 1)].sqrt();
         let rows = cell_range(my - hy, my + hy, 2.0 / self.height as f64, self.height);
         let (mut m0, mut mx1, mut my1, mut mxx, mut mxy, mut myy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         for i in rows {
             let dy = self.ys[i] - my;
+            // The row's chord: ia·dx² + 2·ib·dy·dx + ic·dy² ≤ cut².
+            let disc = (ib * dy) * (ib * dy) - ia * (ic * dy * dy - cut * cut);
+            if disc < 0.0 {
+                continue;
+            }
+            let half = disc.sqrt() / ia;
+            let centre = mx - ib * dy / ia;
+            let cols = cell_range(centre - half, centre + half, step, self.width);
+            let Some(first) = cols.clone().next() else {
+                continue;
+            };
             let row = &heatmap[i * self.width..(i + 1) * self.width];
-            for j in cols.clone() {
+            let dx0 = self.xs[first] - mx;
+            // −d²/2 at the first cell, its forward difference g, and g's constant difference.
+            let (mut w, mut r, q) = if gaussian_weight {
+                let f0 = -0.5 * (ia * dx0 * dx0 + 2.0 * ib * dx0 * dy + ic * dy * dy);
+                let g0 = -0.5 * (ia * (2.0 * dx0 * step + step * step) + 2.0 * ib * dy * step);
+                (f0.exp(), g0.exp(), (-ia * step * step).exp())
+            } else {
+                (1.0, 1.0, 1.0)
+            };
+            for (j, &z) in cols.clone().zip(&row[cols]) {
                 let dx = self.xs[j] - mx;
-                let d2 = ia * dx * dx + 2.0 * ib * dx * dy + ic * dy * dy;
-                if d2 <= cut * cut {
-                    let v = f64::from(row[j]) * weight(d2);
-                    m0 += v;
-                    mx1 += v * dx;
-                    my1 += v * dy;
-                    mxx += v * dx * dx;
-                    mxy += v * dx * dy;
-                    myy += v * dy * dy;
-                }
+                let v = f64::from(z) * w;
+                m0 += v;
+                mx1 += v * dx;
+                my1 += v * dy;
+                mxx += v * dx * dx;
+                mxy += v * dx * dy;
+                myy += v * dy * dy;
+                w *= r;
+                r *= q;
             }
         }
         if !(m0.is_finite() && m0 > f64::MIN_POSITIVE) {
@@ -531,13 +557,15 @@ impl Edsnt {
 }
 
 /// The cells of a DSNT axis of `n` cells (centres `(2j + 1)/n − 1`, `j` from 0, spacing `step`)
-/// whose centres may fall in `[lo, hi]` (normalised coordinates), clamped to the axis.
+/// whose centres lie in `[lo, hi]` (normalised coordinates), clamped to the axis.
 fn cell_range(lo: f64, hi: f64, step: f64, n: usize) -> std::ops::Range<usize> {
-    let index = |x: f64| ((x + 1.0) / step - 0.5).clamp(0.0, n as f64);
-    if !(lo.is_finite() && hi.is_finite()) {
-        return 0..n;
+    if !(lo.is_finite() && hi.is_finite()) || lo > hi {
+        return 0..0;
     }
-    (index(lo).floor() as usize)..((index(hi).ceil() as usize + 1).min(n))
+    let index = |x: f64| (x + 1.0) / step - 0.5;
+    let first = index(lo).ceil().clamp(0.0, n as f64) as usize;
+    let end = (index(hi).floor() + 1.0).clamp(0.0, n as f64) as usize;
+    first..end.max(first)
 }
 
 /// E-DSNT of a row-major `width × height` heatmap, in normalised coordinates.
@@ -1032,6 +1060,18 @@ mod adaptive_tests {
     }
 
     #[test]
+    fn cell_range_keeps_the_centres_inside() {
+        // Four cells: centres −¾, −¼, ¼, ¾.
+        let step = 0.5;
+        assert_eq!(cell_range(-0.25, 0.25, step, 4), 1..3);
+        assert_eq!(cell_range(-0.2, 0.2, step, 4), 2..2);
+        assert_eq!(cell_range(-5.0, 5.0, step, 4), 0..4);
+        assert_eq!(cell_range(0.8, 5.0, step, 4), 4..4);
+        assert!(cell_range(f64::NAN, 1.0, step, 4).is_empty());
+        assert!(cell_range(0.5, -0.5, step, 4).is_empty());
+    }
+
+    #[test]
     fn adaptive_is_deterministic() {
         let (w, h) = (96, 64);
         let (_, a) = rendered([30.0, 30.0], [40.0, 10.0, 30.0], w, h);
@@ -1047,7 +1087,8 @@ mod adaptive_tests {
         );
         assert_eq!(first.adaptive(&data, &whole, 2.0, 20).unwrap().0, once);
         let again = first.adaptive(&data, &once, 2.0, 20).unwrap().0;
-        assert!(rel_err(&to_px(&again, w, h), &to_px(&once, w, h)) < 1e-8);
+        // (to within the stopping tolerance: the last pass moved it by less than that)
+        assert!(rel_err(&to_px(&again, w, h), &to_px(&once, w, h)) < 10.0 * ADAPTIVE_TOLERANCE);
     }
 }
 

@@ -55,9 +55,12 @@ pub struct PipelineOptions {
     pub adaptive_sigmas: f64,
 }
 
-/// The default of [`PipelineOptions::adaptive_sigmas`], chosen on the validation split
-/// (docs/ACCURACY.md, "Distractors").
-pub const DEFAULT_ADAPTIVE_SIGMAS: f64 = 2.0;
+/// The default of [`PipelineOptions::adaptive_sigmas`]: off, as its cost (up to 0.55 ms a frame
+/// on the bundled model's grid, docs/PERFORMANCE.md) would take the pipeline past 5 % of the
+/// inference; [`RECOMMENDED_ADAPTIVE_SIGMAS`] where distractors are likely.
+pub const DEFAULT_ADAPTIVE_SIGMAS: f64 = 0.0;
+/// The width chosen on the validation split (docs/ACCURACY.md, "Distractors").
+pub const RECOMMENDED_ADAPTIVE_SIGMAS: f64 = 2.0;
 /// The narrowest weight accepted (a narrower one sees only the peak's few cells).
 pub const MIN_ADAPTIVE_SIGMAS: f64 = 0.5;
 /// Passes allowed to [`Edsnt::adaptive`] (a clean Gaussian needs 2–4; the cap bounds the cost of
@@ -306,6 +309,8 @@ impl Stages {
             }
         };
         let mut g_norm = whole;
+        // (Run before the border test: a distractor widens the whole heatmap's moments until
+        // they seem to reach the border, and the located target may not.)
         if options.adaptive_sigmas > 0.0 {
             // A faint second blob (a distractor) pulls the whole heatmap's moments: weight it down.
             let (located, _) = edsnt.adaptive(

@@ -216,7 +216,7 @@ fn adaptive_sigmas_selects_the_extraction() {
         };
         normalized_gaussian_to_pixels(&g, w as u32, h as u32).unwrap()
     };
-    assert_eq!(p.options().adaptive_sigmas, 2.0, "on by default");
+    assert_eq!(p.options().adaptive_sigmas, 0.0, "off by default");
     for sigmas in [2.0, 0.0, 1.0] {
         p.set_options(PipelineOptions {
             adaptive_sigmas: sigmas,
