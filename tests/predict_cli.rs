@@ -75,3 +75,25 @@ fn predicts_every_image_of_a_split() {
         serde_json::from_str(&std::fs::read_to_string(&pred).unwrap()).unwrap();
     assert_eq!(rows.len(), train.len() - 1);
 }
+
+/// `--adaptive-sigmas` is checked before anything is loaded: 0 (off) or at least 0.5.
+#[test]
+fn adaptive_sigmas_out_of_range_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let pred = dir.path().join("pred.json");
+    for bad in ["0.2", "-1", "NaN", "inf"] {
+        let flag = format!("--adaptive-sigmas={bad}");
+        let out = gaussloc(&[
+            "predict",
+            "--data",
+            dir.path().to_str().unwrap(),
+            &flag,
+            "--out",
+            pred.to_str().unwrap(),
+        ]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{bad}");
+        assert!(stderr.contains("--adaptive-sigmas"), "{bad}: {stderr}");
+        assert!(!pred.exists());
+    }
+}

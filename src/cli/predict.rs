@@ -29,7 +29,8 @@ pub struct PredictArgs {
     /// Do not correct Gaussians cut by the grid border (plain E-DSNT).
     #[arg(long)]
     no_truncation_aware: bool,
-    /// Width (in σ of the estimate) of the adaptive moments' weight; 0 = plain E-DSNT.
+    /// Width (in σ of the estimate) of the adaptive moments' weight, against distractors (2 is
+    /// the recommended value, docs/ACCURACY.md); 0 = off, the default.
     #[arg(long, default_value_t = DEFAULT_ADAPTIVE_SIGMAS)]
     adaptive_sigmas: f64,
     /// Output JSON (labels format).
