@@ -305,16 +305,12 @@ impl Edsnt {
             }
             estimate
         };
-        // The smallest σ in cells: Σ in pixels is D Σ D, D = diag(W/2, H/2).
-        let c = result.covariance;
-        let (sx, sy) = (self.width as f64 / 2.0, self.height as f64 / 2.0);
-        let (a, b, d) = (
-            c[(0, 0)] * sx * sx,
-            c[(0, 1)] * sx * sy,
-            c[(1, 1)] * sy * sy,
-        );
-        let smallest = 0.5 * (a + d) - (0.25 * (a - d) * (a - d) + b * b).sqrt();
-        if smallest < ADAPTIVE_MIN_SIGMA_CELLS * ADAPTIVE_MIN_SIGMA_CELLS {
+        // The smallest σ in cells: the semi-minor axis of the result on the pixel grid.
+        let narrow = normalized_gaussian_to_pixels(&result, self.width as u32, self.height as u32)
+            .map_or(true, |px| {
+                px.to_ellipse().semi_minor < ADAPTIVE_MIN_SIGMA_CELLS
+            });
+        if narrow {
             return Ok((*start, passes));
         }
         Ok((result, passes))

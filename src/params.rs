@@ -393,6 +393,12 @@ impl NodeParams {
             ParamValue::Bool(b) => Ok(*b),
             _ => Err(wrong("a bool")),
         };
+        // A double parameter also accepts an integer (YAML `5` for `5.0`).
+        let double = || match value {
+            ParamValue::Double(d) => Ok(*d),
+            ParamValue::Integer(i) => Ok(*i as f64),
+            _ => Err(wrong("a double")),
+        };
         let integer = || match value {
             ParamValue::Integer(i) => Ok(*i),
             _ => Err(wrong("an integer")),
@@ -484,11 +490,7 @@ impl NodeParams {
             | "ellipsoid.min_confidence"
             | "ellipsoid.robust_scale_px"
             | "ellipsoid.min_baseline_deg" => {
-                let d = match value {
-                    ParamValue::Double(d) => *d,
-                    ParamValue::Integer(i) => *i as f64,
-                    _ => return Err(wrong("a double")),
-                };
+                let d = double()?;
                 if !(d.is_finite() && d >= 0.0) {
                     return Err(invalid(&d.to_string(), "must be ≥ 0".into()));
                 }
@@ -509,26 +511,13 @@ impl NodeParams {
                 }
             }
             "adaptive_sigmas" => {
-                use crate::pipeline::MIN_ADAPTIVE_SIGMAS;
-                let d = match value {
-                    ParamValue::Double(d) => *d,
-                    ParamValue::Integer(i) => *i as f64,
-                    _ => return Err(wrong("a double")),
-                };
-                if !(d == 0.0 || (d.is_finite() && d >= MIN_ADAPTIVE_SIGMAS)) {
-                    return Err(invalid(
-                        &d.to_string(),
-                        format!("must be 0 (off) or ≥ {MIN_ADAPTIVE_SIGMAS}"),
-                    ));
-                }
+                let d = double()?;
+                crate::pipeline::check_adaptive_sigmas(d)
+                    .map_err(|e| invalid(&d.to_string(), e))?;
                 self.adaptive_sigmas = d;
             }
             "marker_depth" => {
-                let d = match value {
-                    ParamValue::Double(d) => *d,
-                    ParamValue::Integer(i) => *i as f64,
-                    _ => return Err(wrong("a double")),
-                };
+                let d = double()?;
                 if !(d.is_finite() && d > 0.0) {
                     return Err(invalid(&d.to_string(), "must be > 0".into()));
                 }

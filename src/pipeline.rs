@@ -63,6 +63,17 @@ pub const DEFAULT_ADAPTIVE_SIGMAS: f64 = 0.0;
 pub const RECOMMENDED_ADAPTIVE_SIGMAS: f64 = 2.0;
 /// The narrowest weight accepted (a narrower one sees only the peak's few cells).
 pub const MIN_ADAPTIVE_SIGMAS: f64 = 0.5;
+
+/// Whether `s` is a usable [`PipelineOptions::adaptive_sigmas`]: 0 (off) or a finite width of
+/// at least [`MIN_ADAPTIVE_SIGMAS`]; the error says which values are. Shared by the node
+/// parameter and `gaussloc predict`.
+pub fn check_adaptive_sigmas(s: f64) -> Result<(), String> {
+    if s == 0.0 || (s.is_finite() && s >= MIN_ADAPTIVE_SIGMAS) {
+        Ok(())
+    } else {
+        Err(format!("must be 0 (off) or ≥ {MIN_ADAPTIVE_SIGMAS}"))
+    }
+}
 /// Passes allowed to [`Edsnt::adaptive`] (a clean Gaussian needs 2–4; the cap bounds the cost of
 /// a heatmap that never settles).
 const ADAPTIVE_MAX_PASSES: usize = 20;

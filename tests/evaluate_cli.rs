@@ -176,7 +176,9 @@ fn breakdown_rows_by_range_and_background() {
              "earth_background": true, "silhouette_bbox": [60, 40, 140, 80]},
             {"filename": "b.png", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 12],
              "earth_background": false, "silhouette_bbox": [30, 40, 90, 80]},
-            {"filename": "c.png", "q_vbs2tango_true": [1, 0, 0, 0]}
+            {"filename": "c.png", "q_vbs2tango_true": [1, 0, 0, 0]},
+            {"filename": "d.png", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 8],
+             "earth_background": "yes"}
         ]),
     );
     let pred = d.join("pred.json");
@@ -221,6 +223,10 @@ fn breakdown_rows_by_range_and_background() {
     assert!(
         stderr.contains("poses.json: row 2 (c.png)") && stderr.contains("r_Vo2To_vbs_true"),
         "the unreadable row is named: {stderr}"
+    );
+    assert!(
+        stderr.contains("poses.json: row 3 (d.png): earth_background is not a boolean"),
+        "{stderr}"
     );
 
     // Custom edges; bad edges and --breakdown without --poses are refused.

@@ -57,12 +57,15 @@ pub struct EvaluateArgs {
     json: Option<PathBuf>,
 }
 
-/// Rubino et al.'s baseline: the axis-aligned ellipse inscribed in each true silhouette box.
-fn rubino_baseline(poses: &Path) -> Result<Vec<KeyedEllipse>> {
+/// The rows of a data set's pose list (`--poses`), read once for the baseline and the breakdown.
+fn read_pose_list(poses: &Path) -> Result<Vec<Value>> {
     let text =
         std::fs::read_to_string(poses).with_context(|| format!("reading {}", poses.display()))?;
-    let rows: Vec<Value> =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))
+}
+
+/// Rubino et al.'s baseline: the axis-aligned ellipse inscribed in each true silhouette box.
+fn rubino_baseline(poses: &Path, rows: &[Value]) -> Result<Vec<KeyedEllipse>> {
     let mut out = Vec::new();
     for (i, row) in rows.iter().enumerate() {
         let (Some(name), Some(bbox)) =
@@ -104,17 +107,13 @@ struct Subset {
 /// The --breakdown subsets from a pose list: range bins on `‖r_Vo2To_vbs_true‖` and, if any row
 /// has `earth_background`, the two backgrounds. A row that cannot be read is reported (file and
 /// row) and left out of every bin.
-fn condition_subsets(poses: &Path, edges: &[f64]) -> Result<Vec<Subset>> {
+fn condition_subsets(poses: &Path, rows: &[Value], edges: &[f64]) -> Result<Vec<Subset>> {
     if edges.is_empty()
         || edges.iter().any(|e| !e.is_finite() || *e <= 0.0)
         || edges.windows(2).any(|w| w[0] >= w[1])
     {
         bail!("--range-edges must be positive, finite and increasing: {edges:?}");
     }
-    let text =
-        std::fs::read_to_string(poses).with_context(|| format!("reading {}", poses.display()))?;
-    let rows: Vec<Value> =
-        serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))?;
     let mut bins: Vec<Subset> = (0..=edges.len())
         .map(|i| Subset {
             label: match i {
@@ -210,8 +209,9 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             .map(|t| t.key.clone())
             .collect(),
     }];
-    if let (true, Some(poses)) = (args.breakdown, &args.poses) {
-        subsets.extend(condition_subsets(poses, &args.range_edges)?);
+    let pose_rows = args.poses.as_deref().map(read_pose_list).transpose()?;
+    if let (true, Some(poses), Some(list)) = (args.breakdown, &args.poses, &pose_rows) {
+        subsets.extend(condition_subsets(poses, list, &args.range_edges)?);
     }
     let mut rows = Vec::new();
     for (i, pred_path) in args.pred.iter().enumerate() {
@@ -232,8 +232,8 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         }
         rows.extend(report(&name, &scores, &subsets));
     }
-    if let Some(poses) = &args.poses {
-        let scores = score(&rubino_baseline(poses)?, &truth, size);
+    if let (Some(poses), Some(list)) = (&args.poses, &pose_rows) {
+        let scores = score(&rubino_baseline(poses, list)?, &truth, size);
         rows.extend(report(
             "Rubino et al. (true silhouette box)",
             &scores,

@@ -10,7 +10,9 @@ use serde_json::Value;
 use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_model_path};
 use gaussloc::labels::LabelRecord;
 use gaussloc::msgs::{CompressedImage, Header};
-use gaussloc::pipeline::{DEFAULT_ADAPTIVE_SIGMAS, MIN_ADAPTIVE_SIGMAS, Pipeline, PipelineOptions};
+use gaussloc::pipeline::{
+    DEFAULT_ADAPTIVE_SIGMAS, Pipeline, PipelineOptions, check_adaptive_sigmas,
+};
 
 #[derive(Args, Debug)]
 pub struct PredictArgs {
@@ -39,9 +41,8 @@ pub struct PredictArgs {
 }
 
 pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
-    let s = args.adaptive_sigmas;
-    if !(s == 0.0 || (s.is_finite() && s >= MIN_ADAPTIVE_SIGMAS)) {
-        bail!("--adaptive-sigmas {s}: must be 0 (off) or ≥ {MIN_ADAPTIVE_SIGMAS}");
+    if let Err(e) = check_adaptive_sigmas(args.adaptive_sigmas) {
+        bail!("--adaptive-sigmas {}: {e}", args.adaptive_sigmas);
     }
     let options = InferenceOptions {
         threads: args.threads,

@@ -3,7 +3,7 @@
 # 2-core CPU session can afford: each variant trained from scratch with stage 1 of the bundled
 # model's recipe (training/jobs/bundled.sh) and the same seed, shortened to EPOCHS epochs, then
 # scored on the held-out test split.  Comparable with each other, not with the bundled model
-# (41 epochs).  Resumable: a finished variant is skipped, an interrupted one continues.
+# (docs/ACCURACY.md gives its epochs).  Resumable: a finished variant is skipped, an interrupted one continues.
 #   THREADS=2 training/jobs/ablation.sh         (from the repository root, after scripts/setup.sh)
 # LOSSES picks the variants this invocation trains, so that they can run side by side on
 # separate cores (what session 7 did after the first: LOSSES=w THREADS=1 ... & LOSSES=js
