@@ -11,8 +11,10 @@
 //!
 //! Two 1920×1200 mono8 frames: a large blob reaching the image border (the network's Gaussian
 //! reaches the grid border, so the truncation-aware extraction runs) and a small centred one
-//! (plain E-DSNT), each with the default extraction and with the opt-in adaptive moments
-//! (`adaptive_sigmas: 2`). One intra-op thread; medians of 60 frames after 5 warm-up.
+//! (plain E-DSNT), each with the default options, with the opt-in adaptive moments
+//! (`adaptive_sigmas: 2`) and with the opt-in test-time flip averaging (`flip_average`, whose
+//! inference column holds both network runs). One intra-op thread; medians of 60 frames after
+//! 5 warm-up.
 //!
 //! Two overhead figures: `whole / bare − 1` from the two medians, and the median of the
 //! pipeline's own per-frame work (its time minus its own inference call) over the bare median,
@@ -64,13 +66,20 @@ fn main() {
         ),
         ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
     ];
-    // The default extraction, then with the opt-in adaptive moments (`adaptive_sigmas: 2`).
+    // The defaults, then each opt-in option.
     let extractions = [
         ("", PipelineOptions::default()),
         (
             ", adaptive_sigmas 2",
             PipelineOptions {
                 adaptive_sigmas: RECOMMENDED_ADAPTIVE_SIGMAS,
+                ..Default::default()
+            },
+        ),
+        (
+            ", flip_average",
+            PipelineOptions {
+                flip_average: true,
                 ..Default::default()
             },
         ),

@@ -14,23 +14,32 @@ mkdir -p "$OUT"
 
 # Tables I/II layout on the held-out test split (never read by training).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --out "$OUT/pred_test.json"
-# The extraction with the opt-in adaptive moments (adaptive_sigmas 2), and without the default
-# truncation-aware extraction (plain E-DSNT, the paper's).
+# The extraction with the opt-in adaptive moments (adaptive_sigmas 2), with the opt-in test-time
+# flip averaging, with both, and without the default truncation-aware extraction (plain E-DSNT,
+# the paper's).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 2 \
     --out "$OUT/pred_test_adaptive.json"
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --flip-average \
+    --out "$OUT/pred_test_flip.json"
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --adaptive-sigmas 2 --flip-average \
+    --out "$OUT/pred_test_adaptive_flip.json"
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
     --out "$OUT/pred_test_plain.json"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
     --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
     --pred "$OUT/pred_test_adaptive.json" --name "Ours (bundled model), + adaptive moments" \
+    --pred "$OUT/pred_test_flip.json" --name "Ours (bundled model), + flip averaging" \
+    --pred "$OUT/pred_test_adaptive_flip.json" --name "Ours (bundled model), + adaptive + flip" \
     --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
 # The same model's rows by range and by background (where it fails: docs/ACCURACY.md).
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
     --pred "$OUT/pred_test.json" --name "Ours" --pred "$OUT/pred_test_adaptive.json" \
-    --name "Ours + adaptive" --poses "$DATA/test.json" --breakdown \
+    --name "Ours + adaptive" --pred "$OUT/pred_test_adaptive_flip.json" \
+    --name "Ours + adaptive + flip" --poses "$DATA/test.json" --breakdown \
     --json "$OUT/breakdown.json" | grep -v '^| Rubino' | tee "$OUT/breakdown.md"
 printf '/**:\n  ros__parameters:\n    adaptive_sigmas: 2.0\n' > "$OUT/adaptive.yaml"
+printf '/**:\n  ros__parameters:\n    adaptive_sigmas: 2.0\n    flip_average: true\n' > "$OUT/adaptive_flip.yaml"
 
 # Figure: predicted (red) vs true (green) ellipses.
 .venv/bin/python training/tools/ellipse_figure.py --data "$DATA" --split test \
@@ -52,6 +61,11 @@ for s in flyaround tumbling; do
         -o "$OUT/$s.adaptive.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive.md"
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive.gaussloc.mcap" \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model_adaptive.json" | tee "$OUT/tri_${s}_model_adaptive.md" || true
+    # With the adaptive moments and the flip averaging.
+    "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive_flip.yaml" \
+        -o "$OUT/$s.adaptive_flip.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive_flip.md"
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive_flip.gaussloc.mcap" \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_adaptive_flip.json" | tee "$OUT/tri_${s}_model_adaptive_flip.md" || true
 done
 "$BIN" triangulate --recording recordings/approach.mcap --subsets 200 --size 50 \
     --json "$OUT/tri_approach_control.json" | tee "$OUT/tri_approach_control.md"

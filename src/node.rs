@@ -300,11 +300,10 @@ fn apply_parameter_changes(
             Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
         }
     }
+    // (The resize mode is fixed at start-up: keep the one in force.)
     pipeline.set_options(PipelineOptions {
-        confidence: live.confidence,
-        truncation_aware: live.truncation_aware,
-        adaptive_sigmas: live.adaptive_sigmas,
-        ..pipeline.options()
+        resize: pipeline.options().resize,
+        ..live.pipeline_options()
     });
     if let Some(est) = estimator {
         est.set_config(live.ellipsoid);

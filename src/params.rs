@@ -264,6 +264,9 @@ pub struct NodeParams {
     /// ([`crate::edsnt::Edsnt::adaptive`]), so a faint second blob on a distractor does not pull
     /// the ellipse.
     pub adaptive_sigmas: f64,
+    /// `flip_average` (default false): also run the network on the mirrored image and average
+    /// the two outputs (test-time augmentation; twice the inference time).
+    pub flip_average: bool,
     /// `marker_depth` (default 10.0 m): distance of the marker's ellipse from the camera.
     pub marker_depth: f64,
     /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
@@ -288,6 +291,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "confidence",
     "truncation_aware",
     "adaptive_sigmas",
+    "flip_average",
     "marker_depth",
     "ellipsoid.rate",
     "ellipsoid.max_views",
@@ -326,6 +330,7 @@ impl Default for NodeParams {
             confidence: true,
             truncation_aware: true,
             adaptive_sigmas: crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS,
+            flip_average: false,
             marker_depth: 10.0,
             ground_truth_topic: "/gaussloc/ground_truth".into(),
             ellipsoid_topic: "/gaussloc/ellipsoid".into(),
@@ -470,6 +475,7 @@ impl NodeParams {
             }
             "confidence" => self.confidence = boolean()?,
             "truncation_aware" => self.truncation_aware = boolean()?,
+            "flip_average" => self.flip_average = boolean()?,
             "ellipsoid_topic" => self.ellipsoid_topic = string()?,
             "ellipsoid_marker_topic" => self.ellipsoid_marker_topic = string()?,
             "ellipsoid.enabled" => self.ellipsoid_enabled = boolean()?,
@@ -531,6 +537,18 @@ impl NodeParams {
         Ok(())
     }
 
+    /// The pipeline options these parameters select (node and replay build their pipeline
+    /// from them, and a running node re-applies them after `ros2 param set`).
+    pub fn pipeline_options(&self) -> crate::pipeline::PipelineOptions {
+        crate::pipeline::PipelineOptions {
+            resize: self.resize,
+            confidence: self.confidence,
+            truncation_aware: self.truncation_aware,
+            adaptive_sigmas: self.adaptive_sigmas,
+            flip_average: self.flip_average,
+        }
+    }
+
     /// All parameters with their current values, by ROS name (for declaring them on the node).
     pub fn to_parameters(&self) -> Vec<(String, ParamValue)> {
         let s = |v: &str| ParamValue::String(v.to_string());
@@ -566,6 +584,7 @@ impl NodeParams {
                 "adaptive_sigmas".into(),
                 ParamValue::Double(self.adaptive_sigmas),
             ),
+            ("flip_average".into(), ParamValue::Bool(self.flip_average)),
             ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
             ("ellipsoid_topic".into(), s(&self.ellipsoid_topic)),
             (
@@ -974,6 +993,22 @@ mod tests {
             p.to_parameters()
                 .iter()
                 .any(|(n, v)| n == "adaptive_sigmas" && *v == ParamValue::Double(2.0))
+        );
+    }
+
+    #[test]
+    fn flip_average_is_a_runtime_boolean_that_reaches_the_pipeline() {
+        let mut p = NodeParams::default();
+        assert!(!p.flip_average && !p.pipeline_options().flip_average);
+        p.set("flip_average", &ParamValue::Bool(true)).unwrap();
+        assert!(p.pipeline_options().flip_average);
+        assert!(p.set("flip_average", &ParamValue::Integer(1)).is_err());
+        assert!(p.flip_average, "a refused value changes nothing");
+        assert!(is_runtime_parameter("flip_average"));
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "flip_average" && *v == ParamValue::Bool(true))
         );
     }
 

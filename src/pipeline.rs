@@ -53,6 +53,9 @@ pub struct PipelineOptions {
     /// Width, in σ of the estimate, of the Gaussian weight of the distractor-robust adaptive
     /// moments ([`Edsnt::adaptive`]); 0 = off (the whole heatmap's moments, plain E-DSNT).
     pub adaptive_sigmas: f64,
+    /// Test-time flip averaging: run the network also on the mirrored input and average its
+    /// output, mirrored back, with the plain one (twice the inference time).
+    pub flip_average: bool,
 }
 
 /// The default of [`PipelineOptions::adaptive_sigmas`]: off, as its cost (up to 0.55 ms a frame
@@ -88,6 +91,7 @@ impl Default for PipelineOptions {
             confidence: true,
             truncation_aware: true,
             adaptive_sigmas: DEFAULT_ADAPTIVE_SIGMAS,
+            flip_average: false,
         }
     }
 }
@@ -149,6 +153,9 @@ struct Stages {
     heatmap: Vec<f32>,
     /// The fitted Gaussian rendered on the grid, for the confidence.
     rendered: Vec<f64>,
+    /// The mirrored input and its output, for [`PipelineOptions::flip_average`] (empty unless on).
+    mirrored_input: Vec<f32>,
+    mirrored_output: Vec<f32>,
 }
 
 impl Pipeline {
@@ -162,6 +169,8 @@ impl Pipeline {
             output: Vec::with_capacity(spec.output_len()),
             heatmap: Vec::with_capacity(spec.output_len()),
             rendered: Vec::with_capacity(spec.output_len()),
+            mirrored_input: Vec::new(),
+            mirrored_output: Vec::new(),
             model,
             options,
             pre,
@@ -285,6 +294,8 @@ impl Stages {
             output,
             heatmap,
             rendered,
+            mirrored_input,
+            mirrored_output,
         } = self;
         let options = *options;
         heatmap.clear();
@@ -298,6 +309,12 @@ impl Stages {
 
         let t = Instant::now();
         model.run(input, output)?;
+        if options.flip_average {
+            let (w, h) = (model.spec().width as usize, model.spec().height as usize);
+            mirror_rows(input, w, mirrored_input);
+            model.run(mirrored_input, mirrored_output)?;
+            average_mirrored(output, mirrored_output, w, h);
+        }
         timings.inference = t.elapsed();
 
         let t = Instant::now();
@@ -373,6 +390,32 @@ impl Stages {
             transform,
             timings,
         })
+    }
+}
+
+/// Writes `planes` (rows of `w` values, planar channels one after the other) mirrored left to
+/// right into `out`. The network sees the mirrored canvas, padding included, and its output,
+/// mirrored back, is in the canvas's coordinates again whatever the padding.
+fn mirror_rows(planes: &[f32], w: usize, out: &mut Vec<f32>) {
+    out.clear();
+    for row in planes.chunks_exact(w) {
+        out.extend(row.iter().rev());
+    }
+}
+
+/// `out[y][x] = (out[y][x] + mirrored[y][w−1−x]) / 2`: the network's output on the image and,
+/// mirrored back, on its mirror image, averaged (logits: the heatmap becomes the normalised
+/// geometric mean of the two; probabilities: their mean). The sum is commutative in floating
+/// point, so the image and its mirror give exactly mirrored heatmaps.
+fn average_mirrored(out: &mut [f32], mirrored: &[f32], w: usize, h: usize) {
+    for (row, m) in out
+        .chunks_exact_mut(w)
+        .zip(mirrored.chunks_exact(w))
+        .take(h)
+    {
+        for (v, &r) in row.iter_mut().zip(m.iter().rev()) {
+            *v = (*v + r) * 0.5;
+        }
     }
 }
 

@@ -230,3 +230,67 @@ fn adaptive_sigmas_selects_the_extraction() {
         );
     }
 }
+
+/// `flip_average` averages the network's output on the image with its output on the mirrored
+/// image, mirrored back: the heatmap is that average's softmax, and an image and its mirror
+/// image give mirrored Gaussians (which the network alone does not guarantee).
+#[test]
+fn flip_average_averages_the_mirrored_output() {
+    if !ort_available() {
+        return;
+    }
+    use gaussloc::edsnt::Edsnt;
+    use gaussloc::pipeline::PipelineOptions;
+    // 320 × 240 on the model's 64 × 48 grid: no letterbox padding, so mirroring the image
+    // mirrors the network input exactly.
+    let (w, h) = (320u32, 240u32);
+    let pixels = common::ellipse_pixels(w, h, (120.0, 110.0), (30.0, 15.0), 0.5);
+    let mirrored: Vec<u8> = pixels
+        .chunks_exact(w as usize)
+        .flat_map(|row| row.iter().rev().copied())
+        .collect();
+    let img = Image::mono8(header(3), w, h, pixels);
+    let mirror_img = Image::mono8(header(4), w, h, mirrored);
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    assert!(!p.options().flip_average, "off by default");
+    let plain = p.process_image(&img).unwrap();
+    p.set_options(PipelineOptions {
+        flip_average: true,
+        ..p.options()
+    });
+    let f = p.process_image(&img).unwrap();
+    assert_ne!(f.gaussian_net, plain.gaussian_net);
+
+    // The heatmap is the softmax of the two outputs averaged.
+    let (gw, gh) = (64usize, 48usize);
+    let input = p.input_tensor().to_vec();
+    let mirror_input: Vec<f32> = input
+        .chunks_exact(gw)
+        .flat_map(|row| row.iter().rev().copied())
+        .collect();
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    p.model_mut().run(&input, &mut a).unwrap();
+    p.model_mut().run(&mirror_input, &mut b).unwrap();
+    let averaged: Vec<f32> = (0..gw * gh)
+        .map(|i| (a[i] + b[i - i % gw + gw - 1 - i % gw]) * 0.5)
+        .collect();
+    let mut expected = Vec::new();
+    Edsnt::softmax_into(&averaged, &mut expected).unwrap();
+    assert_eq!(p.heatmap().0, expected.as_slice());
+
+    // Mirror equivariance: x ↦ (w − 1) − x on the grid, the covariance's x–y term negated, up
+    // to the rounding of the softmax's sums in the other order (≈ 3e-9 cells here; this small
+    // test network alone is off by 1e-7–2e-7 cells, the bundled one by far more).
+    let m = p.process_image(&mirror_img).unwrap();
+    let (g, gm) = (f.gaussian_net, m.gaussian_net);
+    let tol = 2e-8;
+    assert!(
+        (gm.mean.x - (gw as f64 - 1.0 - g.mean.x)).abs() < tol,
+        "{g:?} {gm:?}"
+    );
+    assert!((gm.mean.y - g.mean.y).abs() < tol, "{g:?} {gm:?}");
+    for (i, j, sign) in [(0, 0, 1.0), (1, 1, 1.0), (0, 1, -1.0)] {
+        let (c, cm) = (g.covariance[(i, j)], gm.covariance[(i, j)]);
+        assert!((cm - sign * c).abs() < tol, "({i},{j}): {c} {cm}");
+    }
+}

@@ -52,6 +52,33 @@ fn predicts_every_image_of_a_split() {
         serde_json::from_str(&std::fs::read_to_string(data.join("train.json")).unwrap()).unwrap();
     assert_eq!(rows.len(), train.len());
     assert_eq!(rows[0]["filename"], train[0]["filename"]);
+    // `--flip-average` reaches the pipeline: the same rows, other ellipses.
+    let flipped = dir.path().join("pred_flip.json");
+    let out = gaussloc(&[
+        "predict",
+        "--data",
+        d,
+        "--split",
+        "train",
+        "--model",
+        model.to_str().unwrap(),
+        "--flip-average",
+        "--out",
+        flipped.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let flip_rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(&flipped).unwrap()).unwrap();
+    assert_eq!(flip_rows.len(), rows.len());
+    assert!(
+        rows.iter()
+            .zip(&flip_rows)
+            .all(|(a, b)| a["filename"] == b["filename"] && a["mean"] != b["mean"])
+    );
     // A missing image is reported by name and fails the run; the other rows are still written.
     std::fs::remove_file(
         data.join("images")

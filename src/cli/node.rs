@@ -10,7 +10,7 @@ use clap::Args;
 use gaussloc::inference::{InferenceOptions, Model, resolve_model_path};
 use gaussloc::node::{DdsEnv, run};
 use gaussloc::params::RosArgs;
-use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::pipeline::Pipeline;
 
 #[derive(Args, Debug)]
 pub struct NodeArgs {
@@ -45,15 +45,7 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
         },
     )
     .with_context(|| format!("loading the model {}", model_path.display()))?;
-    let pipeline = Pipeline::new(
-        model,
-        PipelineOptions {
-            resize: params.resize,
-            confidence: params.confidence,
-            truncation_aware: params.truncation_aware,
-            adaptive_sigmas: params.adaptive_sigmas,
-        },
-    );
+    let pipeline = Pipeline::new(model, params.pipeline_options());
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     ctrlc::set_handler(move || {

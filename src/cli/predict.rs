@@ -35,6 +35,10 @@ pub struct PredictArgs {
     /// the recommended value, docs/ACCURACY.md); 0 = off, the default.
     #[arg(long, default_value_t = DEFAULT_ADAPTIVE_SIGMAS)]
     adaptive_sigmas: f64,
+    /// Also run the network on each mirrored image and average the two outputs (test-time
+    /// flip averaging: twice the inference time).
+    #[arg(long)]
+    flip_average: bool,
     /// Output JSON (labels format).
     #[arg(long)]
     out: PathBuf,
@@ -55,6 +59,7 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
         PipelineOptions {
             truncation_aware: !args.no_truncation_aware,
             adaptive_sigmas: args.adaptive_sigmas,
+            flip_average: args.flip_average,
             ..PipelineOptions::default()
         },
     );

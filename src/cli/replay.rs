@@ -9,7 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use gaussloc::inference::{InferenceOptions, Model};
 use gaussloc::metrics::MetricsSummary;
 use gaussloc::params::NodeParams;
-use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::pipeline::Pipeline;
 use gaussloc::replay::{ReplayConfig, count_images, frame_line, replay};
 
 #[derive(Args, Debug)]
@@ -68,15 +68,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         &options,
     )
     .with_context(|| format!("loading the model {}", params.model_path))?;
-    let mut pipeline = Pipeline::new(
-        model,
-        PipelineOptions {
-            resize: params.resize,
-            confidence: params.confidence,
-            truncation_aware: params.truncation_aware,
-            adaptive_sigmas: params.adaptive_sigmas,
-        },
-    );
+    let mut pipeline = Pipeline::new(model, params.pipeline_options());
     let config = ReplayConfig::from_params(&params);
     let total = count_images(&a.input, &config);
     let bar = if a.no_progress {
