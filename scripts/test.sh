@@ -19,6 +19,10 @@ cargo test --locked --release --lib -- bitwise_the_scalar_expression
 echo "== Feature builds compile (humble, cuda, tensorrt)"
 cargo check --locked --no-default-features --features humble,cuda,tensorrt --all-targets
 
+# The API documentation builds without a broken or private intra-doc link.
+echo "== API documentation (rustdoc, warnings are errors)"
+RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps
+
 if [ -x scripts/test-dds.sh ]; then
     echo "== DDS tests (private network namespace)"
     scripts/test-dds.sh

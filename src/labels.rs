@@ -213,8 +213,8 @@ const EXP_REFRESH: usize = 32;
 /// two multiplications per pixel instead of an `exp`, which is what the truncation-aware
 /// extraction and the confidence spend their time on. Each row is walked outwards from its
 /// peak, where values only decrease, so an underflow to 0 is the right answer; the walk runs
-/// [`LANES`] interleaved recurrences (`d = LANES`), independent chains of multiplications the
-/// CPU overlaps, each re-evaluated directly with `exp` every [`EXP_REFRESH`] steps, which
+/// `LANES` interleaved recurrences (`d = LANES`), independent chains of multiplications the
+/// CPU overlaps, each re-evaluated directly with `exp` every `EXP_REFRESH` steps, which
 /// bounds the rounding to ~`EXP_REFRESH²` ulp (≈ 1e-13 relative).
 pub fn render_gaussian_into(
     g: &Gaussian2,

@@ -6,7 +6,7 @@
 //!   the node builds the `DomainParticipant` itself.
 //! * **Parameters** ([`crate::params::NodeParams`]) are declared on the node, so `ros2 param
 //!   list/get` shows them. `ros2 param set` applies the
-//!   [`RUNTIME_PARAMETERS`](crate::params::RUNTIME_PARAMETERS) from the next frame (validated
+//!   [`RUNTIME_PARAMETERS`] from the next frame (validated
 //!   first); the others are read once at start-up and a `set` of them is refused.
 //! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after

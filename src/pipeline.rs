@@ -11,6 +11,12 @@
 //! on the network grid ([`labels::render_gaussian`]). It is near 1 for a heatmap that is the
 //! Gaussian the network was trained to regress, and drops for multi-modal or diffuse heatmaps.
 //! [`PipelineOptions::confidence`] turns it off (the field is then NaN).
+//!
+//! **Test-time flip averaging** ([`PipelineOptions::flip_average`], off by default) runs the
+//! network a second time on the mirrored input and averages its output, mirrored back, with the
+//! first before the softmax: the training augmentation mirrors images too, so the two are
+//! estimates of the same heatmap with partly independent errors. It doubles the inference time
+//! for a small gain (docs/ACCURACY.md).
 
 use std::time::{Duration, Instant};
 
@@ -463,7 +469,7 @@ pub enum HeatmapLogs<'a> {
 /// 1e-24, which softmax tails never reach). Mismatched lengths give 0. `heatmap` is a
 /// probability map (non-negative; the pipeline's softmax or clamped normalisation makes it so);
 /// a NaN or infinite value gives 0. With `HeatmapLogs::Computed` each pixel takes a second `ln`,
-/// of `p`. The per-pixel terms are computed only in [`support_box`], the 8.9-σ box of `q`,
+/// of `p`. The per-pixel terms are computed only in `support_box`, the 8.9-σ box of `q`,
 /// when the rendered `q` has at most 1e-15 of its mass outside it; there each term is `p·ln 2`
 /// (to 4e-14 in all), summed in closed form.
 pub fn confidence(

@@ -2,7 +2,7 @@
 //! truth, for training data sets (SPEED+ layout) and ROS 2 MCAP recordings.
 //!
 //! - [`scene`]: the target's geometry (body frame) and materials;
-//! - [`render`]: the ray caster, background and sensor model;
+//! - [`render`](mod@render): the ray caster, background and sensor model;
 //! - [`randomize`]: domain randomisation (sun, Earth, sensor, poses) from seeded RNGs;
 //! - [`trajectory`]: rendezvous scenarios (approach, fly-around, tumbling);
 //! - [`dataset`]: the SPEED+-style data-set writer;
