@@ -29,50 +29,37 @@ fn predicts_every_image_of_a_split() {
     );
     let model =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models/gray_letterbox.onnx");
+    // `gaussloc predict` on the train split into `out`, with `extra` flags.
+    let predict = |extra: &[&str], out: &Path| {
+        let (model, out) = (model.to_str().unwrap(), out.to_str().unwrap());
+        let mut args = vec!["predict", "--data", d, "--split", "train", "--model", model];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", out]);
+        gaussloc(&args)
+    };
+    let read_rows = |path: &Path| -> Vec<serde_json::Value> {
+        serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+    };
     let pred = dir.path().join("pred.json");
-    let out = gaussloc(&[
-        "predict",
-        "--data",
-        d,
-        "--split",
-        "train",
-        "--model",
-        model.to_str().unwrap(),
-        "--out",
-        pred.to_str().unwrap(),
-    ]);
+    let out = predict(&[], &pred);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(&pred).unwrap()).unwrap();
-    let train: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(data.join("train.json")).unwrap()).unwrap();
+    let rows = read_rows(&pred);
+    let train = read_rows(&data.join("train.json"));
     assert_eq!(rows.len(), train.len());
     assert_eq!(rows[0]["filename"], train[0]["filename"]);
     // `--flip-average` reaches the pipeline: the same rows, other ellipses.
     let flipped = dir.path().join("pred_flip.json");
-    let out = gaussloc(&[
-        "predict",
-        "--data",
-        d,
-        "--split",
-        "train",
-        "--model",
-        model.to_str().unwrap(),
-        "--flip-average",
-        "--out",
-        flipped.to_str().unwrap(),
-    ]);
+    let out = predict(&["--flip-average"], &flipped);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let flip_rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(&flipped).unwrap()).unwrap();
+    let flip_rows = read_rows(&flipped);
     assert_eq!(flip_rows.len(), rows.len());
     assert!(
         rows.iter()
@@ -85,22 +72,10 @@ fn predicts_every_image_of_a_split() {
             .join(train[1]["filename"].as_str().unwrap()),
     )
     .unwrap();
-    let out = gaussloc(&[
-        "predict",
-        "--data",
-        d,
-        "--split",
-        "train",
-        "--model",
-        model.to_str().unwrap(),
-        "--out",
-        pred.to_str().unwrap(),
-    ]);
+    let out = predict(&[], &pred);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(train[1]["filename"].as_str().unwrap()));
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&std::fs::read_to_string(&pred).unwrap()).unwrap();
-    assert_eq!(rows.len(), train.len() - 1);
+    assert_eq!(read_rows(&pred).len(), train.len() - 1);
 }
 
 /// `--adaptive-sigmas` is checked before anything is loaded: 0 (off) or at least 0.5.

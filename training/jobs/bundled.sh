@@ -13,7 +13,7 @@ EPOCHS="${EPOCHS:-3}"
 # session-limited CPU budget extends training without restarting it.  Each line is
 # "run epochs peak-lr seed loss [stop-after]" (stop-after: leave after that many epochs of the schedule,
 # as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one
-# each, session 8 two and session 9 one (with L_JS alone: the ablation's best loss, docs/ACCURACY.md).
+# each, session 8 two and sessions 9 and 10 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md).
 # (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
@@ -23,7 +23,8 @@ runs/bundled-ft4 6 3e-4 4 w+js 5
 runs/bundled-ft5 8 2e-4 5 w+js
 runs/bundled-ft6 6 2e-4 6 js
 runs/bundled-ft7 4 1e-4 7 js
-runs/bundled-ft8 8 1e-4 8 js}"
+runs/bundled-ft8 8 1e-4 8 js
+runs/bundled-ft9 8 1e-4 9 js}"
 DATA="$DATA" training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
