@@ -67,7 +67,7 @@ fn main() {
         ("small centred blob", blob_frame(960.0, 600.0, 60.0, 40.0)),
     ];
     // The defaults, then each opt-in option.
-    let extractions = [
+    let configurations = [
         ("", PipelineOptions::default()),
         (
             ", adaptive_sigmas 2",
@@ -85,18 +85,18 @@ fn main() {
         ),
     ];
     let frames = &frames;
-    let runs = extractions.iter().flat_map(|e| {
+    let runs = configurations.iter().flat_map(|e| {
         [true, false]
             .into_iter()
             .flat_map(move |fresh| frames.iter().map(move |f| (e, fresh, f)))
     });
-    for ((label, extraction), fresh, (name, img)) in runs {
+    for ((label, pipeline_options), fresh, (name, img)) in runs {
         let kind = if fresh {
             "fresh message"
         } else {
             "stale buffer"
         };
-        let mut pipeline = Pipeline::new(load(), *extraction);
+        let mut pipeline = Pipeline::new(load(), *pipeline_options);
         pipeline.process_image(img).unwrap();
         let input = pipeline.input_tensor().to_vec();
         let mut out = Vec::new();
