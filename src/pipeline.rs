@@ -316,10 +316,10 @@ impl Stages {
         let t = Instant::now();
         model.run(input, output)?;
         if options.flip_average {
-            let (w, h) = (model.spec().width as usize, model.spec().height as usize);
+            let w = model.spec().width as usize;
             mirror_rows(input, w, mirrored_input);
             model.run(mirrored_input, mirrored_output)?;
-            average_mirrored(output, mirrored_output, w, h);
+            average_mirrored(output, mirrored_output, w);
         }
         timings.inference = t.elapsed();
 
@@ -413,12 +413,8 @@ fn mirror_rows(planes: &[f32], w: usize, out: &mut Vec<f32>) {
 /// mirrored back, on its mirror image, averaged (logits: the heatmap becomes the normalised
 /// geometric mean of the two; probabilities: their mean). The sum is commutative in floating
 /// point, so the image and its mirror give exactly mirrored heatmaps.
-fn average_mirrored(out: &mut [f32], mirrored: &[f32], w: usize, h: usize) {
-    for (row, m) in out
-        .chunks_exact_mut(w)
-        .zip(mirrored.chunks_exact(w))
-        .take(h)
-    {
+fn average_mirrored(out: &mut [f32], mirrored: &[f32], w: usize) {
+    for (row, m) in out.chunks_exact_mut(w).zip(mirrored.chunks_exact(w)) {
         for (v, &r) in row.iter_mut().zip(m.iter().rev()) {
             *v = (*v + r) * 0.5;
         }
