@@ -11,29 +11,32 @@ RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
-# "run epochs peak-lr seed loss [stop-after]" (stop-after: leave after that many epochs of the schedule,
-# as session 5 did for time); STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one
-# each, session 8 two and sessions 9 and 10 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md).
+# "run epochs peak-lr seed loss [train.py options]" (e.g. --stop-after N: leave after N epochs of the
+# schedule, as session 5 did for time; --no-augment: train on the rendered images as they are);
+# STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
+# sessions 9, 10 and 12 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; session 12's
+# without augmentation, which the model under-fits: docs/ACCURACY.md, "Training without augmentation").
 # (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
 runs/bundled-ft2 3 5e-4 2 w+js
 runs/bundled-ft3 5 5e-4 3 w+js
-runs/bundled-ft4 6 3e-4 4 w+js 5
+runs/bundled-ft4 6 3e-4 4 w+js --stop-after 5
 runs/bundled-ft5 8 2e-4 5 w+js
 runs/bundled-ft6 6 2e-4 6 js
 runs/bundled-ft7 4 1e-4 7 js
 runs/bundled-ft8 8 1e-4 8 js
-runs/bundled-ft9 8 1e-4 9 js}"
+runs/bundled-ft9 8 1e-4 9 js
+runs/bundled-ft10 8 1e-4 10 js --no-augment}"
 DATA="$DATA" training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
     --epochs "$EPOCHS" --loss w+js --threads "${THREADS:-1}" --resume
 BEST="$RUN/best.pt"
-while read -r stage epochs lr seed loss stop; do
+while read -r stage epochs lr seed loss options; do
     [ -n "$stage" ] || continue
     .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$stage" --init "$BEST" "${NET_ARGS[@]}" "${STAGE_ARGS[@]}" \
-        --epochs "$epochs" --lr "$lr" --loss "$loss" --seed "$seed" --threads "${THREADS:-1}" --resume ${stop:+--stop-after "$stop"} < /dev/null
+        --epochs "$epochs" --lr "$lr" --loss "$loss" --seed "$seed" --threads "${THREADS:-1}" --resume $options < /dev/null  # options: split into words on purpose
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx

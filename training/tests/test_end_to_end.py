@@ -202,3 +202,33 @@ def test_import_onnx_refuses_what_it_cannot_unfold():
                           "g", [], [])
     with pytest.raises(import_onnx.ImportError_, match="bn0: BatchNormalization left unfolded"):
         import_onnx.onnx_convs(oh.make_model(graph))
+
+
+def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
+    """training/tools/augment_gap.py (docs/ACCURACY.md, "Training without augmentation"): one
+    row per image set, finite losses, and the augmented training images differ from the
+    rendered ones while the rendered row is the training loop's own evaluation of them."""
+    import importlib.util
+    from pathlib import Path
+
+    out, _ = tiny
+    path = Path(__file__).resolve().parents[1] / "tools" / "augment_gap.py"
+    spec = importlib.util.spec_from_file_location("augment_gap", path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    ckpt = out / "run" / "best.pt"
+    tool.main(["--data", str(out / "data"), "--checkpoint", str(ckpt), "--count", "8", "--threads", "1"])
+    rows = [l for l in capsys.readouterr().out.splitlines() if l.startswith("| ") and "---" not in l][1:]
+    table = {r.split("|")[1].strip(): [float(x) for x in r.split("|")[2:6]] for r in rows}
+    assert list(table) == ["train, as rendered", "train, augmented", "validation"]
+    assert all(np.isfinite(v).all() and 0 <= v[3] <= 1 for v in table.values())
+    assert table["train, as rendered"] != table["train, augmented"]
+
+    state = torch.load(ckpt, weights_only=False)
+    model = train.model_from_args(state["args"])
+    model.load_state_dict(state["model"])
+    from gaussloc_train.data import GaussDataset
+    from gaussloc_train.losses import GaussLoss
+    ds = GaussDataset(out / "data", "train", (96, 64), "letterbox", max_items=8)
+    ref = train.evaluate(model, train.make_loader(ds, 8, 0), GaussLoss(1.0, "w+js"), 96, 64, torch.device("cpu"))
+    assert table["train, as rendered"][0] == pytest.approx(ref["loss"], abs=1e-4)
