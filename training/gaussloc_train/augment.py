@@ -30,6 +30,11 @@ class AugmentConfig:
     noise_p: float = 0.5
     max_noise_std: float = 0.03
 
+    def moves_geometry(self) -> bool:
+        """Whether the geometric draw can be other than the identity (the label then moves)."""
+        return (self.flip_p > 0 or self.max_rotation_deg > 0 or tuple(self.scale_range) != (1.0, 1.0)
+                or self.max_translate > 0)
+
 
 def sample_geometric(rng: np.random.Generator, width: int, height: int, cfg: AugmentConfig):
     """Random affine (A, b) on pixel coordinates of a width x height image."""
@@ -43,6 +48,16 @@ def sample_geometric(rng: np.random.Generator, width: int, height: int, cfg: Aug
     a = s * rot @ flip
     b = c + t - a @ c  # p' = c + t + A (p - c)
     return a, b
+
+
+#: The photometric part alone: the geometry stays as the simulator drew it (its attitudes, ranges
+#: and positions already cover rotation, scale and shift; docs/ACCURACY.md, "Training without
+#: augmentation"). The geometric draw is then the identity, and so is the warp (bilinear sampling
+#: at the pixel centres themselves).
+PHOTOMETRIC_ONLY = AugmentConfig(flip_p=0.0, max_rotation_deg=0.0, scale_range=(1.0, 1.0), max_translate=0.0)
+
+#: ``train.py --augment`` choices.
+AUGMENTATIONS = {"full": AugmentConfig(), "photometric": PHOTOMETRIC_ONLY, "none": None}
 
 
 def warp_affine(img: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:

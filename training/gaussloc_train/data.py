@@ -75,7 +75,7 @@ class GaussDataset(torch.utils.data.Dataset):
         self.transform = NetTransform(int(cam["Nu"]), int(cam["Nv"]), *net_size, mode=resize)
         self.augment_cfg = augment_cfg
         self.heatmaps_dir = Path(heatmaps_dir) if heatmaps_dir else None
-        if self.heatmaps_dir and augment_cfg is not None:
+        if self.heatmaps_dir and augment_cfg is not None and augment_cfg.moves_geometry():
             raise ValueError("precomputed heatmaps cannot follow geometric augmentation")
         self.seed = seed
         self.epoch = 0  # set by the training loop before each epoch

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from .augment import AugmentConfig
+from .augment import AUGMENTATIONS
 from .data import GaussDataset
 from .edsnt import edsnt, flat_softmax, normalized_to_pixels
 from .labels import ellipse_mask
@@ -61,7 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--loss", default="w+js", choices=LOSS_MODES)
     ap.add_argument("--lambda-js", type=float, default=1.0)
     ap.add_argument("--w-target", default="analytic", choices=W_TARGETS)
-    ap.add_argument("--no-augment", action="store_true")
+    ap.add_argument("--augment", default="full", choices=tuple(AUGMENTATIONS),
+                    help="training augmentation: photometric and geometric (full), photometric only, or none")
+    ap.add_argument("--no-augment", action="store_true", help="the same as --augment none")
     ap.add_argument("--heatmaps", default=None, help="directory of precomputed <stem>.npy label heatmaps")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
@@ -77,6 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
                     help="leave after this many epochs in this invocation (time-sliced jobs; --resume to go on)")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
+
+
+def augmentation(args: argparse.Namespace) -> str:
+    """The run's augmentation; checkpoints from before ``--augment`` existed resume as ``full``."""
+    return "none" if args.no_augment else getattr(args, "augment", "full")
 
 
 def seed_everything(seed: int) -> None:
@@ -184,7 +191,7 @@ def run(args: argparse.Namespace) -> Path:
     check_size(net_w, net_h)
 
     train_ds = GaussDataset(args.data, "train", (net_w, net_h), args.resize,
-                            augment_cfg=None if args.no_augment else AugmentConfig(),
+                            augment_cfg=AUGMENTATIONS[augmentation(args)],
                             seed=args.seed, max_items=args.max_train, heatmaps_dir=args.heatmaps)
     val_ds = GaussDataset(args.data, "validation", (net_w, net_h), args.resize,
                           seed=args.seed, max_items=args.max_val, heatmaps_dir=args.heatmaps)

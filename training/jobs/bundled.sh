@@ -12,7 +12,8 @@ EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
 # "run epochs peak-lr seed loss [train.py options]" (e.g. --stop-after N: leave after N epochs of the
-# schedule, as session 5 did for time; --no-augment: train on the rendered images as they are);
+# schedule, as session 5 did for time; --no-augment: train on the rendered images as they are;
+# --augment photometric: only the photometric part of the augmentation);
 # STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
 # sessions 9, 10 and 12 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; session 12's
 # without augmentation, which the model under-fits: docs/ACCURACY.md, "Training without augmentation").

@@ -1,7 +1,7 @@
 import numpy as np
 import torch
 
-from gaussloc_train.augment import AugmentConfig, augment, sample_geometric, warp_affine
+from gaussloc_train.augment import AUGMENTATIONS, PHOTOMETRIC_ONLY, AugmentConfig, augment, photometric, sample_geometric, warp_affine
 from gaussloc_train.data import GRAY_MEAN, GRAY_STD, GaussDataset
 from gaussloc_train.edsnt import edsnt, normalized_to_pixels
 from gaussloc_train.labels import ellipse_mask, render_heatmap
@@ -37,6 +37,26 @@ def test_label_follows_geometric_augmentation():
         m, c = moments(warped)
         np.testing.assert_allclose(m, a @ mu + b, atol=0.05)
         np.testing.assert_allclose(c, a @ cov @ a.T, rtol=0.03, atol=0.3)
+
+
+def test_photometric_only_keeps_the_geometry():
+    """``--augment photometric``: the label is untouched and the image is the photometric step
+    of the same draws applied to the unwarped image (identity warp)."""
+    img = np.random.default_rng(0).random((32, 48)).astype(np.float32)
+    mu, cov = np.array([20.3, 15.7]), np.array([[9.0, 2.0], [2.0, 5.0]])
+    for seed in range(5):
+        out, mu2, cov2 = augment(img, mu, cov, np.random.default_rng(seed), PHOTOMETRIC_ONLY)
+        np.testing.assert_array_equal(mu2, mu)
+        np.testing.assert_array_equal(cov2, cov)
+        rng = np.random.default_rng(seed)
+        a, b = sample_geometric(rng, 48, 32, PHOTOMETRIC_ONLY)
+        np.testing.assert_array_equal(a, np.eye(2))
+        np.testing.assert_array_equal(warp_affine(img, a, b), img)
+        np.testing.assert_array_equal(out, photometric(img, rng, PHOTOMETRIC_ONLY))
+        assert not np.array_equal(out, img)
+    assert AUGMENTATIONS["full"] == AugmentConfig() and AUGMENTATIONS["none"] is None
+    assert AugmentConfig().moves_geometry() and not PHOTOMETRIC_ONLY.moves_geometry()
+    assert AugmentConfig(flip_p=0.0, max_rotation_deg=0.0, scale_range=(1.0, 1.0)).moves_geometry()
 
 
 def test_augment_is_reproducible():

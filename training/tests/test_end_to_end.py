@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from gaussloc_train import train
-from gaussloc_train.augment import AugmentConfig
+from gaussloc_train.augment import PHOTOMETRIC_ONLY, AugmentConfig
 from gaussloc_train.edsnt import edsnt, flat_softmax
 from gaussloc_train.tiny import TINY_DECODER_CHANNELS, TINY_ENCODER, make_tiny_model
 
@@ -100,6 +100,9 @@ def test_precomputed_heatmaps(tiny, tmp_path):
         torch.testing.assert_close(stored["heatmap"], ds[0]["heatmap"])
     with pytest.raises(ValueError):
         GaussDataset(data, "train", (96, 64), heatmaps_dir=heat_dir, augment_cfg=AugmentConfig())
+    # Photometric augmentation leaves the label where it is, so stored heatmaps stay valid.
+    photo = GaussDataset(data, "train", (96, 64), heatmaps_dir=heat_dir, augment_cfg=PHOTOMETRIC_ONLY)[0]
+    torch.testing.assert_close(photo["heatmap"], GaussDataset(data, "train", (96, 64))[0]["heatmap"])
     train.main(["--data", str(data), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
                 "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "1",
                 "--batch-size", "4", "--threads", "1", "--quiet", "--no-augment", "--heatmaps", str(heat_dir)])
@@ -220,7 +223,7 @@ def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     tool.main(["--data", str(out / "data"), "--checkpoint", str(ckpt), "--count", "8", "--threads", "1"])
     rows = [l for l in capsys.readouterr().out.splitlines() if l.startswith("| ") and "---" not in l][1:]
     table = {r.split("|")[1].strip(): [float(x) for x in r.split("|")[2:6]] for r in rows}
-    assert list(table) == ["train, as rendered", "train, augmented", "validation"]
+    assert list(table) == ["train, as rendered", "train, augmented", "train, photometric only", "validation"]
     assert all(np.isfinite(v).all() and 0 <= v[3] <= 1 for v in table.values())
     assert table["train, as rendered"] != table["train, augmented"]
 
@@ -232,3 +235,20 @@ def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     ds = GaussDataset(out / "data", "train", (96, 64), "letterbox", max_items=8)
     ref = train.evaluate(model, train.make_loader(ds, 8, 0), GaussLoss(1.0, "w+js"), 96, 64, torch.device("cpu"))
     assert table["train, as rendered"][0] == pytest.approx(ref["loss"], abs=1e-4)
+
+
+def test_augment_option_and_old_checkpoints():
+    """``--augment`` picks the training augmentation, ``--no-augment`` is ``--augment none``,
+    and a checkpoint's args from before the option (no ``augment`` key) resume as ``full``."""
+    import argparse
+
+    base = ["--data", "d", "--out", "o"]
+    parse = train.build_parser().parse_args
+    assert train.augmentation(parse(base)) == "full"
+    assert train.augmentation(parse(base + ["--augment", "photometric"])) == "photometric"
+    assert train.augmentation(parse(base + ["--no-augment"])) == "none"
+    old = vars(parse(base))
+    del old["augment"]
+    assert train.augmentation(argparse.Namespace(**old)) == "full"
+    with pytest.raises(SystemExit):
+        parse(base + ["--augment", "geometric"])

@@ -1,7 +1,8 @@
 """How much harder the training augmentation makes the task: evaluates a checkpoint (eval mode,
 the training loop's own `evaluate`) on the first N training images as rendered, on the same
-images through the training augmentation (`AugmentConfig()`, the draws of epoch 0), and on the
-first N validation images, and prints L_W + L_JS, L_JS, L_W and the network-grid IoU of each.
+images through the training augmentation (`train.py --augment full`, the draws of epoch 0) and
+through its photometric part alone (`--augment photometric`), and on the first N validation
+images, and prints L_W + L_JS, L_JS, L_W and the network-grid IoU of each.
 
     .venv/bin/python training/tools/augment_gap.py --data data/sim6k \
         --checkpoint runs/bundled-ft10/best.pt --count 600
@@ -20,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from gaussloc_train.augment import AugmentConfig  # noqa: E402
+from gaussloc_train.augment import AUGMENTATIONS  # noqa: E402
 from gaussloc_train.data import GaussDataset  # noqa: E402
 from gaussloc_train.losses import GaussLoss  # noqa: E402
 from gaussloc_train.train import evaluate, make_loader, model_from_args, parse_size  # noqa: E402
@@ -44,8 +45,11 @@ def main(argv=None) -> None:
     criterion = GaussLoss(1.0, "w+js")
     sets = {
         "train, as rendered": GaussDataset(args.data, "train", (w, h), cfg["resize"], max_items=args.count),
-        "train, augmented": GaussDataset(args.data, "train", (w, h), cfg["resize"], augment_cfg=AugmentConfig(),
-                                         seed=args.seed, max_items=args.count),
+        "train, augmented": GaussDataset(args.data, "train", (w, h), cfg["resize"],
+                                         augment_cfg=AUGMENTATIONS["full"], seed=args.seed, max_items=args.count),
+        "train, photometric only": GaussDataset(args.data, "train", (w, h), cfg["resize"],
+                                                augment_cfg=AUGMENTATIONS["photometric"], seed=args.seed,
+                                                max_items=args.count),
         "validation": GaussDataset(args.data, "validation", (w, h), cfg["resize"], max_items=args.count),
     }
     print(f"{args.checkpoint}, first {args.count} images of each split")
