@@ -16,7 +16,7 @@ EPOCHS="${EPOCHS:-3}"
 # --augment photometric: only the photometric part of the augmentation);
 # STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
 # sessions 9, 10 and 12 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; session 12's
-# without augmentation, which the model under-fits: docs/ACCURACY.md, "Training without augmentation").
+# without augmentation, which had held the model back: docs/ACCURACY.md, "Training without augmentation").
 # (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
