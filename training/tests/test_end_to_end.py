@@ -236,6 +236,10 @@ def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     ref = train.evaluate(model, train.make_loader(ds, 8, 0), GaussLoss(1.0, "w+js"), 96, 64, torch.device("cpu"))
     assert table["train, as rendered"][0] == pytest.approx(ref["loss"], abs=1e-4)
 
+    missing = out / "run" / "no-such.pt"
+    with pytest.raises(SystemExit, match="no such checkpoint"):
+        tool.main(["--data", str(out / "data"), "--checkpoint", str(missing)])
+
 
 def test_augment_option_and_old_checkpoints():
     """``--augment`` picks the training augmentation, ``--no-augment`` is ``--augment none``,
