@@ -18,7 +18,7 @@ import onnxruntime as ort
 import torch
 
 from .data import GRAY_MEAN, GRAY_STD, PIXEL_SCALE
-from .train import model_from_args, parse_size
+from .train import load_checkpoint_model, parse_size
 
 OPSET = 17
 MAX_IR_VERSION = 10
@@ -58,10 +58,7 @@ def metadata(ckpt: dict) -> dict[str, str]:
 
 def export(checkpoint, out, atol: float = 1e-3) -> float:
     """Write the ONNX file; returns the max |logits_onnx - logits_torch|."""
-    ckpt = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    model = model_from_args(ckpt["args"])
-    model.load_state_dict(ckpt["model"])
-    model.eval()
+    model, ckpt = load_checkpoint_model(checkpoint)
     w, h = parse_size(ckpt["args"]["net_size"])
     x = torch.randn(1, 1, h, w, generator=torch.Generator().manual_seed(0))
 

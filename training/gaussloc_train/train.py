@@ -107,6 +107,16 @@ def model_from_args(args: dict) -> torch.nn.Module:
     return build_model(args["encoder"], in_channels=1, decoder_channels=channels)
 
 
+def load_checkpoint_model(path) -> tuple[torch.nn.Module, dict]:
+    """A checkpoint's network, with its weights, in eval mode, and the checkpoint itself (its
+    ``args`` describe the network and its input)."""
+    ckpt = torch.load(path, map_location="cpu", weights_only=False)
+    model = model_from_args(ckpt["args"])
+    model.load_state_dict(ckpt["model"])
+    model.eval()
+    return model, ckpt
+
+
 def raster_iou(mu_a, s_a, mu_b, s_b, width: int, height: int) -> float:
     """IoU of two 1-sigma ellipses rasterised at the network pixel centres."""
     a = ellipse_mask(mu_a, s_a, width, height)

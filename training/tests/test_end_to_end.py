@@ -227,9 +227,7 @@ def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     assert all(np.isfinite(v).all() and 0 <= v[3] <= 1 for v in table.values())
     assert table["train, as rendered"] != table["train, augmented"]
 
-    state = torch.load(ckpt, weights_only=False)
-    model = train.model_from_args(state["args"])
-    model.load_state_dict(state["model"])
+    model, _ = train.load_checkpoint_model(ckpt)
     from gaussloc_train.data import GaussDataset
     from gaussloc_train.losses import GaussLoss
     ds = GaussDataset(out / "data", "train", (96, 64), "letterbox", max_items=8)

@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from gaussloc_train.augment import AUGMENTATIONS  # noqa: E402
 from gaussloc_train.data import GaussDataset  # noqa: E402
 from gaussloc_train.losses import GaussLoss  # noqa: E402
-from gaussloc_train.train import evaluate, make_loader, model_from_args, parse_size  # noqa: E402
+from gaussloc_train.train import evaluate, load_checkpoint_model, make_loader, parse_size  # noqa: E402
 
 
 def main(argv=None) -> None:
@@ -39,10 +39,8 @@ def main(argv=None) -> None:
     if not args.checkpoint.is_file():
         raise SystemExit(f"--checkpoint {args.checkpoint}: no such checkpoint")
     torch.set_num_threads(args.threads)
-    ckpt = torch.load(args.checkpoint, map_location="cpu", weights_only=False)
+    model, ckpt = load_checkpoint_model(args.checkpoint)
     cfg = ckpt["args"]
-    model = model_from_args(cfg)
-    model.load_state_dict(ckpt["model"])
     w, h = parse_size(cfg["net_size"])
     criterion = GaussLoss(1.0, "w+js")
     sets = {
