@@ -3,15 +3,17 @@
     python -m gaussloc_train.train --data ROOT --out RUN_DIR [--encoder resnet18]
         [--net-size 256x160] [--epochs 30] [--batch-size 8] [--lr 1e-3]
         [--loss w+js|w|js] [--lambda-js 1.0] [--seed 0] [--threads 2]
-        [--max-train N] [--resume] [--init OTHER_RUN/best.pt]
+        [--max-train N] [--resume] [--init OTHER_RUN/best.pt] [--extra-train ROOT2 ...]
 
 Writes RUN_DIR/metrics.jsonl (one line per epoch), RUN_DIR/last.pt after every
 epoch and RUN_DIR/best.pt (lowest validation loss).  ``--resume`` continues
 from last.pt exactly (model, optimiser, scheduler, RNG states; the data order
 and augmentation are functions of (seed, epoch, index)).  ``--init`` starts a
 new run from another run's weights (fine-tuning a longer schedule on top of a
-shorter one); the architecture arguments must match.  The test split is never
-read.
+shorter one); the architecture arguments must match.  ``--extra-train`` adds
+the train split of further data sets (e.g. one rendered with another seed):
+more distinct images rather than more epochs over the same ones, against
+over-fitting; validation stays on ``--data``.  The test split is never read.
 """
 
 import argparse
@@ -64,6 +66,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--augment", default="full", choices=tuple(AUGMENTATIONS),
                     help="training augmentation: photometric and geometric (full), photometric only, or none")
     ap.add_argument("--no-augment", action="store_true", help="the same as --augment none")
+    ap.add_argument("--extra-train", action="append", default=[], metavar="ROOT",
+                    help="also train on the train split of this SPEED+-layout data set (repeatable); "
+                         "validation is always --data's")
     ap.add_argument("--heatmaps", default=None, help="directory of precomputed <stem>.npy label heatmaps")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
@@ -126,6 +131,37 @@ def raster_iou(mu_a, s_a, mu_b, s_b, width: int, height: int) -> float:
 
 
 ARCHITECTURE_ARGS = ("encoder", "decoder_channels", "net_size", "resize")
+
+
+def train_dataset(args: argparse.Namespace, net_size: tuple[int, int]) -> torch.utils.data.Dataset:
+    """The train split of --data, followed by those of the --extra-train sets.
+
+    Each extra set k gets its own augmentation seed (seed + k * 2**32), so that
+    sample i of every set does not draw the same augmentation as sample i of
+    the first.  --max-train applies to each set."""
+    extra = getattr(args, "extra_train", None) or []  # absent from checkpoints of older runs
+    if extra and args.heatmaps:
+        raise ValueError("--heatmaps (one directory of precomputed heatmaps) cannot serve --extra-train sets")
+    sets = [
+        GaussDataset(root, "train", net_size, args.resize, augment_cfg=AUGMENTATIONS[augmentation(args)],
+                     seed=args.seed + k * 2**32, max_items=args.max_train, heatmaps_dir=args.heatmaps)
+        for k, root in enumerate([args.data, *extra])
+    ]
+    return sets[0] if len(sets) == 1 else EpochConcat(sets)
+
+
+class EpochConcat(torch.utils.data.ConcatDataset):
+    """ConcatDataset that passes the training loop's ``epoch`` on to its parts
+    (their augmentation draws are functions of the epoch)."""
+
+    @property
+    def epoch(self) -> int:
+        return self.datasets[0].epoch
+
+    @epoch.setter
+    def epoch(self, value: int) -> None:
+        for ds in self.datasets:
+            ds.epoch = value
 
 
 def load_init_weights(model: torch.nn.Module, path: Path, cfg: dict) -> None:
@@ -200,9 +236,7 @@ def run(args: argparse.Namespace) -> Path:
     net_w, net_h = parse_size(args.net_size)
     check_size(net_w, net_h)
 
-    train_ds = GaussDataset(args.data, "train", (net_w, net_h), args.resize,
-                            augment_cfg=AUGMENTATIONS[augmentation(args)],
-                            seed=args.seed, max_items=args.max_train, heatmaps_dir=args.heatmaps)
+    train_ds = train_dataset(args, (net_w, net_h))
     val_ds = GaussDataset(args.data, "validation", (net_w, net_h), args.resize,
                           seed=args.seed, max_items=args.max_val, heatmaps_dir=args.heatmaps)
     val_loader = make_loader(val_ds, args.batch_size, args.workers)

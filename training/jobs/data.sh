@@ -2,15 +2,17 @@
 # The simulated data set every training job and the accuracy report use: rendered once, labelled
 # once; each step is skipped when its output exists, so it is safe to re-run.
 #   training/jobs/data.sh            (from the repository root, after scripts/setup.sh; DATA=... to move it)
+#   DATA=data/sim6k-2027 SEED=2027 training/jobs/data.sh   (the second set the later stages also train on)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
 DATA="${DATA:-data/sim6k}"
+SEED="${SEED:-2026}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
 if [ ! -f "$DATA/test.json" ]; then
-    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed 2026 --scale 0.25
+    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed "$SEED" --scale 0.25
 fi
 mkdir -p "$DATA/labels"
 for split in train validation test; do

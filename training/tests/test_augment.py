@@ -1,4 +1,7 @@
+import argparse
+
 import numpy as np
+import pytest
 import torch
 
 from gaussloc_train.augment import AUGMENTATIONS, PHOTOMETRIC_ONLY, AugmentConfig, augment, photometric, sample_geometric, warp_affine
@@ -92,3 +95,32 @@ def test_dataset_image_and_label_stay_consistent(tmp_path):
     torch.testing.assert_close(ds[2]["image"], ds[2]["image"])
     ds.epoch = 1
     assert not torch.equal(ds[2]["mu"], GaussDataset(root, "train", (128, 96), augment_cfg=cfg, seed=5)[2]["mu"])
+
+
+def test_extra_train_sets_are_concatenated(tmp_path):
+    """--extra-train appends other sets' train splits (validation stays --data's); each set keeps
+    its own images, labels and source size, follows the loop's epoch, and draws its own augmentation."""
+    from gaussloc_train import train
+
+    first = make_synthetic_dataset(tmp_path / "a", width=192, height=120, counts=(5, 2, 0), seed=1)
+    second = make_synthetic_dataset(tmp_path / "b", width=160, height=100, counts=(3, 2, 0), seed=2)
+    base = ["--data", str(first), "--out", "o", "--augment", "photometric"]
+    args = train.build_parser().parse_args(base + ["--extra-train", str(second)])
+    ds = train.train_dataset(args, (128, 96))
+    alone = [GaussDataset(r, "train", (128, 96), augment_cfg=PHOTOMETRIC_ONLY, seed=0) for r in (first, second)]
+    assert len(ds) == 8
+    ds.epoch = alone[0].epoch = alone[1].epoch = 1
+    torch.testing.assert_close(ds[0]["image"], alone[0][0]["image"])
+    torch.testing.assert_close(ds[5]["mu"], alone[1][0]["mu"])  # second set's label, its own 160x100 transform
+    assert not torch.equal(ds[5]["image"], alone[1][0]["image"])  # ... with its own augmentation seed
+    ds.epoch = 0
+    assert [d.epoch for d in ds.datasets] == [0, 0]
+
+    plain = train.train_dataset(train.build_parser().parse_args(base), (128, 96))
+    assert isinstance(plain, GaussDataset) and len(plain) == 5
+    older = vars(train.build_parser().parse_args(base))
+    del older["extra_train"]  # a checkpoint's args from before the option
+    assert len(train.train_dataset(argparse.Namespace(**older), (128, 96))) == 5
+    with_heat = train.build_parser().parse_args(base + ["--extra-train", str(second), "--heatmaps", "h"])
+    with pytest.raises(ValueError, match="extra-train"):
+        train.train_dataset(with_heat, (128, 96))

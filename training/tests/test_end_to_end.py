@@ -2,6 +2,7 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import onnx
@@ -207,18 +208,23 @@ def test_import_onnx_refuses_what_it_cannot_unfold():
         import_onnx.onnx_convs(oh.make_model(graph))
 
 
+def load_tool(name: str):
+    """A script of training/tools as a module."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    return tool
+
+
 def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     """training/tools/augment_gap.py (docs/ACCURACY.md, "Training without augmentation"): one
     row per image set, finite losses, and the augmented training images differ from the
     rendered ones while the rendered row is the training loop's own evaluation of them."""
-    import importlib.util
-    from pathlib import Path
-
     out, _ = tiny
-    path = Path(__file__).resolve().parents[1] / "tools" / "augment_gap.py"
-    spec = importlib.util.spec_from_file_location("augment_gap", path)
-    tool = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(tool)
+    tool = load_tool("augment_gap")
     ckpt = out / "run" / "best.pt"
     tool.main(["--data", str(out / "data"), "--checkpoint", str(ckpt), "--count", "8", "--threads", "1"])
     rows = [l for l in capsys.readouterr().out.splitlines() if l.startswith("| ") and "---" not in l][1:]
@@ -237,6 +243,47 @@ def test_augment_gap_tool_scores_the_three_sets(tiny, capsys):
     missing = out / "run" / "no-such.pt"
     with pytest.raises(SystemExit, match="no such checkpoint"):
         tool.main(["--data", str(out / "data"), "--checkpoint", str(missing)])
+
+
+def mirror_equivariant_model(path: Path, w: int, h: int) -> Path:
+    """An ONNX "network" whose logits are 20 x its input: it commutes with the mirror."""
+    import onnx.helper as oh
+
+    graph = oh.make_graph(
+        [oh.make_node("Mul", ["image", "k"], ["logits"])], "scale",
+        [oh.make_tensor_value_info("image", onnx.TensorProto.FLOAT, [1, 1, h, w])],
+        [oh.make_tensor_value_info("logits", onnx.TensorProto.FLOAT, [1, 1, h, w])],
+        [oh.make_tensor("k", onnx.TensorProto.FLOAT, [], [20.0])])
+    model = oh.make_model(graph, opset_imports=[oh.make_opsetid("", 17)], ir_version=10)
+    oh.set_model_props(model, {"gaussloc.input_width": str(w), "gaussloc.input_height": str(h),
+                               "gaussloc.resize": "letterbox"})
+    onnx.save(model, str(path))
+    return path
+
+
+def test_flip_average_tool(tiny, tmp_path):
+    """training/tools/flip_average_check.py (docs/ACCURACY.md, "Test-time flip averaging"): a
+    network that commutes with the mirror gives four equal rows, on a data set's validation split
+    and on a recording's frames; a trained one does not; a file that is no MCAP is refused."""
+    out, tiny_model = tiny
+    tool = load_tool("flip_average_check")
+    equivariant = mirror_equivariant_model(tmp_path / "scale.onnx", 96, 64)
+    root = Path(__file__).resolve().parents[2]
+    for source in (["--data", str(out / "data"), "--count", "4"],
+                   ["--recording", str(root / "recordings" / "tumbling.mcap")]):
+        rows = tool.main(source + ["--model", str(equivariant)])
+        assert list(rows) == list(tool.VARIANTS)
+        assert rows["plain"]["images"] == (4 if source[0] == "--data" else 90)
+        for key in tool.VARIANTS[1:]:
+            assert rows[key]["iou"] == pytest.approx(rows["plain"]["iou"], abs=1e-9), (source[0], key)
+            np.testing.assert_allclose(rows[key]["centre_error"], rows["plain"]["centre_error"], atol=1e-6)
+        assert 0 < rows["plain"]["iou"] <= 1 and np.isfinite(rows["plain"]["standard_error"]).all()
+    trained = tool.main(["--data", str(out / "data"), "--count", "4", "--model", str(tiny_model)])
+    assert trained["mirrored only"]["centre_error"] != trained["plain"]["centre_error"]
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not an mcap")
+    with pytest.raises(SystemExit, match="bad.mcap: not a readable MCAP recording"):
+        tool.main(["--recording", str(bad), "--model", str(equivariant)])
 
 
 def test_augment_option_and_old_checkpoints():
