@@ -15,9 +15,9 @@ EPOCHS="${EPOCHS:-3}"
 # schedule, as session 5 did for time; --no-augment: train on the rendered images as they are;
 # --augment photometric: only the photometric part of the augmentation);
 # STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
-# sessions 9, 10, 12, 13 and 14 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; sessions
+# sessions 9, 10, 12 and 13 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; sessions
 # 12 and 13 without augmentation, which had held the model back: docs/ACCURACY.md, "Training without
-# augmentation"; session 14 on twice the images, --extra-train).
+# augmentation").
 # (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
@@ -30,12 +30,8 @@ runs/bundled-ft7 4 1e-4 7 js
 runs/bundled-ft8 8 1e-4 8 js
 runs/bundled-ft9 8 1e-4 9 js
 runs/bundled-ft10 8 1e-4 10 js --no-augment
-runs/bundled-ft11 8 1e-4 11 js --no-augment
-runs/bundled-ft12 4 1e-4 13 js --no-augment --extra-train data/sim6k-2027}"
+runs/bundled-ft11 8 1e-4 11 js --no-augment}"
 DATA="$DATA" training/jobs/data.sh
-# A second set from another seed (its train split only; its validation and test splits go unused),
-# for the later stages' --extra-train: fresh images against over-fitting (session 14).
-DATA=data/sim6k-2027 SEED=2027 training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \
     --epochs "$EPOCHS" --loss w+js --threads "${THREADS:-1}" --resume

@@ -2,7 +2,7 @@
 # The simulated data set every training job and the accuracy report use: rendered once, labelled
 # once; each step is skipped when its output exists, so it is safe to re-run.
 #   training/jobs/data.sh            (from the repository root, after scripts/setup.sh; DATA=... to move it)
-#   DATA=data/sim6k-2027 SEED=2027 training/jobs/data.sh   (the second set the later stages also train on)
+#   DATA=data/sim6k-2027 SEED=2027 training/jobs/data.sh   (a second set, for train.py --extra-train)
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 cd "$ROOT"
