@@ -103,15 +103,24 @@ fn golden_replay_of_the_tumbling_recording() {
     let expected: Vec<[f64; 6]> =
         serde_json::from_str(&std::fs::read_to_string(&golden).unwrap()).unwrap();
     assert_eq!(ellipses.len(), expected.len());
+    // Relative to max(|golden|, 1). Not bit-exact: ONNX Runtime's CPU kernels take different SIMD
+    // paths on different CPUs (AVX2, AVX-512, ...), so a golden written on one machine differs in
+    // the last digits on another (measured: 1.1e-6 between an AMD EPYC and an Intel Xeon). Any
+    // change to the pipeline or the model moves these values by orders of magnitude more; the
+    // byte identity of outputs on one machine is `tests/replay.rs`'s and `tests/pipeline.rs`'s.
+    const TOLERANCE: f64 = 1e-4;
+    let mut worst = (0.0, 0, 0, 0.0, 0.0); // (relative deviation, frame, value, replay, golden)
     for (k, (a, b)) in ellipses.iter().zip(&expected).enumerate() {
         for i in 0..6 {
-            let tol = 1e-6 * b[i].abs().max(1.0);
-            assert!(
-                (a[i] - b[i]).abs() <= tol,
-                "frame {k}, value {i}: {} vs golden {}",
-                a[i],
-                b[i]
-            );
+            let rel = (a[i] - b[i]).abs() / b[i].abs().max(1.0);
+            if rel.is_nan() || rel > worst.0 {
+                worst = (rel, k, i, a[i], b[i]);
+            }
         }
     }
+    let (rel, k, i, a, b) = worst;
+    assert!(
+        rel <= TOLERANCE,
+        "frame {k}, value {i}: {a} vs golden {b} (relative deviation {rel:.2e}, the largest)"
+    );
 }
