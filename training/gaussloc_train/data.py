@@ -35,6 +35,16 @@ GRAY_MEAN = (0.5,)
 GRAY_STD = (0.25,)
 
 
+def content_pixels(t: NetTransform, img: Image.Image) -> np.ndarray:
+    """A grayscale source image resized to the transform's content box, in [0, 1] (float32)."""
+    return np.asarray(t.resize_content(img), dtype=np.float32) * np.float32(PIXEL_SCALE)
+
+
+def network_input(t: NetTransform, content: np.ndarray) -> np.ndarray:
+    """Content pixels pasted into the network canvas and normalised: the network's input [H, W]."""
+    return ((t.paste(content) - GRAY_MEAN[0]) / GRAY_STD[0]).astype(np.float32)
+
+
 def read_camera(root: Path) -> dict:
     with open(Path(root) / "camera.json") as f:
         return json.load(f)
@@ -87,7 +97,7 @@ class GaussDataset(torch.utils.data.Dataset):
         rec = self.records[index]
         t = self.transform
         img = Image.open(self.root / "images" / rec["filename"]).convert("L")
-        content = np.asarray(t.resize_content(img), dtype=np.float32) * np.float32(PIXEL_SCALE)
+        content = content_pixels(t, img)
 
         a, b = t.content_affine()
         mu = a @ np.asarray(rec["mean"], dtype=np.float64) + b
@@ -97,7 +107,7 @@ class GaussDataset(torch.utils.data.Dataset):
             content, mu, sigma = augment(content, mu, sigma, rng, self.augment_cfg)
         mu = mu + np.array(t.offset, dtype=np.float64)
 
-        x = (t.paste(content) - GRAY_MEAN[0]) / GRAY_STD[0]
+        x = network_input(t, content)
         if self.heatmaps_dir is not None:
             heat = np.load(self.heatmaps_dir / (Path(rec["filename"]).stem + ".npy"))
             if heat.shape != (t.net_h, t.net_w):
@@ -105,7 +115,7 @@ class GaussDataset(torch.utils.data.Dataset):
         else:
             heat = render_heatmap(mu, sigma, t.net_w, t.net_h)
         return {
-            "image": torch.from_numpy(x.astype(np.float32))[None],
+            "image": torch.from_numpy(x)[None],
             "heatmap": torch.from_numpy(heat.astype(np.float32))[None],
             "mu": torch.from_numpy(mu),
             "sigma": torch.from_numpy(sigma),

@@ -264,7 +264,8 @@ def mirror_equivariant_model(path: Path, w: int, h: int) -> Path:
 def test_flip_average_tool(tiny, tmp_path):
     """training/tools/flip_average_check.py (docs/ACCURACY.md, "Test-time flip averaging"): a
     network that commutes with the mirror gives four equal rows, on a data set's validation split
-    and on a recording's frames; a trained one does not; a file that is no MCAP is refused."""
+    and on a recording's frames; a trained one does not; a file that is no MCAP, or an MCAP without
+images and ground truth, is refused."""
     out, tiny_model = tiny
     tool = load_tool("flip_average_check")
     equivariant = mirror_equivariant_model(tmp_path / "scale.onnx", 96, 64)
@@ -284,6 +285,15 @@ def test_flip_average_tool(tiny, tmp_path):
     bad.write_text("not an mcap")
     with pytest.raises(SystemExit, match="bad.mcap: not a readable MCAP recording"):
         tool.main(["--recording", str(bad), "--model", str(equivariant)])
+    from mcap.writer import Writer
+
+    empty = tmp_path / "empty.mcap"
+    with open(empty, "wb") as f:
+        writer = Writer(f)
+        writer.start()
+        writer.finish()
+    with pytest.raises(SystemExit, match="empty.mcap: no frame with both /camera/image_raw and /gaussloc/ground_truth"):
+        tool.main(["--recording", str(empty), "--model", str(equivariant)])
 
 
 def test_augment_option_and_old_checkpoints():

@@ -31,7 +31,7 @@ import torch
 from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from gaussloc_train.data import GRAY_MEAN, GRAY_STD, PIXEL_SCALE, GaussDataset  # noqa: E402
+from gaussloc_train.data import GaussDataset, content_pixels, network_input  # noqa: E402
 from gaussloc_train.edsnt import edsnt, flat_softmax, normalized_to_pixels  # noqa: E402
 from gaussloc_train.train import raster_iou  # noqa: E402
 from gaussloc_train.transform import NetTransform  # noqa: E402
@@ -75,11 +75,8 @@ def recording_samples(path: Path, w: int, h: int, resize: str) -> Iterator[tuple
     for stamp in stamps:
         img = images[stamp]
         t = NetTransform(img.shape[1], img.shape[0], w, h, mode=resize)
-        content = np.asarray(t.resize_content(Image.fromarray(img)), dtype=np.float32) * np.float32(PIXEL_SCALE)
-        x = ((t.paste(content) - GRAY_MEAN[0]) / GRAY_STD[0]).astype(np.float32)[None, None]
-        a, b = t.content_affine()
-        mu, sigma = truth[stamp]
-        yield x, a @ mu + b + np.array(t.offset, dtype=np.float64), a @ sigma @ a.T, 1 / t.scale[0]
+        x = network_input(t, content_pixels(t, Image.fromarray(img)))[None, None]
+        yield (x, *t.gaussian_to_net(*truth[stamp]), 1 / t.scale[0])
 
 
 def main(argv=None) -> dict[str, dict]:
