@@ -101,6 +101,15 @@ fn bench(c: &mut Criterion) {
         "triangulation/closed_form_plus_least_squares_refinement_50_views",
         |b| b.iter(|| triangulate(black_box(&views), &least_squares).unwrap()),
     );
+    // Known dimensions: 6 parameters per step, but up to 6 starts (one per axis order).
+    let known = Options {
+        known_dimensions: Some([0.80, 0.75, 0.32]),
+        ..Options::default()
+    };
+    c.bench_function(
+        "triangulation/closed_form_plus_known_size_refinement_50_views",
+        |b| b.iter(|| triangulate(black_box(&views), &known).unwrap()),
+    );
     let many = scene(500, 1.0);
     c.bench_function("triangulation/select_50_of_500_views", |b| {
         b.iter(|| select_views(black_box(&many), 50))

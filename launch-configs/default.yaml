@@ -32,6 +32,7 @@ gaussloc:
       min_confidence: 0.0
       min_baseline_deg: 30.0
       robust_scale_px: 3.0    # Cauchy scale of the refinement (0: least squares)
+      known_dimensions: []    # the target's size, m (e.g. [0.80, 0.75, 0.32]): fit centre and orientation only
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"
       durability: "volatile"

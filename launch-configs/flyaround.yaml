@@ -17,6 +17,8 @@ gaussloc:
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
     confidence: true
     marker_depth: 10.0
+    ellipsoid:
+      known_dimensions: [0.80, 0.75, 0.32]   # the simulator's TANGO (m): the refinement fits centre and orientation only
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"
       durability: "volatile"

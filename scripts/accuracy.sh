@@ -56,6 +56,9 @@ for s in flyaround tumbling; do
     # The refinement as plain least squares (the default is a 3-px Cauchy loss).
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --robust-scale-px 0 \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model_ls.json" | tee "$OUT/tri_${s}_model_ls.md" || true
+    # With the target's dimensions known (the refinement fits centre and orientation only).
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32 \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_known.json" | tee "$OUT/tri_${s}_model_known.md" || true
     # With the adaptive moments.
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive.yaml" \
         -o "$OUT/$s.adaptive.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive.md"

@@ -375,16 +375,12 @@ mod tests {
         approx::assert_relative_eq!(back.translation, pose.translation, epsilon = 1e-12);
     }
 
-    #[test]
-    fn pairs_within_tolerance_and_recovers_the_ellipsoid() {
+    /// Twelve exact views of TANGO at the origin from a rising circle 9 m out, one per second,
+    /// each pose arriving 2 ms after its ellipse.
+    fn feed_twelve_views(est: &mut EllipsoidEstimator) {
         let cam = Camera::speed();
         let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
-        let mut est = EllipsoidEstimator::new(EstimatorConfig {
-            min_interval_ns: 0,
-            ..Default::default()
-        });
         est.set_intrinsics(cam.k);
-        assert_eq!(est.maybe_estimate(0).unwrap(), None);
         for k in 0..12u64 {
             let a = k as f64 * 0.25;
             let eye = Point3::new(9.0 * a.cos(), 9.0 * a.sin(), 2.0 + 0.3 * k as f64);
@@ -401,6 +397,21 @@ mod tests {
             // The pose arrives 2 ms late (and after its ellipse): still paired.
             est.add_pose(stamp + 2_000_000, pose);
         }
+    }
+
+    #[test]
+    fn pairs_within_tolerance_and_recovers_the_ellipsoid() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            min_interval_ns: 0,
+            ..Default::default()
+        });
+        assert_eq!(
+            est.maybe_estimate(0).unwrap_err(),
+            EstimatorError::NoIntrinsics
+        );
+        est.set_intrinsics(Camera::speed().k);
+        assert_eq!(est.maybe_estimate(0).unwrap(), None);
+        feed_twelve_views(&mut est);
         assert_eq!(est.window_len(), 12);
         let e = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
         assert_eq!(e.num_views, 12);
@@ -419,6 +430,28 @@ mod tests {
         approx::assert_relative_eq!(marker.scale.x, 0.8, epsilon = 1e-6);
         // No new view: nothing to do.
         assert_eq!(est.maybe_estimate(12_000_000_000).unwrap(), None);
+    }
+
+    /// `ellipsoid.known_dimensions` reaches the triangulation: the message carries exactly the
+    /// known semi-axes, and the centre is still recovered.
+    #[test]
+    fn known_dimensions_are_published_as_given() {
+        let mut config = EstimatorConfig {
+            min_interval_ns: 0,
+            ..Default::default()
+        };
+        config.options.known_dimensions = Some([0.8, 0.75, 0.32]);
+        let mut est = EllipsoidEstimator::new(config);
+        feed_twelve_views(&mut est);
+        let e = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        let msg = estimate_message(&e, "target");
+        assert_eq!(
+            [msg.semi_axes.x, msg.semi_axes.y, msg.semi_axes.z],
+            [0.4, 0.375, 0.16]
+        );
+        let c = &msg.pose.position;
+        assert!(Vector3::new(c.x, c.y, c.z).norm() < 1e-6, "{c:?}");
+        assert!(msg.position_covariance.iter().all(|v| v.is_finite()));
     }
 
     /// Regression: poses arriving ahead of their image's ellipse (the usual order in a node,

@@ -278,8 +278,8 @@ pub struct NodeParams {
     /// `ellipsoid.enabled` (default true), `ellipsoid.window` (200), `ellipsoid.max_views`
     /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
     /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30),
-    /// `ellipsoid.min_confidence` (0.0), `ellipsoid.robust_scale_px` (3.0): the multi-view
-    /// triangulation.
+    /// `ellipsoid.min_confidence` (0.0), `ellipsoid.robust_scale_px` (3.0),
+    /// `ellipsoid.known_dimensions` (`[]`: estimate the size): the multi-view triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
@@ -300,6 +300,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.min_baseline_deg",
     "ellipsoid.min_confidence",
     "ellipsoid.robust_scale_px",
+    "ellipsoid.known_dimensions",
 ];
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
@@ -516,6 +517,28 @@ impl NodeParams {
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
+            "ellipsoid.known_dimensions" => {
+                // `[]` (of any element type: YAML cannot tell) = unknown; else 3 lengths, m.
+                let v: Vec<f64> = match value {
+                    ParamValue::DoubleArray(v) => v.clone(),
+                    ParamValue::IntegerArray(v) => v.iter().map(|&i| i as f64).collect(),
+                    ParamValue::BoolArray(v) if v.is_empty() => Vec::new(),
+                    ParamValue::StringArray(v) if v.is_empty() => Vec::new(),
+                    _ => return Err(wrong("a double array")),
+                };
+                self.ellipsoid.options.known_dimensions = match v.as_slice() {
+                    [] => None,
+                    &[a, b, c] if [a, b, c].iter().all(|d| d.is_finite() && *d > 0.0) => {
+                        Some([a, b, c])
+                    }
+                    _ => {
+                        return Err(invalid(
+                            &format!("{v:?}"),
+                            "must be [] or three lengths > 0 (m)".into(),
+                        ));
+                    }
+                };
+            }
             "adaptive_sigmas" => {
                 let d = double()?;
                 crate::pipeline::check_adaptive_sigmas(d)
@@ -630,6 +653,15 @@ impl NodeParams {
             (
                 "ellipsoid.robust_scale_px".into(),
                 ParamValue::Double(self.ellipsoid.options.robust_scale_px),
+            ),
+            (
+                "ellipsoid.known_dimensions".into(),
+                ParamValue::DoubleArray(
+                    self.ellipsoid
+                        .options
+                        .known_dimensions
+                        .map_or_else(Vec::new, |d| d.to_vec()),
+                ),
             ),
         ];
         for prefix in QOS_NAMES {
@@ -1077,6 +1109,34 @@ other_node:
             p.set("ellipsoid.robust_scale_px", &ParamValue::Double(-1.0))
                 .is_err()
         );
+        // The known dimensions: `[]` (also as YAML's untyped empty list) or three lengths.
+        p.set(
+            "ellipsoid.known_dimensions",
+            &ParamValue::DoubleArray(vec![0.8, 0.75, 0.32]),
+        )
+        .unwrap();
+        assert_eq!(
+            p.ellipsoid.options.known_dimensions,
+            Some([0.8, 0.75, 0.32])
+        );
+        p.set(
+            "ellipsoid.known_dimensions",
+            &ParamValue::IntegerArray(vec![1, 2, 3]),
+        )
+        .unwrap();
+        assert_eq!(p.ellipsoid.options.known_dimensions, Some([1.0, 2.0, 3.0]));
+        p.set("ellipsoid.known_dimensions", &ParamValue::BoolArray(vec![]))
+            .unwrap();
+        assert_eq!(p.ellipsoid.options.known_dimensions, None);
+        for bad in [
+            ParamValue::DoubleArray(vec![0.8, 0.75]),
+            ParamValue::DoubleArray(vec![0.8, -0.75, 0.32]),
+            ParamValue::DoubleArray(vec![0.8, f64::NAN, 0.32]),
+            ParamValue::Double(0.8),
+        ] {
+            assert!(p.set("ellipsoid.known_dimensions", &bad).is_err(), "{bad}");
+        }
+        assert_eq!(p.ellipsoid.options.known_dimensions, None);
         for name in [
             "model_path",
             "image_topic",

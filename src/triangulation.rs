@@ -520,6 +520,18 @@ pub struct Options {
     /// and costs the tumbling recording 1.5 → 1.6 cm; exact ellipses are unaffected (zero
     /// residuals are where the loss is quadratic).
     pub robust_scale_px: f64,
+    /// The target's known dimensions (full extents along its principal axes, m, as in
+    /// [`Ellipsoid::from_dimensions`]), or `None` (the default) to estimate them.
+    ///
+    /// The paper models the target by an ellipsoid built from its coarse dimensions (§III-A),
+    /// so a GNC user usually knows them. With them the refinement holds the semi-axes at these
+    /// values and fits the centre and the orientation only (6 parameters instead of 9): the
+    /// size can no longer absorb ellipse errors that would otherwise move the centre. Which of
+    /// the closed form's principal axes carries which known axis is not known either (with
+    /// TANGO's 0.400 and 0.375 m semi-axes noise swaps them), so the refinement starts from
+    /// every distinct assignment and keeps the lowest cost (see [`refine`]). The closed form is
+    /// unchanged, and so is the reported closed-form ellipsoid.
+    pub known_dimensions: Option<[f64; 3]>,
 }
 
 impl Default for Options {
@@ -531,6 +543,7 @@ impl Default for Options {
             max_iterations: 100,
             tolerance: 1e-10,
             robust_scale_px: 3.0,
+            known_dimensions: None,
         }
     }
 }
@@ -555,6 +568,13 @@ impl Options {
         if !(self.robust_scale_px.is_finite() && self.robust_scale_px >= 0.0) {
             return Err(TriangulationError::InvalidOptions(
                 "robust_scale_px must be finite and ≥ 0",
+            ));
+        }
+        if let Some(d) = self.known_dimensions
+            && !d.iter().all(|v| v.is_finite() && *v > 0.0)
+        {
+            return Err(TriangulationError::InvalidOptions(
+                "known_dimensions must be finite and > 0",
             ));
         }
         Ok(())
@@ -767,8 +787,9 @@ fn cauchy_scale_of(block: &nalgebra::SVector<f64, 5>, k: f64) -> f64 {
     k * ln_term.sqrt() / (m * t.sqrt())
 }
 
-/// Central-difference Jacobian (5n × 9); one-sided where a perturbed ellipsoid leaves the view
-/// of a camera, zero column if both sides do.
+/// Central-difference Jacobian (5n × 9) in the first `free` parameters (the other columns
+/// zero); one-sided where a perturbed ellipsoid leaves the view of a camera, zero column if
+/// both sides do.
 fn jacobian(
     views: &[View],
     targets: &[Target],
@@ -776,10 +797,11 @@ fn jacobian(
     x: &Params,
     r0: &nalgebra::DVector<f64>,
     robust: f64,
+    free: usize,
 ) -> DMatrix<f64> {
     let mean_axis = (x[6].exp() + x[7].exp() + x[8].exp()) / 3.0;
     let mut j = DMatrix::zeros(r0.len(), 9);
-    for k in 0..9 {
+    for k in 0..free {
         // Centre steps relative to the ellipsoid size; angles and log-axes are dimensionless.
         let h = if k < 3 { 1e-6 * mean_axis } else { 1e-6 };
         let mut xp = *x;
@@ -813,9 +835,15 @@ fn jacobian(
 /// Gaussian noise is treated as above, logarithmic far beyond it, so that a few grossly wrong
 /// ellipses do not drag the estimate (the network's error tail; docs/ACCURACY.md Table III).
 ///
+/// With `options.known_dimensions` the semi-axes are held at the known ones and only the
+/// centre and orientation are fitted (6 parameters). The known semi-axes are put on
+/// `initial`'s principal axes in each distinct order (up to 6), each start is refined, and the
+/// one of lowest cost wins (the first on a tie, so the result is deterministic): an axis swap
+/// of the closed form is then a different start, not a local minimum to be stuck in.
+///
 /// Damping: Marquardt's scaled `λ diag(JᵀJ)` with Nielsen's update (λ shrinks by up to 3× on a
 /// good step, doubles-and-more on a rejected one); a step is only accepted if it lowers the
-/// cost, so the result is never worse (in cost) than `initial`. Stops when the relative
+/// cost, so the result is never worse (in cost) than its start. Stops when the relative
 /// decrease falls below `options.tolerance`, the step below 1e-12 of the parameters, the cost
 /// reaches zero, λ blows up, or after `options.max_iterations`.
 pub fn refine(
@@ -852,6 +880,172 @@ pub fn refine(
     }
     check_in_front(views, initial)?;
 
+    let robust = options.robust_scale_px;
+    let fit = match options.known_dimensions {
+        None => levenberg_marquardt(views, &targets, initial, 9, options)?,
+        Some(dims) => {
+            // Every start gets a few iterations (enough to fall into its basin), and only the
+            // best is run to convergence: with 6 full runs `triangulate` took 7× as long as
+            // with the free refinement on the bench's 50 views, with this 2× (closed form
+            // included; docs/PERFORMANCE.md), and Table III's figures are the same.
+            let scout = Options {
+                max_iterations: options.max_iterations.min(SCOUT_ITERATIONS),
+                ..*options
+            };
+            let mut best: Option<Fit> = None;
+            let mut first_error = None;
+            for start in known_axis_starts(initial, dims) {
+                // A start whose axes reach behind a camera cannot be projected: skip it (the
+                // error is reported only if every start fails).
+                let fit = check_in_front(views, &start)
+                    .and_then(|()| levenberg_marquardt(views, &targets, &start, 6, &scout));
+                match fit {
+                    Ok(f) if best.as_ref().is_none_or(|b| f.cost < b.cost) => best = Some(f),
+                    Ok(_) => {}
+                    Err(e) => {
+                        first_error.get_or_insert(e);
+                    }
+                }
+            }
+            let mut fit = match (best, first_error) {
+                (Some(b), _) => b,
+                (None, Some(e)) => return Err(e),
+                (None, None) => return Err(TriangulationError::NotAnEllipsoid),
+            };
+            if fit.iterations == scout.max_iterations && options.max_iterations > fit.iterations {
+                let rest = Options {
+                    max_iterations: options.max_iterations - fit.iterations,
+                    ..*options
+                };
+                let more = levenberg_marquardt(views, &targets, &fit.ellipsoid, 6, &rest)?;
+                fit = Fit {
+                    iterations: fit.iterations + more.iterations,
+                    ..more
+                };
+            }
+            fit
+        }
+    };
+
+    let n = views.len();
+    let dof = (5 * n).saturating_sub(fit.free).max(1) as f64;
+    // With a robust loss, `cost` and `j` are those of the scaled residuals: σ² (JᵀJ)⁻¹ is then
+    // the usual first-order covariance of the M-estimate (views far out count as the few
+    // pixels they are allowed to pull with), and the RMS residual below is the plain one.
+    let sigma2 = fit.cost / dof;
+    let mut jtj = fit.j.transpose() * &fit.j;
+    // Fixed parameters have zero columns; a unit diagonal there leaves the free block's
+    // inverse as it is (the matrix is block-diagonal) and keeps the Cholesky factor defined.
+    for k in fit.free..9 {
+        jtj[(k, k)] = 1.0;
+    }
+    let inv = jtj
+        .clone()
+        .cholesky()
+        .map(|c| c.inverse())
+        .or_else(|| jtj.pseudo_inverse(1e-12).ok())
+        .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
+    let center_covariance = Matrix3::from_fn(|r, c| sigma2 * inv[(r, c)]);
+
+    let e = fit.ellipsoid;
+    // Canonical form: sorted semi-axes, proper rotation (known axes: sorted as they are, so
+    // that they come out exactly as given).
+    let ellipsoid = if options.known_dimensions.is_some() {
+        sort_axes(&e)
+    } else {
+        Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(e)
+    };
+    let plain_cost = if robust > 0.0 {
+        residuals(views, &targets, &e, 0.0).map_or(f64::INFINITY, |r| r.norm_squared())
+    } else {
+        fit.cost
+    };
+    let rms_residual_px = (plain_cost / n as f64).sqrt();
+    let w2_sum: f64 = views
+        .iter()
+        .zip(&targets)
+        .map(|(v, t)| {
+            project_with(&v.projection, &ellipsoid)
+                .map_or(f64::INFINITY, |g| wasserstein2_squared(&g, &t.obs))
+        })
+        .sum();
+    Ok(Refined {
+        ellipsoid,
+        center_covariance,
+        rms_residual_px,
+        rms_w2_px: (w2_sum / n as f64).sqrt(),
+        iterations: fit.iterations,
+        views_used: n,
+    })
+}
+
+/// Iterations each start of the known-dimensions refinement gets before the best is chosen.
+const SCOUT_ITERATIONS: usize = 5;
+
+/// The starts of the known-dimensions refinement: `initial`'s centre and principal axes, with
+/// the known semi-axes (`dims / 2`) in each distinct order along those axes.
+fn known_axis_starts(initial: &Ellipsoid, dims: [f64; 3]) -> Vec<Ellipsoid> {
+    const ORDERS: [[usize; 3]; 6] = [
+        [0, 1, 2],
+        [1, 0, 2],
+        [0, 2, 1],
+        [2, 1, 0],
+        [1, 2, 0],
+        [2, 0, 1],
+    ];
+    let mut starts: Vec<Ellipsoid> = Vec::with_capacity(6);
+    for order in ORDERS {
+        let semi_axes = Vector3::from_fn(|k, _| dims[order[k]] / 2.0);
+        if starts.iter().all(|s| s.semi_axes != semi_axes) {
+            starts.push(Ellipsoid {
+                semi_axes,
+                ..*initial
+            });
+        }
+    }
+    starts
+}
+
+/// `e` with its semi-axes in decreasing order, the orientation's columns permuted with them
+/// (and the last one negated if that made the frame left-handed): the same ellipsoid.
+fn sort_axes(e: &Ellipsoid) -> Ellipsoid {
+    let mut order = [0, 1, 2];
+    order.sort_by(|&i, &j| e.semi_axes[j].total_cmp(&e.semi_axes[i]));
+    let m = e.orientation.matrix();
+    let mut r = Matrix3::from_fn(|row, col| m[(row, order[col])]);
+    if r.determinant() < 0.0 {
+        r.set_column(2, &-r.column(2));
+    }
+    Ellipsoid {
+        semi_axes: Vector3::from_fn(|k, _| e.semi_axes[order[k]]),
+        center: e.center,
+        orientation: Rotation3::from_matrix_unchecked(r),
+    }
+}
+
+/// The outcome of one [`levenberg_marquardt`] run.
+struct Fit {
+    ellipsoid: Ellipsoid,
+    /// The (robust) cost at the optimum.
+    cost: f64,
+    /// The Jacobian of the (scaled) residuals at the optimum (5n × 9; zero columns for fixed
+    /// parameters).
+    j: DMatrix<f64>,
+    iterations: usize,
+    /// Parameters fitted: 9, or 6 when the semi-axes are held.
+    free: usize,
+}
+
+/// The Levenberg–Marquardt loop of [`refine`] from `initial` (which must be in front of every
+/// camera), fitting the first `free` of the 9 parameters (9: all; 6: centre and orientation,
+/// the log semi-axes held at `initial`'s).
+fn levenberg_marquardt(
+    views: &[View],
+    targets: &[Target],
+    initial: &Ellipsoid,
+    free: usize,
+    options: &Options,
+) -> Result<Fit, TriangulationError> {
     let mut base = initial.orientation;
     let mut x = Params::zeros();
     x.fixed_rows_mut::<3>(0).copy_from(&initial.center.coords);
@@ -859,20 +1053,26 @@ pub fn refine(
         x[6 + k] = initial.semi_axes[k].ln();
     }
     let robust = options.robust_scale_px;
-    let mut r = residuals(views, &targets, &ellipsoid_at(&base, &x), robust)
+    let mut r = residuals(views, targets, &ellipsoid_at(&base, &x), robust)
         .ok_or(TriangulationError::NotAnEllipsoid)?;
     let mut cost = r.norm_squared();
-    let mut j = jacobian(views, &targets, &base, &x, &r, robust);
+    let mut j = jacobian(views, targets, &base, &x, &r, robust, free);
     let mut lambda = -1.0; // set from JᵀJ on the first iteration
     let mut iterations = 0;
 
     while iterations < options.max_iterations && cost > 0.0 {
-        let a: SMatrix<f64, 9, 9> = SMatrix::from_iterator((j.transpose() * &j).iter().copied());
+        let mut a: SMatrix<f64, 9, 9> =
+            SMatrix::from_iterator((j.transpose() * &j).iter().copied());
         let g: Params = Params::from_iterator((j.transpose() * &r).iter().copied());
         let diag_max = (0..9).map(|k| a[(k, k)]).fold(0.0, f64::max);
         let finite = a.iter().chain(g.iter()).all(|v| v.is_finite());
         if !finite || !(diag_max > 0.0) || !diag_max.is_finite() {
             break;
+        }
+        // Held parameters: zero rows and columns with g = 0, so their step is exactly 0; a
+        // unit diagonal keeps the damped system positive definite.
+        for k in free..9 {
+            a[(k, k)] = 1.0;
         }
         if lambda < 0.0 {
             lambda = 1e-3;
@@ -896,7 +1096,7 @@ pub fn refine(
                 break;
             }
             let x_new = x + delta;
-            let r_new = residuals(views, &targets, &ellipsoid_at(&base, &x_new), robust);
+            let r_new = residuals(views, targets, &ellipsoid_at(&base, &x_new), robust);
             let cost_new = r_new.as_ref().map_or(f64::INFINITY, |v| v.norm_squared());
             let predicted = -(2.0 * g.dot(&delta) + (delta.transpose() * a * delta)[(0, 0)]);
             if cost_new < cost && predicted > 0.0 {
@@ -921,51 +1121,22 @@ pub fn refine(
         x[5] = 0.0;
         r = r_new;
         cost = cost_new;
-        j = jacobian(views, &targets, &base, &x, &r, robust);
+        j = jacobian(views, targets, &base, &x, &r, robust, free);
         if converged || decrease < options.tolerance {
             break;
         }
     }
-
-    let n = views.len();
-    let dof = (5 * n).saturating_sub(9).max(1) as f64;
-    // With a robust loss, `cost` and `j` are those of the scaled residuals: σ² (JᵀJ)⁻¹ is then
-    // the usual first-order covariance of the M-estimate (views far out count as the few
-    // pixels they are allowed to pull with), and the RMS residual below is the plain one.
-    let sigma2 = cost / dof;
-    let jtj = j.transpose() * &j;
-    let inv = jtj
-        .clone()
-        .cholesky()
-        .map(|c| c.inverse())
-        .or_else(|| jtj.pseudo_inverse(1e-12).ok())
-        .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
-    let center_covariance = Matrix3::from_fn(|r, c| sigma2 * inv[(r, c)]);
-
-    let e = ellipsoid_at(&base, &x);
-    // Canonical form: sorted semi-axes, proper rotation.
-    let ellipsoid = Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(e);
-    let plain_cost = if robust > 0.0 {
-        residuals(views, &targets, &e, 0.0).map_or(f64::INFINITY, |r| r.norm_squared())
-    } else {
-        cost
-    };
-    let rms_residual_px = (plain_cost / n as f64).sqrt();
-    let w2_sum: f64 = views
-        .iter()
-        .zip(&targets)
-        .map(|(v, t)| {
-            project_with(&v.projection, &ellipsoid)
-                .map_or(f64::INFINITY, |g| wasserstein2_squared(&g, &t.obs))
-        })
-        .sum();
-    Ok(Refined {
+    let mut ellipsoid = ellipsoid_at(&base, &x);
+    if free < 9 {
+        // Held axes exactly as given, not through exp(ln a).
+        ellipsoid.semi_axes = initial.semi_axes;
+    }
+    Ok(Fit {
         ellipsoid,
-        center_covariance,
-        rms_residual_px,
-        rms_w2_px: (w2_sum / n as f64).sqrt(),
+        cost,
+        j,
         iterations,
-        views_used: n,
+        free,
     })
 }
 

@@ -23,6 +23,12 @@ fn scenario_files_load() {
     for name in ["approach.yaml", "flyaround.yaml", "tumbling.yaml"] {
         let p = NodeParams::from_file(&config(name)).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(p.image_topic, "/camera/image_raw", "{name}");
+        // The simulator's target is TANGO, whose size the triangulation may then take as known.
+        assert_eq!(
+            p.ellipsoid.options.known_dimensions,
+            Some([0.80, 0.75, 0.32]),
+            "{name}"
+        );
     }
     assert_eq!(
         NodeParams::from_file(&config("approach.yaml"))

@@ -53,3 +53,54 @@ fn too_few_views_is_a_clear_error() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("fewer than --size 5000"));
 }
+
+/// `--known-dimensions` reaches the refinement: with TANGO's true size the control stays
+/// exact; with a wrong one the refined ellipsoid carries it (the size error is the difference)
+/// while the closed form, which does not use it, stays exact.
+#[test]
+fn known_dimensions_are_held_by_the_refinement() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    for (dims, size_error) in [("0.80,0.75,0.32", 0.0), ("1.00,0.75,0.32", 0.1)] {
+        let json = dir.path().join("tri.json");
+        let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+            .args(["triangulate", "--recording"])
+            .arg(root.join("recordings/tumbling.mcap"))
+            .args([
+                "--subsets",
+                "3",
+                "--size",
+                "30",
+                "--known-dimensions",
+                dims,
+                "--json",
+            ])
+            .arg(&json)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{dims}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let refined = &v["all_views_refined"];
+        let size = refined["size_m"].as_f64().unwrap();
+        assert!((size - size_error).abs() < 1e-9, "{dims}: {refined}");
+        assert!(v["all_views_closed_form"]["size_m"].as_f64().unwrap() < 1e-6);
+        if size_error == 0.0 {
+            assert!(refined["position_m"].as_f64().unwrap() < 1e-6, "{refined}");
+        }
+        let held = &v["experiment"]["config"]["options"]["known_dimensions"];
+        assert_eq!(held.as_array().unwrap().len(), 3, "{held}");
+    }
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--recording"])
+        .arg(root.join("recordings/tumbling.mcap"))
+        .args(["--subsets", "0", "--known-dimensions", "0.8,0,0.3"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("known_dimensions"), "{err}");
+}

@@ -533,6 +533,117 @@ fn noise_sweep_grows_smoothly_and_refinement_does_not_hurt() {
     assert!(rows[0][0] < 0.002 && rows[0][1] < 0.002);
 }
 
+const TANGO_DIMS: [f64; 3] = [0.80, 0.75, 0.32];
+
+fn known_size() -> Options {
+    Options {
+        known_dimensions: Some(TANGO_DIMS),
+        ..Options::default()
+    }
+}
+
+/// With the target's dimensions known, the refinement fits centre and orientation only: exact
+/// ellipses give the exact ellipsoid, with exactly the known semi-axes, also from a start whose
+/// two long axes are swapped (TANGO's 0.400 and 0.375 m; another of the refinement's starts).
+#[test]
+fn known_dimensions_recover_exactly_and_undo_an_axis_swap() {
+    for (seed, n) in [(1, 3), (3, 8), (4, 20)] {
+        let (truth, views) = scene(seed, n, 0.0);
+        let r = triangulate(&views, &known_size()).unwrap().refined.unwrap();
+        let err = reconstruction_errors(&r.ellipsoid, &truth);
+        assert!(err.position_m < 1e-6, "n={n}: {err:?}");
+        assert!(err.orientation_deg < 1e-4, "n={n}: {err:?}");
+        assert_eq!(r.ellipsoid.semi_axes, Vector3::new(0.40, 0.375, 0.16));
+        assert!(r.rms_residual_px < 1e-5, "{}", r.rms_residual_px);
+    }
+    let (truth, views) = scene(14, 8, 0.0);
+    // The truth's frame with its first two principal axes exchanged (a proper rotation: the
+    // third axis flips), 2 cm off: the long axes' lengths sit on the wrong directions.
+    let swap = Rotation3::from_matrix_unchecked(Matrix3::new(
+        0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, -1.0,
+    ));
+    let mut start = truth;
+    start.orientation = truth.orientation * swap;
+    start.center += Vector3::new(0.02, -0.01, 0.015);
+    let r = refine(&views, &start, &known_size()).unwrap();
+    let err = reconstruction_errors(&r.ellipsoid, &truth);
+    assert!(
+        err.position_m < 1e-6 && err.orientation_deg < 1e-4,
+        "{err:?}"
+    );
+    // Held axes: the free size would have fitted too, so the swap is what the starts undo.
+    assert_eq!(r.ellipsoid.semi_axes, Vector3::new(0.40, 0.375, 0.16));
+}
+
+/// Knowing the size helps under noise: over a noise sweep the orientation error with the known
+/// dimensions is below that of the 9-parameter refinement (measured: 0.64 → 0.52° at 0.5 px,
+/// 2.49 → 1.70° at 2 px), the centre error about level, and the centre covariance (6 free
+/// parameters) stays finite and calibrated to within a factor of a few.
+#[test]
+fn known_dimensions_lower_the_errors_under_noise() {
+    for sigma in [0.5, 2.0] {
+        let (mut free_pos, mut known_pos, mut free_rot, mut known_rot) =
+            (vec![], vec![], vec![], vec![]);
+        let (mut err2, mut tr) = (0.0, 0.0);
+        for seed in 0..12 {
+            let (truth, views) = scene(4000 + seed, 8, sigma);
+            let free = triangulate(&views, &Options::default())
+                .unwrap()
+                .refined
+                .unwrap();
+            let known = triangulate(&views, &known_size()).unwrap().refined.unwrap();
+            let (f, k) = (
+                reconstruction_errors(&free.ellipsoid, &truth),
+                reconstruction_errors(&known.ellipsoid, &truth),
+            );
+            assert_eq!(known.ellipsoid.semi_axes, Vector3::new(0.40, 0.375, 0.16));
+            assert!(known.center_covariance.iter().all(|v| v.is_finite()));
+            free_pos.push(f.position_m);
+            known_pos.push(k.position_m);
+            free_rot.push(f.orientation_deg);
+            known_rot.push(k.orientation_deg);
+            err2 += (known.ellipsoid.center - truth.center).norm_squared();
+            tr += known.center_covariance.trace();
+        }
+        println!(
+            "sigma {sigma} px: position free {:.5} m, known size {:.5} m | orientation free {:.3}°, known size {:.3}°",
+            mean(&free_pos),
+            mean(&known_pos),
+            mean(&free_rot),
+            mean(&known_rot)
+        );
+        // Unbiased noise on each ellipse hardly moves the centre either way; the orientation,
+        // which the size's freedom lets noise trade against the axes, gains.
+        assert!(mean(&known_pos) < 1.1 * mean(&free_pos), "sigma {sigma}");
+        assert!(mean(&known_rot) < 0.9 * mean(&free_rot), "sigma {sigma}");
+        let ratio = err2 / tr;
+        assert!((0.1..10.0).contains(&ratio), "sigma {sigma}: {ratio}");
+    }
+}
+
+#[test]
+fn invalid_known_dimensions_are_refused() {
+    let (_, views) = scene(5, 6, 0.0);
+    for bad in [
+        [0.8, 0.0, 0.3],
+        [0.8, -0.7, 0.3],
+        [f64::NAN, 0.7, 0.3],
+        [0.8, f64::INFINITY, 0.3],
+    ] {
+        let r = triangulate(
+            &views,
+            &Options {
+                known_dimensions: Some(bad),
+                ..Options::default()
+            },
+        );
+        assert!(
+            matches!(r, Err(TriangulationError::InvalidOptions(_))),
+            "{bad:?}: {r:?}"
+        );
+    }
+}
+
 #[test]
 fn centre_covariance_is_calibrated() {
     // E‖ĉ − c‖² ≈ tr Σ_c over seeds when the noise model holds (here: roughly).

@@ -61,6 +61,11 @@ pub struct TriangulateArgs {
     /// the node's `ellipsoid.robust_scale_px`.
     #[arg(long, default_value_t = Options::default().robust_scale_px)]
     robust_scale_px: f64,
+    /// The target's dimensions (m), known to the estimator: the refinement then holds the
+    /// semi-axes at these and fits centre and orientation only (the node's
+    /// `ellipsoid.known_dimensions`). Usually the same as --dims.
+    #[arg(long, value_parser = super::labels::parse_triple)]
+    known_dimensions: Option<[f64; 3]>,
     /// Keep views whose ellipse leaves the image (truncated Gaussians are biased).
     #[arg(long)]
     keep_truncated: bool,
@@ -192,6 +197,7 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
     let options = Options {
         min_baseline_deg: args.min_baseline_deg,
         robust_scale_px: args.robust_scale_px,
+        known_dimensions: args.known_dimensions,
         ..Options::default()
     };
     println!("{} views", views.len());
