@@ -525,8 +525,9 @@ pub struct Options {
     ///
     /// The paper models the target by an ellipsoid built from its coarse dimensions (§III-A),
     /// so a GNC user usually knows them. With them the refinement holds the semi-axes at these
-    /// values and fits the centre and the orientation only (6 parameters instead of 9): the
-    /// size can no longer absorb ellipse errors that would otherwise move the centre. Which of
+    /// values and fits the centre and the orientation only (6 parameters instead of 9): ellipse
+    /// errors can no longer be traded between axis lengths and axis directions (Table III in
+    /// docs/ACCURACY.md: the orientation error halves with the bundled model's ellipses). Which of
     /// the closed form's principal axes carries which known axis is not known either (with
     /// TANGO's 0.400 and 0.375 m semi-axes noise swaps them), so the refinement starts from
     /// every distinct assignment and keeps the lowest cost (see [`refine`]). The closed form is
@@ -837,9 +838,10 @@ fn jacobian(
 ///
 /// With `options.known_dimensions` the semi-axes are held at the known ones and only the
 /// centre and orientation are fitted (6 parameters). The known semi-axes are put on
-/// `initial`'s principal axes in each distinct order (up to 6), each start is refined, and the
-/// one of lowest cost wins (the first on a tie, so the result is deterministic): an axis swap
-/// of the closed form is then a different start, not a local minimum to be stuck in.
+/// `initial`'s principal axes in each distinct order (up to 6), each start gets 5 iterations,
+/// and the one of lowest cost then runs to convergence (the first on a tie, so the result is
+/// deterministic): an axis swap of the closed form is then a different start, not a local
+/// minimum to be stuck in.
 ///
 /// Damping: Marquardt's scaled `λ diag(JᵀJ)` with Nielsen's update (λ shrinks by up to 3× on a
 /// good step, doubles-and-more on a rejected one); a step is only accepted if it lowers the
