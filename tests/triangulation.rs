@@ -571,7 +571,7 @@ fn known_dimensions_recover_exactly_and_undo_an_axis_swap() {
         err.position_m < 1e-6 && err.orientation_deg < 1e-4,
         "{err:?}"
     );
-    // Held axes: the free size would have fitted too, so the swap is what the starts undo.
+    // The free refinement could rescale the axes instead; held, only another start undoes it.
     assert_eq!(r.ellipsoid.semi_axes, Vector3::new(0.40, 0.375, 0.16));
 }
 
