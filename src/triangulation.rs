@@ -887,9 +887,9 @@ pub fn refine(
         None => levenberg_marquardt(views, &targets, initial, 9, options)?,
         Some(dims) => {
             // Every start gets a few iterations (enough to fall into its basin), and only the
-            // best is run to convergence: with 6 full runs `triangulate` took 7× as long as
-            // with the free refinement on the bench's 50 views, with this 2× (closed form
-            // included; docs/PERFORMANCE.md), and Table III's figures are the same.
+            // best is run to convergence: running every start to convergence cost several
+            // times as much (on a development build), for the same Table III figures; with
+            // this `triangulate` takes 2× the free refinement's time (docs/PERFORMANCE.md).
             let scout = Options {
                 max_iterations: options.max_iterations.min(SCOUT_ITERATIONS),
                 ..*options
@@ -909,11 +909,9 @@ pub fn refine(
                     }
                 }
             }
-            let mut fit = match (best, first_error) {
-                (Some(b), _) => b,
-                (None, Some(e)) => return Err(e),
-                (None, None) => return Err(TriangulationError::NotAnEllipsoid),
-            };
+            // There is always at least one start, so no start at all cannot happen.
+            let mut fit =
+                best.ok_or_else(|| first_error.unwrap_or(TriangulationError::NotAnEllipsoid))?;
             if fit.iterations == scout.max_iterations && options.max_iterations > fit.iterations {
                 let rest = Options {
                     max_iterations: options.max_iterations - fit.iterations,

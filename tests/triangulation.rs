@@ -642,6 +642,19 @@ fn invalid_known_dimensions_are_refused() {
             "{bad:?}: {r:?}"
         );
     }
+    // Dimensions so large that every start reaches behind the cameras (5–15 m away): no start
+    // can be projected, and the first start's error is returned, not a panic or a bogus fit.
+    let r = triangulate(
+        &views,
+        &Options {
+            known_dimensions: Some([40.0, 40.0, 40.0]),
+            ..Options::default()
+        },
+    );
+    assert!(
+        matches!(r, Err(TriangulationError::NotInFront { .. })),
+        "{r:?}"
+    );
 }
 
 #[test]
