@@ -80,6 +80,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 semi_axes: Vector3::new(1.5, 1.0, 0.5),
                 num_views: i as u32 + 1,
                 position_covariance: [0.01, 0.0, 0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.04],
+                orientation_covariance: [0.0025, 0.0, 0.0, 0.0, 0.0025, 0.0, 0.0, 0.0, 0.25],
                 residual: 0.5,
                 baseline_angle: 0.25,
             };

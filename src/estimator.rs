@@ -274,22 +274,34 @@ fn quaternion_of(r: &Rotation3<f64>) -> msgs::Quaternion {
     }
 }
 
-/// The `EllipsoidEstimate` message of an estimate, in `frame_id` (the poses' frame).
-pub fn estimate_message(e: &WindowEstimate, frame_id: &str) -> EllipsoidEstimate {
-    let ellipsoid = e.estimate.ellipsoid();
-    let c: Point3<f64> = ellipsoid.center;
-    let (cov, residual) = match &e.estimate.refined {
-        Some(r) => {
-            let m = r.center_covariance;
-            let mut flat = [0.0; 9];
+/// A 3×3 covariance as a message's row-major `float64[9]`; `None` (no estimate) as element 0
+/// = −1, the other elements 0 (the `sensor_msgs/Imu` convention).
+fn row_major(m: Option<&Matrix3<f64>>) -> [f64; 9] {
+    let mut flat = [0.0; 9];
+    match m {
+        Some(m) => {
             for i in 0..3 {
                 for j in 0..3 {
                     flat[3 * i + j] = m[(i, j)];
                 }
             }
-            (flat, r.rms_w2_px)
         }
-        None => ([0.0; 9], f64::NAN),
+        None => flat[0] = -1.0,
+    }
+    flat
+}
+
+/// The `EllipsoidEstimate` message of an estimate, in `frame_id` (the poses' frame).
+pub fn estimate_message(e: &WindowEstimate, frame_id: &str) -> EllipsoidEstimate {
+    let ellipsoid = e.estimate.ellipsoid();
+    let c: Point3<f64> = ellipsoid.center;
+    let (position_covariance, orientation_covariance, residual) = match &e.estimate.refined {
+        Some(r) => (
+            row_major(Some(&r.center_covariance)),
+            row_major(r.orientation_covariance.as_ref()),
+            r.rms_w2_px,
+        ),
+        None => (row_major(None), row_major(None), f64::NAN),
     };
     EllipsoidEstimate {
         header: Header::new(Time::from_nanos(e.stamp_ns), frame_id),
@@ -307,7 +319,8 @@ pub fn estimate_message(e: &WindowEstimate, frame_id: &str) -> EllipsoidEstimate
             z: ellipsoid.semi_axes.z,
         },
         num_views: e.num_views as u32,
-        position_covariance: cov,
+        position_covariance,
+        orientation_covariance,
         residual,
         baseline_angle: e.estimate.baseline_deg.to_radians(),
     }
@@ -430,6 +443,39 @@ mod tests {
         approx::assert_relative_eq!(marker.scale.x, 0.8, epsilon = 1e-6);
         // No new view: nothing to do.
         assert_eq!(est.maybe_estimate(12_000_000_000).unwrap(), None);
+    }
+
+    /// The covariances reach the message row-major; without the refinement there are none,
+    /// which the message says with element 0 = −1 (not with a zero "perfectly known" matrix).
+    #[test]
+    fn covariances_are_published_or_marked_unknown() {
+        for refine in [true, false] {
+            let mut config = EstimatorConfig {
+                min_interval_ns: 0,
+                ..Default::default()
+            };
+            config.options.refine = refine;
+            let mut est = EllipsoidEstimator::new(config);
+            feed_twelve_views(&mut est);
+            let e = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+            let msg = estimate_message(&e, "target");
+            for cov in [msg.position_covariance, msg.orientation_covariance] {
+                if refine {
+                    // Exact views: a zero residual, so a zero (not unknown) covariance.
+                    assert!(
+                        cov.iter().all(|v| v.is_finite() && v.abs() < 1e-9),
+                        "{cov:?}"
+                    );
+                } else {
+                    assert_eq!(cov, [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+                }
+            }
+        }
+        let m = Matrix3::new(1.0, 2.0, 3.0, 2.0, 5.0, 6.0, 3.0, 6.0, 9.0);
+        assert_eq!(
+            row_major(Some(&m)),
+            [1.0, 2.0, 3.0, 2.0, 5.0, 6.0, 3.0, 6.0, 9.0]
+        );
     }
 
     /// `ellipsoid.known_dimensions` reaches the triangulation: the message carries exactly the

@@ -590,6 +590,14 @@ pub struct Refined {
     /// Covariance of the centre (m²): the centre block of `σ² (JᵀJ)⁻¹` at the optimum, with
     /// `σ² = cost / (5n − 9)` the residual variance (Gauss–Newton / Cramér–Rao approximation).
     pub center_covariance: Matrix3<f64>,
+    /// Covariance of the orientation (rad²): of a small rotation vector `ω` about the axes of
+    /// the poses' frame, the estimate being `exp([ω]ₓ) R` (the rotation block of ROS'
+    /// `PoseWithCovariance`), from the same `σ² (JᵀJ)⁻¹`. `None` when `JᵀJ` is singular in a
+    /// direction with a rotation part: an orientation the views cannot determine (e.g. a
+    /// rotation about an axis of symmetry, where a pseudo-inverse would claim zero variance).
+    /// For TANGO, whose two long axes differ by 6 %, the variance about the short axis is
+    /// the largest by far: the views hardly tell the long axes apart (docs/ACCURACY.md).
+    pub orientation_covariance: Option<Matrix3<f64>>,
     /// `√(Σᵢ ‖rᵢ‖² / n)`: RMS over views of the per-view residual norm (px), see [`refine`].
     pub rms_residual_px: f64,
     /// `√(Σᵢ W2²ᵢ / n)`: RMS over views of the exact Wasserstein-2 distance between the
@@ -599,6 +607,19 @@ pub struct Refined {
     pub iterations: usize,
     /// Number of views in the cost.
     pub views_used: usize,
+}
+
+impl Refined {
+    /// The orientation's 1-σ about each principal axis (degrees, longest axis first): the
+    /// square roots of `uₖᵀ Σ_ω uₖ` for the axis directions `uₖ`; `None` with no covariance.
+    pub fn orientation_sigma_deg(&self) -> Option<[f64; 3]> {
+        let cov = self.orientation_covariance?;
+        let axes = self.ellipsoid.orientation.matrix();
+        Some([0, 1, 2].map(|k| {
+            let u = axes.column(k);
+            u.dot(&(cov * u)).max(0.0).sqrt().to_degrees()
+        }))
+    }
 }
 
 /// The output of [`triangulate`].
@@ -939,15 +960,38 @@ pub fn refine(
     for k in fit.free..9 {
         jtj[(k, k)] = 1.0;
     }
-    let inv = jtj
-        .clone()
-        .cholesky()
-        .map(|c| c.inverse())
+    let chol_inv = jtj.clone().cholesky().map(|c| c.inverse());
+    // An orientation the views cannot determine (a rotation about an axis of symmetry) shows
+    // as a null direction of the fitted block of JᵀJ with a rotation component; finite
+    // differences leave it at rounding level (the exact spheres of the tests: 0 and −2e-18 of
+    // the largest eigenvalue), where Cholesky may or may not fail, so it is checked; TANGO's
+    // weakest direction, the rotation about its short axis, is 3e-4 to 1e-3 of it in the
+    // tests' scenes, far above the 1e-12 threshold.
+    let block = jtj.view((0, 0), (fit.free, fit.free)).into_owned();
+    let eig = block.symmetric_eigen();
+    let largest = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
+    let rotation_unobservable = !(largest.is_finite() && largest > 0.0)
+        || (0..fit.free).any(|k| {
+            eig.eigenvalues[k] <= 1e-12 * largest
+                && eig.eigenvectors.column(k).rows(3, 3).norm() > 0.1
+        });
+    let singular = chol_inv.is_none() || rotation_unobservable;
+    let inv = chol_inv
         .or_else(|| jtj.pseudo_inverse(1e-12).ok())
         .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
     let center_covariance = Matrix3::from_fn(|r, c| sigma2 * inv[(r, c)]);
-
     let e = fit.ellipsoid;
+    // The rotation parameters are body-frame increments, `R exp([δ]ₓ)`, about the final
+    // orientation (the loop re-bases after every step); `R exp([δ]ₓ) = exp([Rδ]ₓ) R`, so the
+    // covariance in the poses' frame is `R C_δ Rᵀ`. A pseudo-inverse would give an unobservable
+    // rotation zero variance, so then there is none.
+    let orientation_covariance = (!singular).then(|| {
+        let body = Matrix3::from_fn(|r, c| sigma2 * inv[(3 + r, 3 + c)]);
+        let rot = e.orientation.matrix();
+        let world = rot * body * rot.transpose();
+        (world + world.transpose()) / 2.0
+    });
+
     // Canonical form: sorted semi-axes, proper rotation (known axes: sorted as they are, so
     // that they come out exactly as given).
     let ellipsoid = if options.known_dimensions.is_some() {
@@ -972,6 +1016,7 @@ pub fn refine(
     Ok(Refined {
         ellipsoid,
         center_covariance,
+        orientation_covariance,
         rms_residual_px,
         rms_w2_px: (w2_sum / n as f64).sqrt(),
         iterations: fit.iterations,
@@ -1214,6 +1259,11 @@ pub struct ReconstructionErrors {
     /// `diag(±1, ±1, ±1)`, det = +1. (With nearly equal axes — TANGO's 0.400 / 0.375 m — noise
     /// can swap the sorted order and the error then jumps towards 90°; that is the metric.)
     pub orientation_deg: f64,
+    /// The orientation error axis by axis (degrees): the angle between each estimated principal
+    /// axis and the true one, longest first, ignoring the axis' sign (`acos |e_i · t_i|`). It
+    /// says which rotation the error is: TANGO's two long axes swapping shows as about 90° on
+    /// the first two with the short axis still pointing right.
+    pub axis_deg: [f64; 3],
     /// `‖a_est − a_true‖₂` over the sorted semi-axes (m). The paper does not define "Size";
     /// this is our choice (the Euclidean norm of the semi-axis differences).
     pub size_m: f64,
@@ -1241,9 +1291,19 @@ pub fn reconstruction_errors(estimate: &Ellipsoid, truth: &Ellipsoid) -> Reconst
                 .to_degrees()
         })
         .fold(f64::INFINITY, f64::min);
+    let (re, rt) = (e.orientation.matrix(), t.orientation.matrix());
+    let axis_deg = [0, 1, 2].map(|i| {
+        re.column(i)
+            .dot(&rt.column(i))
+            .abs()
+            .min(1.0)
+            .acos()
+            .to_degrees()
+    });
     ReconstructionErrors {
         position_m: (e.center - t.center).norm(),
         orientation_deg,
+        axis_deg,
         size_m: (e.semi_axes - t.semi_axes).norm(),
     }
 }
@@ -1276,16 +1336,23 @@ impl ErrorSummary {
         };
         let (pm, pd) = stat(|e| e.position_m);
         let (om, od) = stat(|e| e.orientation_deg);
+        let axes = [
+            stat(|e| e.axis_deg[0]),
+            stat(|e| e.axis_deg[1]),
+            stat(|e| e.axis_deg[2]),
+        ];
         let (sm, sd) = stat(|e| e.size_m);
         Some(Self {
             mean: ReconstructionErrors {
                 position_m: pm,
                 orientation_deg: om,
+                axis_deg: axes.map(|a| a.0),
                 size_m: sm,
             },
             median: ReconstructionErrors {
                 position_m: pd,
                 orientation_deg: od,
+                axis_deg: axes.map(|a| a.1),
                 size_m: sd,
             },
             count: errors.len(),
@@ -1649,5 +1716,35 @@ mod tests {
             0.1f64.to_degrees(),
             epsilon = 1e-9
         );
+    }
+
+    #[test]
+    fn axis_errors_say_which_rotation_it_is() {
+        let t = Ellipsoid::from_dimensions([0.8, 0.6, 0.3]).unwrap();
+        let mut e = t;
+        // 0.1 rad about the short (z) axis: the two long axes turn by it, the short one not at all.
+        e.orientation = Rotation3::from_axis_angle(&Vector3::z_axis(), 0.1);
+        let deg = 0.1f64.to_degrees();
+        let a = reconstruction_errors(&e, &t).axis_deg;
+        assert_relative_eq!(a[0], deg, epsilon = 1e-9);
+        assert_relative_eq!(a[1], deg, epsilon = 1e-9);
+        assert!(a[2] < 1e-6, "{a:?}");
+        // Signs do not count: a half turn about the long axis leaves every axis on its line.
+        e.orientation = Rotation3::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
+        assert!(
+            reconstruction_errors(&e, &t)
+                .axis_deg
+                .iter()
+                .all(|&d| d < 1e-6)
+        );
+        // The long and middle axes swapped (a quarter turn about the short axis): 90° on both,
+        // the short axis right. The total is the quarter turn.
+        e.semi_axes = Vector3::new(0.3, 0.4, 0.15);
+        e.orientation = Rotation3::identity();
+        let err = reconstruction_errors(&e, &t);
+        assert_relative_eq!(err.axis_deg[0], 90.0, epsilon = 1e-6);
+        assert_relative_eq!(err.axis_deg[1], 90.0, epsilon = 1e-6);
+        assert!(err.axis_deg[2] < 1e-6, "{err:?}");
+        assert_relative_eq!(err.orientation_deg, 90.0, epsilon = 1e-6);
     }
 }

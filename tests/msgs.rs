@@ -136,6 +136,7 @@ fn ellipsoid() -> EllipsoidEstimate {
         semi_axes: Vector3::new(1.5, 1.0, 0.5),
         num_views: 4,
         position_covariance: [0.01, 0.0, 0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.03],
+        orientation_covariance: [0.0025, 0.0005, 0.0, 0.0005, 0.004, 0.0, 0.0, 0.0, 0.25],
         residual: 0.75,
         baseline_angle: 0.5,
     }

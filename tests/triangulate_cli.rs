@@ -35,7 +35,29 @@ fn control_recovers_the_true_ellipsoid() {
             "{key}: {}",
             v[key]
         );
+        let axes = v[key]["axis_deg"].as_array().unwrap();
+        assert_eq!(axes.len(), 3);
+        assert!(
+            axes.iter().all(|a| a.as_f64().unwrap() < 1e-4),
+            "{key}: {axes:?}"
+        );
     }
+    // Exact ellipses leave nothing to be uncertain about: the refinement's own 1-σ is ~0.
+    let sigma = v["all_views_refined_orientation_sigma_deg"]
+        .as_array()
+        .unwrap();
+    assert_eq!(sigma.len(), 3);
+    assert!(
+        sigma
+            .iter()
+            .all(|s| (0.0..1e-3).contains(&s.as_f64().unwrap())),
+        "{sigma:?}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("| axes (long / middle / short) |"),
+        "{stdout}"
+    );
     let mean = &v["experiment"]["closed_form"]["mean"];
     assert!(mean["position_m"].as_f64().unwrap() < 1e-6, "{mean}");
     assert_eq!(v["experiment"]["succeeded"], 10);

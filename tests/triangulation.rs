@@ -677,6 +677,110 @@ fn centre_covariance_is_calibrated() {
     assert!((0.1..10.0).contains(&ratio), "{ratio}");
 }
 
+/// The rotation vector `ω` (poses' frame) with `estimate ≈ exp([ω]ₓ) truth`, over the sign
+/// flips of the principal axes (both canonical: sorted axes, proper rotations).
+fn rotation_error(estimate: &Ellipsoid, truth: &Ellipsoid) -> Vector3<f64> {
+    let canon = |e: &Ellipsoid| Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap();
+    let (e, t) = (canon(estimate), canon(truth));
+    [
+        [1.0, 1.0, 1.0],
+        [1.0, -1.0, -1.0],
+        [-1.0, 1.0, -1.0],
+        [-1.0, -1.0, 1.0],
+    ]
+    .iter()
+    .map(|f| {
+        let flip = Rotation3::from_matrix_unchecked(Matrix3::from_diagonal(&Vector3::from(*f)));
+        (e.orientation * flip * t.orientation.inverse()).scaled_axis()
+    })
+    .min_by(|a, b| a.norm().total_cmp(&b.norm()))
+    .unwrap()
+}
+
+#[test]
+fn orientation_covariance_is_calibrated_and_names_the_weak_rotation() {
+    // E‖ω‖² ≈ tr Σ_ω over seeds (as for the centre), with and without the known dimensions;
+    // and for TANGO the variance about the short axis (the two long axes, 6 % apart, trading
+    // places) is the largest, as it is in the errors themselves.
+    for known in [None, Some([0.80, 0.75, 0.32])] {
+        let options = Options {
+            known_dimensions: known,
+            ..Options::default()
+        };
+        let (mut err2, mut tr) = (0.0, 0.0);
+        let (mut short_err2, mut other_err2) = (0.0, 0.0);
+        let (mut short_var, mut other_var) = (0.0, 0.0);
+        for seed in 0..16 {
+            let (truth, views) = scene(2000 + seed, 10, 1.0);
+            let r = triangulate(&views, &options).unwrap().refined.unwrap();
+            let cov = r
+                .orientation_covariance
+                .expect("TANGO's orientation is observable");
+            assert!(cov.iter().all(|v| v.is_finite()), "{cov}");
+            assert!((cov - cov.transpose()).abs().max() <= 1e-12 * cov.abs().max());
+            let w = rotation_error(&r.ellipsoid, &truth);
+            err2 += w.norm_squared();
+            tr += cov.trace();
+            let axes = truth.orientation.matrix();
+            let short = axes.column(2).into_owned();
+            short_err2 += w.dot(&short).powi(2);
+            short_var += (short.transpose() * cov * short)[(0, 0)];
+            for k in 0..2 {
+                let u = axes.column(k).into_owned();
+                other_err2 += w.dot(&u).powi(2) / 2.0;
+                other_var += (u.transpose() * cov * u)[(0, 0)] / 2.0;
+            }
+        }
+        let ratio = err2 / tr;
+        assert!((0.1..10.0).contains(&ratio), "{known:?}: {ratio}");
+        let (_, views) = scene(2000, 10, 1.0);
+        let r = triangulate(&views, &options).unwrap().refined.unwrap();
+        let s = r.orientation_sigma_deg().unwrap();
+        assert!(s[2] > 3.0 * s[0].max(s[1]), "{s:?}");
+        assert!(
+            short_var > 3.0 * other_var,
+            "{known:?}: {short_var} vs {other_var}"
+        );
+        assert!(
+            short_err2 > 3.0 * other_err2,
+            "{known:?}: {short_err2} vs {other_err2}"
+        );
+        eprintln!(
+            "known {known:?}: E|w|^2 / tr = {ratio:.2}; short-axis var {short_var:.3e} (err² {short_err2:.3e}), others {other_var:.3e} ({other_err2:.3e})"
+        );
+    }
+    // Exact ellipses: zero residuals, zero covariance.
+    let (_, views) = scene(2100, 10, 0.0);
+    let r = triangulate(&views, &Options::default())
+        .unwrap()
+        .refined
+        .unwrap();
+    assert!(r.orientation_covariance.unwrap().abs().max() < 1e-12);
+}
+
+#[test]
+fn a_sphere_has_no_orientation_covariance() {
+    // A rotation of a sphere changes no projection: JᵀJ is singular in those columns, and the
+    // refinement says "unknown" rather than a pseudo-inverse's zero variance.
+    let sphere = Ellipsoid::from_dimensions([0.6, 0.6, 0.6])
+        .unwrap()
+        .with_center(Point3::new(0.1, 0.0, -0.1))
+        .unwrap();
+    let mut rng = Rng(77);
+    let poses = poses(&mut rng, &sphere, 8);
+    let views = views_of(&sphere, &poses, 0.0, &mut rng);
+    for known in [None, Some([0.6, 0.6, 0.6])] {
+        let options = Options {
+            known_dimensions: known,
+            ..Options::default()
+        };
+        let r = triangulate(&views, &options).unwrap().refined.unwrap();
+        assert_eq!(r.orientation_covariance, None, "{known:?}");
+        assert!(r.center_covariance.iter().all(|v| v.is_finite()));
+        assert!((r.ellipsoid.center - sphere.center).norm() < 1e-6);
+    }
+}
+
 #[test]
 fn table_iii_control_exact_ellipses() {
     let (truth, views) = scene(3000, 60, 0.0);

@@ -16,7 +16,14 @@ geometry_msgs/Vector3 semi_axes
 uint32 num_views
 
 # Covariance of the centre position, row-major 3x3, m^2 (in the header frame).
+# Element 0 is -1 when there is no estimate of it (the refinement is off), as in sensor_msgs/Imu.
 float64[9] position_covariance
+
+# Covariance of the orientation, row-major 3x3, rad^2: of a small rotation vector about the
+# header frame's x, y, z axes, applied to pose.orientation from the left (the rotation block of
+# geometry_msgs/PoseWithCovariance). Element 0 is -1 when there is no estimate of it (the
+# refinement is off, or the views cannot determine the rotation, e.g. of a sphere).
+float64[9] orientation_covariance
 
 # RMS over the views of the per-view reprojection residual, px.
 float64 residual

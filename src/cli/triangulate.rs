@@ -182,8 +182,8 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
 
 fn row(name: &str, e: &ReconstructionErrors) -> String {
     format!(
-        "| {name} | {:.3e} m | {:.3e}° | {:.3e} m |",
-        e.position_m, e.orientation_deg, e.size_m
+        "| {name} | {:.3e} m | {:.3e}° | {:.3e}° / {:.3e}° / {:.3e}° | {:.3e} m |",
+        e.position_m, e.orientation_deg, e.axis_deg[0], e.axis_deg[1], e.axis_deg[2], e.size_m
     )
 }
 
@@ -203,7 +203,9 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
     println!("{} views", views.len());
     let all = triangulate(&views, &options).context("triangulating all views")?;
     let mut results = serde_json::Map::new();
-    println!("| | position | orientation | size |\n|---|---|---|---|");
+    println!(
+        "| | position | orientation | axes (long / middle / short) | size |\n|---|---|---|---|---|"
+    );
     let closed = reconstruction_errors(&all.closed_form, &truth);
     println!(
         "{}",
@@ -220,6 +222,20 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
             row(&format!("refined, all {} views", views.len()), &refined)
         );
         results.insert("all_views_refined".into(), serde_json::to_value(refined)?);
+        // What the refinement itself says of its orientation, to set beside the error above.
+        if let Some(s) = r.orientation_sigma_deg() {
+            println!(
+                "(refined, all {} views: orientation 1-σ from its covariance {:.3e}° / {:.3e}° / {:.3e}° about the long / middle / short axis)",
+                views.len(),
+                s[0],
+                s[1],
+                s[2]
+            );
+            results.insert(
+                "all_views_refined_orientation_sigma_deg".into(),
+                serde_json::to_value(s)?,
+            );
+        }
     }
     if args.subsets > 0 {
         if views.len() < args.size {

@@ -116,8 +116,11 @@ pub struct EllipsoidEstimate {
     pub semi_axes: Vector3,
     /// Number of views used.
     pub num_views: u32,
-    /// Covariance of the centre, row-major 3×3, m².
+    /// Covariance of the centre, row-major 3×3, m²; element 0 is −1 when unknown.
     pub position_covariance: [f64; 9],
+    /// Covariance of the orientation (rotation vector about the header frame's axes, applied
+    /// from the left), row-major 3×3, rad²; element 0 is −1 when unknown.
+    pub orientation_covariance: [f64; 9],
     /// RMS per-view residual, px.
     pub residual: f64,
     /// Widest angle between the viewing directions used, rad.

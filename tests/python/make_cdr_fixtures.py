@@ -105,6 +105,7 @@ def instances(ts) -> dict[str, object]:
     ellipsoid = T["gaussloc_msgs/msg/EllipsoidEstimate"](
         header=header("world"), pose=pose, semi_axes=T["geometry_msgs/msg/Vector3"](x=1.5, y=1.0, z=0.5),
         num_views=4, position_covariance=f64([0.01, 0.0, 0.0, 0.0, 0.02, 0.0, 0.0, 0.0, 0.03]),
+        orientation_covariance=f64([0.0025, 0.0005, 0.0, 0.0005, 0.004, 0.0, 0.0, 0.0, 0.25]),
         residual=0.75, baseline_angle=0.5,
     )
     return {

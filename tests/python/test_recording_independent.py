@@ -141,6 +141,7 @@ def test_rosbags_anyreader(recording):
         assert ellipsoids[1].pose.position.z == 15.0
         assert ellipsoids[0].header.frame_id == "world"
         assert list(ellipsoids[0].position_covariance)[8] == 0.04
+        assert list(ellipsoids[0].orientation_covariance)[8] == 0.25
 
         for c, t, raw in reader.messages(connections=[conns["/camera/camera_info"]]):
             info = reader.deserialize(raw, c.msgtype)
