@@ -57,10 +57,37 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
     assert_eq!(markers, estimates.len());
     // (The test model's ellipses are mostly huge, hence "truncated" and left out.)
     assert!(estimates.len() >= 3, "{report:?}");
+    let mut with_orientation = 0;
     for e in &estimates {
         assert_eq!(e.header.frame_id, "target");
         assert!(e.num_views >= 3);
+        // Both covariances reach the output as symmetric 3×3 matrices with non-negative
+        // variances; the orientation's may be "unknown" (element 0 = −1, the rest 0).
+        for (name, cov) in [
+            ("position", e.position_covariance),
+            ("orientation", e.orientation_covariance),
+        ] {
+            if name == "orientation" && cov == [-1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0] {
+                continue;
+            }
+            let scale = cov.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            assert!(cov.iter().all(|v| v.is_finite()), "{name}: {cov:?}");
+            assert!([0, 4, 8].iter().all(|&k| cov[k] >= 0.0), "{name}: {cov:?}");
+            for (i, j) in [(0, 1), (0, 2), (1, 2)] {
+                assert!(
+                    (cov[3 * i + j] - cov[3 * j + i]).abs() <= 1e-12 * scale,
+                    "{name}: {cov:?}"
+                );
+            }
+            if name == "orientation" {
+                with_orientation += 1;
+            }
+        }
     }
+    assert!(
+        with_orientation > 0,
+        "no estimate carried an orientation covariance"
+    );
     // Stamps never go backwards.
     assert!(
         estimates
