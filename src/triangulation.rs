@@ -588,7 +588,8 @@ pub struct Refined {
     /// The refined ellipsoid (semi-axes sorted in decreasing order).
     pub ellipsoid: Ellipsoid,
     /// Covariance of the centre (m²): the centre block of `σ² (JᵀJ)⁻¹` at the optimum, with
-    /// `σ² = cost / (5n − 9)` the residual variance (Gauss–Newton / Cramér–Rao approximation).
+    /// `σ² = cost / (5n − p)` the residual variance, `p` the parameters fitted (9, or 6 with
+    /// [`Options::known_dimensions`]) (Gauss–Newton / Cramér–Rao approximation).
     pub center_covariance: Matrix3<f64>,
     /// Covariance of the orientation (rad²): of a small rotation vector `ω` about the axes of
     /// the poses' frame, the estimate being `exp([ω]ₓ) R` (the rotation block of ROS'
