@@ -526,11 +526,12 @@ impl NodeParams {
                     ParamValue::StringArray(v) if v.is_empty() => Vec::new(),
                     _ => return Err(wrong("a double array")),
                 };
-                self.ellipsoid.options.known_dimensions = match v.as_slice() {
+                // The array's shape is this parameter's concern; what makes lengths valid is the
+                // triangulation's (`Options::validate`), checked here before anything is set.
+                let mut options = self.ellipsoid.options;
+                options.known_dimensions = match v.as_slice() {
                     [] => None,
-                    &[a, b, c] if [a, b, c].iter().all(|d| d.is_finite() && *d > 0.0) => {
-                        Some([a, b, c])
-                    }
+                    &[a, b, c] => Some([a, b, c]),
                     _ => {
                         return Err(invalid(
                             &format!("{v:?}"),
@@ -538,6 +539,10 @@ impl NodeParams {
                         ));
                     }
                 };
+                options
+                    .validate()
+                    .map_err(|e| invalid(&format!("{v:?}"), e.to_string()))?;
+                self.ellipsoid.options = options;
             }
             "adaptive_sigmas" => {
                 let d = double()?;

@@ -550,7 +550,9 @@ impl Default for Options {
 }
 
 impl Options {
-    fn validate(&self) -> Result<(), TriangulationError> {
+    /// Checks every option's range ([`TriangulationError::InvalidOptions`] names the first one
+    /// out of it); [`triangulate`], [`refine`] and the node's parameters call it.
+    pub(crate) fn validate(&self) -> Result<(), TriangulationError> {
         if !(self.min_baseline_deg.is_finite() && self.min_baseline_deg >= 0.0) {
             return Err(TriangulationError::InvalidOptions(
                 "min_baseline_deg must be finite and ≥ 0",
@@ -964,10 +966,11 @@ pub fn refine(
     let chol_inv = jtj.clone().cholesky().map(|c| c.inverse());
     // An orientation the views cannot determine (a rotation about an axis of symmetry) shows
     // as a null direction of the fitted block of JᵀJ with a rotation component; finite
-    // differences leave it at rounding level (the exact spheres of the tests: 0 and −2e-18 of
-    // the largest eigenvalue), where Cholesky may or may not fail, so it is checked; TANGO's
-    // weakest direction, the rotation about its short axis, is 3e-4 to 1e-3 of it in the
-    // tests' scenes, far above the 1e-12 threshold.
+    // differences leave its eigenvalue at rounding level (`a_sphere_has_no_orientation_covariance`),
+    // where Cholesky may or may not fail, so it is checked here; a rotation the views do
+    // determine, even TANGO's weak one about its short axis, sits orders of magnitude above
+    // the 1e-12 threshold (`orientation_covariance_is_calibrated_and_names_the_weak_rotation`
+    // would fail otherwise).
     let block = jtj.view((0, 0), (fit.free, fit.free)).into_owned();
     let eig = block.symmetric_eigen();
     let largest = eig.eigenvalues.iter().copied().fold(0.0, f64::max);

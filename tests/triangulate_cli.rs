@@ -1,23 +1,36 @@
 //! `gaussloc triangulate` on a bundled recording with its true ellipses: the control of the
 //! Table III experiment recovers the target's ellipsoid exactly.
 
+use std::ffi::OsStr;
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Output};
 
 use serde_json::Value;
 
-#[test]
-fn control_recovers_the_true_ellipsoid() {
+/// `gaussloc triangulate --recording recordings/tumbling.mcap ARGS…` (the recording's true
+/// ellipses unless ARGS give others).
+fn triangulate_tumbling<I: IntoIterator<Item = S>, S: AsRef<OsStr>>(args: I) -> Output {
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let dir = tempfile::tempdir().unwrap();
-    let json = dir.path().join("tri.json");
-    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+    Command::new(env!("CARGO_BIN_EXE_gaussloc"))
         .args(["triangulate", "--recording"])
         .arg(root.join("recordings/tumbling.mcap"))
-        .args(["--subsets", "10", "--size", "30", "--json"])
-        .arg(&json)
+        .args(args)
         .output()
-        .unwrap();
+        .unwrap()
+}
+
+#[test]
+fn control_recovers_the_true_ellipsoid() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("tri.json");
+    let out = triangulate_tumbling([
+        OsStr::new("--subsets"),
+        OsStr::new("10"),
+        OsStr::new("--size"),
+        OsStr::new("30"),
+        OsStr::new("--json"),
+        json.as_os_str(),
+    ]);
     assert!(
         out.status.success(),
         "{}",
@@ -65,13 +78,7 @@ fn control_recovers_the_true_ellipsoid() {
 
 #[test]
 fn too_few_views_is_a_clear_error() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .args(["triangulate", "--recording"])
-        .arg(root.join("recordings/tumbling.mcap"))
-        .args(["--size", "5000"])
-        .output()
-        .unwrap();
+    let out = triangulate_tumbling(["--size", "5000"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("fewer than --size 5000"));
 }
@@ -81,25 +88,19 @@ fn too_few_views_is_a_clear_error() {
 /// while the closed form, which does not use it, stays exact.
 #[test]
 fn known_dimensions_are_held_by_the_refinement() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let dir = tempfile::tempdir().unwrap();
     for (dims, size_error) in [("0.80,0.75,0.32", 0.0), ("1.00,0.75,0.32", 0.1)] {
         let json = dir.path().join("tri.json");
-        let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-            .args(["triangulate", "--recording"])
-            .arg(root.join("recordings/tumbling.mcap"))
-            .args([
-                "--subsets",
-                "3",
-                "--size",
-                "30",
-                "--known-dimensions",
-                dims,
-                "--json",
-            ])
-            .arg(&json)
-            .output()
-            .unwrap();
+        let out = triangulate_tumbling([
+            OsStr::new("--subsets"),
+            OsStr::new("3"),
+            OsStr::new("--size"),
+            OsStr::new("30"),
+            OsStr::new("--known-dimensions"),
+            OsStr::new(dims),
+            OsStr::new("--json"),
+            json.as_os_str(),
+        ]);
         assert!(
             out.status.success(),
             "{dims}: {}",
@@ -116,12 +117,7 @@ fn known_dimensions_are_held_by_the_refinement() {
         let held = &v["experiment"]["config"]["options"]["known_dimensions"];
         assert_eq!(held.as_array().unwrap().len(), 3, "{held}");
     }
-    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .args(["triangulate", "--recording"])
-        .arg(root.join("recordings/tumbling.mcap"))
-        .args(["--subsets", "0", "--known-dimensions", "0.8,0,0.3"])
-        .output()
-        .unwrap();
+    let out = triangulate_tumbling(["--subsets", "0", "--known-dimensions", "0.8,0,0.3"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("known_dimensions"), "{err}");
