@@ -34,6 +34,7 @@ gaussloc:
       min_baseline_deg: 30.0
       robust_scale_px: 3.0    # Cauchy scale of the refinement (0: least squares)
       known_dimensions: []    # the target's size, m (e.g. [0.80, 0.75, 0.32]): fit centre and orientation only
+      covariance_scale: 1.0   # factor on the estimate's covariances (calibrate with gaussloc triangulate's NEES)
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"
       durability: "volatile"

@@ -282,7 +282,8 @@ pub struct NodeParams {
     /// (50), `ellipsoid.rate` (Hz, 1.0), `ellipsoid.pose_tolerance` (s, 0.005),
     /// `ellipsoid.pose_history` (s, 2.0), `ellipsoid.min_baseline_deg` (30),
     /// `ellipsoid.min_confidence` (0.0), `ellipsoid.robust_scale_px` (3.0),
-    /// `ellipsoid.known_dimensions` (`[]`: estimate the size): the multi-view triangulation.
+    /// `ellipsoid.known_dimensions` (`[]`: estimate the size), `ellipsoid.covariance_scale`
+    /// (1.0): the multi-view triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
 }
@@ -304,6 +305,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.min_confidence",
     "ellipsoid.robust_scale_px",
     "ellipsoid.known_dimensions",
+    "ellipsoid.covariance_scale",
 ];
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
@@ -522,6 +524,18 @@ impl NodeParams {
                     _ => self.ellipsoid.options.min_baseline_deg = d,
                 }
             }
+            "ellipsoid.covariance_scale" => {
+                // What makes a factor valid is the triangulation's (`Options::validate`: > 0).
+                let d = double()?;
+                let options = crate::triangulation::Options {
+                    covariance_scale: d,
+                    ..self.ellipsoid.options
+                };
+                options
+                    .validate()
+                    .map_err(|e| invalid(&d.to_string(), e.to_string()))?;
+                self.ellipsoid.options = options;
+            }
             "ellipsoid.known_dimensions" => {
                 // `[]` (of any element type: YAML cannot tell) = unknown; else 3 lengths, m.
                 let v: Vec<f64> = match value {
@@ -664,6 +678,10 @@ impl NodeParams {
             (
                 "ellipsoid.robust_scale_px".into(),
                 ParamValue::Double(self.ellipsoid.options.robust_scale_px),
+            ),
+            (
+                "ellipsoid.covariance_scale".into(),
+                ParamValue::Double(self.ellipsoid.options.covariance_scale),
             ),
             (
                 "ellipsoid.known_dimensions".into(),
@@ -1129,6 +1147,22 @@ other_node:
         assert!(
             p.set("ellipsoid.robust_scale_px", &ParamValue::Double(-1.0))
                 .is_err()
+        );
+        // The covariance factor: > 0, applied to the triangulation's options.
+        p.set("ellipsoid.covariance_scale", &ParamValue::Double(25.0))
+            .unwrap();
+        assert_eq!(p.ellipsoid.options.covariance_scale, 25.0);
+        for bad in [0.0, -2.0, f64::NAN, f64::INFINITY] {
+            let err = p
+                .set("ellipsoid.covariance_scale", &ParamValue::Double(bad))
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("ellipsoid.covariance_scale"), "{err}");
+        }
+        assert_eq!(p.ellipsoid.options.covariance_scale, 25.0);
+        assert!(
+            p.set("ellipsoid.covariance_scale", &ParamValue::Integer(4))
+                .is_ok_and(|()| p.ellipsoid.options.covariance_scale == 4.0)
         );
         // The known dimensions: `[]` (also as YAML's untyped empty list) or three lengths.
         p.set(

@@ -533,6 +533,15 @@ pub struct Options {
     /// every distinct assignment and keeps the lowest cost (see [`refine`]). The closed form is
     /// unchanged, and so is the reported closed-form ellipsoid.
     pub known_dimensions: Option<[f64; 3]>,
+    /// Factor on every covariance the refinement reports (centre, orientation and their cross
+    /// block; variances, so the standard deviations grow by its square root). Default 1: the
+    /// covariance as the refinement derives it, which assumes the views' ellipse errors to be
+    /// independent. The network's are not (nearby views see the target alike, and a bias
+    /// common to all views cannot show in the residuals at all), so on a recording with
+    /// ground truth `gaussloc triangulate` prints the NEES (see [`nees`]): the mean centre
+    /// NEES over 3 is about the factor that makes the centre's covariance honest there
+    /// (docs/ACCURACY.md: about 25 on the fly-around, 1.4 on the tumbling recording).
+    pub covariance_scale: f64,
 }
 
 impl Default for Options {
@@ -545,6 +554,7 @@ impl Default for Options {
             tolerance: 1e-10,
             robust_scale_px: 3.0,
             known_dimensions: None,
+            covariance_scale: 1.0,
         }
     }
 }
@@ -573,6 +583,11 @@ impl Options {
                 "robust_scale_px must be finite and ≥ 0",
             ));
         }
+        if !(self.covariance_scale.is_finite() && self.covariance_scale > 0.0) {
+            return Err(TriangulationError::InvalidOptions(
+                "covariance_scale must be finite and > 0",
+            ));
+        }
         if let Some(d) = self.known_dimensions
             && !d.iter().all(|v| v.is_finite() && *v > 0.0)
         {
@@ -591,7 +606,8 @@ pub struct Refined {
     pub ellipsoid: Ellipsoid,
     /// Covariance of the centre (m²): the centre block of `σ² (JᵀJ)⁻¹` at the optimum, with
     /// `σ² = cost / (5n − p)` the residual variance, `p` the parameters fitted (9, or 6 with
-    /// [`Options::known_dimensions`]) (Gauss–Newton / Cramér–Rao approximation).
+    /// [`Options::known_dimensions`]) (Gauss–Newton / Cramér–Rao approximation), times
+    /// [`Options::covariance_scale`].
     pub center_covariance: Matrix3<f64>,
     /// Covariance of the orientation (rad²): of a small rotation vector `ω` about the axes of
     /// the poses' frame, the estimate being `exp([ω]ₓ) R` (the rotation block of ROS'
@@ -1003,7 +1019,8 @@ pub fn refine(
     let inv = chol_inv
         .or_else(|| jtj.pseudo_inverse(1e-12).ok())
         .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
-    let center_covariance = Matrix3::from_fn(|r, c| sigma2 * inv[(r, c)]);
+    let cov = inv * (sigma2 * options.covariance_scale);
+    let center_covariance = Matrix3::from_fn(|r, c| cov[(r, c)]);
     let e = fit.ellipsoid;
     // The rotation parameters are body-frame increments, `R exp([δ]ₓ)`, about the final
     // orientation (the loop re-bases after every step); `R exp([δ]ₓ) = exp([Rδ]ₓ) R`, so the
@@ -1011,13 +1028,13 @@ pub fn refine(
     // rotation zero variance, so then there is none.
     let rot = e.orientation.matrix();
     let orientation_covariance = (!singular).then(|| {
-        let body = Matrix3::from_fn(|r, c| sigma2 * inv[(3 + r, 3 + c)]);
+        let body = Matrix3::from_fn(|r, c| cov[(3 + r, 3 + c)]);
         let world = rot * body * rot.transpose();
         (world + world.transpose()) / 2.0
     });
     // ω = R δ, so E[δc ωᵀ] = E[δc δᵀ] Rᵀ.
     let center_orientation_covariance =
-        (!singular).then(|| Matrix3::from_fn(|r, c| sigma2 * inv[(r, 3 + c)]) * rot.transpose());
+        (!singular).then(|| Matrix3::from_fn(|r, c| cov[(r, 3 + c)]) * rot.transpose());
 
     // Canonical form: sorted semi-axes, proper rotation (known axes: sorted as they are, so
     // that they come out exactly as given).
@@ -1336,6 +1353,99 @@ pub fn reconstruction_errors(estimate: &Ellipsoid, truth: &Ellipsoid) -> Reconst
     }
 }
 
+/// The rotation vector `ω` (poses' frame, rad) with `estimate ≈ exp([ω]ₓ) truth`, over the sign
+/// flips of the principal axes (both canonicalised first: sorted axes, proper rotations): the
+/// orientation error in the convention of [`Refined::orientation_covariance`].
+pub fn rotation_error(estimate: &Ellipsoid, truth: &Ellipsoid) -> Vector3<f64> {
+    let canon = |e: &Ellipsoid| Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap_or(*e);
+    let (e, t) = (canon(estimate), canon(truth));
+    (e.aligned_to(&t.orientation).orientation * t.orientation.inverse()).scaled_axis()
+}
+
+/// Normalised estimation errors squared (NEES, the consistency test of a GNC filter's inputs):
+/// the squared Mahalanobis distance of a refined estimate's centre error under its
+/// [`Refined::center_covariance`], and of its [`rotation_error`] under its
+/// [`Refined::orientation_covariance`]. Each averages 3 (its dimension) over estimates when the
+/// covariance is honest; larger means the covariance is too small.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Nees {
+    pub center: f64,
+    /// `None` without an orientation covariance.
+    pub orientation: Option<f64>,
+}
+
+/// [`Nees`] of `refined` against `truth`; `None` when the centre covariance is not invertible,
+/// or when the residuals are at rounding level (exact ellipses, below 1e-9 px RMS): the errors
+/// and the covariance are then both rounding, and their ratio means nothing.
+pub fn nees(refined: &Refined, truth: &Ellipsoid) -> Option<Nees> {
+    if !(refined.rms_residual_px > 1e-9) {
+        return None;
+    }
+    let mahalanobis = |cov: &Matrix3<f64>, e: &Vector3<f64>| {
+        let inv = cov.cholesky()?.inverse();
+        let d = (e.transpose() * inv * e)[(0, 0)];
+        d.is_finite().then_some(d)
+    };
+    let center = mahalanobis(
+        &refined.center_covariance,
+        &(refined.ellipsoid.center - truth.center),
+    )?;
+    let orientation = refined
+        .orientation_covariance
+        .and_then(|c| mahalanobis(&c, &rotation_error(&refined.ellipsoid, truth)));
+    Some(Nees {
+        center,
+        orientation,
+    })
+}
+
+/// Mean and median of the [`Nees`] over the refined subsets of [`reconstruction_experiment`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NeesSummary {
+    pub mean: Nees,
+    pub median: Nees,
+    /// Estimates with a centre NEES / with an orientation NEES.
+    pub count: usize,
+    pub orientation_count: usize,
+}
+
+/// Mean and median of `v` (`None` when empty).
+fn mean_median(mut v: Vec<f64>) -> Option<(f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let mean = v.iter().sum::<f64>() / v.len() as f64;
+    v.sort_by(f64::total_cmp);
+    let k = v.len() / 2;
+    let median = if v.len() % 2 == 1 {
+        v[k]
+    } else {
+        0.5 * (v[k - 1] + v[k])
+    };
+    Some((mean, median))
+}
+
+impl NeesSummary {
+    fn of(values: &[Nees]) -> Option<Self> {
+        let (cm, cd) = mean_median(values.iter().map(|n| n.center).collect())?;
+        let orientation: Vec<f64> = values.iter().filter_map(|n| n.orientation).collect();
+        let orientation_count = orientation.len();
+        let o = mean_median(orientation);
+        Some(Self {
+            mean: Nees {
+                center: cm,
+                orientation: o.map(|o| o.0),
+            },
+            median: Nees {
+                center: cd,
+                orientation: o.map(|o| o.1),
+            },
+            count: values.len(),
+            orientation_count,
+        })
+    }
+}
+
 /// Mean and median of a set of [`ReconstructionErrors`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ErrorSummary {
@@ -1351,16 +1461,7 @@ impl ErrorSummary {
             return None;
         }
         let stat = |f: fn(&ReconstructionErrors) -> f64| {
-            let mut v: Vec<f64> = errors.iter().map(f).collect();
-            let mean = v.iter().sum::<f64>() / v.len() as f64;
-            v.sort_by(f64::total_cmp);
-            let k = v.len() / 2;
-            let median = if v.len() % 2 == 1 {
-                v[k]
-            } else {
-                0.5 * (v[k - 1] + v[k])
-            };
-            (mean, median)
+            mean_median(errors.iter().map(f).collect()).unwrap_or((f64::NAN, f64::NAN))
         };
         let (pm, pd) = stat(|e| e.position_m);
         let (om, od) = stat(|e| e.orientation_deg);
@@ -1428,6 +1529,9 @@ pub struct ExperimentReport {
     pub closed_form: Option<ErrorSummary>,
     /// Errors after refinement (`None` unless `options.refine`).
     pub refined: Option<ErrorSummary>,
+    /// The refined estimates' [`Nees`]: whether their covariances are honest (`None` unless
+    /// `options.refine`, or when no centre covariance was invertible).
+    pub refined_nees: Option<NeesSummary>,
 }
 
 /// SplitMix64 (Steele, Lea & Flood 2014): hand-written rather than `rand`, so that a seed gives
@@ -1486,6 +1590,7 @@ pub fn reconstruction_experiment(
     let mut indices: Vec<usize> = (0..views.len()).collect();
     let mut subset = Vec::with_capacity(config.size);
     let (mut cf_errors, mut ref_errors, mut failed) = (Vec::new(), Vec::new(), 0);
+    let mut ref_nees = Vec::new();
     for _ in 0..config.subsets {
         for k in 0..config.size {
             let pick = k + rng.below(indices.len() - k);
@@ -1498,6 +1603,7 @@ pub fn reconstruction_experiment(
                 cf_errors.push(reconstruction_errors(&est.closed_form, truth));
                 if let Some(r) = &est.refined {
                     ref_errors.push(reconstruction_errors(&r.ellipsoid, truth));
+                    ref_nees.extend(nees(r, truth));
                 }
             }
             Err(_) => failed += 1,
@@ -1509,6 +1615,7 @@ pub fn reconstruction_experiment(
         failed,
         closed_form: ErrorSummary::of(&cf_errors),
         refined: ErrorSummary::of(&ref_errors),
+        refined_nees: NeesSummary::of(&ref_nees),
     })
 }
 

@@ -122,3 +122,56 @@ fn known_dimensions_are_held_by_the_refinement() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("known_dimensions"), "{err}");
 }
+
+/// The NEES (is the covariance honest?) in the output, and `--covariance-scale` dividing it:
+/// with a wrong known size the views cannot all be fitted, so the residuals, the covariance and
+/// the NEES are real; exact ellipses with the true size leave nothing to judge and print none.
+#[test]
+fn nees_is_reported_and_divided_by_the_covariance_scale() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |dims: &str, scale: &str| {
+        let json = dir.path().join(format!("tri-{dims}-{scale}.json"));
+        let out = triangulate_tumbling([
+            OsStr::new("--subsets"),
+            OsStr::new("4"),
+            OsStr::new("--size"),
+            OsStr::new("30"),
+            OsStr::new("--known-dimensions"),
+            OsStr::new(dims),
+            OsStr::new("--covariance-scale"),
+            OsStr::new(scale),
+            OsStr::new("--json"),
+            json.as_os_str(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{dims} {scale}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        (String::from_utf8_lossy(&out.stdout).into_owned(), v)
+    };
+    let (stdout, plain) = run("1.00,0.75,0.32", "1");
+    assert!(stdout.contains("NEES centre"), "{stdout}");
+    let (_, scaled) = run("1.00,0.75,0.32", "4");
+    for key in ["center", "orientation"] {
+        let (a, b) = (
+            plain["all_views_refined_nees"][key].as_f64().unwrap(),
+            scaled["all_views_refined_nees"][key].as_f64().unwrap(),
+        );
+        assert!(a > 0.0 && (a / b - 4.0).abs() < 1e-9, "{key}: {a} {b}");
+    }
+    let nees = &plain["experiment"]["refined_nees"];
+    assert_eq!(nees["count"], 4, "{nees}");
+    assert!(nees["mean"]["center"].as_f64().unwrap() > 0.0, "{nees}");
+
+    let (stdout, exact) = run("0.80,0.75,0.32", "1");
+    assert!(exact.get("all_views_refined_nees").is_none(), "{exact}");
+    assert!(exact["experiment"]["refined_nees"].is_null(), "{exact}");
+    assert!(!stdout.contains("NEES"), "{stdout}");
+
+    let out = triangulate_tumbling(["--subsets", "0", "--covariance-scale", "0"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("covariance_scale"), "{err}");
+}

@@ -3,8 +3,9 @@
 use gaussloc::camera::{Camera, Pose};
 use gaussloc::geometry::{DualConic, Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
 use gaussloc::triangulation::{
-    ExperimentConfig, Options, TriangulationError, View, baseline_angle, reconstruction_errors,
-    reconstruction_experiment, refine, select_views, triangulate, triangulate_closed_form,
+    ExperimentConfig, Options, TriangulationError, View, baseline_angle, nees,
+    reconstruction_errors, reconstruction_experiment, refine, rotation_error, select_views,
+    triangulate, triangulate_closed_form,
 };
 use nalgebra::{Matrix2, Matrix3, Matrix4, Matrix6, Point3, Rotation3, Vector2, Vector3, Vector6};
 
@@ -677,14 +678,6 @@ fn centre_covariance_is_calibrated() {
     assert!((0.1..10.0).contains(&ratio), "{ratio}");
 }
 
-/// The rotation vector `ω` (poses' frame) with `estimate ≈ exp([ω]ₓ) truth`, over the sign
-/// flips of the principal axes (both canonical: sorted axes, proper rotations).
-fn rotation_error(estimate: &Ellipsoid, truth: &Ellipsoid) -> Vector3<f64> {
-    let canon = |e: &Ellipsoid| Ellipsoid::from_dual_quadric(&e.dual_quadric()).unwrap();
-    let (e, t) = (canon(estimate), canon(truth));
-    (e.aligned_to(&t.orientation).orientation * t.orientation.inverse()).scaled_axis()
-}
-
 #[test]
 fn orientation_covariance_is_calibrated_and_names_the_weak_rotation() {
     // E‖ω‖² ≈ tr Σ_ω over seeds (as for the centre), with and without the known dimensions;
@@ -861,6 +854,14 @@ fn table_iii_control_exact_ellipses() {
     assert!(cf.median.position_m <= 1e-6);
     assert!(cf.mean.size_m <= 1e-6 && cf.mean.orientation_deg <= 1e-4);
     assert!(report.refined.is_none());
+    // Refined on exact ellipses: errors and covariance are both rounding, so no NEES.
+    let refined = ExperimentConfig {
+        options: Options::default(),
+        ..config
+    };
+    let r = reconstruction_experiment(&views, &truth, &refined).unwrap();
+    assert!(r.refined.unwrap().mean.position_m <= 1e-6);
+    assert_eq!(r.refined_nees, None);
     // Reproducible, and serialisable.
     let again = reconstruction_experiment(&views, &truth, &config).unwrap();
     assert_eq!(report, again);
@@ -1108,4 +1109,128 @@ fn centre_rotation_cross_covariance_matches_monte_carlo() {
         transposed_miss > 0.3,
         "the scene does not tell the layouts apart ({transposed_miss})"
     );
+}
+
+/// `n` views along a 180° arc of an orbit 8 m from the target (a fly-around), with ellipse
+/// errors that are an AR(1) sequence along the arc: each parameter's error is `ρ` times the
+/// previous view's plus fresh noise, stationary at `sigma` px (as `perturb`'s), so that
+/// neighbouring views err alike, as the network's do.
+fn correlated_arc(seed: u64, n: usize, sigma: f64, rho: f64) -> (Ellipsoid, Vec<View>) {
+    let mut rng = Rng(seed);
+    let truth = tango();
+    let cam = Camera::speed();
+    let (u, v) = (Vector3::new(1.0, 0.2, 0.1).normalize(), Vector3::new(-0.1, 0.3, 1.0));
+    let v = (v - u * u.dot(&v)).normalize();
+    let fresh = (1.0 - rho * rho).sqrt();
+    let mut err = [0.0f64; 5];
+    let views = (0..n)
+        .map(|i| {
+            let phi = std::f64::consts::PI * i as f64 / (n - 1) as f64;
+            let eye = truth.center + (u * phi.cos() + v * phi.sin()) * 8.0;
+            let pose = look_at(eye, truth.center, 0.3 * phi);
+            for e in &mut err {
+                *e = rho * *e + fresh * sigma * rng.normal();
+            }
+            let g = project_ellipsoid(&truth, &cam, &pose).unwrap().to_ellipse();
+            let noisy = Ellipse {
+                center: [g.center[0] + err[0], g.center[1] + err[1]],
+                semi_major: g.semi_major + err[2],
+                semi_minor: g.semi_minor + err[3],
+                angle: g.angle + err[4] / g.semi_major,
+            };
+            View::from_camera(noisy.to_gaussian().unwrap(), &cam, &pose)
+        })
+        .collect();
+    (truth, views)
+}
+
+/// Mean centre and orientation NEES of the refinement over `seeds` correlated arcs.
+fn mean_nees(options: &Options, seeds: u64, rho: f64) -> (f64, f64) {
+    let (mut c, mut o) = (0.0, 0.0);
+    for seed in 0..seeds {
+        let (truth, views) = correlated_arc(4000 + seed, 40, 1.0, rho);
+        let r = triangulate(&views, options).unwrap().refined.unwrap();
+        let n = nees(&r, &truth).expect("an invertible centre covariance");
+        c += n.center / seeds as f64;
+        o += n.orientation.expect("TANGO's orientation is observable") / seeds as f64;
+    }
+    (c, o)
+}
+
+#[test]
+fn nees_tells_an_honest_covariance_from_an_over_confident_one() {
+    // Independent ellipse errors: the refinement's covariance is about honest, NEES ≈ 3 for
+    // centre and orientation (3.5 and 2.5 when written). Errors correlated along the arc
+    // (ρ = 0.9, neighbouring views err alike, as the network's do): the same covariance,
+    // which assumes independent views, is over-confident many times over (50 and 29), and
+    // the NEES says so. `covariance_scale` multiplies every block, so the NEES divide by it
+    // (16, a power of two: to the last bit) and the estimate does not move.
+    let seeds = 24;
+    let independent = mean_nees(&Options::default(), seeds, 0.0);
+    let correlated = mean_nees(&Options::default(), seeds, 0.9);
+    eprintln!("NEES (centre, orientation): ρ 0 {independent:.2?}, ρ 0.9 {correlated:.2?}");
+    assert!((1.5..6.0).contains(&independent.0), "{independent:?}");
+    assert!((1.5..6.0).contains(&independent.1), "{independent:?}");
+    assert!(correlated.0 > 4.0 * independent.0, "{correlated:?}");
+    assert!(correlated.1 > 4.0 * independent.1, "{correlated:?}");
+
+    let (truth, views) = correlated_arc(4100, 40, 1.0, 0.9);
+    let plain = triangulate(&views, &Options::default()).unwrap().refined.unwrap();
+    let scaled = triangulate(
+        &views,
+        &Options {
+            covariance_scale: 16.0,
+            ..Options::default()
+        },
+    )
+    .unwrap()
+    .refined
+    .unwrap();
+    assert_eq!(plain.ellipsoid, scaled.ellipsoid);
+    assert_eq!(scaled.center_covariance, plain.center_covariance * 16.0);
+    assert_eq!(
+        scaled.pose_covariance().unwrap(),
+        plain.pose_covariance().unwrap() * 16.0
+    );
+    let (a, b) = (nees(&plain, &truth).unwrap(), nees(&scaled, &truth).unwrap());
+    assert!((a.center / b.center - 16.0).abs() < 1e-9 * 16.0, "{a:?} {b:?}");
+    let (ao, bo) = (a.orientation.unwrap(), b.orientation.unwrap());
+    assert!((ao / bo - 16.0).abs() < 1e-9 * 16.0, "{a:?} {b:?}");
+
+    // The Table III experiment reports them for every refined subset.
+    let config = ExperimentConfig {
+        subsets: 5,
+        size: 20,
+        seed: 2,
+        options: Options::default(),
+    };
+    let report = reconstruction_experiment(&views, &truth, &config).unwrap();
+    let summary = report.refined_nees.expect("refined subsets have a NEES");
+    assert_eq!(summary.count, report.succeeded);
+    assert_eq!(summary.orientation_count, report.succeeded);
+    assert!(summary.mean.center > 0.0 && summary.median.orientation.unwrap() > 0.0);
+    let closed = ExperimentConfig {
+        options: closed_only(),
+        ..config
+    };
+    assert_eq!(
+        reconstruction_experiment(&views, &truth, &closed)
+            .unwrap()
+            .refined_nees,
+        None
+    );
+
+    for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+        let options = Options {
+            covariance_scale: bad,
+            ..Options::default()
+        };
+        assert!(
+            matches!(
+                triangulate(&views, &options),
+                Err(TriangulationError::InvalidOptions(_))
+            ),
+            "{bad}"
+        );
+    }
 }

@@ -15,7 +15,7 @@ use gaussloc::geometry::Ellipsoid;
 use gaussloc::msgs::{CameraInfo, PoseStamped};
 use gaussloc::recording::RecordingReader;
 use gaussloc::triangulation::{
-    ExperimentConfig, Options, ReconstructionErrors, View, reconstruction_errors,
+    ExperimentConfig, Options, ReconstructionErrors, View, nees, reconstruction_errors,
     reconstruction_experiment, triangulate,
 };
 
@@ -66,6 +66,10 @@ pub struct TriangulateArgs {
     /// `ellipsoid.known_dimensions`). Usually the same as --dims.
     #[arg(long, value_parser = super::labels::parse_triple)]
     known_dimensions: Option<[f64; 3]>,
+    /// Factor on the refinement's covariances (the node's `ellipsoid.covariance_scale`): the
+    /// NEES printed are of the scaled covariance.
+    #[arg(long, default_value_t = Options::default().covariance_scale)]
+    covariance_scale: f64,
     /// Keep views whose ellipse leaves the image (truncated Gaussians are biased).
     #[arg(long)]
     keep_truncated: bool,
@@ -180,6 +184,10 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
     Ok(views)
 }
 
+fn fmt_nees(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".into(), |v| format!("{v:.3}"))
+}
+
 fn row(name: &str, e: &ReconstructionErrors) -> String {
     format!(
         "| {name} | {:.3e} m | {:.3e}° | {:.3e}° / {:.3e}° / {:.3e}° | {:.3e} m |",
@@ -198,6 +206,7 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         min_baseline_deg: args.min_baseline_deg,
         robust_scale_px: args.robust_scale_px,
         known_dimensions: args.known_dimensions,
+        covariance_scale: args.covariance_scale,
         ..Options::default()
     };
     println!("{} views", views.len());
@@ -236,6 +245,15 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
                 serde_json::to_value(s)?,
             );
         }
+        if let Some(n) = nees(r, &truth) {
+            println!(
+                "(refined, all {} views: NEES centre {}, orientation {}; 3 each when the covariance is honest)",
+                views.len(),
+                fmt_nees(Some(n.center)),
+                fmt_nees(n.orientation)
+            );
+            results.insert("all_views_refined_nees".into(), serde_json::to_value(n)?);
+        }
     }
     if args.subsets > 0 {
         if views.len() < args.size {
@@ -261,6 +279,16 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         if let Some(s) = &report.refined {
             println!("{}", row(&label("refined", "mean"), &s.mean));
             println!("{}", row(&label("refined", "median"), &s.median));
+        }
+        if let Some(n) = &report.refined_nees {
+            println!(
+                "(refined, {} subsets: NEES centre mean {} / median {}, orientation mean {} / median {}; honest: mean 3, median 2.37)",
+                n.count,
+                fmt_nees(Some(n.mean.center)),
+                fmt_nees(Some(n.median.center)),
+                fmt_nees(n.mean.orientation),
+                fmt_nees(n.median.orientation)
+            );
         }
         if report.failed > 0 {
             eprintln!(
