@@ -1119,7 +1119,10 @@ fn correlated_arc(seed: u64, n: usize, sigma: f64, rho: f64) -> (Ellipsoid, Vec<
     let mut rng = Rng(seed);
     let truth = tango();
     let cam = Camera::speed();
-    let (u, v) = (Vector3::new(1.0, 0.2, 0.1).normalize(), Vector3::new(-0.1, 0.3, 1.0));
+    let (u, v) = (
+        Vector3::new(1.0, 0.2, 0.1).normalize(),
+        Vector3::new(-0.1, 0.3, 1.0),
+    );
     let v = (v - u * u.dot(&v)).normalize();
     let fresh = (1.0 - rho * rho).sqrt();
     let mut err = [0.0f64; 5];
@@ -1175,7 +1178,10 @@ fn nees_tells_an_honest_covariance_from_an_over_confident_one() {
     assert!(correlated.1 > 4.0 * independent.1, "{correlated:?}");
 
     let (truth, views) = correlated_arc(4100, 40, 1.0, 0.9);
-    let plain = triangulate(&views, &Options::default()).unwrap().refined.unwrap();
+    let plain = triangulate(&views, &Options::default())
+        .unwrap()
+        .refined
+        .unwrap();
     let scaled = triangulate(
         &views,
         &Options {
@@ -1192,8 +1198,14 @@ fn nees_tells_an_honest_covariance_from_an_over_confident_one() {
         scaled.pose_covariance().unwrap(),
         plain.pose_covariance().unwrap() * 16.0
     );
-    let (a, b) = (nees(&plain, &truth).unwrap(), nees(&scaled, &truth).unwrap());
-    assert!((a.center / b.center - 16.0).abs() < 1e-9 * 16.0, "{a:?} {b:?}");
+    let (a, b) = (
+        nees(&plain, &truth).unwrap(),
+        nees(&scaled, &truth).unwrap(),
+    );
+    assert!(
+        (a.center / b.center - 16.0).abs() < 1e-9 * 16.0,
+        "{a:?} {b:?}"
+    );
     let (ao, bo) = (a.orientation.unwrap(), b.orientation.unwrap());
     assert!((ao / bo - 16.0).abs() < 1e-9 * 16.0, "{a:?} {b:?}");
 
