@@ -1209,6 +1209,13 @@ fn nees_tells_an_honest_covariance_from_an_over_confident_one() {
     let (ao, bo) = (a.orientation.unwrap(), b.orientation.unwrap());
     assert!((ao / bo - 16.0).abs() < 1e-9 * 16.0, "{a:?} {b:?}");
 
+    // No NEES without an invertible centre covariance; none for the orientation without one.
+    let mut singular = plain;
+    singular.orientation_covariance = None;
+    assert_eq!(nees(&singular, &truth).unwrap().orientation, None);
+    singular.center_covariance = Matrix3::zeros();
+    assert_eq!(nees(&singular, &truth), None);
+
     // The Table III experiment reports them for every refined subset.
     let config = ExperimentConfig {
         subsets: 5,

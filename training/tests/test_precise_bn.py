@@ -58,3 +58,14 @@ def test_cli_writes_a_checkpoint_that_exports(tiny_run, tmp_path):
     with pytest.raises(SystemExit, match="no such checkpoint"):
         precise_bn.main(["--checkpoint", str(tmp_path / "missing.pt"), "--data", str(tiny_run / "data"),
                          "--out", str(tmp_path / "x.pt")])
+
+
+def test_bad_inputs_are_clear_errors(tiny_run, tmp_path):
+    with pytest.raises(ValueError, match="no BatchNorm"):
+        precise_bn.precise_bn(torch.nn.Sequential(torch.nn.Conv2d(1, 1, 3)), [])
+    model, _ = load_checkpoint_model(tiny_run / "run" / "best.pt")
+    with pytest.raises(ValueError, match="no training images"):
+        precise_bn.precise_bn(model, [])
+    with pytest.raises(SystemExit, match="--images must be"):
+        precise_bn.main(["--checkpoint", str(tiny_run / "run" / "best.pt"), "--data", str(tiny_run / "data"),
+                         "--images", "0", "--out", str(tmp_path / "x.pt")])
