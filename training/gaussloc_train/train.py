@@ -4,6 +4,7 @@
         [--net-size 256x160] [--epochs 30] [--batch-size 8] [--lr 1e-3]
         [--loss w+js|w|js] [--lambda-js 1.0] [--seed 0] [--threads 2]
         [--max-train N] [--resume] [--init OTHER_RUN/best.pt] [--extra-train ROOT2 ...]
+        [--ema-decay 0.999]
 
 Writes RUN_DIR/metrics.jsonl (one line per epoch), RUN_DIR/last.pt after every
 epoch and RUN_DIR/best.pt (lowest validation loss).  ``--resume`` continues
@@ -13,7 +14,11 @@ new run from another run's weights (fine-tuning a longer schedule on top of a
 shorter one); the architecture arguments must match.  ``--extra-train`` adds
 the train split of further data sets (e.g. one rendered with another seed):
 more distinct images rather than more epochs over the same ones, against
-over-fitting; validation stays on ``--data``.  The test split is never read.
+over-fitting; validation stays on ``--data``.  ``--ema-decay`` keeps an exponential
+moving average of the weights and BatchNorm statistics (Polyak averaging): validation,
+best.pt and the checkpoints' ``model`` are then the average's, the weights being trained
+are kept as ``train_model`` (for --resume) and scored in the log as ``raw_val_*``.  The
+test split is never read.
 """
 
 import argparse
@@ -83,8 +88,29 @@ def build_parser() -> argparse.ArgumentParser:
                          "the architecture must match")
     ap.add_argument("--stop-after", type=int, default=None,
                     help="leave after this many epochs in this invocation (time-sliced jobs; --resume to go on)")
+    ap.add_argument("--ema-decay", type=float, default=None, metavar="DECAY",
+                    help="also keep an exponential moving average of the weights, updated after every "
+                         "step with this decay (e.g. 0.999: a horizon of ~1000 steps); it is what "
+                         "validation scores and the checkpoints hold")
     ap.add_argument("--quiet", action="store_true", help="no progress bar")
     return ap
+
+
+def ema_decay(args: argparse.Namespace):
+    """The run's EMA decay, or None; checkpoints from before ``--ema-decay`` existed have none."""
+    decay = getattr(args, "ema_decay", None)
+    if decay is not None and not 0.0 < decay < 1.0:
+        raise SystemExit(f"--ema-decay {decay}: must lie strictly between 0 and 1")
+    return decay
+
+
+def weight_average(model: torch.nn.Module, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """torch's exponential moving average of ``model``: after each step e ← d·e + (1 − d)·w, for
+    the parameters and, with ``use_buffers``, the BatchNorm running statistics too, so that the
+    averaged network is evaluated with statistics that follow its own weights (the first update
+    copies the weights)."""
+    return torch.optim.swa_utils.AveragedModel(
+        model, multi_avg_fn=torch.optim.swa_utils.get_ema_multi_avg_fn(decay), use_buffers=True)
 
 
 def augmentation(args: argparse.Namespace) -> str:
@@ -229,6 +255,10 @@ def run(args: argparse.Namespace) -> Path:
         for key, value in saved.items():
             if key not in RESUME_OVERRIDABLE and getattr(args, key, value) != value:
                 print(f"resume: keeping saved {key}={value!r} (command line said {getattr(args, key)!r})")
+        defaults = build_parser()
+        for key, value in vars(args).items():
+            if key not in saved and key not in RESUME_OVERRIDABLE and value != defaults.get_default(key):
+                print(f"resume: the saved run predates --{key.replace('_', '-')}; ignoring {value!r}")
         args = argparse.Namespace(**{**saved, **{k: getattr(args, k) for k in RESUME_OVERRIDABLE}})
     cfg = vars(args)
 
@@ -253,9 +283,10 @@ def run(args: argparse.Namespace) -> Path:
     else:
         sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=total_steps)
 
+    decay = ema_decay(args)
     start_epoch, best_val = 0, math.inf
     if ckpt is not None:
-        model.load_state_dict(ckpt["model"])
+        model.load_state_dict(ckpt.get("train_model", ckpt["model"]))
         opt.load_state_dict(ckpt["optimizer"])
         sched.load_state_dict(ckpt["scheduler"])
         set_rng_state(ckpt["rng"])
@@ -266,6 +297,14 @@ def run(args: argparse.Namespace) -> Path:
             load_init_weights(model, Path(args.init), cfg)
             print(f"initialised weights from {args.init}")
         (out / "args.json").write_text(json.dumps(cfg, indent=1))
+    ema = None
+    if decay is not None:
+        ema = weight_average(model, decay)
+        if ckpt is not None:
+            if "train_model" not in ckpt:
+                raise SystemExit(f"--resume {last_path}: the run kept no weight average to continue")
+            ema.module.load_state_dict(ckpt["model"])
+            ema.n_averaged.fill_(ckpt["ema_updates"])
     # Drop log lines of epochs that will be (re)computed.
     if log_path.exists():
         kept = [l for l in log_path.read_text().splitlines() if l and json.loads(l)["epoch"] <= start_epoch]
@@ -287,13 +326,17 @@ def run(args: argparse.Namespace) -> Path:
             loss.backward()
             opt.step()
             sched.step()
+            if ema is not None:
+                ema.update_parameters(model)
             k = batch["image"].shape[0]
             sums["loss"] += float(loss.detach()) * k
             sums["w"] += parts["w"] * k
             sums["js"] += parts["js"] * k
             n += k
             bar.set_postfix(loss=f"{sums['loss'] / n:.4f}", w=f"{parts['w']:.4f}", js=f"{parts['js']:.4f}")
-        val = evaluate(model, val_loader, criterion, net_w, net_h, device)
+        # The weights checkpointed (and shipped): the average's when there is one.
+        scored = model if ema is None else ema.module
+        val = evaluate(scored, val_loader, criterion, net_w, net_h, device)
         record = {
             "epoch": epoch + 1,
             "train_loss": sums["loss"] / n,
@@ -304,12 +347,15 @@ def run(args: argparse.Namespace) -> Path:
             "val_js": val["js"],
             "val_iou": val["iou"],
             "lr": sched.get_last_lr()[0],
-            "time_s": time.time() - t0,
         }
+        if ema is not None:
+            raw = evaluate(model, val_loader, criterion, net_w, net_h, device)
+            record.update({f"raw_val_{k}": raw[k] for k in ("loss", "w", "js", "iou")})
+        record["time_s"] = time.time() - t0
         improved = val["loss"] < best_val
         best_val = min(best_val, val["loss"])
         state = {
-            "model": {k: v.cpu() for k, v in model.state_dict().items()},
+            "model": {k: v.cpu() for k, v in scored.state_dict().items()},
             "optimizer": opt.state_dict(),
             "scheduler": sched.state_dict(),
             "epoch": epoch + 1,
@@ -318,6 +364,9 @@ def run(args: argparse.Namespace) -> Path:
             "args": cfg,
             "train_images": len(train_ds),
         }
+        if ema is not None:
+            state["train_model"] = {k: v.cpu() for k, v in model.state_dict().items()}
+            state["ema_updates"] = int(ema.n_averaged)
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
         save_atomic(state, last_path)
