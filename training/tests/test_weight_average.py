@@ -66,7 +66,7 @@ def test_the_average_is_scored_checkpointed_and_resumed(data, tmp_path):
     assert [r["epoch"] for r in lines] == [1, 2]
     assert lines[0]["val_loss"] == pytest.approx(lines[0]["raw_val_loss"], rel=1e-6)  # a copy
     assert lines[1]["val_loss"] != lines[1]["raw_val_loss"]
-    model, ckpt = train.load_checkpoint_model(run / "last.pt")
+    model, _ = train.load_checkpoint_model(run / "last.pt")
     val = GaussDataset(data, "validation", (96, 64), "letterbox", seed=0)
     scored = train.evaluate(model, train.make_loader(val, 8, 0), GaussLoss(1.0, "w+js", "analytic"), 96, 64, "cpu")
     assert scored["loss"] == pytest.approx(lines[1]["val_loss"], rel=1e-5)
@@ -95,3 +95,13 @@ def test_bad_decay_and_resuming_a_run_without_average(data, tmp_path, capsys):
     train.main(args(data, run, "--resume", "--ema-decay", str(DECAY)))
     assert "keeping saved ema_decay=None" in capsys.readouterr().out
     assert "train_model" not in load(run / "last.pt")
+    # A checkpoint from before the option (no ``ema_decay`` in its arguments) says so too.
+    old = tmp_path / "old"
+    train.main(args(data, old, "--stop-after", "1"))
+    ckpt = load(old / "last.pt")
+    del ckpt["args"]["ema_decay"]
+    torch.save(ckpt, old / "last.pt")
+    capsys.readouterr()
+    train.main(args(data, old, "--resume", "--ema-decay", str(DECAY)))
+    assert "the saved run predates --ema-decay; ignoring 0.75" in capsys.readouterr().out
+    assert "train_model" not in load(old / "last.pt")
