@@ -154,7 +154,9 @@ impl Peer {
     }
 
     /// Calls an `rcl_interfaces` service of the node under test (`NODE/SERVICE`), failing
-    /// after 60 s.
+    /// after 90 s. The request is sent again every 5 s until an answer comes: right after
+    /// discovery a request can reach the node before its reply writer has matched this
+    /// client's reply reader, and that answer is lost (seen once on a loaded machine).
     fn call<Req, Resp>(&mut self, node: &str, service: &str, type_name: &str, request: Req) -> Resp
     where
         Req: ros2_client::Message + Clone + 'static,
@@ -174,13 +176,25 @@ impl Peer {
         let peer = &self.node;
         smol::block_on(smol::future::or(
             async {
-                smol::Timer::after(Duration::from_secs(60)).await;
+                smol::Timer::after(Duration::from_secs(90)).await;
                 panic!("no answer from the node's {service} service");
             },
             async {
                 client.wait_for_service(peer).await;
-                let id = client.async_send_request(request).await.unwrap();
-                client.async_receive_response(id).await.unwrap()
+                loop {
+                    let id = client.async_send_request(request.clone()).await.unwrap();
+                    let answer = smol::future::or(
+                        async { Some(client.async_receive_response(id).await.unwrap()) },
+                        async {
+                            smol::Timer::after(Duration::from_secs(5)).await;
+                            None
+                        },
+                    )
+                    .await;
+                    if let Some(answer) = answer {
+                        break answer;
+                    }
+                }
             },
         ))
     }
