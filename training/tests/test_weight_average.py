@@ -74,6 +74,13 @@ def test_the_average_is_scored_checkpointed_and_resumed(data, tmp_path):
     # The export is the average's (export checks the file against the checkpoint's ``model``).
     assert export.export(run / "last.pt", tmp_path / "ema.onnx") < 1e-3
 
+    # A checkpoint whose arguments name an average but which holds none cannot resume it.
+    ckpt = load(run / "last.pt")
+    del ckpt["train_model"]
+    torch.save(ckpt, run / "last.pt")
+    with pytest.raises(SystemExit, match="kept no weight average"):
+        train.main(args(data, run, "--ema-decay", str(DECAY), "--resume"))
+
 
 def test_without_ema_nothing_changes(data, tmp_path):
     """No ``--ema-decay``: the checkpoint holds the trained weights only, the log no raw_val_*."""
