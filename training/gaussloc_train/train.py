@@ -157,7 +157,11 @@ def raster_iou(mu_a, s_a, mu_b, s_b, width: int, height: int) -> float:
     return float(np.logical_and(a, b).sum() / union) if union else 1.0
 
 
-ARCHITECTURE_ARGS = ("encoder", "decoder_channels", "net_size", "resize")
+ARCHITECTURE_ARGS = ("encoder", "decoder_channels")
+# The network is fully convolutional: its weights do not depend on the input size or on how the
+# image is fitted to it, so --init may start a run at another input (fine-tuning at a larger one,
+# "progressive resizing"); the run says so.  --resume keeps its own saved arguments.
+INPUT_ARGS = ("net_size", "resize")
 
 
 def train_dataset(args: argparse.Namespace, net_size: tuple[int, int]) -> torch.utils.data.Dataset:
@@ -203,6 +207,9 @@ def load_init_weights(model: torch.nn.Module, path: Path, cfg: dict) -> None:
     for key in ARCHITECTURE_ARGS:
         if key in saved and str(saved[key]) != str(cfg[key]):
             raise SystemExit(f"--init {path}: checkpoint has {key}={saved[key]!r}, this run {cfg[key]!r}")
+    for key in INPUT_ARGS:
+        if key in saved and str(saved[key]) != str(cfg[key]):
+            print(f"--init {path}: the checkpoint was trained with {key}={saved[key]!r}; this run uses {cfg[key]!r}")
     model.load_state_dict(ckpt["model"])
 
 

@@ -170,6 +170,29 @@ def test_import_onnx_recovers_a_trainable_checkpoint(tiny, tmp_path):
     assert (tmp_path / "ft" / "best.pt").exists()
 
 
+def test_init_at_another_input_size(tiny, tmp_path, capsys):
+    """`--init` takes a checkpoint trained at another input size (the network is fully
+    convolutional: fine-tuning at a larger input), says so, and starts from its weights; another
+    architecture is still refused by name."""
+    out, _ = tiny
+    source = out / "run" / "best.pt"
+    common = ["--data", str(out / "data"), "--init", str(source), "--encoder", TINY_ENCODER,
+              "--epochs", "1", "--batch-size", "4", "--threads", "1", "--quiet", "--no-augment"]
+    # lr 0: the run's weights stay the checkpoint's, so "started from them" is checkable exactly.
+    train.main(common + ["--out", str(tmp_path / "big"), "--decoder-channels", TINY_DECODER_CHANNELS,
+                         "--net-size", "128x96", "--lr", "0"])
+    assert "trained with net_size='96x64'; this run uses '128x96'" in capsys.readouterr().out
+    got = torch.load(tmp_path / "big" / "last.pt", map_location="cpu", weights_only=False)
+    want = torch.load(source, map_location="cpu", weights_only=False)["model"]
+    assert got["args"]["net_size"] == "128x96"
+    for k, v in want.items():
+        if v.is_floating_point() and "running" not in k:  # train mode updates BatchNorm statistics
+            assert torch.equal(got["model"][k], v), k
+    with pytest.raises(SystemExit, match="checkpoint has decoder_channels="):
+        train.main(common + ["--out", str(tmp_path / "other"), "--decoder-channels", "64,32,16,8,8",
+                             "--net-size", "128x96"])
+
+
 def test_import_onnx_refuses_a_contradicting_decoder(tiny, tmp_path):
     from gaussloc_train import import_onnx
 
