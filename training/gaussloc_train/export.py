@@ -1,6 +1,11 @@
 """Export a checkpoint to ONNX for the Rust ``gaussloc`` consumer.
 
     python -m gaussloc_train.export --checkpoint RUN_DIR/best.pt --out models/NAME.onnx
+    python -m gaussloc_train.export --checkpoint RUN_DIR/best.pt --out X.onnx --net-size 288x192
+
+The network is fully convolutional, so ``--net-size`` / ``--resize`` export the same weights for
+another input (sides multiples of 32) than the one they were trained at: a zero-shot check of
+input size before fine-tuning at it.  Such a file also carries ``gaussloc.trained_input``.
 
 Opset 17, IR version <= 10 (what the Rust ort crate's onnxruntime accepts),
 legacy TorchScript exporter, fixed input [1, 1, H, W] named ``image`` and
@@ -18,6 +23,8 @@ import onnxruntime as ort
 import torch
 
 from .data import GRAY_MEAN, GRAY_STD, PIXEL_SCALE
+from .model import check_size
+from .transform import MODES
 from .train import load_checkpoint_model, parse_size
 
 OPSET = 17
@@ -30,10 +37,12 @@ def _floats(values) -> str:
     return ",".join(repr(float(v)) for v in values)
 
 
-def metadata(ckpt: dict) -> dict[str, str]:
+def metadata(ckpt: dict, net_size: str | None = None, resize: str | None = None) -> dict[str, str]:
     args = ckpt["args"]
-    w, h = parse_size(args["net_size"])
-    return {
+    net_size = net_size or args["net_size"]
+    resize = resize or args["resize"]
+    w, h = parse_size(net_size)
+    meta = {
         "gaussloc.format_version": "1",
         "gaussloc.input_name": INPUT_NAME,
         "gaussloc.output_name": OUTPUT_NAME,
@@ -45,7 +54,7 @@ def metadata(ckpt: dict) -> dict[str, str]:
         "gaussloc.pixel_scale": repr(PIXEL_SCALE),
         "gaussloc.mean": _floats(GRAY_MEAN),
         "gaussloc.std": _floats(GRAY_STD),
-        "gaussloc.resize": args["resize"],
+        "gaussloc.resize": resize,
         "gaussloc.output": "logits",
         "gaussloc.encoder": args["encoder"],
         # Not read by the Rust side: lets import_onnx rebuild the network from the file alone.
@@ -54,12 +63,19 @@ def metadata(ckpt: dict) -> dict[str, str]:
         "gaussloc.train_images": str(ckpt["train_images"]),
         "gaussloc.seed": str(args["seed"]),
     }
+    trained = f"{args['net_size']} {args['resize']}"
+    if trained != f"{net_size} {resize}":
+        meta["gaussloc.trained_input"] = trained
+    return meta
 
 
-def export(checkpoint, out, atol: float = 1e-3) -> float:
-    """Write the ONNX file; returns the max |logits_onnx - logits_torch|."""
+def export(checkpoint, out, atol: float = 1e-3, net_size: str | None = None,
+           resize: str | None = None) -> float:
+    """Write the ONNX file; returns the max |logits_onnx - logits_torch|.  ``net_size``
+    ("WxH") and ``resize`` override the checkpoint's input (see the module text)."""
     model, ckpt = load_checkpoint_model(checkpoint)
-    w, h = parse_size(ckpt["args"]["net_size"])
+    w, h = parse_size(net_size or ckpt["args"]["net_size"])
+    check_size(w, h)  # otherwise torch fails deep inside the decoder with a shape mismatch
     x = torch.randn(1, 1, h, w, generator=torch.Generator().manual_seed(0))
 
     out = Path(out)
@@ -71,7 +87,7 @@ def export(checkpoint, out, atol: float = 1e-3) -> float:
     proto = onnx.load(str(out))
     proto.ir_version = min(proto.ir_version, MAX_IR_VERSION)
     del proto.metadata_props[:]
-    for key, value in metadata(ckpt).items():
+    for key, value in metadata(ckpt, net_size and f"{w}x{h}", resize).items():
         proto.metadata_props.add(key=key, value=value)
     onnx.checker.check_model(proto)
     onnx.save(proto, str(out))
@@ -93,8 +109,14 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--checkpoint", required=True)
     ap.add_argument("--out", required=True)
+    ap.add_argument("--net-size", help="input WIDTHxHEIGHT to export at (default: the checkpoint's)")
+    ap.add_argument("--resize", choices=MODES,
+                    help="how the image is fitted to the input (default: the checkpoint's)")
     args = ap.parse_args(argv)
-    diff = export(args.checkpoint, args.out)
+    try:
+        diff = export(args.checkpoint, args.out, net_size=args.net_size, resize=args.resize)
+    except ValueError as e:
+        raise SystemExit(f"error: {e}")
     print(f"wrote {args.out}; onnxruntime vs torch max |diff| on logits = {diff:.3g}")
 
 

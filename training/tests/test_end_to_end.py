@@ -130,6 +130,27 @@ def test_metadata_describes_training_preprocessing(tiny):
     np.testing.assert_allclose(x[None], ds[0]["image"].numpy(), atol=1e-5)
 
 
+def test_export_at_another_input_size(tiny, tmp_path):
+    """`export --net-size` writes the same weights for another input (fully convolutional
+    network): the graph, the metadata and `gaussloc.trained_input` say so, the logits match
+    torch at that size; a size MA-Net cannot take is refused by name."""
+    from gaussloc_train import export
+
+    out, _ = tiny
+    path = tmp_path / "wide.onnx"
+    export.main(["--checkpoint", str(out / "run" / "best.pt"), "--out", str(path),
+                 "--net-size", "128x96", "--resize", "stretch"])
+    meta = {p.key: p.value for p in onnx.load(str(path)).metadata_props}
+    assert set(meta) == METADATA_KEYS | {"gaussloc.trained_input"}
+    assert (meta["gaussloc.input_width"], meta["gaussloc.input_height"]) == ("128", "96")
+    assert meta["gaussloc.resize"] == "stretch" and meta["gaussloc.trained_input"] == "96x64 letterbox"
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    assert sess.get_inputs()[0].shape == [1, 1, 96, 128]
+    with pytest.raises(SystemExit, match="100x64 must be divisible by 32"):
+        export.main(["--checkpoint", str(out / "run" / "best.pt"), "--out", str(tmp_path / "bad.onnx"),
+                     "--net-size", "100x64"])
+
+
 def test_import_onnx_recovers_a_trainable_checkpoint(tiny, tmp_path):
     """The exported file (BatchNorm folded into the convolutions) turns back into a checkpoint
     whose eval-mode output is the original's, whose BatchNorm statistics are those of the
