@@ -2,7 +2,7 @@
 //! prediction scores worse, the Rubino baseline row comes from `silhouette_bbox`.
 
 use std::path::Path;
-use std::process::Command;
+use std::process::{Command, Stdio};
 
 use serde_json::{Value, json};
 
@@ -251,4 +251,32 @@ fn breakdown_rows_by_range_and_background() {
         ],
     );
     assert!(!ok && stderr.contains("--poses"), "{stderr}");
+}
+
+/// `gaussloc evaluate ... | head -1`: a reader that closes the pipe ends the table quietly
+/// (it used to panic in `println!`).
+#[test]
+fn closed_stdout_is_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(
+        &d.join("truth.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("evaluate")
+        .arg("--truth")
+        .arg(d.join("truth.json"))
+        .arg("--pred")
+        .arg(d.join("truth.json"))
+        .args(["--image-size", "200x120"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
 }

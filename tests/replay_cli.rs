@@ -3,20 +3,17 @@
 
 mod common;
 
-use std::process::Command;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 
 use common::{ellipse_image, header, model_path, ort_available};
 use gaussloc::msgs::{GaussianEllipse, Image};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 
-#[test]
-fn replay_command() {
-    if !ort_available() {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let input = dir.path().join("in.mcap");
+/// A 3-frame recording (frame 1 in an unsupported encoding) with ground truth, and a params file.
+fn write_input(dir: &Path) -> (PathBuf, PathBuf) {
+    let input = dir.join("in.mcap");
     let mut w = RecordingWriter::create(&input).unwrap();
     let img = w
         .add_topic::<Image>("/cam/image", &QosSpec::sensor_data())
@@ -41,12 +38,22 @@ fn replay_command() {
         w.write(&gt, i as u64, i as u64, &truth).unwrap();
     }
     w.finish().unwrap();
-    let params = dir.path().join("p.yaml");
+    let params = dir.join("p.yaml");
     std::fs::write(
         &params,
         "gaussloc:\n  ros__parameters:\n    image_topic: /cam/image\n    threads: 1\n",
     )
     .unwrap();
+    (input, params)
+}
+
+#[test]
+fn replay_command() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
     let out = dir.path().join("out.mcap");
     let o = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
         .arg("replay")
@@ -87,4 +94,37 @@ fn replay_command() {
     assert!(
         String::from_utf8_lossy(&o.stderr).contains("model file /nonexistent/model.onnx not found")
     );
+}
+
+/// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
+/// not the replay (it used to panic in `println!`, leaving a truncated MCAP).
+#[test]
+fn closed_stdout_still_writes_the_whole_output() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    let out = dir.path().join("out.mcap");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("replay")
+        .arg(&input)
+        .arg("--output")
+        .arg(&out)
+        .arg("--params-file")
+        .arg(&params)
+        .arg("--model")
+        .arg(model_path("gray_letterbox.onnx"))
+        .arg("--no-progress")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take()); // the reader is gone before the first line
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
+    assert_eq!(RecordingReader::open(&out).unwrap().count(), 2);
 }

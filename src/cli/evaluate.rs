@@ -258,9 +258,9 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             &subsets,
         ));
     }
-    println!("{}", MetricsSummary::markdown_header());
+    outln!("{}", MetricsSummary::markdown_header());
     for (name, summary) in &rows {
-        println!("{}", summary.markdown_row(name));
+        outln!("{}", summary.markdown_row(name));
     }
     if let Some(path) = &args.json {
         let map: serde_json::Map<String, Value> = rows

@@ -1,8 +1,20 @@
 //! Command-line front end (clap). Each subcommand lives in its own file; errors are reported
 //! here, at the binary's edge, with their `anyhow` context chain.
+use std::io::Write;
 use std::process::ExitCode;
+use std::sync::atomic::{AtomicU8, Ordering};
 
 use clap::{Parser, Subcommand};
+
+/// `println!` for the commands' tables and frame lines, through [`stdout_line`].
+macro_rules! outln {
+    () => {
+        $crate::cli::stdout_line(format_args!(""))
+    };
+    ($($arg:tt)*) => {
+        $crate::cli::stdout_line(format_args!($($arg)*))
+    };
+}
 
 mod evaluate;
 mod labels;
@@ -54,10 +66,36 @@ pub fn main() -> ExitCode {
         Command::Predict(a) => predict::run(a),
     };
     match result {
+        Ok(_) if STDOUT_STATE.load(Ordering::Relaxed) == STDOUT_FAILED => ExitCode::FAILURE,
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+const STDOUT_OPEN: u8 = 0;
+const STDOUT_CLOSED: u8 = 1;
+const STDOUT_FAILED: u8 = 2;
+static STDOUT_STATE: AtomicU8 = AtomicU8::new(STDOUT_OPEN);
+
+/// Writes one line to standard output. `println!` panics when the reader has gone
+/// (`gaussloc evaluate ... | head`); a closed pipe only means nobody wants more lines, so the rest
+/// are dropped and the command carries on (a replay still writes its whole output MCAP). Any
+/// other write error (a full disk behind `>`) is reported once, and the command then exits
+/// non-zero, its other outputs written.
+pub(crate) fn stdout_line(line: std::fmt::Arguments) {
+    if STDOUT_STATE.load(Ordering::Relaxed) != STDOUT_OPEN {
+        return;
+    }
+    let mut out = std::io::stdout().lock();
+    if let Err(e) = writeln!(out, "{line}").and_then(|()| out.flush()) {
+        if e.kind() == std::io::ErrorKind::BrokenPipe {
+            STDOUT_STATE.store(STDOUT_CLOSED, Ordering::Relaxed);
+        } else {
+            STDOUT_STATE.store(STDOUT_FAILED, Ordering::Relaxed);
+            eprintln!("error: writing to standard output: {e}");
         }
     }
 }

@@ -88,7 +88,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 if f.result.is_err() {
                     eprintln!("{}", frame_line(f));
                 } else {
-                    println!("{}", frame_line(f));
+                    outln!("{}", frame_line(f));
                 }
             });
         }
@@ -120,9 +120,9 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         );
     }
     if let Some((summary, unevaluated)) = &report.metrics {
-        println!();
-        println!("{}", MetricsSummary::markdown_header());
-        println!("{}", summary.markdown_row("gaussloc"));
+        outln!();
+        outln!("{}", MetricsSummary::markdown_header());
+        outln!("{}", summary.markdown_row("gaussloc"));
         if *unevaluated > 0 {
             eprintln!("{unevaluated} matched pairs could not be evaluated (degenerate ellipse)");
         }

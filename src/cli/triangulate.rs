@@ -209,14 +209,14 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         covariance_scale: args.covariance_scale,
         ..Options::default()
     };
-    println!("{} views", views.len());
+    outln!("{} views", views.len());
     let all = triangulate(&views, &options).context("triangulating all views")?;
     let mut results = serde_json::Map::new();
-    println!(
+    outln!(
         "| | position | orientation | axes (long / middle / short) | size |\n|---|---|---|---|---|"
     );
     let closed = reconstruction_errors(&all.closed_form, &truth);
-    println!(
+    outln!(
         "{}",
         row(&format!("closed form, all {} views", views.len()), &closed)
     );
@@ -226,14 +226,14 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
     );
     if let Some(r) = &all.refined {
         let refined = reconstruction_errors(&r.ellipsoid, &truth);
-        println!(
+        outln!(
             "{}",
             row(&format!("refined, all {} views", views.len()), &refined)
         );
         results.insert("all_views_refined".into(), serde_json::to_value(refined)?);
         // What the refinement itself says of its orientation, to set beside the error above.
         if let Some(s) = r.orientation_sigma_deg() {
-            println!(
+            outln!(
                 "(refined, all {} views: orientation 1-σ from its covariance {:.3e}° / {:.3e}° / {:.3e}° about the long / middle / short axis)",
                 views.len(),
                 s[0],
@@ -246,7 +246,7 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
             );
         }
         if let Some(n) = nees(r, &truth) {
-            println!(
+            outln!(
                 "(refined, all {} views: NEES centre {}, orientation {}; 3 each when the covariance is honest)",
                 views.len(),
                 fmt_nees(Some(n.center)),
@@ -273,15 +273,15 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
             )
         };
         if let Some(s) = &report.closed_form {
-            println!("{}", row(&label("closed form", "mean"), &s.mean));
-            println!("{}", row(&label("closed form", "median"), &s.median));
+            outln!("{}", row(&label("closed form", "mean"), &s.mean));
+            outln!("{}", row(&label("closed form", "median"), &s.median));
         }
         if let Some(s) = &report.refined {
-            println!("{}", row(&label("refined", "mean"), &s.mean));
-            println!("{}", row(&label("refined", "median"), &s.median));
+            outln!("{}", row(&label("refined", "mean"), &s.mean));
+            outln!("{}", row(&label("refined", "median"), &s.median));
         }
         if let Some(n) = &report.refined_nees {
-            println!(
+            outln!(
                 "(refined, {} subsets: NEES centre mean {} / median {}, orientation mean {} / median {}; honest: mean 3, median 2.37)",
                 n.count,
                 fmt_nees(Some(n.mean.center)),
