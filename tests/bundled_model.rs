@@ -28,7 +28,7 @@ fn bundled_model_metadata() {
     }
     let m = Model::load(bundled(), &InferenceOptions::default()).unwrap();
     let s = m.spec();
-    assert_eq!((s.width, s.height), (256, 160));
+    assert_eq!((s.width, s.height), (288, 192));
     assert_eq!(s.color, ColorMode::Gray);
     assert_eq!(s.output, OutputKind::Logits);
     assert_eq!(s.resize, ResizeMode::Letterbox);

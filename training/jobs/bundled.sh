@@ -17,7 +17,9 @@ EPOCHS="${EPOCHS:-3}"
 # STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
 # sessions 9, 10, 12 and 13 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; sessions
 # 12 and 13 without augmentation, which had held the model back: docs/ACCURACY.md, "Training without
-# augmentation").
+# augmentation"; session 21 one at a larger input, 288x192, with weight averaging: "A larger input").
+# A stage's --net-size overrides NET_ARGS' (the network is fully convolutional; --init takes the
+# previous stage's weights at any input size), and the last stage's is the bundled model's.
 # (Sessions 5 and 8 started a stage from the shipped ONNX file through gaussloc_train.import_onnx, as no
 # checkpoint had survived; from scratch this script chains the checkpoints instead: models/README.md.)
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
@@ -30,7 +32,8 @@ runs/bundled-ft7 4 1e-4 7 js
 runs/bundled-ft8 8 1e-4 8 js
 runs/bundled-ft9 8 1e-4 9 js
 runs/bundled-ft10 8 1e-4 10 js --no-augment
-runs/bundled-ft11 8 1e-4 11 js --no-augment}"
+runs/bundled-ft11 8 1e-4 11 js --no-augment
+runs/bundled-ft12 2 1e-4 19 js --no-augment --ema-decay 0.999 --net-size 288x192}"
 DATA="$DATA" training/jobs/data.sh
 
 .venv/bin/python -m gaussloc_train.train --data "$DATA" --out "$RUN" "${NET_ARGS[@]}" "${STAGE1_ARGS[@]}" \

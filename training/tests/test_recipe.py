@@ -1,6 +1,8 @@
 """The job scripts' shared recipe (training/jobs/recipe.sh) is valid for the trainer and
 describes the network that models/gaussloc.onnx actually is."""
 
+import re
+import shlex
 import subprocess
 from pathlib import Path
 
@@ -33,9 +35,20 @@ def test_recipe_parses_for_every_stage():
     assert first.batch_size == later.batch_size and first.lambda_js == later.lambda_js
 
 
+def last_stage() -> list[str]:
+    """The last line of bundled.sh's STAGES, split into words ("run epochs lr seed loss
+    [train.py options]"): the stage whose export is the bundled model."""
+    text = (ROOT / "training/jobs/bundled.sh").read_text()
+    block = re.search(r'STAGES="\$\{STAGES-(.*?)\}"', text, re.S).group(1)
+    return shlex.split([l for l in block.splitlines() if l.strip()][-1])
+
+
 def test_recipe_is_the_bundled_network():
     meta = {p.key: p.value for p in onnx.load(str(ROOT / "models/gaussloc.onnx"), load_external_data=False).metadata_props}
-    args = parse("NET_ARGS", "STAGE1_ARGS")
+    argv = ["--data", "d", "--out", "o"] + recipe_array("NET_ARGS") + recipe_array("STAGE_ARGS")
+    stage = last_stage()
+    args = train.build_parser().parse_args(argv + stage[5:])
+    assert (stage[3], stage[4]) == (meta["gaussloc.seed"], meta["gaussloc.loss"])
     assert args.encoder == meta["gaussloc.encoder"]
     assert args.decoder_channels == meta["gaussloc.decoder_channels"]
     assert args.net_size == f'{meta["gaussloc.input_width"]}x{meta["gaussloc.input_height"]}'
