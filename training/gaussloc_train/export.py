@@ -4,8 +4,8 @@
     python -m gaussloc_train.export --checkpoint RUN_DIR/best.pt --out X.onnx --net-size 288x192
 
 The network is fully convolutional, so ``--net-size`` / ``--resize`` export the same weights for
-another input (sides multiples of 32) than the one they were trained at: a zero-shot check of
-input size before fine-tuning at it.  Such a file also carries ``gaussloc.trained_input``.
+an input other than the one they were trained at (sides multiples of 32): a zero-shot check of
+an input size before fine-tuning at it.  Such a file also carries ``gaussloc.trained_input``.
 
 Opset 17, IR version <= 10 (what the Rust ort crate's onnxruntime accepts),
 legacy TorchScript exporter, fixed input [1, 1, H, W] named ``image`` and
