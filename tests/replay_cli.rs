@@ -47,6 +47,21 @@ fn write_input(dir: &Path) -> (PathBuf, PathBuf) {
     (input, params)
 }
 
+/// `gaussloc replay INPUT --output OUT` with the params file and the test fixture model.
+fn replay_to(input: &Path, params: &Path, out: &Path) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_gaussloc"));
+    c.arg("replay")
+        .arg(input)
+        .arg("--output")
+        .arg(out)
+        .arg("--params-file")
+        .arg(params)
+        .arg("--model")
+        .arg(model_path("gray_letterbox.onnx"))
+        .arg("--no-progress");
+    c
+}
+
 #[test]
 fn replay_command() {
     if !ort_available() {
@@ -55,18 +70,7 @@ fn replay_command() {
     let dir = tempfile::tempdir().unwrap();
     let (input, params) = write_input(dir.path());
     let out = dir.path().join("out.mcap");
-    let o = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .arg("replay")
-        .arg(&input)
-        .arg("--output")
-        .arg(&out)
-        .arg("--params-file")
-        .arg(&params)
-        .arg("--model")
-        .arg(model_path("gray_letterbox.onnx"))
-        .arg("--no-progress")
-        .output()
-        .unwrap();
+    let o = replay_to(&input, &params, &out).output().unwrap();
     let (stdout, stderr) = (
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr),
@@ -106,16 +110,7 @@ fn closed_stdout_still_writes_the_whole_output() {
     let dir = tempfile::tempdir().unwrap();
     let (input, params) = write_input(dir.path());
     let out = dir.path().join("out.mcap");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .arg("replay")
-        .arg(&input)
-        .arg("--output")
-        .arg(&out)
-        .arg("--params-file")
-        .arg(&params)
-        .arg("--model")
-        .arg(model_path("gray_letterbox.onnx"))
-        .arg("--no-progress")
+    let mut child = replay_to(&input, &params, &out)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
