@@ -16,14 +16,18 @@ fn row(name: &str, cx: f64, a: f64, b: f64) -> Value {
            "bbox": [cx - a, 60.0 - b, cx + a, 60.0 + b]})
 }
 
-fn evaluate(dir: &Path, extra: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .arg("evaluate")
+/// `gaussloc evaluate --truth DIR/truth.json EXTRA...`.
+fn evaluate_command(dir: &Path, extra: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_gaussloc"));
+    c.arg("evaluate")
         .arg("--truth")
         .arg(dir.join("truth.json"))
-        .args(extra)
-        .output()
-        .unwrap();
+        .args(extra);
+    c
+}
+
+fn evaluate(dir: &Path, extra: &[&str]) -> (bool, String, String) {
+    let out = evaluate_command(dir, extra).output().unwrap();
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -253,23 +257,25 @@ fn breakdown_rows_by_range_and_background() {
     assert!(!ok && stderr.contains("--poses"), "{stderr}");
 }
 
+/// A truth file scored against itself: one table row on standard output.
+fn self_scored(dir: &Path) -> Command {
+    write(
+        &dir.join("truth.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    let truth = dir.join("truth.json");
+    evaluate_command(
+        dir,
+        &["--pred", truth.to_str().unwrap(), "--image-size", "200x120"],
+    )
+}
+
 /// `gaussloc evaluate ... | head -1`: a reader that closes the pipe ends the table quietly
 /// (it used to panic in `println!`).
 #[test]
 fn closed_stdout_is_not_a_panic() {
     let dir = tempfile::tempdir().unwrap();
-    let d = dir.path();
-    write(
-        &d.join("truth.json"),
-        &json!([row("a.png", 100.0, 40.0, 20.0)]),
-    );
-    let mut child = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
-        .arg("evaluate")
-        .arg("--truth")
-        .arg(d.join("truth.json"))
-        .arg("--pred")
-        .arg(d.join("truth.json"))
-        .args(["--image-size", "200x120"])
+    let mut child = self_scored(dir.path())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -278,5 +284,22 @@ fn closed_stdout_is_not_a_panic() {
     let o = child.wait_with_output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+}
+
+/// Any other failure to write the table (here a full device) is an error, named, not a panic.
+#[test]
+fn unwritable_stdout_fails_the_command() {
+    let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") else {
+        return; // not Linux
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let o = self_scored(dir.path()).stdout(full).output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("error: writing to standard output"),
+        "{stderr}"
+    );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
