@@ -101,7 +101,7 @@ fn replay_command() {
 }
 
 /// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
-/// not the replay (it used to panic in `println!`, leaving a truncated MCAP).
+/// not the replay (it used to panic in `println!`, ending the replay mid-recording).
 #[test]
 fn closed_stdout_still_writes_the_whole_output() {
     if !ort_available() {
