@@ -22,6 +22,7 @@ gaussloc:
     truncation_aware: true
     adaptive_sigmas: 0.0  # distractor-robust moments: weight width in σ (0: off; 2 where a distractor is likely)
     flip_average: false   # test-time flip averaging (twice the inference time; a small accuracy gain)
+    ellipse_calibration: true  # the model's shape-bias correction, where it carries one (docs/NODE.md)
     marker_depth: 10.0
     ellipsoid:            # multi-view triangulation (docs/NODE.md)
       enabled: true

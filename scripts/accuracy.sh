@@ -25,12 +25,19 @@ mkdir -p "$OUT"
     --out "$OUT/pred_test_adaptive_flip.json"
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
     --out "$OUT/pred_test_plain.json"
+# Without the model's ellipse calibration (E-DSNT's Gaussians as extracted), and the
+# calibration refitted on the validation split (it prints that split before and after).
+"$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-ellipse-calibration \
+    --out "$OUT/pred_test_uncalibrated.json"
+"$BIN" calibrate --data "$DATA" --split validation --model "$MODEL" --threads 1 \
+    --out "$OUT/ellipse_calibration.json" | tee "$OUT/calibration_validation.md"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
     --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
     --pred "$OUT/pred_test_adaptive.json" --name "Ours (bundled model), + adaptive moments" \
     --pred "$OUT/pred_test_flip.json" --name "Ours (bundled model), + flip averaging" \
     --pred "$OUT/pred_test_adaptive_flip.json" --name "Ours (bundled model), + adaptive + flip" \
     --pred "$OUT/pred_test_plain.json" --name "Ours (bundled model), plain E-DSNT" \
+    --pred "$OUT/pred_test_uncalibrated.json" --name "Ours (bundled model), without the ellipse calibration" \
     --poses "$DATA/test.json" --rubino-ellipse-box --json "$OUT/table.json" | tee "$OUT/table.md"
 # The same model's rows by range and by background (where it fails: docs/ACCURACY.md).
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
@@ -40,6 +47,7 @@ mkdir -p "$OUT"
     --json "$OUT/breakdown.json" | grep -v '^| Rubino' | tee "$OUT/breakdown.md"
 printf '/**:\n  ros__parameters:\n    adaptive_sigmas: 2.0\n' > "$OUT/adaptive.yaml"
 printf '/**:\n  ros__parameters:\n    adaptive_sigmas: 2.0\n    flip_average: true\n' > "$OUT/adaptive_flip.yaml"
+printf '/**:\n  ros__parameters:\n    ellipse_calibration: false\n' > "$OUT/uncalibrated.yaml"
 
 # Figure: predicted (red) vs true (green) ellipses.
 .venv/bin/python training/tools/ellipse_figure.py --data "$DATA" --split test \
@@ -59,6 +67,13 @@ for s in flyaround tumbling; do
     # With the target's dimensions known (the refinement fits centre and orientation only).
     "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32 \
         --subsets 200 --size 50 --json "$OUT/tri_${s}_model_known.json" | tee "$OUT/tri_${s}_model_known.md" || true
+    # Without the ellipse calibration.
+    "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/uncalibrated.yaml" \
+        -o "$OUT/$s.uncalibrated.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_uncalibrated.md"
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap" \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_uncalibrated.json" | tee "$OUT/tri_${s}_model_uncalibrated.md" || true
+    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32 \
+        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_uncalibrated_known.json" | tee "$OUT/tri_${s}_model_uncalibrated_known.md" || true
     # With the adaptive moments.
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive.yaml" \
         -o "$OUT/$s.adaptive.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive.md"

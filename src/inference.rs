@@ -43,6 +43,7 @@ use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
+use crate::calibration::{self, EllipseCalibration};
 use crate::transform::ResizeMode;
 
 /// The default location of the bundled model, relative to the repository (or working directory).
@@ -223,6 +224,9 @@ pub struct ModelSpec {
     pub resize: ResizeMode,
     /// Logits or probabilities.
     pub output: OutputKind,
+    /// The shape-bias correction fitted for this model (optional key
+    /// `gaussloc.ellipse_calibration`, [`crate::calibration`]); `None`: the model has none.
+    pub ellipse_calibration: Option<EllipseCalibration>,
     /// All `metadata_props` (including the informational keys).
     pub metadata: BTreeMap<String, String>,
 }
@@ -252,7 +256,9 @@ impl ModelSpec {
     /// ("gray" | "rgb", consistent with the channels), `gaussloc.layout` (= "NCHW"),
     /// `gaussloc.pixel_scale` (> 0), `gaussloc.mean`, `gaussloc.std` (comma-separated, one per
     /// channel, std > 0), `gaussloc.resize` ("letterbox" | "stretch"), `gaussloc.output`
-    /// ("logits" | "probabilities"). Other keys are kept in [`ModelSpec::metadata`].
+    /// ("logits" | "probabilities"). Optional: `gaussloc.ellipse_calibration`
+    /// ([`crate::calibration`]; present but unreadable is an error, as for the others). Other
+    /// keys are kept in [`ModelSpec::metadata`].
     ///
     /// ```
     /// # use std::collections::BTreeMap;
@@ -401,6 +407,13 @@ impl ModelSpec {
                 ));
             }
         };
+        let ellipse_calibration = match meta.get(calibration::METADATA_KEY) {
+            None => None,
+            Some(v) => Some(
+                EllipseCalibration::from_json(v)
+                    .map_err(|e| invalid(calibration::METADATA_KEY, v, &e.to_string()))?,
+            ),
+        };
         Ok(Self {
             input_name,
             output_name,
@@ -412,6 +425,7 @@ impl ModelSpec {
             std,
             resize,
             output,
+            ellipse_calibration,
             metadata: meta.clone(),
         })
     }

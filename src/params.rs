@@ -267,6 +267,10 @@ pub struct NodeParams {
     /// `flip_average` (default false): also run the network on the mirrored image and average
     /// the two outputs (test-time augmentation; twice the inference time).
     pub flip_average: bool,
+    /// `ellipse_calibration` (default true): apply the model's ellipse calibration, where it
+    /// carries one (the correction of its shape bias, [`crate::calibration`]); false: E-DSNT's
+    /// Gaussian as extracted.
+    pub ellipse_calibration: bool,
     /// `marker_depth` (default 10.0 m): distance of the marker's ellipse from the camera.
     pub marker_depth: f64,
     /// `ground_truth_topic` (default `/gaussloc/ground_truth`): replay only, for metrics.
@@ -296,6 +300,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "truncation_aware",
     "adaptive_sigmas",
     "flip_average",
+    "ellipse_calibration",
     "marker_depth",
     "ellipsoid.rate",
     "ellipsoid.max_views",
@@ -337,6 +342,7 @@ impl Default for NodeParams {
             truncation_aware: true,
             adaptive_sigmas: crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS,
             flip_average: false,
+            ellipse_calibration: true,
             marker_depth: 10.0,
             ground_truth_topic: "/gaussloc/ground_truth".into(),
             ellipsoid_topic: "/gaussloc/ellipsoid".into(),
@@ -483,6 +489,7 @@ impl NodeParams {
             "confidence" => self.confidence = boolean()?,
             "truncation_aware" => self.truncation_aware = boolean()?,
             "flip_average" => self.flip_average = boolean()?,
+            "ellipse_calibration" => self.ellipse_calibration = boolean()?,
             "ellipsoid_topic" => self.ellipsoid_topic = topic()?,
             "ellipsoid_marker_topic" => self.ellipsoid_marker_topic = topic()?,
             "ellipsoid_pose_topic" => self.ellipsoid_pose_topic = topic()?,
@@ -593,6 +600,7 @@ impl NodeParams {
             truncation_aware: self.truncation_aware,
             adaptive_sigmas: self.adaptive_sigmas,
             flip_average: self.flip_average,
+            ellipse_calibration: self.ellipse_calibration,
         }
     }
 
@@ -632,6 +640,10 @@ impl NodeParams {
                 ParamValue::Double(self.adaptive_sigmas),
             ),
             ("flip_average".into(), ParamValue::Bool(self.flip_average)),
+            (
+                "ellipse_calibration".into(),
+                ParamValue::Bool(self.ellipse_calibration),
+            ),
             ("marker_depth".into(), ParamValue::Double(self.marker_depth)),
             ("ellipsoid_topic".into(), s(&self.ellipsoid_topic)),
             (
@@ -1080,6 +1092,26 @@ mod tests {
             p.to_parameters()
                 .iter()
                 .any(|(n, v)| n == "flip_average" && *v == ParamValue::Bool(true))
+        );
+    }
+
+    #[test]
+    fn ellipse_calibration_is_a_runtime_boolean_that_reaches_the_pipeline() {
+        let mut p = NodeParams::default();
+        assert!(p.ellipse_calibration && p.pipeline_options().ellipse_calibration);
+        p.set("ellipse_calibration", &ParamValue::Bool(false))
+            .unwrap();
+        assert!(!p.pipeline_options().ellipse_calibration);
+        assert!(
+            p.set("ellipse_calibration", &ParamValue::String("on".into()))
+                .is_err()
+        );
+        assert!(!p.ellipse_calibration, "a refused value changes nothing");
+        assert!(is_runtime_parameter("ellipse_calibration"));
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "ellipse_calibration" && *v == ParamValue::Bool(false))
         );
     }
 

@@ -1,6 +1,6 @@
 //! The localisation pipeline shared by the ROS 2 node and the offline replay:
-//! image → network input → logits → flat softmax heatmap → E-DSNT → Gaussian (source pixels) →
-//! `gaussloc_msgs/GaussianEllipse`.
+//! image → network input → logits → flat softmax heatmap → E-DSNT → (the model's ellipse
+//! calibration, [`crate::calibration`]) → Gaussian (source pixels) → `gaussloc_msgs/GaussianEllipse`.
 //!
 //! A [`Pipeline`] owns the model and every buffer, so a frame allocates almost nothing (a
 //! compressed frame's decoder buffer is reused too). It is deterministic: the same input gives
@@ -22,6 +22,7 @@ use std::time::{Duration, Instant};
 
 use multiversion::multiversion;
 
+use crate::calibration::CalibrationError;
 use crate::edsnt::{Edsnt, EdsntError};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
@@ -45,6 +46,9 @@ pub enum PipelineError {
     /// The Gaussian could not be mapped to source pixels.
     #[error("gaussian: {0}")]
     Geometry(#[from] GeometryError),
+    /// The model's ellipse calibration failed on this frame's Gaussian.
+    #[error(transparent)]
+    Calibration(#[from] CalibrationError),
 }
 
 /// Options of a [`Pipeline`].
@@ -62,6 +66,10 @@ pub struct PipelineOptions {
     /// Test-time flip averaging: run the network also on the mirrored input and average its
     /// output, mirrored back, with the plain one (twice the inference time).
     pub flip_average: bool,
+    /// Apply the model's ellipse calibration, where it carries one ([`crate::calibration`]):
+    /// the correction of its shape bias fitted on a validation split. Off: E-DSNT's Gaussian
+    /// as extracted (the paper's output; what a calibration is fitted on).
+    pub ellipse_calibration: bool,
 }
 
 /// The default of [`PipelineOptions::adaptive_sigmas`]: off, as its cost (up to 0.55 ms a frame
@@ -98,6 +106,7 @@ impl Default for PipelineOptions {
             truncation_aware: true,
             adaptive_sigmas: DEFAULT_ADAPTIVE_SIGMAS,
             flip_average: false,
+            ellipse_calibration: true,
         }
     }
 }
@@ -131,7 +140,7 @@ pub struct FrameResult {
     pub ellipse: GaussianEllipse,
     /// The Gaussian in source-image pixels.
     pub gaussian: Gaussian2,
-    /// The Gaussian in network pixels.
+    /// The Gaussian in network pixels (after the model's ellipse calibration, where applied).
     pub gaussian_net: Gaussian2,
     /// The source → network map used.
     pub transform: NetTransform,
@@ -369,13 +378,20 @@ impl Stages {
                 .untruncate(&whole, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
                 .0;
         }
-        let gaussian_net = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
+        let extracted = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
+        // The shape-bias correction is the heatmap's, so it acts on the network grid.
+        let gaussian_net = match model.spec().ellipse_calibration {
+            Some(c) if options.ellipse_calibration => c.apply(&extracted)?,
+            _ => extracted,
+        };
         let gaussian = transform.gaussian_to_source(&gaussian_net)?;
         timings.edsnt = t.elapsed();
 
         let t = Instant::now();
+        // Of the extracted Gaussian: the confidence says how Gaussian the heatmap is, which the
+        // calibration does not change.
         let confidence = if options.confidence {
-            confidence(heatmap, heatmap_logs, &gaussian_net, w, h, rendered)
+            confidence(heatmap, heatmap_logs, &extracted, w, h, rendered)
         } else {
             f64::NAN
         };

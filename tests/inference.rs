@@ -37,6 +37,15 @@ fn loads_the_test_models() {
         )
     );
     assert_eq!(s.mean.len(), 3);
+    assert_eq!(
+        s.ellipse_calibration, None,
+        "a model without the key has none"
+    );
+    let m = load("gray_letterbox_calibrated.onnx", 1);
+    assert_eq!(
+        m.spec().ellipse_calibration,
+        Some(gaussloc::calibration::EllipseCalibration::new(0.1, 1.0, 0.0, 1.5).unwrap())
+    );
 }
 
 #[test]
@@ -93,6 +102,18 @@ fn refuses_bad_metadata() {
             ..
         }
     ));
+    let e = err("bad_calibration.onnx");
+    assert!(
+        matches!(
+            e,
+            InferenceError::InvalidMetadata {
+                key: "gaussloc.ellipse_calibration",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("b ≥ 0"), "{e}");
     // The messages name the key.
     assert!(
         err("bad_width.onnx")

@@ -294,3 +294,40 @@ fn flip_average_averages_the_mirrored_output() {
         assert!((cm - sign * c).abs() < tol, "({i},{j}): {c} {cm}");
     }
 }
+
+/// A model that carries an ellipse calibration gets it applied on the network grid, after
+/// E-DSNT and before the map to the source image; `ellipse_calibration: false` gives the
+/// extracted Gaussian, the same as the model without the key; the confidence is the extracted
+/// Gaussian's either way.
+#[test]
+fn the_models_ellipse_calibration_is_applied_on_the_grid() {
+    if !ort_available() {
+        return;
+    }
+    use gaussloc::pipeline::PipelineOptions;
+    let pixels = common::ellipse_pixels(320, 200, (150.0, 90.0), (60.0, 25.0), 0.4);
+    let img = Image::mono8(header(5), 320, 200, pixels);
+    let mut plain = pipeline("gray_letterbox.onnx", 1);
+    let mut calibrated = pipeline("gray_letterbox_calibrated.onnx", 1);
+    assert!(calibrated.options().ellipse_calibration, "on by default");
+    let p = plain.process_image(&img).unwrap();
+    let c = calibrated.process_image(&img).unwrap();
+    let k = calibrated.spec().ellipse_calibration.unwrap();
+    assert_eq!(c.gaussian_net, k.apply(&p.gaussian_net).unwrap());
+    assert_eq!(
+        c.gaussian,
+        c.transform.gaussian_to_source(&c.gaussian_net).unwrap()
+    );
+    assert_eq!(c.ellipse.mean, p.ellipse.mean, "the mean is left alone");
+    assert!(
+        c.ellipse.semi_major / c.ellipse.semi_minor > p.ellipse.semi_major / p.ellipse.semi_minor
+    );
+    assert_eq!(c.ellipse.confidence, p.ellipse.confidence);
+    // Off: the extracted Gaussian, bit for bit the uncalibrated model's message.
+    calibrated.set_options(PipelineOptions {
+        ellipse_calibration: false,
+        ..calibrated.options()
+    });
+    let off = calibrated.process_image(&img).unwrap();
+    assert_eq!(encode(&off.ellipse), encode(&p.ellipse));
+}

@@ -16,6 +16,7 @@ macro_rules! outln {
     };
 }
 
+mod calibrate;
 mod evaluate;
 mod labels;
 mod node;
@@ -47,6 +48,8 @@ enum Command {
     Simulate(simulate::SimulateArgs),
     /// Run the pipeline over a data-set split's images; write the ellipses in the labels format.
     Predict(predict::PredictArgs),
+    /// Fit a model's ellipse calibration (its shape-bias correction) on a labelled split.
+    Calibrate(calibrate::CalibrateArgs),
     /// Run the localisation pipeline over an MCAP recording, writing the ellipses to a new MCAP.
     Replay(replay::ReplayArgs),
     /// Run the ROS 2 node (images in, ellipses out).
@@ -64,6 +67,7 @@ pub fn main() -> ExitCode {
         Command::Replay(a) => replay::run(a),
         Command::Node(a) => node::run_node(a),
         Command::Predict(a) => predict::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
     };
     match result {
         Ok(_) if STDOUT_STATE.load(Ordering::Relaxed) == STDOUT_FAILED => ExitCode::FAILURE,

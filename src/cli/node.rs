@@ -45,6 +45,13 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
         },
     )
     .with_context(|| format!("loading the model {}", model_path.display()))?;
+    let spec = model.spec();
+    tracing::info!(
+        model = %model_path.display(),
+        input = %format!("{}x{}", spec.width, spec.height),
+        ellipse_calibration = spec.ellipse_calibration.is_some() && params.ellipse_calibration,
+        "model loaded"
+    );
     let pipeline = Pipeline::new(model, params.pipeline_options());
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);

@@ -1,7 +1,7 @@
 //! `gaussloc predict`: run the pipeline over the images of a SPEED+-layout data-set split and
 //! write the predicted ellipses in the labels format (to score with `gaussloc evaluate`).
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -11,7 +11,7 @@ use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_m
 use gaussloc::labels::LabelRecord;
 use gaussloc::msgs::{CompressedImage, Header};
 use gaussloc::pipeline::{
-    DEFAULT_ADAPTIVE_SIGMAS, Pipeline, PipelineOptions, check_adaptive_sigmas,
+    DEFAULT_ADAPTIVE_SIGMAS, FrameResult, Pipeline, PipelineOptions, check_adaptive_sigmas,
 };
 
 #[derive(Args, Debug)]
@@ -39,6 +39,10 @@ pub struct PredictArgs {
     /// flip averaging: twice the inference time).
     #[arg(long)]
     flip_average: bool,
+    /// Leave out the model's ellipse calibration, where it carries one (E-DSNT's Gaussian as
+    /// extracted).
+    #[arg(long)]
+    no_ellipse_calibration: bool,
     /// Output JSON (labels format).
     #[arg(long)]
     out: PathBuf,
@@ -60,15 +64,43 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
             truncation_aware: !args.no_truncation_aware,
             adaptive_sigmas: args.adaptive_sigmas,
             flip_average: args.flip_average,
+            ellipse_calibration: !args.no_ellipse_calibration,
             ..PipelineOptions::default()
         },
     );
-    let list = args.data.join(format!("{}.json", args.split));
+    let mut out = Vec::new();
+    let (failed, total) =
+        for_each_prediction(&args.data, &args.split, &mut pipeline, |name, r| {
+            out.push(LabelRecord::new(name, &r.gaussian))
+        })?;
+    std::fs::write(&args.out, serde_json::to_string_pretty(&out)? + "\n")
+        .with_context(|| format!("writing {}", args.out.display()))?;
+    eprintln!(
+        "{} predictions written to {} ({failed} failed)",
+        out.len(),
+        args.out.display()
+    );
+    if failed > 0 {
+        bail!("{failed} of {total} images could not be predicted");
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Runs `pipeline` over the images of a data-set split (`<data>/<split>.json`, images in
+/// `<data>/images/`) and hands each result to `on_frame` with its file name. An image that
+/// cannot be read or processed is reported on stderr, by path, and skipped. Returns (failed,
+/// rows). Shared by `predict` and `calibrate`.
+pub(crate) fn for_each_prediction(
+    data: &Path,
+    split: &str,
+    pipeline: &mut Pipeline,
+    mut on_frame: impl FnMut(&str, &FrameResult),
+) -> Result<(usize, usize)> {
+    let list = data.join(format!("{split}.json"));
     let rows: Vec<Value> = serde_json::from_str(
         &std::fs::read_to_string(&list).with_context(|| format!("reading {}", list.display()))?,
     )
     .with_context(|| format!("parsing {}", list.display()))?;
-    let mut out = Vec::with_capacity(rows.len());
     let mut failed = 0usize;
     for (i, row) in rows.iter().enumerate() {
         let Some(name) = row["filename"].as_str() else {
@@ -76,7 +108,7 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
             failed += 1;
             continue;
         };
-        let path = args.data.join("images").join(name);
+        let path = data.join("images").join(name);
         let result = std::fs::read(&path)
             .map_err(anyhow::Error::from)
             .and_then(|data| {
@@ -93,22 +125,12 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
                 Ok(pipeline.process_compressed(&msg)?)
             });
         match result {
-            Ok(r) => out.push(LabelRecord::new(name, &r.gaussian)),
+            Ok(r) => on_frame(name, &r),
             Err(e) => {
                 eprintln!("{}: {e:#}", path.display());
                 failed += 1;
             }
         }
     }
-    std::fs::write(&args.out, serde_json::to_string_pretty(&out)? + "\n")
-        .with_context(|| format!("writing {}", args.out.display()))?;
-    eprintln!(
-        "{} predictions written to {} ({failed} failed)",
-        out.len(),
-        args.out.display()
-    );
-    if failed > 0 {
-        bail!("{failed} of {} images could not be predicted", rows.len());
-    }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok((failed, rows.len()))
 }

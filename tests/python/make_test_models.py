@@ -85,6 +85,12 @@ def main():
     save(model(1), dict(gray, **{"gaussloc.output_name": "heatmap"}), "bad_output_name.onnx")
     save(model(1), dict(gray, **{"gaussloc.std": "0"}), "bad_std.onnx")
     save(model(1), dict(gray, **{"gaussloc.format_version": "2"}), "bad_version.onnx")
+    # The ellipse calibration (src/calibration.rs): b = 1.5 makes the ellipses more elongated.
+    calibration = '{"form": "log_size_anisotropy", "a0": 0.1, "a1": 1.0, "a2": 0.0, "b": 1.5}'
+    save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration}),
+         "gray_letterbox_calibrated.onnx")
+    save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration.replace("1.5", "-1")}),
+         "bad_calibration.onnx")
 
 
 if __name__ == "__main__":

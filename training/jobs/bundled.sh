@@ -46,3 +46,8 @@ while read -r stage epochs lr seed loss options; do
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
+# The ellipse calibration (the network's shape-bias correction, src/calibration.rs), fitted on the
+# validation split and written into the file: docs/ACCURACY.md, "Ellipse calibration".
+target/release/gaussloc calibrate --data "$DATA" --split validation --model models/gaussloc.onnx \
+    --out "$RUN/ellipse_calibration.json"
+.venv/bin/python -m gaussloc_train.calibration --model models/gaussloc.onnx --calibration "$RUN/ellipse_calibration.json"

@@ -53,3 +53,13 @@ def test_recipe_is_the_bundled_network():
     assert args.decoder_channels == meta["gaussloc.decoder_channels"]
     assert args.net_size == f'{meta["gaussloc.input_width"]}x{meta["gaussloc.input_height"]}'
     assert args.resize == meta["gaussloc.resize"]
+
+
+def test_the_bundled_model_carries_the_calibration_the_recipe_fits():
+    meta = {p.key: p.value for p in onnx.load(str(ROOT / "models/gaussloc.onnx"), load_external_data=False).metadata_props}
+    from gaussloc_train.calibration import KEY, check
+    c = check(meta[KEY])
+    assert "validation split" in c["fitted_on"]
+    text = (ROOT / "training/jobs/bundled.sh").read_text()
+    assert "gaussloc calibrate --data \"$DATA\" --split validation" in text
+    assert "gaussloc_train.calibration --model models/gaussloc.onnx" in text

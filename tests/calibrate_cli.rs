@@ -1,0 +1,151 @@
+//! `gaussloc calibrate` fits an ellipse calibration on a labelled split; `gaussloc predict`
+//! applies a model's calibration unless `--no-ellipse-calibration`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use gaussloc::calibration::EllipseCalibration;
+
+fn gaussloc(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn ok(out: Output) -> Output {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
+fn model(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/models")
+        .join(name)
+}
+
+/// A simulated data set of `count` images at `scale` of SPEED+'s resolution, with labels for
+/// its train split.
+fn dataset(dir: &Path, count: &str, scale: &str) -> PathBuf {
+    let data = dir.join("ds");
+    let d = data.to_str().unwrap();
+    ok(gaussloc(&[
+        "simulate", "dataset", "--out", d, "--count", count, "--scale", scale, "--seed", "4",
+    ]));
+    std::fs::create_dir_all(data.join("labels")).unwrap();
+    ok(gaussloc(&[
+        "labels",
+        "--camera",
+        data.join("camera.json").to_str().unwrap(),
+        "--poses",
+        data.join("train.json").to_str().unwrap(),
+        "--dims",
+        "0.80,0.75,0.32",
+        "--out",
+        data.join("labels/train.json").to_str().unwrap(),
+    ]));
+    data
+}
+
+#[test]
+fn fits_on_a_labelled_split_and_reports_both_rows() {
+    if gaussloc::inference::onnxruntime_library().is_err() {
+        panic!("ONNX Runtime not found: run scripts/setup.sh");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    // The bundled model at its training resolution (the box-filter test model's sizes carry
+    // no information about the truth's: refused below).
+    let data = dataset(dir.path(), "40", "0.25");
+    let bundled =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join(gaussloc::inference::DEFAULT_MODEL_PATH);
+    let calibrate = |model: &Path, data: &Path, cal: &Path| {
+        gaussloc(&[
+            "calibrate",
+            "--data",
+            data.to_str().unwrap(),
+            "--split",
+            "train",
+            "--model",
+            model.to_str().unwrap(),
+            "--out",
+            cal.to_str().unwrap(),
+        ])
+    };
+    let cal = dir.path().join("cal.json");
+    let out = ok(calibrate(&bundled, &data, &cal));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("| extracted (uncalibrated) | 32 |"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("| calibrated (in-sample) | 32 |"),
+        "{stdout}"
+    );
+    let fitted = EllipseCalibration::from_json(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_ne!(fitted, EllipseCalibration::IDENTITY);
+    // It makes the ellipses more elongated, as on the validation split (docs/ACCURACY.md).
+    assert!(fitted.b > 1.0, "{fitted:?}");
+
+    // A map that would make larger ellipses smaller is refused, and nothing is written.
+    let refused = dir.path().join("refused.json");
+    let out = calibrate(&model("gray_letterbox.onnx"), &data, &refused);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("needs a1 > 0"), "{stderr}");
+    assert!(!refused.exists());
+
+    // Too few labelled frames: refused, by count.
+    let small = tempfile::tempdir().unwrap();
+    let data = dataset(small.path(), "10", "0.1");
+    let out = calibrate(
+        &model("gray_letterbox.onnx"),
+        &data,
+        &small.path().join("cal.json"),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("8 pairs are too few"), "{stderr}");
+}
+
+#[test]
+fn predict_applies_the_models_calibration_unless_told_not_to() {
+    if gaussloc::inference::onnxruntime_library().is_err() {
+        panic!("ONNX Runtime not found: run scripts/setup.sh");
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let data = dataset(dir.path(), "10", "0.1");
+    let predict = |name: &str, extra: &[&str]| -> Vec<serde_json::Value> {
+        let out = dir.path().join("pred.json");
+        let (m, o) = (model(name), out.to_str().unwrap().to_string());
+        let mut args = vec![
+            "predict",
+            "--data",
+            data.to_str().unwrap(),
+            "--split",
+            "train",
+            "--model",
+            m.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        args.extend_from_slice(&["--out", &o]);
+        ok(gaussloc(&args));
+        serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap()
+    };
+    let plain = predict("gray_letterbox.onnx", &[]);
+    let calibrated = predict("gray_letterbox_calibrated.onnx", &[]);
+    let off = predict(
+        "gray_letterbox_calibrated.onnx",
+        &["--no-ellipse-calibration"],
+    );
+    assert_eq!(off, plain);
+    assert_eq!(calibrated.len(), plain.len());
+    for (c, p) in calibrated.iter().zip(&plain) {
+        assert_eq!(c["mean"], p["mean"]);
+        assert_ne!(c["covariance"], p["covariance"]);
+    }
+}
