@@ -18,6 +18,9 @@
 //! [`EllipseCalibration::fit`] is a robust (Huber) linear regression of the true `s`, `r` on the
 //! predicted ones, so the gross misses that give the test split its MHD tail do not set the map.
 
+// `!(x > t)` is deliberate: it is also true for NaN, which must be rejected.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Matrix2, Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 

@@ -1,6 +1,7 @@
 //! The bundled model (`models/gaussloc.onnx`): its metadata contract, thread-count invariance,
 //! and golden results of the replay over the bundled tumbling recording (regenerate with
-//! `GAUSSLOC_UPDATE_GOLDEN=1 cargo test --test bundled_model` after retraining).
+//! `GAUSSLOC_UPDATE_GOLDEN=1 cargo test --test bundled_model` after retraining or
+//! recalibrating).
 
 mod common;
 
@@ -32,6 +33,12 @@ fn bundled_model_metadata() {
     assert_eq!(s.color, ColorMode::Gray);
     assert_eq!(s.output, OutputKind::Logits);
     assert_eq!(s.resize, ResizeMode::Letterbox);
+    // Its ellipse calibration (training/jobs/bundled.sh, last step): the network's ellipses are
+    // rounder than the truth, so the fitted map makes them more elongated.
+    let c = s
+        .ellipse_calibration
+        .expect("the bundled model carries its ellipse calibration");
+    assert!(c.b > 1.0, "{c:?}");
     assert!(
         std::fs::metadata(bundled()).unwrap().len() <= 32 << 20,
         "bundled model over 32 MB"
