@@ -1,5 +1,6 @@
 //! Foundation benchmarks: E-DSNT beside a plain read pass over the same buffer, label
-//! generation (poses/s) and the metrics of one predicted/true pair.
+//! generation (poses/s), the metrics of one predicted/true pair, and the ellipse calibration
+//! (applied per frame, beside E-DSNT on the bundled model's grid; fitted on 600 pairs).
 //!
 //! `cargo bench --bench foundation`
 
@@ -8,6 +9,7 @@ use std::hint::black_box;
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use nalgebra::{Point3, Rotation3, Vector3};
 
+use gaussloc::calibration::EllipseCalibration;
 use gaussloc::camera::{Camera, Pose};
 use gaussloc::edsnt::Edsnt;
 use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid};
@@ -209,5 +211,39 @@ fn bench_metrics(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench_edsnt, bench_labels, bench_metrics);
+fn bench_calibration(c: &mut Criterion) {
+    let mut group = c.benchmark_group("calibration");
+    // The bundled model's coefficients (models/README.md) and grid.
+    let k = EllipseCalibration::new(-0.0768, 1.0388, -0.1604, 1.2161).unwrap();
+    let (w, h) = (288usize, 192usize);
+    let g = Gaussian2::from_arrays([130.0, 90.0], [[120.0, 40.0], [40.0, 60.0]]).unwrap();
+    let heat = render_gaussian(&g, w, h).unwrap().to_f32();
+    let mut layer = Edsnt::new(w, h);
+    group.bench_function("edsnt_288x192", |b| {
+        b.iter(|| layer.extract(black_box(&heat)).unwrap())
+    });
+    group.bench_function("apply", |b| b.iter(|| k.apply(black_box(&g)).unwrap()));
+    // 600 pairs, the validation split's size: varied sizes, shapes and angles.
+    let pairs: Vec<(Gaussian2, Gaussian2)> = (0..600)
+        .map(|i| {
+            let t = i as f64;
+            let (a, b, th) = (4.0 + (t * 0.37) % 40.0, 3.0 + (t * 0.71) % 12.0, t * 0.13);
+            let r = nalgebra::Rotation2::new(th).into_inner();
+            let cov = r * nalgebra::Matrix2::new(a * a, 0.0, 0.0, b * b) * r.transpose();
+            let p = Gaussian2::new(nalgebra::Vector2::new(100.0, 80.0), cov).unwrap();
+            (p, k.apply(&p).unwrap())
+        })
+        .collect();
+    group.bench_function("fit_600", |b| {
+        b.iter(|| EllipseCalibration::fit(black_box(&pairs)).unwrap())
+    });
+}
+
+criterion_group!(
+    benches,
+    bench_edsnt,
+    bench_labels,
+    bench_metrics,
+    bench_calibration
+);
 criterion_main!(benches);
