@@ -336,5 +336,15 @@ mod tests {
         assert!(EllipseCalibration::from_json("{\"form\": 1}").is_err());
         let bad = k.to_json(None).replace("1.25", "-1.0");
         assert!(EllipseCalibration::from_json(&bad).is_err());
+        for bad in [f64::NAN, f64::INFINITY] {
+            assert!(matches!(
+                EllipseCalibration::new(bad, 1.0, 0.0, 1.0),
+                Err(CalibrationError::Invalid(_))
+            ));
+        }
+        assert!(
+            EllipseCalibration::new(0.0, 0.0, 0.0, 1.0).is_err(),
+            "a1 = 0"
+        );
     }
 }

@@ -77,6 +77,12 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     };
     let cal = dir.path().join("cal.json");
     let out = ok(calibrate(&bundled, &data, &cal));
+    // The bundled file carries a calibration already: it is fitted on the uncalibrated output.
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("carries a calibration already"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         stdout.contains("| extracted (uncalibrated) | 32 |"),
@@ -110,6 +116,17 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success());
     assert!(stderr.contains("8 pairs are too few"), "{stderr}");
+
+    // Labels missing: the error names the file it looked for.
+    std::fs::remove_file(data.join("labels/train.json")).unwrap();
+    let out = calibrate(
+        &model("gray_letterbox.onnx"),
+        &data,
+        &small.path().join("cal.json"),
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains("labels/train.json"), "{stderr}");
 }
 
 #[test]

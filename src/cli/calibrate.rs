@@ -13,11 +13,13 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use gaussloc::calibration::{EllipseCalibration, METADATA_KEY};
+use gaussloc::evaluation::{KeyedEllipse, score};
 use gaussloc::geometry::Gaussian2;
 use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_model_path};
 use gaussloc::labels::LabelRecord;
-use gaussloc::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
+use gaussloc::metrics::MetricsSummary;
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
+use gaussloc::transform::NetTransform;
 
 use super::predict::for_each_prediction;
 
@@ -43,30 +45,42 @@ pub struct CalibrateArgs {
     out: PathBuf,
 }
 
-/// One frame: the extracted Gaussian and the truth on the network grid, and what the metrics need.
+/// One frame: the extracted Gaussian and the truth on the network grid, the frame's transform
+/// back to the source image, and the source image's size.
 struct Frame {
+    name: String,
     net: (Gaussian2, Gaussian2),
-    transform: gaussloc::transform::NetTransform,
-    truth: Gaussian2,
+    transform: NetTransform,
     size: (u32, u32),
 }
 
-/// The metrics of the split's frames, calibrated by `calibration` or as extracted.
+/// The split's metrics (the same scoring as `gaussloc evaluate`), calibrated by `calibration`
+/// or as extracted.
 fn summary(frames: &[Frame], calibration: Option<&EllipseCalibration>) -> Result<MetricsSummary> {
-    let mut pairs: Vec<PairMetrics> = Vec::with_capacity(frames.len());
+    let keyed = |name: &str, g: &Gaussian2, size| KeyedEllipse {
+        key: name.to_string(),
+        ellipse: g.to_ellipse(),
+        image_size: Some(size),
+        confidence: None,
+    };
+    let (mut pred, mut truth) = (Vec::new(), Vec::new());
     for f in frames {
         let net = match calibration {
             Some(c) => c.apply(&f.net.0)?,
             None => f.net.0,
         };
-        let g = f.transform.gaussian_to_source(&net)?;
-        let grid = ImageGrid::new(f.size.0, f.size.1);
-        // A truth that covers no pixel cannot be scored; `gaussloc evaluate` reports those.
-        if let Ok(m) = evaluate_pair(&g.to_ellipse(), &f.truth.to_ellipse(), grid) {
-            pairs.push(m);
-        }
+        pred.push(keyed(
+            &f.name,
+            &f.transform.gaussian_to_source(&net)?,
+            f.size,
+        ));
+        truth.push(keyed(
+            &f.name,
+            &f.transform.gaussian_to_source(&f.net.1)?,
+            f.size,
+        ));
     }
-    Ok(MetricsSummary::of(&pairs))
+    Ok(score(&pred, &truth, None).summary(|_| true))
 }
 
 pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
@@ -120,9 +134,9 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
             };
             match r.transform.gaussian_to_net(t) {
                 Ok(t_net) => frames.push(Frame {
+                    name: name.to_string(),
                     net: (r.gaussian_net, t_net),
                     transform: r.transform,
-                    truth: *t,
                     size: (r.ellipse.image_width, r.ellipse.image_height),
                 }),
                 Err(e) => {
