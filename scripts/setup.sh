@@ -19,6 +19,24 @@ if [ ${#need[@]} -gt 0 ]; then
 fi
 command -v cargo >/dev/null 2>&1 || { echo "error: cargo (Rust toolchain) not found" >&2; exit 1; }
 
+# Disk space, checked before anything is installed: a fresh set-up writes about 6 GiB of Python
+# environment (PyTorch and its CUDA libraries come as one PyPI wheel set) and the test command about
+# 5 GiB of build outputs; running out half-way leaves a broken .venv and pip's bare "No space left
+# on device". Only what is still missing is counted. GAUSSLOC_SKIP_DISK_CHECK=1 skips the check.
+if [ "${GAUSSLOC_SKIP_DISK_CHECK:-0}" != 1 ]; then
+    need_gib=0
+    [ -x "$ROOT/.venv/bin/python" ] || need_gib=$((need_gib + 6))
+    [ -d "$ROOT/target/debug" ] || need_gib=$((need_gib + 3))
+    [ -d "$ROOT/target/release" ] || need_gib=$((need_gib + 2))
+    free_kib="$(df -Pk "$ROOT" | awk 'NR == 2 { print $4 }')"
+    if [ -n "$free_kib" ] && [ "$free_kib" -lt $((need_gib * 1024 * 1024)) ]; then
+        echo "error: $((free_kib / 1024 / 1024)) GiB free on the file system of $ROOT;" \
+            "the set-up still to do needs about $need_gib GiB (.venv ~6, target/ ~5)." \
+            "Free some space (or set GAUSSLOC_SKIP_DISK_CHECK=1) and re-run." >&2
+        exit 1
+    fi
+fi
+
 # Python: training package + onnxruntime (its libonnxruntime.so is what `ort` loads).
 scripts/setup_python.sh
 
