@@ -20,7 +20,7 @@ gaussloc:
     marker_depth: 15.0
     ellipsoid:
       known_dimensions: [0.80, 0.75, 0.32]   # the simulator's TANGO (m): the refinement fits centre and orientation only
-    image_qos:            # sensor data: best effort, volatile, keep last 5
+    image_qos:            # sensor data: best effort, volatile, keep last 1 (only the newest frame)
       reliability: "best_effort"
       durability: "volatile"
       depth: 1
