@@ -540,7 +540,7 @@ pub struct Options {
     /// common to all views cannot show in the residuals at all), so on a recording with
     /// ground truth `gaussloc triangulate` prints the NEES (see [`nees`]): the mean centre
     /// NEES over 3 is about the factor that makes the centre's covariance honest there
-    /// (docs/ACCURACY.md: about 25 on the fly-around, 1.4 on the tumbling recording).
+    /// (docs/ACCURACY.md, bundled model: about 13 on the fly-around, 3 on the tumbling recording).
     pub covariance_scale: f64,
 }
 
