@@ -3,6 +3,7 @@
 gaussloc:
   ros__parameters:
     model_path: "models/gaussloc.onnx"
+    enabled: true         # false pauses a running node: images discarded, no inference, no output (ros2 param set)
     image_topic: "/camera/image_raw"
     use_compressed: false
     compressed_topic: "/camera/image_raw/compressed"

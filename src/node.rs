@@ -7,7 +7,8 @@
 //! * **Parameters** ([`crate::params::NodeParams`]) are declared on the node, so `ros2 param
 //!   list/get` shows them. `ros2 param set` applies the
 //!   [`RUNTIME_PARAMETERS`] from the next frame (validated
-//!   first); the others are read once at start-up and a `set` of them is refused.
+//!   first); the others are read once at start-up and a `set` of them is refused. `enabled`
+//!   false pauses the node: images are taken and discarded, nothing is published.
 //! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
 //!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
@@ -122,6 +123,8 @@ pub struct NodeStats {
     pub dropped: u64,
     /// Frames the pipeline refused.
     pub failed: u64,
+    /// Image samples discarded unprocessed while `enabled` was false.
+    pub paused: u64,
     /// Ellipses published.
     pub published: u64,
 }
@@ -295,11 +298,15 @@ fn apply_parameter_changes(
         Ok(mut q) if !q.is_empty() => std::mem::take(&mut *q),
         _ => return,
     };
+    let was_enabled = live.enabled;
     for (name, value) in &pending {
         match live.set(name, value) {
             Ok(()) => rosout!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
             Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
         }
+    }
+    if live.enabled != was_enabled {
+        log_pause_state(node, live.enabled);
     }
     // (The resize mode is fixed at start-up: keep the one in force.)
     pipeline.set_options(PipelineOptions {
@@ -308,6 +315,19 @@ fn apply_parameter_changes(
     });
     if let Some(est) = estimator {
         est.set_config(live.ellipsoid);
+    }
+}
+
+/// Says on `/rosout` whether images are processed (`enabled`) or discarded.
+fn log_pause_state(node: &ros2_client::Node, enabled: bool) {
+    if enabled {
+        rosout!(*node, LogLevel::Info, "enabled: processing images again");
+    } else {
+        rosout!(
+            *node,
+            LogLevel::Info,
+            "paused (enabled: false): images are discarded unprocessed and nothing is published until `enabled` is true"
+        );
     }
 }
 
@@ -540,6 +560,10 @@ pub fn run(
         }
     );
 
+    if !params.enabled {
+        log_pause_state(&node, false);
+    }
+
     // Publisher::get_subscription_count logs an error until a reader matched; count the
     // discovered readers of the topic instead.
     let debug_fq = fully_qualified(&names.namespace, &params.debug_image_topic);
@@ -606,10 +630,17 @@ pub fn run(
         let (newest, dropped, err) = keep_latest(latest, || image_sub.take());
         latest = newest;
         stats.received += dropped;
-        stats.dropped += dropped;
         if let Some(e) = err {
             rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
         }
+        if !live.enabled {
+            // Paused: the samples are taken (so that the queue holds no stale frame when the
+            // node is enabled again) and discarded.
+            stats.paused += 1 + dropped;
+            drop(latest);
+            continue;
+        }
+        stats.dropped += dropped;
         let result: Result<FrameResult, PipelineError> = match &latest {
             Frame::Raw(img) => pipeline.process_image(img),
             Frame::Compressed(c) => pipeline.process_compressed(c),
@@ -682,6 +713,7 @@ pub fn run(
                 processed = stats.processed,
                 dropped = stats.dropped,
                 failed = stats.failed,
+                paused = stats.paused,
                 "status"
             );
         }
@@ -689,11 +721,12 @@ pub fn run(
     rosout!(
         node,
         LogLevel::Info,
-        "shutting down: {} images received, {} processed, {} dropped (newer frame waiting), {} failed",
+        "shutting down: {} images received, {} processed, {} dropped (newer frame waiting), {} failed, {} discarded while paused",
         stats.received,
         stats.processed,
         stats.dropped,
-        stats.failed
+        stats.failed,
+        stats.paused
     );
     node.stop_spinner();
     let _ = spin_thread.join();

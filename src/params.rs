@@ -221,6 +221,12 @@ impl ParamValue {
 pub struct NodeParams {
     /// `model_path` (default `models/gaussloc.onnx`).
     pub model_path: String,
+    /// `enabled` (default true): process images. A running node set to false (`ros2 param set
+    /// /gaussloc enabled false`) takes and discards every image without running the network and
+    /// publishes no ellipse until it is set true again (camera poses and `CameraInfo` are still
+    /// read, and the ellipsoid window keeps its views). Node only: the replay processes every
+    /// frame whatever it says.
+    pub enabled: bool,
     /// `image_topic` (default `/camera/image_raw`).
     pub image_topic: String,
     /// `use_compressed` (default false): subscribe the compressed topic instead.
@@ -296,6 +302,7 @@ pub struct NodeParams {
 /// frame). The others — model, topics, QoS, threads, execution provider, resize, window size —
 /// build the node's entities at start-up; changing them is refused with a message that says so.
 pub const RUNTIME_PARAMETERS: &[&str] = &[
+    "enabled",
     "confidence",
     "truncation_aware",
     "adaptive_sigmas",
@@ -322,6 +329,7 @@ impl Default for NodeParams {
     fn default() -> Self {
         Self {
             model_path: DEFAULT_MODEL_PATH.to_string(),
+            enabled: true,
             image_topic: "/camera/image_raw".into(),
             use_compressed: false,
             compressed_topic: "/camera/image_raw/compressed".into(),
@@ -490,6 +498,7 @@ impl NodeParams {
             "truncation_aware" => self.truncation_aware = boolean()?,
             "flip_average" => self.flip_average = boolean()?,
             "ellipse_calibration" => self.ellipse_calibration = boolean()?,
+            "enabled" => self.enabled = boolean()?,
             "ellipsoid_topic" => self.ellipsoid_topic = topic()?,
             "ellipsoid_marker_topic" => self.ellipsoid_marker_topic = topic()?,
             "ellipsoid_pose_topic" => self.ellipsoid_pose_topic = topic()?,
@@ -630,6 +639,7 @@ impl NodeParams {
                 "resize".into(),
                 s(&self.resize.map(|r| r.to_string()).unwrap_or_default()),
             ),
+            ("enabled".into(), ParamValue::Bool(self.enabled)),
             ("confidence".into(), ParamValue::Bool(self.confidence)),
             (
                 "truncation_aware".into(),
@@ -1092,6 +1102,22 @@ mod tests {
             p.to_parameters()
                 .iter()
                 .any(|(n, v)| n == "flip_average" && *v == ParamValue::Bool(true))
+        );
+    }
+
+    #[test]
+    fn enabled_is_a_runtime_boolean() {
+        let mut p = NodeParams::default();
+        assert!(p.enabled);
+        p.set("enabled", &ParamValue::Bool(false)).unwrap();
+        assert!(!p.enabled);
+        assert!(p.set("enabled", &ParamValue::Integer(1)).is_err());
+        assert!(!p.enabled, "a refused value changes nothing");
+        assert!(is_runtime_parameter("enabled"));
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "enabled" && *v == ParamValue::Bool(false))
         );
     }
 

@@ -390,6 +390,40 @@ fn node_publishes_the_replays_ellipses() {
     assert_eq!(after.mean, expected[1].mean);
     assert!(expected[1].confidence.is_finite());
 
+    // `ros2 param set /gaussloc enabled false` pauses the node: images are taken and discarded,
+    // nothing is published; set back to true, the next image gets its ellipse again.
+    let set_enabled = |peer: &mut Peer, on: bool| {
+        let results = peer
+            .call::<_, SetParametersResponse>(
+                "/gaussloc_dds_test",
+                "set_parameters",
+                "SetParameters",
+                SetParametersRequest {
+                    parameter: vec![param("enabled", ParameterValue::Boolean(on))],
+                },
+            )
+            .results;
+        assert!(results[0].successful, "enabled: {}", results[0].reason);
+    };
+    set_enabled(&mut peer, false);
+    // The change applies from the node's next wake-up: give it one (≤ 100 ms), then drain.
+    std::thread::sleep(Duration::from_millis(500));
+    while let Ok(Some(_)) = ellipse_sub.take() {}
+    for _ in 0..8 {
+        let _ = image_pub.publish(frames[2].clone());
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    while let Ok(Some((e, _))) = ellipse_sub.take() {
+        assert_ne!(
+            e.header, frames[2].header,
+            "an ellipse was published while paused"
+        );
+    }
+    set_enabled(&mut peer, true);
+    let resumed = ellipse_for(&image_pub, &ellipse_sub, &frames[2], Duration::from_secs(1));
+    assert_eq!(resumed.header, frames[2].header);
+    assert_eq!(resumed.mean, expected[2].mean);
+
     // Clean shutdown on SIGINT.
     let status = Command::new("kill")
         .args(["-INT", &child.0.id().to_string()])

@@ -123,3 +123,42 @@ fn closed_stdout_still_writes_the_whole_output() {
     assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
     assert_eq!(RecordingReader::open(&out).unwrap().count(), 2);
 }
+
+/// `enabled: false` (a running node's pause switch) in the params file: the replay says it does
+/// not apply and processes every frame, writing the same output as without it.
+#[test]
+fn enabled_false_does_not_pause_a_replay() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    let paused = dir.path().join("paused.yaml");
+    std::fs::write(
+        &paused,
+        "gaussloc:\n  ros__parameters:\n    image_topic: /cam/image\n    threads: 1\n    enabled: false\n",
+    )
+    .unwrap();
+    // (The same file name in two folders: rosbag2's metadata record names the file.)
+    let (out_a, out_b) = (
+        dir.path().join("a").join("out.mcap"),
+        dir.path().join("b").join("out.mcap"),
+    );
+    let a = replay_to(&input, &params, &out_a).output().unwrap();
+    let b = replay_to(&input, &paused, &out_b).output().unwrap();
+    assert!(a.status.success() && b.status.success());
+    let stderr = String::from_utf8_lossy(&b.stderr);
+    assert!(
+        stderr.contains("`enabled: false` pauses a running node only"),
+        "{stderr}"
+    );
+    assert!(
+        !String::from_utf8_lossy(&a.stderr).contains("pauses a running node"),
+        "no note without it"
+    );
+    assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
+    assert_eq!(
+        std::fs::read(&out_a).unwrap(),
+        std::fs::read(&out_b).unwrap()
+    );
+}

@@ -47,6 +47,12 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
     if let Some(t) = a.threads {
         params.threads = t;
     }
+    if !params.enabled {
+        // A running node's pause switch: a replay is asked for its frames, so it processes them.
+        eprintln!(
+            "note: `enabled: false` pauses a running node only; the replay processes every frame"
+        );
+    }
     let output = a.output.clone().unwrap_or_else(|| {
         let stem = a
             .input
