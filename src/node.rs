@@ -318,6 +318,21 @@ fn apply_parameter_changes(
     }
 }
 
+/// The counters on stderr, at most every 10 s (called after each frame, processed or not).
+fn report_status(last_report: &mut Instant, stats: &NodeStats) {
+    if last_report.elapsed() > Duration::from_secs(10) {
+        *last_report = Instant::now();
+        tracing::info!(
+            received = stats.received,
+            processed = stats.processed,
+            dropped = stats.dropped,
+            failed = stats.failed,
+            paused = stats.paused,
+            "status"
+        );
+    }
+}
+
 /// Says on `/rosout` whether images are processed (`enabled`) or discarded.
 fn log_pause_state(node: &ros2_client::Node, enabled: bool) {
     if enabled {
@@ -638,6 +653,7 @@ pub fn run(
             // node is enabled again) and discarded.
             stats.paused += 1 + dropped;
             drop(latest);
+            report_status(&mut last_report, &stats);
             continue;
         }
         stats.dropped += dropped;
@@ -660,6 +676,7 @@ pub fn run(
                     stamp.sec,
                     stamp.nanosec
                 );
+                report_status(&mut last_report, &stats);
                 continue;
             }
         };
@@ -706,17 +723,7 @@ pub fn run(
             ms = frame.timings.total().as_secs_f64() * 1e3,
             "frame"
         );
-        if last_report.elapsed() > Duration::from_secs(10) {
-            last_report = Instant::now();
-            tracing::info!(
-                received = stats.received,
-                processed = stats.processed,
-                dropped = stats.dropped,
-                failed = stats.failed,
-                paused = stats.paused,
-                "status"
-            );
-        }
+        report_status(&mut last_report, &stats);
     }
     rosout!(
         node,
