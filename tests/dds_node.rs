@@ -339,20 +339,23 @@ fn node_publishes_the_replays_ellipses() {
         }
         .into()
     };
-    let results = peer
-        .call::<_, SetParametersResponse>(
+    let set_parameters = |peer: &mut Peer, parameter: Vec<raw::Parameter>| {
+        peer.call::<_, SetParametersResponse>(
             "/gaussloc_dds_test",
             "set_parameters",
             "SetParameters",
-            SetParametersRequest {
-                parameter: vec![
-                    param("confidence", ParameterValue::Boolean(false)),
-                    param("threads", ParameterValue::Integer(3)),
-                    param("ellipsoid.rate", ParameterValue::Double(-1.0)),
-                ],
-            },
+            SetParametersRequest { parameter },
         )
-        .results;
+        .results
+    };
+    let results = set_parameters(
+        &mut peer,
+        vec![
+            param("confidence", ParameterValue::Boolean(false)),
+            param("threads", ParameterValue::Integer(3)),
+            param("ellipsoid.rate", ParameterValue::Double(-1.0)),
+        ],
+    );
     assert_eq!(results.len(), 3);
     assert!(results[0].successful, "confidence: {}", results[0].reason);
     assert!(!results[1].successful);
@@ -393,16 +396,7 @@ fn node_publishes_the_replays_ellipses() {
     // `ros2 param set /gaussloc enabled false` pauses the node: images are taken and discarded,
     // nothing is published; set back to true, the next image gets its ellipse again.
     let set_enabled = |peer: &mut Peer, on: bool| {
-        let results = peer
-            .call::<_, SetParametersResponse>(
-                "/gaussloc_dds_test",
-                "set_parameters",
-                "SetParameters",
-                SetParametersRequest {
-                    parameter: vec![param("enabled", ParameterValue::Boolean(on))],
-                },
-            )
-            .results;
+        let results = set_parameters(peer, vec![param("enabled", ParameterValue::Boolean(on))]);
         assert!(results[0].successful, "enabled: {}", results[0].reason);
     };
     set_enabled(&mut peer, false);
