@@ -7,6 +7,32 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
+# Disk space, checked before anything is installed: a fresh set-up writes about 6 GiB of Python
+# environment (PyTorch and its CUDA libraries come as one PyPI wheel set) and the test command about
+# 5 GiB of build outputs; running out half-way leaves a broken .venv and pip's bare "No space left
+# on device". Only what is still missing is counted: the environment once its requirements stamp is
+# written (a venv that pip died in has none), the builds once their binary exists.
+# GAUSSLOC_SKIP_DISK_CHECK=1 skips the check.
+if [ "${GAUSSLOC_SKIP_DISK_CHECK:-0}" != 1 ]; then
+    target_dir="${CARGO_TARGET_DIR:-$ROOT/target}"
+    need_gib=0
+    [ -f "$ROOT/.venv/.gaussloc-requirements.sha256" ] || need_gib=$((need_gib + 6))
+    [ -x "$target_dir/debug/gaussloc" ] || need_gib=$((need_gib + 3))
+    [ -x "$target_dir/release/gaussloc" ] || need_gib=$((need_gib + 2))
+    free_kib="$(df -k --output=avail "$ROOT" 2>/dev/null | tail -n 1 | tr -d ' ' || true)"
+    case "$free_kib" in
+        '' | *[!0-9]*) echo "note: cannot read the free disk space of $ROOT; not checked" >&2 ;;
+        *)
+            if [ "$free_kib" -lt $((need_gib * 1024 * 1024)) ]; then
+                echo "error: $((free_kib / 1024 / 1024)) GiB free on the file system of $ROOT;" \
+                    "the set-up still to do needs about $need_gib GiB (.venv ~6, target/ ~5)." \
+                    "Free some space (or set GAUSSLOC_SKIP_DISK_CHECK=1) and re-run." >&2
+                exit 1
+            fi
+            ;;
+    esac
+fi
+
 # System tools: `ip` and `unshare` run the DDS tests in a private network namespace.
 need=()
 command -v ip >/dev/null 2>&1 || need+=(iproute2)
@@ -18,24 +44,6 @@ if [ ${#need[@]} -gt 0 ]; then
     apt-get install -y -qq "${need[@]}"
 fi
 command -v cargo >/dev/null 2>&1 || { echo "error: cargo (Rust toolchain) not found" >&2; exit 1; }
-
-# Disk space, checked before anything is installed: a fresh set-up writes about 6 GiB of Python
-# environment (PyTorch and its CUDA libraries come as one PyPI wheel set) and the test command about
-# 5 GiB of build outputs; running out half-way leaves a broken .venv and pip's bare "No space left
-# on device". Only what is still missing is counted. GAUSSLOC_SKIP_DISK_CHECK=1 skips the check.
-if [ "${GAUSSLOC_SKIP_DISK_CHECK:-0}" != 1 ]; then
-    need_gib=0
-    [ -x "$ROOT/.venv/bin/python" ] || need_gib=$((need_gib + 6))
-    [ -d "$ROOT/target/debug" ] || need_gib=$((need_gib + 3))
-    [ -d "$ROOT/target/release" ] || need_gib=$((need_gib + 2))
-    free_kib="$(df -Pk "$ROOT" | awk 'NR == 2 { print $4 }')"
-    if [ -n "$free_kib" ] && [ "$free_kib" -lt $((need_gib * 1024 * 1024)) ]; then
-        echo "error: $((free_kib / 1024 / 1024)) GiB free on the file system of $ROOT;" \
-            "the set-up still to do needs about $need_gib GiB (.venv ~6, target/ ~5)." \
-            "Free some space (or set GAUSSLOC_SKIP_DISK_CHECK=1) and re-run." >&2
-        exit 1
-    fi
-fi
 
 # Python: training package + onnxruntime (its libonnxruntime.so is what `ort` loads).
 scripts/setup_python.sh

@@ -623,8 +623,12 @@ pub fn run(
                     let stamp = p.header.stamp.to_nanos();
                     est.add_pose(stamp, pose);
                     // A pose that arrives after its ellipse completes a view now (as in the
-                    // replay), not at the next image.
-                    publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs);
+                    // replay), not at the next image. Paused, the node publishes nothing: the
+                    // views this pose completes (or that the rate held back) go into the first
+                    // estimate after it is enabled again.
+                    if live.enabled {
+                        publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs);
+                    }
                 }
                 Err(e) => tracing::warn!(
                     "pose {}.{:09} ignored: {e}",

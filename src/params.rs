@@ -223,8 +223,8 @@ pub struct NodeParams {
     pub model_path: String,
     /// `enabled` (default true): process images. A running node set to false (`ros2 param set
     /// /gaussloc enabled false`) takes and discards every image without running the network and
-    /// publishes no ellipse until it is set true again (camera poses and `CameraInfo` are still
-    /// read, and the ellipsoid window keeps its views). Node only: the replay processes every
+    /// publishes nothing (no ellipse, no ellipsoid estimate) until it is set true again (camera
+    /// poses and `CameraInfo` are still read, and the ellipsoid window keeps its views). Node only: the replay processes every
     /// frame whatever it says.
     pub enabled: bool,
     /// `image_topic` (default `/camera/image_raw`).

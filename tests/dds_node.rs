@@ -198,6 +198,30 @@ impl Peer {
             },
         ))
     }
+
+    /// `ros2 param set` (rcl_interfaces/SetParameters) on `node`: one result per parameter.
+    fn set_parameters(
+        &mut self,
+        node: &str,
+        parameter: Vec<raw::Parameter>,
+    ) -> Vec<raw::SetParametersResult> {
+        self.call::<_, SetParametersResponse>(
+            node,
+            "set_parameters",
+            "SetParameters",
+            SetParametersRequest { parameter },
+        )
+        .results
+    }
+}
+
+/// A parameter of a `set_parameters` request.
+fn param(name: &str, value: ParameterValue) -> raw::Parameter {
+    Parameter {
+        name: name.into(),
+        value,
+    }
+    .into()
 }
 
 impl Drop for Peer {
@@ -332,24 +356,8 @@ fn node_publishes_the_replays_ellipses() {
 
     // `ros2 param set` (rcl_interfaces/SetParameters): a run-time parameter is applied from the
     // next frame; a start-up one and an invalid value are refused with a reason.
-    let param = |name: &str, value: ParameterValue| -> raw::Parameter {
-        Parameter {
-            name: name.into(),
-            value,
-        }
-        .into()
-    };
-    let set_parameters = |peer: &mut Peer, parameter: Vec<raw::Parameter>| {
-        peer.call::<_, SetParametersResponse>(
-            "/gaussloc_dds_test",
-            "set_parameters",
-            "SetParameters",
-            SetParametersRequest { parameter },
-        )
-        .results
-    };
-    let results = set_parameters(
-        &mut peer,
+    let results = peer.set_parameters(
+        "/gaussloc_dds_test",
         vec![
             param("confidence", ParameterValue::Boolean(false)),
             param("threads", ParameterValue::Integer(3)),
@@ -396,7 +404,10 @@ fn node_publishes_the_replays_ellipses() {
     // `ros2 param set /gaussloc enabled false` pauses the node: images are taken and discarded,
     // nothing is published; set back to true, the next image gets its ellipse again.
     let set_enabled = |peer: &mut Peer, on: bool| {
-        let results = set_parameters(peer, vec![param("enabled", ParameterValue::Boolean(on))]);
+        let results = peer.set_parameters(
+            "/gaussloc_dds_test",
+            vec![param("enabled", ParameterValue::Boolean(on))],
+        );
         assert!(results[0].successful, "enabled: {}", results[0].reason);
     };
     set_enabled(&mut peer, false);
@@ -648,6 +659,76 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
             "DDS and replay poses differ at {:?}",
             got.header.stamp
         );
+    }
+
+    // Paused (`enabled: false`), the node publishes no estimate either, although the poses keep
+    // coming and would complete a view the rate held back. To hold one back: one estimate per
+    // 5 s of stamps, then the next frame (its view is newer than the last estimate).
+    const NODE: &str = "/gaussloc_dds_ellipsoid_test";
+    let ok = |results: Vec<raw::SetParametersResult>| {
+        assert!(results.iter().all(|r| r.successful), "{results:?}")
+    };
+    ok(peer.set_parameters(
+        NODE,
+        vec![param("ellipsoid.rate", ParameterValue::Double(0.2))],
+    ));
+    let more = recording_prefix(&root.join("recordings/tumbling.mcap"), 60);
+    let rest = &more[messages.len()..];
+    let next_image = rest
+        .iter()
+        .position(|m| m.topic == "/camera/image_raw")
+        .unwrap();
+    for m in &rest[..=next_image] {
+        match m.topic.as_str() {
+            "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
+            "/camera/pose" => pose_pub
+                .publish(m.decode::<PoseStamped>().unwrap())
+                .unwrap(),
+            _ => {
+                std::thread::sleep(Duration::from_millis(100));
+                let frame = m.decode::<Image>().unwrap();
+                ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
+            }
+        }
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    drain(&mut estimates, &mut poses);
+    let before = estimates.len();
+    ok(peer.set_parameters(NODE, vec![param("enabled", ParameterValue::Boolean(false))]));
+    std::thread::sleep(Duration::from_millis(500));
+    // The following 10 s of poses (no images): past the 5-s interval.
+    let later_poses: Vec<PoseStamped> = rest[next_image + 1..]
+        .iter()
+        .filter(|m| m.topic == "/camera/pose")
+        .map(|m| m.decode().unwrap())
+        .collect();
+    let (first, last) = (later_poses.first().unwrap(), later_poses.last().unwrap());
+    assert!(
+        last.header.stamp.to_nanos() - first.header.stamp.to_nanos() > 5_000_000_000,
+        "the poses must span more than the 5-s interval"
+    );
+    for p in &later_poses {
+        pose_pub.publish(p.clone()).unwrap();
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_millis(1500));
+    drain(&mut estimates, &mut poses);
+    assert_eq!(
+        estimates.len(),
+        before,
+        "an estimate was published while paused"
+    );
+    // Enabled again, the next pose publishes the estimate the held-back view was waiting for.
+    ok(peer.set_parameters(NODE, vec![param("enabled", ParameterValue::Boolean(true))]));
+    let t0 = Instant::now();
+    while estimates.len() == before {
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "no estimate after the node was enabled again"
+        );
+        pose_pub.publish(last.clone()).unwrap();
+        std::thread::sleep(Duration::from_millis(300));
+        drain(&mut estimates, &mut poses);
     }
     drop(child);
 }
