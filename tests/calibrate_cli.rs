@@ -22,6 +22,13 @@ fn ok(out: Output) -> Output {
     out
 }
 
+/// A run that must fail, with `needle` in its error output.
+fn refused(out: Output, needle: &str) {
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(stderr.contains(needle), "{stderr}");
+}
+
 fn model(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/fixtures/models")
@@ -98,35 +105,28 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     assert!(fitted.b > 1.0, "{fitted:?}");
 
     // A map that would make larger ellipses smaller is refused, and nothing is written.
-    let refused = dir.path().join("refused.json");
-    let out = calibrate(&model("gray_letterbox.onnx"), &data, &refused);
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(stderr.contains("needs a1 > 0"), "{stderr}");
-    assert!(!refused.exists());
+    let not_written = dir.path().join("refused.json");
+    refused(
+        calibrate(&model("gray_letterbox.onnx"), &data, &not_written),
+        "needs a1 > 0",
+    );
+    assert!(!not_written.exists());
 
     // Too few labelled frames: refused, by count.
     let small = tempfile::tempdir().unwrap();
     let data = dataset(small.path(), "10", "0.1");
-    let out = calibrate(
-        &model("gray_letterbox.onnx"),
-        &data,
-        &small.path().join("cal.json"),
+    let small_out = small.path().join("cal.json");
+    refused(
+        calibrate(&model("gray_letterbox.onnx"), &data, &small_out),
+        "8 pairs are too few",
     );
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(stderr.contains("8 pairs are too few"), "{stderr}");
 
     // Labels missing: the error names the file it looked for.
     std::fs::remove_file(data.join("labels/train.json")).unwrap();
-    let out = calibrate(
-        &model("gray_letterbox.onnx"),
-        &data,
-        &small.path().join("cal.json"),
+    refused(
+        calibrate(&model("gray_letterbox.onnx"), &data, &small_out),
+        "labels/train.json",
     );
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(stderr.contains("labels/train.json"), "{stderr}");
 }
 
 #[test]

@@ -615,19 +615,21 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
             poses.push(p);
         }
     };
-    for m in &messages {
-        match m.topic.as_str() {
-            "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
-            "/camera/pose" => pose_pub
-                .publish(m.decode::<PoseStamped>().unwrap())
-                .unwrap(),
-            _ => {
-                // Let the node take the pose and camera info first.
-                std::thread::sleep(Duration::from_millis(100));
-                let frame = m.decode::<Image>().unwrap();
-                ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
-            }
+    // One recorded message to the node; an image waits for its ellipse.
+    let send = |m: &gaussloc::recording::RecordedMessage| match m.topic.as_str() {
+        "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
+        "/camera/pose" => pose_pub
+            .publish(m.decode::<PoseStamped>().unwrap())
+            .unwrap(),
+        _ => {
+            // Let the node take the pose and camera info first.
+            std::thread::sleep(Duration::from_millis(100));
+            let frame = m.decode::<Image>().unwrap();
+            ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
         }
+    };
+    for m in &messages {
+        send(m);
         drain(&mut estimates, &mut poses);
     }
     let t0 = Instant::now();
@@ -678,19 +680,7 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         .iter()
         .position(|m| m.topic == "/camera/image_raw")
         .unwrap();
-    for m in &rest[..=next_image] {
-        match m.topic.as_str() {
-            "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
-            "/camera/pose" => pose_pub
-                .publish(m.decode::<PoseStamped>().unwrap())
-                .unwrap(),
-            _ => {
-                std::thread::sleep(Duration::from_millis(100));
-                let frame = m.decode::<Image>().unwrap();
-                ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
-            }
-        }
-    }
+    rest[..=next_image].iter().for_each(send);
     std::thread::sleep(Duration::from_millis(500));
     drain(&mut estimates, &mut poses);
     let before = estimates.len();

@@ -54,33 +54,31 @@ struct Frame {
     size: (u32, u32),
 }
 
-/// The split's metrics (the same scoring as `gaussloc evaluate`), calibrated by `calibration`
-/// or as extracted.
-fn summary(frames: &[Frame], calibration: Option<&EllipseCalibration>) -> Result<MetricsSummary> {
-    let keyed = |name: &str, g: &Gaussian2, size| KeyedEllipse {
-        key: name.to_string(),
-        ellipse: g.to_ellipse(),
-        image_size: Some(size),
+/// `g` (network grid) of frame `f` as `gaussloc evaluate` scores it: in source pixels, by name.
+fn keyed(f: &Frame, g: &Gaussian2) -> Result<KeyedEllipse> {
+    Ok(KeyedEllipse {
+        key: f.name.clone(),
+        ellipse: f.transform.gaussian_to_source(g)?.to_ellipse(),
+        image_size: Some(f.size),
         confidence: None,
-    };
-    let (mut pred, mut truth) = (Vec::new(), Vec::new());
-    for f in frames {
-        let net = match calibration {
-            Some(c) => c.apply(&f.net.0)?,
-            None => f.net.0,
-        };
-        pred.push(keyed(
-            &f.name,
-            &f.transform.gaussian_to_source(&net)?,
-            f.size,
-        ));
-        truth.push(keyed(
-            &f.name,
-            &f.transform.gaussian_to_source(&f.net.1)?,
-            f.size,
-        ));
-    }
-    Ok(score(&pred, &truth, None).summary(|_| true))
+    })
+}
+
+/// The split's metrics against `truth` (the same scoring as `gaussloc evaluate`), calibrated by
+/// `calibration` or as extracted.
+fn summary(
+    frames: &[Frame],
+    truth: &[KeyedEllipse],
+    calibration: Option<&EllipseCalibration>,
+) -> Result<MetricsSummary> {
+    let pred = frames
+        .iter()
+        .map(|f| match calibration {
+            Some(c) => keyed(f, &c.apply(&f.net.0)?),
+            None => keyed(f, &f.net.0),
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(score(&pred, truth, None).summary(|_| true))
 }
 
 pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
@@ -178,11 +176,15 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         pairs.len()
     );
     outln!("{}", MetricsSummary::markdown_header());
+    let truth = frames
+        .iter()
+        .map(|f| keyed(f, &f.net.1))
+        .collect::<Result<Vec<_>>>()?;
     for (name, c) in [
         ("extracted (uncalibrated)", None),
         ("calibrated (in-sample)", Some(&fitted)),
     ] {
-        outln!("{}", summary(&frames, c)?.markdown_row(name));
+        outln!("{}", summary(&frames, &truth, c)?.markdown_row(name));
     }
     eprintln!("calibration written to {}", args.out.display());
     Ok(std::process::ExitCode::SUCCESS)
