@@ -16,6 +16,7 @@ gaussloc:
     ellipsoid_topic: "/gaussloc/ellipsoid"
     ellipsoid_marker_topic: "/gaussloc/ellipsoid_marker"
     ellipsoid_pose_topic: "/gaussloc/ellipsoid_pose"
+    diagnostics_topic: "/diagnostics"   # diagnostic_msgs/DiagnosticArray: the node's health (docs/NODE.md)
     threads: 0
     execution_provider: "cpu"
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
@@ -37,6 +38,9 @@ gaussloc:
       robust_scale_px: 3.0    # Cauchy scale of the refinement (0: least squares)
       known_dimensions: []    # the target's size, m (e.g. [0.80, 0.75, 0.32]): fit centre and orientation only
       covariance_scale: 1.0   # factor on the estimate's covariances (calibrate with gaussloc triangulate's NEES)
+    diagnostics:
+      period: 1.0         # s between health reports (0: none)
+      image_timeout: 5.0  # s without an image before the pipeline status warns
     image_qos:            # sensor data: best effort, volatile, keep last 5
       reliability: "best_effort"
       durability: "volatile"
@@ -54,6 +58,10 @@ gaussloc:
       durability: "volatile"
       depth: 1
     marker_qos:
+      reliability: "reliable"
+      durability: "volatile"
+      depth: 10
+    diagnostics_qos:
       reliability: "reliable"
       durability: "volatile"
       depth: 10

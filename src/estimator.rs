@@ -128,6 +128,8 @@ pub struct EllipsoidEstimator {
     window: VecDeque<(u64, View)>,
     last_estimate_ns: Option<u64>,
     new_views: usize,
+    /// Ellipses left out (truncated, or below `min_confidence`).
+    skipped: u64,
     /// Orientation of the last estimate: the next one's axis directions are chosen nearest to
     /// it ([`crate::geometry::Ellipsoid::aligned_to`]).
     last_orientation: Option<Rotation3<f64>>,
@@ -143,6 +145,7 @@ impl EllipsoidEstimator {
             window: VecDeque::new(),
             last_estimate_ns: None,
             new_views: 0,
+            skipped: 0,
             last_orientation: None,
         }
     }
@@ -163,6 +166,27 @@ impl EllipsoidEstimator {
     /// Views currently in the window.
     pub fn window_len(&self) -> usize {
         self.window.len()
+    }
+
+    /// Ellipses waiting for a pose within the tolerance.
+    pub fn pending_len(&self) -> usize {
+        self.pending.len()
+    }
+
+    /// Camera poses held for pairing.
+    pub fn poses_len(&self) -> usize {
+        self.poses.len()
+    }
+
+    /// Whether intrinsics (a `CameraInfo`) are known; without them no ellipse is paired.
+    pub fn has_intrinsics(&self) -> bool {
+        self.intrinsics.is_some()
+    }
+
+    /// Ellipses left out so far: truncated ones (with [`EstimatorConfig::skip_truncated`]) and
+    /// those below [`EstimatorConfig::min_confidence`].
+    pub fn skipped(&self) -> u64 {
+        self.skipped
     }
 
     pub fn set_intrinsics(&mut self, k: Matrix3<f64>) {
@@ -194,6 +218,7 @@ impl EllipsoidEstimator {
     /// [`EstimatorConfig::min_confidence`] always.
     pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool, confidence: f64) {
         if (truncated && self.config.skip_truncated) || confidence < self.config.min_confidence {
+            self.skipped += 1;
             return;
         }
         self.pending.insert(stamp_ns, g);

@@ -18,6 +18,7 @@ pub mod calibration;
 pub mod camera;
 pub mod dataset;
 pub mod debug_image;
+pub mod diagnostics;
 pub mod distances;
 pub mod edsnt;
 pub mod estimator;

@@ -8,13 +8,16 @@
 //!   list/get` shows them. `ros2 param set` applies the
 //!   [`RUNTIME_PARAMETERS`] from the next frame (validated
 //!   first); the others are read once at start-up and a `set` of them is refused. `enabled`
-//!   false pauses the node: images are taken and discarded, nothing is published.
+//!   false pauses the node: images are taken and discarded, nothing is published. The
+//!   `~/enable` service (`std_srvs/SetBool`) sets that parameter.
 //! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
 //!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
 //! * **Outputs**: `ellipse_topic` for every processed frame, with the image's header; the debug
 //!   image and the marker only while someone subscribes to them (the marker also needs a
 //!   `CameraInfo` on `camera_info_topic`).
+//! * **Health**: a `diagnostic_msgs/DiagnosticArray` on `diagnostics_topic` every
+//!   `diagnostics.period` ([`crate::diagnostics`]), checked on every wake-up of the loop.
 //! * **Logging**: `/rosout` (through `rosout!`, which also emits a `tracing` event) plus
 //!   `tracing` on stderr.
 //! * **Shutdown**: SIGINT/SIGTERM set a flag; the loop exits within 100 ms, the spinner is stopped
@@ -29,17 +32,18 @@ use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
 use ros2_client::log::LogLevel;
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher,
-    QosProfile, Subscription, rosout,
+    QosProfile, Server, ServiceMapping, ServiceTypeName, Subscription, rosout,
 };
 
 use crate::debug_image;
+use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
     EllipsoidEstimator, EstimatorError, estimate_marker, estimate_message, estimate_pose_message,
     intrinsics_from_camera_info, pose_from_camera_in_target,
 };
 use crate::msgs::{
-    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
-    PoseWithCovarianceStamped,
+    CameraInfo, CompressedImage, DiagnosticArray, EllipsoidEstimate, GaussianEllipse, Header,
+    Image, Marker, PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Time,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -112,21 +116,39 @@ impl DdsEnv {
     }
 }
 
-/// Counters of a node run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct NodeStats {
-    /// Image samples taken from DDS.
-    pub received: u64,
-    /// Frames processed (the newest of each drain).
-    pub processed: u64,
-    /// Samples skipped because a newer one was waiting.
-    pub dropped: u64,
-    /// Frames the pipeline refused.
-    pub failed: u64,
-    /// Image samples discarded unprocessed while `enabled` was false.
-    pub paused: u64,
-    /// Ellipses published.
-    pub published: u64,
+pub use crate::diagnostics::NodeStats;
+
+// The `~/enable` service's halves (ros2-client's servers want its marker trait).
+impl ros2_client::Message for SetBoolRequest {}
+impl ros2_client::Message for SetBoolResponse {}
+
+/// The base name of the node's `std_srvs/srv/SetBool` service, under the node's name:
+/// `/<ns>/<node>/enable`.
+pub const ENABLE_SERVICE: &str = "enable";
+
+/// Answers the `~/enable` requests waiting: each sets the `enabled` parameter (so `ros2 param
+/// get` agrees and the change takes the parameter's path: validated, logged, applied at the
+/// loop's next turn).
+fn serve_enable(node: &Node, server: &Server<SetBoolRequest, SetBoolResponse>) {
+    while let Ok(Some((id, request))) = server.receive_request() {
+        let response = match node.set_parameter("enabled", ParameterValue::Boolean(request.data)) {
+            Ok(()) => SetBoolResponse {
+                success: true,
+                message: if request.data {
+                    "enabled: processing images".into()
+                } else {
+                    "paused: images are discarded unprocessed".into()
+                },
+            },
+            Err(e) => SetBoolResponse {
+                success: false,
+                message: e,
+            },
+        };
+        if let Err(e) = server.send_response(id, response) {
+            tracing::warn!("cannot answer the {ENABLE_SERVICE} service: {e:?}");
+        }
+    }
 }
 
 /// Converts a [`QosSpec`] to ros2-client's profile.
@@ -256,6 +278,15 @@ enum Frame {
     Compressed(CompressedImage),
 }
 
+impl Frame {
+    fn header(&self) -> &crate::msgs::Header {
+        match self {
+            Self::Raw(i) => &i.header,
+            Self::Compressed(c) => &c.header,
+        }
+    }
+}
+
 impl ImageSub {
     fn take(&self) -> Result<Option<Frame>, String> {
         match self {
@@ -361,12 +392,14 @@ fn publish_estimate(
     now_ns: u64,
     frame_id: &str,
     publishers: &EstimatePublishers,
+    health: &mut Health,
 ) {
     match est.maybe_estimate(now_ns) {
         Ok(Some(e)) => {
             let m = estimate_message(&e, frame_id);
             let marker = estimate_marker(&m);
             let pose = estimate_pose_message(&e, &m);
+            health.estimate_published(&m);
             if let Err(e) = publishers.estimate.publish(m) {
                 tracing::warn!("cannot publish the ellipsoid: {e:?}");
             }
@@ -378,7 +411,32 @@ fn publish_estimate(
             }
         }
         Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
-        Err(e) => tracing::debug!("no ellipsoid estimate yet: {e}"),
+        Err(e) => {
+            tracing::debug!("no ellipsoid estimate yet: {e}");
+            health.estimate_refused(&e);
+        }
+    }
+}
+
+/// Publishes the node's health on `diagnostics_topic` (see [`crate::diagnostics`]). The header
+/// is the wall-clock time of the report: diagnostics are about the process, not about an image.
+fn publish_diagnostics(
+    health: &mut Health,
+    now: Duration,
+    stats: &NodeStats,
+    ctx: &ReportContext<'_>,
+    publisher: &Publisher<DiagnosticArray>,
+) {
+    let status = health.report(now, stats, ctx);
+    let wall = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    let msg = DiagnosticArray {
+        header: Header::new(Time::from_nanos(wall), ""),
+        status,
+    };
+    if let Err(e) = publisher.publish(msg) {
+        tracing::debug!("diagnostics not published: {e:?}");
     }
 }
 
@@ -533,6 +591,24 @@ pub fn run(
             &params.ellipse_qos,
         )?,
     };
+    let diagnostics_pub: Publisher<DiagnosticArray> = publisher(
+        &mut node,
+        &params.diagnostics_topic,
+        ("diagnostic_msgs", "DiagnosticArray"),
+        &params.diagnostics_qos,
+    )?;
+    // `~/enable` (std_srvs/SetBool), with the service mapping of the parameter services.
+    let service_qos = qos_profile(&QosSpec::reliable(10));
+    let enable_server: Server<SetBoolRequest, SetBoolResponse> = node
+        .create_server(
+            ServiceMapping::Enhanced,
+            &Name::new(&names.fully_qualified(), ENABLE_SERVICE)
+                .map_err(|e| create_err("the enable service name")(format!("{e:?}")))?,
+            &ServiceTypeName::new("std_srvs", "SetBool"),
+            service_qos.clone(),
+            service_qos,
+        )
+        .map_err(|e| create_err("the enable service")(format!("{e:?}")))?;
     let mut estimator = params
         .ellipsoid_enabled
         .then(|| EllipsoidEstimator::new(params.ellipsoid));
@@ -588,7 +664,22 @@ pub fn run(
     let mut debug_decoder = Decoder::new();
     let mut last_report = Instant::now();
     let mut live = params.clone();
+    let started = Instant::now();
+    let mut health = Health::new(Duration::ZERO);
+    let node_fq = names.fully_qualified();
+    let image_topic_fq = fully_qualified(
+        &names.namespace,
+        if params.use_compressed {
+            &params.compressed_topic
+        } else {
+            &params.image_topic
+        },
+    );
+    let camera_info_fq = fully_qualified(&names.namespace, &params.camera_info_topic);
+    let pose_fq = fully_qualified(&names.namespace, &params.pose_topic);
+    let execution_provider = params.execution_provider.to_string();
     while !stop.load(Ordering::SeqCst) {
+        serve_enable(&node, &enable_server);
         apply_parameter_changes(
             &changes,
             &mut live,
@@ -596,6 +687,29 @@ pub fn run(
             estimator.as_mut(),
             &node,
         );
+        // Checked on every wake-up (at least every 100 ms), so reports keep coming while
+        // paused, while frames fail and while no image arrives.
+        let now = started.elapsed();
+        if health.due(now, Duration::from_secs_f64(live.diagnostics_period)) {
+            let ctx = ReportContext {
+                node: &node_fq,
+                image_topic: &image_topic_fq,
+                camera_info_topic: &camera_info_fq,
+                pose_topic: &pose_fq,
+                model: &params.model_path,
+                execution_provider: &execution_provider,
+                enabled: live.enabled,
+                image_timeout: Duration::from_secs_f64(live.diagnostics_image_timeout),
+                estimator: estimator.as_ref().map(|e| EstimatorState {
+                    has_intrinsics: e.has_intrinsics(),
+                    views: e.window_len(),
+                    waiting_for_pose: e.pending_len(),
+                    poses: e.poses_len(),
+                    skipped: e.skipped(),
+                }),
+            };
+            publish_diagnostics(&mut health, now, &stats, &ctx, &diagnostics_pub);
+        }
         // Wait for a sample (at most 100 ms, to notice the stop flag).
         let first = smol::block_on(smol::future::or(
             async { Some(image_sub.wait().await) },
@@ -627,7 +741,7 @@ pub fn run(
                     // views this pose completes (or that the rate held back) go into the first
                     // estimate after it is enabled again.
                     if live.enabled {
-                        publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs);
+                        publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs, &mut health);
                     }
                 }
                 Err(e) => tracing::warn!(
@@ -649,6 +763,7 @@ pub fn run(
         let (newest, dropped, err) = keep_latest(latest, || image_sub.take());
         latest = newest;
         stats.received += dropped;
+        health.image_received(started.elapsed(), latest.header());
         if let Some(e) = err {
             rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
         }
@@ -669,10 +784,8 @@ pub fn run(
             Ok(f) => f,
             Err(e) => {
                 stats.failed += 1;
-                let stamp = match &latest {
-                    Frame::Raw(i) => i.header.stamp,
-                    Frame::Compressed(c) => c.header.stamp,
-                };
+                let stamp = latest.header().stamp;
+                health.frame_failed(format!("frame {}.{:09}: {e}", stamp.sec, stamp.nanosec));
                 rosout!(
                     node,
                     LogLevel::Error,
@@ -685,6 +798,7 @@ pub fn run(
             }
         };
         stats.processed += 1;
+        health.frame_processed(frame.timings);
         match ellipse_pub.publish(frame.ellipse.clone()) {
             Ok(()) => stats.published += 1,
             Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
@@ -697,7 +811,7 @@ pub fn run(
                 frame.ellipse.truncated,
                 frame.ellipse.confidence,
             );
-            publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs);
+            publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs, &mut health);
         }
         if node.subscription_count(&debug_fq) > 0 {
             let (hm, hw, hh) = pipeline.heatmap();
@@ -748,6 +862,8 @@ pub fn run(
     drop(ellipse_pub);
     drop(debug_pub);
     drop(marker_pub);
+    drop(diagnostics_pub);
+    drop(enable_server);
     drop(node);
     drop(ctx);
     Ok(stats)

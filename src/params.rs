@@ -254,6 +254,16 @@ pub struct NodeParams {
     pub debug_image_qos: QosSpec,
     /// `marker_qos.*` (default reliable, volatile, 10).
     pub marker_qos: QosSpec,
+    /// `diagnostics_topic` (default `/diagnostics`, absolute as `diagnostic_updater`'s): the
+    /// node's health ([`crate::diagnostics`]).
+    pub diagnostics_topic: String,
+    /// `diagnostics_qos.*` (default reliable, volatile, 10).
+    pub diagnostics_qos: QosSpec,
+    /// `diagnostics.period` (default 1.0 s, `diagnostic_updater`'s): time between two
+    /// diagnostics reports; 0 publishes none.
+    pub diagnostics_period: f64,
+    /// `diagnostics.image_timeout` (default 5.0 s): no image for longer is a warning.
+    pub diagnostics_image_timeout: f64,
     /// `threads`: ONNX Runtime intra-op threads (default 0 = ONNX Runtime's default).
     pub threads: usize,
     /// `execution_provider`: `cpu` (default), `cuda` or `tensorrt`.
@@ -318,6 +328,8 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.robust_scale_px",
     "ellipsoid.known_dimensions",
     "ellipsoid.covariance_scale",
+    "diagnostics.period",
+    "diagnostics.image_timeout",
 ];
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
@@ -343,6 +355,10 @@ impl Default for NodeParams {
             ellipse_qos: QosSpec::reliable(10),
             debug_image_qos: QosSpec::reliable(1),
             marker_qos: QosSpec::reliable(10),
+            diagnostics_topic: "/diagnostics".into(),
+            diagnostics_qos: QosSpec::reliable(10),
+            diagnostics_period: 1.0,
+            diagnostics_image_timeout: 5.0,
             threads: 0,
             execution_provider: ExecutionProvider::Cpu,
             resize: None,
@@ -362,12 +378,13 @@ impl Default for NodeParams {
     }
 }
 
-const QOS_NAMES: [&str; 5] = [
+const QOS_NAMES: [&str; 6] = [
     "image_qos",
     "camera_info_qos",
     "ellipse_qos",
     "debug_image_qos",
     "marker_qos",
+    "diagnostics_qos",
 ];
 
 impl NodeParams {
@@ -378,6 +395,7 @@ impl NodeParams {
             "ellipse_qos" => &mut self.ellipse_qos,
             "debug_image_qos" => &mut self.debug_image_qos,
             "marker_qos" => &mut self.marker_qos,
+            "diagnostics_qos" => &mut self.diagnostics_qos,
             _ => return None,
         })
     }
@@ -388,6 +406,7 @@ impl NodeParams {
             "camera_info_qos" => self.camera_info_qos,
             "ellipse_qos" => self.ellipse_qos,
             "debug_image_qos" => self.debug_image_qos,
+            "diagnostics_qos" => self.diagnostics_qos,
             _ => self.marker_qos,
         }
     }
@@ -469,6 +488,21 @@ impl NodeParams {
             "debug_image_topic" => self.debug_image_topic = topic()?,
             "marker_topic" => self.marker_topic = topic()?,
             "ground_truth_topic" => self.ground_truth_topic = topic()?,
+            "diagnostics_topic" => self.diagnostics_topic = topic()?,
+            "diagnostics.period" => {
+                let d = double()?;
+                if !(d.is_finite() && d >= 0.0) {
+                    return Err(invalid(&d.to_string(), "must be ≥ 0 (s; 0: off)".into()));
+                }
+                self.diagnostics_period = d;
+            }
+            "diagnostics.image_timeout" => {
+                let d = double()?;
+                if !(d.is_finite() && d > 0.0) {
+                    return Err(invalid(&d.to_string(), "must be > 0 (s)".into()));
+                }
+                self.diagnostics_image_timeout = d;
+            }
             "threads" => {
                 let t = integer()?;
                 if !(0..=1024).contains(&t) {
@@ -630,6 +664,15 @@ impl NodeParams {
             ("debug_image_topic".into(), s(&self.debug_image_topic)),
             ("marker_topic".into(), s(&self.marker_topic)),
             ("ground_truth_topic".into(), s(&self.ground_truth_topic)),
+            ("diagnostics_topic".into(), s(&self.diagnostics_topic)),
+            (
+                "diagnostics.period".into(),
+                ParamValue::Double(self.diagnostics_period),
+            ),
+            (
+                "diagnostics.image_timeout".into(),
+                ParamValue::Double(self.diagnostics_image_timeout),
+            ),
             ("threads".into(), ParamValue::Integer(self.threads as i64)),
             (
                 "execution_provider".into(),
@@ -768,6 +811,7 @@ impl NodeParams {
             &mut self.ellipsoid_topic,
             &mut self.ellipsoid_marker_topic,
             &mut self.ellipsoid_pose_topic,
+            &mut self.diagnostics_topic,
         ] {
             if let Some((_, to)) = remaps.iter().rev().find(|(from, _)| from == topic) {
                 *topic = to.clone();
@@ -1066,6 +1110,49 @@ mod tests {
     }
 
     #[test]
+    fn diagnostics_parameters() {
+        let mut p = NodeParams::default();
+        assert_eq!(
+            (
+                p.diagnostics_topic.as_str(),
+                p.diagnostics_period,
+                p.diagnostics_image_timeout
+            ),
+            ("/diagnostics", 1.0, 5.0)
+        );
+        assert_eq!(p.diagnostics_qos, QosSpec::reliable(10));
+        p.set("diagnostics.period", &ParamValue::Integer(0))
+            .unwrap();
+        assert_eq!(p.diagnostics_period, 0.0, "0 turns the reports off");
+        p.set("diagnostics.image_timeout", &ParamValue::Double(0.5))
+            .unwrap();
+        assert_eq!(p.diagnostics_image_timeout, 0.5);
+        for (name, bad) in [
+            ("diagnostics.period", -1.0),
+            ("diagnostics.period", f64::NAN),
+            ("diagnostics.image_timeout", 0.0),
+            ("diagnostics.image_timeout", f64::INFINITY),
+        ] {
+            let e = p.set(name, &ParamValue::Double(bad)).unwrap_err();
+            assert!(e.to_string().contains(name), "{e}");
+        }
+        assert_eq!(
+            (p.diagnostics_period, p.diagnostics_image_timeout),
+            (0.0, 0.5)
+        );
+        assert!(is_runtime_parameter("diagnostics.period"));
+        assert!(is_runtime_parameter("diagnostics.image_timeout"));
+        assert!(!is_runtime_parameter("diagnostics_topic"));
+        p.set("diagnostics_qos.depth", &ParamValue::Integer(1))
+            .unwrap();
+        assert_eq!(p.diagnostics_qos.depth, 1);
+        assert!(
+            p.set("diagnostics_topic", &ParamValue::String("a b".into()))
+                .is_err()
+        );
+    }
+
+    #[test]
     fn adaptive_sigmas_is_a_checked_double() {
         let mut p = NodeParams::default();
         assert_eq!(p.adaptive_sigmas, crate::pipeline::DEFAULT_ADAPTIVE_SIGMAS);
@@ -1330,6 +1417,7 @@ other_node:
                 &p.ellipsoid_topic,
                 &p.ellipsoid_marker_topic,
                 &p.ellipsoid_pose_topic,
+                &p.diagnostics_topic,
             ]
             .map(String::clone)
         };

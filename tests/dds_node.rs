@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use common::{ellipse_image, model_path, ort_available};
 use gaussloc::msgs::{
-    CameraInfo, EllipsoidEstimate, GaussianEllipse, Image, PoseStamped, PoseWithCovarianceStamped,
-    encode,
+    CameraInfo, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate, GaussianEllipse, Image,
+    PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::QosSpec;
@@ -21,7 +21,8 @@ use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
 use ros2_client::parameters::{Parameter, ParameterValue, raw};
 use ros2_client::rcl_interfaces::{
-    ListParametersRequest, ListParametersResponse, SetParametersRequest, SetParametersResponse,
+    GetParametersRequest, GetParametersResponse, ListParametersRequest, ListParametersResponse,
+    SetParametersRequest, SetParametersResponse,
 };
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
 
@@ -153,11 +154,17 @@ impl Peer {
         }
     }
 
-    /// Calls an `rcl_interfaces` service of the node under test (`NODE/SERVICE`), failing
+    /// Calls a service of the node under test (`NODE/SERVICE`, type `package/srv/Type`), failing
     /// after 90 s. The request is sent again every 5 s until an answer comes: right after
     /// discovery a request can reach the node before its reply writer has matched this
     /// client's reply reader, and that answer is lost (seen once on a loaded machine).
-    fn call<Req, Resp>(&mut self, node: &str, service: &str, type_name: &str, request: Req) -> Resp
+    fn call<Req, Resp>(
+        &mut self,
+        node: &str,
+        service: &str,
+        (package, type_name): (&str, &str),
+        request: Req,
+    ) -> Resp
     where
         Req: ros2_client::Message + Clone + 'static,
         Resp: ros2_client::Message + 'static,
@@ -168,7 +175,7 @@ impl Peer {
             .create_client::<Req, Resp>(
                 ServiceMapping::Enhanced,
                 &Name::new(node, service).unwrap(),
-                &ServiceTypeName::new("rcl_interfaces", type_name),
+                &ServiceTypeName::new(package, type_name),
                 qos.clone(),
                 qos,
             )
@@ -208,7 +215,7 @@ impl Peer {
         self.call::<_, SetParametersResponse>(
             node,
             "set_parameters",
-            "SetParameters",
+            ("rcl_interfaces", "SetParameters"),
             SetParametersRequest { parameter },
         )
         .results
@@ -261,6 +268,43 @@ fn ellipse_for(
     }
 }
 
+/// Waits (≤ 30 s) for a `/diagnostics` report whose status `name` satisfies `want`; returns
+/// that status.
+fn diagnostics_until(
+    sub: &ros2_client::Subscription<DiagnosticArray>,
+    name: &str,
+    what: &str,
+    want: impl Fn(&DiagnosticStatus) -> bool,
+) -> DiagnosticStatus {
+    let t0 = Instant::now();
+    let mut last = None;
+    loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no diagnostics report with {what}; last {name}: {last:?}"
+        );
+        match sub.take() {
+            Ok(Some((report, _))) => {
+                if let Some(s) = report.status.into_iter().find(|s| s.name == name) {
+                    if want(&s) {
+                        break s;
+                    }
+                    last = Some(s);
+                }
+            }
+            _ => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+}
+
+/// A numeric value of a diagnostics status.
+fn count(status: &DiagnosticStatus, key: &str) -> u64 {
+    status
+        .value(key)
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("{key} missing or not a count in {status:?}"))
+}
+
 #[test]
 #[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
 fn node_publishes_the_replays_ellipses() {
@@ -281,8 +325,45 @@ fn node_publishes_the_replays_ellipses() {
     assert_eq!(expected.len(), FRAMES as usize);
 
     let model = model_path("gray_letterbox.onnx");
-    let mut child = start_node(DOMAIN, "gaussloc_dds_test", &model, &[]);
+    let mut child = start_node(
+        DOMAIN,
+        "gaussloc_dds_test",
+        &model,
+        &["-p", "diagnostics.period:=0.25"],
+    );
     let mut peer = Peer::new(DOMAIN, "dds_test_peer");
+    // Health on /diagnostics (diagnostic_msgs/DiagnosticArray): before any image, the pipeline
+    // warns that none came and names the topic; the estimator that it has no CameraInfo.
+    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
+    let diagnostics_sub = peer
+        .node
+        .create_subscription::<DiagnosticArray>(
+            &diagnostics_topic,
+            Some(qos_profile(&QosSpec::reliable(10))),
+        )
+        .unwrap();
+    let pipeline_status = "/gaussloc_dds_test: pipeline";
+    let waiting = diagnostics_until(&diagnostics_sub, pipeline_status, "a warning", |s| {
+        s.level == DiagnosticStatus::WARN
+    });
+    assert!(
+        waiting
+            .message
+            .contains("no image received on /camera/image_raw"),
+        "{}",
+        waiting.message
+    );
+    let ellipsoid = diagnostics_until(
+        &diagnostics_sub,
+        "/gaussloc_dds_test: ellipsoid",
+        "a warning",
+        |s| s.level == DiagnosticStatus::WARN,
+    );
+    assert!(
+        ellipsoid.message.contains("no CameraInfo"),
+        "{}",
+        ellipsoid.message
+    );
     let reliable = qos_profile(&QosSpec::reliable(10));
     let image_topic = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
     let ellipse_topic = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
@@ -305,6 +386,22 @@ fn node_publishes_the_replays_ellipses() {
         assert_eq!(got.header.stamp, want.header.stamp);
         assert_eq!(encode(got), encode(want), "DDS and replay differ");
     }
+    // Processing, the pipeline's status is OK, with the counters, the camera's frame id and
+    // the model.
+    let ok = diagnostics_until(&diagnostics_sub, pipeline_status, "OK", |s| {
+        s.level == DiagnosticStatus::OK
+    });
+    assert!(
+        count(&ok, "frames processed") >= u64::from(FRAMES),
+        "{ok:?}"
+    );
+    assert_eq!(count(&ok, "frames failed"), 0);
+    assert_eq!(ok.hardware_id, frames[0].header.frame_id);
+    assert_eq!(
+        ok.value("model"),
+        Some(model.display().to_string().as_str())
+    );
+    assert!(ok.value("inference median (ms)").is_some());
 
     // The debug image is published once someone subscribes to it.
     let debug_topic = peer.topic("/gaussloc/debug_image", "sensor_msgs", "Image");
@@ -336,7 +433,7 @@ fn node_publishes_the_replays_ellipses() {
         .call::<_, ListParametersResponse>(
             "/gaussloc_dds_test",
             "list_parameters",
-            "ListParameters",
+            ("rcl_interfaces", "ListParameters"),
             ListParametersRequest {
                 depth: 0,
                 prefixes: vec![],
@@ -410,7 +507,28 @@ fn node_publishes_the_replays_ellipses() {
         );
         assert!(results[0].successful, "enabled: {}", results[0].reason);
     };
-    set_enabled(&mut peer, false);
+    // Paused through `~/enable` (std_srvs/SetBool), as peer perception nodes offer it; it sets
+    // the parameter.
+    let reply: SetBoolResponse = peer.call(
+        "/gaussloc_dds_test",
+        "enable",
+        ("std_srvs", "SetBool"),
+        SetBoolRequest { data: false },
+    );
+    assert!(reply.success, "{}", reply.message);
+    assert!(reply.message.starts_with("paused"), "{}", reply.message);
+    // `ros2 param get /gaussloc_dds_test enabled` agrees.
+    let got: GetParametersResponse = peer.call(
+        "/gaussloc_dds_test",
+        "get_parameters",
+        ("rcl_interfaces", "GetParameters"),
+        GetParametersRequest {
+            names: vec!["enabled".into()],
+        },
+    );
+    assert_eq!(got.values.len(), 1);
+    assert_eq!(got.values[0].ptype, 1, "a bool: {:?}", got.values[0]);
+    assert!(!got.values[0].boolean_value, "{:?}", got.values[0]);
     // The change applies from the node's next wake-up: give it one (≤ 100 ms), then drain.
     std::thread::sleep(Duration::from_millis(500));
     while let Ok(Some(_)) = ellipse_sub.take() {}
@@ -424,6 +542,12 @@ fn node_publishes_the_replays_ellipses() {
             "an ellipse was published while paused"
         );
     }
+    // The diagnostics keep coming while paused, and say so.
+    let paused = diagnostics_until(&diagnostics_sub, pipeline_status, "the pause", |s| {
+        s.message.starts_with("paused") && count(s, "frames discarded while paused") > 0
+    });
+    assert_eq!(paused.level, DiagnosticStatus::OK);
+    assert_eq!(paused.value("enabled"), Some("false"));
     set_enabled(&mut peer, true);
     let resumed = ellipse_for(&image_pub, &ellipse_sub, &frames[2], Duration::from_secs(1));
     assert_eq!(resumed.header, frames[2].header);
@@ -565,6 +689,8 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
             "camera_info_qos.depth:=10",
             "-p",
             "ellipse_qos.depth:=100",
+            "-p",
+            "diagnostics.period:=0.25",
         ],
     );
     let mut peer = Peer::new(DOMAIN, "dds_ellipsoid_peer");
@@ -580,7 +706,11 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         "geometry_msgs",
         "PoseWithCovarianceStamped",
     );
+    let t_diag = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
     let node = &mut peer.node;
+    let diagnostics_sub = node
+        .create_subscription::<DiagnosticArray>(&t_diag, Some(reliable.clone()))
+        .unwrap();
     let image_pub = node
         .create_publisher::<Image>(&t_img, Some(reliable.clone()))
         .unwrap();
@@ -662,6 +792,33 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
             got.header.stamp
         );
     }
+    // The estimator's diagnostics status: OK, with the estimates published and the last one.
+    let newest = expected.last().unwrap();
+    let status = diagnostics_until(
+        &diagnostics_sub,
+        "/gaussloc_dds_ellipsoid_test: ellipsoid",
+        "every estimate counted",
+        |s| count(s, "estimates published") == expected.len() as u64,
+    );
+    assert_eq!(status.level, DiagnosticStatus::OK, "{}", status.message);
+    assert_eq!(
+        status.message,
+        format!(
+            "estimate from {} views, residual {:.2} px",
+            newest.num_views, newest.residual
+        )
+    );
+    assert_eq!(
+        status.value("last estimate stamp"),
+        Some(
+            format!(
+                "{}.{:09}",
+                newest.header.stamp.sec, newest.header.stamp.nanosec
+            )
+            .as_str()
+        )
+    );
+    assert!(count(&status, "views in window") >= 3);
 
     // Paused (`enabled: false`), the node publishes no estimate either, although the poses keep
     // coming and would complete a view the rate held back. To hold one back: one estimate per

@@ -149,6 +149,34 @@ fn ellipsoid() -> EllipsoidEstimate {
     }
 }
 
+fn diagnostic_status() -> DiagnosticStatus {
+    DiagnosticStatus {
+        level: DiagnosticStatus::WARN,
+        name: "gaussloc: pipeline".into(),
+        message: "2 of 10 frames failed".into(),
+        hardware_id: "cam".into(),
+        values: vec![
+            KeyValue::new("frames failed", "2"),
+            KeyValue::new("model", "models/gaussloc.onnx"),
+        ],
+    }
+}
+
+fn diagnostic_array() -> DiagnosticArray {
+    DiagnosticArray {
+        header: header(""),
+        status: vec![
+            diagnostic_status(),
+            DiagnosticStatus {
+                level: DiagnosticStatus::OK,
+                name: "gaussloc: ellipsoid".into(),
+                values: vec![KeyValue::new("views in window", "")],
+                ..Default::default()
+            },
+        ],
+    }
+}
+
 /// Runs `$check::<T>(instance)` for one instance of every message type.
 macro_rules! for_every_type {
     ($check:ident) => {{
@@ -184,6 +212,9 @@ macro_rules! for_every_type {
         });
         $check(&ellipse());
         $check(&ellipsoid());
+        $check(&KeyValue::new("frames failed", "2"));
+        $check(&diagnostic_status());
+        $check(&diagnostic_array());
     }};
 }
 
@@ -652,7 +683,8 @@ fn shape_matches(ty: &str, shape: &Shape) -> bool {
         };
     }
     match shape {
-        Shape::Prim(p) => *p == ty,
+        // ROS 2 maps `byte` to an octet, as `uint8`.
+        Shape::Prim(p) => *p == ty || (ty == "byte" && *p == "uint8"),
         Shape::Struct(name, _) => ty.rsplit('/').next() == Some(name),
         _ => false,
     }

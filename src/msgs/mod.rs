@@ -10,7 +10,9 @@
 //! | [`std_msgs`] | [`Header`], [`ColorRGBA`] |
 //! | [`sensor_msgs`] | [`Image`], [`CompressedImage`], [`CameraInfo`], [`RegionOfInterest`] |
 //! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`] |
+//! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`] |
+//! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`] (a service, not recorded) |
 //! | [`gaussloc_msgs`] | [`GaussianEllipse`], [`EllipsoidEstimate`] (our own package, `msg/`) |
 //!
 //! Each type implements [`RosMessage`], which carries the ROS type name and the full
@@ -35,19 +37,23 @@ use byteorder::{BigEndian, LittleEndian};
 use serde::{Serialize, de::DeserializeOwned};
 
 pub mod builtin_interfaces;
+pub mod diagnostic_msgs;
 pub mod gaussloc_msgs;
 pub mod geometry_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
+pub mod std_srvs;
 pub mod visualization_msgs;
 
 pub use builtin_interfaces::{Duration, Time};
+pub use diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 pub use gaussloc_msgs::{EllipsoidEstimate, GaussianEllipse};
 pub use geometry_msgs::{
     Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Vector3,
 };
 pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
+pub use std_srvs::{SetBoolRequest, SetBoolResponse};
 pub use visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
 
 /// The encapsulation header written by [`encode`]: representation `CDR_LE`, options 0.
@@ -278,6 +284,9 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         MarkerArray::DESCRIPTOR,
         GaussianEllipse::DESCRIPTOR,
         EllipsoidEstimate::DESCRIPTOR,
+        KeyValue::DESCRIPTOR,
+        DiagnosticStatus::DESCRIPTOR,
+        DiagnosticArray::DESCRIPTOR,
     ]
 }
 

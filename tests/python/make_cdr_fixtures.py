@@ -110,6 +110,17 @@ def instances(ts) -> dict[str, object]:
         orientation_covariance=f64([0.0025, 0.0005, 0.0, 0.0005, 0.004, 0.0, 0.0, 0.0, 0.25]),
         residual=0.75, baseline_angle=0.5,
     )
+    key_value = T["diagnostic_msgs/msg/KeyValue"](key="frames failed", value="2")
+    status = T["diagnostic_msgs/msg/DiagnosticStatus"](
+        level=1, name="gaussloc: pipeline", message="2 of 10 frames failed", hardware_id="cam",
+        values=[key_value, T["diagnostic_msgs/msg/KeyValue"](key="model", value="models/gaussloc.onnx")],
+    )
+    diagnostics = T["diagnostic_msgs/msg/DiagnosticArray"](
+        header=header(""),
+        status=[status, T["diagnostic_msgs/msg/DiagnosticStatus"](
+            level=0, name="gaussloc: ellipsoid", message="", hardware_id="",
+            values=[T["diagnostic_msgs/msg/KeyValue"](key="views in window", value="")])],
+    )
     return {
         "builtin_interfaces/msg/Time": time,
         "builtin_interfaces/msg/Duration": duration,
@@ -132,6 +143,9 @@ def instances(ts) -> dict[str, object]:
         "visualization_msgs/msg/MarkerArray": T["visualization_msgs/msg/MarkerArray"](markers=[marker(7, 0), marker(8, 2)]),
         "gaussloc_msgs/msg/GaussianEllipse": ellipse,
         "gaussloc_msgs/msg/EllipsoidEstimate": ellipsoid,
+        "diagnostic_msgs/msg/KeyValue": key_value,
+        "diagnostic_msgs/msg/DiagnosticStatus": status,
+        "diagnostic_msgs/msg/DiagnosticArray": diagnostics,
     }
 
 

@@ -77,6 +77,30 @@ class GaussianEllipse(IdlStruct, typename="gaussloc_msgs::msg::dds_::GaussianEll
     image_height: uint32
 
 
+@dataclass
+@annotate.final
+class KeyValue(IdlStruct, typename="diagnostic_msgs::msg::dds_::KeyValue_"):
+    key: str
+    value: str
+
+
+@dataclass
+@annotate.final
+class DiagnosticStatus(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticStatus_"):
+    level: uint8  # `byte`: an octet
+    name: str
+    message: str
+    hardware_id: str
+    values: sequence[KeyValue]
+
+
+@dataclass
+@annotate.final
+class DiagnosticArray(IdlStruct, typename="diagnostic_msgs::msg::dds_::DiagnosticArray_"):
+    header: Header
+    status: sequence[DiagnosticStatus]
+
+
 def ellipse_image(k: int, w: int, h: int, cx: float, cy: float) -> Image:
     """A bright (230) filled ellipse, semi-axes 30 × 18 px, on a dark (20) background."""
     data = bytearray(w * h)
@@ -129,6 +153,7 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
                    Policy.DataRepresentation(use_cdrv0_representation=True))
     images = DataWriter(dp, Topic(dp, "rt/camera/image_raw", Image), qos=reliable)
     ellipses = DataReader(dp, Topic(dp, "rt/gaussloc/ellipse", GaussianEllipse), qos=reliable)
+    diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=reliable)
 
     w, h = 160, 100
     centres = [(60.0, 40.0), (100.0, 55.0), (80.0, 70.0)]
@@ -157,3 +182,19 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
         assert e.covariance[1] == e.covariance[2]
         assert e.semi_major >= e.semi_minor > 0
         assert not e.truncated
+
+    # The node's health on /diagnostics, as rqt_robot_monitor or the aggregator would read it:
+    # the pipeline's status is OK once the frames are processed (a report every second).
+    pipeline = None
+    deadline = time.time() + 30
+    while pipeline is None or pipeline.level != 0:
+        assert time.time() < deadline, f"no OK pipeline status on /diagnostics; last {pipeline}"
+        for report in diagnostics.take(N=10):
+            for status in report.status:
+                if status.name == "/gaussloc_cyclone_test: pipeline":
+                    pipeline = status
+        time.sleep(0.05)
+    values = {kv.key: kv.value for kv in pipeline.values}
+    assert int(values["frames processed"]) >= len(centres), values
+    assert values["frames failed"] == "0"
+    assert pipeline.hardware_id == "camera_optical_frame"
