@@ -38,6 +38,7 @@ gaussloc:
       robust_scale_px: 3.0    # Cauchy scale of the refinement (0: least squares)
       known_dimensions: []    # the target's size, m (e.g. [0.80, 0.75, 0.32]): fit centre and orientation only
       covariance_scale: 1.0   # factor on the estimate's covariances (calibrate with gaussloc triangulate's NEES)
+      rectified: false    # true for rectified images (image_rect): intrinsics from CameraInfo.p, no undistortion
     diagnostics:
       period: 1.0         # s between health reports (0: none)
       image_timeout: 5.0  # s without an image before the pipeline status warns

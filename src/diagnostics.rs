@@ -131,6 +131,7 @@ pub struct Health {
     estimates: u64,
     last_estimate: Option<EstimateSummary>,
     estimate_refusal: Option<String>,
+    camera_refusal: Option<String>,
 }
 
 impl Health {
@@ -147,6 +148,7 @@ impl Health {
             estimates: 0,
             last_estimate: None,
             estimate_refusal: None,
+            camera_refusal: None,
         }
     }
 
@@ -187,6 +189,12 @@ impl Health {
             residual: m.residual,
             baseline_angle: m.baseline_angle,
         });
+    }
+
+    /// The estimator took (`Ok`) or refused a `CameraInfo` (e.g. an unsupported distortion
+    /// model); a refusal is the estimator's warning until one is taken.
+    pub fn camera_info(&mut self, result: Result<(), impl Display>) {
+        self.camera_refusal = result.err().map(|e| e.to_string());
     }
 
     /// The estimator could not triangulate its window (too small a baseline, no ellipsoid, …).
@@ -348,6 +356,11 @@ impl Health {
     fn estimator_status(&self, s: &EstimatorState, ctx: &ReportContext<'_>) -> DiagnosticStatus {
         let (level, message) = if !ctx.enabled {
             (DiagnosticStatus::OK, "paused (enabled: false)".to_string())
+        } else if let Some(reason) = &self.camera_refusal {
+            (
+                DiagnosticStatus::WARN,
+                format!("CameraInfo on {} refused: {reason}", ctx.camera_info_topic),
+            )
         } else if !s.has_intrinsics {
             (
                 DiagnosticStatus::WARN,
@@ -642,6 +655,11 @@ mod tests {
             (level, m.as_str()),
             (DiagnosticStatus::OK, "gathering views")
         );
+        h.camera_info(Err("distortion model \"equidistant\" is not supported"));
+        let (level, m) = msg(&mut h, state);
+        assert_eq!(level, DiagnosticStatus::WARN);
+        assert!(m.contains("refused") && m.contains("equidistant"), "{m}");
+        h.camera_info(Ok::<(), String>(()));
         h.estimate_refused("baseline 4.0° below 30°");
         let (level, m) = msg(&mut h, state);
         assert_eq!(level, DiagnosticStatus::WARN);

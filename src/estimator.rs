@@ -3,6 +3,11 @@
 //! `CameraInfo`, keeps a sliding window of views, selects a well-spread subset and triangulates
 //! it ([`crate::triangulation`]) at a configurable rate.
 //!
+//! Images from a camera with lens distortion (`CameraInfo.d`, `plumb_bob`) give ellipses in
+//! distorted pixels; each is mapped into the pinhole image before it joins the window
+//! ([`crate::geometry::undistort_gaussian`]), since the triangulation's projection holds there.
+//! With `rectified` images the intrinsics are `CameraInfo.p`'s, as ROS's image pipeline means.
+//!
 //! Stamps are nanoseconds (`builtin_interfaces/Time` as `u64`). Poses are world (target) →
 //! camera, `X_cam = R X + t`; [`pose_from_camera_in_target`] converts the `/camera/pose`
 //! message convention (the camera's optical frame in the target frame).
@@ -12,8 +17,8 @@ use std::collections::{BTreeMap, VecDeque};
 use nalgebra::{Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 
-use crate::camera::Pose;
-use crate::geometry::Gaussian2;
+use crate::camera::{Camera, Distortion, Pose};
+use crate::geometry::{Gaussian2, undistort_gaussian};
 use crate::msgs::{
     self, EllipsoidEstimate, Header, Marker, PoseWithCovariance, PoseWithCovarianceStamped, Time,
 };
@@ -40,6 +45,10 @@ pub struct EstimatorConfig {
     /// Leave out ellipses whose `confidence` (1 − JS divergence between the heatmap and its
     /// Gaussian) is below this; 0 keeps all. A NaN confidence (not computed) is never gated.
     pub min_confidence: f64,
+    /// The images are rectified (e.g. `image_rect` from `image_proc`): the intrinsics are the
+    /// 3×3 part of `CameraInfo.p` and the lens distortion is ignored. False (raw images): `k`
+    /// and the distortion `d`, through which each ellipse is undistorted.
+    pub rectified: bool,
     /// Triangulation options.
     pub options: Options,
 }
@@ -54,6 +63,7 @@ impl Default for EstimatorConfig {
             min_interval_ns: 1_000_000_000,
             skip_truncated: true,
             min_confidence: 0.0,
+            rectified: false,
             options: Options::default(),
         }
     }
@@ -103,16 +113,52 @@ pub fn pose_from_camera_in_target(m: &msgs::Pose) -> Result<Pose, String> {
     Pose::new(r, -(r * c)).map_err(|e| e.to_string())
 }
 
-/// `K` from a `CameraInfo`'s row-major `k`.
-pub fn intrinsics_from_camera_info(
+/// The camera model of a `CameraInfo` for triangulation: `k` and the lens distortion `d` of
+/// raw images, or, for `rectified` ones, the 3×3 part of `p` without distortion (the ROS
+/// convention: `p` holds the rectified image's intrinsics). Supported distortion models:
+/// `plumb_bob` (OpenCV's k1, k2, p1, p2, k3), `rational_polynomial` whose k4…k6 are zero, and
+/// any model whose coefficients are all zero (a pinhole).
+pub fn camera_from_camera_info(
     info: &msgs::CameraInfo,
-) -> Result<Matrix3<f64>, EstimatorError> {
-    let k = Matrix3::from_row_slice(&info.k);
+    rectified: bool,
+) -> Result<Camera, EstimatorError> {
+    let bad = |what: String| EstimatorError::BadIntrinsics(what);
+    let k = if rectified {
+        let p = &info.p;
+        Matrix3::new(p[0], p[1], p[2], p[4], p[5], p[6], p[8], p[9], p[10])
+    } else {
+        Matrix3::from_row_slice(&info.k)
+    };
+    let name = if rectified { "p" } else { "k" };
     if k.iter().any(|v| !v.is_finite()) || k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 || k[(2, 2)] != 1.0
     {
-        return Err(EstimatorError::BadIntrinsics(format!("k = {:?}", info.k)));
+        return Err(bad(format!("{name} = {k:?}", k = k.transpose().as_slice())));
     }
-    Ok(k)
+    let distortion = if rectified || info.d.iter().all(|&c| c == 0.0) {
+        None
+    } else {
+        let d = &info.d;
+        match (info.distortion_model.as_str(), d.len()) {
+            ("plumb_bob", 5) => Some([d[0], d[1], d[2], d[3], d[4]]),
+            ("rational_polynomial", 8) if d[5..].iter().all(|&c| c == 0.0) => {
+                Some([d[0], d[1], d[2], d[3], d[4]])
+            }
+            (model, _) => {
+                return Err(bad(format!(
+                    "distortion model {model:?} with d = {d:?} is not supported (plumb_bob, or \
+                     rational_polynomial with k4 = k5 = k6 = 0); publish rectified images with \
+                     their CameraInfo and set ellipsoid.rectified"
+                )));
+            }
+        }
+    };
+    Camera::new(
+        info.width,
+        info.height,
+        k,
+        distortion.map(Distortion::from_opencv),
+    )
+    .map_err(|e| bad(e.to_string()))
 }
 
 /// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
@@ -123,6 +169,8 @@ pub const MAX_POSES: usize = 10_000;
 pub struct EllipsoidEstimator {
     config: EstimatorConfig,
     intrinsics: Option<Matrix3<f64>>,
+    /// The camera, when it has lens distortion (the ellipses are undistorted through it).
+    lens: Option<Camera>,
     poses: BTreeMap<u64, Pose>,
     pending: BTreeMap<u64, Gaussian2>,
     window: VecDeque<(u64, View)>,
@@ -140,6 +188,7 @@ impl EllipsoidEstimator {
         Self {
             config,
             intrinsics: None,
+            lens: None,
             poses: BTreeMap::new(),
             pending: BTreeMap::new(),
             window: VecDeque::new(),
@@ -189,8 +238,25 @@ impl EllipsoidEstimator {
         self.skipped
     }
 
+    /// Sets pinhole intrinsics (no distortion).
     pub fn set_intrinsics(&mut self, k: Matrix3<f64>) {
         self.intrinsics = Some(k);
+        self.lens = None;
+    }
+
+    /// Sets the camera: its `K`, and its distortion, through which ellipses observed from now
+    /// on are undistorted.
+    pub fn set_camera(&mut self, camera: Camera) {
+        self.intrinsics = Some(camera.k);
+        self.lens = camera.distortion.is_some().then_some(camera);
+    }
+
+    /// Sets the camera from a `CameraInfo` ([`camera_from_camera_info`], raw or rectified as
+    /// [`EstimatorConfig::rectified`] says). A refused one leaves the previous camera.
+    pub fn set_camera_info(&mut self, info: &msgs::CameraInfo) -> Result<(), EstimatorError> {
+        let camera = camera_from_camera_info(info, self.config.rectified)?;
+        self.set_camera(camera);
+        Ok(())
     }
 
     /// Adds a camera pose (world → camera) at `stamp_ns`.
@@ -248,6 +314,17 @@ impl EllipsoidEstimator {
             };
             let Some(g) = self.pending.remove(&stamp) else {
                 continue;
+            };
+            let g = match &self.lens {
+                None => g,
+                Some(camera) => match undistort_gaussian(camera, &g) {
+                    Ok(g) => g,
+                    Err(_) => {
+                        // An ellipse the lens model folds over (far outside its valid field).
+                        self.skipped += 1;
+                        continue;
+                    }
+                },
             };
             let p = k * pose.extrinsic_matrix();
             self.window.push_back((stamp, View::new(g, p)));
@@ -530,6 +607,159 @@ mod tests {
         }
     }
 
+    /// What the diagnostics report of the estimator: intrinsics, pending ellipses, poses,
+    /// views, and the ellipses left out.
+    #[test]
+    fn state_accessors_count_what_the_estimator_holds() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            min_confidence: 0.5,
+            ..Default::default()
+        });
+        assert!(!est.has_intrinsics());
+        let g = Gaussian2::new(
+            nalgebra::Vector2::new(100.0, 80.0),
+            nalgebra::Matrix2::new(40.0, 5.0, 5.0, 20.0),
+        )
+        .unwrap();
+        // Without intrinsics an ellipse waits, even with its pose.
+        est.add_ellipse(1_000, g, false, 0.9);
+        est.add_pose(1_000, Pose::identity());
+        assert_eq!(
+            (est.pending_len(), est.poses_len(), est.window_len()),
+            (1, 1, 0)
+        );
+        est.set_intrinsics(Camera::speed().k);
+        est.add_pose(2_000, Pose::identity()); // pairing runs on the next pose or ellipse
+        assert!(est.has_intrinsics());
+        assert_eq!((est.pending_len(), est.window_len()), (0, 1));
+        // Left out: a truncated ellipse and one below min_confidence; a NaN one is kept.
+        est.add_ellipse(3_000, g, true, 0.9);
+        est.add_ellipse(4_000, g, false, 0.2);
+        est.add_ellipse(50_000_000, g, false, f64::NAN);
+        assert_eq!(est.skipped(), 2);
+        assert_eq!(est.pending_len(), 1, "no pose within the tolerance yet");
+    }
+
+    /// Twelve views of TANGO through SPEED+'s lens, the target off-centre (near the image's
+    /// corner, where the lens moves it by ~10–20 px): the ellipse each view measures is the
+    /// Gaussian of the distorted silhouette. The estimate from `set_camera` (undistorting each
+    /// ellipse) and from the pinhole `K` alone (the lens ignored).
+    fn through_the_lens(use_lens: bool) -> Point3<f64> {
+        let cam = Camera::speed_plus();
+        let pinhole = Camera::new(cam.width, cam.height, cam.k, None).unwrap();
+        let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            min_interval_ns: 0,
+            ..Default::default()
+        });
+        if use_lens {
+            est.set_camera(cam.clone());
+        } else {
+            est.set_intrinsics(cam.k);
+        }
+        // Look 13° right of and 9° below the target: it sits near the lower-right corner.
+        let off = Rotation3::from_euler_angles(-0.16, 0.23, 0.0);
+        for k in 0..12u64 {
+            let a = k as f64 * 0.25;
+            let eye = Point3::new(9.0 * a.cos(), 9.0 * a.sin(), 2.0 + 0.3 * k as f64);
+            let r = Rotation3::face_towards(&(Point3::origin() - eye), &Vector3::z()) * off;
+            let pose = Pose::new(r.inverse(), -(r.inverse() * eye.coords)).unwrap();
+            let ideal = project_ellipsoid(&tango, &pinhole, &pose).unwrap();
+            let seen = crate::geometry::tests::distorted_silhouette(&cam, &ideal);
+            assert!(
+                (seen.mean - ideal.mean).norm() > 5.0,
+                "the lens must matter: {:?}",
+                seen.mean
+            );
+            let stamp = 1_000_000_000 * k;
+            est.add_ellipse(stamp, seen, false, f64::NAN);
+            est.add_pose(stamp, pose);
+        }
+        let e = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        e.estimate.ellipsoid().center
+    }
+
+    #[test]
+    fn ellipses_seen_through_a_lens_are_undistorted_before_triangulation() {
+        let with_lens = through_the_lens(true).coords.norm();
+        let without = through_the_lens(false).coords.norm();
+        assert!(
+            with_lens < 1e-3,
+            "centre off by {with_lens} m with the lens"
+        );
+        assert!(
+            without > 20.0 * with_lens && without > 0.01,
+            "ignoring the lens: {without} m (with it: {with_lens} m)"
+        );
+    }
+
+    #[test]
+    fn camera_info_models() {
+        let mut info =
+            msgs::CameraInfo::pinhole(Header::default(), 1920, 1200, 2988.6, 2988.3, 960.0, 600.0);
+        let speed_plus = Camera::speed_plus().distortion.unwrap().to_opencv();
+        // No distortion, whatever the model says.
+        info.distortion_model = "equidistant".into();
+        info.d = vec![0.0; 4];
+        assert_eq!(
+            camera_from_camera_info(&info, false).unwrap().distortion,
+            None
+        );
+        info.distortion_model = "plumb_bob".into();
+        info.d = speed_plus.to_vec();
+        let cam = camera_from_camera_info(&info, false).unwrap();
+        assert_eq!(cam.distortion.unwrap().to_opencv(), speed_plus);
+        assert_eq!(cam.k[(0, 0)], 2988.6);
+        info.distortion_model = "rational_polynomial".into();
+        info.d.extend([0.0; 3]);
+        assert!(
+            camera_from_camera_info(&info, false)
+                .unwrap()
+                .distortion
+                .is_some()
+        );
+        info.d[6] = 0.01;
+        let e = camera_from_camera_info(&info, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("rational_polynomial") && e.contains("ellipsoid.rectified"),
+            "{e}"
+        );
+        info.distortion_model = "equidistant".into();
+        info.d = vec![0.1, 0.01, 0.0, 0.0];
+        let e = camera_from_camera_info(&info, false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("equidistant"), "{e}");
+        // Rectified: the intrinsics are p's, the distortion is left out.
+        info.p[0] = 2500.0;
+        info.p[5] = 2400.0;
+        let cam = camera_from_camera_info(&info, true).unwrap();
+        assert_eq!(
+            (cam.k[(0, 0)], cam.k[(1, 1)], cam.k[(0, 2)]),
+            (2500.0, 2400.0, 960.0)
+        );
+        assert_eq!(cam.distortion, None);
+        info.p = [0.0; 12];
+        assert!(
+            camera_from_camera_info(&info, true).is_err(),
+            "an uncalibrated p"
+        );
+        // set_camera_info follows the config; a refused one keeps the camera it had.
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            rectified: true,
+            ..Default::default()
+        });
+        assert!(est.set_camera_info(&info).is_err());
+        assert!(!est.has_intrinsics());
+        info.p[0] = 2500.0;
+        info.p[5] = 2400.0;
+        info.p[10] = 1.0;
+        est.set_camera_info(&info).unwrap();
+        assert!(est.has_intrinsics());
+    }
+
     /// An estimator that estimates at every view, fed [`feed_twelve_views`].
     fn twelve_views_every_one_estimated() -> EllipsoidEstimator {
         let mut est = EllipsoidEstimator::new(EstimatorConfig {
@@ -747,6 +977,6 @@ mod tests {
         };
         assert!(pose_from_camera_in_target(&bad).is_err());
         let info = msgs::CameraInfo::default();
-        assert!(intrinsics_from_camera_info(&info).is_err());
+        assert!(camera_from_camera_info(&info, false).is_err());
     }
 }

@@ -277,6 +277,41 @@ impl Gaussian2 {
         })
     }
 
+    /// The Gaussian of a silhouette: centroid and 4 × covariance of the uniform region inside a
+    /// simple closed polygon (either orientation), by Green's theorem — the Gaussian whose 1-σ
+    /// ellipse is the polygon, when it is an ellipse (a uniform elliptical region has
+    /// covariance Σ/4).
+    ///
+    /// ```
+    /// # use gaussloc::geometry::Gaussian2;
+    /// # use nalgebra::Point2;
+    /// let square = [(0.0, 0.0), (2.0, 0.0), (2.0, 2.0), (0.0, 2.0)].map(|(x, y)| Point2::new(x, y));
+    /// let g = Gaussian2::of_polygon(&square).unwrap();
+    /// assert_eq!(g.mean, nalgebra::Vector2::new(1.0, 1.0));
+    /// assert!((g.covariance[(0, 0)] - 4.0 / 3.0).abs() < 1e-12); // 4 · (side² / 12)
+    /// ```
+    pub fn of_polygon(points: &[Point2<f64>]) -> Result<Self, GeometryError> {
+        let (mut a, mut cx, mut cy, mut ixx, mut iyy, mut ixy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+        for (i, p) in points.iter().enumerate() {
+            let q = points[(i + 1) % points.len()];
+            let c = p.x * q.y - q.x * p.y;
+            a += c / 2.0;
+            cx += (p.x + q.x) * c / 6.0;
+            cy += (p.y + q.y) * c / 6.0;
+            ixx += (p.x * p.x + p.x * q.x + q.x * q.x) * c / 12.0;
+            iyy += (p.y * p.y + p.y * q.y + q.y * q.y) * c / 12.0;
+            ixy += (p.x * q.y + 2.0 * p.x * p.y + 2.0 * q.x * q.y + q.x * p.y) * c / 24.0;
+        }
+        // Sums of signed areas: a clockwise polygon has every one negated, so the ratios hold.
+        if a == 0.0 || !a.is_finite() {
+            return Err(GeometryError::NotPositiveDefinite);
+        }
+        let (mx, my) = (cx / a, cy / a);
+        let cxy = ixy / a - mx * my;
+        let cov = Matrix2::new(ixx / a - mx * mx, cxy, cxy, iyy / a - my * my);
+        Self::new(Vector2::new(mx, my), cov * 4.0)
+    }
+
     /// Convenience constructor from plain arrays (`cov` row-major).
     pub fn from_arrays(mean: [f64; 2], cov: [[f64; 2]; 2]) -> Result<Self, GeometryError> {
         Self::new(
@@ -517,10 +552,132 @@ pub fn project_ellipsoid(
     DualConic::project(&p, &ellipsoid.dual_quadric()).to_gaussian()
 }
 
+/// Vertices of the outline [`undistort_gaussian`] carries through the lens.
+const OUTLINE_VERTICES: usize = 128;
+
+/// The Gaussian of a target seen through `camera`'s lens (distorted pixels, where the network
+/// measures it), mapped into the ideal pinhole image (undistorted pixels), where the
+/// projection `C* = P Q* Pᵀ` (Eq. 5–6) and so the triangulation hold. Identity for a camera
+/// without distortion. Beyond the paper (its images are undistorted).
+///
+/// The 1-σ ellipse is the silhouette's outline: its points are undistorted one by one (the
+/// lens maps outlines to outlines), and the Gaussian of the region they enclose
+/// ([`Gaussian2::of_polygon`], 128 vertices, corrected for the inscribed polygon's smaller
+/// moments) is the pinhole one. For the projection of an ellipsoid seen through SPEED+'s lens
+/// this recovers the pinhole ellipse to < 0.01 px where the distorted one is up to 23 px off
+/// (`geometry::tests::undistortion_recovers_the_pinhole_ellipse`). Carrying the moments
+/// through the lens's Jacobian at μ, or through an unscented transform, left 0.2–2 px on the
+/// same targets (tried in session 25): the silhouette's area is stretched unevenly across
+/// the lens, which moments of the observed region cannot see and its outline can.
+///
+/// ```
+/// use gaussloc::camera::Camera;
+/// use gaussloc::geometry::{Gaussian2, undistort_gaussian};
+///
+/// let g = Gaussian2::from_arrays([1700.0, 1050.0], [[900.0, 120.0], [120.0, 400.0]]).unwrap();
+/// // SPEED+'s lens pulls the image corners in (barrel distortion): undistorted, the target
+/// // moves out from the centre (960, 600) and grows.
+/// let u = undistort_gaussian(&Camera::speed_plus(), &g).unwrap();
+/// assert!(u.mean.x > g.mean.x && u.mean.y > g.mean.y);
+/// assert!(u.covariance.determinant() > g.covariance.determinant());
+/// assert_eq!(undistort_gaussian(&Camera::speed(), &g).unwrap(), g);
+/// ```
+pub fn undistort_gaussian(camera: &Camera, g: &Gaussian2) -> Result<Gaussian2, GeometryError> {
+    if camera.distortion.is_none() {
+        return Ok(*g);
+    }
+    let n = OUTLINE_VERTICES;
+    let angle = |i: usize| i as f64 * 2.0 * PI / n as f64;
+    let e = g.to_ellipse();
+    let outline: Vec<Point2<f64>> = (0..n)
+        .map(|i| camera.undistort_pixel(&e.point_at(angle(i))))
+        .collect();
+    let inscribed = Gaussian2::of_polygon(&outline)?;
+    // A polygon inscribed at equal parameter steps is the affine image of a regular one in the
+    // unit circle, whose moments fall short of the disc's by a factor independent of the
+    // ellipse: divide it out.
+    let regular: Vec<Point2<f64>> = (0..n)
+        .map(|i| Point2::new(angle(i).cos(), angle(i).sin()))
+        .collect();
+    let shortfall = Gaussian2::of_polygon(&regular)?.covariance[(0, 0)];
+    Gaussian2::new(inscribed.mean, inscribed.covariance / shortfall)
+}
+
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use approx::assert_relative_eq;
+
+    /// The distorted silhouette of the pinhole ellipse `g` (its outline through the lens).
+    pub(crate) fn distorted_silhouette(camera: &Camera, g: &Gaussian2) -> Gaussian2 {
+        let e = g.to_ellipse();
+        let outline: Vec<Point2<f64>> = (0..4000)
+            .map(|i| camera.distort_pixel(&e.point_at(i as f64 / 4000.0 * 2.0 * PI)))
+            .collect();
+        Gaussian2::of_polygon(&outline).unwrap()
+    }
+
+    #[test]
+    fn region_gaussian_of_an_ellipse_is_its_gaussian() {
+        let g = Gaussian2::from_arrays([300.0, 200.0], [[900.0, 300.0], [300.0, 400.0]]).unwrap();
+        let e = g.to_ellipse();
+        let outline: Vec<Point2<f64>> = (0..4000)
+            .map(|i| e.point_at(i as f64 / 4000.0 * 2.0 * PI))
+            .collect();
+        let r = Gaussian2::of_polygon(&outline).unwrap();
+        assert!((r.mean - g.mean).norm() < 1e-9);
+        assert!((r.covariance - g.covariance).norm() / g.covariance.norm() < 1e-5);
+    }
+
+    /// Targets across SPEED+'s image, through its lens: the undistorted Gaussian of the
+    /// distorted silhouette is the pinhole one, many times closer than the silhouette's own.
+    #[test]
+    fn undistortion_recovers_the_pinhole_ellipse() {
+        let cam = Camera::speed_plus();
+        let tango = Ellipsoid::from_dimensions([0.80, 0.75, 0.32]).unwrap();
+        let mut worst: f64 = 0.0;
+        for (u, v, range) in [
+            (960.0, 600.0, 8.0),
+            (1500.0, 900.0, 10.0),
+            (1800.0, 1100.0, 6.0),
+            (150.0, 100.0, 12.0),
+            (300.0, 1000.0, 5.0),
+            (1850.0, 1150.0, 3.0),
+        ] {
+            let n = cam.pixel_to_normalized(&Point2::new(u, v));
+            let dir = Vector3::new(n.x, n.y, 1.0).normalize();
+            let pose =
+                Pose::new(Rotation3::from_euler_angles(0.4, -0.3, 0.9), dir * range).unwrap();
+            let pinhole = project_ellipsoid(
+                &tango,
+                &Camera::new(cam.width, cam.height, cam.k, None).unwrap(),
+                &pose,
+            )
+            .unwrap();
+            let seen = distorted_silhouette(&cam, &pinhole);
+            let fixed = undistort_gaussian(&cam, &seen).unwrap();
+            let err = |g: &Gaussian2| {
+                let (a, b) = (g.to_ellipse(), pinhole.to_ellipse());
+                (g.mean - pinhole.mean)
+                    .norm()
+                    .max((a.semi_major - b.semi_major).abs())
+                    .max((a.semi_minor - b.semi_minor).abs())
+            };
+            let (before, after) = (err(&seen), err(&fixed));
+            if before > 1.0 {
+                assert!(
+                    after < before / 1000.0,
+                    "({u}, {v}): {before} px -> {after} px"
+                );
+            }
+            assert!(after < 0.01, "({u}, {v}): {before} px -> {after} px");
+            worst = worst.max(before);
+        }
+        assert!(
+            worst > 20.0,
+            "the lens moves the corner targets by {worst} px"
+        );
+    }
 
     #[test]
     fn ellipse_angle_range_and_axes() {

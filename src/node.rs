@@ -39,7 +39,7 @@ use crate::debug_image;
 use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
     EllipsoidEstimator, EstimatorError, estimate_marker, estimate_message, estimate_pose_message,
-    intrinsics_from_camera_info, pose_from_camera_in_target,
+    pose_from_camera_in_target,
 };
 use crate::msgs::{
     CameraInfo, CompressedImage, DiagnosticArray, EllipsoidEstimate, GaussianEllipse, Header,
@@ -720,10 +720,11 @@ pub fn run(
         ));
         while let Ok(Some((info, _))) = info_sub.take() {
             if let Some(est) = estimator.as_mut() {
-                match intrinsics_from_camera_info(&info) {
-                    Ok(k) => est.set_intrinsics(k),
-                    Err(e) => tracing::warn!("camera_info ignored by the ellipsoid estimator: {e}"),
+                let result = est.set_camera_info(&info);
+                if let Err(e) = &result {
+                    tracing::warn!("camera_info ignored by the ellipsoid estimator: {e}");
                 }
+                health.camera_info(result);
             }
             camera_info = Some(info);
         }

@@ -328,6 +328,7 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.robust_scale_px",
     "ellipsoid.known_dimensions",
     "ellipsoid.covariance_scale",
+    "ellipsoid.rectified",
     "diagnostics.period",
     "diagnostics.image_timeout",
 ];
@@ -537,6 +538,7 @@ impl NodeParams {
             "ellipsoid_marker_topic" => self.ellipsoid_marker_topic = topic()?,
             "ellipsoid_pose_topic" => self.ellipsoid_pose_topic = topic()?,
             "ellipsoid.enabled" => self.ellipsoid_enabled = boolean()?,
+            "ellipsoid.rectified" => self.ellipsoid.rectified = boolean()?,
             "ellipsoid.window" | "ellipsoid.max_views" => {
                 let n = match value {
                     ParamValue::Integer(i) if *i >= 3 => *i as usize,
@@ -707,6 +709,10 @@ impl NodeParams {
             (
                 "ellipsoid.enabled".into(),
                 ParamValue::Bool(self.ellipsoid_enabled),
+            ),
+            (
+                "ellipsoid.rectified".into(),
+                ParamValue::Bool(self.ellipsoid.rectified),
             ),
             (
                 "ellipsoid.window".into(),
@@ -1107,6 +1113,24 @@ mod tests {
 
     fn args(s: &[&str]) -> Vec<String> {
         s.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn rectified_is_a_runtime_boolean_of_the_estimator() {
+        let mut p = NodeParams::default();
+        assert!(!p.ellipsoid.rectified);
+        p.set("ellipsoid.rectified", &ParamValue::Bool(true))
+            .unwrap();
+        assert!(p.ellipsoid.rectified);
+        assert!(
+            p.set("ellipsoid.rectified", &ParamValue::Integer(1))
+                .is_err()
+        );
+        assert!(is_runtime_parameter("ellipsoid.rectified"));
+        assert!(
+            p.to_parameters()
+                .contains(&("ellipsoid.rectified".to_string(), ParamValue::Bool(true)))
+        );
     }
 
     #[test]

@@ -16,7 +16,7 @@ use std::time::Duration;
 
 use crate::estimator::{
     EllipsoidEstimator, EstimatorConfig, EstimatorError, estimate_marker, estimate_message,
-    estimate_pose_message, intrinsics_from_camera_info, pose_from_camera_in_target,
+    estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
@@ -261,9 +261,9 @@ pub fn replay(
                 match msg
                     .decode::<CameraInfo>()
                     .map_err(|e| e.to_string())
-                    .and_then(|info| intrinsics_from_camera_info(&info).map_err(|e| e.to_string()))
+                    .and_then(|info| est.set_camera_info(&info).map_err(|e| e.to_string()))
                 {
-                    Ok(k) => est.set_intrinsics(k),
+                    Ok(()) => {}
                     Err(e) => report
                         .ellipsoid_failures
                         .push((Time::from_nanos(msg.log_time), e)),

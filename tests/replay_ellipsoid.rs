@@ -8,7 +8,7 @@ mod common;
 use std::path::Path;
 
 use gaussloc::estimator::UNKNOWN_VARIANCE;
-use gaussloc::msgs::{EllipsoidEstimate, Marker, PoseWithCovarianceStamped};
+use gaussloc::msgs::{CameraInfo, EllipsoidEstimate, Marker, PoseWithCovarianceStamped};
 use gaussloc::params::NodeParams;
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 use gaussloc::recording::RecordingReader;
@@ -151,5 +151,73 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
         RecordingReader::open(&out2)
             .unwrap()
             .all(|m| m.unwrap().topic == "/gaussloc/ellipse")
+    );
+}
+
+fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
+    let mut pipeline = Pipeline::new(
+        common::load("gray_letterbox.onnx", 1),
+        PipelineOptions::default(),
+    );
+    let report = replay(
+        input,
+        out,
+        &mut pipeline,
+        &ReplayConfig::from_params(params),
+        |_| {},
+    )
+    .unwrap();
+    let estimates = RecordingReader::open(out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipsoid")
+        .map(|m| m.data)
+        .collect();
+    let failures = report
+        .ellipsoid_failures
+        .into_iter()
+        .map(|(_, e)| e)
+        .collect();
+    (estimates, failures)
+}
+
+/// The replay reads the lens from `CameraInfo`: a `plumb_bob` distortion changes the estimates
+/// (each ellipse is undistorted first), `ellipsoid.rectified` takes `p` and leaves the lens
+/// out, and an unsupported model is reported by name, with no estimate.
+#[test]
+fn replay_undistorts_through_the_camera_info_lens() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut params = NodeParams::default();
+    params.ellipsoid.options.min_baseline_deg = 0.0;
+    let plain = dir.path().join("plain.mcap");
+    common::with_camera_info(&plain, Some(60), |_| {});
+    let (reference, failures) = estimates_of(&plain, &params, &dir.path().join("a.mcap"));
+    assert!(reference.len() >= 3, "{failures:?}");
+    let lens = |info: &mut CameraInfo| {
+        info.distortion_model = "plumb_bob".into();
+        info.d = vec![-0.22, 0.51, -0.0007, -0.0002, -0.13]; // SPEED+'s lens
+    };
+    let distorted = dir.path().join("lens.mcap");
+    common::with_camera_info(&distorted, Some(60), lens);
+    let (through_lens, _) = estimates_of(&distorted, &params, &dir.path().join("b.mcap"));
+    assert!(!through_lens.is_empty());
+    assert_ne!(through_lens, reference, "the lens changed nothing");
+    params.ellipsoid.rectified = true;
+    let (rectified, _) = estimates_of(&distorted, &params, &dir.path().join("c.mcap"));
+    assert_eq!(rectified, reference, "rectified: p (= k here) and no lens");
+    params.ellipsoid.rectified = false;
+    let fisheye = dir.path().join("fisheye.mcap");
+    common::with_camera_info(&fisheye, Some(60), |info| {
+        info.distortion_model = "equidistant".into();
+        info.d = vec![0.1, 0.01, 0.0, 0.0];
+    });
+    let (none, failures) = estimates_of(&fisheye, &params, &dir.path().join("d.mcap"));
+    assert!(none.is_empty());
+    assert!(
+        !failures.is_empty() && failures.iter().all(|f| f.contains("equidistant")),
+        "{failures:?}"
     );
 }

@@ -7,6 +7,8 @@ use std::process::{Command, Output};
 
 use serde_json::Value;
 
+mod common;
+
 /// `gaussloc triangulate --recording recordings/tumbling.mcap ARGS…` (the recording's true
 /// ellipses unless ARGS give others).
 fn triangulate_tumbling<I: IntoIterator<Item = S>, S: AsRef<OsStr>>(args: I) -> Output {
@@ -174,4 +176,56 @@ fn nees_is_reported_and_divided_by_the_covariance_scale() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("covariance_scale"), "{err}");
+}
+
+/// A recording whose `CameraInfo` has a lens: ellipses from `--ellipses` are measurements and
+/// are undistorted through it, unless `--ellipses-undistorted` says they are pinhole ones
+/// already; the recording's own ground truth (the pinhole projection) is used as it is.
+#[test]
+fn ellipses_are_undistorted_through_the_recordings_lens() {
+    let dir = tempfile::tempdir().unwrap();
+    let lens = dir.path().join("lens.mcap");
+    common::with_camera_info(&lens, None, |info| {
+        info.distortion_model = "plumb_bob".into();
+        // A strong barrel lens: the tumbling target stays near the image centre.
+        info.d = vec![-2.0, 0.0, 0.0, 0.0, 0.0];
+    });
+    // The larger of the position and size errors, m.
+    let error = |extra: &[&str]| {
+        let json = dir.path().join("tri.json");
+        let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+            .args(["triangulate", "--recording"])
+            .arg(&lens)
+            .args(["--subsets", "0", "--json"])
+            .arg(&json)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        let r = &v["all_views_refined"];
+        r["position_m"]
+            .as_f64()
+            .unwrap()
+            .max(r["size_m"].as_f64().unwrap())
+    };
+    let truth_as_ellipses = [
+        "--ellipses",
+        lens.to_str().unwrap(),
+        "--ellipse-topic",
+        "/gaussloc/ground_truth",
+    ];
+    assert!(error(&[]) < 1e-6, "the ground truth is pinhole");
+    let mut flagged = truth_as_ellipses.to_vec();
+    flagged.push("--ellipses-undistorted");
+    assert!(error(&flagged) < 1e-6);
+    let undistorted_again = error(&truth_as_ellipses);
+    assert!(
+        undistorted_again > 1e-4,
+        "undistorted twice: {undistorted_again} m"
+    );
 }

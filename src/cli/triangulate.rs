@@ -8,10 +8,11 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use nalgebra::Point3;
 
+use gaussloc::camera::Camera;
 use gaussloc::dataset::{read_camera, read_pose_rows};
-use gaussloc::estimator::{intrinsics_from_camera_info, pose_from_camera_in_target};
+use gaussloc::estimator::{camera_from_camera_info, pose_from_camera_in_target};
 use gaussloc::evaluation::{read_ellipses, stamp_key};
-use gaussloc::geometry::Ellipsoid;
+use gaussloc::geometry::{Ellipsoid, Gaussian2, undistort_gaussian};
 use gaussloc::msgs::{CameraInfo, PoseStamped};
 use gaussloc::recording::RecordingReader;
 use gaussloc::triangulation::{
@@ -77,6 +78,16 @@ pub struct TriangulateArgs {
     /// `ellipsoid.min_confidence`).
     #[arg(long, default_value_t = 0.0)]
     min_confidence: f64,
+    /// The recording's images are rectified: the intrinsics are `CameraInfo.p`'s and the lens
+    /// distortion is ignored (the node's `ellipsoid.rectified`).
+    #[arg(long)]
+    rectified: bool,
+    /// The --ellipses are already in undistorted (pinhole) pixels, e.g. `gaussloc labels`
+    /// output. By default ellipses from --ellipses are image measurements and are undistorted
+    /// through the camera's lens, as the node does; a recording's own ground truth is the
+    /// pinhole projection and is used as it is.
+    #[arg(long)]
+    ellipses_undistorted: bool,
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -92,7 +103,7 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         match message.topic.as_str() {
             "/camera/camera_info" if k.is_none() => {
                 let info: CameraInfo = message.decode()?;
-                k = Some(intrinsics_from_camera_info(&info)?);
+                k = Some(camera_from_camera_info(&info, args.rectified)?);
                 size = (info.width, info.height);
             }
             "/camera/pose" => {
@@ -108,7 +119,9 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             _ => {}
         }
     }
-    let k = k.with_context(|| format!("{}: no /camera/camera_info", path.display()))?;
+    let camera = k.with_context(|| format!("{}: no /camera/camera_info", path.display()))?;
+    let k = camera.k;
+    let undistort = args.ellipses.is_some() && !args.ellipses_undistorted;
     let (source, topic) = match &args.ellipses {
         Some(p) => (
             p,
@@ -146,6 +159,7 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         if e.confidence.is_some_and(|c| c < args.min_confidence) {
             continue;
         }
+        let g = pinhole(&camera, g, undistort).with_context(|| format!("ellipse at {}", e.key))?;
         views.push(View::new(g, k * pose.extrinsic_matrix()));
     }
     Ok(views)
@@ -179,9 +193,20 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         if !args.keep_truncated && g.leaves_image(cam.width, cam.height) {
             continue;
         }
+        let g = pinhole(&cam, g, !args.ellipses_undistorted)
+            .with_context(|| format!("ellipse of {}", e.key))?;
         views.push(View::from_camera(g, &cam, pose));
     }
     Ok(views)
+}
+
+/// An ellipse in undistorted pixels: measured ones (`undistort`) through the camera's lens.
+fn pinhole(camera: &Camera, g: Gaussian2, undistort: bool) -> Result<Gaussian2> {
+    if undistort {
+        Ok(undistort_gaussian(camera, &g)?)
+    } else {
+        Ok(g)
+    }
 }
 
 fn fmt_nees(v: Option<f64>) -> String {

@@ -95,3 +95,47 @@ pub fn header(i: u32) -> Header {
 pub fn ellipse_image(i: u32, w: u32, h: u32, c: (f64, f64)) -> Image {
     Image::mono8(header(i), w, h, ellipse_pixels(w, h, c, (18.0, 10.0), 0.3))
 }
+
+/// `recordings/tumbling.mcap` copied to `path` with every `CameraInfo` changed by `edit` (the
+/// other messages as they are), up to its first `images` images.
+pub fn with_camera_info(
+    path: &std::path::Path,
+    images: Option<usize>,
+    edit: impl Fn(&mut gaussloc::msgs::CameraInfo),
+) {
+    use gaussloc::recording::{RecordingReader, RecordingWriter};
+    let input = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
+    let mut w = RecordingWriter::create(path).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    let mut seen = 0;
+    for m in RecordingReader::open(&input).unwrap() {
+        let m = m.unwrap();
+        if m.topic == "/camera/image_raw" {
+            seen += 1;
+            if images.is_some_and(|n| seen > n) {
+                break;
+            }
+        }
+        let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
+            .unwrap()
+            .full_definition();
+        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
+            w.add_topic_raw(
+                &m.topic,
+                &m.schema_name,
+                &def,
+                &gaussloc::qos::QosSpec::reliable(10),
+            )
+            .unwrap()
+        });
+        if m.topic == "/camera/camera_info" {
+            let mut info: gaussloc::msgs::CameraInfo = m.decode().unwrap();
+            edit(&mut info);
+            w.write(&t, m.log_time, m.publish_time, &info).unwrap();
+        } else {
+            w.write_raw(&t, m.log_time, m.publish_time, &m.data)
+                .unwrap();
+        }
+    }
+    w.finish().unwrap();
+}
