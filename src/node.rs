@@ -613,6 +613,7 @@ pub fn run(
         .ellipsoid_enabled
         .then(|| EllipsoidEstimator::new(params.ellipsoid));
     let mut pose_frame = String::from("target");
+    let mut camera_info_refusal: Option<String> = None;
 
     let spinner = node
         .spinner()
@@ -720,10 +721,26 @@ pub fn run(
         ));
         while let Ok(Some((info, _))) = info_sub.take() {
             if let Some(est) = estimator.as_mut() {
-                let result = est.set_camera_info(&info);
-                if let Err(e) = &result {
-                    tracing::warn!("camera_info ignored by the ellipsoid estimator: {e}");
+                let result = est.set_camera_info(&info).map_err(|e| e.to_string());
+                // Said once per reason, not at the camera's rate; the diagnostics repeat it.
+                match &result {
+                    Err(e) if camera_info_refusal.as_ref() != Some(e) => {
+                        rosout!(
+                            node,
+                            LogLevel::Warn,
+                            "camera_info ignored by the ellipsoid estimator: {e}"
+                        );
+                    }
+                    Ok(()) if camera_info_refusal.is_some() => {
+                        rosout!(
+                            node,
+                            LogLevel::Info,
+                            "camera_info taken by the ellipsoid estimator"
+                        );
+                    }
+                    _ => {}
                 }
+                camera_info_refusal = result.as_ref().err().cloned();
                 health.camera_info(result);
             }
             camera_info = Some(info);

@@ -402,6 +402,52 @@ fn node_publishes_the_replays_ellipses() {
         Some(model.display().to_string().as_str())
     );
     assert!(ok.value("inference median (ms)").is_some());
+    // A CameraInfo with a lens model the estimator does not support: its status says so, by
+    // name (the node logs it once, not at the camera's rate).
+    let info_topic = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
+    let info_pub = peer
+        .node
+        .create_publisher::<CameraInfo>(&info_topic, Some(reliable.clone()))
+        .unwrap();
+    let mut fisheye = CameraInfo::pinhole(
+        frames[0].header.clone(),
+        320,
+        200,
+        300.0,
+        300.0,
+        160.0,
+        100.0,
+    );
+    fisheye.distortion_model = "equidistant".into();
+    fisheye.d = vec![0.1, 0.01, 0.0, 0.0];
+    let t0 = Instant::now();
+    let refused = loop {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the CameraInfo refusal was not reported"
+        );
+        let _ = info_pub.publish(fisheye.clone());
+        std::thread::sleep(Duration::from_millis(200));
+        let mut found = None;
+        while let Ok(Some((report, _))) = diagnostics_sub.take() {
+            found = report
+                .status
+                .into_iter()
+                .find(|s| {
+                    s.name == "/gaussloc_dds_test: ellipsoid" && s.message.contains("refused")
+                })
+                .or(found);
+        }
+        if let Some(s) = found {
+            break s;
+        }
+    };
+    assert_eq!(refused.level, DiagnosticStatus::WARN);
+    assert!(
+        refused.message.contains("equidistant"),
+        "{}",
+        refused.message
+    );
 
     // The debug image is published once someone subscribes to it.
     let debug_topic = peer.topic("/gaussloc/debug_image", "sensor_msgs", "Image");
