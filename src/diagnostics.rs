@@ -49,7 +49,8 @@ pub struct EstimatorState {
     pub waiting_for_pose: usize,
     /// Camera poses held for pairing.
     pub poses: usize,
-    /// Ellipses left out (truncated, or below `ellipsoid.min_confidence`).
+    /// Ellipses left out (truncated, below `ellipsoid.min_confidence`, or beyond the lens
+    /// model's field).
     pub skipped: u64,
 }
 
@@ -192,9 +193,19 @@ impl Health {
     }
 
     /// The estimator took (`Ok`) or refused a `CameraInfo` (e.g. an unsupported distortion
-    /// model); a refusal is the estimator's warning until one is taken.
-    pub fn camera_info(&mut self, result: Result<(), impl Display>) {
-        self.camera_refusal = result.err().map(|e| e.to_string());
+    /// model); a refusal is the estimator's warning until one is taken. Returns whether that
+    /// changed (a new reason, or taken again), so that the node logs it once, not at the
+    /// camera's rate.
+    pub fn camera_info(&mut self, result: Result<(), impl Display>) -> bool {
+        let refusal = result.err().map(|e| e.to_string());
+        let changed = refusal != self.camera_refusal;
+        self.camera_refusal = refusal;
+        changed
+    }
+
+    /// Why the last `CameraInfo` was refused, if it was.
+    pub fn camera_refusal(&self) -> Option<&str> {
+        self.camera_refusal.as_deref()
     }
 
     /// The estimator could not triangulate its window (too small a baseline, no ellipsoid, …).
@@ -378,7 +389,7 @@ impl Health {
             (
                 DiagnosticStatus::WARN,
                 format!(
-                    "{} of {MIN_VIEWS} views paired ({} ellipses waiting for a pose, {} left out as truncated or below min_confidence)",
+                    "{} of {MIN_VIEWS} views paired ({} ellipses waiting for a pose, {} left out: truncated, below min_confidence or beyond the lens model)",
                     s.views, s.waiting_for_pose, s.skipped
                 ),
             )
@@ -655,11 +666,17 @@ mod tests {
             (level, m.as_str()),
             (DiagnosticStatus::OK, "gathering views")
         );
-        h.camera_info(Err("distortion model \"equidistant\" is not supported"));
+        assert!(h.camera_info(Err("distortion model \"equidistant\" is not supported")));
+        assert!(
+            !h.camera_info(Err("distortion model \"equidistant\" is not supported")),
+            "the same reason again is no change"
+        );
+        assert!(h.camera_refusal().unwrap().contains("equidistant"));
         let (level, m) = msg(&mut h, state);
         assert_eq!(level, DiagnosticStatus::WARN);
         assert!(m.contains("refused") && m.contains("equidistant"), "{m}");
-        h.camera_info(Ok::<(), String>(()));
+        assert!(h.camera_info(Ok::<(), String>(())), "taken again");
+        assert!(!h.camera_info(Ok::<(), String>(())));
         h.estimate_refused("baseline 4.0° below 30°");
         let (level, m) = msg(&mut h, state);
         assert_eq!(level, DiagnosticStatus::WARN);

@@ -113,15 +113,36 @@ pub fn pose_from_camera_in_target(m: &msgs::Pose) -> Result<Pose, String> {
     Pose::new(r, -(r * c)).map_err(|e| e.to_string())
 }
 
+/// The camera model the estimator needs: the intrinsics and, when the images are seen through
+/// a lens, the camera with its distortion.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CameraModel {
+    /// `K` of the pinhole image the triangulation works in.
+    pub k: Matrix3<f64>,
+    /// The camera with its lens distortion; `None` for a pinhole (or rectified images).
+    pub lens: Option<Camera>,
+}
+
+impl CameraModel {
+    /// An observed ellipse in the pinhole image: undistorted through the lens, if any.
+    pub fn undistort(&self, g: &Gaussian2) -> Result<Gaussian2, crate::geometry::GeometryError> {
+        match &self.lens {
+            None => Ok(*g),
+            Some(camera) => undistort_gaussian(camera, g),
+        }
+    }
+}
+
 /// The camera model of a `CameraInfo` for triangulation: `k` and the lens distortion `d` of
 /// raw images, or, for `rectified` ones, the 3×3 part of `p` without distortion (the ROS
 /// convention: `p` holds the rectified image's intrinsics). Supported distortion models:
 /// `plumb_bob` (OpenCV's k1, k2, p1, p2, k3), `rational_polynomial` whose k4…k6 are zero, and
-/// any model whose coefficients are all zero (a pinhole).
+/// any model whose coefficients are all zero (a pinhole, for which only `k` is checked, as
+/// before lenses were read: the image size may be 0).
 pub fn camera_from_camera_info(
     info: &msgs::CameraInfo,
     rectified: bool,
-) -> Result<Camera, EstimatorError> {
+) -> Result<CameraModel, EstimatorError> {
     let bad = |what: String| EstimatorError::BadIntrinsics(what);
     let k = if rectified {
         let p = &info.p;
@@ -152,13 +173,13 @@ pub fn camera_from_camera_info(
             }
         }
     };
-    Camera::new(
-        info.width,
-        info.height,
-        k,
-        distortion.map(Distortion::from_opencv),
-    )
-    .map_err(|e| bad(e.to_string()))
+    let lens = distortion
+        .map(|d| {
+            Camera::new(info.width, info.height, k, Some(Distortion::from_opencv(d)))
+                .map_err(|e| bad(e.to_string()))
+        })
+        .transpose()?;
+    Ok(CameraModel { k, lens })
 }
 
 /// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
@@ -168,15 +189,14 @@ pub const MAX_POSES: usize = 10_000;
 #[derive(Debug, Clone)]
 pub struct EllipsoidEstimator {
     config: EstimatorConfig,
-    intrinsics: Option<Matrix3<f64>>,
-    /// The camera, when it has lens distortion (the ellipses are undistorted through it).
-    lens: Option<Camera>,
+    /// `K`, and the lens through which ellipses are undistorted.
+    camera: Option<CameraModel>,
     poses: BTreeMap<u64, Pose>,
     pending: BTreeMap<u64, Gaussian2>,
     window: VecDeque<(u64, View)>,
     last_estimate_ns: Option<u64>,
     new_views: usize,
-    /// Ellipses left out (truncated, or below `min_confidence`).
+    /// Ellipses left out (truncated, below `min_confidence`, or not undistortable).
     skipped: u64,
     /// Orientation of the last estimate: the next one's axis directions are chosen nearest to
     /// it ([`crate::geometry::Ellipsoid::aligned_to`]).
@@ -187,8 +207,7 @@ impl EllipsoidEstimator {
     pub fn new(config: EstimatorConfig) -> Self {
         Self {
             config,
-            intrinsics: None,
-            lens: None,
+            camera: None,
             poses: BTreeMap::new(),
             pending: BTreeMap::new(),
             window: VecDeque::new(),
@@ -229,26 +248,25 @@ impl EllipsoidEstimator {
 
     /// Whether intrinsics (a `CameraInfo`) are known; without them no ellipse is paired.
     pub fn has_intrinsics(&self) -> bool {
-        self.intrinsics.is_some()
+        self.camera.is_some()
     }
 
-    /// Ellipses left out so far: truncated ones (with [`EstimatorConfig::skip_truncated`]) and
-    /// those below [`EstimatorConfig::min_confidence`].
+    /// Ellipses left out so far: truncated ones (with [`EstimatorConfig::skip_truncated`]),
+    /// those below [`EstimatorConfig::min_confidence`] and those the lens model cannot
+    /// undistort.
     pub fn skipped(&self) -> u64 {
         self.skipped
     }
 
     /// Sets pinhole intrinsics (no distortion).
     pub fn set_intrinsics(&mut self, k: Matrix3<f64>) {
-        self.intrinsics = Some(k);
-        self.lens = None;
+        self.set_camera(CameraModel { k, lens: None });
     }
 
-    /// Sets the camera: its `K`, and its distortion, through which ellipses observed from now
-    /// on are undistorted.
-    pub fn set_camera(&mut self, camera: Camera) {
-        self.intrinsics = Some(camera.k);
-        self.lens = camera.distortion.is_some().then_some(camera);
+    /// Sets the camera: its `K`, and its lens, through which ellipses paired from now on are
+    /// undistorted.
+    pub fn set_camera(&mut self, camera: CameraModel) {
+        self.camera = Some(camera);
     }
 
     /// Sets the camera from a `CameraInfo` ([`camera_from_camera_info`], raw or rectified as
@@ -306,7 +324,10 @@ impl EllipsoidEstimator {
     }
 
     fn pair_pending(&mut self) {
-        let Some(k) = self.intrinsics else { return };
+        let Some(camera) = self.camera.clone() else {
+            return;
+        };
+        let k = camera.k;
         let stamps: Vec<u64> = self.pending.keys().copied().collect();
         for stamp in stamps {
             let Some(pose) = self.nearest_pose(stamp).copied() else {
@@ -315,16 +336,10 @@ impl EllipsoidEstimator {
             let Some(g) = self.pending.remove(&stamp) else {
                 continue;
             };
-            let g = match &self.lens {
-                None => g,
-                Some(camera) => match undistort_gaussian(camera, &g) {
-                    Ok(g) => g,
-                    Err(_) => {
-                        // An ellipse the lens model folds over (far outside its valid field).
-                        self.skipped += 1;
-                        continue;
-                    }
-                },
+            let Ok(g) = camera.undistort(&g) else {
+                // An ellipse reaching where the lens model folds over (far outside its field).
+                self.skipped += 1;
+                continue;
             };
             let p = k * pose.extrinsic_matrix();
             self.window.push_back((stamp, View::new(g, p)));
@@ -341,7 +356,7 @@ impl EllipsoidEstimator {
         &mut self,
         now_ns: u64,
     ) -> Result<Option<WindowEstimate>, EstimatorError> {
-        if self.intrinsics.is_none() {
+        if self.camera.is_none() {
             return Err(EstimatorError::NoIntrinsics);
         }
         if self.new_views == 0 || self.window.len() < triangulation::MIN_VIEWS {
@@ -653,7 +668,10 @@ mod tests {
             ..Default::default()
         });
         if use_lens {
-            est.set_camera(cam.clone());
+            est.set_camera(CameraModel {
+                k: cam.k,
+                lens: Some(cam.clone()),
+            });
         } else {
             est.set_intrinsics(cam.k);
         }
@@ -701,21 +719,25 @@ mod tests {
         // No distortion, whatever the model says.
         info.distortion_model = "equidistant".into();
         info.d = vec![0.0; 4];
-        assert_eq!(
-            camera_from_camera_info(&info, false).unwrap().distortion,
-            None
-        );
+        assert_eq!(camera_from_camera_info(&info, false).unwrap().lens, None);
+        // A pinhole needs only k (the size may be missing, as before lenses were read).
+        let mut sizeless = info.clone();
+        (sizeless.width, sizeless.height) = (0, 0);
+        assert!(camera_from_camera_info(&sizeless, false).is_ok());
         info.distortion_model = "plumb_bob".into();
         info.d = speed_plus.to_vec();
         let cam = camera_from_camera_info(&info, false).unwrap();
-        assert_eq!(cam.distortion.unwrap().to_opencv(), speed_plus);
+        assert_eq!(
+            cam.lens.unwrap().distortion.unwrap().to_opencv(),
+            speed_plus
+        );
         assert_eq!(cam.k[(0, 0)], 2988.6);
         info.distortion_model = "rational_polynomial".into();
         info.d.extend([0.0; 3]);
         assert!(
             camera_from_camera_info(&info, false)
                 .unwrap()
-                .distortion
+                .lens
                 .is_some()
         );
         info.d[6] = 0.01;
@@ -740,7 +762,7 @@ mod tests {
             (cam.k[(0, 0)], cam.k[(1, 1)], cam.k[(0, 2)]),
             (2500.0, 2400.0, 960.0)
         );
-        assert_eq!(cam.distortion, None);
+        assert_eq!(cam.lens, None);
         info.p = [0.0; 12];
         assert!(
             camera_from_camera_info(&info, true).is_err(),

@@ -53,6 +53,10 @@ pub enum GeometryError {
     NotPositiveDefinite,
     #[error("the quadric is not an ellipsoid")]
     NotAnEllipsoid,
+    #[error(
+        "the lens model cannot be inverted at pixel ({x:.1}, {y:.1}): it lies outside the model's valid field"
+    )]
+    LensNotInvertible { x: f64, y: f64 },
 }
 
 fn check_finite<'a>(
@@ -291,9 +295,14 @@ impl Gaussian2 {
     /// assert!((g.covariance[(0, 0)] - 4.0 / 3.0).abs() < 1e-12); // 4 · (side² / 12)
     /// ```
     pub fn of_polygon(points: &[Point2<f64>]) -> Result<Self, GeometryError> {
+        let Some(&origin) = points.first() else {
+            return Err(GeometryError::NotPositiveDefinite);
+        };
+        // Moments about the first vertex: a small silhouette far from (0, 0) keeps its digits.
+        let local = |p: &Point2<f64>| p - origin.coords;
         let (mut a, mut cx, mut cy, mut ixx, mut iyy, mut ixy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
         for (i, p) in points.iter().enumerate() {
-            let q = points[(i + 1) % points.len()];
+            let (p, q) = (local(p), local(&points[(i + 1) % points.len()]));
             let c = p.x * q.y - q.x * p.y;
             a += c / 2.0;
             cx += (p.x + q.x) * c / 6.0;
@@ -309,7 +318,7 @@ impl Gaussian2 {
         let (mx, my) = (cx / a, cy / a);
         let cxy = ixy / a - mx * my;
         let cov = Matrix2::new(ixx / a - mx * mx, cxy, cxy, iyy / a - my * my);
-        Self::new(Vector2::new(mx, my), cov * 4.0)
+        Self::new(Vector2::new(mx, my) + origin.coords, cov * 4.0)
     }
 
     /// Convenience constructor from plain arrays (`cov` row-major).
@@ -446,6 +455,14 @@ impl Ellipse {
     /// Area `π a b`.
     pub fn area(&self) -> f64 {
         PI * self.semi_major * self.semi_minor
+    }
+
+    /// `n` points of the outline at equal parameter steps from `t = 0` (the vertices of an
+    /// inscribed polygon, counter-clockwise in a y-up frame).
+    pub fn outline(&self, n: usize) -> Vec<Point2<f64>> {
+        (0..n)
+            .map(|i| self.point_at(i as f64 * 2.0 * PI / n as f64))
+            .collect()
     }
 
     /// The point at parameter `t`: `c + a cos t · u + b sin t · v` (u the major axis).
@@ -586,21 +603,28 @@ pub fn undistort_gaussian(camera: &Camera, g: &Gaussian2) -> Result<Gaussian2, G
     if camera.distortion.is_none() {
         return Ok(*g);
     }
-    let n = OUTLINE_VERTICES;
-    let angle = |i: usize| i as f64 * 2.0 * PI / n as f64;
-    let e = g.to_ellipse();
-    let outline: Vec<Point2<f64>> = (0..n)
-        .map(|i| camera.undistort_pixel(&e.point_at(angle(i))))
-        .collect();
+    let mut outline = g.to_ellipse().outline(OUTLINE_VERTICES);
+    for p in &mut outline {
+        let u = camera.undistort_pixel(p);
+        // The inversion is a fixed-point iteration, which diverges where the polynomial lens
+        // model folds over (far outside the calibrated field): check it round-trips.
+        if !((camera.distort_pixel(&u) - *p).norm() < 1e-6 * (1.0 + p.coords.norm())) {
+            return Err(GeometryError::LensNotInvertible { x: p.x, y: p.y });
+        }
+        *p = u;
+    }
     let inscribed = Gaussian2::of_polygon(&outline)?;
-    // A polygon inscribed at equal parameter steps is the affine image of a regular one in the
-    // unit circle, whose moments fall short of the disc's by a factor independent of the
-    // ellipse: divide it out.
-    let regular: Vec<Point2<f64>> = (0..n)
-        .map(|i| Point2::new(angle(i).cos(), angle(i).sin()))
-        .collect();
-    let shortfall = Gaussian2::of_polygon(&regular)?.covariance[(0, 0)];
-    Gaussian2::new(inscribed.mean, inscribed.covariance / shortfall)
+    Gaussian2::new(
+        inscribed.mean,
+        inscribed.covariance / inscribed_shortfall(OUTLINE_VERTICES),
+    )
+}
+
+/// How much smaller the covariance of a polygon inscribed in an ellipse at `n` equal parameter
+/// steps is than the ellipse's: the affine image of a regular `n`-gon in the unit circle, whose
+/// second moment over its area is `(2 + cos(2π/n)) / 12` against the disc's `1/4`.
+fn inscribed_shortfall(n: usize) -> f64 {
+    (2.0 + (2.0 * PI / n as f64).cos()) / 3.0
 }
 
 #[cfg(test)]
@@ -610,9 +634,11 @@ pub(crate) mod tests {
 
     /// The distorted silhouette of the pinhole ellipse `g` (its outline through the lens).
     pub(crate) fn distorted_silhouette(camera: &Camera, g: &Gaussian2) -> Gaussian2 {
-        let e = g.to_ellipse();
-        let outline: Vec<Point2<f64>> = (0..4000)
-            .map(|i| camera.distort_pixel(&e.point_at(i as f64 / 4000.0 * 2.0 * PI)))
+        let outline: Vec<Point2<f64>> = g
+            .to_ellipse()
+            .outline(4000)
+            .iter()
+            .map(|p| camera.distort_pixel(p))
             .collect();
         Gaussian2::of_polygon(&outline).unwrap()
     }
@@ -620,13 +646,54 @@ pub(crate) mod tests {
     #[test]
     fn region_gaussian_of_an_ellipse_is_its_gaussian() {
         let g = Gaussian2::from_arrays([300.0, 200.0], [[900.0, 300.0], [300.0, 400.0]]).unwrap();
-        let e = g.to_ellipse();
-        let outline: Vec<Point2<f64>> = (0..4000)
-            .map(|i| e.point_at(i as f64 / 4000.0 * 2.0 * PI))
-            .collect();
-        let r = Gaussian2::of_polygon(&outline).unwrap();
+        let r = Gaussian2::of_polygon(&g.to_ellipse().outline(4000)).unwrap();
         assert!((r.mean - g.mean).norm() < 1e-9);
         assert!((r.covariance - g.covariance).norm() / g.covariance.norm() < 1e-5);
+    }
+
+    #[test]
+    fn inscribed_shortfall_is_the_regular_polygons() {
+        for n in [3, 8, 128] {
+            let unit = Ellipse {
+                center: [0.0, 0.0],
+                semi_major: 1.0,
+                semi_minor: 1.0,
+                angle: 0.0,
+            };
+            let g = Gaussian2::of_polygon(&unit.outline(n)).unwrap();
+            assert!(
+                (g.covariance[(0, 0)] - inscribed_shortfall(n)).abs() < 1e-12,
+                "{n}"
+            );
+            assert!(
+                (g.covariance[(1, 1)] - inscribed_shortfall(n)).abs() < 1e-12,
+                "{n}"
+            );
+        }
+    }
+
+    #[test]
+    fn of_polygon_keeps_its_digits_far_from_the_origin() {
+        let g =
+            Gaussian2::from_arrays([1.0e6 + 0.25, -2.0e6], [[0.04, 0.01], [0.01, 0.09]]).unwrap();
+        let r = Gaussian2::of_polygon(&g.to_ellipse().outline(512)).unwrap();
+        assert!((r.mean - g.mean).norm() < 1e-9, "{:?}", r.mean);
+        let expected = g.covariance * inscribed_shortfall(512);
+        assert!((r.covariance - expected).norm() < 1e-9 * g.covariance.norm());
+        assert!(Gaussian2::of_polygon(&[]).is_err());
+        assert!(Gaussian2::of_polygon(&[Point2::new(1.0, 1.0); 3]).is_err());
+    }
+
+    /// Where the lens polynomial folds over, the undistortion is refused, not made up.
+    #[test]
+    fn undistortion_outside_the_lens_field_is_an_error() {
+        let cam = Camera::speed_plus();
+        // SPEED+'s k3 < 0 folds the model over well outside its 1920×1200 field.
+        let far = Gaussian2::from_arrays([9000.0, 7000.0], [[900.0, 0.0], [0.0, 900.0]]).unwrap();
+        assert!(matches!(
+            undistort_gaussian(&cam, &far),
+            Err(GeometryError::LensNotInvertible { .. })
+        ));
     }
 
     /// Targets across SPEED+'s image, through its lens: the undistorted Gaussian of the

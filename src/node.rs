@@ -613,7 +613,6 @@ pub fn run(
         .ellipsoid_enabled
         .then(|| EllipsoidEstimator::new(params.ellipsoid));
     let mut pose_frame = String::from("target");
-    let mut camera_info_refusal: Option<String> = None;
 
     let spinner = node
         .spinner()
@@ -721,27 +720,21 @@ pub fn run(
         ));
         while let Ok(Some((info, _))) = info_sub.take() {
             if let Some(est) = estimator.as_mut() {
-                let result = est.set_camera_info(&info).map_err(|e| e.to_string());
                 // Said once per reason, not at the camera's rate; the diagnostics repeat it.
-                match &result {
-                    Err(e) if camera_info_refusal.as_ref() != Some(e) => {
-                        rosout!(
+                if health.camera_info(est.set_camera_info(&info)) {
+                    match health.camera_refusal() {
+                        Some(e) => rosout!(
                             node,
                             LogLevel::Warn,
                             "camera_info ignored by the ellipsoid estimator: {e}"
-                        );
-                    }
-                    Ok(()) if camera_info_refusal.is_some() => {
-                        rosout!(
+                        ),
+                        None => rosout!(
                             node,
                             LogLevel::Info,
                             "camera_info taken by the ellipsoid estimator"
-                        );
+                        ),
                     }
-                    _ => {}
                 }
-                camera_info_refusal = result.as_ref().err().cloned();
-                health.camera_info(result);
             }
             camera_info = Some(info);
         }

@@ -328,10 +328,15 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "ellipsoid.robust_scale_px",
     "ellipsoid.known_dimensions",
     "ellipsoid.covariance_scale",
-    "ellipsoid.rectified",
     "diagnostics.period",
     "diagnostics.image_timeout",
 ];
+
+/// Shortest and longest `diagnostics.period` (other than 0, off) and
+/// `diagnostics.image_timeout`, s: a millisecond, a day.
+pub const MIN_DIAGNOSTICS_S: f64 = 0.001;
+/// See [`MIN_DIAGNOSTICS_S`].
+pub const MAX_DIAGNOSTICS_S: f64 = 86_400.0;
 
 /// Whether a running node applies changes of `name` ([`RUNTIME_PARAMETERS`]).
 pub fn is_runtime_parameter(name: &str) -> bool {
@@ -492,15 +497,23 @@ impl NodeParams {
             "diagnostics_topic" => self.diagnostics_topic = topic()?,
             "diagnostics.period" => {
                 let d = double()?;
-                if !(d.is_finite() && d >= 0.0) {
-                    return Err(invalid(&d.to_string(), "must be ≥ 0 (s; 0: off)".into()));
+                if !(d == 0.0 || (MIN_DIAGNOSTICS_S..=MAX_DIAGNOSTICS_S).contains(&d)) {
+                    return Err(invalid(
+                        &d.to_string(),
+                        format!(
+                            "must be 0 (off) or in [{MIN_DIAGNOSTICS_S}, {MAX_DIAGNOSTICS_S}] s"
+                        ),
+                    ));
                 }
                 self.diagnostics_period = d;
             }
             "diagnostics.image_timeout" => {
                 let d = double()?;
-                if !(d.is_finite() && d > 0.0) {
-                    return Err(invalid(&d.to_string(), "must be > 0 (s)".into()));
+                if !(MIN_DIAGNOSTICS_S..=MAX_DIAGNOSTICS_S).contains(&d) {
+                    return Err(invalid(
+                        &d.to_string(),
+                        format!("must be in [{MIN_DIAGNOSTICS_S}, {MAX_DIAGNOSTICS_S}] s"),
+                    ));
                 }
                 self.diagnostics_image_timeout = d;
             }
@@ -1116,7 +1129,7 @@ mod tests {
     }
 
     #[test]
-    fn rectified_is_a_runtime_boolean_of_the_estimator() {
+    fn rectified_is_a_start_up_boolean_of_the_estimator() {
         let mut p = NodeParams::default();
         assert!(!p.ellipsoid.rectified);
         p.set("ellipsoid.rectified", &ParamValue::Bool(true))
@@ -1126,7 +1139,9 @@ mod tests {
             p.set("ellipsoid.rectified", &ParamValue::Integer(1))
                 .is_err()
         );
-        assert!(is_runtime_parameter("ellipsoid.rectified"));
+        // Start-up only: it describes `image_topic`, and the window's views were paired with
+        // the camera model of the images they came from.
+        assert!(!is_runtime_parameter("ellipsoid.rectified"));
         assert!(
             p.to_parameters()
                 .contains(&("ellipsoid.rectified".to_string(), ParamValue::Bool(true)))
@@ -1154,8 +1169,11 @@ mod tests {
         for (name, bad) in [
             ("diagnostics.period", -1.0),
             ("diagnostics.period", f64::NAN),
+            ("diagnostics.period", 1e-12), // would round to "off"
+            ("diagnostics.period", 1e20),  // would not fit a Duration
             ("diagnostics.image_timeout", 0.0),
             ("diagnostics.image_timeout", f64::INFINITY),
+            ("diagnostics.image_timeout", 1e20),
         ] {
             let e = p.set(name, &ParamValue::Double(bad)).unwrap_err();
             assert!(e.to_string().contains(name), "{e}");

@@ -199,6 +199,9 @@ fn replay_undistorts_through_the_camera_info_lens() {
     let lens = |info: &mut CameraInfo| {
         info.distortion_model = "plumb_bob".into();
         info.d = vec![-0.22, 0.51, -0.0007, -0.0002, -0.13]; // SPEED+'s lens
+        // The raw image's k differs from the rectified one's p (which stays the recording's):
+        // the rectified replay below must take p.
+        info.k[0] *= 1.05;
     };
     let distorted = dir.path().join("lens.mcap");
     common::with_camera_info(&distorted, Some(60), lens);
@@ -207,7 +210,7 @@ fn replay_undistorts_through_the_camera_info_lens() {
     assert_ne!(through_lens, reference, "the lens changed nothing");
     params.ellipsoid.rectified = true;
     let (rectified, _) = estimates_of(&distorted, &params, &dir.path().join("c.mcap"));
-    assert_eq!(rectified, reference, "rectified: p (= k here) and no lens");
+    assert_eq!(rectified, reference, "rectified: p and no lens");
     params.ellipsoid.rectified = false;
     let fisheye = dir.path().join("fisheye.mcap");
     common::with_camera_info(&fisheye, Some(60), |info| {

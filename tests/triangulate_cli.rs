@@ -178,9 +178,9 @@ fn nees_is_reported_and_divided_by_the_covariance_scale() {
     assert!(err.contains("covariance_scale"), "{err}");
 }
 
-/// A recording whose `CameraInfo` has a lens: ellipses from `--ellipses` are measurements and
-/// are undistorted through it, unless `--ellipses-undistorted` says they are pinhole ones
-/// already; the recording's own ground truth (the pinhole projection) is used as it is.
+/// A recording whose `CameraInfo` has a lens: ellipses measured in the image (`--ellipses-in
+/// image`, the default for a replay's output) are undistorted through it; pinhole ones (the
+/// simulator's ground truth, also when given as `--ellipses`) are used as they are.
 #[test]
 fn ellipses_are_undistorted_through_the_recordings_lens() {
     let dir = tempfile::tempdir().unwrap();
@@ -213,19 +213,19 @@ fn ellipses_are_undistorted_through_the_recordings_lens() {
             .unwrap()
             .max(r["size_m"].as_f64().unwrap())
     };
-    let truth_as_ellipses = [
+    let truth = [
         "--ellipses",
         lens.to_str().unwrap(),
         "--ellipse-topic",
         "/gaussloc/ground_truth",
     ];
     assert!(error(&[]) < 1e-6, "the ground truth is pinhole");
-    let mut flagged = truth_as_ellipses.to_vec();
-    flagged.push("--ellipses-undistorted");
-    assert!(error(&flagged) < 1e-6);
-    let undistorted_again = error(&truth_as_ellipses);
+    assert!(error(&truth) < 1e-6, "also when named with --ellipses");
+    let mut measured = truth.to_vec();
+    measured.extend(["--ellipses-in", "image"]);
+    let undistorted_again = error(&measured);
     assert!(
-        undistorted_again > 1e-4,
+        undistorted_again > 1e-3,
         "undistorted twice: {undistorted_again} m"
     );
 }

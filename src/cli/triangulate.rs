@@ -8,17 +8,26 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use nalgebra::Point3;
 
-use gaussloc::camera::Camera;
 use gaussloc::dataset::{read_camera, read_pose_rows};
 use gaussloc::estimator::{camera_from_camera_info, pose_from_camera_in_target};
 use gaussloc::evaluation::{read_ellipses, stamp_key};
-use gaussloc::geometry::{Ellipsoid, Gaussian2, undistort_gaussian};
+use gaussloc::geometry::Ellipsoid;
+use gaussloc::geometry::undistort_gaussian;
 use gaussloc::msgs::{CameraInfo, PoseStamped};
 use gaussloc::recording::RecordingReader;
 use gaussloc::triangulation::{
     ExperimentConfig, Options, ReconstructionErrors, View, nees, reconstruction_errors,
     reconstruction_experiment, triangulate,
 };
+
+/// Where a file's ellipses are measured (see `--ellipses-in`).
+#[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EllipsesIn {
+    /// The raw image, through the lens.
+    Image,
+    /// The ideal pinhole image.
+    Pinhole,
+}
 
 #[derive(Args, Debug)]
 pub struct TriangulateArgs {
@@ -82,12 +91,13 @@ pub struct TriangulateArgs {
     /// distortion is ignored (the node's `ellipsoid.rectified`).
     #[arg(long)]
     rectified: bool,
-    /// The --ellipses are already in undistorted (pinhole) pixels, e.g. `gaussloc labels`
-    /// output. By default ellipses from --ellipses are image measurements and are undistorted
-    /// through the camera's lens, as the node does; a recording's own ground truth is the
-    /// pinhole projection and is used as it is.
-    #[arg(long)]
-    ellipses_undistorted: bool,
+    /// Where the ellipses are, for a camera with lens distortion: `image` (measured in the raw
+    /// image: a replay's output, `gaussloc predict`; undistorted through the lens first, as the
+    /// node does) or `pinhole` (already undistorted: `gaussloc labels` output, the simulator's
+    /// `/gaussloc/ground_truth`). Default: `image` for an MCAP's ellipses on a topic other than
+    /// `/gaussloc/ground_truth`, `pinhole` otherwise.
+    #[arg(long, value_enum)]
+    ellipses_in: Option<EllipsesIn>,
     /// Also write the results as JSON.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -121,7 +131,6 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
     }
     let camera = k.with_context(|| format!("{}: no /camera/camera_info", path.display()))?;
     let k = camera.k;
-    let undistort = args.ellipses.is_some() && !args.ellipses_undistorted;
     let (source, topic) = match &args.ellipses {
         Some(p) => (
             p,
@@ -136,6 +145,13 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
                 .unwrap_or_else(|| "/gaussloc/ground_truth".into()),
         ),
     };
+    let measured = args.ellipses_in.unwrap_or(
+        if args.ellipses.is_some() && topic != "/gaussloc/ground_truth" {
+            EllipsesIn::Image
+        } else {
+            EllipsesIn::Pinhole
+        },
+    ) == EllipsesIn::Image;
     let mut views = Vec::new();
     for e in read_ellipses(source, &topic)? {
         let Some(pose) = poses.get(&e.key) else {
@@ -159,7 +175,12 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         if e.confidence.is_some_and(|c| c < args.min_confidence) {
             continue;
         }
-        let g = pinhole(&camera, g, undistort).with_context(|| format!("ellipse at {}", e.key))?;
+        let g = if measured {
+            camera.undistort(&g)
+        } else {
+            Ok(g)
+        }
+        .with_context(|| format!("ellipse at {} (undistorted through the lens)", e.key))?;
         views.push(View::new(g, k * pose.extrinsic_matrix()));
     }
     Ok(views)
@@ -193,20 +214,15 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         if !args.keep_truncated && g.leaves_image(cam.width, cam.height) {
             continue;
         }
-        let g = pinhole(&cam, g, !args.ellipses_undistorted)
-            .with_context(|| format!("ellipse of {}", e.key))?;
+        let g = if args.ellipses_in == Some(EllipsesIn::Image) {
+            undistort_gaussian(&cam, &g)
+        } else {
+            Ok(g)
+        }
+        .with_context(|| format!("ellipse of {} (undistorted through the lens)", e.key))?;
         views.push(View::from_camera(g, &cam, pose));
     }
     Ok(views)
-}
-
-/// An ellipse in undistorted pixels: measured ones (`undistort`) through the camera's lens.
-fn pinhole(camera: &Camera, g: Gaussian2, undistort: bool) -> Result<Gaussian2> {
-    if undistort {
-        Ok(undistort_gaussian(camera, &g)?)
-    } else {
-        Ok(g)
-    }
 }
 
 fn fmt_nees(v: Option<f64>) -> String {
