@@ -1,9 +1,11 @@
 //! Triangulation timings: the closed form of Rubino et al. and closed form + LM refinement,
-//! 50 views of TANGO's ellipsoid at 5–15 m with 1 px noise on the ellipse parameters.
+//! 50 views of TANGO's ellipsoid at 5–15 m with 1 px noise on the ellipse parameters; and the
+//! undistortion of one ellipse through SPEED+'s lens (what the estimator adds per view of a
+//! camera with distortion).
 
 use criterion::{Criterion, black_box, criterion_group, criterion_main};
 use gaussloc::camera::{Camera, Pose};
-use gaussloc::geometry::{Ellipse, Ellipsoid, project_ellipsoid};
+use gaussloc::geometry::{Ellipse, Ellipsoid, Gaussian2, project_ellipsoid, undistort_gaussian};
 use gaussloc::triangulation::{Options, View, select_views, triangulate, triangulate_closed_form};
 use nalgebra::{Matrix3, Point3, Rotation3, Vector3};
 
@@ -113,6 +115,23 @@ fn bench(c: &mut Criterion) {
     let many = scene(500, 1.0);
     c.bench_function("triangulation/select_50_of_500_views", |b| {
         b.iter(|| select_views(black_box(&many), 50))
+    });
+    // A 200 × 120 px ellipse near the lower-right corner of SPEED+'s 1920×1200 image, and the
+    // 128 outline points alone through the lens (the part the region's moments add to).
+    let lens = Camera::speed_plus();
+    let seen =
+        Gaussian2::from_arrays([1650.0, 1000.0], [[10000.0, 1500.0], [1500.0, 3600.0]]).unwrap();
+    c.bench_function("triangulation/undistort_gaussian_speed_plus", |b| {
+        b.iter(|| undistort_gaussian(&lens, black_box(&seen)).unwrap())
+    });
+    let outline = seen.to_ellipse().outline(128);
+    c.bench_function("triangulation/undistort_pixel_x128_speed_plus", |b| {
+        b.iter(|| {
+            black_box(&outline)
+                .iter()
+                .map(|p| lens.undistort_pixel(p).x)
+                .sum::<f64>()
+        })
     });
 }
 

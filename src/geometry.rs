@@ -608,7 +608,8 @@ pub fn undistort_gaussian(camera: &Camera, g: &Gaussian2) -> Result<Gaussian2, G
         let u = camera.undistort_pixel(p);
         // The inversion is a fixed-point iteration, which diverges where the polynomial lens
         // model folds over (far outside the calibrated field): check it round-trips.
-        if !((camera.distort_pixel(&u) - *p).norm() < 1e-6 * (1.0 + p.coords.norm())) {
+        let round_trip = (camera.distort_pixel(&u) - *p).norm();
+        if round_trip.is_nan() || round_trip >= 1e-6 * (1.0 + p.coords.norm()) {
             return Err(GeometryError::LensNotInvertible { x: p.x, y: p.y });
         }
         *p = u;
