@@ -18,15 +18,17 @@
 //!   its pose, covariance diagonal (0.01, 0.01, 0.04, 0.0025, 0.0025, 0.25) and the x–rot Z cross
 //!   term 0.001 (elements 5 and 30), QoS as the estimate;
 //! * `/gaussloc/markers` — `visualization_msgs/msg/MarkerArray` with one SPHERE marker per frame;
-//! * `/target/pose` — `geometry_msgs/msg/PoseStamped`, frame `world`, position (0, 0, 10 + i).
+//! * `/target/pose` — `geometry_msgs/msg/PoseStamped`, frame `world`, position (0, 0, 10 + i);
+//! * `/diagnostics` — `diagnostic_msgs/msg/DiagnosticArray`, one status `/gaussloc: pipeline`
+//!   (level OK, hardware id `camera_optical`) with the value `frames processed` = i + 1.
 //!
 //! Log time = stamp + 1 ms, publish time = stamp.
 
 use gaussloc::{
     msgs::{
-        CameraInfo, ColorRGBA, EllipsoidEstimate, GaussianEllipse, Header, Image, Marker,
-        MarkerArray, Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped,
-        Quaternion, Time, Vector3,
+        CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
+        GaussianEllipse, Header, Image, KeyValue, Marker, MarkerArray, Point, Pose, PoseStamped,
+        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Time, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -48,6 +50,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let marker_topic = w.add_topic::<MarkerArray>("/gaussloc/markers", &QosSpec::reliable(10))?;
 
     let pose_topic = w.add_topic::<PoseStamped>("/target/pose", &QosSpec::reliable(10))?;
+    let diagnostics_topic =
+        w.add_topic::<DiagnosticArray>("/diagnostics", &QosSpec::reliable(10))?;
     let (width, height) = (64u32, 48u32);
     for i in 0..10u64 {
         let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
@@ -132,6 +136,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         };
         w.write(&marker_topic, log, publish, &markers)?;
         w.write(&pose_topic, log, publish, &target)?;
+        let diagnostics = DiagnosticArray {
+            header: Header::new(Time::from_nanos(stamp_ns), ""),
+            status: vec![DiagnosticStatus {
+                level: DiagnosticStatus::OK,
+                name: "/gaussloc: pipeline".into(),
+                message: "processing".into(),
+                hardware_id: "camera_optical".into(),
+                values: vec![KeyValue::new("frames processed", (i + 1).to_string())],
+            }],
+        };
+        w.write(&diagnostics_topic, log, publish, &diagnostics)?;
     }
     w.finish()?;
     Ok(())

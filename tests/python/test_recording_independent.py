@@ -23,9 +23,11 @@ TOPICS = {
     "/gaussloc/ellipsoid_pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
     "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
     "/target/pose": "geometry_msgs/msg/PoseStamped",
+    "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
-          "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N}
+          "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
+          "/diagnostics": N}
 #: The sample's PoseWithCovarianceStamped covariance (float64[36], beyond serde's derived arrays).
 POSE_COVARIANCE = [0.0] * 36
 for _k, _v in enumerate([0.01, 0.01, 0.04, 0.0025, 0.0025, 0.25]):
@@ -103,6 +105,11 @@ def test_layout_with_python_mcap(recording):
                 (marker,) = decoded.markers
                 assert marker.type == 2 and marker.ns == "gaussloc"
                 assert marker.pose.orientation.w == 1.0
+            elif channel.topic == "/diagnostics":
+                (status,) = decoded.status
+                assert (status.level, status.name) == (0, "/gaussloc: pipeline")
+                assert status.hardware_id == "camera_optical"
+                assert [(kv.key, kv.value) for kv in status.values] == [("frames processed", str(i + 1))]
         assert seen == COUNTS
 
 
