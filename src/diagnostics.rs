@@ -306,6 +306,12 @@ impl Health {
             .iter()
             .map(|t| t.total().as_secs_f64() * 1e3)
             .reduce(f64::max);
+        let stage = |name: &str, time: fn(&StageTimings) -> Duration| {
+            KeyValue::new(
+                format!("{name} median (ms)"),
+                ms(median_ms(&self.timings, time)),
+            )
+        };
         let values = vec![
             KeyValue::new("enabled", ctx.enabled.to_string()),
             KeyValue::new("image topic", ctx.image_topic),
@@ -313,26 +319,11 @@ impl Health {
             KeyValue::new("processing rate (Hz)", rate(processed)),
             KeyValue::new("frame time median (ms)", ms(median_total)),
             KeyValue::new("frame time max (ms)", ms(max_total)),
-            KeyValue::new(
-                "decode median (ms)",
-                ms(median_ms(&self.timings, |t| t.decode)),
-            ),
-            KeyValue::new(
-                "preprocess median (ms)",
-                ms(median_ms(&self.timings, |t| t.preprocess)),
-            ),
-            KeyValue::new(
-                "inference median (ms)",
-                ms(median_ms(&self.timings, |t| t.inference)),
-            ),
-            KeyValue::new(
-                "E-DSNT median (ms)",
-                ms(median_ms(&self.timings, |t| t.edsnt)),
-            ),
-            KeyValue::new(
-                "postprocess median (ms)",
-                ms(median_ms(&self.timings, |t| t.postprocess)),
-            ),
+            stage("decode", |t| t.decode),
+            stage("preprocess", |t| t.preprocess),
+            stage("inference", |t| t.inference),
+            stage("E-DSNT", |t| t.edsnt),
+            stage("postprocess", |t| t.postprocess),
             KeyValue::new(
                 "last image stamp",
                 self.last_image
