@@ -1,6 +1,7 @@
 //! The node's debug outputs: the image with the ellipse drawn over it and the heatmap inset
 //! (`sensor_msgs/Image`, `rgb8`), and a `visualization_msgs/Marker` of the ellipse in 3-D.
 
+use crate::estimator::camera_from_camera_info;
 use crate::msgs::{CameraInfo, ColorRGBA, GaussianEllipse, Image, Marker, Point, Pose, Vector3};
 use crate::preprocess::ImageView;
 
@@ -87,17 +88,29 @@ fn ellipse_point(e: &GaussianEllipse, t: f64) -> (f64, f64) {
 }
 
 /// A `LINE_STRIP` marker of the ellipse back-projected onto the plane `z = depth` (m) of the
-/// camera's optical frame (the image's `frame_id`), through the intrinsics `K` of `info`
-/// (distortion ignored). `None` when `K` is unusable.
-pub fn marker(ellipse: &GaussianEllipse, info: &CameraInfo, depth: f64) -> Option<Marker> {
-    let k = info.k;
-    let (fx, fy, cx, cy) = (k[0], k[4], k[2], k[5]);
-    if !(fx.is_finite() && fy.is_finite() && fx > 0.0 && fy > 0.0) {
-        return None;
-    }
+/// camera's optical frame (the image's `frame_id`), through the camera of `info` as the
+/// ellipsoid estimator reads it ([`camera_from_camera_info`]: `k` and the lens `d`, each
+/// outline point undistorted, or `p` of `rectified` images). `None` when the camera is
+/// unusable (invalid intrinsics, an unsupported lens model).
+pub fn marker(
+    ellipse: &GaussianEllipse,
+    info: &CameraInfo,
+    rectified: bool,
+    depth: f64,
+) -> Option<Marker> {
+    let camera = camera_from_camera_info(info, rectified).ok()?;
+    let k = camera.k;
+    let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
     let points = (0..=ELLIPSE_POINTS)
         .map(|i| {
             let (u, v) = ellipse_point(ellipse, i as f64 / ELLIPSE_POINTS as f64);
+            let (u, v) = match &camera.lens {
+                None => (u, v),
+                Some(lens) => {
+                    let p = lens.undistort_pixel(&nalgebra::Point2::new(u, v));
+                    (p.x, p.y)
+                }
+            };
             Point {
                 x: (u - cx) / fx * depth,
                 y: (v - cy) / fy * depth,
@@ -159,9 +172,39 @@ mod tests {
             k: [100.0, 0.0, 20.0, 0.0, 100.0, 15.0, 0.0, 0.0, 1.0],
             ..Default::default()
         };
-        let m = marker(&e, &info, 10.0).unwrap();
+        let m = marker(&e, &info, false, 10.0).unwrap();
         assert_eq!(m.points.len(), ELLIPSE_POINTS + 1);
         assert!((m.points[0].x - 1.0).abs() < 1e-12 && m.points[0].z == 10.0);
-        assert!(marker(&e, &CameraInfo::default(), 10.0).is_none());
+        assert!(marker(&e, &CameraInfo::default(), false, 10.0).is_none());
+        // Through a lens, each outline point is undistorted before it is back-projected.
+        let lensed = CameraInfo {
+            distortion_model: "plumb_bob".into(),
+            d: vec![-0.22, 0.51, -0.0007, -0.0002, -0.13],
+            width: 40,
+            height: 30,
+            ..info.clone()
+        };
+        let m = marker(&e, &lensed, false, 10.0).unwrap();
+        let lens = camera_from_camera_info(&lensed, false)
+            .unwrap()
+            .lens
+            .unwrap();
+        let ideal = lens.undistort_pixel(&nalgebra::Point2::new(30.0, 15.0));
+        assert!((m.points[0].x - (ideal.x - 20.0) / 100.0 * 10.0).abs() < 1e-12);
+        assert!(m.points[0].x > 1.0, "barrel: undistorted outward");
+        // Rectified: p's intrinsics, no lens.
+        let mut rectified = lensed.clone();
+        rectified.p = [
+            200.0, 0.0, 20.0, 0.0, 0.0, 200.0, 15.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+        ];
+        let m = marker(&e, &rectified, true, 10.0).unwrap();
+        assert!((m.points[0].x - 0.5).abs() < 1e-12);
+        // An unsupported lens: no marker rather than a wrong one.
+        let fisheye = CameraInfo {
+            distortion_model: "equidistant".into(),
+            d: vec![0.1, 0.0, 0.0, 0.0],
+            ..lensed
+        };
+        assert!(marker(&e, &fisheye, false, 10.0).is_none());
     }
 }

@@ -839,7 +839,12 @@ pub fn run(
         }
         if node.subscription_count(&marker_fq) > 0
             && let Some(info) = &camera_info
-            && let Some(m) = debug_image::marker(&frame.ellipse, info, live.marker_depth)
+            && let Some(m) = debug_image::marker(
+                &frame.ellipse,
+                info,
+                live.ellipsoid.rectified,
+                live.marker_depth,
+            )
             && let Err(e) = marker_pub.publish(m)
         {
             tracing::debug!("marker not published: {e:?}");
