@@ -1,8 +1,8 @@
 //! The node's debug outputs: the image with the ellipse drawn over it and the heatmap inset
 //! (`sensor_msgs/Image`, `rgb8`), and a `visualization_msgs/Marker` of the ellipse in 3-D.
 
-use crate::estimator::camera_from_camera_info;
-use crate::msgs::{CameraInfo, ColorRGBA, GaussianEllipse, Image, Marker, Point, Pose, Vector3};
+use crate::estimator::CameraModel;
+use crate::msgs::{ColorRGBA, GaussianEllipse, Image, Marker, Point, Pose, Vector3};
 use crate::preprocess::ImageView;
 
 /// Number of points of the drawn and marker ellipses.
@@ -88,17 +88,10 @@ fn ellipse_point(e: &GaussianEllipse, t: f64) -> (f64, f64) {
 }
 
 /// A `LINE_STRIP` marker of the ellipse back-projected onto the plane `z = depth` (m) of the
-/// camera's optical frame (the image's `frame_id`), through the camera of `info` as the
-/// ellipsoid estimator reads it ([`camera_from_camera_info`]: `k` and the lens `d`, each
-/// outline point undistorted, or `p` of `rectified` images). `None` when the camera is
-/// unusable (invalid intrinsics, an unsupported lens model).
-pub fn marker(
-    ellipse: &GaussianEllipse,
-    info: &CameraInfo,
-    rectified: bool,
-    depth: f64,
-) -> Option<Marker> {
-    let camera = camera_from_camera_info(info, rectified).ok()?;
+/// camera's optical frame (the image's `frame_id`), through `camera` as the ellipsoid estimator
+/// reads a `CameraInfo` ([`crate::estimator::camera_from_camera_info`]: `k` and the lens `d`,
+/// each outline point undistorted, or `p` of rectified images).
+pub fn marker(ellipse: &GaussianEllipse, camera: &CameraModel, depth: f64) -> Marker {
     let k = camera.k;
     let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
     let points = (0..=ELLIPSE_POINTS)
@@ -118,7 +111,7 @@ pub fn marker(
             }
         })
         .collect();
-    Some(Marker {
+    Marker {
         header: ellipse.header.clone(),
         ns: "gaussloc".into(),
         id: 0,
@@ -138,13 +131,14 @@ pub fn marker(
         },
         points,
         ..Default::default()
-    })
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::msgs::Header;
+    use crate::estimator::camera_from_camera_info;
+    use crate::msgs::{CameraInfo, Header};
     use crate::preprocess::PixelFormat;
 
     #[test]
@@ -172,10 +166,11 @@ mod tests {
             k: [100.0, 0.0, 20.0, 0.0, 100.0, 15.0, 0.0, 0.0, 1.0],
             ..Default::default()
         };
-        let m = marker(&e, &info, false, 10.0).unwrap();
+        let camera =
+            |info: &CameraInfo, rectified| camera_from_camera_info(info, rectified).unwrap();
+        let m = marker(&e, &camera(&info, false), 10.0);
         assert_eq!(m.points.len(), ELLIPSE_POINTS + 1);
         assert!((m.points[0].x - 1.0).abs() < 1e-12 && m.points[0].z == 10.0);
-        assert!(marker(&e, &CameraInfo::default(), false, 10.0).is_none());
         // Through a lens, each outline point is undistorted before it is back-projected.
         let lensed = CameraInfo {
             distortion_model: "plumb_bob".into(),
@@ -184,11 +179,8 @@ mod tests {
             height: 30,
             ..info.clone()
         };
-        let m = marker(&e, &lensed, false, 10.0).unwrap();
-        let lens = camera_from_camera_info(&lensed, false)
-            .unwrap()
-            .lens
-            .unwrap();
+        let m = marker(&e, &camera(&lensed, false), 10.0);
+        let lens = camera(&lensed, false).lens.unwrap();
         let ideal = lens.undistort_pixel(&nalgebra::Point2::new(30.0, 15.0));
         assert!((m.points[0].x - (ideal.x - 20.0) / 100.0 * 10.0).abs() < 1e-12);
         assert!(m.points[0].x > 1.0, "barrel: undistorted outward");
@@ -197,14 +189,16 @@ mod tests {
         rectified.p = [
             200.0, 0.0, 20.0, 0.0, 0.0, 200.0, 15.0, 0.0, 0.0, 0.0, 1.0, 0.0,
         ];
-        let m = marker(&e, &rectified, true, 10.0).unwrap();
+        let m = marker(&e, &camera(&rectified, true), 10.0);
         assert!((m.points[0].x - 0.5).abs() < 1e-12);
-        // An unsupported lens: no marker rather than a wrong one.
+        // No usable camera (invalid k, an unsupported lens): the node has none, so no marker
+        // rather than a wrong one.
+        assert!(camera_from_camera_info(&CameraInfo::default(), false).is_err());
         let fisheye = CameraInfo {
             distortion_model: "equidistant".into(),
             d: vec![0.1, 0.0, 0.0, 0.0],
             ..lensed
         };
-        assert!(marker(&e, &fisheye, false, 10.0).is_none());
+        assert!(camera_from_camera_info(&fisheye, false).is_err());
     }
 }

@@ -327,7 +327,7 @@ impl Health {
             KeyValue::new(
                 "last image stamp",
                 self.last_image
-                    .map_or_else(String::new, |(_, t)| format_stamp(t)),
+                    .map_or_else(String::new, |(_, t)| t.to_string()),
             ),
             KeyValue::new(
                 "seconds since last image",
@@ -409,7 +409,7 @@ impl Health {
             KeyValue::new("estimates published", self.estimates.to_string()),
             KeyValue::new(
                 "last estimate stamp",
-                last.map_or_else(String::new, |e| format_stamp(e.stamp)),
+                last.map_or_else(String::new, |e| e.stamp.to_string()),
             ),
             KeyValue::new(
                 "last estimate views",
@@ -438,11 +438,6 @@ impl Health {
             values,
         }
     }
-}
-
-/// `sec.nanosec` of a stamp, as `ros2 topic echo` shows it.
-fn format_stamp(t: Time) -> String {
-    format!("{}.{:09}", t.sec, t.nanosec)
 }
 
 /// Median, in ms, of one stage over the period's frames (`None` without frames). For an even

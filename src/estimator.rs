@@ -324,7 +324,7 @@ impl EllipsoidEstimator {
     }
 
     fn pair_pending(&mut self) {
-        let Some(camera) = self.camera.clone() else {
+        let Some(camera) = &self.camera else {
             return;
         };
         let k = camera.k;
@@ -701,6 +701,8 @@ mod tests {
     fn ellipses_seen_through_a_lens_are_undistorted_before_triangulation() {
         let with_lens = through_the_lens(true).coords.norm();
         let without = through_the_lens(false).coords.norm();
+        // `-- --nocapture` prints the figures docs/ACCURACY.md quotes.
+        eprintln!("centre error: {with_lens:.3e} m with the lens, {without:.3e} m without");
         assert!(
             with_lens < 1e-3,
             "centre off by {with_lens} m with the lens"
@@ -708,6 +710,28 @@ mod tests {
         assert!(
             without > 20.0 * with_lens && without > 0.01,
             "ignoring the lens: {without} m (with it: {with_lens} m)"
+        );
+    }
+
+    /// An ellipse where the lens model cannot be inverted is left out (counted), not paired.
+    #[test]
+    fn an_ellipse_beyond_the_lens_field_is_left_out() {
+        let cam = Camera::speed_plus();
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        est.set_camera(CameraModel {
+            k: cam.k,
+            lens: Some(cam),
+        });
+        let far = Gaussian2::new(
+            nalgebra::Vector2::new(9000.0, 7000.0),
+            nalgebra::Matrix2::new(900.0, 0.0, 0.0, 900.0),
+        )
+        .unwrap();
+        est.add_pose(1_000, Pose::identity());
+        est.add_ellipse(1_000, far, false, f64::NAN);
+        assert_eq!(
+            (est.skipped(), est.window_len(), est.pending_len()),
+            (1, 0, 0)
         );
     }
 

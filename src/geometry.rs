@@ -582,10 +582,11 @@ const OUTLINE_VERTICES: usize = 128;
 /// ([`Gaussian2::of_polygon`], 128 vertices, corrected for the inscribed polygon's smaller
 /// moments) is the pinhole one. For the projection of an ellipsoid seen through SPEED+'s lens
 /// this recovers the pinhole ellipse to < 0.01 px where the distorted one is up to 23 px off
-/// (`geometry::tests::undistortion_recovers_the_pinhole_ellipse`). Carrying the moments
-/// through the lens's Jacobian at μ, or through an unscented transform, left 0.2–2 px on the
-/// same targets (tried in session 25): the silhouette's area is stretched unevenly across
-/// the lens, which moments of the observed region cannot see and its outline can.
+/// (`geometry::tests::undistortion_recovers_the_pinhole_ellipse`, which prints them). Carrying
+/// the moments through the lens's Jacobian at μ leaves 0.27–2.3 px on the same targets (the
+/// same test), and an unscented transform did not close the gap (tried, not kept): the
+/// silhouette's area is stretched unevenly across the lens, which moments of the observed
+/// region cannot see and its outline can.
 ///
 /// ```
 /// use gaussloc::camera::Camera;
@@ -731,8 +732,28 @@ pub(crate) mod tests {
                     .max((a.semi_major - b.semi_major).abs())
                     .max((a.semi_minor - b.semi_minor).abs())
             };
-            let (before, after) = (err(&seen), err(&fixed));
+            // The alternative not taken: the moments through the lens's Jacobian at μ
+            // (central differences, 0.5 px).
+            let f = |x: f64, y: f64| cam.undistort_pixel(&Point2::new(x, y)).coords;
+            let (mx, my, h) = (seen.mean.x, seen.mean.y, 0.5);
+            let jacobian = Matrix2::from_columns(&[
+                (f(mx + h, my) - f(mx - h, my)) / (2.0 * h),
+                (f(mx, my + h) - f(mx, my - h)) / (2.0 * h),
+            ]);
+            let linearised =
+                Gaussian2::new(f(mx, my), jacobian * seen.covariance * jacobian.transpose())
+                    .unwrap();
+            let (before, after, jac) = (err(&seen), err(&fixed), err(&linearised));
+            // `cargo test --lib undistortion_recovers_the_pinhole_ellipse -- --nocapture`
+            // prints the figures docs/ACCURACY.md quotes.
+            eprintln!(
+                "target at ({u}, {v}), {range} m: distorted {before:.5} px, undistorted {after:.5} px, Jacobian {jac:.5} px"
+            );
             if before > 1.0 {
+                assert!(
+                    after < jac / 10.0,
+                    "({u}, {v}): outline {after} px, Jacobian {jac} px"
+                );
                 assert!(
                     after < before / 1000.0,
                     "({u}, {v}): {before} px -> {after} px"

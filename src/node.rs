@@ -38,8 +38,8 @@ use ros2_client::{
 use crate::debug_image;
 use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
-    EllipsoidEstimator, EstimatorError, estimate_marker, estimate_message, estimate_pose_message,
-    pose_from_camera_in_target,
+    CameraModel, EllipsoidEstimator, EstimatorError, camera_from_camera_info, estimate_marker,
+    estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::msgs::{
     CameraInfo, CompressedImage, DiagnosticArray, EllipsoidEstimate, GaussianEllipse, Header,
@@ -660,7 +660,8 @@ pub fn run(
     let debug_fq = fully_qualified(&names.namespace, &params.debug_image_topic);
     let marker_fq = fully_qualified(&names.namespace, &params.marker_topic);
     let mut stats = NodeStats::default();
-    let mut camera_info: Option<CameraInfo> = None;
+    // The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
+    let mut camera: Option<CameraModel> = None;
     let mut debug_decoder = Decoder::new();
     let mut last_report = Instant::now();
     let mut live = params.clone();
@@ -719,9 +720,14 @@ pub fn run(
             },
         ));
         while let Ok(Some((info, _))) = info_sub.take() {
+            // Parsed once per message, for the estimator and the marker alike.
+            let parsed = camera_from_camera_info(&info, params.ellipsoid.rectified);
             if let Some(est) = estimator.as_mut() {
+                if let Ok(model) = &parsed {
+                    est.set_camera(model.clone());
+                }
                 // Said once per reason, not at the camera's rate; the diagnostics repeat it.
-                if health.camera_info(est.set_camera_info(&info)) {
+                if health.camera_info(parsed.as_ref().map(|_| ()).map_err(|e| e.to_string())) {
                     match health.camera_refusal() {
                         Some(e) => rosout!(
                             node,
@@ -736,7 +742,7 @@ pub fn run(
                     }
                 }
             }
-            camera_info = Some(info);
+            camera = parsed.ok();
         }
         while let Ok(Some((p, _))) = pose_sub.take() {
             let Some(est) = estimator.as_mut() else {
@@ -755,11 +761,7 @@ pub fn run(
                         publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs, &mut health);
                     }
                 }
-                Err(e) => tracing::warn!(
-                    "pose {}.{:09} ignored: {e}",
-                    p.header.stamp.sec,
-                    p.header.stamp.nanosec
-                ),
+                Err(e) => tracing::warn!("pose {} ignored: {e}", p.header.stamp),
             }
         }
         let mut latest = match first {
@@ -795,15 +797,9 @@ pub fn run(
             Ok(f) => f,
             Err(e) => {
                 stats.failed += 1;
-                let stamp = latest.header().stamp;
-                health.frame_failed(format!("frame {}.{:09}: {e}", stamp.sec, stamp.nanosec));
-                rosout!(
-                    node,
-                    LogLevel::Error,
-                    "frame {}.{:09}: {e}; skipped",
-                    stamp.sec,
-                    stamp.nanosec
-                );
+                let failure = format!("frame {}: {e}", latest.header().stamp);
+                rosout!(node, LogLevel::Error, "{failure}; skipped");
+                health.frame_failed(failure);
                 report_status(&mut last_report, &stats);
                 continue;
             }
@@ -838,19 +834,17 @@ pub fn run(
             }
         }
         if node.subscription_count(&marker_fq) > 0
-            && let Some(info) = &camera_info
-            && let Some(m) = debug_image::marker(
+            && let Some(model) = &camera
+            && let Err(e) = marker_pub.publish(debug_image::marker(
                 &frame.ellipse,
-                info,
-                live.ellipsoid.rectified,
+                model,
                 live.marker_depth,
-            )
-            && let Err(e) = marker_pub.publish(m)
+            ))
         {
             tracing::debug!("marker not published: {e:?}");
         }
         tracing::debug!(
-            stamp = %format!("{}.{:09}", frame.ellipse.header.stamp.sec, frame.ellipse.header.stamp.nanosec),
+            stamp = %frame.ellipse.header.stamp,
             mean_x = frame.ellipse.mean[0],
             mean_y = frame.ellipse.mean[1],
             confidence = frame.ellipse.confidence,

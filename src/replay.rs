@@ -408,7 +408,7 @@ pub fn evaluate(pred: &GaussianEllipse, truth: &GaussianEllipse) -> Option<PairM
 
 /// A one-line description of a frame (for the per-frame log).
 pub fn frame_line(f: &FrameOutcome) -> String {
-    let stamp = format!("{}.{:09}", f.stamp.sec, f.stamp.nanosec);
+    let stamp = f.stamp;
     match &f.result {
         Ok(e) => format!(
             "frame {} stamp {stamp}: mean ({:.2}, {:.2}) px, axes {:.2} × {:.2} px, angle {:.1}°, confidence {:.3}{} [{:.1} ms]",

@@ -121,7 +121,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             report
                 .ellipsoid_failures
                 .last()
-                .map(|(t, e)| format!(" (last at {}.{:09}: {e})", t.sec, t.nanosec))
+                .map(|(t, e)| format!(" (last at {t}: {e})"))
                 .unwrap_or_default()
         );
     }

@@ -9,10 +9,10 @@ use clap::Args;
 use nalgebra::Point3;
 
 use gaussloc::dataset::{read_camera, read_pose_rows};
-use gaussloc::estimator::{camera_from_camera_info, pose_from_camera_in_target};
+use gaussloc::estimator::{CameraModel, camera_from_camera_info, pose_from_camera_in_target};
 use gaussloc::evaluation::{read_ellipses, stamp_key};
 use gaussloc::geometry::Ellipsoid;
-use gaussloc::geometry::undistort_gaussian;
+use gaussloc::geometry::Gaussian2;
 use gaussloc::msgs::{CameraInfo, PoseStamped};
 use gaussloc::recording::RecordingReader;
 use gaussloc::triangulation::{
@@ -175,20 +175,26 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         if e.confidence.is_some_and(|c| c < args.min_confidence) {
             continue;
         }
-        let g = if measured {
-            camera.undistort(&g)
-        } else {
-            Ok(g)
-        }
-        .with_context(|| format!("ellipse at {} (undistorted through the lens)", e.key))?;
+        let g = in_pinhole(&camera, g, measured)
+            .with_context(|| format!("ellipse at {} (undistorted through the lens)", e.key))?;
         views.push(View::new(g, k * pose.extrinsic_matrix()));
     }
     Ok(views)
 }
 
+/// An ellipse in the pinhole image: a `measured` one undistorted through the camera's lens.
+fn in_pinhole(camera: &CameraModel, g: Gaussian2, measured: bool) -> Result<Gaussian2> {
+    Ok(if measured { camera.undistort(&g)? } else { g })
+}
+
 /// Views from a data-set split: camera.json, the pose list and labels-format ellipses.
 fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<Vec<View>> {
     let cam = read_camera(camera)?;
+    let model = CameraModel {
+        k: cam.k,
+        lens: cam.distortion.is_some().then(|| cam.clone()),
+    };
+    let measured = args.ellipses_in == Some(EllipsesIn::Image);
     let Some(ellipses) = &args.ellipses else {
         bail!("--poses needs --ellipses (a labels-format JSON)")
     };
@@ -214,12 +220,8 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         if !args.keep_truncated && g.leaves_image(cam.width, cam.height) {
             continue;
         }
-        let g = if args.ellipses_in == Some(EllipsesIn::Image) {
-            undistort_gaussian(&cam, &g)
-        } else {
-            Ok(g)
-        }
-        .with_context(|| format!("ellipse of {} (undistorted through the lens)", e.key))?;
+        let g = in_pinhole(&model, g, measured)
+            .with_context(|| format!("ellipse of {} (undistorted through the lens)", e.key))?;
         views.push(View::from_camera(g, &cam, pose));
     }
     Ok(views)

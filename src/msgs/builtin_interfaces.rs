@@ -62,6 +62,19 @@ impl Time {
     }
 }
 
+/// `sec.nanosec` with nine digits, as `ros2 topic echo` shows a stamp and as every log and
+/// report of the node names one.
+///
+/// ```
+/// # use gaussloc::msgs::Time;
+/// assert_eq!(Time::new(12, 5).to_string(), "12.000000005");
+/// ```
+impl std::fmt::Display for Time {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}.{:09}", self.sec, self.nanosec)
+    }
+}
+
 /// `builtin_interfaces/msg/Duration`: a signed time span. For negative spans `sec` is negative
 /// and `nanosec` still counts forward (`-1.5 s` = `sec -2, nanosec 500 000 000`).
 #[derive(
