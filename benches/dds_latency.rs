@@ -26,7 +26,7 @@ mod common;
 use common::{FIXTURE_MODEL, frame, rgb};
 use gaussloc::inference::{InferenceOptions, Model};
 use gaussloc::msgs::{GaussianEllipse, Image, Time};
-use gaussloc::node::{DdsEnv, context, qos_profile, run};
+use gaussloc::node::{DdsEnv, Start, context, qos_profile, run};
 use gaussloc::params::{NodeNames, NodeParams};
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 use gaussloc::qos::QosSpec;
@@ -98,7 +98,7 @@ fn round_trips(img: &Image, image_qos: QosSpec, n: usize, domain: u16) -> (Vec<f
     let node_thread = {
         let (stop, env) = (Arc::clone(&stop), env);
         let p = pipeline();
-        std::thread::spawn(move || run(&params, &names, &env, p, stop))
+        std::thread::spawn(move || run(&params, &names, &env, Start::Loaded(Box::new(p)), stop))
     };
 
     let ctx = context(&env).unwrap();

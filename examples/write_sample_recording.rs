@@ -20,15 +20,18 @@
 //! * `/gaussloc/markers` — `visualization_msgs/msg/MarkerArray` with one SPHERE marker per frame;
 //! * `/target/pose` — `geometry_msgs/msg/PoseStamped`, frame `world`, position (0, 0, 10 + i);
 //! * `/diagnostics` — `diagnostic_msgs/msg/DiagnosticArray`, one status `/gaussloc: pipeline`
-//!   (level OK, hardware id `camera_optical`) with the value `frames processed` = i + 1.
+//!   (level OK, hardware id `camera_optical`) with the value `frames processed` = i + 1;
+//! * `/gaussloc/transition_event` — `lifecycle_msgs/msg/TransitionEvent`, once (frame 0): the
+//!   `configure` transition (id 1) from `unconfigured` to `configuring`, timestamp = the stamp.
 //!
 //! Log time = stamp + 1 ms, publish time = stamp.
 
 use gaussloc::{
+    lifecycle::{State, StateMachine},
     msgs::{
         CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
         GaussianEllipse, Header, Image, KeyValue, Marker, MarkerArray, Point, Pose, PoseStamped,
-        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Time, Vector3,
+        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Time, TransitionEvent, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -52,6 +55,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let pose_topic = w.add_topic::<PoseStamped>("/target/pose", &QosSpec::reliable(10))?;
     let diagnostics_topic =
         w.add_topic::<DiagnosticArray>("/diagnostics", &QosSpec::reliable(10))?;
+    let events_topic =
+        w.add_topic::<TransitionEvent>("/gaussloc/transition_event", &QosSpec::reliable(10))?;
     let (width, height) = (64u32, 48u32);
     for i in 0..10u64 {
         let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
@@ -147,6 +152,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }],
         };
         w.write(&diagnostics_topic, log, publish, &diagnostics)?;
+        if i == 0 {
+            let configure = StateMachine::default().start(0, "configure")?;
+            let event = TransitionEvent {
+                timestamp: stamp_ns,
+                transition: configure.transition(),
+                start_state: State::Unconfigured.to_msg(),
+                goal_state: configure.goal.to_msg(),
+            };
+            w.write(&events_topic, log, publish, &event)?;
+        }
     }
     w.finish()?;
     Ok(())

@@ -4,6 +4,7 @@ gaussloc:
   ros__parameters:
     model_path: "models/gaussloc.onnx"
     enabled: true         # false pauses a running node: images discarded, no inference, no output (ros2 param set)
+    lifecycle: false      # true: a managed node, unconfigured until `ros2 lifecycle set /gaussloc configure`, then activate
     image_topic: "/camera/image_raw"
     use_compressed: false
     compressed_topic: "/camera/image_raw/compressed"

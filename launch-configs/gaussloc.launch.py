@@ -2,6 +2,7 @@
 
     ros2 launch launch-configs/gaussloc.launch.py params:=launch-configs/approach.yaml
     ros2 launch launch-configs/gaussloc.launch.py binary:=/path/to/gaussloc namespace:=/chaser
+    ros2 launch launch-configs/gaussloc.launch.py lifecycle:=true   # then: ros2 lifecycle set /gaussloc configure
 
 The node is a plain executable (Rust, ros2-client), started with ExecuteProcess:
 ``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS``.
@@ -29,9 +30,13 @@ def generate_launch_description():
             "binary", default_value=default_binary, description="the gaussloc executable"),
         DeclareLaunchArgument("namespace", default_value="/", description="node namespace"),
         DeclareLaunchArgument("log_level", default_value="info", description="RUST_LOG filter"),
+        DeclareLaunchArgument(
+            "lifecycle", default_value="false",
+            description="true: a managed (lifecycle) node, driven by ros2 lifecycle or Nav2's lifecycle manager"),
         ExecuteProcess(
             cmd=[LaunchConfiguration("binary"), "node", "--ros-args",
                  "--params-file", LaunchConfiguration("params"),
+                 "-p", ["lifecycle:=", LaunchConfiguration("lifecycle")],
                  "-r", ["__ns:=", LaunchConfiguration("namespace")]],
             cwd=REPO,
             additional_env={"RUST_LOG": LaunchConfiguration("log_level")},

@@ -72,10 +72,19 @@ pub struct ReportContext<'a> {
     pub execution_provider: &'a str,
     /// The `enabled` parameter (false: paused).
     pub enabled: bool,
+    /// A managed node's lifecycle state label (`None`: an unmanaged node, always active).
+    pub lifecycle: Option<&'a str>,
     /// No image for this long is a warning (`diagnostics.image_timeout`).
     pub image_timeout: Duration,
     /// The estimator's state; `None` with `ellipsoid.enabled: false` (no ellipsoid status).
     pub estimator: Option<EstimatorState>,
+}
+
+impl ReportContext<'_> {
+    /// A managed node's state when it is not active (nothing is processed, by design).
+    fn inactive_state(&self) -> Option<&str> {
+        self.lifecycle.filter(|s| *s != "active")
+    }
 }
 
 /// Most frame timings kept per period (a 10 kHz stream over a 1-s period); beyond it the
@@ -102,7 +111,7 @@ struct EstimateSummary {
 /// let ctx = ReportContext {
 ///     node: "/gaussloc", image_topic: "/camera/image_raw", camera_info_topic: "/camera/camera_info",
 ///     pose_topic: "/camera/pose", model: "models/gaussloc.onnx", execution_provider: "cpu",
-///     enabled: true, image_timeout: Duration::from_secs(5), estimator: None,
+///     enabled: true, lifecycle: None, image_timeout: Duration::from_secs(5), estimator: None,
 /// };
 /// let mut health = Health::new(Duration::ZERO);
 /// let mut stats = NodeStats::default();
@@ -255,7 +264,15 @@ impl Health {
         let last_error = self.last_error.as_deref().unwrap_or("");
         let median_total = median_ms(&self.timings, StageTimings::total);
 
-        let (level, message) = if !ctx.enabled {
+        let (level, message) = if let Some(state) = ctx.inactive_state() {
+            (
+                DiagnosticStatus::OK,
+                format!(
+                    "{state} (managed node): not subscribed to {}",
+                    ctx.image_topic
+                ),
+            )
+        } else if !ctx.enabled {
             (
                 DiagnosticStatus::OK,
                 "paused (enabled: false): images are discarded unprocessed".to_string(),
@@ -314,6 +331,7 @@ impl Health {
         };
         let values = vec![
             KeyValue::new("enabled", ctx.enabled.to_string()),
+            KeyValue::new("lifecycle state", ctx.lifecycle.unwrap_or("unmanaged")),
             KeyValue::new("image topic", ctx.image_topic),
             KeyValue::new("input rate (Hz)", rate(received)),
             KeyValue::new("processing rate (Hz)", rate(processed)),
@@ -356,7 +374,9 @@ impl Health {
     }
 
     fn estimator_status(&self, s: &EstimatorState, ctx: &ReportContext<'_>) -> DiagnosticStatus {
-        let (level, message) = if !ctx.enabled {
+        let (level, message) = if let Some(state) = ctx.inactive_state() {
+            (DiagnosticStatus::OK, format!("{state} (managed node)"))
+        } else if !ctx.enabled {
             (DiagnosticStatus::OK, "paused (enabled: false)".to_string())
         } else if let Some(reason) = &self.camera_refusal {
             (
@@ -472,6 +492,7 @@ mod tests {
             model: "m.onnx",
             execution_provider: "cpu",
             enabled: true,
+            lifecycle: None,
             image_timeout: Duration::from_secs(5),
             estimator,
         }
@@ -601,6 +622,31 @@ mod tests {
         let st = h.report(s(3.0), &stats, &ctx(None)).remove(0);
         assert_eq!(st.level, DiagnosticStatus::OK);
         assert!(st.value("last error").unwrap().contains("step x height"));
+    }
+
+    #[test]
+    fn a_managed_node_not_active_is_ok_and_says_its_state() {
+        let mut h = Health::new(Duration::ZERO);
+        let mut c = ctx(Some(EstimatorState::default()));
+        c.lifecycle = Some("inactive");
+        let st = h.report(s(2.0), &NodeStats::default(), &c);
+        for status in &st {
+            assert_eq!(status.level, DiagnosticStatus::OK, "{}", status.message);
+            assert!(
+                status.message.starts_with("inactive (managed node)"),
+                "{}",
+                status.message
+            );
+        }
+        assert_eq!(st[0].value("lifecycle state"), Some("inactive"));
+        // Active, the usual rules: no image yet is a warning.
+        c.lifecycle = Some("active");
+        let st = h.report(s(4.0), &NodeStats::default(), &c);
+        assert_eq!(st[0].level, DiagnosticStatus::WARN);
+        assert_eq!(st[0].value("lifecycle state"), Some("active"));
+        c.lifecycle = None;
+        let st = h.report(s(6.0), &NodeStats::default(), &c);
+        assert_eq!(st[0].value("lifecycle state"), Some("unmanaged"));
     }
 
     #[test]

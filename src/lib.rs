@@ -26,6 +26,7 @@ pub mod evaluation;
 pub mod geometry;
 pub mod inference;
 pub mod labels;
+pub mod lifecycle;
 pub mod metrics;
 pub mod msgs;
 pub mod node;

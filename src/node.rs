@@ -16,6 +16,13 @@
 //! * **Outputs**: `ellipse_topic` for every processed frame, with the image's header; the debug
 //!   image and the marker only while someone subscribes to them (the marker also needs a
 //!   `CameraInfo` on `camera_info_topic`).
+//! * **Lifecycle** (`lifecycle: true`): a managed node ([`crate::lifecycle`]), unconfigured at
+//!   start; `configure` loads the model and creates the publishers ([`load_pipeline`]),
+//!   `activate` subscribes, `deactivate` unsubscribes, `cleanup` drops it all, `shutdown` ends
+//!   [`run`]. The `~/change_state`, `~/get_state`, `~/get_available_states`,
+//!   `~/get_available_transitions` and `~/get_transition_graph` services and
+//!   `~/transition_event` are rclcpp's. Unmanaged (the default), the node is configured and
+//!   active from the start.
 //! * **Health**: a `diagnostic_msgs/DiagnosticArray` on `diagnostics_topic` every
 //!   `diagnostics.period` ([`crate::diagnostics`]), checked on every wake-up of the loop.
 //! * **Logging**: `/rosout` (through `rosout!`, which also emits a `tracing` event) plus
@@ -24,7 +31,7 @@
 //!   and the DDS entities are dropped in order so that RustDDS announces the node's departure.
 
 use std::net::{IpAddr, Ipv4Addr};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -41,9 +48,13 @@ use crate::estimator::{
     CameraModel, EllipsoidEstimator, EstimatorError, camera_from_camera_info, estimate_marker,
     estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
+use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
+use crate::lifecycle::{self, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
-    CameraInfo, CompressedImage, DiagnosticArray, EllipsoidEstimate, GaussianEllipse, Header,
-    Image, Marker, PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Time,
+    CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage, DiagnosticArray,
+    EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
+    GetAvailableTransitionsResponse, GetStateResponse, Header, Image, Marker, PoseStamped,
+    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Time, TransitionEvent,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -317,35 +328,19 @@ impl ImageSub {
     }
 }
 
-/// Applies the parameter changes accepted since the last frame (see [`RUNTIME_PARAMETERS`]).
-fn apply_parameter_changes(
-    changes: &Mutex<Vec<(String, ParamValue)>>,
-    live: &mut NodeParams,
-    pipeline: &mut Pipeline,
-    estimator: Option<&mut EllipsoidEstimator>,
-    node: &ros2_client::Node,
-) {
+/// Logs the parameter changes accepted while the node is unconfigured: they are in the
+/// accepted set that `configure` reads, nothing else to apply.
+fn log_unconfigured_changes(changes: &Mutex<Vec<(String, ParamValue)>>, node: &ros2_client::Node) {
     let pending = match changes.lock() {
         Ok(mut q) if !q.is_empty() => std::mem::take(&mut *q),
         _ => return,
     };
-    let was_enabled = live.enabled;
     for (name, value) in &pending {
-        match live.set(name, value) {
-            Ok(()) => rosout!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
-            Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
-        }
-    }
-    if live.enabled != was_enabled {
-        log_pause_state(node, live.enabled);
-    }
-    // (The resize mode is fixed at start-up: keep the one in force.)
-    pipeline.set_options(PipelineOptions {
-        resize: pipeline.options().resize,
-        ..live.pipeline_options()
-    });
-    if let Some(est) = estimator {
-        est.set_config(live.ellipsoid);
+        rosout!(
+            *node,
+            LogLevel::Info,
+            "parameter {name} set to {value:?} (taken at configure)"
+        );
     }
 }
 
@@ -459,16 +454,697 @@ pub fn keep_latest<T, E>(
     }
 }
 
-/// Runs the node until `stop` is set. `pipeline` must have been built with the parameters'
-/// model (the caller loads it, so that a bad model is reported before any DDS traffic).
+/// Loads the parameters' model (`model_path`, `threads`, `execution_provider`) into a pipeline
+/// with the parameters' options: what the caller of an unmanaged node does before [`run`] (so
+/// that a bad model is reported before any DDS traffic), and a managed node's `configure`.
+pub fn load_pipeline(params: &NodeParams) -> Result<Pipeline, InferenceError> {
+    let model = Model::load(
+        resolve_model_path(&params.model_path),
+        &InferenceOptions {
+            threads: params.threads,
+            execution_provider: params.execution_provider,
+        },
+    )?;
+    Ok(Pipeline::new(model, params.pipeline_options()))
+}
+
+/// How [`run`] starts the node.
+pub enum Start {
+    /// Unmanaged (`lifecycle: false`): the pipeline is loaded, the node subscribes and
+    /// processes at once.
+    Loaded(Box<Pipeline>),
+    /// Managed (`lifecycle: true`): the node starts unconfigured and waits for the lifecycle
+    /// transitions ([`crate::lifecycle`]); `configure` loads the model.
+    Managed,
+}
+
+// The lifecycle services' halves (ros2-client's servers want its marker trait).
+impl ros2_client::Message for ChangeStateRequest {}
+impl ros2_client::Message for ChangeStateResponse {}
+impl ros2_client::Message for EmptyRequest {}
+impl ros2_client::Message for GetStateResponse {}
+impl ros2_client::Message for GetAvailableStatesResponse {}
+impl ros2_client::Message for GetAvailableTransitionsResponse {}
+
+/// A service `/<ns>/<node>/<base>` of type `package/srv/type_name`, with the service mapping of
+/// the parameter services (that of rmw_fastrtps, which `ros2 service call` uses by default).
+fn server<Q, A>(
+    node: &mut Node,
+    names: &NodeNames,
+    base: &str,
+    (package, type_name): (&str, &str),
+) -> Result<Server<Q, A>, NodeError>
+where
+    Q: ros2_client::Message + Clone + 'static,
+    A: ros2_client::Message + Clone + 'static,
+{
+    let qos = qos_profile(&QosSpec::reliable(10));
+    let name = Name::new(&names.fully_qualified(), base)
+        .map_err(|e| create_err(format!("the {base} service name"))(format!("{e:?}")))?;
+    node.create_server(
+        ServiceMapping::Enhanced,
+        &name,
+        &ServiceTypeName::new(package, type_name),
+        qos.clone(),
+        qos,
+    )
+    .map_err(|e| create_err(format!("the {base} service"))(format!("{e:?}")))
+}
+
+/// A managed node's lifecycle interface, as rclcpp's `LifecycleNode` offers it: the state
+/// machine, the five `~/…` services `ros2 lifecycle` and Nav2's lifecycle manager call, and
+/// `~/transition_event`.
+struct LifecycleInterface {
+    machine: StateMachine,
+    /// The state's id, for the parameter validator (start-up parameters may be set while
+    /// unconfigured).
+    shared: Arc<AtomicU8>,
+    change_state: Server<ChangeStateRequest, ChangeStateResponse>,
+    get_state: Server<EmptyRequest, GetStateResponse>,
+    get_available_states: Server<EmptyRequest, GetAvailableStatesResponse>,
+    get_available_transitions: Server<EmptyRequest, GetAvailableTransitionsResponse>,
+    get_transition_graph: Server<EmptyRequest, GetAvailableTransitionsResponse>,
+    events: Publisher<TransitionEvent>,
+}
+
+/// What one `~/change_state` request did.
+struct Change {
+    /// The transition requested.
+    requested: &'static Edge,
+    /// The outcome of its transition state's work.
+    outcome: Outcome,
+    /// Where the node ended (after error processing, if the work raised an error).
+    state: State,
+}
+
+impl LifecycleInterface {
+    fn new(node: &mut Node, names: &NodeNames, shared: Arc<AtomicU8>) -> Result<Self, NodeError> {
+        let pkg = "lifecycle_msgs";
+        Ok(Self {
+            machine: StateMachine::default(),
+            shared,
+            change_state: server(node, names, "change_state", (pkg, "ChangeState"))?,
+            get_state: server(node, names, "get_state", (pkg, "GetState"))?,
+            get_available_states: server(
+                node,
+                names,
+                "get_available_states",
+                (pkg, "GetAvailableStates"),
+            )?,
+            get_available_transitions: server(
+                node,
+                names,
+                "get_available_transitions",
+                (pkg, "GetAvailableTransitions"),
+            )?,
+            get_transition_graph: server(
+                node,
+                names,
+                "get_transition_graph",
+                (pkg, "GetTransitionGraph"),
+            )?,
+            events: publisher(
+                node,
+                &format!("{}/transition_event", names.fully_qualified()),
+                (pkg, "TransitionEvent"),
+                &QosSpec::reliable(10),
+            )?,
+        })
+    }
+
+    /// Answers the read-only services' waiting requests.
+    fn serve_queries(&self) {
+        fn answer<A: ros2_client::Message + Clone + 'static>(
+            server: &Server<EmptyRequest, A>,
+            name: &str,
+            reply: impl Fn() -> A,
+        ) {
+            while let Ok(Some((id, _))) = server.receive_request() {
+                if let Err(e) = server.send_response(id, reply()) {
+                    tracing::warn!("cannot answer the {name} service: {e:?}");
+                }
+            }
+        }
+        let state = self.machine.state();
+        answer(&self.get_state, "get_state", || GetStateResponse {
+            current_state: state.to_msg(),
+        });
+        answer(&self.get_available_states, "get_available_states", || {
+            GetAvailableStatesResponse {
+                available_states: State::ALL.iter().map(|s| s.to_msg()).collect(),
+            }
+        });
+        answer(
+            &self.get_available_transitions,
+            "get_available_transitions",
+            || GetAvailableTransitionsResponse {
+                available_transitions: lifecycle::available(state).map(Edge::to_msg).collect(),
+            },
+        );
+        answer(&self.get_transition_graph, "get_transition_graph", || {
+            GetAvailableTransitionsResponse {
+                available_transitions: lifecycle::GRAPH.iter().map(Edge::to_msg).collect(),
+            }
+        });
+    }
+
+    /// Publishes one step of a transition on `~/transition_event`.
+    fn emit(&self, edge: &Edge) {
+        let timestamp = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        let event = TransitionEvent {
+            timestamp,
+            transition: edge.transition(),
+            start_state: edge.start.to_msg(),
+            goal_state: edge.goal.to_msg(),
+        };
+        if let Err(e) = self.events.publish(event) {
+            tracing::warn!("cannot publish the transition event: {e:?}");
+        }
+    }
+
+    /// Takes the requested transition: into its transition state, `work` for that state, out
+    /// by the outcome (and through error processing, `work` again, if it raised an error).
+    /// Each step is published on `~/transition_event`.
+    fn change(
+        &mut self,
+        request: &ChangeStateRequest,
+        mut work: impl FnMut(State) -> Outcome,
+    ) -> Result<Change, NotAvailable> {
+        let requested = self
+            .machine
+            .start(request.transition.id, &request.transition.label)?;
+        self.shared
+            .store(self.machine.state().id(), Ordering::SeqCst);
+        self.emit(requested);
+        let outcome = work(self.machine.state());
+        while let Some(edge) = self
+            .machine
+            .finish(if self.machine.state() == requested.goal {
+                outcome
+            } else {
+                // Error processing: drop what the failed step left, back to unconfigured.
+                work(self.machine.state())
+            })
+        {
+            self.emit(edge);
+        }
+        self.shared
+            .store(self.machine.state().id(), Ordering::SeqCst);
+        Ok(Change {
+            requested,
+            outcome,
+            state: self.machine.state(),
+        })
+    }
+}
+
+/// The output publishers (created at configure).
+struct Outputs {
+    ellipse: Publisher<GaussianEllipse>,
+    debug: Publisher<Image>,
+    marker: Publisher<Marker>,
+    estimate: EstimatePublishers,
+}
+
+/// The input subscriptions (created at activate, dropped at deactivate, so an inactive node
+/// receives no image at all).
+struct Inputs {
+    image: ImageSub,
+    camera_info: Subscription<CameraInfo>,
+    pose: Subscription<PoseStamped>,
+}
+
+/// The topics resolved against the node's namespace: for the debug outputs' subscriber counts
+/// and the diagnostics.
+struct TopicNames {
+    image: String,
+    camera_info: String,
+    pose: String,
+    debug: String,
+    marker: String,
+}
+
+impl TopicNames {
+    fn new(namespace: &str, p: &NodeParams) -> Self {
+        let image = if p.use_compressed {
+            &p.compressed_topic
+        } else {
+            &p.image_topic
+        };
+        Self {
+            image: fully_qualified(namespace, image),
+            camera_info: fully_qualified(namespace, &p.camera_info_topic),
+            pose: fully_qualified(namespace, &p.pose_topic),
+            debug: fully_qualified(namespace, &p.debug_image_topic),
+            marker: fully_qualified(namespace, &p.marker_topic),
+        }
+    }
+}
+
+/// The bookkeeping shared by every state: counters, health, the clocks of the reports.
+struct Monitor {
+    stats: NodeStats,
+    health: Health,
+    started: Instant,
+    last_report: Instant,
+}
+
+/// A configured node: what `configure` makes and `cleanup` drops (an unmanaged node is
+/// configured and activated at start-up).
+struct Configured {
+    /// The parameters as configured (the start-up ones are fixed from here on).
+    params: NodeParams,
+    /// The same with the runtime changes since.
+    live: NodeParams,
+    pipeline: Pipeline,
+    outputs: Outputs,
+    /// Present while active.
+    inputs: Option<Inputs>,
+    estimator: Option<EllipsoidEstimator>,
+    /// The frame of the last pose (the estimate's frame).
+    pose_frame: String,
+    /// The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
+    camera: Option<CameraModel>,
+    debug_decoder: Decoder,
+    topics: TopicNames,
+}
+
+impl Configured {
+    fn new(
+        node: &mut Node,
+        namespace: &str,
+        params: NodeParams,
+        pipeline: Pipeline,
+    ) -> Result<Self, NodeError> {
+        let p = &params;
+        let outputs = Outputs {
+            ellipse: publisher(
+                node,
+                &p.ellipse_topic,
+                ("gaussloc_msgs", "GaussianEllipse"),
+                &p.ellipse_qos,
+            )?,
+            debug: publisher(
+                node,
+                &p.debug_image_topic,
+                ("sensor_msgs", "Image"),
+                &p.debug_image_qos,
+            )?,
+            marker: publisher(
+                node,
+                &p.marker_topic,
+                ("visualization_msgs", "Marker"),
+                &p.marker_qos,
+            )?,
+            estimate: EstimatePublishers {
+                estimate: publisher(
+                    node,
+                    &p.ellipsoid_topic,
+                    ("gaussloc_msgs", "EllipsoidEstimate"),
+                    &p.ellipse_qos,
+                )?,
+                marker: publisher(
+                    node,
+                    &p.ellipsoid_marker_topic,
+                    ("visualization_msgs", "Marker"),
+                    &p.marker_qos,
+                )?,
+                pose: publisher(
+                    node,
+                    &p.ellipsoid_pose_topic,
+                    ("geometry_msgs", "PoseWithCovarianceStamped"),
+                    &p.ellipse_qos,
+                )?,
+            },
+        };
+        Ok(Self {
+            topics: TopicNames::new(namespace, p),
+            estimator: p
+                .ellipsoid_enabled
+                .then(|| EllipsoidEstimator::new(p.ellipsoid)),
+            live: params.clone(),
+            params,
+            pipeline,
+            outputs,
+            inputs: None,
+            pose_frame: String::from("target"),
+            camera: None,
+            debug_decoder: Decoder::new(),
+        })
+    }
+
+    /// Subscribes the image, the CameraInfo and the camera poses.
+    fn activate(&mut self, node: &mut Node) -> Result<(), NodeError> {
+        let p = &self.params;
+        let image = if p.use_compressed {
+            ImageSub::Compressed(subscription(
+                node,
+                &p.compressed_topic,
+                ("sensor_msgs", "CompressedImage"),
+                &p.image_qos,
+            )?)
+        } else {
+            ImageSub::Raw(subscription(
+                node,
+                &p.image_topic,
+                ("sensor_msgs", "Image"),
+                &p.image_qos,
+            )?)
+        };
+        let camera_info = subscription(
+            node,
+            &p.camera_info_topic,
+            ("sensor_msgs", "CameraInfo"),
+            &p.camera_info_qos,
+        )?;
+        // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
+        // estimator, with the camera_info QoS.
+        let pose = subscription(
+            node,
+            &p.pose_topic,
+            ("geometry_msgs", "PoseStamped"),
+            &p.camera_info_qos,
+        )?;
+        self.inputs = Some(Inputs {
+            image,
+            camera_info,
+            pose,
+        });
+        Ok(())
+    }
+
+    /// Applies the parameter changes accepted since the last turn (see [`RUNTIME_PARAMETERS`]).
+    fn apply_parameter_changes(
+        &mut self,
+        changes: &Mutex<Vec<(String, ParamValue)>>,
+        node: &ros2_client::Node,
+    ) {
+        let pending = match changes.lock() {
+            Ok(mut q) if !q.is_empty() => std::mem::take(&mut *q),
+            _ => return,
+        };
+        let was_enabled = self.live.enabled;
+        for (name, value) in &pending {
+            match self.live.set(name, value) {
+                Ok(()) => rosout!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
+                Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
+            }
+        }
+        if self.live.enabled != was_enabled {
+            log_pause_state(node, self.live.enabled);
+        }
+        // (The resize mode is fixed at start-up: keep the one in force.)
+        self.pipeline.set_options(PipelineOptions {
+            resize: self.pipeline.options().resize,
+            ..self.live.pipeline_options()
+        });
+        if let Some(est) = self.estimator.as_mut() {
+            est.set_config(self.live.ellipsoid);
+        }
+    }
+
+    /// Takes the CameraInfos and poses waiting.
+    fn take_camera_and_poses(&mut self, node: &Node, health: &mut Health) {
+        let Some(inputs) = &self.inputs else {
+            return;
+        };
+        while let Ok(Some((info, _))) = inputs.camera_info.take() {
+            // Parsed once per message, for the estimator and the marker alike.
+            let parsed = camera_from_camera_info(&info, self.params.ellipsoid.rectified);
+            if let Some(est) = self.estimator.as_mut() {
+                if let Ok(model) = &parsed {
+                    est.set_camera(model.clone());
+                }
+                // Said once per reason, not at the camera's rate; the diagnostics repeat it.
+                if health.camera_info(parsed.as_ref().map(|_| ()).map_err(|e| e.to_string())) {
+                    match health.camera_refusal() {
+                        Some(e) => rosout!(
+                            *node,
+                            LogLevel::Warn,
+                            "camera_info ignored by the ellipsoid estimator: {e}"
+                        ),
+                        None => rosout!(
+                            *node,
+                            LogLevel::Info,
+                            "camera_info taken by the ellipsoid estimator"
+                        ),
+                    }
+                }
+            }
+            self.camera = parsed.ok();
+        }
+        while let Ok(Some((p, _))) = inputs.pose.take() {
+            let Some(est) = self.estimator.as_mut() else {
+                continue;
+            };
+            match pose_from_camera_in_target(&p.pose) {
+                Ok(pose) => {
+                    self.pose_frame.clone_from(&p.header.frame_id);
+                    let stamp = p.header.stamp.to_nanos();
+                    est.add_pose(stamp, pose);
+                    // A pose that arrives after its ellipse completes a view now (as in the
+                    // replay), not at the next image. Paused, the node publishes nothing: the
+                    // views this pose completes (or that the rate held back) go into the first
+                    // estimate after it is enabled again.
+                    if self.live.enabled {
+                        publish_estimate(
+                            est,
+                            stamp,
+                            &self.pose_frame,
+                            &self.outputs.estimate,
+                            health,
+                        );
+                    }
+                }
+                Err(e) => tracing::warn!("pose {} ignored: {e}", p.header.stamp),
+            }
+        }
+    }
+
+    /// One turn of the processing loop: waits (at most 100 ms, so that the caller notices the
+    /// stop flag, the services and the diagnostics' period) for an image, takes the CameraInfos
+    /// and poses waiting, and processes the newest image. Inactive, it only waits.
+    fn turn(&mut self, node: &Node, m: &mut Monitor) {
+        let Some(inputs) = &self.inputs else {
+            smol::block_on(smol::Timer::after(Duration::from_millis(100)));
+            return;
+        };
+        let first = smol::block_on(smol::future::or(
+            async { Some(inputs.image.wait().await) },
+            async {
+                smol::Timer::after(Duration::from_millis(100)).await;
+                None
+            },
+        ));
+        self.take_camera_and_poses(node, &mut m.health);
+        let Some(inputs) = &self.inputs else {
+            return;
+        };
+        let mut latest = match first {
+            None => return,
+            Some(Err(e)) => {
+                rosout!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
+                return;
+            }
+            Some(Ok(f)) => f,
+        };
+        let stats = &mut m.stats;
+        stats.received += 1;
+        let (newest, dropped, err) = keep_latest(latest, || inputs.image.take());
+        latest = newest;
+        stats.received += dropped;
+        m.health
+            .image_received(m.started.elapsed(), latest.header());
+        if let Some(e) = err {
+            rosout!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
+        }
+        if !self.live.enabled {
+            // Paused: the samples are taken (so that the queue holds no stale frame when the
+            // node is enabled again) and discarded.
+            stats.paused += 1 + dropped;
+            drop(latest);
+            report_status(&mut m.last_report, stats);
+            return;
+        }
+        stats.dropped += dropped;
+        let result: Result<FrameResult, PipelineError> = match &latest {
+            Frame::Raw(img) => self.pipeline.process_image(img),
+            Frame::Compressed(c) => self.pipeline.process_compressed(c),
+        };
+        let frame = match result {
+            Ok(f) => f,
+            Err(e) => {
+                stats.failed += 1;
+                let failure = format!("frame {}: {e}", latest.header().stamp);
+                rosout!(*node, LogLevel::Error, "{failure}; skipped");
+                m.health.frame_failed(failure);
+                report_status(&mut m.last_report, stats);
+                return;
+            }
+        };
+        stats.processed += 1;
+        m.health.frame_processed(frame.timings);
+        match self.outputs.ellipse.publish(frame.ellipse.clone()) {
+            Ok(()) => stats.published += 1,
+            Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
+        }
+        if let Some(est) = self.estimator.as_mut() {
+            let stamp = frame.ellipse.header.stamp.to_nanos();
+            est.add_ellipse(
+                stamp,
+                frame.gaussian,
+                frame.ellipse.truncated,
+                frame.ellipse.confidence,
+            );
+            publish_estimate(
+                est,
+                stamp,
+                &self.pose_frame,
+                &self.outputs.estimate,
+                &mut m.health,
+            );
+        }
+        if node.subscription_count(&self.topics.debug) > 0 {
+            let (hm, hw, hh) = self.pipeline.heatmap();
+            let view = match &latest {
+                Frame::Raw(img) => ImageView::from_image(img).ok(),
+                Frame::Compressed(c) => self.debug_decoder.decode(c).ok(),
+            };
+            if let Some(view) = view {
+                let img = debug_image::render(&view, &frame.ellipse, hm, hw, hh);
+                if let Err(e) = self.outputs.debug.publish(img) {
+                    tracing::debug!("debug image not published: {e:?}");
+                }
+            }
+        }
+        if node.subscription_count(&self.topics.marker) > 0
+            && let Some(model) = &self.camera
+            && let Err(e) = self.outputs.marker.publish(debug_image::marker(
+                &frame.ellipse,
+                model,
+                self.live.marker_depth,
+            ))
+        {
+            tracing::debug!("marker not published: {e:?}");
+        }
+        tracing::debug!(
+            stamp = %frame.ellipse.header.stamp,
+            mean_x = frame.ellipse.mean[0],
+            mean_y = frame.ellipse.mean[1],
+            confidence = frame.ellipse.confidence,
+            ms = frame.timings.total().as_secs_f64() * 1e3,
+            "frame"
+        );
+        report_status(&mut m.last_report, &m.stats);
+    }
+
+    /// Says on `/rosout` what the node now listens to.
+    fn log_listening(&self, node: &Node, env: &DdsEnv) {
+        let spec = self.pipeline.spec();
+        rosout!(
+            *node,
+            LogLevel::Info,
+            "gaussloc {} ({}): model {} ({}×{} {:?}, {}), domain {}{}, listening on {}",
+            env!("CARGO_PKG_VERSION"),
+            ros2_client::COMPILED_ROS_DISTRO,
+            self.params.model_path,
+            spec.width,
+            spec.height,
+            spec.color,
+            self.pipeline.resize_mode(),
+            env.domain_id,
+            if env.localhost_only {
+                " (localhost only)"
+            } else {
+                ""
+            },
+            self.topics.image
+        );
+    }
+}
+
+/// The work of a lifecycle transition state on the node's configuration (see
+/// [`crate::lifecycle`]): configuring loads the model and creates the publishers, activating
+/// subscribes, deactivating unsubscribes, cleaning up, shutting down and error processing drop
+/// everything. `why` receives the reason of a failure.
+fn transition_work(
+    state: State,
+    configured: &mut Option<Configured>,
+    node: &mut Node,
+    names: &NodeNames,
+    accepted: &Mutex<NodeParams>,
+    why: &mut Option<String>,
+) -> Outcome {
+    match state {
+        State::Configuring => {
+            let Ok(params) = accepted.lock().map(|p| p.clone()) else {
+                *why = Some("parameter state poisoned".into());
+                return Outcome::Error;
+            };
+            let model = resolve_model_path(&params.model_path);
+            let made = load_pipeline(&params)
+                .map_err(|e| format!("loading the model {}: {e}", model.display()))
+                .and_then(|pipeline| {
+                    Configured::new(node, &names.namespace, params, pipeline)
+                        .map_err(|e| e.to_string())
+                });
+            match made {
+                Ok(c) => {
+                    *configured = Some(c);
+                    Outcome::Success
+                }
+                Err(e) => {
+                    *why = Some(e);
+                    Outcome::Failure
+                }
+            }
+        }
+        State::Activating => match configured.as_mut().map(|c| c.activate(node)) {
+            Some(Ok(())) => Outcome::Success,
+            Some(Err(e)) => {
+                *why = Some(e.to_string());
+                Outcome::Failure
+            }
+            None => {
+                *why = Some("not configured".into());
+                Outcome::Error
+            }
+        },
+        State::Deactivating => {
+            if let Some(c) = configured.as_mut() {
+                c.inputs = None;
+            }
+            Outcome::Success
+        }
+        State::CleaningUp | State::ShuttingDown | State::ErrorProcessing => {
+            *configured = None;
+            Outcome::Success
+        }
+        // Primary states do no work (the machine never asks for it).
+        State::Unconfigured | State::Inactive | State::Active | State::Finalized => {
+            Outcome::Success
+        }
+    }
+}
+
+/// Runs the node until `stop` is set (or, managed, until it is shut down). An unmanaged node's
+/// pipeline must have been built with the parameters' model ([`load_pipeline`]).
 pub fn run(
     params: &NodeParams,
     names: &NodeNames,
     env: &DdsEnv,
-    mut pipeline: Pipeline,
+    start: Start,
     stop: Arc<AtomicBool>,
 ) -> Result<NodeStats, NodeError> {
     let ctx = context(env)?;
+    let managed = matches!(start, Start::Managed);
+    let lifecycle_state = Arc::new(AtomicU8::new(if managed {
+        State::Unconfigured.id()
+    } else {
+        State::Active.id()
+    }));
     let mut options = NodeOptions::new()
         .enable_rosout(true)
         .start_parameter_services(true);
@@ -478,19 +1154,31 @@ pub fn run(
     // `ros2 param set`: the validator checks a change against a copy of the parameters (so a
     // bad value is refused with the same message as on the command line), the set action queues
     // it for the processing loop. Both also see the declarations: accept them until the node
-    // exists.
+    // exists. A managed node takes every parameter while unconfigured (`configure` reads
+    // them), the runtime ones only once configured.
     let locked = Arc::new(AtomicBool::new(false));
     let accepted = Arc::new(Mutex::new(params.clone()));
     let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
-    let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
+    let settable = {
+        let state = Arc::clone(&lifecycle_state);
+        move |name: &str| {
+            is_runtime_parameter(name) || state.load(Ordering::SeqCst) == State::Unconfigured.id()
+        }
+    };
+    let (lock, view, may_set) = (Arc::clone(&locked), Arc::clone(&accepted), settable.clone());
     options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
         }
-        if !is_runtime_parameter(name) {
+        if !may_set(name) {
             return Err(format!(
-                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it \
+                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it{} \
                  (changeable while running: {})",
+                if managed {
+                    ", or set it while the node is unconfigured (lifecycle cleanup)"
+                } else {
+                    ""
+                },
                 RUNTIME_PARAMETERS.join(", ")
             ));
         }
@@ -504,7 +1192,7 @@ pub fn run(
         Arc::clone(&changes),
     );
     options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
-        if !lock.load(Ordering::SeqCst) || !is_runtime_parameter(name) {
+        if !lock.load(Ordering::SeqCst) || !settable(name) {
             return Ok(());
         }
         let value = from_ros_value(v)
@@ -524,95 +1212,32 @@ pub fn run(
         .map_err(|e| create_err("the node")(format!("{e:?}")))?;
     locked.store(true, Ordering::SeqCst);
 
-    let image_sub = if params.use_compressed {
-        ImageSub::Compressed(subscription(
-            &mut node,
-            &params.compressed_topic,
-            ("sensor_msgs", "CompressedImage"),
-            &params.image_qos,
-        )?)
-    } else {
-        ImageSub::Raw(subscription(
-            &mut node,
-            &params.image_topic,
-            ("sensor_msgs", "Image"),
-            &params.image_qos,
-        )?)
-    };
-    let info_sub: Subscription<CameraInfo> = subscription(
-        &mut node,
-        &params.camera_info_topic,
-        ("sensor_msgs", "CameraInfo"),
-        &params.camera_info_qos,
-    )?;
-    // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
-    // estimator, with the camera_info QoS.
-    let pose_sub: Subscription<PoseStamped> = subscription(
-        &mut node,
-        &params.pose_topic,
-        ("geometry_msgs", "PoseStamped"),
-        &params.camera_info_qos,
-    )?;
-    let ellipse_pub: Publisher<GaussianEllipse> = publisher(
-        &mut node,
-        &params.ellipse_topic,
-        ("gaussloc_msgs", "GaussianEllipse"),
-        &params.ellipse_qos,
-    )?;
-    let debug_pub: Publisher<Image> = publisher(
-        &mut node,
-        &params.debug_image_topic,
-        ("sensor_msgs", "Image"),
-        &params.debug_image_qos,
-    )?;
-    let marker_pub: Publisher<Marker> = publisher(
-        &mut node,
-        &params.marker_topic,
-        ("visualization_msgs", "Marker"),
-        &params.marker_qos,
-    )?;
-    let ellipsoid_pubs = EstimatePublishers {
-        estimate: publisher(
-            &mut node,
-            &params.ellipsoid_topic,
-            ("gaussloc_msgs", "EllipsoidEstimate"),
-            &params.ellipse_qos,
-        )?,
-        marker: publisher(
-            &mut node,
-            &params.ellipsoid_marker_topic,
-            ("visualization_msgs", "Marker"),
-            &params.marker_qos,
-        )?,
-        pose: publisher(
-            &mut node,
-            &params.ellipsoid_pose_topic,
-            ("geometry_msgs", "PoseWithCovarianceStamped"),
-            &params.ellipse_qos,
-        )?,
-    };
     let diagnostics_pub: Publisher<DiagnosticArray> = publisher(
         &mut node,
         &params.diagnostics_topic,
         ("diagnostic_msgs", "DiagnosticArray"),
         &params.diagnostics_qos,
     )?;
-    // `~/enable` (std_srvs/SetBool), with the service mapping of the parameter services.
-    let service_qos = qos_profile(&QosSpec::reliable(10));
-    let enable_server: Server<SetBoolRequest, SetBoolResponse> = node
-        .create_server(
-            ServiceMapping::Enhanced,
-            &Name::new(&names.fully_qualified(), ENABLE_SERVICE)
-                .map_err(|e| create_err("the enable service name")(format!("{e:?}")))?,
-            &ServiceTypeName::new("std_srvs", "SetBool"),
-            service_qos.clone(),
-            service_qos,
-        )
-        .map_err(|e| create_err("the enable service")(format!("{e:?}")))?;
-    let mut estimator = params
-        .ellipsoid_enabled
-        .then(|| EllipsoidEstimator::new(params.ellipsoid));
-    let mut pose_frame = String::from("target");
+    // `~/enable` (std_srvs/SetBool).
+    let enable_server: Server<SetBoolRequest, SetBoolResponse> =
+        server(&mut node, names, ENABLE_SERVICE, ("std_srvs", "SetBool"))?;
+    let mut lifecycle = if managed {
+        Some(LifecycleInterface::new(
+            &mut node,
+            names,
+            Arc::clone(&lifecycle_state),
+        )?)
+    } else {
+        None
+    };
+    let mut configured = match start {
+        Start::Loaded(pipeline) => {
+            let mut c = Configured::new(&mut node, &names.namespace, params.clone(), *pipeline)?;
+            c.activate(&mut node)?;
+            Some(c)
+        }
+        Start::Managed => None,
+    };
 
     let spinner = node
         .spinner()
@@ -626,233 +1251,153 @@ pub fn run(
         })
         .map_err(|e| create_err("the spinner thread")(e.to_string()))?;
 
-    let spec = pipeline.spec().clone();
-    rosout!(
-        node,
-        LogLevel::Info,
-        "gaussloc {} ({}): model {} ({}×{} {:?}, {}), domain {}{}, listening on {}",
-        env!("CARGO_PKG_VERSION"),
-        ros2_client::COMPILED_ROS_DISTRO,
-        params.model_path,
-        spec.width,
-        spec.height,
-        spec.color,
-        pipeline.resize_mode(),
-        env.domain_id,
-        if env.localhost_only {
-            " (localhost only)"
-        } else {
-            ""
-        },
-        if params.use_compressed {
-            &params.compressed_topic
-        } else {
-            &params.image_topic
-        }
-    );
-
+    let node_fq = names.fully_qualified();
+    match &configured {
+        Some(c) => c.log_listening(&node, env),
+        None => rosout!(
+            node,
+            LogLevel::Info,
+            "gaussloc {} ({}): managed node {node_fq}, unconfigured; `ros2 lifecycle set {node_fq} configure` loads the model ({}), `activate` then subscribes to the camera",
+            env!("CARGO_PKG_VERSION"),
+            ros2_client::COMPILED_ROS_DISTRO,
+            params.model_path
+        ),
+    }
     if !params.enabled {
         log_pause_state(&node, false);
     }
 
-    // Publisher::get_subscription_count logs an error until a reader matched; count the
-    // discovered readers of the topic instead.
-    let debug_fq = fully_qualified(&names.namespace, &params.debug_image_topic);
-    let marker_fq = fully_qualified(&names.namespace, &params.marker_topic);
-    let mut stats = NodeStats::default();
-    // The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
-    let mut camera: Option<CameraModel> = None;
-    let mut debug_decoder = Decoder::new();
-    let mut last_report = Instant::now();
-    let mut live = params.clone();
-    let started = Instant::now();
-    let mut health = Health::new(Duration::ZERO);
-    let node_fq = names.fully_qualified();
-    let image_topic_fq = fully_qualified(
-        &names.namespace,
-        if params.use_compressed {
-            &params.compressed_topic
-        } else {
-            &params.image_topic
-        },
-    );
-    let camera_info_fq = fully_qualified(&names.namespace, &params.camera_info_topic);
-    let pose_fq = fully_qualified(&names.namespace, &params.pose_topic);
+    let mut monitor = Monitor {
+        stats: NodeStats::default(),
+        health: Health::new(Duration::ZERO),
+        started: Instant::now(),
+        last_report: Instant::now(),
+    };
     let execution_provider = params.execution_provider.to_string();
     while !stop.load(Ordering::SeqCst) {
         serve_enable(&node, &enable_server);
-        apply_parameter_changes(
-            &changes,
-            &mut live,
-            &mut pipeline,
-            estimator.as_mut(),
-            &node,
-        );
-        // Checked on every wake-up (at least every 100 ms), so reports keep coming while
-        // paused, while frames fail and while no image arrives.
-        let now = started.elapsed();
-        if health.due(now, Duration::from_secs_f64(live.diagnostics_period)) {
-            let ctx = ReportContext {
-                node: &node_fq,
-                image_topic: &image_topic_fq,
-                camera_info_topic: &camera_info_fq,
-                pose_topic: &pose_fq,
-                model: &params.model_path,
-                execution_provider: &execution_provider,
-                enabled: live.enabled,
-                image_timeout: Duration::from_secs_f64(live.diagnostics_image_timeout),
-                estimator: estimator.as_ref().map(|e| EstimatorState {
-                    has_intrinsics: e.has_intrinsics(),
-                    views: e.window_len(),
-                    waiting_for_pose: e.pending_len(),
-                    poses: e.poses_len(),
-                    skipped: e.skipped(),
-                }),
-            };
-            publish_diagnostics(&mut health, now, &stats, &ctx, &diagnostics_pub);
-        }
-        // Wait for a sample (at most 100 ms, to notice the stop flag).
-        let first = smol::block_on(smol::future::or(
-            async { Some(image_sub.wait().await) },
-            async {
-                smol::Timer::after(Duration::from_millis(100)).await;
-                None
-            },
-        ));
-        while let Ok(Some((info, _))) = info_sub.take() {
-            // Parsed once per message, for the estimator and the marker alike.
-            let parsed = camera_from_camera_info(&info, params.ellipsoid.rectified);
-            if let Some(est) = estimator.as_mut() {
-                if let Ok(model) = &parsed {
-                    est.set_camera(model.clone());
-                }
-                // Said once per reason, not at the camera's rate; the diagnostics repeat it.
-                if health.camera_info(parsed.as_ref().map(|_| ()).map_err(|e| e.to_string())) {
-                    match health.camera_refusal() {
-                        Some(e) => rosout!(
-                            node,
-                            LogLevel::Warn,
-                            "camera_info ignored by the ellipsoid estimator: {e}"
-                        ),
-                        None => rosout!(
+        if let Some(lc) = lifecycle.as_mut() {
+            lc.serve_queries();
+            while let Ok(Some((id, request))) = lc.change_state.receive_request() {
+                let mut why = None;
+                let result = lc.change(&request, |state| {
+                    transition_work(
+                        state,
+                        &mut configured,
+                        &mut node,
+                        names,
+                        &accepted,
+                        &mut why,
+                    )
+                });
+                let success = match &result {
+                    Ok(c) if c.outcome == Outcome::Success => {
+                        rosout!(
                             node,
                             LogLevel::Info,
-                            "camera_info taken by the ellipsoid estimator"
-                        ),
+                            "lifecycle: {} done, now {}",
+                            c.requested.label,
+                            c.state.label()
+                        );
+                        if c.state == State::Active
+                            && let Some(conf) = &configured
+                        {
+                            conf.log_listening(&node, env);
+                        }
+                        true
                     }
-                }
-            }
-            camera = parsed.ok();
-        }
-        while let Ok(Some((p, _))) = pose_sub.take() {
-            let Some(est) = estimator.as_mut() else {
-                continue;
-            };
-            match pose_from_camera_in_target(&p.pose) {
-                Ok(pose) => {
-                    pose_frame.clone_from(&p.header.frame_id);
-                    let stamp = p.header.stamp.to_nanos();
-                    est.add_pose(stamp, pose);
-                    // A pose that arrives after its ellipse completes a view now (as in the
-                    // replay), not at the next image. Paused, the node publishes nothing: the
-                    // views this pose completes (or that the rate held back) go into the first
-                    // estimate after it is enabled again.
-                    if live.enabled {
-                        publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs, &mut health);
+                    Ok(c) => {
+                        rosout!(
+                            node,
+                            LogLevel::Error,
+                            "lifecycle: {} failed ({}), now {}",
+                            c.requested.label,
+                            why.as_deref().unwrap_or("no reason given"),
+                            c.state.label()
+                        );
+                        false
                     }
-                }
-                Err(e) => tracing::warn!("pose {} ignored: {e}", p.header.stamp),
-            }
-        }
-        let mut latest = match first {
-            None => continue,
-            Some(Err(e)) => {
-                rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
-                continue;
-            }
-            Some(Ok(f)) => f,
-        };
-        stats.received += 1;
-        let (newest, dropped, err) = keep_latest(latest, || image_sub.take());
-        latest = newest;
-        stats.received += dropped;
-        health.image_received(started.elapsed(), latest.header());
-        if let Some(e) = err {
-            rosout!(node, LogLevel::Warn, "cannot read an image sample: {e}");
-        }
-        if !live.enabled {
-            // Paused: the samples are taken (so that the queue holds no stale frame when the
-            // node is enabled again) and discarded.
-            stats.paused += 1 + dropped;
-            drop(latest);
-            report_status(&mut last_report, &stats);
-            continue;
-        }
-        stats.dropped += dropped;
-        let result: Result<FrameResult, PipelineError> = match &latest {
-            Frame::Raw(img) => pipeline.process_image(img),
-            Frame::Compressed(c) => pipeline.process_compressed(c),
-        };
-        let frame = match result {
-            Ok(f) => f,
-            Err(e) => {
-                stats.failed += 1;
-                let failure = format!("frame {}: {e}", latest.header().stamp);
-                rosout!(node, LogLevel::Error, "{failure}; skipped");
-                health.frame_failed(failure);
-                report_status(&mut last_report, &stats);
-                continue;
-            }
-        };
-        stats.processed += 1;
-        health.frame_processed(frame.timings);
-        match ellipse_pub.publish(frame.ellipse.clone()) {
-            Ok(()) => stats.published += 1,
-            Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
-        }
-        if let Some(est) = estimator.as_mut() {
-            let stamp = frame.ellipse.header.stamp.to_nanos();
-            est.add_ellipse(
-                stamp,
-                frame.gaussian,
-                frame.ellipse.truncated,
-                frame.ellipse.confidence,
-            );
-            publish_estimate(est, stamp, &pose_frame, &ellipsoid_pubs, &mut health);
-        }
-        if node.subscription_count(&debug_fq) > 0 {
-            let (hm, hw, hh) = pipeline.heatmap();
-            let view = match &latest {
-                Frame::Raw(img) => ImageView::from_image(img).ok(),
-                Frame::Compressed(c) => debug_decoder.decode(c).ok(),
-            };
-            if let Some(view) = view {
-                let img = debug_image::render(&view, &frame.ellipse, hm, hw, hh);
-                if let Err(e) = debug_pub.publish(img) {
-                    tracing::debug!("debug image not published: {e:?}");
+                    Err(e) => {
+                        rosout!(node, LogLevel::Warn, "lifecycle: {e}");
+                        false
+                    }
+                };
+                if let Err(e) = lc
+                    .change_state
+                    .send_response(id, ChangeStateResponse { success })
+                {
+                    tracing::warn!("cannot answer the change_state service: {e:?}");
                 }
             }
+            if lc.machine.state() == State::Finalized {
+                // Leave the answer and the last transition event time to go out before the
+                // node's entities are dropped.
+                std::thread::sleep(Duration::from_millis(300));
+                break;
+            }
         }
-        if node.subscription_count(&marker_fq) > 0
-            && let Some(model) = &camera
-            && let Err(e) = marker_pub.publish(debug_image::marker(
-                &frame.ellipse,
-                model,
-                live.marker_depth,
-            ))
+        match configured.as_mut() {
+            Some(c) => c.apply_parameter_changes(&changes, &node),
+            None => log_unconfigured_changes(&changes, &node),
+        }
+        // Checked on every turn (at least every 100 ms), so reports keep coming while paused,
+        // inactive, while frames fail and while no image arrives.
+        let now = monitor.started.elapsed();
+        // Unconfigured, the report names what `configure` would take.
+        let idle = configured.is_none().then(|| {
+            accepted
+                .lock()
+                .map_or_else(|_| params.clone(), |p| p.clone())
+        });
+        let p = match (&configured, &idle) {
+            (Some(c), _) => &c.live,
+            (None, Some(i)) => i,
+            (None, None) => params,
+        };
+        if monitor
+            .health
+            .due(now, Duration::from_secs_f64(p.diagnostics_period))
         {
-            tracing::debug!("marker not published: {e:?}");
+            let topics = TopicNames::new(&names.namespace, p);
+            let estimator = configured.as_ref().and_then(|c| c.estimator.as_ref());
+            let state = lifecycle.as_ref().map(|lc| lc.machine.state());
+            let ctx = ReportContext {
+                node: &node_fq,
+                image_topic: &topics.image,
+                camera_info_topic: &topics.camera_info,
+                pose_topic: &topics.pose,
+                model: &p.model_path,
+                execution_provider: &execution_provider,
+                enabled: p.enabled,
+                lifecycle: state.map(State::label),
+                image_timeout: Duration::from_secs_f64(p.diagnostics_image_timeout),
+                estimator: p.ellipsoid_enabled.then(|| match estimator {
+                    Some(e) => EstimatorState {
+                        has_intrinsics: e.has_intrinsics(),
+                        views: e.window_len(),
+                        waiting_for_pose: e.pending_len(),
+                        poses: e.poses_len(),
+                        skipped: e.skipped(),
+                    },
+                    None => EstimatorState::default(),
+                }),
+            };
+            publish_diagnostics(
+                &mut monitor.health,
+                now,
+                &monitor.stats,
+                &ctx,
+                &diagnostics_pub,
+            );
         }
-        tracing::debug!(
-            stamp = %frame.ellipse.header.stamp,
-            mean_x = frame.ellipse.mean[0],
-            mean_y = frame.ellipse.mean[1],
-            confidence = frame.ellipse.confidence,
-            ms = frame.timings.total().as_secs_f64() * 1e3,
-            "frame"
-        );
-        report_status(&mut last_report, &stats);
+        match configured.as_mut() {
+            Some(c) => c.turn(&node, &mut monitor),
+            None => {
+                smol::block_on(smol::Timer::after(Duration::from_millis(100)));
+            }
+        }
     }
+    let stats = monitor.stats;
     rosout!(
         node,
         LogLevel::Info,
@@ -865,13 +1410,8 @@ pub fn run(
     );
     node.stop_spinner();
     let _ = spin_thread.join();
-    drop(image_sub);
-    drop(info_sub);
-    drop(pose_sub);
-    drop(ellipsoid_pubs);
-    drop(ellipse_pub);
-    drop(debug_pub);
-    drop(marker_pub);
+    drop(configured);
+    drop(lifecycle);
     drop(diagnostics_pub);
     drop(enable_server);
     drop(node);

@@ -227,6 +227,10 @@ pub struct NodeParams {
     /// poses and `CameraInfo` are still read, and the ellipsoid window keeps its views). Node only: the replay processes every
     /// frame whatever it says.
     pub enabled: bool,
+    /// `lifecycle` (default false; start-up): make the node a ROS 2 managed node
+    /// ([`crate::lifecycle`]): it starts unconfigured, `configure` loads the model, `activate`
+    /// subscribes to the camera, `deactivate` unsubscribes, `cleanup` unloads. Node only.
+    pub lifecycle: bool,
     /// `image_topic` (default `/camera/image_raw`).
     pub image_topic: String,
     /// `use_compressed` (default false): subscribe the compressed topic instead.
@@ -348,6 +352,7 @@ impl Default for NodeParams {
         Self {
             model_path: DEFAULT_MODEL_PATH.to_string(),
             enabled: true,
+            lifecycle: false,
             image_topic: "/camera/image_raw".into(),
             use_compressed: false,
             compressed_topic: "/camera/image_raw/compressed".into(),
@@ -487,6 +492,7 @@ impl NodeParams {
             "model_path" => self.model_path = string()?,
             "image_topic" => self.image_topic = topic()?,
             "use_compressed" => self.use_compressed = boolean()?,
+            "lifecycle" => self.lifecycle = boolean()?,
             "compressed_topic" => self.compressed_topic = topic()?,
             "camera_info_topic" => self.camera_info_topic = topic()?,
             "pose_topic" => self.pose_topic = topic()?,
@@ -698,6 +704,7 @@ impl NodeParams {
                 s(&self.resize.map(|r| r.to_string()).unwrap_or_default()),
             ),
             ("enabled".into(), ParamValue::Bool(self.enabled)),
+            ("lifecycle".into(), ParamValue::Bool(self.lifecycle)),
             ("confidence".into(), ParamValue::Bool(self.confidence)),
             (
                 "truncation_aware".into(),
@@ -1247,6 +1254,24 @@ mod tests {
             p.to_parameters()
                 .iter()
                 .any(|(n, v)| n == "enabled" && *v == ParamValue::Bool(false))
+        );
+    }
+
+    #[test]
+    fn lifecycle_is_a_start_up_boolean() {
+        let mut p = NodeParams::default();
+        assert!(!p.lifecycle);
+        p.set("lifecycle", &ParamValue::Bool(true)).unwrap();
+        assert!(p.lifecycle);
+        assert!(
+            p.set("lifecycle", &ParamValue::String("yes".into()))
+                .is_err()
+        );
+        assert!(!is_runtime_parameter("lifecycle"));
+        assert!(
+            p.to_parameters()
+                .iter()
+                .any(|(n, v)| n == "lifecycle" && *v == ParamValue::Bool(true))
         );
     }
 

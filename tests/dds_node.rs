@@ -12,8 +12,11 @@ use std::time::{Duration, Instant};
 
 use common::{ellipse_image, model_path, ort_available};
 use gaussloc::msgs::{
-    CameraInfo, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate, GaussianEllipse, Image,
-    PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, encode,
+    CameraInfo, ChangeStateRequest, ChangeStateResponse, DiagnosticArray, DiagnosticStatus,
+    EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
+    GetAvailableTransitionsResponse, GetStateResponse, Image, PoseStamped,
+    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Transition, TransitionEvent,
+    encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::QosSpec;
@@ -96,6 +99,21 @@ fn start_node(domain: u16, node_name: &str, model: &std::path::Path, extra: &[&s
     Child(child)
 }
 
+/// Waits (≤ 30 s) for the node to exit; its status. `when` says what should have ended it.
+fn wait_for_exit(child: &mut Child, when: &str) -> std::process::ExitStatus {
+    let t0 = Instant::now();
+    loop {
+        if let Some(status) = child.0.try_wait().unwrap() {
+            break status;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the node did not exit {when}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// The test's own ros2-client node (loopback only), spinning on a thread until dropped.
 struct Peer {
     node: ros2_client::Node,
@@ -139,6 +157,28 @@ impl Peer {
                 &qos_profile(&QosSpec::reliable(10)),
             )
             .unwrap()
+    }
+
+    /// A reliable publisher on `/camera/image_raw` and a reliable subscription to
+    /// `/gaussloc/ellipse` (the node's defaults).
+    fn camera_and_ellipses(
+        &mut self,
+    ) -> (
+        ros2_client::Publisher<Image>,
+        ros2_client::Subscription<GaussianEllipse>,
+    ) {
+        let reliable = qos_profile(&QosSpec::reliable(10));
+        let image_topic = self.topic("/camera/image_raw", "sensor_msgs", "Image");
+        let ellipse_topic = self.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+        let image_pub = self
+            .node
+            .create_publisher::<Image>(&image_topic, Some(reliable.clone()))
+            .unwrap();
+        let ellipse_sub = self
+            .node
+            .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(reliable))
+            .unwrap();
+        (image_pub, ellipse_sub)
     }
 
     /// Waits (≤ 60 s) until the node under test subscribes to each of `topics`.
@@ -365,16 +405,7 @@ fn node_publishes_the_replays_ellipses() {
         ellipsoid.message
     );
     let reliable = qos_profile(&QosSpec::reliable(10));
-    let image_topic = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
-    let ellipse_topic = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
-    let image_pub = peer
-        .node
-        .create_publisher::<Image>(&image_topic, Some(reliable.clone()))
-        .unwrap();
-    let ellipse_sub = peer
-        .node
-        .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(reliable.clone()))
-        .unwrap();
+    let (image_pub, ellipse_sub) = peer.camera_and_ellipses();
     peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
 
     // One frame at a time (the node keeps only the newest), re-sent until its ellipse arrives.
@@ -605,17 +636,7 @@ fn node_publishes_the_replays_ellipses() {
         .status()
         .unwrap();
     assert!(status.success());
-    let t0 = Instant::now();
-    let exit = loop {
-        if let Some(s) = child.0.try_wait().unwrap() {
-            break s;
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(15),
-            "the node did not stop on SIGINT"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let exit = wait_for_exit(&mut child, "on SIGINT");
     assert!(exit.success(), "node exit status {exit}");
 }
 
@@ -924,4 +945,275 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         drain(&mut estimates, &mut poses);
     }
     drop(child);
+}
+
+/// `ros2 lifecycle set NODE LABEL` through one `lifecycle_msgs/srv/ChangeState` client, kept
+/// for the whole test. A request is a transition, so it is sent once; the client is first
+/// warmed up (see [`Peer::call`]) with a request the state machine refuses and that changes
+/// nothing.
+struct LifecycleClient {
+    client: ros2_client::Client<ChangeStateRequest, ChangeStateResponse>,
+}
+
+impl LifecycleClient {
+    fn new(peer: &mut Peer, node: &str) -> Self {
+        let qos = qos_profile(&QosSpec::reliable(1));
+        let client = peer
+            .node
+            .create_client::<ChangeStateRequest, ChangeStateResponse>(
+                ServiceMapping::Enhanced,
+                &Name::new(node, "change_state").unwrap(),
+                &ServiceTypeName::new("lifecycle_msgs", "ChangeState"),
+                qos.clone(),
+                qos,
+            )
+            .unwrap();
+        let this = Self { client };
+        let refused = smol::block_on(async {
+            this.client.wait_for_service(&peer.node).await;
+            loop {
+                if let Some(answer) = this.send("no_such_transition", 5).await {
+                    break answer;
+                }
+            }
+        });
+        assert!(!refused, "an unknown transition is refused");
+        this
+    }
+
+    async fn send(&self, label: &str, timeout_s: u64) -> Option<bool> {
+        let request = ChangeStateRequest {
+            transition: Transition {
+                id: 0,
+                label: label.into(),
+            },
+        };
+        let id = self.client.async_send_request(request).await.unwrap();
+        smol::future::or(
+            async {
+                Some(
+                    self.client
+                        .async_receive_response(id)
+                        .await
+                        .unwrap()
+                        .success,
+                )
+            },
+            async {
+                smol::Timer::after(Duration::from_secs(timeout_s)).await;
+                None
+            },
+        )
+        .await
+    }
+
+    /// Requests the transition `label`; whether it succeeded.
+    fn set(&self, label: &str) -> bool {
+        smol::block_on(self.send(label, 90))
+            .unwrap_or_else(|| panic!("no answer to the {label} transition"))
+    }
+}
+
+#[test]
+#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
+fn managed_node_follows_the_lifecycle() {
+    if !dds_allowed() {
+        return;
+    }
+    const DOMAIN: u16 = 89;
+    const NODE: &str = "/gaussloc_lifecycle_test";
+    let model = model_path("gray_letterbox.onnx");
+    let missing = std::env::temp_dir().join("gaussloc-no-such-model.onnx");
+    let missing_arg = format!("model_path:={}", missing.display());
+    let mut child = start_node(
+        DOMAIN,
+        "gaussloc_lifecycle_test",
+        &model,
+        &[
+            "-p",
+            "lifecycle:=true",
+            "-p",
+            &missing_arg,
+            "-p",
+            "diagnostics.period:=0.25",
+        ],
+    );
+    let mut peer = Peer::new(DOMAIN, "dds_lifecycle_peer");
+    let reliable = qos_profile(&QosSpec::reliable(10));
+    let events_topic = peer.topic(
+        &format!("{NODE}/transition_event"),
+        "lifecycle_msgs",
+        "TransitionEvent",
+    );
+    let events = peer
+        .node
+        .create_subscription::<TransitionEvent>(&events_topic, Some(reliable.clone()))
+        .unwrap();
+    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
+    let diagnostics_sub = peer
+        .node
+        .create_subscription::<DiagnosticArray>(&diagnostics_topic, Some(reliable.clone()))
+        .unwrap();
+    let (image_pub, ellipse_sub) = peer.camera_and_ellipses();
+    let state = |peer: &mut Peer| {
+        let r: GetStateResponse = peer.call(
+            NODE,
+            "get_state",
+            ("lifecycle_msgs", "GetState"),
+            EmptyRequest::default(),
+        );
+        r.current_state.label
+    };
+    let available = |peer: &mut Peer| {
+        let r: GetAvailableTransitionsResponse = peer.call(
+            NODE,
+            "get_available_transitions",
+            ("lifecycle_msgs", "GetAvailableTransitions"),
+            EmptyRequest::default(),
+        );
+        r.available_transitions
+            .into_iter()
+            .map(|t| (t.transition.id, t.transition.label, t.goal_state.label))
+            .collect::<Vec<_>>()
+    };
+
+    // Unconfigured: no model, no subscription; the diagnostics say so.
+    assert_eq!(state(&mut peer), "unconfigured");
+    assert_eq!(
+        available(&mut peer),
+        [
+            (1, "configure".to_string(), "configuring".to_string()),
+            (5, "shutdown".into(), "shuttingdown".into()),
+        ]
+    );
+    let graph: GetAvailableTransitionsResponse = peer.call(
+        NODE,
+        "get_transition_graph",
+        ("lifecycle_msgs", "GetTransitionGraph"),
+        EmptyRequest::default(),
+    );
+    assert_eq!(graph.available_transitions.len(), 25);
+    let states: GetAvailableStatesResponse = peer.call(
+        NODE,
+        "get_available_states",
+        ("lifecycle_msgs", "GetAvailableStates"),
+        EmptyRequest::default(),
+    );
+    assert_eq!(states.available_states.len(), 10);
+    let idle = diagnostics_until(
+        &diagnostics_sub,
+        &format!("{NODE}: pipeline"),
+        "the unconfigured state",
+        |s| s.value("lifecycle state") == Some("unconfigured"),
+    );
+    assert_eq!(idle.level, DiagnosticStatus::OK);
+    assert!(
+        idle.message.starts_with("unconfigured (managed node)"),
+        "{}",
+        idle.message
+    );
+    assert_eq!(peer.node.subscription_count("/camera/image_raw"), 0);
+
+    // Configure with a missing model fails and leaves the node unconfigured.
+    let lifecycle = LifecycleClient::new(&mut peer, NODE);
+    assert!(
+        !lifecycle.set("configure"),
+        "configure with a missing model"
+    );
+    assert_eq!(state(&mut peer), "unconfigured");
+    // Unconfigured, a start-up parameter may be set; configure takes it.
+    let results = peer.set_parameters(
+        NODE,
+        vec![param(
+            "model_path",
+            ParameterValue::String(model.display().to_string()),
+        )],
+    );
+    assert!(results[0].successful, "model_path: {}", results[0].reason);
+    assert!(lifecycle.set("configure"));
+    assert_eq!(state(&mut peer), "inactive");
+    // Configured, start-up parameters are fixed again.
+    let results = peer.set_parameters(
+        NODE,
+        vec![param("image_topic", ParameterValue::String("/x".into()))],
+    );
+    assert!(!results[0].successful, "image_topic set while inactive");
+    assert!(
+        results[0].reason.contains("unconfigured"),
+        "{}",
+        results[0].reason
+    );
+    assert!(!lifecycle.set("deactivate"), "not from inactive");
+
+    // Active: subscribed, processing.
+    assert!(lifecycle.set("activate"));
+    assert_eq!(state(&mut peer), "active");
+    peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
+    let frame = ellipse_image(0, 320, 200, (120.0, 80.0));
+    let e = ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(1));
+    assert_eq!(e.header, frame.header);
+
+    // Deactivated: the node unsubscribes from the camera (no bandwidth, no inference).
+    assert!(lifecycle.set("deactivate"));
+    assert_eq!(state(&mut peer), "inactive");
+    let t0 = Instant::now();
+    while peer.node.subscription_count("/camera/image_raw") > 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the image subscription outlived deactivate"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let inactive = diagnostics_until(
+        &diagnostics_sub,
+        &format!("{NODE}: pipeline"),
+        "the inactive state",
+        |s| s.value("lifecycle state") == Some("inactive"),
+    );
+    assert!(
+        inactive.message.starts_with("inactive"),
+        "{}",
+        inactive.message
+    );
+    // Cleaned up, then shut down: the process ends.
+    assert!(lifecycle.set("cleanup"));
+    assert_eq!(state(&mut peer), "unconfigured");
+    // Every step on ~/transition_event, in order: each request into its transition state,
+    // then out of it. (Taken before the node exits: its departure may retract them.)
+    let mut steps = Vec::new();
+    let mut take_steps = |until: usize| {
+        let t0 = Instant::now();
+        while steps.len() < until && t0.elapsed() < Duration::from_secs(10) {
+            match events.take() {
+                Ok(Some((e, _))) => steps.push(format!(
+                    "{}:{} {}→{}",
+                    e.transition.id, e.transition.label, e.start_state.label, e.goal_state.label
+                )),
+                _ => std::thread::sleep(Duration::from_millis(5)),
+            }
+        }
+    };
+    take_steps(10);
+    assert!(lifecycle.set("shutdown"));
+    take_steps(12);
+    let status = wait_for_exit(&mut child, "after the shutdown transition");
+    assert!(status.success(), "node exit status {status}");
+
+    assert_eq!(
+        steps,
+        [
+            "1:configure unconfigured→configuring",
+            "11:transition_failure configuring→unconfigured",
+            "1:configure unconfigured→configuring",
+            "10:transition_success configuring→inactive",
+            "3:activate inactive→activating",
+            "30:transition_success activating→active",
+            "4:deactivate active→deactivating",
+            "40:transition_success deactivating→inactive",
+            "2:cleanup inactive→cleaningup",
+            "20:transition_success cleaningup→unconfigured",
+            "5:shutdown unconfigured→shuttingdown",
+            "50:transition_success shuttingdown→finalized",
+        ]
+    );
 }

@@ -47,6 +47,8 @@ fn launch_file_passes_the_params_file() {
             && text.contains("--params-file")
             && text.contains("\"params\"")
     );
+    // The managed-node switch reaches the node as its parameter.
+    assert!(text.contains("\"lifecycle:=\", LaunchConfiguration(\"lifecycle\")"));
 }
 
 /// `default.yaml` is the user's template: it spells out every declared parameter, not only the

@@ -177,6 +177,27 @@ fn diagnostic_array() -> DiagnosticArray {
     }
 }
 
+fn inactive() -> State {
+    State {
+        id: 2,
+        label: "inactive".into(),
+    }
+}
+
+fn activating() -> State {
+    State {
+        id: 13,
+        label: "activating".into(),
+    }
+}
+
+fn activate() -> Transition {
+    Transition {
+        id: 3,
+        label: "activate".into(),
+    }
+}
+
 /// Runs `$check::<T>(instance)` for one instance of every message type.
 macro_rules! for_every_type {
     ($check:ident) => {{
@@ -215,6 +236,19 @@ macro_rules! for_every_type {
         $check(&KeyValue::new("frames failed", "2"));
         $check(&diagnostic_status());
         $check(&diagnostic_array());
+        $check(&inactive());
+        $check(&activate());
+        $check(&TransitionDescription {
+            transition: activate(),
+            start_state: inactive(),
+            goal_state: activating(),
+        });
+        $check(&TransitionEvent {
+            timestamp: 1_765_432_100_123_456_789,
+            transition: activate(),
+            start_state: inactive(),
+            goal_state: activating(),
+        });
     }};
 }
 

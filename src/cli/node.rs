@@ -7,10 +7,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use anyhow::{Context, Result};
 use clap::Args;
 
-use gaussloc::inference::{InferenceOptions, Model, resolve_model_path};
-use gaussloc::node::{DdsEnv, run};
+use gaussloc::inference::resolve_model_path;
+use gaussloc::node::{DdsEnv, Start, load_pipeline, run};
 use gaussloc::params::RosArgs;
-use gaussloc::pipeline::Pipeline;
 
 #[derive(Args, Debug)]
 pub struct NodeArgs {
@@ -36,23 +35,22 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
         params.model_path = m.display().to_string();
     }
     let env = DdsEnv::from_env()?;
-    let model_path = resolve_model_path(&params.model_path);
-    let model = Model::load(
-        &model_path,
-        &InferenceOptions {
-            threads: params.threads,
-            execution_provider: params.execution_provider,
-        },
-    )
-    .with_context(|| format!("loading the model {}", model_path.display()))?;
-    let spec = model.spec();
-    tracing::info!(
-        model = %model_path.display(),
-        input = %format!("{}x{}", spec.width, spec.height),
-        ellipse_calibration = spec.ellipse_calibration.is_some() && params.ellipse_calibration,
-        "model loaded"
-    );
-    let pipeline = Pipeline::new(model, params.pipeline_options());
+    let start = if params.lifecycle {
+        // Managed: `configure` loads the model (and says so on /rosout when it cannot).
+        Start::Managed
+    } else {
+        let model_path = resolve_model_path(&params.model_path);
+        let pipeline = load_pipeline(&params)
+            .with_context(|| format!("loading the model {}", model_path.display()))?;
+        let spec = pipeline.spec();
+        tracing::info!(
+            model = %model_path.display(),
+            input = %format!("{}x{}", spec.width, spec.height),
+            ellipse_calibration = spec.ellipse_calibration.is_some() && params.ellipse_calibration,
+            "model loaded"
+        );
+        Start::Loaded(Box::new(pipeline))
+    };
     let stop = Arc::new(AtomicBool::new(false));
     let flag = Arc::clone(&stop);
     ctrlc::set_handler(move || {
@@ -63,7 +61,7 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
     })
     .context("installing the SIGINT/SIGTERM handler")?;
     tracing::info!(node = %names.fully_qualified(), domain = env.domain_id, localhost_only = env.localhost_only, "starting");
-    let stats = run(&params, &names, &env, pipeline, stop)?;
+    let stats = run(&params, &names, &env, start, stop)?;
     tracing::info!(?stats, "stopped");
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -12,6 +12,7 @@
 //! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`] |
 //! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`] |
+//! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
 //! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`] (a service, not recorded) |
 //! | [`gaussloc_msgs`] | [`GaussianEllipse`], [`EllipsoidEstimate`] (our own package, `msg/`) |
 //!
@@ -40,6 +41,7 @@ pub mod builtin_interfaces;
 pub mod diagnostic_msgs;
 pub mod gaussloc_msgs;
 pub mod geometry_msgs;
+pub mod lifecycle_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
 pub mod std_srvs;
@@ -50,6 +52,11 @@ pub use diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 pub use gaussloc_msgs::{EllipsoidEstimate, GaussianEllipse};
 pub use geometry_msgs::{
     Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Vector3,
+};
+pub use lifecycle_msgs::{
+    ChangeStateRequest, ChangeStateResponse, EmptyRequest, GetAvailableStatesResponse,
+    GetAvailableTransitionsResponse, GetStateResponse, State, Transition, TransitionDescription,
+    TransitionEvent,
 };
 pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
@@ -287,6 +294,10 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         KeyValue::DESCRIPTOR,
         DiagnosticStatus::DESCRIPTOR,
         DiagnosticArray::DESCRIPTOR,
+        State::DESCRIPTOR,
+        Transition::DESCRIPTOR,
+        TransitionDescription::DESCRIPTOR,
+        TransitionEvent::DESCRIPTOR,
     ]
 }
 

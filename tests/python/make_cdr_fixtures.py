@@ -121,6 +121,14 @@ def instances(ts) -> dict[str, object]:
             level=0, name="gaussloc: ellipsoid", message="", hardware_id="",
             values=[T["diagnostic_msgs/msg/KeyValue"](key="views in window", value="")])],
     )
+    state = T["lifecycle_msgs/msg/State"](id=2, label="inactive")
+    transition = T["lifecycle_msgs/msg/Transition"](id=3, label="activate")
+    activating = T["lifecycle_msgs/msg/State"](id=13, label="activating")
+    description = T["lifecycle_msgs/msg/TransitionDescription"](
+        transition=transition, start_state=state, goal_state=activating)
+    event = T["lifecycle_msgs/msg/TransitionEvent"](
+        timestamp=1_765_432_100_123_456_789, transition=transition, start_state=state,
+        goal_state=activating)
     return {
         "builtin_interfaces/msg/Time": time,
         "builtin_interfaces/msg/Duration": duration,
@@ -146,6 +154,10 @@ def instances(ts) -> dict[str, object]:
         "diagnostic_msgs/msg/KeyValue": key_value,
         "diagnostic_msgs/msg/DiagnosticStatus": status,
         "diagnostic_msgs/msg/DiagnosticArray": diagnostics,
+        "lifecycle_msgs/msg/State": state,
+        "lifecycle_msgs/msg/Transition": transition,
+        "lifecycle_msgs/msg/TransitionDescription": description,
+        "lifecycle_msgs/msg/TransitionEvent": event,
     }
 
 

@@ -24,10 +24,13 @@ TOPICS = {
     "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
     "/target/pose": "geometry_msgs/msg/PoseStamped",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/gaussloc/transition_event": "lifecycle_msgs/msg/TransitionEvent",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
           "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
-          "/diagnostics": N}
+          "/diagnostics": N, "/gaussloc/transition_event": 1}
+#: Message types no topic carries (a field of a service's response only): not in the sample.
+SERVICE_ONLY = {"lifecycle_msgs/msg/TransitionDescription"}
 #: The sample's PoseWithCovarianceStamped covariance (float64[36], beyond serde's derived arrays).
 POSE_COVARIANCE = [0.0] * 36
 for _k, _v in enumerate([0.01, 0.01, 0.04, 0.0025, 0.0025, 0.25]):
@@ -110,6 +113,11 @@ def test_layout_with_python_mcap(recording):
                 assert (status.level, status.name) == (0, "/gaussloc: pipeline")
                 assert status.hardware_id == "camera_optical"
                 assert [(kv.key, kv.value) for kv in status.values] == [("frames processed", str(i + 1))]
+            elif channel.topic == "/gaussloc/transition_event":
+                assert (decoded.transition.id, decoded.transition.label) == (1, "configure")
+                assert (decoded.start_state.id, decoded.start_state.label) == (1, "unconfigured")
+                assert (decoded.goal_state.id, decoded.goal_state.label) == (10, "configuring")
+                assert decoded.timestamp == T0
         assert seen == COUNTS
 
 
@@ -185,12 +193,20 @@ def test_schema_definitions_match_rosbags(recording):
 
     import make_cdr_fixtures
 
+    from rosbags.typesys import get_types_from_msg
+
     jazzy = get_typestore(Stores.ROS2_JAZZY)
     reference = make_cdr_fixtures.typestore()
     expected = set(make_cdr_fixtures.instances(reference))
     with AnyReader([recording]) as reader:
         ours = reader.typestore.fielddefs
-        assert expected <= set(ours), expected - set(ours)
-        for name in sorted(expected):
+        assert expected - SERVICE_ONLY <= set(ours), expected - SERVICE_ONLY - set(ours)
+        for name in sorted(expected - SERVICE_ONLY):
             theirs = jazzy.fielddefs.get(name) or reference.fielddefs[name]
             assert ours[name][1] == theirs[1], name
+    # The types only services carry: their own definition file, as the node's.
+    for name in sorted(SERVICE_ONLY):
+        pkg, _, short = name.split("/")
+        text = (ROOT / "src/msgs/definitions" / f"{pkg}__{short}.msg").read_text()
+        (ours_fields,) = [v[1] for k, v in get_types_from_msg(text, name).items() if k == name]
+        assert ours_fields == jazzy.fielddefs[name][1], name
