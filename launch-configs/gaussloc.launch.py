@@ -5,17 +5,36 @@
     ros2 launch launch-configs/gaussloc.launch.py lifecycle:=true   # then: ros2 lifecycle set /gaussloc configure
 
 The node is a plain executable (Rust, ros2-client), started with ExecuteProcess:
-``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS``.
+``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS [-p lifecycle:=true]``.
 """
 
 import os
 
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, ExecuteProcess
+from launch.actions import DeclareLaunchArgument, ExecuteProcess, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
+
+
+def _node(context):
+    """The node's process. ``lifecycle`` is passed only when given, so that a params file's
+    ``lifecycle: true`` holds otherwise (``-p`` overrides the file)."""
+    cmd = [LaunchConfiguration("binary"), "node", "--ros-args",
+           "--params-file", LaunchConfiguration("params"),
+           "-r", ["__ns:=", LaunchConfiguration("namespace")]]
+    lifecycle = LaunchConfiguration("lifecycle").perform(context)
+    if lifecycle:
+        cmd += ["-p", f"lifecycle:={lifecycle}"]
+    return [ExecuteProcess(
+        cmd=cmd,
+        cwd=REPO,
+        additional_env={"RUST_LOG": LaunchConfiguration("log_level")},
+        output="screen",
+        emulate_tty=True,
+        sigterm_timeout="10",
+    )]
 
 
 def generate_launch_description():
@@ -31,17 +50,8 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="/", description="node namespace"),
         DeclareLaunchArgument("log_level", default_value="info", description="RUST_LOG filter"),
         DeclareLaunchArgument(
-            "lifecycle", default_value="false",
-            description="true: a managed (lifecycle) node, driven by ros2 lifecycle or Nav2's lifecycle manager"),
-        ExecuteProcess(
-            cmd=[LaunchConfiguration("binary"), "node", "--ros-args",
-                 "--params-file", LaunchConfiguration("params"),
-                 "-p", ["lifecycle:=", LaunchConfiguration("lifecycle")],
-                 "-r", ["__ns:=", LaunchConfiguration("namespace")]],
-            cwd=REPO,
-            additional_env={"RUST_LOG": LaunchConfiguration("log_level")},
-            output="screen",
-            emulate_tty=True,
-            sigterm_timeout="10",
-        ),
+            "lifecycle", default_value="",
+            description="true: a managed (lifecycle) node, driven by `ros2 lifecycle set` or Nav2's "
+                        "lifecycle manager (with bond_timeout: 0.0); empty: as the params file says"),
+        OpaqueFunction(function=_node),
     ])

@@ -145,6 +145,14 @@ pub struct Health {
 }
 
 impl Health {
+    /// Forgets what it said of the ellipsoid estimator's CameraInfo and triangulations (a
+    /// managed node's `configure` makes a new estimator); the counters and the last estimate
+    /// stay.
+    pub fn estimator_replaced(&mut self) {
+        self.camera_refusal = None;
+        self.estimate_refusal = None;
+    }
+
     /// Starts the bookkeeping at `now` (any monotonic clock, e.g. the time since the node
     /// started).
     pub fn new(now: Duration) -> Self {
@@ -647,6 +655,26 @@ mod tests {
         c.lifecycle = None;
         let st = h.report(s(6.0), &NodeStats::default(), &c);
         assert_eq!(st[0].value("lifecycle state"), Some("unmanaged"));
+    }
+
+    #[test]
+    fn a_new_estimator_forgets_the_old_ones_refusals() {
+        let mut h = Health::new(Duration::ZERO);
+        assert!(h.camera_info(Err("distortion model equidistant")));
+        h.estimate_refused("too small a baseline");
+        h.estimator_replaced();
+        assert_eq!(h.camera_refusal(), None);
+        let st = h.report(
+            s(2.0),
+            &NodeStats::default(),
+            &ctx(Some(EstimatorState::default())),
+        );
+        assert!(
+            st[1].message.starts_with("no CameraInfo"),
+            "{}",
+            st[1].message
+        );
+        assert_eq!(st[1].value("last refusal"), Some(""));
     }
 
     #[test]

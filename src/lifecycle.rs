@@ -106,6 +106,18 @@ impl State {
     }
 }
 
+/// The states `rcl_lifecycle` registers, as `~/get_available_states` answers: `unknown` (id 0,
+/// which no node is ever in) and then [`State::ALL`].
+pub fn registered_states() -> Vec<crate::msgs::State> {
+    let unknown = crate::msgs::State {
+        id: 0,
+        label: "unknown".into(),
+    };
+    std::iter::once(unknown)
+        .chain(State::ALL.iter().map(|s| s.to_msg()))
+        .collect()
+}
+
 /// How a transition state's work ended (rclcpp's `CallbackReturn`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Outcome {
@@ -228,6 +240,17 @@ pub fn available(state: State) -> impl Iterator<Item = &'static Edge> {
         .filter(move |e| e.start == state && state.is_primary())
 }
 
+/// What one requested transition did ([`StateMachine::change`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Change {
+    /// The transition requested.
+    pub requested: &'static Edge,
+    /// The outcome of its transition state's work.
+    pub outcome: Outcome,
+    /// Where the machine ended (after error processing, if the work raised an error).
+    pub state: State,
+}
+
 /// The node's place in the state machine.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct StateMachine {
@@ -274,6 +297,45 @@ impl StateMachine {
                 state: self.state,
             }),
         }
+    }
+
+    /// Takes the requested transition all the way: [`start`](Self::start), `work` for the
+    /// transition state entered, [`finish`](Self::finish) by its outcome, and, if it raised an
+    /// error, `work(State::ErrorProcessing)` and out of that. `step` sees each edge as it is
+    /// taken (the node publishes them on `~/transition_event`).
+    ///
+    /// ```
+    /// use gaussloc::lifecycle::{Outcome, State, StateMachine};
+    /// let mut m = StateMachine::default();
+    /// let mut steps = Vec::new();
+    /// let done = m
+    ///     .change(1, "", |_| Outcome::Failure, |e| steps.push(e.id))
+    ///     .unwrap();
+    /// assert_eq!((done.outcome, done.state, steps), (Outcome::Failure, State::Unconfigured, vec![1, 11]));
+    /// ```
+    pub fn change(
+        &mut self,
+        id: u8,
+        label: &str,
+        mut work: impl FnMut(State) -> Outcome,
+        mut step: impl FnMut(&Edge),
+    ) -> Result<Change, NotAvailable> {
+        let requested = self.start(id, label)?;
+        step(requested);
+        let outcome = work(self.state);
+        let mut result = outcome;
+        while let Some(edge) = self.finish(result) {
+            step(edge);
+            if self.state != State::ErrorProcessing {
+                break;
+            }
+            result = work(State::ErrorProcessing);
+        }
+        Ok(Change {
+            requested,
+            outcome,
+            state: self.state,
+        })
     }
 
     /// Ends the current transition state's work with `outcome`: the edge taken (to the goal,
@@ -356,8 +418,9 @@ mod tests {
             ("shutdown", State::ShuttingDown, State::Finalized),
         ];
         for (label, during, after) in steps {
+            let before = m.state();
             let e = m.start(0, label).unwrap();
-            assert_eq!((e.start.is_primary(), m.state()), (true, during));
+            assert_eq!((e.start, e.goal, m.state()), (before, during, during));
             let done = m.finish(Outcome::Success).unwrap();
             assert_eq!((done.label, m.state()), (SUCCESS, after), "{label}");
         }
@@ -404,10 +467,60 @@ mod tests {
     }
 
     #[test]
+    fn change_runs_the_work_of_each_state_it_enters() {
+        let mut m = StateMachine::default();
+        let (mut worked, mut steps) = (Vec::new(), Vec::new());
+        // Configure raises an error; error processing recovers to unconfigured.
+        let done = m
+            .change(
+                0,
+                "configure",
+                |s| {
+                    worked.push(s);
+                    if s == State::Configuring {
+                        Outcome::Error
+                    } else {
+                        Outcome::Success
+                    }
+                },
+                |e| steps.push(e.id),
+            )
+            .unwrap();
+        assert_eq!(worked, [State::Configuring, State::ErrorProcessing]);
+        assert_eq!(steps, [1, 12, 60]);
+        assert_eq!(
+            (done.outcome, done.state),
+            (Outcome::Error, State::Unconfigured)
+        );
+        // Error processing that fails finalizes.
+        let mut m = StateMachine::default();
+        let done = m
+            .change(
+                1,
+                "",
+                |s| {
+                    if s == State::Configuring {
+                        Outcome::Error
+                    } else {
+                        Outcome::Failure
+                    }
+                },
+                |_| {},
+            )
+            .unwrap();
+        assert_eq!(done.state, State::Finalized);
+        // A refused request runs no work and takes no step.
+        let err = m.change(0, "configure", |_| panic!("no work"), |_| panic!("no step"));
+        assert!(err.is_err());
+    }
+
+    #[test]
     fn ids_and_labels_are_lifecycle_msgs() {
         let ids: Vec<_> = State::ALL.iter().map(|s| s.id()).collect();
         assert_eq!(ids, [1, 2, 3, 4, 10, 11, 12, 13, 14, 15]);
         assert_eq!(State::ErrorProcessing.label(), "errorprocessing");
         assert_eq!(State::CleaningUp.to_msg().label, "cleaningup");
+        let registered: Vec<_> = registered_states().into_iter().map(|s| s.id).collect();
+        assert_eq!(registered, [0, 1, 2, 3, 4, 10, 11, 12, 13, 14, 15]);
     }
 }

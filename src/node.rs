@@ -31,7 +31,7 @@
 //!   and the DDS entities are dropped in order so that RustDDS announces the node's departure.
 
 use std::net::{IpAddr, Ipv4Addr};
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -49,7 +49,7 @@ use crate::estimator::{
     estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
-use crate::lifecycle::{self, Edge, NotAvailable, Outcome, State, StateMachine};
+use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
     CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage, DiagnosticArray,
     EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
@@ -511,14 +511,51 @@ where
     .map_err(|e| create_err(format!("the {base} service"))(format!("{e:?}")))
 }
 
+/// Parameters read once, when the process starts, in every state: the diagnostics publisher
+/// exists before `configure` and after `cleanup`, and `lifecycle` makes the node what it is.
+const PROCESS_PARAMETERS: [&str; 3] = ["lifecycle", "diagnostics_topic", "diagnostics_qos."];
+
+fn is_process_parameter(name: &str) -> bool {
+    PROCESS_PARAMETERS
+        .iter()
+        .any(|p| name == *p || (p.ends_with('.') && name.starts_with(p)))
+}
+
+/// The parameters as the parameter services accepted them, and whether the start-up ones may
+/// still change (a managed node while unconfigured): one lock for both, so that a `set`
+/// either lands before `configure` reads the parameters or is refused.
+struct Accepted {
+    params: NodeParams,
+    unconfigured: bool,
+}
+
+impl Accepted {
+    /// Whether `name` may be set now; why not.
+    fn settable(&self, name: &str) -> Result<(), String> {
+        if is_runtime_parameter(name) || (self.unconfigured && !is_process_parameter(name)) {
+            return Ok(());
+        }
+        let hint = if self.params.lifecycle && !is_process_parameter(name) {
+            ", or set it while the node is unconfigured (ros2 lifecycle set NODE cleanup)"
+        } else {
+            ""
+        };
+        Err(format!(
+            "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it{hint} \
+             (changeable while running: {})",
+            RUNTIME_PARAMETERS.join(", ")
+        ))
+    }
+}
+
 /// A managed node's lifecycle interface, as rclcpp's `LifecycleNode` offers it: the state
 /// machine, the five `~/…` services `ros2 lifecycle` and Nav2's lifecycle manager call, and
 /// `~/transition_event`.
 struct LifecycleInterface {
     machine: StateMachine,
-    /// The state's id, for the parameter validator (start-up parameters may be set while
-    /// unconfigured).
-    shared: Arc<AtomicU8>,
+    /// The parameters `configure` reads, and whether the node is unconfigured (when the
+    /// start-up parameters may be set).
+    accepted: Arc<Mutex<Accepted>>,
     change_state: Server<ChangeStateRequest, ChangeStateResponse>,
     get_state: Server<EmptyRequest, GetStateResponse>,
     get_available_states: Server<EmptyRequest, GetAvailableStatesResponse>,
@@ -527,22 +564,16 @@ struct LifecycleInterface {
     events: Publisher<TransitionEvent>,
 }
 
-/// What one `~/change_state` request did.
-struct Change {
-    /// The transition requested.
-    requested: &'static Edge,
-    /// The outcome of its transition state's work.
-    outcome: Outcome,
-    /// Where the node ended (after error processing, if the work raised an error).
-    state: State,
-}
-
 impl LifecycleInterface {
-    fn new(node: &mut Node, names: &NodeNames, shared: Arc<AtomicU8>) -> Result<Self, NodeError> {
+    fn new(
+        node: &mut Node,
+        names: &NodeNames,
+        accepted: Arc<Mutex<Accepted>>,
+    ) -> Result<Self, NodeError> {
         let pkg = "lifecycle_msgs";
         Ok(Self {
             machine: StateMachine::default(),
-            shared,
+            accepted,
             change_state: server(node, names, "change_state", (pkg, "ChangeState"))?,
             get_state: server(node, names, "get_state", (pkg, "GetState"))?,
             get_available_states: server(
@@ -561,7 +592,9 @@ impl LifecycleInterface {
                 node,
                 names,
                 "get_transition_graph",
-                (pkg, "GetTransitionGraph"),
+                // (rclcpp serves it with GetAvailableTransitions: there is no
+                // GetTransitionGraph service type.)
+                (pkg, "GetAvailableTransitions"),
             )?,
             events: publisher(
                 node,
@@ -591,7 +624,7 @@ impl LifecycleInterface {
         });
         answer(&self.get_available_states, "get_available_states", || {
             GetAvailableStatesResponse {
-                available_states: State::ALL.iter().map(|s| s.to_msg()).collect(),
+                available_states: lifecycle::registered_states(),
             }
         });
         answer(
@@ -608,55 +641,42 @@ impl LifecycleInterface {
         });
     }
 
-    /// Publishes one step of a transition on `~/transition_event`.
-    fn emit(&self, edge: &Edge) {
-        let timestamp = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-        let event = TransitionEvent {
-            timestamp,
-            transition: edge.transition(),
-            start_state: edge.start.to_msg(),
-            goal_state: edge.goal.to_msg(),
-        };
-        if let Err(e) = self.events.publish(event) {
-            tracing::warn!("cannot publish the transition event: {e:?}");
-        }
-    }
-
-    /// Takes the requested transition: into its transition state, `work` for that state, out
-    /// by the outcome (and through error processing, `work` again, if it raised an error).
-    /// Each step is published on `~/transition_event`.
+    /// Takes the requested transition with `work` for its transition state (see
+    /// [`StateMachine::change`]). Each step is published on `~/transition_event`, and the
+    /// parameter callbacks learn at once whether the node is (still) unconfigured.
     fn change(
         &mut self,
         request: &ChangeStateRequest,
-        mut work: impl FnMut(State) -> Outcome,
+        work: impl FnMut(State) -> Outcome,
     ) -> Result<Change, NotAvailable> {
-        let requested = self
-            .machine
-            .start(request.transition.id, &request.transition.label)?;
-        self.shared
-            .store(self.machine.state().id(), Ordering::SeqCst);
-        self.emit(requested);
-        let outcome = work(self.machine.state());
-        while let Some(edge) = self
-            .machine
-            .finish(if self.machine.state() == requested.goal {
-                outcome
-            } else {
-                // Error processing: drop what the failed step left, back to unconfigured.
-                work(self.machine.state())
-            })
-        {
-            self.emit(edge);
-        }
-        self.shared
-            .store(self.machine.state().id(), Ordering::SeqCst);
-        Ok(Change {
-            requested,
-            outcome,
-            state: self.machine.state(),
-        })
+        let (events, accepted) = (&self.events, &self.accepted);
+        self.machine.change(
+            request.transition.id,
+            &request.transition.label,
+            work,
+            |edge| {
+                if let Ok(mut a) = accepted.lock() {
+                    a.unconfigured = edge.goal == State::Unconfigured;
+                }
+                publish_transition_event(events, edge);
+            },
+        )
+    }
+}
+
+/// Publishes one step of a lifecycle transition on `~/transition_event`.
+fn publish_transition_event(events: &Publisher<TransitionEvent>, edge: &Edge) {
+    let timestamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    let event = TransitionEvent {
+        timestamp,
+        transition: edge.transition(),
+        start_state: edge.start.to_msg(),
+        goal_state: edge.goal.to_msg(),
+    };
+    if let Err(e) = events.publish(event) {
+        tracing::warn!("cannot publish the transition event: {e:?}");
     }
 }
 
@@ -1074,12 +1094,12 @@ fn transition_work(
     configured: &mut Option<Configured>,
     node: &mut Node,
     names: &NodeNames,
-    accepted: &Mutex<NodeParams>,
+    accepted: &Mutex<Accepted>,
     why: &mut Option<String>,
 ) -> Outcome {
     match state {
         State::Configuring => {
-            let Ok(params) = accepted.lock().map(|p| p.clone()) else {
+            let Ok(params) = accepted.lock().map(|a| a.params.clone()) else {
                 *why = Some("parameter state poisoned".into());
                 return Outcome::Error;
             };
@@ -1129,6 +1149,50 @@ fn transition_work(
     }
 }
 
+/// Who reports: the node's full name, its namespace, its lifecycle state (managed only).
+struct HealthContext<'a> {
+    node: &'a str,
+    namespace: &'a str,
+    state: Option<State>,
+}
+
+/// Publishes the health report with the parameters in force `p` (unconfigured: those
+/// `configure` would take) and the configured node's estimator, if any.
+fn report_health(
+    monitor: &mut Monitor,
+    now: Duration,
+    p: &NodeParams,
+    configured: Option<&Configured>,
+    who: &HealthContext<'_>,
+    publisher: &Publisher<DiagnosticArray>,
+) {
+    let topics = TopicNames::new(who.namespace, p);
+    let execution_provider = p.execution_provider.to_string();
+    let estimator = configured.and_then(|c| c.estimator.as_ref());
+    let ctx = ReportContext {
+        node: who.node,
+        image_topic: &topics.image,
+        camera_info_topic: &topics.camera_info,
+        pose_topic: &topics.pose,
+        model: &p.model_path,
+        execution_provider: &execution_provider,
+        enabled: p.enabled,
+        lifecycle: who.state.map(State::label),
+        image_timeout: Duration::from_secs_f64(p.diagnostics_image_timeout),
+        estimator: p.ellipsoid_enabled.then(|| match estimator {
+            Some(e) => EstimatorState {
+                has_intrinsics: e.has_intrinsics(),
+                views: e.window_len(),
+                waiting_for_pose: e.pending_len(),
+                poses: e.poses_len(),
+                skipped: e.skipped(),
+            },
+            None => EstimatorState::default(),
+        }),
+    };
+    publish_diagnostics(&mut monitor.health, now, &monitor.stats, &ctx, publisher);
+}
+
 /// Runs the node until `stop` is set (or, managed, until it is shut down). An unmanaged node's
 /// pipeline must have been built with the parameters' model ([`load_pipeline`]).
 pub fn run(
@@ -1140,11 +1204,6 @@ pub fn run(
 ) -> Result<NodeStats, NodeError> {
     let ctx = context(env)?;
     let managed = matches!(start, Start::Managed);
-    let lifecycle_state = Arc::new(AtomicU8::new(if managed {
-        State::Unconfigured.id()
-    } else {
-        State::Active.id()
-    }));
     let mut options = NodeOptions::new()
         .enable_rosout(true)
         .start_parameter_services(true);
@@ -1154,36 +1213,26 @@ pub fn run(
     // `ros2 param set`: the validator checks a change against a copy of the parameters (so a
     // bad value is refused with the same message as on the command line), the set action queues
     // it for the processing loop. Both also see the declarations: accept them until the node
-    // exists. A managed node takes every parameter while unconfigured (`configure` reads
-    // them), the runtime ones only once configured.
+    // exists. A managed node takes the start-up parameters too while unconfigured
+    // (`configure` reads them), only the runtime ones once configured.
     let locked = Arc::new(AtomicBool::new(false));
-    let accepted = Arc::new(Mutex::new(params.clone()));
+    let accepted = Arc::new(Mutex::new(Accepted {
+        params: params.clone(),
+        unconfigured: managed,
+    }));
     let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
-    let settable = {
-        let state = Arc::clone(&lifecycle_state);
-        move |name: &str| {
-            is_runtime_parameter(name) || state.load(Ordering::SeqCst) == State::Unconfigured.id()
-        }
-    };
-    let (lock, view, may_set) = (Arc::clone(&locked), Arc::clone(&accepted), settable.clone());
+    let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
     options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
         }
-        if !may_set(name) {
-            return Err(format!(
-                "parameter {name} is read at start-up only; restart the node (with -p {name}:=…) to change it{} \
-                 (changeable while running: {})",
-                if managed {
-                    ", or set it while the node is unconfigured (lifecycle cleanup)"
-                } else {
-                    ""
-                },
-                RUNTIME_PARAMETERS.join(", ")
-            ));
-        }
-        let value = from_ros_value(v).ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
-        let mut trial = view.lock().map_err(|_| "parameter state poisoned".to_string())?.clone();
+        let view = view
+            .lock()
+            .map_err(|_| "parameter state poisoned".to_string())?;
+        view.settable(name)?;
+        let value = from_ros_value(v)
+            .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
+        let mut trial = view.params.clone();
         trial.set(name, &value).map_err(|e| e.to_string())
     }));
     let (lock, view, queue) = (
@@ -1192,14 +1241,18 @@ pub fn run(
         Arc::clone(&changes),
     );
     options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
-        if !lock.load(Ordering::SeqCst) || !settable(name) {
+        if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
         }
+        // Checked again under the lock `configure` takes to read the parameters: a change
+        // validated just before the node left the unconfigured state is refused, not lost.
+        let mut view = view
+            .lock()
+            .map_err(|_| "parameter state poisoned".to_string())?;
+        view.settable(name)?;
         let value = from_ros_value(v)
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
-        if let Ok(mut p) = view.lock() {
-            p.set(name, &value).map_err(|e| e.to_string())?;
-        }
+        view.params.set(name, &value).map_err(|e| e.to_string())?;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));
         }
@@ -1225,7 +1278,7 @@ pub fn run(
         Some(LifecycleInterface::new(
             &mut node,
             names,
-            Arc::clone(&lifecycle_state),
+            Arc::clone(&accepted),
         )?)
     } else {
         None
@@ -1273,7 +1326,6 @@ pub fn run(
         started: Instant::now(),
         last_report: Instant::now(),
     };
-    let execution_provider = params.execution_provider.to_string();
     while !stop.load(Ordering::SeqCst) {
         serve_enable(&node, &enable_server);
         if let Some(lc) = lifecycle.as_mut() {
@@ -1303,6 +1355,11 @@ pub fn run(
                             && let Some(conf) = &configured
                         {
                             conf.log_listening(&node, env);
+                        }
+                        if c.requested.id == 1 {
+                            // A new estimator: what the health said of the last one's
+                            // CameraInfo and triangulations no longer holds.
+                            monitor.health.estimator_replaced();
                         }
                         true
                     }
@@ -1343,49 +1400,34 @@ pub fn run(
         // Checked on every turn (at least every 100 ms), so reports keep coming while paused,
         // inactive, while frames fail and while no image arrives.
         let now = monitor.started.elapsed();
-        // Unconfigured, the report names what `configure` would take.
-        let idle = configured.is_none().then(|| {
-            accepted
+        let period = match &configured {
+            Some(c) => c.live.diagnostics_period,
+            None => accepted
                 .lock()
-                .map_or_else(|_| params.clone(), |p| p.clone())
-        });
-        let p = match (&configured, &idle) {
-            (Some(c), _) => &c.live,
-            (None, Some(i)) => i,
-            (None, None) => params,
+                .map_or(params.diagnostics_period, |a| a.params.diagnostics_period),
         };
-        if monitor
-            .health
-            .due(now, Duration::from_secs_f64(p.diagnostics_period))
-        {
-            let topics = TopicNames::new(&names.namespace, p);
-            let estimator = configured.as_ref().and_then(|c| c.estimator.as_ref());
-            let state = lifecycle.as_ref().map(|lc| lc.machine.state());
-            let ctx = ReportContext {
-                node: &node_fq,
-                image_topic: &topics.image,
-                camera_info_topic: &topics.camera_info,
-                pose_topic: &topics.pose,
-                model: &p.model_path,
-                execution_provider: &execution_provider,
-                enabled: p.enabled,
-                lifecycle: state.map(State::label),
-                image_timeout: Duration::from_secs_f64(p.diagnostics_image_timeout),
-                estimator: p.ellipsoid_enabled.then(|| match estimator {
-                    Some(e) => EstimatorState {
-                        has_intrinsics: e.has_intrinsics(),
-                        views: e.window_len(),
-                        waiting_for_pose: e.pending_len(),
-                        poses: e.poses_len(),
-                        skipped: e.skipped(),
-                    },
-                    None => EstimatorState::default(),
-                }),
+        if monitor.health.due(now, Duration::from_secs_f64(period)) {
+            // Unconfigured, the report names what `configure` would take.
+            let idle;
+            let p = match &configured {
+                Some(c) => &c.live,
+                None => {
+                    idle = accepted
+                        .lock()
+                        .map_or_else(|_| params.clone(), |a| a.params.clone());
+                    &idle
+                }
             };
-            publish_diagnostics(
-                &mut monitor.health,
+            let ctx = HealthContext {
+                node: &node_fq,
+                namespace: &names.namespace,
+                state: lifecycle.as_ref().map(|lc| lc.machine.state()),
+            };
+            report_health(
+                &mut monitor,
                 now,
-                &monitor.stats,
+                p,
+                configured.as_ref(),
                 &ctx,
                 &diagnostics_pub,
             );
@@ -1410,6 +1452,10 @@ pub fn run(
     );
     node.stop_spinner();
     let _ = spin_thread.join();
+    // Subscriptions first, then publishers, services, the node, the context.
+    if let Some(c) = configured.as_mut() {
+        c.inputs = None;
+    }
     drop(configured);
     drop(lifecycle);
     drop(diagnostics_pub);
@@ -1477,6 +1523,34 @@ mod tests {
             if n < 3 { Ok(Some(n)) } else { Err("gone") }
         });
         assert_eq!((latest, dropped, err), (2, 2, Some("gone")));
+    }
+
+    #[test]
+    fn which_parameters_may_be_set_in_which_state() {
+        let unmanaged = Accepted {
+            params: NodeParams::default(),
+            unconfigured: false,
+        };
+        assert!(unmanaged.settable("confidence").is_ok());
+        let refused = unmanaged.settable("model_path").unwrap_err();
+        assert!(refused.contains("start-up only") && !refused.contains("unconfigured"));
+        let mut managed = Accepted {
+            params: NodeParams {
+                lifecycle: true,
+                ..NodeParams::default()
+            },
+            unconfigured: true,
+        };
+        assert!(managed.settable("model_path").is_ok());
+        assert!(managed.settable("image_qos.depth").is_ok());
+        for fixed in ["lifecycle", "diagnostics_topic", "diagnostics_qos.depth"] {
+            let e = managed.settable(fixed).unwrap_err();
+            assert!(!e.contains("unconfigured"), "{fixed}: {e}");
+        }
+        managed.unconfigured = false;
+        assert!(managed.settable("confidence").is_ok());
+        let e = managed.settable("model_path").unwrap_err();
+        assert!(e.contains("while the node is unconfigured"), "{e}");
     }
 
     #[test]

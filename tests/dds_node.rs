@@ -972,7 +972,11 @@ impl LifecycleClient {
         let refused = smol::block_on(async {
             this.client.wait_for_service(&peer.node).await;
             loop {
-                if let Some(answer) = this.send("no_such_transition", 5).await {
+                let bogus = Transition {
+                    id: 0,
+                    label: "no_such_transition".into(),
+                };
+                if let Some(answer) = this.send(bogus, 5).await {
                     break answer;
                 }
             }
@@ -981,13 +985,8 @@ impl LifecycleClient {
         this
     }
 
-    async fn send(&self, label: &str, timeout_s: u64) -> Option<bool> {
-        let request = ChangeStateRequest {
-            transition: Transition {
-                id: 0,
-                label: label.into(),
-            },
-        };
+    async fn send(&self, transition: Transition, timeout_s: u64) -> Option<bool> {
+        let request = ChangeStateRequest { transition };
         let id = self.client.async_send_request(request).await.unwrap();
         smol::future::or(
             async {
@@ -1007,10 +1006,26 @@ impl LifecycleClient {
         .await
     }
 
-    /// Requests the transition `label`; whether it succeeded.
+    /// Requests the transition `label` (as `ros2 lifecycle set`: the id left 0); whether it
+    /// succeeded.
     fn set(&self, label: &str) -> bool {
-        smol::block_on(self.send(label, 90))
+        let transition = Transition {
+            id: 0,
+            label: label.into(),
+        };
+        smol::block_on(self.send(transition, 90))
             .unwrap_or_else(|| panic!("no answer to the {label} transition"))
+    }
+
+    /// Requests transition `id` with an empty label (as Nav2's lifecycle manager); whether it
+    /// succeeded.
+    fn set_id(&self, id: u8) -> bool {
+        let transition = Transition {
+            id,
+            label: String::new(),
+        };
+        smol::block_on(self.send(transition, 90))
+            .unwrap_or_else(|| panic!("no answer to transition {id}"))
     }
 }
 
@@ -1089,7 +1104,8 @@ fn managed_node_follows_the_lifecycle() {
     let graph: GetAvailableTransitionsResponse = peer.call(
         NODE,
         "get_transition_graph",
-        ("lifecycle_msgs", "GetTransitionGraph"),
+        // (rclcpp's type for it: there is no GetTransitionGraph service type.)
+        ("lifecycle_msgs", "GetAvailableTransitions"),
         EmptyRequest::default(),
     );
     assert_eq!(graph.available_transitions.len(), 25);
@@ -1099,7 +1115,9 @@ fn managed_node_follows_the_lifecycle() {
         ("lifecycle_msgs", "GetAvailableStates"),
         EmptyRequest::default(),
     );
-    assert_eq!(states.available_states.len(), 10);
+    // rcl registers `unknown` (0) too.
+    assert_eq!(states.available_states.len(), 11);
+    assert_eq!(states.available_states[0].label, "unknown");
     let idle = diagnostics_until(
         &diagnostics_sub,
         &format!("{NODE}: pipeline"),
@@ -1112,9 +1130,33 @@ fn managed_node_follows_the_lifecycle() {
         "{}",
         idle.message
     );
-    assert_eq!(peer.node.subscription_count("/camera/image_raw"), 0);
+    // Unconfigured, the start-up parameters may be set, but not those the process reads once.
+    let results = peer.set_parameters(
+        NODE,
+        vec![param(
+            "diagnostics_topic",
+            ParameterValue::String("/elsewhere".into()),
+        )],
+    );
+    assert!(
+        !results[0].successful,
+        "diagnostics_topic set while unconfigured"
+    );
 
-    // Configure with a missing model fails and leaves the node unconfigured.
+    // Configure with a missing model fails and leaves the node unconfigured. (The events'
+    // reader is matched first: they are volatile.)
+    let t0 = Instant::now();
+    while peer
+        .node
+        .publisher_count(&format!("{NODE}/transition_event"))
+        == 0
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "no transition_event writer"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let lifecycle = LifecycleClient::new(&mut peer, NODE);
     assert!(
         !lifecycle.set("configure"),
@@ -1175,9 +1217,14 @@ fn managed_node_follows_the_lifecycle() {
         "{}",
         inactive.message
     );
-    // Cleaned up, then shut down: the process ends.
+    // Cleaned up, then up again by id (as Nav2 asks), and shut down from active: the process
+    // ends.
     assert!(lifecycle.set("cleanup"));
     assert_eq!(state(&mut peer), "unconfigured");
+    assert!(lifecycle.set_id(1), "configure by id");
+    assert!(lifecycle.set_id(3), "activate by id");
+    assert_eq!(state(&mut peer), "active");
+    peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
     // Every step on ~/transition_event, in order: each request into its transition state,
     // then out of it. (Taken before the node exits: its departure may retract them.)
     let mut steps = Vec::new();
@@ -1193,9 +1240,9 @@ fn managed_node_follows_the_lifecycle() {
             }
         }
     };
-    take_steps(10);
+    take_steps(14);
     assert!(lifecycle.set("shutdown"));
-    take_steps(12);
+    take_steps(16);
     let status = wait_for_exit(&mut child, "after the shutdown transition");
     assert!(status.success(), "node exit status {status}");
 
@@ -1212,7 +1259,11 @@ fn managed_node_follows_the_lifecycle() {
             "40:transition_success deactivating→inactive",
             "2:cleanup inactive→cleaningup",
             "20:transition_success cleaningup→unconfigured",
-            "5:shutdown unconfigured→shuttingdown",
+            "1:configure unconfigured→configuring",
+            "10:transition_success configuring→inactive",
+            "3:activate inactive→activating",
+            "30:transition_success activating→active",
+            "7:shutdown active→shuttingdown",
             "50:transition_success shuttingdown→finalized",
         ]
     );

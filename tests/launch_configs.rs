@@ -47,8 +47,9 @@ fn launch_file_passes_the_params_file() {
             && text.contains("--params-file")
             && text.contains("\"params\"")
     );
-    // The managed-node switch reaches the node as its parameter.
-    assert!(text.contains("\"lifecycle:=\", LaunchConfiguration(\"lifecycle\")"));
+    // The managed-node switch reaches the node as its parameter, only when given (`-p` would
+    // override a params file's `lifecycle: true`).
+    assert!(text.contains("if lifecycle:") && text.contains("f\"lifecycle:={lifecycle}\""));
 }
 
 /// `default.yaml` is the user's template: it spells out every declared parameter, not only the
