@@ -26,7 +26,18 @@ HASH="$( { cat "$REQ"; echo "$ROOT"; } | sha256sum | cut -d' ' -f1)"
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
     echo "python environment up to date ($VENV)"
 else
-    "$PY" -m pip install --disable-pip-version-check -q -r "$REQ"
+    # A download can arrive corrupt (seen once: torch's wheel failing its pinned hash, and
+    # fine on the next try); pip retries connection errors but not that, so try again here.
+    for attempt in 1 2 3; do
+        if "$PY" -m pip install --disable-pip-version-check -q -r "$REQ"; then
+            break
+        elif [ "$attempt" = 3 ]; then
+            echo "setup_python.sh: pip install failed three times" >&2
+            exit 1
+        fi
+        echo "setup_python.sh: pip install failed (attempt $attempt of 3); retrying" >&2
+        sleep 5
+    done
     SITE="$("$PY" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
     echo "$ROOT/training" > "$SITE/gaussloc_train.pth"
     "$PY" -c "import gaussloc_train"
