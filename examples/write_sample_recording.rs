@@ -22,14 +22,16 @@
 //! * `/diagnostics` — `diagnostic_msgs/msg/DiagnosticArray`, one status `/gaussloc: pipeline`
 //!   (level OK, hardware id `camera_optical`) with the value `frames processed` = i + 1;
 //! * `/gaussloc/transition_event` — `lifecycle_msgs/msg/TransitionEvent`, once (frame 0): the
-//!   `configure` transition (id 1) from `unconfigured` to `configuring`, timestamp = the stamp.
+//!   `configure` transition (id 1) from `unconfigured` to `configuring`, timestamp = the stamp;
+//! * `/bond` — `bond/msg/Status`, once (frame 0): id `gaussloc`, instance id
+//!   `0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70`, active, timeout 4 s, period 0.1 s.
 //!
 //! Log time = stamp + 1 ms, publish time = stamp.
 
 use gaussloc::{
     lifecycle::{State, StateMachine},
     msgs::{
-        CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
+        BondStatus, CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
         GaussianEllipse, Header, Image, KeyValue, Marker, MarkerArray, Point, Pose, PoseStamped,
         PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Time, TransitionEvent, Vector3,
     },
@@ -57,6 +59,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         w.add_topic::<DiagnosticArray>("/diagnostics", &QosSpec::reliable(10))?;
     let events_topic =
         w.add_topic::<TransitionEvent>("/gaussloc/transition_event", &QosSpec::reliable(10))?;
+    let bond_topic = w.add_topic::<BondStatus>("/bond", &QosSpec::reliable(5))?;
     let (width, height) = (64u32, 48u32);
     for i in 0..10u64 {
         let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
@@ -161,6 +164,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 goal_state: configure.goal.to_msg(),
             };
             w.write(&events_topic, log, publish, &event)?;
+            let bond = BondStatus {
+                header: Header::new(Time::from_nanos(stamp_ns), ""),
+                id: "gaussloc".into(),
+                instance_id: "0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70".into(),
+                active: true,
+                heartbeat_timeout: 4.0,
+                heartbeat_period: 0.1,
+            };
+            w.write(&bond_topic, log, publish, &bond)?;
         }
     }
     w.finish()?;

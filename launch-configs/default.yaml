@@ -5,6 +5,7 @@ gaussloc:
     model_path: "models/gaussloc.onnx"
     enabled: true         # false pauses a running node: images discarded, no inference, no output (ros2 param set)
     lifecycle: false      # true: a managed node, unconfigured until `ros2 lifecycle set /gaussloc configure`, then activate
+    bond_heartbeat_period: 0.1  # managed, while active: the bond heartbeat Nav2's lifecycle manager waits for (0: none)
     image_topic: "/camera/image_raw"
     use_compressed: false
     compressed_topic: "/camera/image_raw/compressed"

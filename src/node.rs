@@ -21,8 +21,9 @@
 //!   `activate` subscribes, `deactivate` unsubscribes, `cleanup` drops it all, `shutdown` ends
 //!   [`run`]. The `~/change_state`, `~/get_state`, `~/get_available_states`,
 //!   `~/get_available_transitions` and `~/get_transition_graph` services and
-//!   `~/transition_event` are rclcpp's. Unmanaged (the default), the node is configured and
-//!   active from the start.
+//!   `~/transition_event` are rclcpp's; while active, a bond heartbeat on `bond` for Nav2's
+//!   lifecycle manager. Unmanaged (the default), the node is configured and active from the
+//!   start.
 //! * **Health**: a `diagnostic_msgs/DiagnosticArray` on `diagnostics_topic` every
 //!   `diagnostics.period` ([`crate::diagnostics`]), checked on every wake-up of the loop.
 //! * **Logging**: `/rosout` (through `rosout!`, which also emits a `tracing` event) plus
@@ -51,8 +52,8 @@ use crate::estimator::{
 use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
 use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
-    CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage, DiagnosticArray,
-    EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
+    BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
+    DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
     GetAvailableTransitionsResponse, GetStateResponse, Header, Image, Marker, PoseStamped,
     PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Time, TransitionEvent,
 };
@@ -511,9 +512,15 @@ where
     .map_err(|e| create_err(format!("the {base} service"))(format!("{e:?}")))
 }
 
-/// Parameters read once, when the process starts, in every state: the diagnostics publisher
-/// exists before `configure` and after `cleanup`, and `lifecycle` makes the node what it is.
-const PROCESS_PARAMETERS: [&str; 3] = ["lifecycle", "diagnostics_topic", "diagnostics_qos."];
+/// Parameters read once, when the process starts, in every state: the diagnostics and bond
+/// publishers exist before `configure` and after `cleanup`, and `lifecycle` makes the node
+/// what it is.
+const PROCESS_PARAMETERS: [&str; 4] = [
+    "lifecycle",
+    "bond_heartbeat_period",
+    "diagnostics_topic",
+    "diagnostics_qos.",
+];
 
 fn is_process_parameter(name: &str) -> bool {
     PROCESS_PARAMETERS
@@ -677,6 +684,92 @@ fn publish_transition_event(events: &Publisher<TransitionEvent>, edge: &Edge) {
     };
     if let Err(e) = events.publish(event) {
         tracing::warn!("cannot publish the transition event: {e:?}");
+    }
+}
+
+/// The heartbeat timeout a bond announces, s (that of Nav2's managed nodes).
+const BOND_HEARTBEAT_TIMEOUT_S: f32 = 4.0;
+
+/// A managed node's side of a *bond* with Nav2's lifecycle manager, in bondcpp's protocol: on
+/// the topic `bond` (in the node's namespace), with the node's name as the bond's id, a
+/// `bond/msg/Status` with `active: true` every `bond_heartbeat_period` while the node is
+/// active, and one with `active: false` when it leaves the active state, to say the bond was
+/// broken on purpose; each activation is a new instance id. The manager waits for the first
+/// heartbeat after `activate` and resets the stack when they stop. (Its own heartbeats are not
+/// read: the node has nothing to do when it goes.) The publisher lives as long as the node, so
+/// that the last status is delivered.
+struct Bond {
+    publisher: Publisher<BondStatus>,
+    id: String,
+    /// This side's id while the bond is formed (the node active).
+    instance_id: Option<String>,
+    period: Duration,
+    last: Option<Instant>,
+}
+
+impl Bond {
+    /// The bond, unless `period_s` is 0 (none).
+    fn new(node: &mut Node, names: &NodeNames, period_s: f64) -> Result<Option<Self>, NodeError> {
+        if period_s == 0.0 {
+            return Ok(None);
+        }
+        Ok(Some(Self {
+            publisher: publisher(
+                node,
+                &fully_qualified(&names.namespace, "bond"),
+                ("bond", "Status"),
+                &QosSpec::reliable(5),
+            )?,
+            id: names.name.clone(),
+            instance_id: None,
+            period: Duration::from_secs_f64(period_s),
+            last: None,
+        }))
+    }
+
+    /// Forms the bond when the node becomes active, breaks it when it stops being so; whether
+    /// it was just broken.
+    fn follow(&mut self, active: bool) -> bool {
+        match (&self.instance_id, active) {
+            (None, true) => {
+                let id = uuid::Builder::from_random_bytes(rand::random()).into_uuid();
+                self.instance_id = Some(id.to_string());
+                self.last = None;
+                false
+            }
+            (Some(_), false) => {
+                self.publish(false);
+                self.instance_id = None;
+                true
+            }
+            _ => false,
+        }
+    }
+
+    /// Sends the heartbeat if the bond is formed and one is due.
+    fn beat(&mut self) {
+        if self.instance_id.is_none() || self.last.is_some_and(|t| t.elapsed() < self.period) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        self.publish(true);
+    }
+
+    fn publish(&self, active: bool) {
+        let wall = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        let status = BondStatus {
+            header: Header::new(Time::from_nanos(wall), ""),
+            id: self.id.clone(),
+            instance_id: self.instance_id.clone().unwrap_or_default(),
+            active,
+            heartbeat_timeout: BOND_HEARTBEAT_TIMEOUT_S,
+            heartbeat_period: self.period.as_secs_f32(),
+        };
+        if let Err(e) = self.publisher.publish(status) {
+            tracing::debug!("bond status not published: {e:?}");
+        }
     }
 }
 
@@ -1283,6 +1376,11 @@ pub fn run(
     } else {
         None
     };
+    let mut bond = if managed {
+        Bond::new(&mut node, names, params.bond_heartbeat_period)?
+    } else {
+        None
+    };
     let mut configured = match start {
         Start::Loaded(pipeline) => {
             let mut c = Configured::new(&mut node, &names.namespace, params.clone(), *pipeline)?;
@@ -1386,6 +1484,10 @@ pub fn run(
                     tracing::warn!("cannot answer the change_state service: {e:?}");
                 }
             }
+            if let Some(b) = bond.as_mut() {
+                b.follow(lc.machine.state() == State::Active);
+                b.beat();
+            }
             if lc.machine.state() == State::Finalized {
                 // Leave the answer and the last transition event time to go out before the
                 // node's entities are dropped.
@@ -1450,6 +1552,12 @@ pub fn run(
         stats.failed,
         stats.paused
     );
+    if let Some(b) = bond.as_mut()
+        && b.follow(false)
+    {
+        // (SIGINT while active: leave the break a moment to go out, as bondcpp's destructor.)
+        std::thread::sleep(Duration::from_millis(100));
+    }
     node.stop_spinner();
     let _ = spin_thread.join();
     // Subscriptions first, then publishers, services, the node, the context.
@@ -1457,6 +1565,7 @@ pub fn run(
         c.inputs = None;
     }
     drop(configured);
+    drop(bond);
     drop(lifecycle);
     drop(diagnostics_pub);
     drop(enable_server);
@@ -1543,7 +1652,12 @@ mod tests {
         };
         assert!(managed.settable("model_path").is_ok());
         assert!(managed.settable("image_qos.depth").is_ok());
-        for fixed in ["lifecycle", "diagnostics_topic", "diagnostics_qos.depth"] {
+        for fixed in [
+            "lifecycle",
+            "bond_heartbeat_period",
+            "diagnostics_topic",
+            "diagnostics_qos.depth",
+        ] {
             let e = managed.settable(fixed).unwrap_err();
             assert!(!e.contains("unconfigured"), "{fixed}: {e}");
         }

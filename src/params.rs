@@ -231,6 +231,10 @@ pub struct NodeParams {
     /// ([`crate::lifecycle`]): it starts unconfigured, `configure` loads the model, `activate`
     /// subscribes to the camera, `deactivate` unsubscribes, `cleanup` unloads. Node only.
     pub lifecycle: bool,
+    /// `bond_heartbeat_period` (default 0.1 s, Nav2's; start-up): with `lifecycle`, the
+    /// period of the `bond/msg/Status` heartbeat on `bond` while active, which Nav2's lifecycle
+    /// manager waits for; 0 sends none.
+    pub bond_heartbeat_period: f64,
     /// `image_topic` (default `/camera/image_raw`).
     pub image_topic: String,
     /// `use_compressed` (default false): subscribe the compressed topic instead.
@@ -353,6 +357,7 @@ impl Default for NodeParams {
             model_path: DEFAULT_MODEL_PATH.to_string(),
             enabled: true,
             lifecycle: false,
+            bond_heartbeat_period: 0.1,
             image_topic: "/camera/image_raw".into(),
             use_compressed: false,
             compressed_topic: "/camera/image_raw/compressed".into(),
@@ -493,6 +498,16 @@ impl NodeParams {
             "image_topic" => self.image_topic = topic()?,
             "use_compressed" => self.use_compressed = boolean()?,
             "lifecycle" => self.lifecycle = boolean()?,
+            "bond_heartbeat_period" => {
+                let d = double()?;
+                if !(d == 0.0 || (0.01..=10.0).contains(&d)) {
+                    return Err(invalid(
+                        &d.to_string(),
+                        "must be 0 (off) or in [0.01, 10] s".into(),
+                    ));
+                }
+                self.bond_heartbeat_period = d;
+            }
             "compressed_topic" => self.compressed_topic = topic()?,
             "camera_info_topic" => self.camera_info_topic = topic()?,
             "pose_topic" => self.pose_topic = topic()?,
@@ -705,6 +720,10 @@ impl NodeParams {
             ),
             ("enabled".into(), ParamValue::Bool(self.enabled)),
             ("lifecycle".into(), ParamValue::Bool(self.lifecycle)),
+            (
+                "bond_heartbeat_period".into(),
+                ParamValue::Double(self.bond_heartbeat_period),
+            ),
             ("confidence".into(), ParamValue::Bool(self.confidence)),
             (
                 "truncation_aware".into(),
@@ -1268,6 +1287,21 @@ mod tests {
                 .is_err()
         );
         assert!(!is_runtime_parameter("lifecycle"));
+        assert_eq!(p.bond_heartbeat_period, 0.1);
+        p.set("bond_heartbeat_period", &ParamValue::Double(0.0))
+            .unwrap();
+        assert_eq!(p.bond_heartbeat_period, 0.0, "0 turns the bond off");
+        for bad in [-0.1, 0.001, 60.0, f64::NAN] {
+            assert!(
+                p.set("bond_heartbeat_period", &ParamValue::Double(bad))
+                    .is_err(),
+                "{bad}"
+            );
+        }
+        assert_eq!(
+            p.bond_heartbeat_period, 0.0,
+            "a refused value changes nothing"
+        );
         assert!(
             p.to_parameters()
                 .iter()

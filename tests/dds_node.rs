@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 
 use common::{ellipse_image, model_path, ort_available};
 use gaussloc::msgs::{
-    CameraInfo, ChangeStateRequest, ChangeStateResponse, DiagnosticArray, DiagnosticStatus,
-    EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
+    BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, DiagnosticArray,
+    DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
     GetAvailableTransitionsResponse, GetStateResponse, Image, PoseStamped,
     PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Transition, TransitionEvent,
     encode,
@@ -118,6 +118,9 @@ fn wait_for_exit(child: &mut Child, when: &str) -> std::process::ExitStatus {
 struct Peer {
     node: ros2_client::Node,
     spin: Option<std::thread::JoinHandle<()>>,
+    /// The service clients made so far, by `node/service`: each is kept and used again, since
+    /// every new client is another discovery round that can be slow on a loaded machine.
+    clients: std::collections::HashMap<String, Box<dyn std::any::Any>>,
 }
 
 impl Peer {
@@ -140,6 +143,7 @@ impl Peer {
         Self {
             node,
             spin: Some(spin),
+            clients: Default::default(),
         }
     }
 
@@ -209,17 +213,24 @@ impl Peer {
         Req: ros2_client::Message + Clone + 'static,
         Resp: ros2_client::Message + 'static,
     {
-        let qos = qos_profile(&QosSpec::reliable(1));
-        let client = self
-            .node
-            .create_client::<Req, Resp>(
-                ServiceMapping::Enhanced,
-                &Name::new(node, service).unwrap(),
-                &ServiceTypeName::new(package, type_name),
-                qos.clone(),
-                qos,
-            )
-            .unwrap();
+        let key = format!("{node}/{service}");
+        if !self.clients.contains_key(&key) {
+            let qos = qos_profile(&QosSpec::reliable(1));
+            let client = self
+                .node
+                .create_client::<Req, Resp>(
+                    ServiceMapping::Enhanced,
+                    &Name::new(node, service).unwrap(),
+                    &ServiceTypeName::new(package, type_name),
+                    qos.clone(),
+                    qos,
+                )
+                .unwrap();
+            self.clients.insert(key.clone(), Box::new(client));
+        }
+        let client = self.clients[&key]
+            .downcast_ref::<ros2_client::Client<Req, Resp>>()
+            .expect("one request type per service");
         let peer = &self.node;
         smol::block_on(smol::future::or(
             async {
@@ -1069,6 +1080,28 @@ fn managed_node_follows_the_lifecycle() {
         .node
         .create_subscription::<DiagnosticArray>(&diagnostics_topic, Some(reliable.clone()))
         .unwrap();
+    let bond_topic = peer.topic("/bond", "bond", "Status");
+    let bond_sub = peer
+        .node
+        .create_subscription::<BondStatus>(&bond_topic, Some(reliable.clone()))
+        .unwrap();
+    // The next bond status of the node's bond with `active` (≤ 30 s).
+    let bond_until = |active: bool| {
+        let t0 = Instant::now();
+        loop {
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "no bond status with active: {active}"
+            );
+            match bond_sub.take() {
+                Ok(Some((b, _))) if b.id == "gaussloc_lifecycle_test" && b.active == active => {
+                    break b;
+                }
+                Ok(Some(_)) => {}
+                _ => std::thread::sleep(Duration::from_millis(10)),
+            }
+        }
+    };
     let (image_pub, ellipse_sub) = peer.camera_and_ellipses();
     let state = |peer: &mut Peer| {
         let r: GetStateResponse = peer.call(
@@ -1194,10 +1227,26 @@ fn managed_node_follows_the_lifecycle() {
     let frame = ellipse_image(0, 320, 200, (120.0, 80.0));
     let e = ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(1));
     assert_eq!(e.header, frame.header);
+    // Active, the bond's heartbeat (what Nav2's lifecycle manager waits for), every 0.1 s.
+    let first = bond_until(true);
+    let second = bond_until(true);
+    assert_eq!(
+        (first.heartbeat_period, first.heartbeat_timeout),
+        (0.1, 4.0)
+    );
+    assert_eq!(first.instance_id, second.instance_id);
+    assert_eq!(first.instance_id.len(), 36, "a UUID: {}", first.instance_id);
 
     // Deactivated: the node unsubscribes from the camera (no bandwidth, no inference).
     assert!(lifecycle.set("deactivate"));
     assert_eq!(state(&mut peer), "inactive");
+    // The bond is broken on purpose: one status with active false, then no heartbeat.
+    let broken = bond_until(false);
+    assert_eq!(broken.instance_id, first.instance_id);
+    std::thread::sleep(Duration::from_millis(500));
+    while let Ok(Some((b, _))) = bond_sub.take() {
+        assert!(!b.active, "a heartbeat after deactivate: {b:?}");
+    }
     let t0 = Instant::now();
     while peer.node.subscription_count("/camera/image_raw") > 0 {
         assert!(
@@ -1242,6 +1291,9 @@ fn managed_node_follows_the_lifecycle() {
     };
     take_steps(14);
     assert!(lifecycle.set("shutdown"));
+    // Shut down from active: the bond broken too; each activation was a bond of its own.
+    let last_break = bond_until(false);
+    assert_ne!(last_break.instance_id, first.instance_id);
     take_steps(16);
     let status = wait_for_exit(&mut child, "after the shutdown transition");
     assert!(status.success(), "node exit status {status}");

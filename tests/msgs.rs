@@ -243,6 +243,14 @@ macro_rules! for_every_type {
             start_state: inactive(),
             goal_state: activating(),
         });
+        $check(&BondStatus {
+            header: header(""),
+            id: "gaussloc".into(),
+            instance_id: "0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70".into(),
+            active: true,
+            heartbeat_timeout: 4.0,
+            heartbeat_period: 0.1,
+        });
         $check(&TransitionEvent {
             timestamp: 1_765_432_100_123_456_789,
             transition: activate(),

@@ -13,6 +13,7 @@
 //! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`] |
 //! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
+//! | [`bond`] | [`BondStatus`] (the heartbeat Nav2's lifecycle manager waits for) |
 //! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`] (a service, not recorded) |
 //! | [`gaussloc_msgs`] | [`GaussianEllipse`], [`EllipsoidEstimate`] (our own package, `msg/`) |
 //!
@@ -37,6 +38,7 @@
 use byteorder::{BigEndian, LittleEndian};
 use serde::{Serialize, de::DeserializeOwned};
 
+pub mod bond;
 pub mod builtin_interfaces;
 pub mod diagnostic_msgs;
 pub mod gaussloc_msgs;
@@ -47,6 +49,7 @@ pub mod std_msgs;
 pub mod std_srvs;
 pub mod visualization_msgs;
 
+pub use bond::Status as BondStatus;
 pub use builtin_interfaces::{Duration, Time};
 pub use diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 pub use gaussloc_msgs::{EllipsoidEstimate, GaussianEllipse};
@@ -298,6 +301,7 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         Transition::DESCRIPTOR,
         TransitionDescription::DESCRIPTOR,
         TransitionEvent::DESCRIPTOR,
+        BondStatus::DESCRIPTOR,
     ]
 }
 

@@ -34,6 +34,9 @@ def typestore():
     for name in GAUSSLOC_TYPES:
         text = (MSG_DIR / f"{name}.msg").read_text()
         types.update(get_types_from_msg(text, f"gaussloc_msgs/msg/{name}"))
+    # bond/msg/Status is in no rosbags store: our definition file (the .msg of ros/bond_core).
+    text = (ROOT / "src" / "msgs" / "definitions" / "bond__Status.msg").read_text()
+    types.update(get_types_from_msg(text, "bond/msg/Status"))
     ts.register(types)
     return ts
 
@@ -129,6 +132,10 @@ def instances(ts) -> dict[str, object]:
     event = T["lifecycle_msgs/msg/TransitionEvent"](
         timestamp=1_765_432_100_123_456_789, transition=transition, start_state=state,
         goal_state=activating)
+    bond = T["bond/msg/Status"](
+        header=header(""), id="gaussloc", instance_id="0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70",
+        active=True, heartbeat_timeout=4.0, heartbeat_period=0.1,
+    )
     return {
         "builtin_interfaces/msg/Time": time,
         "builtin_interfaces/msg/Duration": duration,
@@ -158,6 +165,7 @@ def instances(ts) -> dict[str, object]:
         "lifecycle_msgs/msg/Transition": transition,
         "lifecycle_msgs/msg/TransitionDescription": description,
         "lifecycle_msgs/msg/TransitionEvent": event,
+        "bond/msg/Status": bond,
     }
 
 

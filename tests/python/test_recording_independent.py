@@ -25,10 +25,11 @@ TOPICS = {
     "/target/pose": "geometry_msgs/msg/PoseStamped",
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/gaussloc/transition_event": "lifecycle_msgs/msg/TransitionEvent",
+    "/bond": "bond/msg/Status",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
           "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
-          "/diagnostics": N, "/gaussloc/transition_event": 1}
+          "/diagnostics": N, "/gaussloc/transition_event": 1, "/bond": 1}
 #: Message types no topic carries (a field of a service's response only): not in the sample.
 SERVICE_ONLY = {"lifecycle_msgs/msg/TransitionDescription"}
 #: The sample's PoseWithCovarianceStamped covariance (float64[36], beyond serde's derived arrays).
@@ -118,6 +119,11 @@ def test_layout_with_python_mcap(recording):
                 assert (decoded.start_state.id, decoded.start_state.label) == (1, "unconfigured")
                 assert (decoded.goal_state.id, decoded.goal_state.label) == (10, "configuring")
                 assert decoded.timestamp == T0
+            elif channel.topic == "/bond":
+                assert (decoded.id, decoded.active) == ("gaussloc", True)
+                assert decoded.instance_id == "0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70"
+                assert decoded.heartbeat_timeout == 4.0
+                assert abs(decoded.heartbeat_period - 0.1) < 1e-7
         assert seen == COUNTS
 
 
