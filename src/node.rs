@@ -696,15 +696,25 @@ const BOND_HEARTBEAT_TIMEOUT_S: f32 = 4.0;
 /// active, and one with `active: false` when it leaves the active state, to say the bond was
 /// broken on purpose; each activation is a new instance id. The manager waits for the first
 /// heartbeat after `activate` and resets the stack when they stop. (Its own heartbeats are not
-/// read: the node has nothing to do when it goes.) The publisher lives as long as the node, so
-/// that the last status is delivered.
+/// read: the node has nothing to do when it goes.)
+///
+/// The heartbeats come from a thread of their own, so that a slow frame (a first TensorRT
+/// run, a slow CPU) does not stop them; it owns the publisher until the node ends, so that
+/// the last status is delivered.
 struct Bond {
-    publisher: Publisher<BondStatus>,
-    id: String,
+    shared: Arc<Mutex<BondState>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// What the main loop tells the heartbeat thread.
+#[derive(Default)]
+struct BondState {
     /// This side's id while the bond is formed (the node active).
     instance_id: Option<String>,
-    period: Duration,
-    last: Option<Instant>,
+    /// An instance whose break is still to be sent.
+    broken: Option<String>,
+    /// The node is ending: send what is pending and stop.
+    stop: bool,
 }
 
 impl Bond {
@@ -713,63 +723,104 @@ impl Bond {
         if period_s == 0.0 {
             return Ok(None);
         }
+        let publisher: Publisher<BondStatus> = publisher(
+            node,
+            &fully_qualified(&names.namespace, "bond"),
+            ("bond", "Status"),
+            &QosSpec::reliable(5),
+        )?;
+        let shared = Arc::new(Mutex::new(BondState::default()));
+        let (state, id) = (Arc::clone(&shared), names.name.clone());
+        let period = Duration::from_secs_f64(period_s);
+        let thread = std::thread::Builder::new()
+            .name("bond-heartbeat".into())
+            .spawn(move || heartbeat(&publisher, &state, &id, period))
+            .map_err(|e| create_err("the bond heartbeat thread")(e.to_string()))?;
         Ok(Some(Self {
-            publisher: publisher(
-                node,
-                &fully_qualified(&names.namespace, "bond"),
-                ("bond", "Status"),
-                &QosSpec::reliable(5),
-            )?,
-            id: names.name.clone(),
-            instance_id: None,
-            period: Duration::from_secs_f64(period_s),
-            last: None,
+            shared,
+            thread: Some(thread),
         }))
     }
 
-    /// Forms the bond when the node becomes active, breaks it when it stops being so; whether
-    /// it was just broken.
-    fn follow(&mut self, active: bool) -> bool {
-        match (&self.instance_id, active) {
-            (None, true) => {
-                let id = uuid::Builder::from_random_bytes(rand::random()).into_uuid();
-                self.instance_id = Some(id.to_string());
-                self.last = None;
-                false
-            }
-            (Some(_), false) => {
-                self.publish(false);
-                self.instance_id = None;
-                true
-            }
-            _ => false,
-        }
-    }
-
-    /// Sends the heartbeat if the bond is formed and one is due.
-    fn beat(&mut self) {
-        if self.instance_id.is_none() || self.last.is_some_and(|t| t.elapsed() < self.period) {
+    /// Forms the bond when the node becomes active, breaks it when it stops being so.
+    fn follow(&self, active: bool) {
+        let Ok(mut s) = self.shared.lock() else {
             return;
+        };
+        match (s.instance_id.is_some(), active) {
+            (false, true) => {
+                let id = uuid::Builder::from_random_bytes(rand::random()).into_uuid();
+                s.instance_id = Some(id.to_string());
+            }
+            (true, false) => s.broken = s.instance_id.take(),
+            _ => {}
         }
-        self.last = Some(Instant::now());
-        self.publish(true);
     }
+}
 
-    fn publish(&self, active: bool) {
+impl Drop for Bond {
+    /// Breaks a formed bond and waits for the thread to send it.
+    fn drop(&mut self) {
+        self.follow(false);
+        if let Ok(mut s) = self.shared.lock() {
+            s.stop = true;
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The heartbeat thread: a status every `period` while formed, a break as soon as one is
+/// pending (checked every 10 ms).
+fn heartbeat(
+    publisher: &Publisher<BondStatus>,
+    state: &Mutex<BondState>,
+    id: &str,
+    period: Duration,
+) {
+    let status = |instance_id: &str, active: bool| {
         let wall = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
-        let status = BondStatus {
+        BondStatus {
             header: Header::new(Time::from_nanos(wall), ""),
-            id: self.id.clone(),
-            instance_id: self.instance_id.clone().unwrap_or_default(),
+            id: id.to_string(),
+            instance_id: instance_id.to_string(),
             active,
             heartbeat_timeout: BOND_HEARTBEAT_TIMEOUT_S,
-            heartbeat_period: self.period.as_secs_f32(),
-        };
-        if let Err(e) = self.publisher.publish(status) {
-            tracing::debug!("bond status not published: {e:?}");
+            heartbeat_period: period.as_secs_f32(),
         }
+    };
+    let mut last: Option<(String, Instant)> = None;
+    loop {
+        let (broken, alive, stop) = match state.lock() {
+            Ok(mut s) => (s.broken.take(), s.instance_id.clone(), s.stop),
+            Err(_) => return,
+        };
+        let mut out = Vec::new();
+        if let Some(b) = broken {
+            out.push(status(&b, false));
+        }
+        if let Some(a) = alive
+            && last
+                .as_ref()
+                .is_none_or(|(i, t)| *i != a || t.elapsed() >= period)
+        {
+            out.push(status(&a, true));
+            last = Some((a, Instant::now()));
+        }
+        for msg in out {
+            if let Err(e) = publisher.publish(msg) {
+                tracing::debug!("bond status not published: {e:?}");
+            }
+        }
+        if stop {
+            // (Leave the break a moment to go out, as bondcpp's destructor waits.)
+            std::thread::sleep(Duration::from_millis(100));
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10).min(period));
     }
 }
 
@@ -1376,7 +1427,7 @@ pub fn run(
     } else {
         None
     };
-    let mut bond = if managed {
+    let bond = if managed {
         Bond::new(&mut node, names, params.bond_heartbeat_period)?
     } else {
         None
@@ -1440,6 +1491,10 @@ pub fn run(
                         &mut why,
                     )
                 });
+                if let Some(b) = &bond {
+                    // Before the answer, as Nav2 nodes break their bond in on_deactivate.
+                    b.follow(lc.machine.state() == State::Active);
+                }
                 let success = match &result {
                     Ok(c) if c.outcome == Outcome::Success => {
                         rosout!(
@@ -1483,10 +1538,6 @@ pub fn run(
                 {
                     tracing::warn!("cannot answer the change_state service: {e:?}");
                 }
-            }
-            if let Some(b) = bond.as_mut() {
-                b.follow(lc.machine.state() == State::Active);
-                b.beat();
             }
             if lc.machine.state() == State::Finalized {
                 // Leave the answer and the last transition event time to go out before the
@@ -1552,12 +1603,8 @@ pub fn run(
         stats.failed,
         stats.paused
     );
-    if let Some(b) = bond.as_mut()
-        && b.follow(false)
-    {
-        // (SIGINT while active: leave the break a moment to go out, as bondcpp's destructor.)
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    // A formed bond is broken (SIGINT while active), before the node's entities go.
+    drop(bond);
     node.stop_spinner();
     let _ = spin_thread.join();
     // Subscriptions first, then publishers, services, the node, the context.
@@ -1565,7 +1612,6 @@ pub fn run(
         c.inputs = None;
     }
     drop(configured);
-    drop(bond);
     drop(lifecycle);
     drop(diagnostics_pub);
     drop(enable_server);

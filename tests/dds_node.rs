@@ -1219,6 +1219,12 @@ fn managed_node_follows_the_lifecycle() {
         results[0].reason
     );
     assert!(!lifecycle.set("deactivate"), "not from inactive");
+    // Not active yet: no bond heartbeat.
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        matches!(bond_sub.take(), Ok(None)),
+        "a bond status before activate"
+    );
 
     // Active: subscribed, processing.
     assert!(lifecycle.set("activate"));
@@ -1227,7 +1233,8 @@ fn managed_node_follows_the_lifecycle() {
     let frame = ellipse_image(0, 320, 200, (120.0, 80.0));
     let e = ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(1));
     assert_eq!(e.header, frame.header);
-    // Active, the bond's heartbeat (what Nav2's lifecycle manager waits for), every 0.1 s.
+    // Active, the bond's heartbeat (what Nav2's lifecycle manager waits for), every 0.1 s (by
+    // the sender's stamps; loose bounds for a loaded machine).
     let first = bond_until(true);
     let second = bond_until(true);
     assert_eq!(
@@ -1235,6 +1242,16 @@ fn managed_node_follows_the_lifecycle() {
         (0.1, 4.0)
     );
     assert_eq!(first.instance_id, second.instance_id);
+    let interval = second
+        .header
+        .stamp
+        .to_nanos()
+        .saturating_sub(first.header.stamp.to_nanos()) as f64
+        * 1e-9;
+    assert!(
+        (0.05..2.0).contains(&interval),
+        "heartbeat interval {interval} s"
+    );
     assert_eq!(first.instance_id.len(), 36, "a UUID: {}", first.instance_id);
 
     // Deactivated: the node unsubscribes from the camera (no bandwidth, no inference).
