@@ -414,6 +414,14 @@ fn publish_estimate(
     }
 }
 
+/// The wall-clock time, nanoseconds since the Unix epoch (0 before it): the stamp of what is
+/// about the process rather than an image (diagnostics, transition events, bond statuses).
+fn wall_clock_nanos() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+}
+
 /// Publishes the node's health on `diagnostics_topic` (see [`crate::diagnostics`]). The header
 /// is the wall-clock time of the report: diagnostics are about the process, not about an image.
 fn publish_diagnostics(
@@ -424,9 +432,7 @@ fn publish_diagnostics(
     publisher: &Publisher<DiagnosticArray>,
 ) {
     let status = health.report(now, stats, ctx);
-    let wall = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    let wall = wall_clock_nanos();
     let msg = DiagnosticArray {
         header: Header::new(Time::from_nanos(wall), ""),
         status,
@@ -673,9 +679,7 @@ impl LifecycleInterface {
 
 /// Publishes one step of a lifecycle transition on `~/transition_event`.
 fn publish_transition_event(events: &Publisher<TransitionEvent>, edge: &Edge) {
-    let timestamp = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+    let timestamp = wall_clock_nanos();
     let event = TransitionEvent {
         timestamp,
         transition: edge.transition(),
@@ -780,9 +784,7 @@ fn heartbeat(
     period: Duration,
 ) {
     let status = |instance_id: &str, active: bool| {
-        let wall = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
+        let wall = wall_clock_nanos();
         BondStatus {
             header: Header::new(Time::from_nanos(wall), ""),
             id: id.to_string(),
