@@ -24,7 +24,10 @@
 //! * `/gaussloc/transition_event` — `lifecycle_msgs/msg/TransitionEvent`, once (frame 0): the
 //!   `configure` transition (id 1) from `unconfigured` to `configuring`, timestamp = the stamp;
 //! * `/bond` — `bond/msg/Status`, once (frame 0): id `gaussloc`, instance id
-//!   `0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70`, active, timeout 4 s, period 0.1 s.
+//!   `0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70`, active, timeout 4 s, period 0.1 s;
+//! * `/tf` — `tf2_msgs/msg/TFMessage` every frame: `world` → `chaser` at (0, 0, −i) with the
+//!   rotation (x, y, z, w) = (0, 0, 0.6, 0.8), and `chaser` → `camera_optical` at (0.1, 0, 0),
+//!   identity; QoS reliable 100.
 //!
 //! Log time = stamp + 1 ms, publish time = stamp.
 
@@ -33,7 +36,8 @@ use gaussloc::{
     msgs::{
         BondStatus, CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
         GaussianEllipse, Header, Image, KeyValue, Marker, MarkerArray, Point, Pose, PoseStamped,
-        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Time, TransitionEvent, Vector3,
+        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, TFMessage, Time, Transform,
+        TransformStamped, TransitionEvent, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -60,6 +64,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let events_topic =
         w.add_topic::<TransitionEvent>("/gaussloc/transition_event", &QosSpec::reliable(10))?;
     let bond_topic = w.add_topic::<BondStatus>("/bond", &QosSpec::reliable(5))?;
+    let tf_topic = w.add_topic::<TFMessage>("/tf", &QosSpec::reliable(100))?;
     let (width, height) = (64u32, 48u32);
     for i in 0..10u64 {
         let stamp_ns = 1_700_000_000_000_000_000 + i * 100_000_000;
@@ -155,6 +160,31 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             }],
         };
         w.write(&diagnostics_topic, log, publish, &diagnostics)?;
+        let edge = |parent: &str, child: &str, translation, rotation| TransformStamped {
+            header: Header::new(Time::from_nanos(stamp_ns), parent),
+            child_frame_id: child.into(),
+            transform: Transform {
+                translation,
+                rotation,
+            },
+        };
+        let tf = TFMessage {
+            transforms: vec![
+                edge(
+                    "world",
+                    "chaser",
+                    Vector3::new(0.0, 0.0, -(i as f64)),
+                    Quaternion::new(0.0, 0.0, 0.6, 0.8),
+                ),
+                edge(
+                    "chaser",
+                    "camera_optical",
+                    Vector3::new(0.1, 0.0, 0.0),
+                    Quaternion::IDENTITY,
+                ),
+            ],
+        };
+        w.write(&tf_topic, log, publish, &tf)?;
         if i == 0 {
             let configure = StateMachine::default().start(0, "configure")?;
             let event = TransitionEvent {

@@ -19,6 +19,8 @@ gaussloc:
     ellipsoid_marker_topic: "/gaussloc/ellipsoid_marker"
     ellipsoid_pose_topic: "/gaussloc/ellipsoid_pose"
     diagnostics_topic: "/diagnostics"   # diagnostic_msgs/DiagnosticArray: the node's health (docs/NODE.md)
+    tf_topic: "/tf"                 # TF in (with ellipsoid.target_frame) and out (with ellipsoid.tf_frame)
+    tf_static_topic: "/tf_static"
     threads: 0
     execution_provider: "cpu"
     resize: ""            # "" = the model's (gaussloc.resize metadata), or letterbox / stretch
@@ -41,6 +43,8 @@ gaussloc:
       known_dimensions: []    # the target's size, m (e.g. [0.80, 0.75, 0.32]): fit centre and orientation only
       covariance_scale: 1.0   # factor on the estimate's covariances (calibrate with gaussloc triangulate's NEES)
       rectified: false    # true for rectified images (image_rect): intrinsics from CameraInfo.p, no undistortion
+      target_frame: ""    # "": camera poses from pose_topic; a frame: from TF (the images' frame_id in it)
+      tf_frame: ""        # "": none; a frame: each estimate also broadcast on /tf as this frame
     diagnostics:
       period: 1.0         # s between health reports (0: none)
       image_timeout: 5.0  # s without an image before the pipeline status warns

@@ -64,8 +64,10 @@ pub struct ReportContext<'a> {
     pub image_topic: &'a str,
     /// The `CameraInfo` topic.
     pub camera_info_topic: &'a str,
-    /// The camera pose topic.
+    /// Where the camera poses come from: the pose topic, or the TF topics and the target frame.
     pub pose_topic: &'a str,
+    /// Why the last camera pose could not be had (a TF lookup's error), if any.
+    pub pose_error: Option<&'a str>,
     /// The model file.
     pub model: &'a str,
     /// The execution provider's name.
@@ -110,7 +112,7 @@ struct EstimateSummary {
 ///
 /// let ctx = ReportContext {
 ///     node: "/gaussloc", image_topic: "/camera/image_raw", camera_info_topic: "/camera/camera_info",
-///     pose_topic: "/camera/pose", model: "models/gaussloc.onnx", execution_provider: "cpu",
+///     pose_topic: "/camera/pose", pose_error: None, model: "models/gaussloc.onnx", execution_provider: "cpu",
 ///     enabled: true, lifecycle: None, image_timeout: Duration::from_secs(5), estimator: None,
 /// };
 /// let mut health = Health::new(Duration::ZERO);
@@ -402,13 +404,20 @@ impl Health {
         } else if s.poses == 0 && s.views == 0 {
             (
                 DiagnosticStatus::WARN,
-                format!("no camera pose on {} yet", ctx.pose_topic),
+                match ctx.pose_error {
+                    Some(e) => format!("no camera pose on {} yet: {e}", ctx.pose_topic),
+                    None => format!("no camera pose on {} yet", ctx.pose_topic),
+                },
             )
         } else if s.views < MIN_VIEWS {
+            let why = match ctx.pose_error {
+                Some(e) if s.waiting_for_pose > 0 => format!("; last: {e}"),
+                _ => String::new(),
+            };
             (
                 DiagnosticStatus::WARN,
                 format!(
-                    "{} of {MIN_VIEWS} views paired ({} ellipses waiting for a pose, {} left out: truncated, below min_confidence or beyond the lens model)",
+                    "{} of {MIN_VIEWS} views paired ({} ellipses waiting for a pose, {} left out: truncated, below min_confidence or beyond the lens model){why}",
                     s.views, s.waiting_for_pose, s.skipped
                 ),
             )
@@ -497,6 +506,7 @@ mod tests {
             image_topic: "/camera/image_raw",
             camera_info_topic: "/camera/camera_info",
             pose_topic: "/camera/pose",
+            pose_error: None,
             model: "m.onnx",
             execution_provider: "cpu",
             enabled: true,
@@ -710,6 +720,17 @@ mod tests {
         let (level, m) = msg(&mut h, state);
         assert_eq!(level, DiagnosticStatus::WARN);
         assert!(m.contains("/camera/pose"), "{m}");
+        // With poses from TF, the report says why the lookup failed.
+        let tf = ReportContext {
+            pose_topic: "/tf / /tf_static (the images' frame in target)",
+            pose_error: Some("no transform from camera into target at 1.000000000: unknown frame"),
+            ..ctx(Some(state))
+        };
+        let m = h.report(s(1.0), &stats, &tf).remove(1).message;
+        assert!(
+            m.contains("/tf_static") && m.contains("no transform from camera into target"),
+            "{m}"
+        );
         state.poses = 20;
         state.views = 2;
         state.waiting_for_pose = 1;

@@ -37,5 +37,6 @@ pub mod qos;
 pub mod recording;
 pub mod replay;
 pub mod sim;
+pub mod tf;
 pub mod transform;
 pub mod triangulation;

@@ -55,12 +55,13 @@ use crate::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
     DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
     GetAvailableTransitionsResponse, GetStateResponse, Header, Image, Marker, PoseStamped,
-    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Time, TransitionEvent,
+    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, TFMessage, Time, TransitionEvent,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
 use crate::preprocess::{Decoder, ImageView};
 use crate::qos::{Durability, QosSpec, Reliability};
+use crate::tf::{TF_QOS, TF_STATIC_QOS, TfError, TfPoses, estimate_transform};
 
 /// Errors that stop the node.
 #[derive(Debug, thiserror::Error)]
@@ -379,6 +380,8 @@ struct EstimatePublishers {
     estimate: Publisher<EllipsoidEstimate>,
     marker: Publisher<Marker>,
     pose: Publisher<PoseWithCovarianceStamped>,
+    /// `tf_topic` and the estimate's frame there, with `ellipsoid.tf_frame`.
+    tf: Option<(Publisher<TFMessage>, String)>,
 }
 
 /// Triangulates the window if the estimator has a new view and the rate allows, and publishes
@@ -395,6 +398,10 @@ fn publish_estimate(
             let m = estimate_message(&e, frame_id);
             let marker = estimate_marker(&m);
             let pose = estimate_pose_message(&e, &m);
+            let tf = publishers
+                .tf
+                .as_ref()
+                .map(|(publisher, child)| (publisher, estimate_transform(&m, child)));
             health.estimate_published(&m);
             if let Err(e) = publishers.estimate.publish(m) {
                 tracing::warn!("cannot publish the ellipsoid: {e:?}");
@@ -405,6 +412,11 @@ fn publish_estimate(
             if let Err(e) = publishers.pose.publish(pose) {
                 tracing::warn!("cannot publish the ellipsoid's pose: {e:?}");
             }
+            if let Some((publisher, transform)) = tf
+                && let Err(e) = publisher.publish(transform)
+            {
+                tracing::warn!("cannot publish the ellipsoid's transform: {e:?}");
+            }
         }
         Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
         Err(e) => {
@@ -412,6 +424,27 @@ fn publish_estimate(
             health.estimate_refused(&e);
         }
     }
+}
+
+/// Logs a transform of `/tf` or `/tf_static` that was not stored, once per reason (parent, child
+/// and why, not the stamp): a broadcaster that keeps sending a bad transform is reported once
+/// to `/rosout`, and at debug level each time.
+fn log_tf_refusal(node: &Node, logged: &mut Option<String>, e: &TfError) {
+    let key = match e {
+        TfError::Refused {
+            parent,
+            child,
+            reason,
+            ..
+        } => format!("{parent} → {child}: {reason}"),
+        TfError::Lookup { .. } => e.to_string(),
+    };
+    if logged.as_deref() == Some(key.as_str()) {
+        tracing::debug!("{e}");
+        return;
+    }
+    rosout!(*node, LogLevel::Warn, "{e}");
+    *logged = Some(key);
 }
 
 /// The wall-clock time, nanoseconds since the Unix epoch (0 before it): the stamp of what is
@@ -839,7 +872,21 @@ struct Outputs {
 struct Inputs {
     image: ImageSub,
     camera_info: Subscription<CameraInfo>,
-    pose: Subscription<PoseStamped>,
+    /// The camera poses: `pose_topic`, or TF with `ellipsoid.target_frame`.
+    poses: PoseInput,
+}
+
+/// Where the camera poses come from.
+#[expect(
+    clippy::large_enum_variant,
+    reason = "one per active node, made once at activation"
+)]
+enum PoseInput {
+    Topic(Subscription<PoseStamped>),
+    Tf {
+        dynamic: Subscription<TFMessage>,
+        fixed: Subscription<TFMessage>,
+    },
 }
 
 /// The topics resolved against the node's namespace: for the debug outputs' subscriber counts
@@ -859,10 +906,20 @@ impl TopicNames {
         } else {
             &p.image_topic
         };
+        let pose = if p.ellipsoid_target_frame.is_empty() {
+            fully_qualified(namespace, &p.pose_topic)
+        } else {
+            format!(
+                "{} / {} (the images' frame in {})",
+                fully_qualified(namespace, &p.tf_topic),
+                fully_qualified(namespace, &p.tf_static_topic),
+                p.ellipsoid_target_frame
+            )
+        };
         Self {
             image: fully_qualified(namespace, image),
             camera_info: fully_qualified(namespace, &p.camera_info_topic),
-            pose: fully_qualified(namespace, &p.pose_topic),
+            pose,
             debug: fully_qualified(namespace, &p.debug_image_topic),
             marker: fully_qualified(namespace, &p.marker_topic),
         }
@@ -889,6 +946,11 @@ struct Configured {
     /// Present while active.
     inputs: Option<Inputs>,
     estimator: Option<EllipsoidEstimator>,
+    /// Camera poses from TF (with `ellipsoid.target_frame`; kept while inactive, as the
+    /// estimator's window is).
+    tf_poses: Option<TfPoses>,
+    /// The last TF refusal logged (each new reason is logged once, not at the TF rate).
+    tf_refusal_logged: Option<String>,
     /// The frame of the last pose (the estimate's frame).
     pose_frame: String,
     /// The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
@@ -943,8 +1005,20 @@ impl Configured {
                     ("geometry_msgs", "PoseWithCovarianceStamped"),
                     &p.ellipse_qos,
                 )?,
+                tf: if p.ellipsoid_enabled && !p.ellipsoid_tf_frame.is_empty() {
+                    Some((
+                        publisher(node, &p.tf_topic, ("tf2_msgs", "TFMessage"), &TF_QOS)?,
+                        p.ellipsoid_tf_frame.clone(),
+                    ))
+                } else {
+                    None
+                },
             },
         };
+        let tf_poses = (p.ellipsoid_enabled && !p.ellipsoid_target_frame.is_empty()).then(|| {
+            TfPoses::new(&p.ellipsoid_target_frame, p.ellipsoid.pose_history_ns)
+                .ignoring_child(&p.ellipsoid_tf_frame)
+        });
         Ok(Self {
             topics: TopicNames::new(namespace, p),
             estimator: p
@@ -955,7 +1029,11 @@ impl Configured {
             pipeline,
             outputs,
             inputs: None,
-            pose_frame: String::from("target"),
+            pose_frame: tf_poses
+                .as_ref()
+                .map_or_else(|| String::from("target"), |t| t.target_frame().to_owned()),
+            tf_poses,
+            tf_refusal_logged: None,
             camera: None,
             debug_decoder: Decoder::new(),
         })
@@ -986,17 +1064,29 @@ impl Configured {
             &p.camera_info_qos,
         )?;
         // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
-        // estimator, with the camera_info QoS.
-        let pose = subscription(
-            node,
-            &p.pose_topic,
-            ("geometry_msgs", "PoseStamped"),
-            &p.camera_info_qos,
-        )?;
+        // estimator: PoseStamped with the camera_info QoS, or TF with tf2_ros's QoS.
+        let poses = if self.tf_poses.is_some() {
+            PoseInput::Tf {
+                dynamic: subscription(node, &p.tf_topic, ("tf2_msgs", "TFMessage"), &TF_QOS)?,
+                fixed: subscription(
+                    node,
+                    &p.tf_static_topic,
+                    ("tf2_msgs", "TFMessage"),
+                    &TF_STATIC_QOS,
+                )?,
+            }
+        } else {
+            PoseInput::Topic(subscription(
+                node,
+                &p.pose_topic,
+                ("geometry_msgs", "PoseStamped"),
+                &p.camera_info_qos,
+            )?)
+        };
         self.inputs = Some(Inputs {
             image,
             camera_info,
-            pose,
+            poses,
         });
         Ok(())
     }
@@ -1061,7 +1151,39 @@ impl Configured {
             }
             self.camera = parsed.ok();
         }
-        while let Ok(Some((p, _))) = inputs.pose.take() {
+        let (pose, dynamic, fixed) = match &inputs.poses {
+            PoseInput::Topic(pose) => (Some(pose), None, None),
+            PoseInput::Tf { dynamic, fixed } => (None, Some(dynamic), Some(fixed)),
+        };
+        // TF: the static transforms first (a camera mount), then the moving ones.
+        for (sub, is_static) in [(fixed, true), (dynamic, false)] {
+            let Some(sub) = sub else {
+                continue;
+            };
+            while let Ok(Some((m, _))) = sub.take() {
+                let (Some(est), Some(tf)) = (self.estimator.as_mut(), self.tf_poses.as_mut())
+                else {
+                    continue;
+                };
+                for e in tf.add(&m, is_static) {
+                    log_tf_refusal(node, &mut self.tf_refusal_logged, &e);
+                }
+                for (stamp, pose) in tf.resolve() {
+                    est.add_pose(stamp, pose);
+                    // As for a pose on the topic (below): the views it completes now.
+                    if self.live.enabled {
+                        publish_estimate(
+                            est,
+                            stamp,
+                            &self.pose_frame,
+                            &self.outputs.estimate,
+                            health,
+                        );
+                    }
+                }
+            }
+        }
+        while let Some(Ok(Some((p, _)))) = pose.map(Subscription::take) {
             let Some(est) = self.estimator.as_mut() else {
                 continue;
             };
@@ -1158,6 +1280,13 @@ impl Configured {
         }
         if let Some(est) = self.estimator.as_mut() {
             let stamp = frame.ellipse.header.stamp.to_nanos();
+            // With TF: the camera's pose at this image's stamp, now or when its transforms come.
+            if let Some(tf) = self.tf_poses.as_mut() {
+                tf.request(stamp, &frame.ellipse.header.frame_id);
+                for (stamp, pose) in tf.resolve() {
+                    est.add_pose(stamp, pose);
+                }
+            }
             est.add_ellipse(
                 stamp,
                 frame.gaussian,
@@ -1315,11 +1444,16 @@ fn report_health(
     let topics = TopicNames::new(who.namespace, p);
     let execution_provider = p.execution_provider.to_string();
     let estimator = configured.and_then(|c| c.estimator.as_ref());
+    let pose_error = configured
+        .and_then(|c| c.tf_poses.as_ref())
+        .and_then(TfPoses::last_error)
+        .map(ToString::to_string);
     let ctx = ReportContext {
         node: who.node,
         image_topic: &topics.image,
         camera_info_topic: &topics.camera_info,
         pose_topic: &topics.pose,
+        pose_error: pose_error.as_deref(),
         model: &p.model_path,
         execution_provider: &execution_provider,
         enabled: p.enabled,

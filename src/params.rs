@@ -314,6 +314,18 @@ pub struct NodeParams {
     /// (1.0): the multi-view triangulation.
     pub ellipsoid_enabled: bool,
     pub ellipsoid: crate::estimator::EstimatorConfig,
+    /// `ellipsoid.target_frame` (default `""`): where the camera poses come from. `""`: the
+    /// `PoseStamped`s on `pose_topic`. A frame name: TF ([`crate::tf`]), the image's `frame_id`
+    /// (the camera's optical frame) in this frame at the image's stamp; the estimates are then
+    /// in this frame.
+    pub ellipsoid_target_frame: String,
+    /// `ellipsoid.tf_frame` (default `""`: none): also broadcast each estimate on `tf_topic`,
+    /// as this frame (the target's principal axes at its centre) in the estimate's frame.
+    pub ellipsoid_tf_frame: String,
+    /// `tf_topic` (default `/tf`) and `tf_static_topic` (`/tf_static`): the TF topics, absolute
+    /// as tf2_ros's.
+    pub tf_topic: String,
+    pub tf_static_topic: String,
 }
 
 /// The parameters a running node accepts from `ros2 param set` (and applies from the next
@@ -390,6 +402,10 @@ impl Default for NodeParams {
             ellipsoid_pose_topic: "/gaussloc/ellipsoid_pose".into(),
             ellipsoid_enabled: true,
             ellipsoid: crate::estimator::EstimatorConfig::default(),
+            ellipsoid_target_frame: String::new(),
+            ellipsoid_tf_frame: String::new(),
+            tf_topic: "/tf".into(),
+            tf_static_topic: "/tf_static".into(),
         }
     }
 }
@@ -449,6 +465,15 @@ impl NodeParams {
                 return Err(invalid(&s, "not a topic name".into()));
             }
             Ok(s)
+        };
+        // A TF frame id: any name without whitespace ("" = none); a leading `/` is dropped,
+        // as tf2 does.
+        let frame = || {
+            let s = string()?;
+            if s.contains(char::is_whitespace) {
+                return Err(invalid(&s, "not a frame id".into()));
+            }
+            Ok(crate::tf::strip_slash(&s).to_owned())
         };
         let boolean = || match value {
             ParamValue::Bool(b) => Ok(*b),
@@ -573,6 +598,10 @@ impl NodeParams {
             "ellipsoid_pose_topic" => self.ellipsoid_pose_topic = topic()?,
             "ellipsoid.enabled" => self.ellipsoid_enabled = boolean()?,
             "ellipsoid.rectified" => self.ellipsoid.rectified = boolean()?,
+            "ellipsoid.target_frame" => self.ellipsoid_target_frame = frame()?,
+            "ellipsoid.tf_frame" => self.ellipsoid_tf_frame = frame()?,
+            "tf_topic" => self.tf_topic = topic()?,
+            "tf_static_topic" => self.tf_static_topic = topic()?,
             "ellipsoid.window" | "ellipsoid.max_views" => {
                 let n = match value {
                     ParamValue::Integer(i) if *i >= 3 => *i as usize,
@@ -754,6 +783,13 @@ impl NodeParams {
                 ParamValue::Bool(self.ellipsoid.rectified),
             ),
             (
+                "ellipsoid.target_frame".into(),
+                s(&self.ellipsoid_target_frame),
+            ),
+            ("ellipsoid.tf_frame".into(), s(&self.ellipsoid_tf_frame)),
+            ("tf_topic".into(), s(&self.tf_topic)),
+            ("tf_static_topic".into(), s(&self.tf_static_topic)),
+            (
                 "ellipsoid.window".into(),
                 ParamValue::Integer(self.ellipsoid.window as i64),
             ),
@@ -857,6 +893,8 @@ impl NodeParams {
             &mut self.ellipsoid_marker_topic,
             &mut self.ellipsoid_pose_topic,
             &mut self.diagnostics_topic,
+            &mut self.tf_topic,
+            &mut self.tf_static_topic,
         ] {
             if let Some((_, to)) = remaps.iter().rev().find(|(from, _)| from == topic) {
                 *topic = to.clone();
@@ -1172,6 +1210,59 @@ mod tests {
             p.to_parameters()
                 .contains(&("ellipsoid.rectified".to_string(), ParamValue::Bool(true)))
         );
+    }
+
+    #[test]
+    fn tf_parameters_are_start_up_frames_and_topics() {
+        let mut p = NodeParams::default();
+        assert_eq!(
+            (
+                p.ellipsoid_target_frame.as_str(),
+                p.ellipsoid_tf_frame.as_str()
+            ),
+            ("", "")
+        );
+        assert_eq!(
+            (p.tf_topic.as_str(), p.tf_static_topic.as_str()),
+            ("/tf", "/tf_static")
+        );
+        // A leading slash is dropped, as tf2 stores frame ids.
+        p.set(
+            "ellipsoid.target_frame",
+            &ParamValue::String("/target".into()),
+        )
+        .unwrap();
+        assert_eq!(p.ellipsoid_target_frame, "target");
+        p.set(
+            "ellipsoid.tf_frame",
+            &ParamValue::String("gaussloc_target".into()),
+        )
+        .unwrap();
+        for (name, bad) in [
+            ("ellipsoid.target_frame", ParamValue::String("a b".into())),
+            ("ellipsoid.tf_frame", ParamValue::Bool(true)),
+            ("tf_topic", ParamValue::String(String::new())),
+        ] {
+            let e = p.set(name, &bad).unwrap_err().to_string();
+            assert!(e.contains(name), "{e}");
+        }
+        for name in [
+            "ellipsoid.target_frame",
+            "ellipsoid.tf_frame",
+            "tf_topic",
+            "tf_static_topic",
+        ] {
+            assert!(!is_runtime_parameter(name), "{name}");
+        }
+        let listed = p.to_parameters();
+        assert!(listed.contains(&(
+            "ellipsoid.target_frame".to_string(),
+            ParamValue::String("target".into())
+        )));
+        assert!(listed.contains(&(
+            "ellipsoid.tf_frame".to_string(),
+            ParamValue::String("gaussloc_target".into())
+        )));
     }
 
     #[test]
@@ -1519,6 +1610,8 @@ other_node:
                 &p.ellipsoid_marker_topic,
                 &p.ellipsoid_pose_topic,
                 &p.diagnostics_topic,
+                &p.tf_topic,
+                &p.tf_static_topic,
             ]
             .map(String::clone)
         };

@@ -22,7 +22,7 @@ use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
 use crate::msgs::{
     CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
-    PoseWithCovarianceStamped, RosMessage, Time,
+    PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
 };
 use crate::params::NodeParams;
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
@@ -30,6 +30,7 @@ use crate::qos::QosSpec;
 use crate::recording::{
     RecordedMessage, RecordingError, RecordingReader, RecordingWriter, TopicId,
 };
+use crate::tf::{TF_QOS, TfPoses, estimate_transform};
 
 /// Errors that stop a replay (bad frames do not).
 #[derive(Debug, thiserror::Error)]
@@ -74,6 +75,14 @@ pub struct EllipsoidOutput {
     /// written with [`ReplayConfig::ellipse_qos`].
     pub marker_qos: QosSpec,
     pub config: EstimatorConfig,
+    /// Camera poses from the recording's TF (`tf_topic`, `tf_static_topic`) in this frame,
+    /// instead of `pose_topic` (the node's `ellipsoid.target_frame`).
+    pub target_frame: Option<String>,
+    /// Each estimate also written on `tf_topic` as this frame (`ellipsoid.tf_frame`).
+    pub tf_frame: Option<String>,
+    /// The TF topics read (with `target_frame`) and written (with `tf_frame`).
+    pub tf_topic: String,
+    pub tf_static_topic: String,
 }
 
 impl ReplayConfig {
@@ -94,9 +103,17 @@ impl ReplayConfig {
                 pose_topic: p.ellipsoid_pose_topic.clone(),
                 marker_qos: p.marker_qos,
                 config: p.ellipsoid,
+                target_frame: non_empty(&p.ellipsoid_target_frame),
+                tf_frame: non_empty(&p.ellipsoid_tf_frame),
+                tf_topic: p.tf_topic.clone(),
+                tf_static_topic: p.tf_static_topic.clone(),
             }),
         }
     }
+}
+
+fn non_empty(s: &str) -> Option<String> {
+    (!s.is_empty()).then(|| s.to_owned())
 }
 
 impl Default for ReplayConfig {
@@ -183,18 +200,19 @@ fn decode_input(msg: &RecordedMessage, config: &ReplayConfig) -> Option<Result<I
 }
 
 /// The output topics of the ellipsoid estimate (as the node's [`crate::node`] publishers).
-#[derive(Clone, Copy)]
 struct EstimateTopics {
     estimate: TopicId,
     marker: TopicId,
     pose: TopicId,
+    /// `tf_topic` and the estimate's child frame, with `ellipsoid.tf_frame`.
+    tf: Option<(TopicId, String)>,
 }
 
 /// Triangulates if due and writes the estimate, its marker and its pose at `msg`'s times.
 fn write_estimate(
     est: &mut EllipsoidEstimator,
     writer: &mut RecordingWriter,
-    topics: Option<EstimateTopics>,
+    topics: Option<&EstimateTopics>,
     msg: &RecordedMessage,
     frame: &str,
     report: &mut ReplayReport,
@@ -210,6 +228,9 @@ fn write_estimate(
             writer.write(&topics.estimate, log, publish, &m)?;
             writer.write(&topics.marker, log, publish, &estimate_marker(&m))?;
             writer.write(&topics.pose, log, publish, &estimate_pose_message(&e, &m))?;
+            if let Some((tf, child)) = &topics.tf {
+                writer.write(tf, log, publish, &estimate_transform(&m, child))?;
+            }
             report.ellipsoids += 1;
         }
         Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
@@ -249,13 +270,61 @@ pub fn replay(
             marker: writer.add_topic::<Marker>(&e.marker_topic, &e.marker_qos)?,
             pose: writer
                 .add_topic::<PoseWithCovarianceStamped>(&e.pose_topic, &config.ellipse_qos)?,
+            tf: match &e.tf_frame {
+                Some(frame) => Some((
+                    writer.add_topic::<TFMessage>(&e.tf_topic, &TF_QOS)?,
+                    frame.clone(),
+                )),
+                None => None,
+            },
         }),
         None => None,
     };
-    let mut pose_frame = String::from("target");
+    let ellipsoid_topics = ellipsoid_topics.as_ref();
+    // Camera poses from TF, when asked for: the same pairing as the node's.
+    let mut tf_poses = config.ellipsoid.as_ref().and_then(|e| {
+        let poses = TfPoses::new(e.target_frame.as_deref()?, e.config.pose_history_ns);
+        Some(poses.ignoring_child(e.tf_frame.as_deref().unwrap_or("")))
+    });
+    let tf_topics = config
+        .ellipsoid
+        .as_ref()
+        .map(|e| (e.tf_topic.as_str(), e.tf_static_topic.as_str()));
+    let mut pose_frame = tf_poses
+        .as_ref()
+        .map_or_else(|| String::from("target"), |t| t.target_frame().to_owned());
     for msg in reader {
         let msg = msg?;
         if let Some(est) = estimator.as_mut() {
+            if let (Some(tf), Some((tf_topic, tf_static_topic))) = (tf_poses.as_mut(), tf_topics)
+                && (msg.topic == tf_topic || msg.topic == tf_static_topic)
+            {
+                match msg.decode::<TFMessage>() {
+                    Ok(m) => {
+                        for e in tf.add(&m, msg.topic == tf_static_topic) {
+                            report
+                                .ellipsoid_failures
+                                .push((Time::from_nanos(msg.log_time), e.to_string()));
+                        }
+                    }
+                    Err(e) => report.ellipsoid_failures.push((
+                        Time::from_nanos(msg.log_time),
+                        format!("{}: {e}", msg.topic),
+                    )),
+                }
+                for (stamp, pose) in tf.resolve() {
+                    est.add_pose(stamp, pose);
+                }
+                write_estimate(
+                    est,
+                    &mut writer,
+                    ellipsoid_topics,
+                    &msg,
+                    &pose_frame,
+                    &mut report,
+                )?;
+                continue;
+            }
             let mut added = false;
             if msg.topic == config.camera_info_topic {
                 match msg
@@ -270,7 +339,7 @@ pub fn replay(
                 }
                 continue;
             }
-            if msg.topic == config.pose_topic {
+            if msg.topic == config.pose_topic && tf_poses.is_none() {
                 match msg
                     .decode::<PoseStamped>()
                     .map_err(|e| e.to_string())
@@ -332,6 +401,12 @@ pub fn replay(
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());
                 if let Some(est) = estimator.as_mut() {
+                    if let Some(tf) = tf_poses.as_mut() {
+                        tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
+                        for (stamp, pose) in tf.resolve() {
+                            est.add_pose(stamp, pose);
+                        }
+                    }
                     est.add_ellipse(
                         stamp.to_nanos(),
                         frame.gaussian,

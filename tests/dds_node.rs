@@ -958,6 +958,201 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
     drop(child);
 }
 
+/// The camera poses from TF: the node takes a latched `/tf_static` mount published before it
+/// started (transient local, as tf2_ros's static broadcaster), composes it with the body's
+/// pose on `/tf`, waits for transforms that come after their image, and publishes the same
+/// estimates as the replay of the same messages, in the target frame, and each as the
+/// `ellipsoid.tf_frame` frame on `/tf`.
+#[test]
+#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
+fn node_takes_camera_poses_from_tf() {
+    use gaussloc::msgs::TFMessage;
+    use gaussloc::tf::TF_QOS;
+    if !dds_allowed() {
+        return;
+    }
+    const DOMAIN: u16 = 90;
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let model = root.join("models/gaussloc.onnx");
+    let dir = tempfile::tempdir().unwrap();
+    let (input, output) = (dir.path().join("in.mcap"), dir.path().join("out.mcap"));
+    let target = common::with_tf_poses(&input, 40);
+    let mut params = gaussloc::params::NodeParams::default();
+    params.ellipsoid.min_interval_ns = 0;
+    params.ellipsoid_target_frame = target.clone();
+    params.ellipsoid_tf_frame = "gaussloc_target".into();
+    let mut p = gaussloc::pipeline::Pipeline::new(
+        gaussloc::inference::Model::load(
+            &model,
+            &gaussloc::inference::InferenceOptions {
+                threads: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap(),
+        gaussloc::pipeline::PipelineOptions::default(),
+    );
+    let report = replay(
+        &input,
+        &output,
+        &mut p,
+        &ReplayConfig::from_params(&params),
+        |_| {},
+    )
+    .unwrap();
+    let expected: Vec<EllipsoidEstimate> = messages_on(&output, "/gaussloc/ellipsoid");
+    assert!(
+        expected.len() >= 3,
+        "the replay made {} estimates ({:?})",
+        expected.len(),
+        report.ellipsoid_failures
+    );
+    let messages: Vec<_> = RecordingReader::open(&input)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+
+    let mut peer = Peer::new(DOMAIN, "dds_tf_peer");
+    let reliable = qos_profile(&QosSpec::reliable(10));
+    let t_img = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
+    let t_info = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
+    let t_tf = peer.topic("/tf", "tf2_msgs", "TFMessage");
+    let t_static = peer.topic("/tf_static", "tf2_msgs", "TFMessage");
+    let t_ell = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+    let t_est = peer.topic("/gaussloc/ellipsoid", "gaussloc_msgs", "EllipsoidEstimate");
+    let node = &mut peer.node;
+    // The mount, latched before the node exists (a static broadcaster keeps its last message).
+    let static_pub = node
+        .create_publisher::<TFMessage>(
+            &t_static,
+            Some(qos_profile(
+                &QosSpec::reliable(1).with_durability(gaussloc::qos::Durability::TransientLocal),
+            )),
+        )
+        .unwrap();
+    let mount = messages.iter().find(|m| m.topic == "/tf_static").unwrap();
+    static_pub
+        .publish(mount.decode::<TFMessage>().unwrap())
+        .unwrap();
+    let tf_pub = node
+        .create_publisher::<TFMessage>(&t_tf, Some(qos_profile(&TF_QOS)))
+        .unwrap();
+    let tf_sub = node
+        .create_subscription::<TFMessage>(&t_tf, Some(qos_profile(&TF_QOS)))
+        .unwrap();
+    let image_pub = node
+        .create_publisher::<Image>(&t_img, Some(reliable.clone()))
+        .unwrap();
+    let info_pub = node
+        .create_publisher::<CameraInfo>(&t_info, Some(reliable.clone()))
+        .unwrap();
+    let ellipse_sub = node
+        .create_subscription::<GaussianEllipse>(&t_ell, Some(qos_profile(&QosSpec::reliable(100))))
+        .unwrap();
+    let estimate_sub = node
+        .create_subscription::<EllipsoidEstimate>(
+            &t_est,
+            Some(qos_profile(&QosSpec::reliable(100))),
+        )
+        .unwrap();
+    let mut child = start_node(
+        DOMAIN,
+        "gaussloc_dds_tf_test",
+        &model,
+        &[
+            "-p",
+            "camera_info_qos.reliability:=reliable",
+            "-p",
+            "camera_info_qos.depth:=10",
+            "-p",
+            "ellipse_qos.depth:=100",
+            "-p",
+            "ellipsoid.rate:=0.0",
+            "-p",
+            &format!("ellipsoid.target_frame:={target}"),
+            "-p",
+            "ellipsoid.tf_frame:=gaussloc_target",
+        ],
+    );
+    peer.wait_for_subscriptions(
+        &mut child,
+        &[
+            "/camera/image_raw",
+            "/camera/camera_info",
+            "/tf",
+            "/tf_static",
+        ],
+    );
+    assert_eq!(
+        peer.node.subscription_count("/camera/pose"),
+        0,
+        "with TF the pose topic is not subscribed"
+    );
+    let (mut estimates, mut frames) = (Vec::new(), Vec::new());
+    let drain = |estimates: &mut Vec<EllipsoidEstimate>, frames: &mut Vec<TFMessage>| {
+        while let Ok(Some((e, _))) = estimate_sub.take() {
+            estimates.push(e);
+        }
+        while let Ok(Some((t, _))) = tf_sub.take() {
+            if t.transforms
+                .iter()
+                .any(|t| t.child_frame_id == "gaussloc_target")
+            {
+                frames.push(t);
+            }
+        }
+    };
+    for m in &messages {
+        match m.topic.as_str() {
+            "/camera/camera_info" => info_pub.publish(m.decode::<CameraInfo>().unwrap()).unwrap(),
+            "/tf" => {
+                tf_pub.publish(m.decode::<TFMessage>().unwrap()).unwrap();
+                // Let the node take it before the next image.
+                std::thread::sleep(Duration::from_millis(100));
+            }
+            "/camera/image_raw" => {
+                std::thread::sleep(Duration::from_millis(100));
+                let frame = m.decode::<Image>().unwrap();
+                ellipse_for(&image_pub, &ellipse_sub, &frame, Duration::from_secs(2));
+            }
+            _ => {}
+        }
+        drain(&mut estimates, &mut frames);
+    }
+    let t0 = Instant::now();
+    while (estimates.len() < expected.len() || frames.len() < expected.len())
+        && t0.elapsed() < Duration::from_secs(10)
+    {
+        std::thread::sleep(Duration::from_millis(50));
+        drain(&mut estimates, &mut frames);
+    }
+    assert_eq!(
+        estimates.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        expected.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        "estimate stamps differ from the replay's"
+    );
+    for (got, want) in estimates.iter().zip(&expected) {
+        assert_eq!(got.header.frame_id, target);
+        assert_eq!(
+            encode(got),
+            encode(want),
+            "DDS and replay estimates differ at {:?}",
+            got.header.stamp
+        );
+    }
+    assert_eq!(frames.len(), estimates.len());
+    for (tf, e) in frames.iter().zip(&estimates) {
+        let t = &tf.transforms[0];
+        assert_eq!(
+            (t.header.frame_id.as_str(), t.header.stamp),
+            (target.as_str(), e.header.stamp)
+        );
+        assert_eq!(t.transform.rotation, e.pose.orientation);
+        assert_eq!(t.transform.translation.z, e.pose.position.z);
+    }
+    drop(child);
+}
+
 /// `ros2 lifecycle set NODE LABEL` through one `lifecycle_msgs/srv/ChangeState` client, kept
 /// for the whole test. A request is a transition, so it is sent once; the client is first
 /// warmed up (see [`Peer::call`]) with a request the state machine refuses and that changes

@@ -198,6 +198,21 @@ fn activate() -> Transition {
     }
 }
 
+fn transform() -> Transform {
+    Transform {
+        translation: Vector3::new(0.5, -1.25, 10.0),
+        rotation: Quaternion::new(0.5, -0.5, 0.5, 0.5),
+    }
+}
+
+fn transform_stamped() -> TransformStamped {
+    TransformStamped {
+        header: header("target"),
+        child_frame_id: "camera_optical".into(),
+        transform: transform(),
+    }
+}
+
 /// Runs `$check::<T>(instance)` for one instance of every message type.
 macro_rules! for_every_type {
     ($check:ident) => {{
@@ -250,6 +265,21 @@ macro_rules! for_every_type {
             active: true,
             heartbeat_timeout: 4.0,
             heartbeat_period: 0.1,
+        });
+        $check(&transform());
+        $check(&transform_stamped());
+        $check(&TFMessage {
+            transforms: vec![
+                transform_stamped(),
+                TransformStamped {
+                    header: header("chaser"),
+                    child_frame_id: "camera".into(),
+                    transform: Transform {
+                        translation: Vector3::new(0.1, 0.2, 0.3),
+                        rotation: Quaternion::IDENTITY,
+                    },
+                },
+            ],
         });
         $check(&TransitionEvent {
             timestamp: 1_765_432_100_123_456_789,

@@ -224,3 +224,166 @@ fn replay_undistorts_through_the_camera_info_lens() {
         "{failures:?}"
     );
 }
+
+/// `input`'s camera poses as TF gives them: each image followed by the `/camera/pose` that
+/// the whole TF tree (`/tf`, `/tf_static`) gives for its `frame_id` in `target` at its stamp,
+/// the TF topics left out. Returns the poses (stamp, pose) written.
+fn poses_from_tf(input: &Path, target: &str, out: &Path) -> Vec<(u64, gaussloc::msgs::Pose)> {
+    use gaussloc::msgs::{Header, Image, PoseStamped, TFMessage};
+    use gaussloc::recording::RecordingWriter;
+    let messages: Vec<_> = RecordingReader::open(input)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    // All of the recording's history (it is longer than tf2's 10 s cache).
+    let mut tf = gaussloc::tf::TfBuffer::new(u64::MAX / 2);
+    for m in &messages {
+        if m.topic == "/tf" || m.topic == "/tf_static" {
+            let t: TFMessage = m.decode().unwrap();
+            assert!(tf.add(&t, m.topic == "/tf_static").is_empty());
+        }
+    }
+    let mut w = RecordingWriter::create(out).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    let pose_topic = w
+        .add_topic::<PoseStamped>("/camera/pose", &gaussloc::qos::QosSpec::reliable(10))
+        .unwrap();
+    let mut poses = Vec::new();
+    for m in messages.iter().filter(|m| !m.topic.starts_with("/tf")) {
+        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
+            let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
+                .unwrap()
+                .full_definition();
+            w.add_topic_raw(
+                &m.topic,
+                &m.schema_name,
+                &def,
+                &gaussloc::qos::QosSpec::reliable(10),
+            )
+            .unwrap()
+        });
+        w.write_raw(&t, m.log_time, m.publish_time, &m.data)
+            .unwrap();
+        if m.topic == "/camera/image_raw" {
+            let header = m.decode::<Image>().unwrap().header;
+            let stamp = header.stamp.to_nanos();
+            let Ok(t) = tf.lookup(target, &header.frame_id, stamp) else {
+                continue;
+            };
+            let pose = gaussloc::msgs::Pose {
+                position: gaussloc::msgs::Point::new(
+                    t.translation.x,
+                    t.translation.y,
+                    t.translation.z,
+                ),
+                orientation: t.rotation,
+            };
+            let msg = PoseStamped {
+                header: Header::new(header.stamp, target),
+                pose,
+            };
+            w.write(&pose_topic, m.log_time, m.publish_time, &msg)
+                .unwrap();
+            poses.push((stamp, pose));
+        }
+    }
+    w.finish().unwrap();
+    poses
+}
+
+/// With `ellipsoid.target_frame`, the replay takes the camera poses from the recording's TF
+/// (a static mount and a moving body, composed, and waited for as each comes after its image)
+/// and gets exactly the estimates that the same poses on `/camera/pose` give;
+/// `ellipsoid.tf_frame` writes each estimate on `/tf`.
+#[test]
+fn replay_takes_camera_poses_from_tf() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut params = NodeParams::default();
+    params.ellipsoid.min_interval_ns = 0;
+    let tf_input = dir.path().join("tf.mcap");
+    let target = common::with_tf_poses(&tf_input, 40);
+
+    // The TF tree gives back the recording's own camera poses (to rounding): the mount and the
+    // body compose into the camera, in the `/camera/pose` convention.
+    let plain = dir.path().join("plain.mcap");
+    let from_tree = poses_from_tf(&tf_input, &target, &plain);
+    assert_eq!(from_tree.len(), 40);
+    let recorded: std::collections::BTreeMap<u64, gaussloc::msgs::Pose> = RecordingReader::open(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap"),
+    )
+    .unwrap()
+    .map(|m| m.unwrap())
+    .filter(|m| m.topic == "/camera/pose")
+    .map(|m| {
+        let p: gaussloc::msgs::PoseStamped = m.decode().unwrap();
+        (p.header.stamp.to_nanos(), p.pose)
+    })
+    .collect();
+    for (stamp, p) in &from_tree {
+        let r = recorded[stamp];
+        let (a, b) = (p.position, r.position);
+        let d = ((a.x - b.x).powi(2) + (a.y - b.y).powi(2) + (a.z - b.z).powi(2)).sqrt();
+        let (qa, qb) = (p.orientation, r.orientation);
+        let dot = (qa.x * qb.x + qa.y * qb.y + qa.z * qb.z + qa.w * qb.w).abs();
+        assert!(
+            d < 1e-12 && (1.0 - dot) < 1e-12,
+            "pose at {stamp}: {p:?} vs {r:?}"
+        );
+    }
+
+    // The same poses through `/camera/pose`: the same estimates, to the byte.
+    let (reference, _) = estimates_of(&plain, &params, &dir.path().join("a.mcap"));
+    assert!(reference.len() >= 8, "{}", reference.len());
+    params.ellipsoid_target_frame = target.clone();
+    params.ellipsoid_tf_frame = "gaussloc_target".into();
+    let out = dir.path().join("b.mcap");
+    let (from_tf, failures) = estimates_of(&tf_input, &params, &out);
+    assert_eq!(from_tf.len(), reference.len(), "{failures:?}");
+    assert!(
+        from_tf == reference,
+        "the estimates from TF differ from those from the pose topic"
+    );
+    // Each estimate is on /tf too, as `gaussloc_target` in the target frame.
+    let mut transforms = Vec::new();
+    let mut estimates = Vec::new();
+    for m in RecordingReader::open(&out).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/tf" => transforms.push(m.decode::<gaussloc::msgs::TFMessage>().unwrap()),
+            "/gaussloc/ellipsoid" => estimates.push(m.decode::<EllipsoidEstimate>().unwrap()),
+            _ => {}
+        }
+    }
+    assert_eq!(transforms.len(), estimates.len());
+    for (t, e) in transforms.iter().zip(&estimates) {
+        let t = &t.transforms[0];
+        assert_eq!(t.header.frame_id, target);
+        assert_eq!(t.child_frame_id, "gaussloc_target");
+        assert_eq!(t.header.stamp, e.header.stamp);
+        assert_eq!(t.transform.translation.x, e.pose.position.x);
+        assert_eq!(t.transform.rotation, e.pose.orientation);
+    }
+    // The same replay twice: the same bytes (the same file name, which the metadata holds).
+    let again = dir.path().join("again");
+    std::fs::create_dir(&again).unwrap();
+    estimates_of(&tf_input, &params, &again.join("b.mcap"));
+    assert!(
+        std::fs::read(&out).unwrap() == std::fs::read(again.join("b.mcap")).unwrap(),
+        "two replays of the same recording differ"
+    );
+
+    // A target frame the TF tree does not have: no estimate, and the lookups' errors do not
+    // stop the replay (its ellipses are all written).
+    params.ellipsoid_target_frame = "elsewhere".into();
+    let lost = dir.path().join("d.mcap");
+    let (none, _) = estimates_of(&tf_input, &params, &lost);
+    assert!(none.is_empty());
+    let ellipses = RecordingReader::open(&lost)
+        .unwrap()
+        .filter(|m| m.as_ref().unwrap().topic == "/gaussloc/ellipse")
+        .count();
+    assert_eq!(ellipses, 40);
+}

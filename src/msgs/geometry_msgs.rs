@@ -1,5 +1,6 @@
 //! `geometry_msgs`: [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`],
-//! [`PoseWithCovariance`], [`PoseWithCovarianceStamped`] and [`Vector3`].
+//! [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`], [`Transform`] and
+//! [`TransformStamped`].
 
 use serde::{Deserialize, Serialize};
 use serde_big_array::BigArray;
@@ -180,3 +181,40 @@ impl Vector3 {
         Self { x, y, z }
     }
 }
+
+/// `geometry_msgs/msg/Transform`: a rigid transform, the child frame's origin (`translation`)
+/// and axes (`rotation`) in the parent frame: it maps child coordinates into the parent's.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Transform {
+    /// The child frame's origin in the parent frame, m.
+    pub translation: Vector3,
+    /// The child frame's orientation in the parent frame (child → parent).
+    pub rotation: Quaternion,
+}
+
+ros_message!(
+    Transform,
+    "geometry_msgs/msg/Transform",
+    "definitions/geometry_msgs__Transform.msg",
+    [Vector3, Quaternion]
+);
+
+/// `geometry_msgs/msg/TransformStamped`: a [`Transform`] from `header.frame_id` (parent) to
+/// `child_frame_id` at `header.stamp`, the element of a TF tree.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct TransformStamped {
+    /// The parent frame and the time.
+    pub header: Header,
+    /// The child frame.
+    pub child_frame_id: String,
+    /// The child frame in the parent frame.
+    pub transform: Transform,
+}
+
+ros_message!(
+    TransformStamped,
+    "geometry_msgs/msg/TransformStamped",
+    "definitions/geometry_msgs__TransformStamped.msg",
+    [Header, Transform],
+    |m| 80 + m.header.frame_id.len() + m.child_frame_id.len()
+);

@@ -9,7 +9,8 @@
 //! | [`builtin_interfaces`] | [`Time`], [`Duration`] |
 //! | [`std_msgs`] | [`Header`], [`ColorRGBA`] |
 //! | [`sensor_msgs`] | [`Image`], [`CompressedImage`], [`CameraInfo`], [`RegionOfInterest`] |
-//! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`] |
+//! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`], [`Transform`], [`TransformStamped`] |
+//! | [`tf2_msgs`] | [`TFMessage`] (`/tf`, `/tf_static`) |
 //! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`] |
 //! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
@@ -47,6 +48,7 @@ pub mod lifecycle_msgs;
 pub mod sensor_msgs;
 pub mod std_msgs;
 pub mod std_srvs;
+pub mod tf2_msgs;
 pub mod visualization_msgs;
 
 pub use bond::Status as BondStatus;
@@ -54,7 +56,8 @@ pub use builtin_interfaces::{Duration, Time};
 pub use diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 pub use gaussloc_msgs::{EllipsoidEstimate, GaussianEllipse};
 pub use geometry_msgs::{
-    Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Vector3,
+    Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, Transform,
+    TransformStamped, Vector3,
 };
 pub use lifecycle_msgs::{
     ChangeStateRequest, ChangeStateResponse, EmptyRequest, GetAvailableStatesResponse,
@@ -64,6 +67,7 @@ pub use lifecycle_msgs::{
 pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
 pub use std_srvs::{SetBoolRequest, SetBoolResponse};
+pub use tf2_msgs::TFMessage;
 pub use visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
 
 /// The encapsulation header written by [`encode`]: representation `CDR_LE`, options 0.
@@ -302,6 +306,9 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         TransitionDescription::DESCRIPTOR,
         TransitionEvent::DESCRIPTOR,
         BondStatus::DESCRIPTOR,
+        Transform::DESCRIPTOR,
+        TransformStamped::DESCRIPTOR,
+        TFMessage::DESCRIPTOR,
     ]
 }
 

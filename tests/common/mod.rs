@@ -139,3 +139,116 @@ pub fn with_camera_info(
     }
     w.finish().unwrap();
 }
+
+/// `recordings/tumbling.mcap`'s first `images` frames with the camera poses on TF instead of `/camera/pose`:
+/// a static mount of the camera's optical frame (the images' `frame_id`) on a `chaser` body
+/// frame, and the body's pose in the target frame on `/tf`, each written after the next image
+/// (so every ellipse waits for its transform, as on a live stack). Returns the target frame.
+pub fn with_tf_poses(path: &std::path::Path, images: usize) -> String {
+    use gaussloc::msgs::{
+        Header, Image, PoseStamped, Quaternion, TFMessage, Transform, TransformStamped, Vector3,
+    };
+    use gaussloc::recording::RecordingWriter;
+    use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+    let input = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
+    let mut w = RecordingWriter::create(path).unwrap();
+    let mut topics = std::collections::BTreeMap::new();
+    let tf = w
+        .add_topic::<TFMessage>("/tf", &gaussloc::tf::TF_QOS)
+        .unwrap();
+    let tf_static = w
+        .add_topic::<TFMessage>("/tf_static", &gaussloc::tf::TF_STATIC_QOS)
+        .unwrap();
+    // The camera's optical frame on the body: ROS's optical convention (z forward, x right)
+    // from a body whose x is forward, and an offset.
+    let mount = Isometry3::from_parts(
+        Translation3::new(0.1, -0.2, 0.3),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(0.5, -0.5, 0.5, -0.5)),
+    );
+    let to_msg = |parent: &str, child: &str, stamp, iso: &Isometry3<f64>| TransformStamped {
+        header: Header {
+            stamp,
+            frame_id: parent.into(),
+        },
+        child_frame_id: child.into(),
+        transform: Transform {
+            translation: Vector3::new(iso.translation.x, iso.translation.y, iso.translation.z),
+            rotation: Quaternion::new(
+                iso.rotation.i,
+                iso.rotation.j,
+                iso.rotation.k,
+                iso.rotation.w,
+            ),
+        },
+    };
+    let (mut seen, mut camera_frame, mut target_frame) = (0, None::<String>, String::new());
+    let mut delayed: Vec<(u64, TFMessage)> = Vec::new();
+    for m in gaussloc::recording::RecordingReader::open(&input).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/camera/pose" => {
+                let p: PoseStamped = m.decode().unwrap();
+                target_frame.clone_from(&p.header.frame_id);
+                let o = p.pose.orientation;
+                let camera = Isometry3::from_parts(
+                    Translation3::new(p.pose.position.x, p.pose.position.y, p.pose.position.z),
+                    UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(o.w, o.x, o.y, o.z)),
+                );
+                let body = camera * mount.inverse();
+                delayed.push((
+                    m.log_time,
+                    TFMessage {
+                        transforms: vec![to_msg(&target_frame, "chaser", p.header.stamp, &body)],
+                    },
+                ));
+                continue;
+            }
+            "/camera/image_raw" => {
+                seen += 1;
+                if seen > images {
+                    break;
+                }
+                let frame = m.decode::<Image>().unwrap().header.frame_id;
+                if camera_frame.is_none() {
+                    let fixed = TFMessage {
+                        transforms: vec![to_msg(
+                            "chaser",
+                            &frame,
+                            gaussloc::msgs::Time::default(),
+                            &mount,
+                        )],
+                    };
+                    w.write(&tf_static, m.log_time, m.log_time, &fixed).unwrap();
+                }
+                camera_frame = Some(frame);
+            }
+            _ => {}
+        }
+        let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
+            .unwrap()
+            .full_definition();
+        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
+            w.add_topic_raw(
+                &m.topic,
+                &m.schema_name,
+                &def,
+                &gaussloc::qos::QosSpec::reliable(10),
+            )
+            .unwrap()
+        });
+        w.write_raw(&t, m.log_time, m.publish_time, &m.data)
+            .unwrap();
+        if m.topic == "/camera/image_raw" {
+            // The transforms received before this image go out after it.
+            for (_, d) in delayed.drain(..) {
+                w.write(&tf, m.log_time, m.publish_time, &d).unwrap();
+            }
+        }
+    }
+    // (A pose recorded after the last image kept.)
+    for (log_time, d) in delayed {
+        w.write(&tf, log_time, log_time, &d).unwrap();
+    }
+    w.finish().unwrap();
+    target_frame
+}

@@ -136,6 +136,19 @@ def instances(ts) -> dict[str, object]:
         header=header(""), id="gaussloc", instance_id="0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70",
         active=True, heartbeat_timeout=4.0, heartbeat_period=0.1,
     )
+    transform = T["geometry_msgs/msg/Transform"](
+        translation=T["geometry_msgs/msg/Vector3"](x=0.5, y=-1.25, z=10.0),
+        rotation=T["geometry_msgs/msg/Quaternion"](x=0.5, y=-0.5, z=0.5, w=0.5),
+    )
+    transform_stamped = T["geometry_msgs/msg/TransformStamped"](
+        header=header("target"), child_frame_id="camera_optical", transform=transform)
+    tf = T["tf2_msgs/msg/TFMessage"](transforms=[
+        transform_stamped,
+        T["geometry_msgs/msg/TransformStamped"](
+            header=header("chaser"), child_frame_id="camera", transform=T["geometry_msgs/msg/Transform"](
+                translation=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.2, z=0.3),
+                rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
+    ])
     return {
         "builtin_interfaces/msg/Time": time,
         "builtin_interfaces/msg/Duration": duration,
@@ -166,6 +179,9 @@ def instances(ts) -> dict[str, object]:
         "lifecycle_msgs/msg/TransitionDescription": description,
         "lifecycle_msgs/msg/TransitionEvent": event,
         "bond/msg/Status": bond,
+        "geometry_msgs/msg/Transform": transform,
+        "geometry_msgs/msg/TransformStamped": transform_stamped,
+        "tf2_msgs/msg/TFMessage": tf,
     }
 
 

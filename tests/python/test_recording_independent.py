@@ -26,10 +26,12 @@ TOPICS = {
     "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
     "/gaussloc/transition_event": "lifecycle_msgs/msg/TransitionEvent",
     "/bond": "bond/msg/Status",
+    "/tf": "tf2_msgs/msg/TFMessage",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
           "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
-          "/diagnostics": N, "/gaussloc/transition_event": 1, "/bond": 1}
+          "/diagnostics": N, "/gaussloc/transition_event": 1, "/bond": 1,
+          "/tf": N}
 #: Message types no topic carries (a field of a service's response only): not in the sample.
 SERVICE_ONLY = {"lifecycle_msgs/msg/TransitionDescription"}
 #: The sample's PoseWithCovarianceStamped covariance (float64[36], beyond serde's derived arrays).
@@ -124,6 +126,15 @@ def test_layout_with_python_mcap(recording):
                 assert decoded.instance_id == "0b5c2f4e-9d3a-4c1e-8f7a-2d6b1e9c4a70"
                 assert decoded.heartbeat_timeout == 4.0
                 assert abs(decoded.heartbeat_period - 0.1) < 1e-7
+            elif channel.topic == "/tf":
+                body, mount = decoded.transforms
+                assert (body.header.frame_id, body.child_frame_id) == ("world", "chaser")
+                assert body.header.stamp.sec * 10**9 + body.header.stamp.nanosec == T0 + i * 100_000_000
+                assert (body.transform.translation.x, body.transform.translation.z) == (0.0, -float(i))
+                r = body.transform.rotation
+                assert (r.x, r.y, r.z, r.w) == (0.0, 0.0, 0.6, 0.8)
+                assert (mount.header.frame_id, mount.child_frame_id) == ("chaser", "camera_optical")
+                assert mount.transform.translation.x == 0.1 and mount.transform.rotation.w == 1.0
         assert seen == COUNTS
 
 
