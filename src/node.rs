@@ -1168,18 +1168,17 @@ impl Configured {
                 for e in tf.add(&m, is_static) {
                     log_tf_refusal(node, &mut self.tf_refusal_logged, &e);
                 }
-                for (stamp, pose) in tf.resolve() {
+                let resolved = tf.resolve();
+                let newest = resolved.last().map(|&(stamp, _)| stamp);
+                for (stamp, pose) in resolved {
                     est.add_pose(stamp, pose);
-                    // As for a pose on the topic (below): the views it completes now.
-                    if self.live.enabled {
-                        publish_estimate(
-                            est,
-                            stamp,
-                            &self.pose_frame,
-                            &self.outputs.estimate,
-                            health,
-                        );
-                    }
+                }
+                // As for a pose on the topic (below): the views this message completes now, in
+                // one estimate (as the replay makes one per message).
+                if let Some(stamp) = newest
+                    && self.live.enabled
+                {
+                    publish_estimate(est, stamp, &self.pose_frame, &self.outputs.estimate, health);
                 }
             }
         }

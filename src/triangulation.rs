@@ -72,12 +72,43 @@ pub enum TriangulationError {
     SvdFailed,
     #[error("the solution is not an ellipsoid")]
     NotAnEllipsoid,
+    /// The refinement flattened the ellipsoid into a disc or a needle: its axes span more
+    /// than [`MAX_ASPECT_RATIO`] (an axis may have collapsed to 0). The views do not constrain
+    /// the shape (cameras nearly in one plane, few views); the closed form is no better there.
+    #[error(
+        "degenerate solution: semi-axes {:.3e}, {:.3e}, {:.3e} m (longest / shortest above {MAX_ASPECT_RATIO:e}); the views do not constrain the shape",
+        .semi_axes[0], .semi_axes[1], .semi_axes[2]
+    )]
+    Degenerate { semi_axes: [f64; 3] },
     #[error("the solution is not entirely in front of camera {view}")]
     NotInFront { view: usize },
     #[error("invalid options: {0}")]
     InvalidOptions(&'static str),
     #[error("invalid initial ellipsoid: {0}")]
     InvalidInitial(&'static str),
+}
+
+/// Longest over shortest semi-axis beyond which a solution is [`TriangulationError::Degenerate`]:
+/// no target's enclosing ellipsoid is 10⁴ times longer than it is thick, while an ill-posed
+/// refinement drives a log semi-axis down without bound (seen on a 10-view window of the
+/// tumbling recording, where a 10⁻¹⁶ change of the poses decided between a fit and an axis of
+/// exactly 0 m).
+pub const MAX_ASPECT_RATIO: f64 = 1e4;
+
+/// Refuses a solution that cannot be published: non-finite or non-positive (extreme input
+/// scales overflow, e.g. exp of a log semi-axis; found by a property test) or degenerate.
+fn check_usable(e: &Ellipsoid) -> Result<(), TriangulationError> {
+    let a = e.semi_axes;
+    if !(a.iter().all(|v| v.is_finite()) && e.center.iter().all(|c| c.is_finite())) {
+        return Err(TriangulationError::NotAnEllipsoid);
+    }
+    let (longest, shortest) = (a.max(), a.min());
+    if !(shortest > 0.0 && longest <= MAX_ASPECT_RATIO * shortest) {
+        return Err(TriangulationError::Degenerate {
+            semi_axes: [a[0], a[1], a[2]],
+        });
+    }
+    Ok(())
 }
 
 /// One observation: the ellipse seen in an image, as the Gaussian `N(μ, Σ)` whose 1-σ contour it
@@ -726,14 +757,9 @@ pub fn triangulate(views: &[View], options: &Options) -> Result<Estimate, Triang
     } else {
         None
     };
-    // Extreme input scales can overflow the solution (e.g. exp of a log semi-axis): a typed
-    // error, not an "ellipsoid" with infinite or zero axes (found by a property test).
-    let usable = |e: &Ellipsoid| {
-        e.semi_axes.iter().all(|a| a.is_finite() && *a > 0.0)
-            && e.center.iter().all(|c| c.is_finite())
-    };
-    if !usable(&cf.ellipsoid) || refined.as_ref().is_some_and(|r| !usable(&r.ellipsoid)) {
-        return Err(TriangulationError::NotAnEllipsoid);
+    check_usable(&cf.ellipsoid)?;
+    if let Some(r) = &refined {
+        check_usable(&r.ellipsoid)?;
     }
     Ok(Estimate {
         closed_form: cf.ellipsoid,
@@ -1624,6 +1650,45 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use nalgebra::Vector2;
+
+    /// A collapsed or needle-like solution is refused as degenerate, naming its axes; a
+    /// non-finite one is no ellipsoid; an elongated but real one (a solar array's 10:1) passes.
+    #[test]
+    fn degenerate_solutions_are_refused() {
+        let with_axes = |a: [f64; 3]| Ellipsoid {
+            semi_axes: Vector3::from(a),
+            center: nalgebra::Point3::new(0.1, 0.2, 0.3),
+            orientation: Rotation3::identity(),
+        };
+        assert_eq!(check_usable(&with_axes([2.0, 0.4, 0.2])), Ok(()));
+        assert_eq!(
+            check_usable(&with_axes([1.0, 1.0, 1.0 / MAX_ASPECT_RATIO])),
+            Ok(())
+        );
+        for a in [[1.867, 5.219, 0.0], [1.0, 2.0, 1e-200], [1e5, 1.0, 2.0]] {
+            let e = check_usable(&with_axes(a)).unwrap_err();
+            assert_eq!(e, TriangulationError::Degenerate { semi_axes: a });
+            assert!(
+                e.to_string()
+                    .contains("the views do not constrain the shape"),
+                "{e}"
+            );
+        }
+        assert!(e_msg(&check_usable(&with_axes([1.0, 2.0, 0.0]))).contains("0.000e0"));
+        for a in [[f64::INFINITY, 1.0, 1.0], [f64::NAN, 1.0, 1.0]] {
+            assert_eq!(
+                check_usable(&with_axes(a)),
+                Err(TriangulationError::NotAnEllipsoid)
+            );
+        }
+        let mut e = with_axes([1.0, 1.0, 1.0]);
+        e.center.x = f64::NAN;
+        assert_eq!(check_usable(&e), Err(TriangulationError::NotAnEllipsoid));
+    }
+
+    fn e_msg(r: &Result<(), TriangulationError>) -> String {
+        r.as_ref().unwrap_err().to_string()
+    }
 
     /// `cauchy_scale(s)² · s` is the Cauchy loss `k² ln(1 + s/k²)`; quadratic near 0 (so exact
     /// ellipses keep their exact solution), logarithmic far out; `k = 0` is least squares.

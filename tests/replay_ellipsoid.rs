@@ -244,26 +244,13 @@ fn poses_from_tf(input: &Path, target: &str, out: &Path) -> Vec<(u64, gaussloc::
         }
     }
     let mut w = RecordingWriter::create(out).unwrap();
-    let mut topics = std::collections::BTreeMap::new();
+    let mut copier = common::Copier::default();
     let pose_topic = w
         .add_topic::<PoseStamped>("/camera/pose", &gaussloc::qos::QosSpec::reliable(10))
         .unwrap();
     let mut poses = Vec::new();
     for m in messages.iter().filter(|m| !m.topic.starts_with("/tf")) {
-        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
-            let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
-                .unwrap()
-                .full_definition();
-            w.add_topic_raw(
-                &m.topic,
-                &m.schema_name,
-                &def,
-                &gaussloc::qos::QosSpec::reliable(10),
-            )
-            .unwrap()
-        });
-        w.write_raw(&t, m.log_time, m.publish_time, &m.data)
-            .unwrap();
+        copier.copy(&mut w, m);
         if m.topic == "/camera/image_raw" {
             let header = m.decode::<Image>().unwrap().header;
             let stamp = header.stamp.to_nanos();

@@ -171,6 +171,30 @@ fn cone_poses(rng: &mut Rng, target: &Ellipsoid, n: usize, half_angle_deg: f64) 
         .collect()
 }
 
+/// A disc (a target a million times wider than thick, seen from around its normal) fits the
+/// ellipses exactly, but is no ellipsoid to publish: the error says so and names the axes.
+#[test]
+fn a_flat_solution_is_degenerate() {
+    let axis = Vector3::new(0.3, -0.5, 0.8).normalize();
+    let disc = Ellipsoid::from_dimensions([2.0, 1.2, 2e-6])
+        .unwrap()
+        .with_orientation(Rotation3::rotation_between(&Vector3::z(), &axis).unwrap())
+        .unwrap();
+    let mut rng = Rng(11);
+    let poses = cone_poses(&mut rng, &disc, 8, 40.0);
+    let views = views_of(&disc, &poses, 0.0, &mut rng);
+    match triangulate(&views, &Options::default()) {
+        Err(TriangulationError::Degenerate { semi_axes }) => {
+            let (long, short) = (
+                semi_axes[0].max(semi_axes[1]).max(semi_axes[2]),
+                semi_axes[0].min(semi_axes[1]).min(semi_axes[2]),
+            );
+            assert!(long > 0.5 && short < 1e-4, "{semi_axes:?}");
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
 #[test]
 fn nearly_one_line_of_sight_is_a_small_baseline() {
     let mut rng = Rng(7);

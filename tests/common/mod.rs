@@ -106,7 +106,7 @@ pub fn with_camera_info(
     use gaussloc::recording::{RecordingReader, RecordingWriter};
     let input = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
     let mut w = RecordingWriter::create(path).unwrap();
-    let mut topics = std::collections::BTreeMap::new();
+    let mut copier = Copier::default();
     let mut seen = 0;
     for m in RecordingReader::open(&input).unwrap() {
         let m = m.unwrap();
@@ -116,25 +116,13 @@ pub fn with_camera_info(
                 break;
             }
         }
-        let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
-            .unwrap()
-            .full_definition();
-        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
-            w.add_topic_raw(
-                &m.topic,
-                &m.schema_name,
-                &def,
-                &gaussloc::qos::QosSpec::reliable(10),
-            )
-            .unwrap()
-        });
         if m.topic == "/camera/camera_info" {
+            let t = copier.topic(&mut w, &m);
             let mut info: gaussloc::msgs::CameraInfo = m.decode().unwrap();
             edit(&mut info);
             w.write(&t, m.log_time, m.publish_time, &info).unwrap();
         } else {
-            w.write_raw(&t, m.log_time, m.publish_time, &m.data)
-                .unwrap();
+            copier.copy(&mut w, &m);
         }
     }
     w.finish().unwrap();
@@ -152,7 +140,7 @@ pub fn with_tf_poses(path: &std::path::Path, images: usize) -> String {
     use nalgebra::{Isometry3, Translation3, UnitQuaternion};
     let input = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
     let mut w = RecordingWriter::create(path).unwrap();
-    let mut topics = std::collections::BTreeMap::new();
+    let mut copier = Copier::default();
     let tf = w
         .add_topic::<TFMessage>("/tf", &gaussloc::tf::TF_QOS)
         .unwrap();
@@ -224,20 +212,7 @@ pub fn with_tf_poses(path: &std::path::Path, images: usize) -> String {
             }
             _ => {}
         }
-        let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
-            .unwrap()
-            .full_definition();
-        let t = *topics.entry(m.topic.clone()).or_insert_with(|| {
-            w.add_topic_raw(
-                &m.topic,
-                &m.schema_name,
-                &def,
-                &gaussloc::qos::QosSpec::reliable(10),
-            )
-            .unwrap()
-        });
-        w.write_raw(&t, m.log_time, m.publish_time, &m.data)
-            .unwrap();
+        copier.copy(&mut w, &m);
         if m.topic == "/camera/image_raw" {
             // The transforms received before this image go out after it.
             for (_, d) in delayed.drain(..) {
@@ -251,4 +226,44 @@ pub fn with_tf_poses(path: &std::path::Path, images: usize) -> String {
     }
     w.finish().unwrap();
     target_frame
+}
+
+/// Copies recorded messages into another recording, each topic added (with its recorded schema
+/// and a reliable QoS) the first time it is seen.
+#[derive(Default)]
+pub struct Copier {
+    topics: std::collections::BTreeMap<String, gaussloc::recording::TopicId>,
+}
+
+impl Copier {
+    /// `m`'s topic in `w`.
+    pub fn topic(
+        &mut self,
+        w: &mut gaussloc::recording::RecordingWriter,
+        m: &gaussloc::recording::RecordedMessage,
+    ) -> gaussloc::recording::TopicId {
+        *self.topics.entry(m.topic.clone()).or_insert_with(|| {
+            let def = gaussloc::msgs::descriptor_by_name(&m.schema_name)
+                .unwrap()
+                .full_definition();
+            w.add_topic_raw(
+                &m.topic,
+                &m.schema_name,
+                &def,
+                &gaussloc::qos::QosSpec::reliable(10),
+            )
+            .unwrap()
+        })
+    }
+
+    /// Writes `m` as it was recorded.
+    pub fn copy(
+        &mut self,
+        w: &mut gaussloc::recording::RecordingWriter,
+        m: &gaussloc::recording::RecordedMessage,
+    ) {
+        let t = self.topic(w, m);
+        w.write_raw(&t, m.log_time, m.publish_time, &m.data)
+            .unwrap();
+    }
 }
