@@ -875,7 +875,31 @@ impl NodeParams {
     pub fn from_file(path: &Path) -> Result<Self, ParamsError> {
         let mut p = Self::default();
         p.apply_file(path, "/gaussloc")?;
+        p.check()?;
         Ok(p)
+    }
+
+    /// What no single parameter's check can see: the estimate's TF frame must not be the
+    /// target frame it is published in (a frame cannot be its own parent: tf2 would refuse the
+    /// broadcast), and the dynamic and static TF topics must differ (their QoS do).
+    pub fn check(&self) -> Result<(), ParamsError> {
+        if !self.ellipsoid_tf_frame.is_empty()
+            && self.ellipsoid_tf_frame == self.ellipsoid_target_frame
+        {
+            return Err(ParamsError::Invalid {
+                name: "ellipsoid.tf_frame".into(),
+                value: self.ellipsoid_tf_frame.clone(),
+                reason: "it is also ellipsoid.target_frame, the frame the estimate is in".into(),
+            });
+        }
+        if self.tf_topic == self.tf_static_topic {
+            return Err(ParamsError::Invalid {
+                name: "tf_static_topic".into(),
+                value: self.tf_static_topic.clone(),
+                reason: "it is also tf_topic".into(),
+            });
+        }
+        Ok(())
     }
 
     /// Applies topic remaps (`FROM:=TO`) to the topic parameters.
@@ -1149,6 +1173,7 @@ impl RosArgs {
             p.set(name, v)?;
         }
         p.remap_topics(&self.remaps);
+        p.check()?;
         Ok((p, names))
     }
 }
@@ -1254,6 +1279,33 @@ mod tests {
         ] {
             assert!(!is_runtime_parameter(name), "{name}");
         }
+        assert!(p.check().is_ok());
+        // The estimate's frame cannot be the frame it is in, nor /tf the static topic.
+        let mut same = p.clone();
+        same.ellipsoid_tf_frame = "target".into();
+        let e = same.check().unwrap_err().to_string();
+        assert!(
+            e.contains("ellipsoid.tf_frame") && e.contains("target_frame"),
+            "{e}"
+        );
+        let ros = RosArgs::parse(&args(&[
+            "--ros-args",
+            "-p",
+            "ellipsoid.target_frame:=target",
+            "-p",
+            "ellipsoid.tf_frame:=/target",
+        ]))
+        .unwrap();
+        assert!(ros.resolve("gaussloc").is_err());
+        let mut topics = p.clone();
+        topics.remap_topics(&[("/tf_static".into(), "/tf".into())]);
+        assert!(
+            topics
+                .check()
+                .unwrap_err()
+                .to_string()
+                .contains("tf_static_topic")
+        );
         let listed = p.to_parameters();
         assert!(listed.contains(&(
             "ellipsoid.target_frame".to_string(),
