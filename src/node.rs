@@ -430,6 +430,16 @@ fn publish_estimate(
 /// and why, not the stamp): a broadcaster that keeps sending a bad transform is reported once
 /// to `/rosout`, and at debug level each time.
 fn log_tf_refusal(node: &Node, logged: &mut Option<String>, e: &TfError) {
+    if is_new_refusal(logged, e) {
+        rosout!(*node, LogLevel::Warn, "{e}");
+    } else {
+        tracing::debug!("{e}");
+    }
+}
+
+/// Whether `e` differs from the refusal last logged (by frames and reason, not by stamp); if
+/// so it becomes the last one.
+fn is_new_refusal(logged: &mut Option<String>, e: &TfError) -> bool {
     let key = match e {
         TfError::Refused {
             parent,
@@ -440,11 +450,10 @@ fn log_tf_refusal(node: &Node, logged: &mut Option<String>, e: &TfError) {
         TfError::Lookup { .. } => e.to_string(),
     };
     if logged.as_deref() == Some(key.as_str()) {
-        tracing::debug!("{e}");
-        return;
+        return false;
     }
-    rosout!(*node, LogLevel::Warn, "{e}");
     *logged = Some(key);
+    true
 }
 
 /// The wall-clock time, nanoseconds since the Unix epoch (0 before it): the stamp of what is
@@ -1168,14 +1177,9 @@ impl Configured {
                 for e in tf.add(&m, is_static) {
                     log_tf_refusal(node, &mut self.tf_refusal_logged, &e);
                 }
-                let resolved = tf.resolve();
-                let newest = resolved.last().map(|&(stamp, _)| stamp);
-                for (stamp, pose) in resolved {
-                    est.add_pose(stamp, pose);
-                }
                 // As for a pose on the topic (below): the views this message completes now, in
                 // one estimate (as the replay makes one per message).
-                if let Some(stamp) = newest
+                if let Some(stamp) = tf.resolve_into(est)
                     && self.live.enabled
                 {
                     publish_estimate(est, stamp, &self.pose_frame, &self.outputs.estimate, health);
@@ -1282,9 +1286,7 @@ impl Configured {
             // With TF: the camera's pose at this image's stamp, now or when its transforms come.
             if let Some(tf) = self.tf_poses.as_mut() {
                 tf.request(stamp, &frame.ellipse.header.frame_id);
-                for (stamp, pose) in tf.resolve() {
-                    est.add_pose(stamp, pose);
-                }
+                tf.resolve_into(est);
             }
             est.add_ellipse(
                 stamp,
@@ -1758,6 +1760,39 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A broadcaster that keeps sending the same bad transform is logged once, whatever the
+    /// stamps; another reason, or another edge, is logged again.
+    #[test]
+    fn each_tf_refusal_is_logged_once() {
+        let refused = |child: &str, sec, reason: &str| TfError::Refused {
+            parent: "target".into(),
+            child: child.into(),
+            stamp: Time::new(sec, 0),
+            reason: reason.into(),
+        };
+        let mut logged = None;
+        assert!(is_new_refusal(
+            &mut logged,
+            &refused("chaser", 1, "invalid quaternion")
+        ));
+        assert!(!is_new_refusal(
+            &mut logged,
+            &refused("chaser", 2, "invalid quaternion")
+        ));
+        assert!(is_new_refusal(
+            &mut logged,
+            &refused("chaser", 3, "empty frame id")
+        ));
+        assert!(is_new_refusal(
+            &mut logged,
+            &refused("mount", 3, "empty frame id")
+        ));
+        assert!(is_new_refusal(
+            &mut logged,
+            &refused("chaser", 4, "invalid quaternion")
+        ));
+    }
 
     #[test]
     fn environment() {

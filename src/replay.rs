@@ -281,27 +281,27 @@ pub fn replay(
         None => None,
     };
     let ellipsoid_topics = ellipsoid_topics.as_ref();
-    // Camera poses from TF, when asked for: the same pairing as the node's.
-    let mut tf_poses = config.ellipsoid.as_ref().and_then(|e| {
-        let poses = TfPoses::new(e.target_frame.as_deref()?, e.config.pose_history_ns);
-        Some(poses.ignoring_child(e.tf_frame.as_deref().unwrap_or("")))
+    // Camera poses from TF, when asked for (the same pairing as the node's), with the topics
+    // they are read from.
+    let mut tf_input = config.ellipsoid.as_ref().and_then(|e| {
+        let poses = TfPoses::new(e.target_frame.as_deref()?, e.config.pose_history_ns)
+            .ignoring_child(e.tf_frame.as_deref().unwrap_or(""));
+        Some((poses, e.tf_topic.as_str(), e.tf_static_topic.as_str()))
     });
-    let tf_topics = config
-        .ellipsoid
-        .as_ref()
-        .map(|e| (e.tf_topic.as_str(), e.tf_static_topic.as_str()));
-    let mut pose_frame = tf_poses
-        .as_ref()
-        .map_or_else(|| String::from("target"), |t| t.target_frame().to_owned());
+    let mut pose_frame = tf_input.as_ref().map_or_else(
+        || String::from("target"),
+        |(t, _, _)| t.target_frame().to_owned(),
+    );
     for msg in reader {
         let msg = msg?;
         if let Some(est) = estimator.as_mut() {
-            if let (Some(tf), Some((tf_topic, tf_static_topic))) = (tf_poses.as_mut(), tf_topics)
-                && (msg.topic == tf_topic || msg.topic == tf_static_topic)
+            let mut added = false;
+            if let Some((tf, tf_topic, tf_static_topic)) = tf_input.as_mut()
+                && (msg.topic == *tf_topic || msg.topic == *tf_static_topic)
             {
                 match msg.decode::<TFMessage>() {
                     Ok(m) => {
-                        for e in tf.add(&m, msg.topic == tf_static_topic) {
+                        for e in tf.add(&m, msg.topic == *tf_static_topic) {
                             report
                                 .ellipsoid_failures
                                 .push((Time::from_nanos(msg.log_time), e.to_string()));
@@ -312,21 +312,8 @@ pub fn replay(
                         format!("{}: {e}", msg.topic),
                     )),
                 }
-                for (stamp, pose) in tf.resolve() {
-                    est.add_pose(stamp, pose);
-                }
-                write_estimate(
-                    est,
-                    &mut writer,
-                    ellipsoid_topics,
-                    &msg,
-                    &pose_frame,
-                    &mut report,
-                )?;
-                continue;
-            }
-            let mut added = false;
-            if msg.topic == config.camera_info_topic {
+                added = tf.resolve_into(est).is_some();
+            } else if msg.topic == config.camera_info_topic {
                 match msg
                     .decode::<CameraInfo>()
                     .map_err(|e| e.to_string())
@@ -338,8 +325,7 @@ pub fn replay(
                         .push((Time::from_nanos(msg.log_time), e)),
                 }
                 continue;
-            }
-            if msg.topic == config.pose_topic && tf_poses.is_none() {
+            } else if msg.topic == config.pose_topic && tf_input.is_none() {
                 match msg
                     .decode::<PoseStamped>()
                     .map_err(|e| e.to_string())
@@ -401,11 +387,9 @@ pub fn replay(
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());
                 if let Some(est) = estimator.as_mut() {
-                    if let Some(tf) = tf_poses.as_mut() {
+                    if let Some((tf, _, _)) = tf_input.as_mut() {
                         tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
-                        for (stamp, pose) in tf.resolve() {
-                            est.add_pose(stamp, pose);
-                        }
+                        tf.resolve_into(est);
                     }
                     est.add_ellipse(
                         stamp.to_nanos(),

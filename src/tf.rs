@@ -36,7 +36,6 @@
 
 use std::collections::BTreeMap;
 
-use nalgebra::Vector3;
 use transforms::Registry;
 use transforms::errors::RegistryError;
 use transforms::geometry::{
@@ -45,7 +44,7 @@ use transforms::geometry::{
 use transforms::time::{Stamp, Timestamp};
 
 use crate::camera::Pose;
-use crate::estimator::pose_from_camera_in_target;
+use crate::estimator::{EllipsoidEstimator, pose_from_camera_in_target};
 use crate::msgs::{self, EllipsoidEstimate, Header, TFMessage, Time, TransformStamped};
 use crate::qos::{Durability, QosSpec};
 
@@ -240,7 +239,6 @@ pub struct TfPoses {
     wait_ns: u64,
     waiting: BTreeMap<u64, String>,
     last_error: Option<TfError>,
-    resolved: u64,
 }
 
 impl TfPoses {
@@ -254,7 +252,6 @@ impl TfPoses {
             wait_ns,
             waiting: BTreeMap::new(),
             last_error: None,
-            resolved: 0,
         }
     }
 
@@ -326,18 +323,23 @@ impl TfPoses {
         for stamp in done {
             self.waiting.remove(&stamp);
         }
-        self.resolved += out.len() as u64;
         out
+    }
+
+    /// [`TfPoses::resolve`] into the estimator (each pose at its ellipse's stamp); returns the
+    /// newest stamp given a pose, if any (the time to triangulate at).
+    pub fn resolve_into(&mut self, estimator: &mut EllipsoidEstimator) -> Option<u64> {
+        let resolved = self.resolve();
+        let newest = resolved.last().map(|&(stamp, _)| stamp);
+        for (stamp, pose) in resolved {
+            estimator.add_pose(stamp, pose);
+        }
+        newest
     }
 
     /// Ellipses still waiting for their transform.
     pub fn waiting_len(&self) -> usize {
         self.waiting.len()
-    }
-
-    /// Poses found so far.
-    pub fn resolved(&self) -> u64 {
-        self.resolved
     }
 
     /// Why the last lookup failed (it may have succeeded later).
@@ -366,16 +368,11 @@ pub fn estimate_transform(estimate: &EllipsoidEstimate, child_frame: &str) -> TF
     }
 }
 
-/// The centre of a transform's child frame in its parent (a convenience for tests and tools).
-pub fn origin(t: &msgs::Transform) -> Vector3<f64> {
-    Vector3::new(t.translation.x, t.translation.y, t.translation.z)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::msgs::{Quaternion, Transform};
-    use nalgebra::{Point3, Rotation3, UnitQuaternion};
+    use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3};
 
     fn edge(
         parent: &str,
@@ -392,6 +389,11 @@ mod tests {
                 rotation: Quaternion::new(q.i, q.j, q.k, q.w),
             },
         }
+    }
+
+    /// The centre of a transform's child frame in its parent.
+    fn origin(t: &msgs::Transform) -> Vector3<f64> {
+        Vector3::new(t.translation.x, t.translation.y, t.translation.z)
     }
 
     fn msg(transforms: Vec<TransformStamped>) -> TFMessage {
@@ -700,7 +702,7 @@ mod tests {
         assert_eq!(out[0].0, 10 * S + S / 2);
         // The camera at z = −19 + 0.5 in the target frame: X_cam = X − c.
         assert!((out[0].1.translation - Vector3::new(0.0, 0.0, 18.5)).norm() < 1e-12);
-        assert_eq!((poses.waiting_len(), poses.resolved()), (0, 1));
+        assert_eq!(poses.waiting_len(), 0);
         // Requests older than the wait before the newest are given up.
         poses.request(20 * S, "camera");
         poses.request(30 * S, "camera");

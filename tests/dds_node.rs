@@ -671,6 +671,54 @@ fn recording_prefix(
     out
 }
 
+/// The replay of `input` on `model` with `config` (one inference thread), writing `output`:
+/// its ellipsoid estimates, at least 3 of them.
+fn replay_estimates(
+    model: &std::path::Path,
+    input: &std::path::Path,
+    output: &std::path::Path,
+    config: &ReplayConfig,
+) -> Vec<EllipsoidEstimate> {
+    let mut p = gaussloc::pipeline::Pipeline::new(
+        gaussloc::inference::Model::load(
+            model,
+            &gaussloc::inference::InferenceOptions {
+                threads: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap(),
+        gaussloc::pipeline::PipelineOptions::default(),
+    );
+    let report = replay(input, output, &mut p, config, |_| {}).unwrap();
+    let expected: Vec<EllipsoidEstimate> = messages_on(output, "/gaussloc/ellipsoid");
+    assert!(
+        expected.len() >= 3,
+        "the replay made {} estimates ({:?})",
+        expected.len(),
+        report.ellipsoid_failures
+    );
+    expected
+}
+
+/// The node's estimates are the replay's, in the same order, byte for byte, in `frame`.
+fn assert_same_estimates(got: &[EllipsoidEstimate], want: &[EllipsoidEstimate], frame: &str) {
+    assert_eq!(
+        got.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        want.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
+        "estimate stamps differ from the replay's"
+    );
+    for (got, want) in got.iter().zip(want) {
+        assert_eq!(got.header.frame_id, frame);
+        assert_eq!(
+            encode(got),
+            encode(want),
+            "DDS and replay estimates differ at {:?}",
+            got.header.stamp
+        );
+    }
+}
+
 /// The messages of `topic` in the recording at `path`, decoded.
 fn messages_on<T: gaussloc::msgs::RosMessage>(path: &std::path::Path, topic: &str) -> Vec<T> {
     RecordingReader::open(path)
@@ -733,28 +781,10 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         .unwrap();
     }
     w.finish().unwrap();
-    let mut p = gaussloc::pipeline::Pipeline::new(
-        gaussloc::inference::Model::load(
-            &model,
-            &gaussloc::inference::InferenceOptions {
-                threads: 1,
-                ..Default::default()
-            },
-        )
-        .unwrap(),
-        gaussloc::pipeline::PipelineOptions::default(),
-    );
-    let report = replay(&input, &output, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
-    let expected: Vec<EllipsoidEstimate> = messages_on(&output, "/gaussloc/ellipsoid");
+    let expected = replay_estimates(&model, &input, &output, &ReplayConfig::default());
     let expected_poses: Vec<PoseWithCovarianceStamped> =
         messages_on(&output, "/gaussloc/ellipsoid_pose");
     assert_eq!(expected_poses.len(), expected.len());
-    assert!(
-        expected.len() >= 3,
-        "the replay made {} estimates ({:?})",
-        expected.len(),
-        report.ellipsoid_failures
-    );
 
     let mut child = start_node(
         DOMAIN,
@@ -847,20 +877,7 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         std::thread::sleep(Duration::from_millis(50));
         drain(&mut estimates, &mut poses);
     }
-    assert_eq!(
-        estimates.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
-        expected.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
-        "estimate stamps differ from the replay's"
-    );
-    for (got, want) in estimates.iter().zip(&expected) {
-        assert_eq!(got.header.frame_id, "target");
-        assert_eq!(
-            encode(got),
-            encode(want),
-            "DDS and replay estimates differ at {:?}",
-            got.header.stamp
-        );
-    }
+    assert_same_estimates(&estimates, &expected, "target");
     assert_eq!(poses.len(), expected_poses.len());
     for (got, want) in poses.iter().zip(&expected_poses) {
         assert_eq!(
@@ -981,32 +998,7 @@ fn node_takes_camera_poses_from_tf() {
     params.ellipsoid.min_interval_ns = 0;
     params.ellipsoid_target_frame = target.clone();
     params.ellipsoid_tf_frame = "gaussloc_target".into();
-    let mut p = gaussloc::pipeline::Pipeline::new(
-        gaussloc::inference::Model::load(
-            &model,
-            &gaussloc::inference::InferenceOptions {
-                threads: 1,
-                ..Default::default()
-            },
-        )
-        .unwrap(),
-        gaussloc::pipeline::PipelineOptions::default(),
-    );
-    let report = replay(
-        &input,
-        &output,
-        &mut p,
-        &ReplayConfig::from_params(&params),
-        |_| {},
-    )
-    .unwrap();
-    let expected: Vec<EllipsoidEstimate> = messages_on(&output, "/gaussloc/ellipsoid");
-    assert!(
-        expected.len() >= 3,
-        "the replay made {} estimates ({:?})",
-        expected.len(),
-        report.ellipsoid_failures
-    );
+    let expected = replay_estimates(&model, &input, &output, &ReplayConfig::from_params(&params));
     let messages: Vec<_> = RecordingReader::open(&input)
         .unwrap()
         .map(|m| m.unwrap())
@@ -1126,20 +1118,7 @@ fn node_takes_camera_poses_from_tf() {
         std::thread::sleep(Duration::from_millis(50));
         drain(&mut estimates, &mut frames);
     }
-    assert_eq!(
-        estimates.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
-        expected.iter().map(|e| e.header.stamp).collect::<Vec<_>>(),
-        "estimate stamps differ from the replay's"
-    );
-    for (got, want) in estimates.iter().zip(&expected) {
-        assert_eq!(got.header.frame_id, target);
-        assert_eq!(
-            encode(got),
-            encode(want),
-            "DDS and replay estimates differ at {:?}",
-            got.header.stamp
-        );
-    }
+    assert_same_estimates(&estimates, &expected, &target);
     assert_eq!(frames.len(), estimates.len());
     for (tf, e) in frames.iter().zip(&estimates) {
         let t = &tf.transforms[0];

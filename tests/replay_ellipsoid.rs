@@ -362,6 +362,55 @@ fn replay_takes_camera_poses_from_tf() {
         "two replays of the same recording differ"
     );
 
+    // A refused transform and an undecodable `/tf` message halfway through: each is reported
+    // by name, and the estimates are those of the clean recording.
+    let noisy = dir.path().join("noisy.mcap");
+    {
+        use gaussloc::msgs::{Header, Quaternion, TFMessage, Time, Transform, TransformStamped};
+        let mut w = gaussloc::recording::RecordingWriter::create(&noisy).unwrap();
+        let mut copier = common::Copier::default();
+        let mut seen_tf = 0;
+        for m in RecordingReader::open(&tf_input).unwrap() {
+            let m = m.unwrap();
+            copier.copy(&mut w, &m);
+            if m.topic == "/tf" {
+                seen_tf += 1;
+                if seen_tf == 20 {
+                    let t = copier.topic(&mut w, &m);
+                    let bad = TFMessage {
+                        transforms: vec![TransformStamped {
+                            header: Header::new(Time::new(7, 0), &target),
+                            child_frame_id: "antenna".into(),
+                            transform: Transform {
+                                rotation: Quaternion::new(0.0, 0.0, 0.0, 2.0),
+                                ..Default::default()
+                            },
+                        }],
+                    };
+                    w.write(&t, m.log_time, m.publish_time, &bad).unwrap();
+                    w.write_raw(&t, m.log_time, m.publish_time, &[0, 1, 0, 0, 9])
+                        .unwrap();
+                }
+            }
+        }
+        w.finish().unwrap();
+    }
+    let (from_noisy, failures) = estimates_of(&noisy, &params, &dir.path().join("e.mcap"));
+    assert!(
+        from_noisy == from_tf,
+        "the bad TF messages changed the estimates"
+    );
+    assert!(
+        failures
+            .iter()
+            .any(|f| f.contains(&format!("{target} → antenna")) && f.contains("quaternion")),
+        "{failures:?}"
+    );
+    assert!(
+        failures.iter().any(|f| f.starts_with("/tf: ")),
+        "{failures:?}"
+    );
+
     // A target frame the TF tree does not have: no estimate, and the lookups' errors do not
     // stop the replay (its ellipses are all written).
     params.ellipsoid_target_frame = "elsewhere".into();
