@@ -12,6 +12,9 @@
 //!   cy = 23.5, QoS reliable 10;
 //! * `/gaussloc/ellipse` — `gaussloc_msgs/msg/GaussianEllipse` from mean (20 + i, 24),
 //!   covariance [16, 2, 2, 9], confidence 0.9, QoS reliable 10;
+//! * `/gaussloc/image_marker` — `visualization_msgs/msg/ImageMarker`, each ellipse as
+//!   `gaussloc::debug_image::image_marker` draws it (a 72-point POLYGON, half a pixel down and
+//!   right), QoS reliable 10;
 //! * `/gaussloc/ellipsoid` — `gaussloc_msgs/msg/EllipsoidEstimate` every 5th frame, frame `world`,
 //!   num_views i + 1, QoS reliable 1 transient local;
 //! * `/gaussloc/ellipsoid_pose` — `geometry_msgs/msg/PoseWithCovarianceStamped` with each estimate:
@@ -35,9 +38,9 @@ use gaussloc::{
     lifecycle::{State, StateMachine},
     msgs::{
         BondStatus, CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
-        GaussianEllipse, Header, Image, KeyValue, Marker, MarkerArray, Point, Pose, PoseStamped,
-        PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, TFMessage, Time, Transform,
-        TransformStamped, TransitionEvent, Vector3,
+        GaussianEllipse, Header, Image, ImageMarker, KeyValue, Marker, MarkerArray, Point, Pose,
+        PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, TFMessage, Time,
+        Transform, TransformStamped, TransitionEvent, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -52,6 +55,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let info_topic = w.add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))?;
     let ellipse_topic =
         w.add_topic::<GaussianEllipse>("/gaussloc/ellipse", &QosSpec::reliable(10))?;
+    let image_marker_topic =
+        w.add_topic::<ImageMarker>("/gaussloc/image_marker", &QosSpec::reliable(10))?;
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
     let ellipsoid_topic = w.add_topic::<EllipsoidEstimate>("/gaussloc/ellipsoid", &latched)?;
     let ellipsoid_pose_topic =
@@ -90,6 +95,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             height,
         );
         w.write(&ellipse_topic, log, publish, &ellipse)?;
+        let image_marker = gaussloc::debug_image::image_marker(&ellipse);
+        w.write(&image_marker_topic, log, publish, &image_marker)?;
         let world = Header::new(header.stamp, "world");
         if i % 5 == 0 {
             let estimate = EllipsoidEstimate {

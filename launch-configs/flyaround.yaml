@@ -11,6 +11,7 @@ gaussloc:
     ellipse_topic: "/gaussloc/ellipse"
     debug_image_topic: "/gaussloc/debug_image"
     marker_topic: "/gaussloc/marker"
+    image_marker_topic: "/gaussloc/image_marker"
     ground_truth_topic: "/gaussloc/ground_truth"
     threads: 0
     execution_provider: "cpu"

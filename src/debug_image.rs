@@ -1,8 +1,9 @@
 //! The node's debug outputs: the image with the ellipse drawn over it and the heatmap inset
-//! (`sensor_msgs/Image`, `rgb8`), and a `visualization_msgs/Marker` of the ellipse in 3-D.
+//! (`sensor_msgs/Image`, `rgb8`), the ellipse as a `visualization_msgs/ImageMarker` to draw
+//! over the camera's own image, and a `visualization_msgs/Marker` of the ellipse in 3-D.
 
 use crate::estimator::CameraModel;
-use crate::msgs::{ColorRGBA, GaussianEllipse, Image, Marker, Point, Pose, Vector3};
+use crate::msgs::{ColorRGBA, GaussianEllipse, Image, ImageMarker, Marker, Point, Pose, Vector3};
 use crate::preprocess::ImageView;
 
 /// Number of points of the drawn and marker ellipses.
@@ -87,6 +88,38 @@ fn ellipse_point(e: &GaussianEllipse, t: f64) -> (f64, f64) {
     (e.mean[0] + c * u - s * v, e.mean[1] + s * u + c * v)
 }
 
+/// The 1-σ ellipse as a closed `POLYGON` of 72 vertices, with the image's
+/// header, for a viewer to draw over the image of the same stamp (Foxglove's Image panel) — the
+/// debug image's overlay without sending the image again.
+///
+/// Viewers put the origin at the top-left *corner* of the top-left pixel (Foxglove's image
+/// annotations do), whereas [`GaussianEllipse`] puts it at that pixel's centre, so every
+/// coordinate here is the ellipse's + ½ px. Red; yellow when the ellipse is `truncated` (the
+/// views the ellipsoid estimator leaves out). `position` is the centre, `scale` the line width
+/// (2 px); it stays until the next one replaces it (`ns` `gaussloc`, `id` 0).
+pub fn image_marker(ellipse: &GaussianEllipse) -> ImageMarker {
+    let corner = |(x, y): (f64, f64)| Point::new(x + 0.5, y + 0.5, 0.0);
+    let outline_color = if ellipse.truncated {
+        ColorRGBA::new(1.0, 0.85, 0.0, 1.0)
+    } else {
+        ColorRGBA::new(1.0, 0.2, 0.2, 1.0)
+    };
+    ImageMarker {
+        header: ellipse.header.clone(),
+        ns: "gaussloc".into(),
+        id: 0,
+        r#type: ImageMarker::POLYGON,
+        action: ImageMarker::ADD,
+        position: corner((ellipse.mean[0], ellipse.mean[1])),
+        scale: 2.0,
+        outline_color,
+        points: (0..ELLIPSE_POINTS)
+            .map(|i| corner(ellipse_point(ellipse, i as f64 / ELLIPSE_POINTS as f64)))
+            .collect(),
+        ..Default::default()
+    }
+}
+
 /// A `LINE_STRIP` marker of the ellipse back-projected onto the plane `z = depth` (m) of the
 /// camera's optical frame (the image's `frame_id`), through `camera` as the ellipsoid estimator
 /// reads a `CameraInfo` ([`crate::estimator::camera_from_camera_info`]: `k` and the lens `d`,
@@ -140,6 +173,46 @@ mod tests {
     use crate::estimator::camera_from_camera_info;
     use crate::msgs::{CameraInfo, Header};
     use crate::preprocess::PixelFormat;
+
+    #[test]
+    fn image_marker_outlines_the_ellipse_in_viewer_pixels() {
+        let ellipse = |truncated| GaussianEllipse {
+            truncated,
+            ..GaussianEllipse::from_gaussian(
+                Header::new(crate::msgs::Time::new(7, 8), "camera_optical"),
+                [100.0, 60.0],
+                [90.0, 30.0, 30.0, 40.0],
+                0.9,
+                480,
+                300,
+            )
+        };
+        let e = ellipse(false);
+        let m = image_marker(&e);
+        assert_eq!(m.header, e.header);
+        assert_eq!(
+            (m.r#type, m.action, m.filled),
+            (ImageMarker::POLYGON, ImageMarker::ADD, 0)
+        );
+        assert_eq!((m.position.x, m.position.y), (100.5, 60.5));
+        assert_eq!(m.points.len(), ELLIPSE_POINTS);
+        // Every vertex lies on the 1-σ contour (p − μ)ᵀ Σ⁻¹ (p − μ) = 1, half a pixel down and
+        // right of the ellipse's own coordinates.
+        let sigma = nalgebra::Matrix2::new(90.0, 30.0, 30.0, 40.0);
+        let inv = sigma.try_inverse().unwrap();
+        for p in &m.points {
+            let d = nalgebra::Vector2::new(p.x - 0.5 - 100.0, p.y - 0.5 - 60.0);
+            assert!(((d.transpose() * inv * d)[0] - 1.0).abs() < 1e-9, "{p:?}");
+            assert_eq!(p.z, 0.0);
+        }
+        // The vertices go once round, evenly: no duplicate closing point (POLYGON closes).
+        assert_ne!(m.points[0], m.points[ELLIPSE_POINTS - 1]);
+        assert_eq!(m.outline_color, ColorRGBA::new(1.0, 0.2, 0.2, 1.0));
+        // A truncated ellipse is drawn in another colour, on the same outline.
+        let t = image_marker(&ellipse(true));
+        assert_ne!(t.outline_color, m.outline_color);
+        assert_eq!(t.points, m.points);
+    }
 
     #[test]
     fn draws_and_projects() {

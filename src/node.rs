@@ -14,8 +14,8 @@
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
 //!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
 //! * **Outputs**: `ellipse_topic` for every processed frame, with the image's header; the debug
-//!   image and the marker only while someone subscribes to them (the marker also needs a
-//!   `CameraInfo` on `camera_info_topic`).
+//!   image, the image marker and the marker only while someone subscribes to them (the marker
+//!   also needs a `CameraInfo` on `camera_info_topic`).
 //! * **Lifecycle** (`lifecycle: true`): a managed node ([`crate::lifecycle`]), unconfigured at
 //!   start; `configure` loads the model and creates the publishers ([`load_pipeline`]),
 //!   `activate` subscribes, `deactivate` unsubscribes, `cleanup` drops it all, `shutdown` ends
@@ -54,8 +54,9 @@ use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMa
 use crate::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
     DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
-    GetAvailableTransitionsResponse, GetStateResponse, Header, Image, Marker, PoseStamped,
-    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, TFMessage, Time, TransitionEvent,
+    GetAvailableTransitionsResponse, GetStateResponse, Header, Image, ImageMarker, Marker,
+    PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, TFMessage, Time,
+    TransitionEvent,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -873,6 +874,7 @@ struct Outputs {
     ellipse: Publisher<GaussianEllipse>,
     debug: Publisher<Image>,
     marker: Publisher<Marker>,
+    image_marker: Publisher<ImageMarker>,
     estimate: EstimatePublishers,
 }
 
@@ -906,6 +908,7 @@ struct TopicNames {
     pose: String,
     debug: String,
     marker: String,
+    image_marker: String,
 }
 
 impl TopicNames {
@@ -931,6 +934,7 @@ impl TopicNames {
             pose,
             debug: fully_qualified(namespace, &p.debug_image_topic),
             marker: fully_qualified(namespace, &p.marker_topic),
+            image_marker: fully_qualified(namespace, &p.image_marker_topic),
         }
     }
 }
@@ -993,6 +997,12 @@ impl Configured {
                 node,
                 &p.marker_topic,
                 ("visualization_msgs", "Marker"),
+                &p.marker_qos,
+            )?,
+            image_marker: publisher(
+                node,
+                &p.image_marker_topic,
+                ("visualization_msgs", "ImageMarker"),
                 &p.marker_qos,
             )?,
             estimate: EstimatePublishers {
@@ -1314,6 +1324,14 @@ impl Configured {
                     tracing::debug!("debug image not published: {e:?}");
                 }
             }
+        }
+        if node.subscription_count(&self.topics.image_marker) > 0
+            && let Err(e) = self
+                .outputs
+                .image_marker
+                .publish(debug_image::image_marker(&frame.ellipse))
+        {
+            tracing::debug!("image marker not published: {e:?}");
         }
         if node.subscription_count(&self.topics.marker) > 0
             && let Some(model) = &self.camera

@@ -252,6 +252,9 @@ pub struct NodeParams {
     pub debug_image_topic: String,
     /// `marker_topic` (default `/gaussloc/marker`).
     pub marker_topic: String,
+    /// `image_marker_topic` (default `/gaussloc/image_marker`): the ellipse as a
+    /// `visualization_msgs/ImageMarker` over the image (with `marker_qos`).
+    pub image_marker_topic: String,
     /// `image_qos.{reliability,durability,depth}` (default sensor data: best effort, volatile, 5).
     pub image_qos: QosSpec,
     /// `camera_info_qos.*` (default best effort, volatile, 5).
@@ -378,6 +381,7 @@ impl Default for NodeParams {
             ellipse_topic: "/gaussloc/ellipse".into(),
             debug_image_topic: "/gaussloc/debug_image".into(),
             marker_topic: "/gaussloc/marker".into(),
+            image_marker_topic: "/gaussloc/image_marker".into(),
             image_qos: QosSpec::sensor_data(),
             camera_info_qos: QosSpec::sensor_data(),
             ellipse_qos: QosSpec::reliable(10),
@@ -539,6 +543,7 @@ impl NodeParams {
             "ellipse_topic" => self.ellipse_topic = topic()?,
             "debug_image_topic" => self.debug_image_topic = topic()?,
             "marker_topic" => self.marker_topic = topic()?,
+            "image_marker_topic" => self.image_marker_topic = topic()?,
             "ground_truth_topic" => self.ground_truth_topic = topic()?,
             "diagnostics_topic" => self.diagnostics_topic = topic()?,
             "diagnostics.period" => {
@@ -728,6 +733,7 @@ impl NodeParams {
             ("ellipse_topic".into(), s(&self.ellipse_topic)),
             ("debug_image_topic".into(), s(&self.debug_image_topic)),
             ("marker_topic".into(), s(&self.marker_topic)),
+            ("image_marker_topic".into(), s(&self.image_marker_topic)),
             ("ground_truth_topic".into(), s(&self.ground_truth_topic)),
             ("diagnostics_topic".into(), s(&self.diagnostics_topic)),
             (
@@ -912,6 +918,7 @@ impl NodeParams {
             &mut self.ellipse_topic,
             &mut self.debug_image_topic,
             &mut self.marker_topic,
+            &mut self.image_marker_topic,
             &mut self.ground_truth_topic,
             &mut self.ellipsoid_topic,
             &mut self.ellipsoid_marker_topic,
@@ -1657,6 +1664,7 @@ other_node:
                 &p.ellipse_topic,
                 &p.debug_image_topic,
                 &p.marker_topic,
+                &p.image_marker_topic,
                 &p.ground_truth_topic,
                 &p.ellipsoid_topic,
                 &p.ellipsoid_marker_topic,
@@ -1719,6 +1727,7 @@ other_node:
         ));
         // Output topics are topic names too (an empty one would fail only at start-up).
         for name in [
+            "image_marker_topic",
             "ellipsoid_topic",
             "ellipsoid_marker_topic",
             "ellipsoid_pose_topic",

@@ -1,5 +1,7 @@
 //! Offline replay: an MCAP recording's images through the [`Pipeline`] into a new
-//! rosbag2-compatible MCAP with one `gaussloc_msgs/GaussianEllipse` per processed image.
+//! rosbag2-compatible MCAP with one `gaussloc_msgs/GaussianEllipse` per processed image (and
+//! the same ellipse as a `visualization_msgs/ImageMarker`, for a viewer to draw over the input's
+//! images).
 //!
 //! Each ellipse carries its image's header and is written with the image's log and publish
 //! times, so the output lines up with the input in any viewer. Bad frames are reported (with
@@ -14,6 +16,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use crate::debug_image::image_marker;
 use crate::estimator::{
     EllipsoidEstimator, EstimatorConfig, EstimatorError, estimate_marker, estimate_message,
     estimate_pose_message, pose_from_camera_in_target,
@@ -21,8 +24,8 @@ use crate::estimator::{
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
 use crate::msgs::{
-    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, Marker, PoseStamped,
-    PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
+    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, ImageMarker, Marker,
+    PoseStamped, PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
 };
 use crate::params::NodeParams;
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
@@ -54,6 +57,12 @@ pub struct ReplayConfig {
     pub ellipse_topic: String,
     /// QoS recorded for the output topic.
     pub ellipse_qos: QosSpec,
+    /// Each ellipse also as a `visualization_msgs/ImageMarker` on this topic (the node's
+    /// `image_marker_topic`, [`crate::debug_image::image_marker`]), so that a viewer draws it
+    /// over the input recording's images; `None`: not written.
+    pub image_marker_topic: Option<String>,
+    /// QoS recorded for the image marker (the node's `marker_qos`).
+    pub image_marker_qos: QosSpec,
     /// Ground-truth topic (`GaussianEllipse`).
     pub ground_truth_topic: String,
     /// `sensor_msgs/CameraInfo` and `geometry_msgs/PoseStamped` (camera in target) inputs of
@@ -94,6 +103,8 @@ impl ReplayConfig {
             compressed_topic: p.use_compressed.then(|| p.compressed_topic.clone()),
             ellipse_topic: p.ellipse_topic.clone(),
             ellipse_qos: p.ellipse_qos,
+            image_marker_topic: Some(p.image_marker_topic.clone()),
+            image_marker_qos: p.marker_qos,
             ground_truth_topic: p.ground_truth_topic.clone(),
             camera_info_topic: p.camera_info_topic.clone(),
             pose_topic: p.pose_topic.clone(),
@@ -257,6 +268,10 @@ pub fn replay(
     let reader = RecordingReader::open(input)?;
     let mut writer = RecordingWriter::create(output)?;
     let topic = writer.add_topic::<GaussianEllipse>(&config.ellipse_topic, &config.ellipse_qos)?;
+    let image_marker_topic = match &config.image_marker_topic {
+        Some(t) => Some(writer.add_topic::<ImageMarker>(t, &config.image_marker_qos)?),
+        None => None,
+    };
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
@@ -383,6 +398,10 @@ pub fn replay(
         let (result, timings) = match result {
             Ok(frame) => {
                 writer.write(&topic, msg.log_time, msg.publish_time, &frame.ellipse)?;
+                if let Some(t) = &image_marker_topic {
+                    let marker = image_marker(&frame.ellipse);
+                    writer.write(t, msg.log_time, msg.publish_time, &marker)?;
+                }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
                 predictions.insert(stamp, frame.ellipse.clone());

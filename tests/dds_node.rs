@@ -14,7 +14,7 @@ use common::{ellipse_image, model_path, ort_available};
 use gaussloc::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, DiagnosticArray,
     DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
-    GetAvailableTransitionsResponse, GetStateResponse, Image, PoseStamped,
+    GetAvailableTransitionsResponse, GetStateResponse, Image, ImageMarker, PoseStamped,
     PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Transition, TransitionEvent,
     encode,
 };
@@ -46,10 +46,7 @@ fn replay_ellipses(frames: &[Image]) -> Vec<GaussianEllipse> {
     w.finish().unwrap();
     let mut p = common::pipeline("gray_letterbox.onnx", 1);
     replay(&input, &output, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
-    RecordingReader::open(&output)
-        .unwrap()
-        .map(|m| m.unwrap().decode::<GaussianEllipse>().unwrap())
-        .collect()
+    messages_on(&output, "/gaussloc/ellipse")
 }
 
 struct Child(std::process::Child);
@@ -491,24 +488,52 @@ fn node_publishes_the_replays_ellipses() {
         refused.message
     );
 
-    // The debug image is published once someone subscribes to it.
+    // The debug image and the image marker are published once someone subscribes to them.
     let debug_topic = peer.topic("/gaussloc/debug_image", "sensor_msgs", "Image");
     let debug_sub = peer
         .node
         .create_subscription::<Image>(&debug_topic, Some(qos_profile(&QosSpec::reliable(1))))
         .unwrap();
+    let image_marker_topic = peer.topic(
+        "/gaussloc/image_marker",
+        "visualization_msgs",
+        "ImageMarker",
+    );
+    let image_marker_sub = peer
+        .node
+        .create_subscription::<ImageMarker>(&image_marker_topic, Some(reliable.clone()))
+        .unwrap();
     let t0 = Instant::now();
+    let (mut debug, mut image_marker) = (None, None);
     let debug = loop {
-        assert!(t0.elapsed() < Duration::from_secs(30), "no debug image");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no debug image ({}) or image marker ({})",
+            debug.is_some(),
+            image_marker.is_some()
+        );
         let _ = image_pub.publish(frames[0].clone());
         std::thread::sleep(Duration::from_millis(300));
-        // Skip debug images of re-sent earlier frames still queued at the node.
-        if let Ok(Some((img, _))) = debug_sub.take()
-            && img.header == frames[0].header
-        {
-            break img;
+        // Skip debug outputs of re-sent earlier frames still queued at the node.
+        while let Ok(Some((img, _))) = debug_sub.take() {
+            if img.header == frames[0].header {
+                debug = Some(img);
+            }
+        }
+        while let Ok(Some((m, _))) = image_marker_sub.take() {
+            if m.header == frames[0].header {
+                image_marker = Some(m);
+            }
+        }
+        if let (Some(img), Some(_)) = (&debug, &image_marker) {
+            break img.clone();
         }
     };
+    // The marker outlines the frame's ellipse, as the replay writes it.
+    assert_eq!(
+        encode(&image_marker.unwrap()),
+        encode(&gaussloc::debug_image::image_marker(&expected[0]))
+    );
     assert_eq!(debug.header, frames[0].header);
     assert_eq!(
         (debug.width, debug.height, debug.encoding.as_str()),

@@ -281,6 +281,25 @@ macro_rules! for_every_type {
                 },
             ],
         });
+        $check(&ImageMarker {
+            header: header("camera_optical"),
+            ns: "gaussloc".into(),
+            id: 3,
+            r#type: ImageMarker::POLYGON,
+            action: ImageMarker::ADD,
+            position: Point::new(240.5, 150.5, 0.0),
+            scale: 2.0,
+            outline_color: ColorRGBA::new(1.0, 0.25, 0.25, 1.0),
+            filled: 1,
+            fill_color: ColorRGBA::new(1.0, 0.25, 0.25, 0.125),
+            lifetime: Duration::new(0, 250_000_000),
+            points: vec![
+                Point::new(260.5, 150.5, 0.0),
+                Point::new(240.5, 162.5, 0.0),
+                Point::new(220.5, 150.5, 0.0),
+            ],
+            outline_colors: vec![color()],
+        });
         $check(&TransitionEvent {
             timestamp: 1_765_432_100_123_456_789,
             transition: activate(),
@@ -414,6 +433,15 @@ fn known_layouts_from_the_reference() {
     assert_eq!(Marker::ADD, 0);
     assert_eq!(Marker::DELETEALL, 3);
     assert_eq!(Marker::ARROW_STRIP, 12);
+    assert_eq!(
+        (
+            ImageMarker::CIRCLE,
+            ImageMarker::POLYGON,
+            ImageMarker::POINTS
+        ),
+        (0, 3, 4)
+    );
+    assert_eq!((ImageMarker::ADD, ImageMarker::REMOVE), (0, 1));
 }
 
 #[test]
@@ -427,6 +455,7 @@ fn garbage_never_panics() {
             bytes.push((state >> 24) as u8);
         }
         let _ = decode::<Marker>(&bytes);
+        let _ = decode::<ImageMarker>(&bytes);
         let _ = decode::<MarkerArray>(&bytes);
         let _ = decode::<CameraInfo>(&bytes);
         let _ = decode::<Image>(&bytes);

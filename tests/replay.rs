@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 
 use common::{ellipse_image, header, ort_available, pipeline};
-use gaussloc::msgs::{CompressedImage, GaussianEllipse, Image};
+use gaussloc::msgs::{CompressedImage, GaussianEllipse, Image, ImageMarker};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
@@ -81,14 +81,15 @@ fn replay_writes_one_ellipse_per_image() {
         .unwrap()
         .map(|m| m.unwrap())
         .collect();
-    assert_eq!(msgs.len(), N as usize - 1);
+    // Each ellipse, then the same as an image marker, at the image's times.
+    assert_eq!(msgs.len(), 2 * (N as usize - 1));
     let mut k = 0;
     for i in 0..N {
         if i == 2 {
             continue;
         }
-        let m = &msgs[k];
-        k += 1;
+        let (m, marker) = (&msgs[k], &msgs[k + 1]);
+        k += 2;
         let t = 1_000_000_000 * (i as u64 + 1);
         assert_eq!(
             (m.topic.as_str(), m.log_time, m.publish_time),
@@ -96,12 +97,42 @@ fn replay_writes_one_ellipse_per_image() {
         );
         let e: GaussianEllipse = m.decode().unwrap();
         assert_eq!(e.header, header(i));
+        assert_eq!(
+            (marker.topic.as_str(), marker.log_time, marker.publish_time),
+            ("/gaussloc/image_marker", t + 5, t)
+        );
+        assert_eq!(
+            marker.decode::<ImageMarker>().unwrap(),
+            gaussloc::debug_image::image_marker(&e)
+        );
         let c = (60.0 + 30.0 * i as f64, 50.0 + 10.0 * i as f64);
         assert!(
             (e.mean[0] - c.0).abs() < 8.0 && (e.mean[1] - c.1).abs() < 8.0,
             "{e:?}"
         );
     }
+}
+
+#[test]
+fn replay_without_image_markers_writes_only_the_ellipses() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    let out = dir.path().join("out.mcap");
+    let config = ReplayConfig {
+        image_marker_topic: None,
+        ..ReplayConfig::default()
+    };
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    replay(&input, &out, &mut p, &config, |_| {}).unwrap();
+    let topics: Vec<String> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap().topic)
+        .collect();
+    assert_eq!(topics, vec!["/gaussloc/ellipse"; N as usize - 1]);
 }
 
 #[test]
@@ -196,8 +227,11 @@ fn replay_reads_the_compressed_topic_when_enabled() {
     assert!(topics.iter().filter(|t| t.ends_with("compressed")).count() == 3);
     let e: Vec<GaussianEllipse> = RecordingReader::open(&out)
         .unwrap()
-        .map(|m| m.unwrap().decode().unwrap())
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipse")
+        .map(|m| m.decode().unwrap())
         .collect();
+    assert_eq!(e.len(), 6);
     // Lossless PNG: each compressed frame gives exactly its raw frame's ellipse.
     for pair in e.chunks(2) {
         assert_eq!(pair[0], pair[1]);

@@ -86,7 +86,7 @@ fn replay_command() {
         "{stdout}"
     );
     assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
-    assert_eq!(RecordingReader::open(&out).unwrap().count(), 2);
+    assert_eq!(ellipses_in(&out), 2);
 
     let o = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
         .arg("replay")
@@ -121,7 +121,7 @@ fn closed_stdout_still_writes_the_whole_output() {
     assert!(o.status.success(), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
-    assert_eq!(RecordingReader::open(&out).unwrap().count(), 2);
+    assert_eq!(ellipses_in(&out), 2);
 }
 
 /// `enabled: false` (a running node's pause switch) in the params file: the replay says it does
@@ -161,4 +161,21 @@ fn enabled_false_does_not_pause_a_replay() {
         std::fs::read(&out_a).unwrap(),
         std::fs::read(&out_b).unwrap()
     );
+}
+
+/// The number of ellipses in a replay's output (each also has its image marker).
+fn ellipses_in(out: &std::path::Path) -> usize {
+    let topics: Vec<String> = RecordingReader::open(out)
+        .unwrap()
+        .map(|m| m.unwrap().topic)
+        .collect();
+    let ellipses = topics.iter().filter(|t| *t == "/gaussloc/ellipse").count();
+    assert_eq!(
+        topics
+            .iter()
+            .filter(|t| *t == "/gaussloc/image_marker")
+            .count(),
+        ellipses
+    );
+    ellipses
 }

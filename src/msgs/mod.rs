@@ -12,7 +12,7 @@
 //! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`], [`Transform`], [`TransformStamped`] |
 //! | [`tf2_msgs`] | [`TFMessage`] (`/tf`, `/tf_static`) |
 //! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
-//! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`] |
+//! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`], [`ImageMarker`] |
 //! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
 //! | [`bond`] | [`BondStatus`] (the heartbeat Nav2's lifecycle manager waits for) |
 //! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`] (a service, not recorded) |
@@ -68,7 +68,7 @@ pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
 pub use std_srvs::{SetBoolRequest, SetBoolResponse};
 pub use tf2_msgs::TFMessage;
-pub use visualization_msgs::{Marker, MarkerArray, MeshFile, UVCoordinate};
+pub use visualization_msgs::{ImageMarker, Marker, MarkerArray, MeshFile, UVCoordinate};
 
 /// The encapsulation header written by [`encode`]: representation `CDR_LE`, options 0.
 pub const CDR_LE_HEADER: [u8; 4] = [0x00, 0x01, 0x00, 0x00];
@@ -309,6 +309,7 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         Transform::DESCRIPTOR,
         TransformStamped::DESCRIPTOR,
         TFMessage::DESCRIPTOR,
+        ImageMarker::DESCRIPTOR,
     ]
 }
 

@@ -1,5 +1,5 @@
-//! `visualization_msgs`: [`Marker`] (Jazzy layout), [`MarkerArray`], [`UVCoordinate`] and
-//! [`MeshFile`].
+//! `visualization_msgs`: [`Marker`] (Jazzy layout), [`MarkerArray`], [`UVCoordinate`],
+//! [`MeshFile`] and [`ImageMarker`].
 
 use serde::{Deserialize, Serialize};
 
@@ -179,3 +179,79 @@ ros_message!(
         .map(super::RosMessage::encoded_size_hint)
         .sum::<usize>()
 );
+
+/// `visualization_msgs/msg/ImageMarker`: a 2-D shape over an image, in pixels (drawn by
+/// Foxglove's Image panel over the image of the same stamp).
+///
+/// Same layout in Humble and Jazzy. The default is a `CIRCLE`, `ADD`, transparent black.
+///
+/// ```
+/// # use gaussloc::msgs::{ColorRGBA, ImageMarker, Point};
+/// let m = ImageMarker {
+///     r#type: ImageMarker::POLYGON,
+///     scale: 2.0,
+///     outline_color: ColorRGBA::new(1.0, 0.0, 0.0, 1.0),
+///     points: vec![Point::new(0.5, 0.5, 0.0), Point::new(10.5, 0.5, 0.0), Point::new(5.5, 8.5, 0.0)],
+///     ..Default::default()
+/// };
+/// assert_eq!((m.r#type, m.action, m.filled), (3, ImageMarker::ADD, 0));
+/// ```
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct ImageMarker {
+    /// The image's stamp and frame (the viewer matches the marker to the image by stamp).
+    pub header: Header,
+    /// Namespace; with `id` it identifies the marker.
+    pub ns: String,
+    /// Identifier within `ns`.
+    pub id: i32,
+    /// Shape: one of [`ImageMarker::CIRCLE`] … [`ImageMarker::POINTS`].
+    pub r#type: i32,
+    /// [`ImageMarker::ADD`] or [`ImageMarker::REMOVE`].
+    pub action: i32,
+    /// Centre of a `CIRCLE`, px (`z` unused).
+    pub position: Point,
+    /// Diameter of a `CIRCLE`; line width of the other shapes, px.
+    pub scale: f32,
+    /// Outline colour.
+    pub outline_color: ColorRGBA,
+    /// Non-zero: fill the shape with `fill_color`.
+    pub filled: u8,
+    /// Fill colour.
+    pub fill_color: ColorRGBA,
+    /// How long the marker stays; zero = forever.
+    pub lifetime: Duration,
+    /// Vertices of `LINE_STRIP`, `LINE_LIST`, `POLYGON` and `POINTS`, px (`z` unused).
+    pub points: Vec<Point>,
+    /// Per-point (or per-segment) outline colours; empty = `outline_color` throughout.
+    pub outline_colors: Vec<ColorRGBA>,
+}
+
+ros_message!(
+    ImageMarker,
+    "visualization_msgs/msg/ImageMarker",
+    "definitions/visualization_msgs__ImageMarker.msg",
+    [Header, Point, ColorRGBA, Duration],
+    |m| 192
+        + m.header.frame_id.len()
+        + m.ns.len()
+        + 24 * m.points.len()
+        + 16 * m.outline_colors.len()
+);
+
+impl ImageMarker {
+    /// Shape type: a circle of diameter `scale` at `position`.
+    pub const CIRCLE: i32 = 0;
+    /// Shape type: a line through `points`.
+    pub const LINE_STRIP: i32 = 1;
+    /// Shape type: line segments between pairs of `points`.
+    pub const LINE_LIST: i32 = 2;
+    /// Shape type: the closed polygon through `points`.
+    pub const POLYGON: i32 = 3;
+    /// Shape type: points.
+    pub const POINTS: i32 = 4;
+
+    /// Action: add or replace the marker `ns`/`id`.
+    pub const ADD: i32 = 0;
+    /// Action: remove the marker `ns`/`id`.
+    pub const REMOVE: i32 = 1;
+}

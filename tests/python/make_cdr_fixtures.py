@@ -149,6 +149,16 @@ def instances(ts) -> dict[str, object]:
                 translation=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.2, z=0.3),
                 rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
     ])
+    image_marker = T["visualization_msgs/msg/ImageMarker"](
+        header=header("camera_optical"), ns="gaussloc", id=3, type=3, action=0,
+        position=T["geometry_msgs/msg/Point"](x=240.5, y=150.5, z=0.0), scale=2.0,
+        outline_color=T["std_msgs/msg/ColorRGBA"](r=1.0, g=0.25, b=0.25, a=1.0), filled=1,
+        fill_color=T["std_msgs/msg/ColorRGBA"](r=1.0, g=0.25, b=0.25, a=0.125),
+        lifetime=T["builtin_interfaces/msg/Duration"](sec=0, nanosec=250_000_000),
+        points=[T["geometry_msgs/msg/Point"](x=260.5, y=150.5, z=0.0), T["geometry_msgs/msg/Point"](x=240.5, y=162.5, z=0.0),
+                T["geometry_msgs/msg/Point"](x=220.5, y=150.5, z=0.0)],
+        outline_colors=[color],
+    )
     return {
         "builtin_interfaces/msg/Time": time,
         "builtin_interfaces/msg/Duration": duration,
@@ -182,6 +192,7 @@ def instances(ts) -> dict[str, object]:
         "geometry_msgs/msg/Transform": transform,
         "geometry_msgs/msg/TransformStamped": transform_stamped,
         "tf2_msgs/msg/TFMessage": tf,
+        "visualization_msgs/msg/ImageMarker": image_marker,
     }
 
 

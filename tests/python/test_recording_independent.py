@@ -19,6 +19,7 @@ TOPICS = {
     "/camera/image_raw": "sensor_msgs/msg/Image",
     "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "/gaussloc/ellipse": "gaussloc_msgs/msg/GaussianEllipse",
+    "/gaussloc/image_marker": "visualization_msgs/msg/ImageMarker",
     "/gaussloc/ellipsoid": "gaussloc_msgs/msg/EllipsoidEstimate",
     "/gaussloc/ellipsoid_pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
     "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
@@ -28,7 +29,7 @@ TOPICS = {
     "/bond": "bond/msg/Status",
     "/tf": "tf2_msgs/msg/TFMessage",
 }
-COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N,
+COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N, "/gaussloc/image_marker": N,
           "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
           "/diagnostics": N, "/gaussloc/transition_event": 1, "/bond": 1,
           "/tf": N}
@@ -107,6 +108,17 @@ def test_layout_with_python_mcap(recording):
             elif channel.topic == "/target/pose":
                 assert decoded.pose.position.z == 10.0 + i
                 assert decoded.header.frame_id == "world"
+            elif channel.topic == "/gaussloc/image_marker":
+                assert (decoded.type, decoded.action, decoded.ns, decoded.filled) == (3, 0, "gaussloc", 0)
+                assert decoded.header.frame_id == "camera_optical"
+                assert decoded.header.stamp.sec * 10**9 + decoded.header.stamp.nanosec == stamp
+                assert (decoded.position.x, decoded.position.y) == (20.5 + i, 24.5)
+                assert len(decoded.points) == 72 and decoded.scale == 2.0
+                # Each vertex on the ellipse's 1-sigma contour, half a pixel down and right.
+                inv = np.linalg.inv(np.array([[16.0, 2.0], [2.0, 9.0]]))
+                for p in decoded.points:
+                    d = np.array([p.x - 20.5 - i, p.y - 24.5])
+                    assert abs(d @ inv @ d - 1.0) < 1e-9
             elif channel.topic == "/gaussloc/markers":
                 (marker,) = decoded.markers
                 assert marker.type == 2 and marker.ns == "gaussloc"
