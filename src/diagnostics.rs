@@ -16,6 +16,7 @@
 use std::fmt::Display;
 use std::time::Duration;
 
+use crate::graph::Problem;
 use crate::msgs::{DiagnosticStatus, EllipsoidEstimate, Header, KeyValue, Time};
 use crate::pipeline::StageTimings;
 use crate::triangulation::MIN_VIEWS;
@@ -80,6 +81,9 @@ pub struct ReportContext<'a> {
     pub image_timeout: Duration,
     /// The estimator's state; `None` with `ellipsoid.enabled: false` (no ellipsoid status).
     pub estimator: Option<EstimatorState>,
+    /// Other endpoints on the node's topics that cannot connect to it (a QoS mismatch or
+    /// another type: [`crate::graph`]).
+    pub graph_problems: &'a [Problem],
 }
 
 impl ReportContext<'_> {
@@ -114,6 +118,7 @@ struct EstimateSummary {
 ///     node: "/gaussloc", image_topic: "/camera/image_raw", camera_info_topic: "/camera/camera_info",
 ///     pose_topic: "/camera/pose", pose_error: None, model: "models/gaussloc.onnx", execution_provider: "cpu",
 ///     enabled: true, lifecycle: None, image_timeout: Duration::from_secs(5), estimator: None,
+///     graph_problems: &[],
 /// };
 /// let mut health = Health::new(Duration::ZERO);
 /// let mut stats = NodeStats::default();
@@ -274,6 +279,10 @@ impl Health {
         let last_error = self.last_error.as_deref().unwrap_or("");
         let median_total = median_ms(&self.timings, StageTimings::total);
 
+        let image_problem = ctx
+            .graph_problems
+            .iter()
+            .find(|p| p.input && p.topic == ctx.image_topic);
         let (level, message) = if let Some(state) = ctx.inactive_state() {
             (
                 DiagnosticStatus::OK,
@@ -290,15 +299,21 @@ impl Health {
         } else if since_image.is_none() {
             (
                 DiagnosticStatus::WARN,
-                format!(
-                    "no image received on {} yet (if one is published, check that its QoS is compatible: ros2 topic info -v)",
-                    ctx.image_topic
-                ),
+                match image_problem {
+                    Some(p) => format!("no image received on {} yet: {}", ctx.image_topic, p.text),
+                    None => format!(
+                        "no image received on {} yet (if one is published, check that its QoS is compatible: ros2 topic info -v)",
+                        ctx.image_topic
+                    ),
+                },
             )
         } else if let Some(s) = since_image.filter(|&s| s > ctx.image_timeout.as_secs_f64()) {
             (
                 DiagnosticStatus::WARN,
-                format!("no image on {} for {s:.1} s", ctx.image_topic),
+                match image_problem {
+                    Some(p) => format!("no image on {} for {s:.1} s: {}", ctx.image_topic, p.text),
+                    None => format!("no image on {} for {s:.1} s", ctx.image_topic),
+                },
             )
         } else if failed > 0 && processed == 0 {
             (
@@ -327,6 +342,19 @@ impl Health {
             )
         };
 
+        // An endpoint that cannot connect is worth a warning even while frames flow (another
+        // camera, or a subscriber of the outputs that receives nothing).
+        let (level, message) = match ctx.graph_problems.first() {
+            Some(p) if level == DiagnosticStatus::OK && ctx.inactive_state().is_none() => (
+                DiagnosticStatus::WARN,
+                format!(
+                    "{message}; {} endpoint(s) cannot connect: {}",
+                    ctx.graph_problems.len(),
+                    p.text
+                ),
+            ),
+            _ => (level, message),
+        };
         let ms = |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.1}"));
         let max_total = self
             .timings
@@ -373,6 +401,18 @@ impl Health {
             KeyValue::new("last error", last_error),
             KeyValue::new("model", ctx.model),
             KeyValue::new("execution provider", ctx.execution_provider),
+            KeyValue::new(
+                "endpoints that cannot connect",
+                if ctx.graph_problems.is_empty() {
+                    "none".to_string()
+                } else {
+                    ctx.graph_problems
+                        .iter()
+                        .map(|p| p.text.as_str())
+                        .collect::<Vec<_>>()
+                        .join(" | ")
+                },
+            ),
         ];
         DiagnosticStatus {
             level,
@@ -513,6 +553,7 @@ mod tests {
             lifecycle: None,
             image_timeout: Duration::from_secs(5),
             estimator,
+            graph_problems: &[],
         }
     }
 
@@ -562,6 +603,73 @@ mod tests {
         assert!(st[0].message.contains("QoS"), "{}", st[0].message);
         assert_eq!(st[0].name, "/chaser/gaussloc: pipeline");
         assert_eq!(st[0].value("frame time median (ms)"), Some("n/a"));
+    }
+
+    #[test]
+    fn an_endpoint_that_cannot_connect_is_named() {
+        let problem = |topic: &str, input, text: &str| Problem {
+            topic: topic.into(),
+            remote: "r".into(),
+            input,
+            text: text.into(),
+        };
+        let camera = [problem(
+            "/camera/image_raw",
+            true,
+            "a publisher on /camera/image_raw offers reliability best_effort, …",
+        )];
+        // No image yet: the warning says why none can come.
+        let mut h = Health::new(Duration::ZERO);
+        let c = ReportContext {
+            graph_problems: &camera,
+            ..ctx(None)
+        };
+        let st = h.report(s(1.0), &NodeStats::default(), &c).remove(0);
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert_eq!(
+            st.message,
+            "no image received on /camera/image_raw yet: a publisher on /camera/image_raw offers reliability best_effort, …"
+        );
+        assert_eq!(
+            st.value("endpoints that cannot connect"),
+            Some(camera[0].text.as_str())
+        );
+        // Frames flowing (from another publisher), or a subscriber of the outputs that gets
+        // nothing: still a warning, after what the pipeline does.
+        let (mut h, stats) = processing(10, 40);
+        let two = [
+            problem(
+                "/gaussloc/ellipse",
+                false,
+                "a subscription on /gaussloc/ellipse …",
+            ),
+            camera[0].clone(),
+        ];
+        let c = ReportContext {
+            graph_problems: &two,
+            ..ctx(None)
+        };
+        let st = h.report(s(1.0), &stats, &c).remove(0);
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert!(
+            st.message.starts_with("processing: ")
+                && st.message.ends_with(
+                    "; 2 endpoint(s) cannot connect: a subscription on /gaussloc/ellipse …"
+                ),
+            "{}",
+            st.message
+        );
+        assert_eq!(
+            st.value("endpoints that cannot connect"),
+            Some(
+                "a subscription on /gaussloc/ellipse … | a publisher on /camera/image_raw offers reliability best_effort, …"
+            )
+        );
+        // None: OK, and the value says so.
+        let (mut h, stats) = processing(10, 40);
+        let st = h.report(s(1.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(st.level, DiagnosticStatus::OK);
+        assert_eq!(st.value("endpoints that cannot connect"), Some("none"));
     }
 
     #[test]

@@ -24,6 +24,7 @@ pub mod edsnt;
 pub mod estimator;
 pub mod evaluation;
 pub mod geometry;
+pub mod graph;
 pub mod inference;
 pub mod labels;
 pub mod lifecycle;

@@ -36,7 +36,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic};
+use ros2_client::dds::rustdds::{DomainParticipant, DomainParticipantBuilder, Topic};
 use ros2_client::log::LogLevel;
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher,
@@ -49,14 +49,15 @@ use crate::estimator::{
     CameraModel, EllipsoidEstimator, EstimatorError, camera_from_camera_info, estimate_marker,
     estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
+use crate::graph::{GraphWatch, Watched, remote_endpoints};
 use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
 use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
     DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
     GetAvailableTransitionsResponse, GetStateResponse, Header, Image, ImageMarker, Marker,
-    PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, TFMessage, Time,
-    TransitionEvent,
+    PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest, SetBoolResponse, TFMessage,
+    Time, TransitionEvent,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -939,6 +940,76 @@ impl TopicNames {
     }
 }
 
+/// How often the node compares its topics with what discovery knows of the other endpoints.
+const GRAPH_CHECK_PERIOD: Duration = Duration::from_secs(1);
+
+/// This node's publishers and subscriptions, as [`GraphWatch`] checks them: each topic with
+/// its message type, QoS and the parameter that sets it (as [`Configured::new`] and
+/// `activate` create them, and the diagnostics publisher).
+fn watched_topics(namespace: &str, p: &NodeParams) -> Vec<Watched> {
+    fn sub<M: RosMessage>(ns: &str, t: &str, q: QosSpec, param: Option<&'static str>) -> Watched {
+        Watched::subscription(&fully_qualified(ns, t), M::TYPE_NAME, q, param)
+    }
+    fn publ<M: RosMessage>(ns: &str, t: &str, q: QosSpec, param: Option<&'static str>) -> Watched {
+        Watched::publisher(&fully_qualified(ns, t), M::TYPE_NAME, q, param)
+    }
+    let ns = namespace;
+    let mut w = vec![
+        if p.use_compressed {
+            sub::<CompressedImage>(ns, &p.compressed_topic, p.image_qos, Some("image_qos"))
+        } else {
+            sub::<Image>(ns, &p.image_topic, p.image_qos, Some("image_qos"))
+        },
+        sub::<CameraInfo>(
+            ns,
+            &p.camera_info_topic,
+            p.camera_info_qos,
+            Some("camera_info_qos"),
+        ),
+    ];
+    if p.ellipsoid_enabled && !p.ellipsoid_target_frame.is_empty() {
+        w.push(sub::<TFMessage>(ns, &p.tf_topic, TF_QOS, None));
+        w.push(sub::<TFMessage>(
+            ns,
+            &p.tf_static_topic,
+            TF_STATIC_QOS,
+            None,
+        ));
+    } else {
+        w.push(sub::<PoseStamped>(
+            ns,
+            &p.pose_topic,
+            p.camera_info_qos,
+            Some("camera_info_qos"),
+        ));
+    }
+    let (ellipse, marker) = (Some("ellipse_qos"), Some("marker_qos"));
+    w.extend([
+        publ::<GaussianEllipse>(ns, &p.ellipse_topic, p.ellipse_qos, ellipse),
+        publ::<Image>(
+            ns,
+            &p.debug_image_topic,
+            p.debug_image_qos,
+            Some("debug_image_qos"),
+        ),
+        publ::<Marker>(ns, &p.marker_topic, p.marker_qos, marker),
+        publ::<ImageMarker>(ns, &p.image_marker_topic, p.marker_qos, marker),
+        publ::<EllipsoidEstimate>(ns, &p.ellipsoid_topic, p.ellipse_qos, ellipse),
+        publ::<Marker>(ns, &p.ellipsoid_marker_topic, p.marker_qos, marker),
+        publ::<PoseWithCovarianceStamped>(ns, &p.ellipsoid_pose_topic, p.ellipse_qos, ellipse),
+        publ::<DiagnosticArray>(
+            ns,
+            &p.diagnostics_topic,
+            p.diagnostics_qos,
+            Some("diagnostics_qos"),
+        ),
+    ]);
+    if p.ellipsoid_enabled && !p.ellipsoid_tf_frame.is_empty() {
+        w.push(publ::<TFMessage>(ns, &p.tf_topic, TF_QOS, None));
+    }
+    w
+}
+
 /// The bookkeeping shared by every state: counters, health, the clocks of the reports.
 struct Monitor {
     stats: NodeStats,
@@ -970,6 +1041,10 @@ struct Configured {
     camera: Option<CameraModel>,
     debug_decoder: Decoder,
     topics: TopicNames,
+    /// Our topics checked against the other endpoints discovery reports.
+    graph: GraphWatch,
+    /// When (since the node started) the graph is next checked.
+    next_graph_check: Duration,
 }
 
 impl Configured {
@@ -1040,6 +1115,8 @@ impl Configured {
         });
         Ok(Self {
             topics: TopicNames::new(namespace, p),
+            graph: GraphWatch::new(watched_topics(namespace, p)),
+            next_graph_check: Duration::ZERO,
             estimator: p
                 .ellipsoid_enabled
                 .then(|| EllipsoidEstimator::new(p.ellipsoid)),
@@ -1056,6 +1133,19 @@ impl Configured {
             camera: None,
             debug_decoder: Decoder::new(),
         })
+    }
+
+    /// Checks our topics against the endpoints discovered so far (every
+    /// [`GRAPH_CHECK_PERIOD`]) and logs each new problem once.
+    fn check_graph(&mut self, node: &Node, participant: &DomainParticipant, now: Duration) {
+        if now < self.next_graph_check {
+            return;
+        }
+        self.next_graph_check = now + GRAPH_CHECK_PERIOD;
+        let remotes = remote_endpoints(participant);
+        for p in self.graph.update(&remotes, self.inputs.is_some()) {
+            rosout!(*node, LogLevel::Warn, "{}", p.text);
+        }
     }
 
     /// Subscribes the image, the CameraInfo and the camera poses.
@@ -1488,6 +1578,7 @@ fn report_health(
             },
             None => EstimatorState::default(),
         }),
+        graph_problems: configured.map_or(&[], |c| c.graph.current()),
     };
     publish_diagnostics(&mut monitor.health, now, &monitor.stats, &ctx, publisher);
 }
@@ -1624,6 +1715,8 @@ pub fn run(
         log_pause_state(&node, false);
     }
 
+    // For the endpoints discovery knows of (the graph check).
+    let participant = ctx.domain_participant();
     let mut monitor = Monitor {
         stats: NodeStats::default(),
         health: Health::new(Duration::ZERO),
@@ -1708,6 +1801,9 @@ pub fn run(
         // Checked on every turn (at least every 100 ms), so reports keep coming while paused,
         // inactive, while frames fail and while no image arrives.
         let now = monitor.started.elapsed();
+        if let Some(c) = configured.as_mut() {
+            c.check_graph(&node, &participant, now);
+        }
         let period = match &configured {
             Some(c) => c.live.diagnostics_period,
             None => accepted
@@ -1778,6 +1874,59 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The graph check covers every topic the node publishes or subscribes (all the `*_topic`
+    /// parameters but the replay's ground truth), with the types the node creates them with.
+    #[test]
+    fn every_topic_of_the_node_is_watched() {
+        let topics = |p: &NodeParams| -> std::collections::BTreeSet<String> {
+            watched_topics("/", p)
+                .into_iter()
+                .map(|w| w.topic)
+                .collect()
+        };
+        let defaults = NodeParams::default();
+        let mut other = defaults.clone();
+        other.use_compressed = true;
+        other.ellipsoid_target_frame = "target".into();
+        other.ellipsoid_tf_frame = "gaussloc_target".into();
+        let watched: std::collections::BTreeSet<String> =
+            topics(&defaults).union(&topics(&other)).cloned().collect();
+        let every: std::collections::BTreeSet<String> = defaults
+            .to_parameters()
+            .into_iter()
+            .filter(|(name, _)| name.ends_with("_topic") && name != "ground_truth_topic")
+            .map(|(_, v)| match v {
+                ParamValue::String(s) => s,
+                other => panic!("{other:?}"),
+            })
+            .collect();
+        assert_eq!(watched, every);
+        let image = |p: &NodeParams| watched_topics("/", p).remove(0);
+        assert_eq!(image(&defaults).type_name, Image::TYPE_NAME);
+        assert_eq!(image(&other).type_name, CompressedImage::TYPE_NAME);
+        assert_eq!(image(&other).qos_param, Some("image_qos"));
+        // With TF in and out, /tf is both a subscription and a publisher.
+        let tf: Vec<_> = watched_topics("/", &other)
+            .into_iter()
+            .filter(|w| w.topic == "/tf")
+            .map(|w| w.direction)
+            .collect();
+        assert_eq!(
+            tf,
+            [
+                crate::graph::Direction::Subscription,
+                crate::graph::Direction::Publisher
+            ]
+        );
+        // Relative names are resolved in the node's namespace, as the node creates them.
+        let mut relative = defaults.clone();
+        relative.image_topic = "image".into();
+        assert_eq!(
+            watched_topics("/chaser", &relative)[0].topic,
+            "/chaser/image"
+        );
+    }
 
     /// A broadcaster that keeps sending the same bad transform is logged once, whatever the
     /// stamps; another reason, or another edge, is logged again.

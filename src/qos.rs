@@ -254,9 +254,95 @@ impl Default for QosSpec {
     }
 }
 
+/// Why a subscription requesting one QoS receives nothing from a publisher offering another.
+///
+/// DDS matches a publisher and a subscription only if, for each "requested vs offered" policy,
+/// what the subscription requests is no stronger than what the publisher offers (DDS 1.4
+/// §2.2.3, the policies marked RxO): reliable > best effort, transient local > volatile. The
+/// keep-last depth takes no part. A mismatch is silent on both sides (no error, no data) and
+/// the most frequent "no messages" complaint against ROS perception nodes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum QosMismatch {
+    /// A reliable subscription and a best-effort publisher.
+    Reliability,
+    /// A transient-local subscription and a volatile publisher.
+    Durability,
+}
+
+impl QosMismatch {
+    /// The first policy on which a subscription requesting `requested` and a publisher offering
+    /// `offered` fail to match, or `None` when they match.
+    ///
+    /// ```
+    /// use gaussloc::qos::{Durability, QosMismatch, Reliability};
+    ///
+    /// let best_effort = (Reliability::BestEffort, Durability::Volatile);
+    /// let reliable = (Reliability::Reliable, Durability::Volatile);
+    /// // A best-effort subscription takes a reliable publisher's samples, not the reverse.
+    /// assert_eq!(QosMismatch::between(best_effort, reliable), None);
+    /// assert_eq!(QosMismatch::between(reliable, best_effort), Some(QosMismatch::Reliability));
+    /// let latched = (Reliability::Reliable, Durability::TransientLocal);
+    /// assert_eq!(QosMismatch::between(latched, reliable), Some(QosMismatch::Durability));
+    /// ```
+    pub fn between(
+        requested: (Reliability, Durability),
+        offered: (Reliability, Durability),
+    ) -> Option<Self> {
+        if requested.0 == Reliability::Reliable && offered.0 == Reliability::BestEffort {
+            Some(Self::Reliability)
+        } else if requested.1 == Durability::TransientLocal && offered.1 == Durability::Volatile {
+            Some(Self::Durability)
+        } else {
+            None
+        }
+    }
+
+    /// The policy's name as in the node's `<topic>_qos.*` parameters.
+    pub const fn policy(self) -> &'static str {
+        match self {
+            Self::Reliability => "reliability",
+            Self::Durability => "durability",
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn requested_is_at_most_offered() {
+        use Durability::{TransientLocal as Tl, Volatile as V};
+        use QosMismatch::{Durability as D, Reliability as R};
+        use Reliability::{BestEffort as Be, Reliable as Re};
+        // (requested, offered, mismatch): all sixteen pairs.
+        let table = [
+            ((Be, V), (Be, V), None),
+            ((Be, V), (Be, Tl), None),
+            ((Be, V), (Re, V), None),
+            ((Be, V), (Re, Tl), None),
+            ((Be, Tl), (Be, V), Some(D)),
+            ((Be, Tl), (Be, Tl), None),
+            ((Be, Tl), (Re, V), Some(D)),
+            ((Be, Tl), (Re, Tl), None),
+            ((Re, V), (Be, V), Some(R)),
+            ((Re, V), (Be, Tl), Some(R)),
+            ((Re, V), (Re, V), None),
+            ((Re, V), (Re, Tl), None),
+            ((Re, Tl), (Be, V), Some(R)),
+            ((Re, Tl), (Be, Tl), Some(R)),
+            ((Re, Tl), (Re, V), Some(D)),
+            ((Re, Tl), (Re, Tl), None),
+        ];
+        for (requested, offered, want) in table {
+            assert_eq!(
+                QosMismatch::between(requested, offered),
+                want,
+                "{requested:?} requested, {offered:?} offered"
+            );
+        }
+        assert_eq!(QosMismatch::Durability.policy(), "durability");
+    }
 
     #[test]
     fn constructors() {

@@ -19,7 +19,7 @@ use gaussloc::msgs::{
     encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
-use gaussloc::qos::QosSpec;
+use gaussloc::qos::{Durability, QosSpec};
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
 use ros2_client::parameters::{Parameter, ParameterValue, raw};
@@ -674,6 +674,97 @@ fn node_publishes_the_replays_ellipses() {
     assert!(status.success());
     let exit = wait_for_exit(&mut child, "on SIGINT");
     assert!(exit.success(), "node exit status {exit}");
+}
+
+/// A camera that publishes best effort to a node that asks for reliable images, and a
+/// latched subscriber of a volatile output: DDS connects neither and says nothing, so the node
+/// does, naming the topic, both settings and the parameter, in `/diagnostics`; once the
+/// camera's QoS is one the node accepts, images flow.
+#[test]
+#[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
+fn node_names_endpoints_it_cannot_connect_to() {
+    if !dds_allowed() {
+        return;
+    }
+    let model = model_path("gray_letterbox.onnx");
+    let node = "gaussloc_dds_qos";
+    let mut child = start_node(
+        DOMAIN,
+        node,
+        &model,
+        &[
+            "-p",
+            "diagnostics.period:=0.25",
+            "-p",
+            "image_qos.reliability:=reliable",
+        ],
+    );
+    let mut peer = Peer::new(DOMAIN, "dds_qos_peer");
+    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
+    let diagnostics = peer
+        .node
+        .create_subscription::<DiagnosticArray>(
+            &diagnostics_topic,
+            Some(qos_profile(&QosSpec::reliable(10))),
+        )
+        .unwrap();
+    let image_topic = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
+    let best_effort_camera = peer
+        .node
+        .create_publisher::<Image>(&image_topic, Some(qos_profile(&QosSpec::sensor_data())))
+        .unwrap();
+    let ellipse_topic = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+    let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
+    let _latched_ellipses = peer
+        .node
+        .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(qos_profile(&latched)))
+        .unwrap();
+    let frame = ellipse_image(0, 320, 200, (120.0, 90.0));
+    let status = format!("/{node}: pipeline");
+    let named = diagnostics_until(&diagnostics, &status, "both endpoints named", |s| {
+        let _ = best_effort_camera.publish(frame.clone());
+        s.value("endpoints that cannot connect")
+            .is_some_and(|v| v.contains("/camera/image_raw") && v.contains("/gaussloc/ellipse"))
+    });
+    assert_eq!(named.level, DiagnosticStatus::WARN);
+    assert!(
+        named.message.starts_with(
+            "no image received on /camera/image_raw yet: a publisher on /camera/image_raw offers \
+             reliability best_effort, this node's image_qos.reliability is reliable"
+        ),
+        "{}",
+        named.message
+    );
+    let all = named.value("endpoints that cannot connect").unwrap();
+    assert!(
+        all.contains(
+            "a subscription on /gaussloc/ellipse requests durability transient_local, this \
+             node's ellipse_qos.durability is volatile"
+        ),
+        "{all}"
+    );
+    assert_eq!(count(&named, "frames received"), 0);
+    // A reliable camera is one the node takes: its frames come through (the best-effort one
+    // is still named).
+    let reliable_camera = peer
+        .node
+        .create_publisher::<Image>(&image_topic, Some(qos_profile(&QosSpec::reliable(5))))
+        .unwrap();
+    let flowing = diagnostics_until(&diagnostics, &status, "frames", |s| {
+        let _ = reliable_camera.publish(frame.clone());
+        count(s, "frames processed") > 0
+    });
+    assert!(
+        flowing.message.contains("endpoint(s) cannot connect"),
+        "{}",
+        flowing.message
+    );
+    let status = Command::new("kill")
+        .args(["-INT", &child.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(status.success());
+    assert!(wait_for_exit(&mut child, "on SIGINT").success());
 }
 
 /// The first `images` images of a recording with its camera info and poses, in recorded order.

@@ -1,0 +1,499 @@
+//! The node's topics checked against the publishers and subscriptions that DDS discovery
+//! reports: a QoS that cannot match ([`QosMismatch`]) or another message type on the same
+//! topic. Either way DDS connects nothing and says nothing — "no images" or "no ellipses"
+//! with no error on either side, the most frequent complaint against ROS perception nodes — so
+//! the node names the topic, the two settings and the parameter that fixes it, in `/rosout`
+//! and `/diagnostics`.
+//!
+//! The rule is pure ([`problems`]); [`remote_endpoints`] reads the discovery database of the
+//! node's DDS participant (RustDDS keeps every endpoint it has discovered, with its QoS).
+//!
+//! ```
+//! use gaussloc::graph::{Direction, Remote, Watched, problems};
+//! use gaussloc::qos::{Durability, QosSpec, Reliability};
+//!
+//! let ours = [Watched::subscription("/camera/image_raw", "sensor_msgs/msg/Image",
+//!     QosSpec::reliable(5), Some("image_qos"))];
+//! let camera = Remote {
+//!     id: "0110.1".into(), direction: Direction::Publisher, topic: "/camera/image_raw".into(),
+//!     type_name: "sensor_msgs/msg/Image".into(),
+//!     reliability: Reliability::BestEffort, durability: Durability::Volatile,
+//! };
+//! let found = problems(&ours, &[camera]);
+//! assert_eq!(found.len(), 1);
+//! assert!(found[0].text.contains("image_qos.reliability"), "{}", found[0].text);
+//! ```
+
+use std::collections::BTreeSet;
+
+use crate::qos::{Durability, QosMismatch, QosSpec, Reliability};
+
+/// Which side of a topic an endpoint is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Direction {
+    /// It publishes (a DDS data writer).
+    Publisher,
+    /// It subscribes (a DDS data reader).
+    Subscription,
+}
+
+/// One of this node's publishers or subscriptions.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Watched {
+    /// Fully qualified ROS topic name.
+    pub topic: String,
+    /// ROS message type, `package/msg/Name`.
+    pub type_name: String,
+    /// Its QoS.
+    pub qos: QosSpec,
+    /// The parameter prefix that sets its QoS (`image_qos`), or `None` where it is fixed (TF's).
+    pub qos_param: Option<&'static str>,
+    /// Ours publishes or subscribes.
+    pub direction: Direction,
+}
+
+impl Watched {
+    /// One of our subscriptions.
+    pub fn subscription(
+        topic: &str,
+        type_name: &str,
+        qos: QosSpec,
+        qos_param: Option<&'static str>,
+    ) -> Self {
+        Self {
+            topic: topic.into(),
+            type_name: type_name.into(),
+            qos,
+            qos_param,
+            direction: Direction::Subscription,
+        }
+    }
+
+    /// One of our publishers.
+    pub fn publisher(
+        topic: &str,
+        type_name: &str,
+        qos: QosSpec,
+        qos_param: Option<&'static str>,
+    ) -> Self {
+        Self {
+            direction: Direction::Publisher,
+            ..Self::subscription(topic, type_name, qos, qos_param)
+        }
+    }
+}
+
+/// An endpoint of another participant, as discovery describes it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Remote {
+    /// Its DDS endpoint GUID (for telling endpoints apart).
+    pub id: String,
+    /// It publishes or subscribes.
+    pub direction: Direction,
+    /// ROS topic name (the DDS topic without its `rt` prefix).
+    pub topic: String,
+    /// ROS message type, `package/msg/Name`.
+    pub type_name: String,
+    /// Offered (a publisher) or requested (a subscription) reliability.
+    pub reliability: Reliability,
+    /// Offered or requested durability.
+    pub durability: Durability,
+}
+
+/// Something that keeps one of our topics from connecting to another endpoint.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Problem {
+    /// Our topic.
+    pub topic: String,
+    /// The other endpoint's id ([`Remote::id`]).
+    pub remote: String,
+    /// Whether it concerns one of our subscriptions (our inputs).
+    pub input: bool,
+    /// What is wrong and what fixes it, for `/rosout` and `/diagnostics`.
+    pub text: String,
+}
+
+/// The problems between our endpoints `ours` and the other participants' `remotes`: for each
+/// remote publisher on a topic we subscribe (and each remote subscription on a topic we
+/// publish), a different message type or a QoS mismatch, in the order of `ours`.
+pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
+    let mut found = Vec::new();
+    for w in ours {
+        for r in remotes
+            .iter()
+            .filter(|r| r.topic == w.topic && r.direction != w.direction)
+        {
+            let input = w.direction == Direction::Subscription;
+            let (side, verb) = if input {
+                ("a publisher", "publishes")
+            } else {
+                ("a subscription", "expects")
+            };
+            let text = if r.type_name != w.type_name {
+                format!(
+                    "{side} on {} {verb} {}, but this node's is {}: they do not connect",
+                    w.topic, r.type_name, w.type_name
+                )
+            } else {
+                let remote = (r.reliability, r.durability);
+                let local = (w.qos.reliability, w.qos.durability);
+                let (requested, offered) = if input {
+                    (local, remote)
+                } else {
+                    (remote, local)
+                };
+                let Some(m) = QosMismatch::between(requested, offered) else {
+                    continue;
+                };
+                let (theirs, mine, fix) = match m {
+                    QosMismatch::Reliability => (
+                        r.reliability.as_str(),
+                        w.qos.reliability.as_str(),
+                        r.reliability.as_str(),
+                    ),
+                    QosMismatch::Durability => (
+                        r.durability.as_str(),
+                        w.qos.durability.as_str(),
+                        r.durability.as_str(),
+                    ),
+                };
+                let setting = match w.qos_param {
+                    Some(p) => format!("this node's {p}.{} is {mine}", m.policy()),
+                    None => format!("this node's {} (fixed) is {mine}", m.policy()),
+                };
+                let fix = match w.qos_param {
+                    Some(p) => format!(" (-p {p}.{}:={fix}, or change the other side)", m.policy()),
+                    None => " (change the other side)".to_string(),
+                };
+                let (theirs_verb, outcome) = if input {
+                    ("offers", "this node receives nothing from it")
+                } else {
+                    ("requests", "it receives nothing from this node")
+                };
+                format!(
+                    "{side} on {} {theirs_verb} {} {theirs}, {setting}: {outcome}{fix}",
+                    w.topic,
+                    m.policy()
+                )
+            };
+            found.push(Problem {
+                topic: w.topic.clone(),
+                remote: r.id.clone(),
+                input,
+                text,
+            });
+        }
+    }
+    found
+}
+
+/// The ROS name of a DDS topic (`rt/camera/image_raw` → `/camera/image_raw`); `None` for DDS
+/// topics that are not ROS topics (services' `rq/`/`rr/`, DDS-only ones).
+pub fn ros_topic_name(dds: &str) -> Option<String> {
+    dds.strip_prefix("rt/").map(|t| format!("/{t}"))
+}
+
+/// The ROS name of a DDS type (`sensor_msgs::msg::dds_::Image_` → `sensor_msgs/msg/Image`);
+/// a name of another form is returned as it is.
+pub fn ros_type_name(dds: &str) -> String {
+    let parts: Vec<&str> = dds.split("::").collect();
+    match parts.as_slice() {
+        [package, kind, "dds_", name] if name.ends_with('_') => {
+            format!("{package}/{kind}/{}", &name[..name.len() - 1])
+        }
+        _ => dds.to_string(),
+    }
+}
+
+/// The ROS endpoints of the other participants that `participant` has discovered, with their
+/// QoS (a policy a remote endpoint does not announce takes its DDS default: a publisher
+/// offers reliable, a subscription requests best effort, both volatile).
+pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipant) -> Vec<Remote> {
+    use ros2_client::dds::rustdds::policy;
+    let reliability = |r: Option<policy::Reliability>, default| match r {
+        Some(policy::Reliability::BestEffort) => Reliability::BestEffort,
+        Some(policy::Reliability::Reliable { .. }) => Reliability::Reliable,
+        None => default,
+    };
+    let durability = |d: Option<policy::Durability>| match d {
+        None | Some(policy::Durability::Volatile) => Durability::Volatile,
+        // Transient and persistent offer at least what transient local does.
+        Some(_) => Durability::TransientLocal,
+    };
+    let mut out = Vec::new();
+    for w in participant.discovered_writers() {
+        let t = &w.publication_topic_data;
+        if let Some(topic) = ros_topic_name(&t.topic_name) {
+            out.push(Remote {
+                id: format!("{:?}", t.key),
+                direction: Direction::Publisher,
+                topic,
+                type_name: ros_type_name(&t.type_name),
+                reliability: reliability(t.reliability, Reliability::Reliable),
+                durability: durability(t.durability),
+            });
+        }
+    }
+    for r in participant.discovered_readers() {
+        let t = &r.subscription_topic_data;
+        if let Some(topic) = ros_topic_name(t.topic_name()) {
+            let qos = t.qos();
+            out.push(Remote {
+                id: format!("{:?}", t.key()),
+                direction: Direction::Subscription,
+                topic,
+                type_name: ros_type_name(t.type_name()),
+                reliability: reliability(qos.reliability(), Reliability::BestEffort),
+                durability: durability(qos.durability()),
+            });
+        }
+    }
+    out
+}
+
+/// Our endpoints' problems as discovery evolves: which are current (for `/diagnostics`) and
+/// which are new (each logged once).
+#[derive(Debug, Default)]
+pub struct GraphWatch {
+    ours: Vec<Watched>,
+    current: Vec<Problem>,
+    logged: BTreeSet<(String, String, String)>,
+}
+
+impl GraphWatch {
+    /// Watches `ours`.
+    pub fn new(ours: Vec<Watched>) -> Self {
+        Self {
+            ours,
+            ..Self::default()
+        }
+    }
+
+    /// Our endpoints watched.
+    pub fn watched(&self) -> &[Watched] {
+        &self.ours
+    }
+
+    /// Takes a new view of the other endpoints (`inputs`: whether our subscriptions exist, as
+    /// a managed node has none while inactive) and returns the problems not reported before.
+    pub fn update(&mut self, remotes: &[Remote], inputs: bool) -> Vec<Problem> {
+        self.current = problems(&self.ours, remotes)
+            .into_iter()
+            .filter(|p| inputs || !p.input)
+            .collect();
+        self.current
+            .iter()
+            .filter(|p| {
+                self.logged
+                    .insert((p.topic.clone(), p.remote.clone(), p.text.clone()))
+            })
+            .cloned()
+            .collect()
+    }
+
+    /// The problems as of the last [`GraphWatch::update`].
+    pub fn current(&self) -> &[Problem] {
+        &self.current
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn remote(direction: Direction, topic: &str, type_name: &str, q: QosSpec) -> Remote {
+        Remote {
+            id: format!("{topic}:{direction:?}:{}", q.reliability),
+            direction,
+            topic: topic.into(),
+            type_name: type_name.into(),
+            reliability: q.reliability,
+            durability: q.durability,
+        }
+    }
+
+    const IMAGE: &str = "sensor_msgs/msg/Image";
+    const ELLIPSE: &str = "gaussloc_msgs/msg/GaussianEllipse";
+
+    fn ours() -> Vec<Watched> {
+        vec![
+            Watched::subscription(
+                "/camera/image_raw",
+                IMAGE,
+                QosSpec::reliable(5),
+                Some("image_qos"),
+            ),
+            Watched::publisher(
+                "/gaussloc/ellipse",
+                ELLIPSE,
+                QosSpec::reliable(10),
+                Some("ellipse_qos"),
+            ),
+            Watched::subscription(
+                "/tf_static",
+                "tf2_msgs/msg/TFMessage",
+                QosSpec::reliable(100).with_durability(Durability::TransientLocal),
+                None,
+            ),
+        ]
+    }
+
+    #[test]
+    fn names_the_topic_the_settings_and_the_fix() {
+        let best_effort_camera = remote(
+            Direction::Publisher,
+            "/camera/image_raw",
+            IMAGE,
+            QosSpec::sensor_data(),
+        );
+        let found = problems(&ours(), &[best_effort_camera]);
+        assert_eq!(found.len(), 1);
+        assert!(found[0].input);
+        assert_eq!(
+            found[0].text,
+            "a publisher on /camera/image_raw offers reliability best_effort, this node's \
+             image_qos.reliability is reliable: this node receives nothing from it \
+             (-p image_qos.reliability:=best_effort, or change the other side)"
+        );
+        // A latched subscriber of a volatile output.
+        let latched = remote(
+            Direction::Subscription,
+            "/gaussloc/ellipse",
+            ELLIPSE,
+            QosSpec::reliable(1).with_durability(Durability::TransientLocal),
+        );
+        let found = problems(&ours(), &[latched]);
+        assert_eq!(found.len(), 1);
+        assert!(!found[0].input);
+        assert!(
+            found[0].text.starts_with(
+                "a subscription on /gaussloc/ellipse requests durability transient_local, \
+                 this node's ellipse_qos.durability is volatile: it receives nothing from this node"
+            ),
+            "{}",
+            found[0].text
+        );
+        // A fixed QoS (TF's) has no parameter to suggest.
+        let volatile_tf = remote(
+            Direction::Publisher,
+            "/tf_static",
+            "tf2_msgs/msg/TFMessage",
+            QosSpec::reliable(1),
+        );
+        let found = problems(&ours(), &[volatile_tf]);
+        assert!(
+            found[0]
+                .text
+                .contains("durability (fixed) is transient_local")
+                && found[0].text.ends_with("(change the other side)"),
+            "{}",
+            found[0].text
+        );
+    }
+
+    #[test]
+    fn another_type_on_the_topic_is_a_problem() {
+        let compressed = remote(
+            Direction::Publisher,
+            "/camera/image_raw",
+            "sensor_msgs/msg/CompressedImage",
+            QosSpec::reliable(5),
+        );
+        let found = problems(&ours(), &[compressed]);
+        assert_eq!(found.len(), 1);
+        assert!(
+            found[0]
+                .text
+                .contains("publishes sensor_msgs/msg/CompressedImage")
+                && found[0]
+                    .text
+                    .contains("this node's is sensor_msgs/msg/Image"),
+            "{}",
+            found[0].text
+        );
+    }
+
+    #[test]
+    fn matching_and_unrelated_endpoints_are_no_problem() {
+        let remotes = [
+            // Reliable publisher for our reliable subscription; best-effort subscriber of our
+            // reliable publisher.
+            remote(
+                Direction::Publisher,
+                "/camera/image_raw",
+                IMAGE,
+                QosSpec::reliable(1),
+            ),
+            remote(
+                Direction::Subscription,
+                "/gaussloc/ellipse",
+                ELLIPSE,
+                QosSpec::sensor_data(),
+            ),
+            // Same side as ours (another subscriber of the camera, another ellipse publisher):
+            // nothing to match.
+            remote(
+                Direction::Subscription,
+                "/camera/image_raw",
+                IMAGE,
+                QosSpec::sensor_data(),
+            ),
+            remote(
+                Direction::Publisher,
+                "/gaussloc/ellipse",
+                "other/msg/T",
+                QosSpec::sensor_data(),
+            ),
+            // Another topic.
+            remote(
+                Direction::Publisher,
+                "/cam1/image_raw",
+                "x/msg/Y",
+                QosSpec::sensor_data(),
+            ),
+        ];
+        assert_eq!(problems(&ours(), &remotes), vec![]);
+    }
+
+    #[test]
+    fn each_problem_is_new_once_and_current_while_it_lasts() {
+        let bad = remote(
+            Direction::Publisher,
+            "/camera/image_raw",
+            IMAGE,
+            QosSpec::sensor_data(),
+        );
+        let mut watch = GraphWatch::new(ours());
+        assert_eq!(watch.update(std::slice::from_ref(&bad), true).len(), 1);
+        assert!(watch.update(std::slice::from_ref(&bad), true).is_empty());
+        assert_eq!(watch.current().len(), 1);
+        // Inactive (no subscriptions): input problems do not count.
+        assert!(watch.update(std::slice::from_ref(&bad), false).is_empty());
+        assert!(watch.current().is_empty());
+        // Gone: no longer current.
+        watch.update(&[], true);
+        assert!(watch.current().is_empty());
+        // Another endpoint with the same problem is new.
+        let other = Remote {
+            id: "another".into(),
+            ..bad
+        };
+        assert_eq!(watch.update(&[other], true).len(), 1);
+    }
+
+    #[test]
+    fn dds_names_become_ros_names() {
+        assert_eq!(
+            ros_topic_name("rt/camera/image_raw").as_deref(),
+            Some("/camera/image_raw")
+        );
+        assert_eq!(ros_topic_name("rq/gaussloc/enableRequest"), None);
+        assert_eq!(ros_topic_name("DCPSParticipant"), None);
+        assert_eq!(ros_type_name("sensor_msgs::msg::dds_::Image_"), IMAGE);
+        assert_eq!(
+            ros_type_name("rcl_interfaces::srv::dds_::GetParameters_Request_"),
+            "rcl_interfaces/srv/GetParameters_Request"
+        );
+        assert_eq!(ros_type_name("PlainDdsType"), "PlainDdsType");
+    }
+}
