@@ -11,6 +11,14 @@
 //! Stamps are nanoseconds (`builtin_interfaces/Time` as `u64`). Poses are world (target) →
 //! camera, `X_cam = R X + t`; [`pose_from_camera_in_target`] converts the `/camera/pose`
 //! message convention (the camera's optical frame in the target frame).
+//!
+//! **Time going back.** A stamp well before the newest one seen (more than
+//! [`EstimatorConfig::time_jump_ns`]) means the source started again — `ros2 bag play --loop`,
+//! a simulator reset, another recording — rather than a late message: the poses, views and
+//! rate limit of the old timeline would refuse every new one (the poses are kept relative to
+//! the newest; the next estimate would wait for the old timeline's time). The estimator then
+//! starts over, keeping the camera, as tf2_ros clears its buffer on a jump back in time, and
+//! reports it ([`EllipsoidEstimator::take_time_jump`]).
 
 use std::collections::{BTreeMap, VecDeque};
 
@@ -51,6 +59,15 @@ pub struct EstimatorConfig {
     pub rectified: bool,
     /// Triangulation options.
     pub options: Options,
+}
+
+impl EstimatorConfig {
+    /// How far back a stamp must go, before the newest one of its kind, to count as time
+    /// starting over rather than a late message: `pose_history_ns` (which already bounds how
+    /// late a message may be), at least [`MIN_TIME_JUMP_NS`].
+    pub fn time_jump_ns(&self) -> u64 {
+        self.pose_history_ns.max(MIN_TIME_JUMP_NS)
+    }
 }
 
 impl Default for EstimatorConfig {
@@ -185,6 +202,32 @@ pub fn camera_from_camera_info(
 /// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
 pub const MAX_POSES: usize = 10_000;
 
+/// The least jump back in stamps taken for a restart of time (ns), whatever
+/// `pose_history_ns`: images and poses out of order by less are late, not a new timeline.
+pub const MIN_TIME_JUMP_NS: u64 = 1_000_000_000;
+
+/// Time went back: a stamp `to_ns` arrived after one at `from_ns`, further back than
+/// [`EstimatorConfig::time_jump_ns`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TimeJump {
+    /// The newest stamp before the jump (ns).
+    pub from_ns: u64,
+    /// The stamp that went back (ns).
+    pub to_ns: u64,
+}
+
+impl std::fmt::Display for TimeJump {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "time jumped back from {} to {} ({:.3} s)",
+            Time::from_nanos(self.from_ns),
+            Time::from_nanos(self.to_ns),
+            (self.from_ns - self.to_ns) as f64 * 1e-9
+        )
+    }
+}
+
 /// Pairs ellipses with poses and triangulates over a sliding window.
 #[derive(Debug, Clone)]
 pub struct EllipsoidEstimator {
@@ -201,6 +244,11 @@ pub struct EllipsoidEstimator {
     /// Orientation of the last estimate: the next one's axis directions are chosen nearest to
     /// it ([`crate::geometry::Ellipsoid::aligned_to`]).
     last_orientation: Option<Rotation3<f64>>,
+    /// The newest pose and ellipse stamps seen (a stamp far before them is a time jump).
+    newest_pose_ns: Option<u64>,
+    newest_ellipse_ns: Option<u64>,
+    /// The last time jump, until taken.
+    time_jump: Option<TimeJump>,
 }
 
 impl EllipsoidEstimator {
@@ -215,6 +263,38 @@ impl EllipsoidEstimator {
             new_views: 0,
             skipped: 0,
             last_orientation: None,
+            newest_pose_ns: None,
+            newest_ellipse_ns: None,
+            time_jump: None,
+        }
+    }
+
+    /// Forgets the poses, views and pending ellipses, the rate limit and the last orientation:
+    /// a new timeline (the camera, the settings and the `skipped` count stay).
+    pub fn restart(&mut self) {
+        *self = Self {
+            camera: self.camera.take(),
+            skipped: self.skipped,
+            time_jump: self.time_jump,
+            ..Self::new(self.config)
+        };
+    }
+
+    /// The last time the stamps went back (and the estimator restarted), once.
+    pub fn take_time_jump(&mut self) -> Option<TimeJump> {
+        self.time_jump.take()
+    }
+
+    /// Restarts if `stamp_ns` is a jump back from `newest` (see the [module docs](self)).
+    fn follow_time(&mut self, newest: Option<u64>, stamp_ns: u64) {
+        if let Some(from_ns) = newest
+            && stamp_ns.saturating_add(self.config.time_jump_ns()) < from_ns
+        {
+            self.restart();
+            self.time_jump = Some(TimeJump {
+                from_ns,
+                to_ns: stamp_ns,
+            });
         }
     }
 
@@ -279,6 +359,8 @@ impl EllipsoidEstimator {
 
     /// Adds a camera pose (world → camera) at `stamp_ns`.
     pub fn add_pose(&mut self, stamp_ns: u64, pose: Pose) {
+        self.follow_time(self.newest_pose_ns, stamp_ns);
+        self.newest_pose_ns = Some(self.newest_pose_ns.map_or(stamp_ns, |n| n.max(stamp_ns)));
         self.poses.insert(stamp_ns, pose);
         self.pair_pending();
         // Keep the poses of the last `pose_history_ns` before the newest one: an ellipse whose
@@ -301,6 +383,8 @@ impl EllipsoidEstimator {
     /// when [`EstimatorConfig::skip_truncated`] is set, one whose `confidence` is below
     /// [`EstimatorConfig::min_confidence`] always.
     pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool, confidence: f64) {
+        self.follow_time(self.newest_ellipse_ns, stamp_ns);
+        self.newest_ellipse_ns = Some(self.newest_ellipse_ns.map_or(stamp_ns, |n| n.max(stamp_ns)));
         if (truncated && self.config.skip_truncated) || confidence < self.config.min_confidence {
             self.skipped += 1;
             return;
@@ -963,6 +1047,53 @@ mod tests {
 
     /// Regression: poses arriving ahead of their image's ellipse (the usual order in a node,
     /// where the ellipse waits for inference) were pruned before they could pair.
+    /// A recording played in a loop (`ros2 bag play --loop`): the second pass's stamps start
+    /// again from the first's. The estimator starts over and estimates as it did the first
+    /// time, instead of holding the old timeline's poses and rate limit (which refused every
+    /// new view: no estimate after the first pass).
+    #[test]
+    fn time_going_back_starts_the_estimator_over() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        feed_twelve_views(&mut est);
+        let first = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        assert_eq!(est.take_time_jump(), None);
+        feed_twelve_views(&mut est);
+        let jump = est.take_time_jump().expect("a time jump");
+        assert_eq!(
+            jump,
+            TimeJump {
+                from_ns: 11_000_000_000,
+                to_ns: 0
+            }
+        );
+        assert!(jump.to_string().contains("time jumped back"), "{jump}");
+        assert_eq!(est.take_time_jump(), None, "taken once");
+        assert_eq!(est.window_len(), 12, "the old pass's views are gone");
+        let again = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        assert_eq!(again, first);
+        // Late messages (less than the threshold back) are not a new timeline.
+        let late = 11_002_000_000 - est.config().time_jump_ns() + 1; // the newest pose: 11.002 s
+        let cam = Camera::speed();
+        let pose = Pose::from_speed([0.8, 0.1, -0.5, 0.3], [0.2, -0.1, 9.0]).unwrap();
+        est.add_pose(late, pose);
+        let g = project_ellipsoid(
+            &Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap(),
+            &cam,
+            &pose,
+        )
+        .unwrap();
+        est.add_ellipse(late, g, false, f64::NAN);
+        assert_eq!(est.take_time_jump(), None);
+        assert_eq!(est.window_len(), 13);
+        // A restart keeps the camera.
+        est.restart();
+        assert!(est.has_intrinsics());
+        assert_eq!(
+            (est.window_len(), est.poses_len(), est.pending_len()),
+            (0, 0, 0)
+        );
+    }
+
     #[test]
     fn poses_that_arrive_before_their_ellipse_still_pair() {
         let cam = Camera::speed();

@@ -1318,6 +1318,35 @@ impl Configured {
     /// stop flag, the services and the diagnostics' period) for an image, takes the CameraInfos
     /// and poses waiting, and processes the newest image. Inactive, it only waits.
     fn turn(&mut self, node: &Node, m: &mut Monitor) {
+        self.process_inputs(node, m);
+        self.log_time_jumps(node);
+    }
+
+    /// Says on `/rosout` when the stamps went back and the estimator (or the TF buffer)
+    /// started over ([`crate::estimator`]'s module docs).
+    fn log_time_jumps(&mut self, node: &Node) {
+        if let Some(j) = self.tf_poses.as_mut().and_then(TfPoses::take_time_jump) {
+            rosout!(
+                *node,
+                LogLevel::Warn,
+                "/tf: {j} (a recording looped, or a simulator restarted?): the dynamic transforms are forgotten, the static ones kept"
+            );
+        }
+        if let Some(j) = self
+            .estimator
+            .as_mut()
+            .and_then(EllipsoidEstimator::take_time_jump)
+        {
+            rosout!(
+                *node,
+                LogLevel::Warn,
+                "{j} (a recording looped, or a simulator restarted?): the ellipsoid estimator starts over (its views, poses and rate limit)"
+            );
+        }
+    }
+
+    /// One turn's inputs: the camera info and poses, then the newest image.
+    fn process_inputs(&mut self, node: &Node, m: &mut Monitor) {
         let Some(inputs) = &self.inputs else {
             smol::block_on(smol::Timer::after(Duration::from_millis(100)));
             return;

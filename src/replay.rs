@@ -170,6 +170,27 @@ pub struct ReplayReport {
     pub ellipsoids: u64,
     /// Triangulation attempts that failed (stamp, reason): e.g. too small a baseline yet.
     pub ellipsoid_failures: Vec<(Time, String)>,
+    /// Each time the stamps went back and the estimator (or the TF buffer) started over, as
+    /// the node logs it (e.g. two recordings one after the other).
+    pub time_jumps: Vec<String>,
+}
+
+/// Notes in `report` the time jumps the estimator and the TF poses saw since the last call.
+fn note_time_jumps(
+    estimator: Option<&mut EllipsoidEstimator>,
+    tf: Option<&mut TfPoses>,
+    report: &mut ReplayReport,
+) {
+    if let Some(j) = tf.and_then(TfPoses::take_time_jump) {
+        report.time_jumps.push(format!(
+            "/tf: {j}: the dynamic transforms are forgotten, the static ones kept"
+        ));
+    }
+    if let Some(j) = estimator.and_then(EllipsoidEstimator::take_time_jump) {
+        report
+            .time_jumps
+            .push(format!("{j}: the ellipsoid estimator starts over"));
+    }
 }
 
 enum Input {
@@ -308,6 +329,11 @@ pub fn replay(
         |(t, _, _)| t.target_frame().to_owned(),
     );
     for msg in reader {
+        note_time_jumps(
+            estimator.as_mut(),
+            tf_input.as_mut().map(|(t, _, _)| t),
+            &mut report,
+        );
         let msg = msg?;
         if let Some(est) = estimator.as_mut() {
             let mut added = false;
@@ -441,6 +467,11 @@ pub fn replay(
             timings,
         });
     }
+    note_time_jumps(
+        estimator.as_mut(),
+        tf_input.as_mut().map(|(t, _, _)| t),
+        &mut report,
+    );
     writer.finish()?;
     if !truths.is_empty() {
         let mut pairs: Vec<PairMetrics> = Vec::new();

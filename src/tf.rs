@@ -44,7 +44,9 @@ use transforms::geometry::{
 use transforms::time::{Stamp, Timestamp};
 
 use crate::camera::Pose;
-use crate::estimator::{EllipsoidEstimator, pose_from_camera_in_target};
+use crate::estimator::{
+    EllipsoidEstimator, MIN_TIME_JUMP_NS, TimeJump, pose_from_camera_in_target,
+};
 use crate::msgs::{self, EllipsoidEstimate, Header, TFMessage, Time, TransformStamped};
 use crate::qos::{Durability, QosSpec};
 
@@ -97,6 +99,9 @@ pub fn strip_slash(frame: &str) -> &str {
 #[derive(Debug)]
 pub struct TfBuffer {
     registry: Registry,
+    cache_ns: u64,
+    /// The static transforms stored, by child frame (kept by [`TfBuffer::clear_dynamic`]).
+    statics: BTreeMap<String, TransformStamped>,
 }
 
 impl Default for TfBuffer {
@@ -110,6 +115,19 @@ impl TfBuffer {
     pub fn new(cache_ns: u64) -> Self {
         Self {
             registry: Registry::with_max_age(core::time::Duration::from_nanos(cache_ns)),
+            cache_ns,
+            statics: BTreeMap::new(),
+        }
+    }
+
+    /// Forgets every dynamic transform and keeps the static ones, as tf2 does when time jumps
+    /// back: the history of the old timeline would refuse the new one's samples (each edge
+    /// keeps `cache_ns` before its newest sample).
+    pub fn clear_dynamic(&mut self) {
+        self.registry = Registry::with_max_age(core::time::Duration::from_nanos(self.cache_ns));
+        for t in std::mem::take(&mut self.statics).into_values() {
+            // They were accepted before, on their own: they are again.
+            let _ = self.add_one(&t, true);
         }
     }
 
@@ -166,7 +184,11 @@ impl TfBuffer {
                 .reparent_frame(transform)
                 .map_err(|e| refused(e.to_string())),
             Err(e) => Err(refused(e.to_string())),
+        }?;
+        if is_static {
+            self.statics.insert(child.to_owned(), t.clone());
         }
+        Ok(())
     }
 
     /// The transform that maps `source` coordinates into `target` at `stamp_ns` (tf2's
@@ -239,6 +261,11 @@ pub struct TfPoses {
     wait_ns: u64,
     waiting: BTreeMap<u64, String>,
     last_error: Option<TfError>,
+    /// Each dynamic edge's newest stamp, by child frame (an edge going far back is time
+    /// starting over).
+    newest: BTreeMap<String, u64>,
+    /// The last time jump, until taken.
+    time_jump: Option<TimeJump>,
 }
 
 impl TfPoses {
@@ -252,7 +279,28 @@ impl TfPoses {
             wait_ns,
             waiting: BTreeMap::new(),
             last_error: None,
+            newest: BTreeMap::new(),
+            time_jump: None,
         }
+    }
+
+    /// How far back a stamp must go to be time starting over: as the estimator's
+    /// ([`crate::estimator::EstimatorConfig::time_jump_ns`]), `wait_ns` at least 1 s.
+    fn time_jump_ns(&self) -> u64 {
+        self.wait_ns.max(MIN_TIME_JUMP_NS)
+    }
+
+    /// The last time `/tf`'s stamps went back (and the dynamic transforms were forgotten),
+    /// once.
+    pub fn take_time_jump(&mut self) -> Option<TimeJump> {
+        self.time_jump.take()
+    }
+
+    /// Drops the requests of the old timeline: those after `to_ns` by more than the jump
+    /// threshold.
+    fn forget_requests_after(&mut self, to_ns: u64) {
+        let keep = to_ns.saturating_add(self.time_jump_ns());
+        self.waiting.retain(|&s, _| s <= keep);
     }
 
     /// Leaves out transforms whose child is `frame` (the node's own estimate, [`estimate_transform`]).
@@ -273,7 +321,15 @@ impl TfPoses {
     }
 
     /// Stores a `/tf` or `/tf_static` message; returns the transforms refused.
+    ///
+    /// A dynamic edge whose stamp goes back by more than the jump threshold (a recording
+    /// looped, a simulator restarted; an edge always stamped alike, even 0, never does) makes
+    /// the buffer forget every dynamic transform, keeping the static ones, as tf2_ros does on
+    /// a jump back in time ([`TfPoses::take_time_jump`]).
     pub fn add(&mut self, msg: &TFMessage, is_static: bool) -> Vec<TfError> {
+        if !is_static {
+            self.follow_time(msg);
+        }
         match &self.ignored_child {
             Some(own)
                 if msg
@@ -295,8 +351,41 @@ impl TfPoses {
         }
     }
 
-    /// Asks for the pose of `camera_frame` (an image's `frame_id`) at `stamp_ns`.
+    fn follow_time(&mut self, msg: &TFMessage) {
+        let threshold = self.time_jump_ns();
+        let jump = msg.transforms.iter().find_map(|t| {
+            let to_ns = t.header.stamp.to_nanos();
+            let from_ns = *self.newest.get(strip_slash(&t.child_frame_id))?;
+            (to_ns.saturating_add(threshold) < from_ns).then_some(TimeJump { from_ns, to_ns })
+        });
+        if let Some(jump) = jump {
+            self.buffer.clear_dynamic();
+            self.newest.clear();
+            self.forget_requests_after(jump.to_ns);
+            self.last_error = None;
+            self.time_jump = Some(jump);
+        }
+        for t in &msg.transforms {
+            let stamp = t.header.stamp.to_nanos();
+            let newest = self
+                .newest
+                .entry(strip_slash(&t.child_frame_id).to_owned())
+                .or_insert(stamp);
+            *newest = (*newest).max(stamp);
+        }
+    }
+
+    /// Asks for the pose of `camera_frame` (an image's `frame_id`) at `stamp_ns`. A stamp far
+    /// before the requests waiting (time starting over) drops them.
     pub fn request(&mut self, stamp_ns: u64, camera_frame: &str) {
+        if self
+            .waiting
+            .keys()
+            .next_back()
+            .is_some_and(|&newest| stamp_ns.saturating_add(self.time_jump_ns()) < newest)
+        {
+            self.forget_requests_after(stamp_ns);
+        }
         self.waiting
             .insert(stamp_ns, strip_slash(camera_frame).to_owned());
         let newest = self.waiting.keys().next_back().copied().unwrap_or(stamp_ns);
@@ -614,6 +703,81 @@ mod tests {
         }
         assert!(tf.lookup("target", "camera", 7 * S).is_ok());
         assert!(tf.lookup("target", "camera", 6 * S).is_err());
+    }
+
+    /// A recording played in a loop: `/tf` starts again from its first stamps. tf2_ros clears
+    /// its buffer on a jump back in time; so does this one, keeping the static mount, and the
+    /// new timeline's poses come out as the first pass's did (the old history would refuse
+    /// every sample older than its newest minus the cache time).
+    #[test]
+    fn time_going_back_forgets_the_dynamic_transforms_and_keeps_the_static_ones() {
+        let mut poses = TfPoses::new("target", 2 * S);
+        let mount = edge(
+            "chaser",
+            "camera",
+            0,
+            [0.0, 0.0, 0.5],
+            UnitQuaternion::identity(),
+        );
+        poses.add(&msg(vec![mount]), true);
+        let body = |k: u64| {
+            msg(vec![edge(
+                "target",
+                "chaser",
+                k * S,
+                [0.0, 0.0, -20.0 + k as f64],
+                UnitQuaternion::identity(),
+            )])
+        };
+        // A broadcaster that always stamps alike (even 0) is no jump.
+        let fixed = msg(vec![edge(
+            "target",
+            "beacon",
+            0,
+            [1.0, 0.0, 0.0],
+            UnitQuaternion::identity(),
+        )]);
+        // Twenty seconds of the body's motion, and an image at 3.5 s.
+        let pass = |poses: &mut TfPoses| {
+            let mut resolved = Vec::new();
+            for k in 0..=20 {
+                poses.add(&body(k), false);
+                poses.add(&fixed, false);
+                if k == 4 {
+                    poses.request(3 * S + S / 2, "camera");
+                    resolved = poses.resolve();
+                }
+            }
+            resolved
+        };
+        let first = pass(&mut poses);
+        assert_eq!(first.len(), 1);
+        assert_eq!(poses.take_time_jump(), None);
+        // (Without the restart, 0–4 s are beyond the 10-s history of the newest sample, 20 s.)
+        let second = pass(&mut poses);
+        assert_eq!(
+            poses.take_time_jump(),
+            Some(TimeJump {
+                from_ns: 20 * S,
+                to_ns: 0
+            })
+        );
+        assert_eq!(poses.take_time_jump(), None);
+        assert_eq!(second, first);
+        // The mount survived: the chain still composes.
+        assert!(poses.buffer().lookup("target", "camera", 10 * S).is_ok());
+    }
+
+    #[test]
+    fn a_request_far_before_the_others_drops_them() {
+        let mut poses = TfPoses::new("target", 2 * S);
+        poses.request(100 * S, "camera");
+        poses.request(100 * S + 1, "camera");
+        poses.request(50 * S, "camera");
+        assert_eq!(poses.waiting_len(), 1);
+        // A late image (less than the threshold back) waits with the others.
+        poses.request(50 * S + S, "camera");
+        assert_eq!(poses.waiting_len(), 2);
     }
 
     #[test]

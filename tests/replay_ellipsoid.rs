@@ -147,11 +147,75 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
     let out2 = dir.path().join("off.mcap");
     let report = run(&off, &out2);
     assert_eq!(report.ellipsoids, 0);
-    assert!(
-        RecordingReader::open(&out2)
+    // Only the 2-D outputs: each ellipse and its image marker.
+    assert!(RecordingReader::open(&out2).unwrap().all(|m| {
+        let topic = m.unwrap().topic;
+        topic == "/gaussloc/ellipse" || topic == "/gaussloc/image_marker"
+    }));
+}
+
+/// `ros2 bag play --loop`: the second pass's stamps start again from the first's. The
+/// estimator (and, with TF poses, the TF buffer) starts over, so each pass gives the same
+/// estimates as the recording played once; before, the first pass's poses and rate limit
+/// refused every view of the next (no estimate after the first pass).
+#[test]
+fn a_looped_recording_gives_the_same_estimates_each_pass() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let once = dir.path().join("once.mcap");
+    common::with_camera_info(&once, Some(40), |_| {});
+    let tf_once = dir.path().join("tf_once.mcap");
+    let target = common::with_tf_poses(&tf_once, 40);
+    let tf_params = NodeParams {
+        ellipsoid_target_frame: target,
+        ..NodeParams::default()
+    };
+    for (input, params) in [(once, NodeParams::default()), (tf_once, tf_params)] {
+        let twice = dir.path().join("twice.mcap");
+        common::looped(&input, &twice, 2);
+        let (reference, _) = estimates_of(&input, &params, &dir.path().join("a.mcap"));
+        assert!(reference.len() >= 2, "{}", reference.len());
+        let mut pipeline = Pipeline::new(
+            common::load("gray_letterbox.onnx", 1),
+            PipelineOptions::default(),
+        );
+        let out = dir.path().join("b.mcap");
+        let report = replay(
+            &twice,
+            &out,
+            &mut pipeline,
+            &ReplayConfig::from_params(&params),
+            |_| {},
+        )
+        .unwrap();
+        let looped: Vec<Vec<u8>> = RecordingReader::open(&out)
             .unwrap()
-            .all(|m| m.unwrap().topic == "/gaussloc/ellipse")
-    );
+            .map(|m| m.unwrap())
+            .filter(|m| m.topic == "/gaussloc/ellipsoid")
+            .map(|m| m.data)
+            .collect();
+        let n = reference.len();
+        assert_eq!(looped.len(), 2 * n, "{:?}", report.time_jumps);
+        assert!(looped[..n] == reference[..] && looped[n..] == reference[..]);
+        // Each restart is reported: the estimator's, and with TF the buffer's.
+        let with_tf = !params.ellipsoid_target_frame.is_empty();
+        assert_eq!(
+            report.time_jumps.len(),
+            1 + usize::from(with_tf),
+            "{:?}",
+            report.time_jumps
+        );
+        assert!(
+            report
+                .time_jumps
+                .iter()
+                .all(|j| j.contains("time jumped back")),
+            "{:?}",
+            report.time_jumps
+        );
+    }
 }
 
 fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>, Vec<String>) {

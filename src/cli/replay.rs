@@ -125,6 +125,9 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 .unwrap_or_default()
         );
     }
+    for jump in &report.time_jumps {
+        eprintln!("note: {jump}");
+    }
     if let Some((summary, unevaluated)) = &report.metrics {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());

@@ -256,6 +256,23 @@ impl Copier {
         })
     }
 
+    /// Writes `m` with its log and publish times `shift_ns` later.
+    pub fn copy_shifted(
+        &mut self,
+        w: &mut gaussloc::recording::RecordingWriter,
+        m: &gaussloc::recording::RecordedMessage,
+        shift_ns: u64,
+    ) {
+        let t = self.topic(w, m);
+        w.write_raw(
+            &t,
+            m.log_time + shift_ns,
+            m.publish_time + shift_ns,
+            &m.data,
+        )
+        .unwrap();
+    }
+
     /// Writes `m` as it was recorded.
     pub fn copy(
         &mut self,
@@ -266,4 +283,26 @@ impl Copier {
         w.write_raw(&t, m.log_time, m.publish_time, &m.data)
             .unwrap();
     }
+}
+
+/// `input` played `passes` times in a row, as `ros2 bag play --loop` delivers it and a
+/// recorder downstream records it: the messages unchanged (their header stamps start again at
+/// each pass), their log and publish times shifted to follow on, 1 s apart.
+pub fn looped(input: &std::path::Path, output: &std::path::Path, passes: u64) {
+    use gaussloc::recording::{RecordingReader, RecordingWriter};
+    let messages: Vec<_> = RecordingReader::open(input)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .collect();
+    let first = messages.iter().map(|m| m.log_time).min().unwrap();
+    let last = messages.iter().map(|m| m.log_time).max().unwrap();
+    let span = last - first + 1_000_000_000;
+    let mut w = RecordingWriter::create(output).unwrap();
+    let mut copier = Copier::default();
+    for pass in 0..passes {
+        for m in &messages {
+            copier.copy_shifted(&mut w, m, pass * span);
+        }
+    }
+    w.finish().unwrap();
 }
