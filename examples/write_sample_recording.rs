@@ -15,6 +15,8 @@
 //! * `/gaussloc/image_marker` — `visualization_msgs/msg/ImageMarker`, each ellipse as
 //!   `gaussloc::debug_image::image_marker` draws it (a 72-point POLYGON, half a pixel down and
 //!   right), QoS reliable 10;
+//! * `/gaussloc/detections` — `vision_msgs/msg/Detection2DArray`, each ellipse as
+//!   `Detection2DArray::from_ellipse` states it, class `target`, QoS reliable 10;
 //! * `/gaussloc/ellipsoid` — `gaussloc_msgs/msg/EllipsoidEstimate` every 5th frame, frame `world`,
 //!   num_views i + 1, QoS reliable 1 transient local;
 //! * `/gaussloc/ellipsoid_pose` — `geometry_msgs/msg/PoseWithCovarianceStamped` with each estimate:
@@ -37,10 +39,10 @@
 use gaussloc::{
     lifecycle::{State, StateMachine},
     msgs::{
-        BondStatus, CameraInfo, ColorRGBA, DiagnosticArray, DiagnosticStatus, EllipsoidEstimate,
-        GaussianEllipse, Header, Image, ImageMarker, KeyValue, Marker, MarkerArray, Point, Pose,
-        PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped, Quaternion, TFMessage, Time,
-        Transform, TransformStamped, TransitionEvent, Vector3,
+        BondStatus, CameraInfo, ColorRGBA, Detection2DArray, DiagnosticArray, DiagnosticStatus,
+        EllipsoidEstimate, GaussianEllipse, Header, Image, ImageMarker, KeyValue, Marker,
+        MarkerArray, Point, Pose, PoseStamped, PoseWithCovariance, PoseWithCovarianceStamped,
+        Quaternion, TFMessage, Time, Transform, TransformStamped, TransitionEvent, Vector3,
     },
     qos::{Durability, QosSpec},
     recording::RecordingWriter,
@@ -57,6 +59,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         w.add_topic::<GaussianEllipse>("/gaussloc/ellipse", &QosSpec::reliable(10))?;
     let image_marker_topic =
         w.add_topic::<ImageMarker>("/gaussloc/image_marker", &QosSpec::reliable(10))?;
+    let detections_topic =
+        w.add_topic::<Detection2DArray>("/gaussloc/detections", &QosSpec::reliable(10))?;
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
     let ellipsoid_topic = w.add_topic::<EllipsoidEstimate>("/gaussloc/ellipsoid", &latched)?;
     let ellipsoid_pose_topic =
@@ -97,6 +101,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         w.write(&ellipse_topic, log, publish, &ellipse)?;
         let image_marker = gaussloc::debug_image::image_marker(&ellipse);
         w.write(&image_marker_topic, log, publish, &image_marker)?;
+        let detections = Detection2DArray::from_ellipse(&ellipse, "target");
+        w.write(&detections_topic, log, publish, &detections)?;
         let world = Header::new(header.stamp, "world");
         if i % 5 == 0 {
             let estimate = EllipsoidEstimate {

@@ -13,6 +13,8 @@ gaussloc:
     debug_image_topic: "/gaussloc/debug_image"
     marker_topic: "/gaussloc/marker"
     image_marker_topic: "/gaussloc/image_marker"
+    detections_topic: "/gaussloc/detections"
+    detection_class_id: "target"
     ground_truth_topic: "/gaussloc/ground_truth"
     threads: 0
     execution_provider: "cpu"

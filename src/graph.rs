@@ -119,17 +119,17 @@ pub struct Problem {
 pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
     let mut found = Vec::new();
     for w in ours {
+        let input = w.direction == Direction::Subscription;
         for r in remotes
             .iter()
             .filter(|r| r.topic == w.topic && r.direction != w.direction)
         {
-            let input = w.direction == Direction::Subscription;
-            let (side, verb) = if input {
-                ("a publisher", "publishes")
-            } else {
-                ("a subscription", "expects")
-            };
             let text = if r.type_name != w.type_name {
+                let (side, verb) = if input {
+                    ("a publisher", "publishes")
+                } else {
+                    ("a subscription", "expects")
+                };
                 format!(
                     "{side} on {} {verb} {}, but this node's is {}: they do not connect",
                     w.topic, r.type_name, w.type_name
@@ -142,39 +142,10 @@ pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
                 } else {
                     (remote, local)
                 };
-                let Some(m) = QosMismatch::between(requested, offered) else {
-                    continue;
-                };
-                let (theirs, mine, fix) = match m {
-                    QosMismatch::Reliability => (
-                        r.reliability.as_str(),
-                        w.qos.reliability.as_str(),
-                        r.reliability.as_str(),
-                    ),
-                    QosMismatch::Durability => (
-                        r.durability.as_str(),
-                        w.qos.durability.as_str(),
-                        r.durability.as_str(),
-                    ),
-                };
-                let setting = match w.qos_param {
-                    Some(p) => format!("this node's {p}.{} is {mine}", m.policy()),
-                    None => format!("this node's {} (fixed) is {mine}", m.policy()),
-                };
-                let fix = match w.qos_param {
-                    Some(p) => format!(" (-p {p}.{}:={fix}, or change the other side)", m.policy()),
-                    None => " (change the other side)".to_string(),
-                };
-                let (theirs_verb, outcome) = if input {
-                    ("offers", "this node receives nothing from it")
-                } else {
-                    ("requests", "it receives nothing from this node")
-                };
-                format!(
-                    "{side} on {} {theirs_verb} {} {theirs}, {setting}: {outcome}{fix}",
-                    w.topic,
-                    m.policy()
-                )
+                match QosMismatch::between(requested, offered) {
+                    Some(m) => mismatch_text(w, r, m),
+                    None => continue,
+                }
             };
             found.push(Problem {
                 topic: w.topic.clone(),
@@ -185,6 +156,43 @@ pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
         }
     }
     found
+}
+
+/// What a QoS mismatch between our `w` and their `r` means, and the parameter that fixes it.
+fn mismatch_text(w: &Watched, r: &Remote, m: QosMismatch) -> String {
+    let policy = m.policy();
+    let (theirs, ours) = match m {
+        QosMismatch::Reliability => (r.reliability.as_str(), w.qos.reliability.as_str()),
+        QosMismatch::Durability => (r.durability.as_str(), w.qos.durability.as_str()),
+    };
+    let (side, verb, outcome) = match w.direction {
+        Direction::Subscription => (
+            "a publisher",
+            "offers",
+            "this node receives nothing from it",
+        ),
+        Direction::Publisher => (
+            "a subscription",
+            "requests",
+            "it receives nothing from this node",
+        ),
+    };
+    // Ours set to theirs matches: a subscription asking no more than offered, a publisher
+    // offering what is asked.
+    let (setting, fix) = match w.qos_param {
+        Some(p) => (
+            format!("this node's {p}.{policy} is {ours}"),
+            format!("-p {p}.{policy}:={theirs}, or change the other side"),
+        ),
+        None => (
+            format!("this node's {policy} (fixed) is {ours}"),
+            "change the other side".to_string(),
+        ),
+    };
+    format!(
+        "{side} on {} {verb} {policy} {theirs}, {setting}: {outcome} ({fix})",
+        w.topic
+    )
 }
 
 /// The ROS name of a DDS topic (`rt/camera/image_raw` → `/camera/image_raw`); `None` for DDS

@@ -54,10 +54,10 @@ use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_pa
 use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
-    DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
-    GetAvailableTransitionsResponse, GetStateResponse, Header, Image, ImageMarker, Marker,
-    PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest, SetBoolResponse, TFMessage,
-    Time, TransitionEvent,
+    Detection2DArray, DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse,
+    GetAvailableStatesResponse, GetAvailableTransitionsResponse, GetStateResponse, Header, Image,
+    ImageMarker, Marker, PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest,
+    SetBoolResponse, TFMessage, Time, TransitionEvent,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -876,6 +876,7 @@ struct Outputs {
     debug: Publisher<Image>,
     marker: Publisher<Marker>,
     image_marker: Publisher<ImageMarker>,
+    detections: Publisher<Detection2DArray>,
     estimate: EstimatePublishers,
 }
 
@@ -994,6 +995,7 @@ fn watched_topics(namespace: &str, p: &NodeParams) -> Vec<Watched> {
         ),
         publ::<Marker>(ns, &p.marker_topic, p.marker_qos, marker),
         publ::<ImageMarker>(ns, &p.image_marker_topic, p.marker_qos, marker),
+        publ::<Detection2DArray>(ns, &p.detections_topic, p.ellipse_qos, ellipse),
         publ::<EllipsoidEstimate>(ns, &p.ellipsoid_topic, p.ellipse_qos, ellipse),
         publ::<Marker>(ns, &p.ellipsoid_marker_topic, p.marker_qos, marker),
         publ::<PoseWithCovarianceStamped>(ns, &p.ellipsoid_pose_topic, p.ellipse_qos, ellipse),
@@ -1079,6 +1081,12 @@ impl Configured {
                 &p.image_marker_topic,
                 ("visualization_msgs", "ImageMarker"),
                 &p.marker_qos,
+            )?,
+            detections: publisher(
+                node,
+                &p.detections_topic,
+                ("vision_msgs", "Detection2DArray"),
+                &p.ellipse_qos,
             )?,
             estimate: EstimatePublishers {
                 estimate: publisher(
@@ -1409,6 +1417,11 @@ impl Configured {
         match self.outputs.ellipse.publish(frame.ellipse.clone()) {
             Ok(()) => stats.published += 1,
             Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
+        }
+        let detections =
+            Detection2DArray::from_ellipse(&frame.ellipse, &self.params.detection_class_id);
+        if let Err(e) = self.outputs.detections.publish(detections) {
+            tracing::warn!("cannot publish the detections: {e:?}");
         }
         if let Some(est) = self.estimator.as_mut() {
             let stamp = frame.ellipse.header.stamp.to_nanos();

@@ -255,6 +255,11 @@ pub struct NodeParams {
     /// `image_marker_topic` (default `/gaussloc/image_marker`): the ellipse as a
     /// `visualization_msgs/ImageMarker` over the image (with `marker_qos`).
     pub image_marker_topic: String,
+    /// `detections_topic` (default `/gaussloc/detections`): the ellipse as a
+    /// `vision_msgs/Detection2DArray` (with `ellipse_qos`).
+    pub detections_topic: String,
+    /// `detection_class_id` (default `target`): the class id of those detections.
+    pub detection_class_id: String,
     /// `image_qos.{reliability,durability,depth}` (default sensor data: best effort, volatile, 5).
     pub image_qos: QosSpec,
     /// `camera_info_qos.*` (default best effort, volatile, 5).
@@ -382,6 +387,8 @@ impl Default for NodeParams {
             debug_image_topic: "/gaussloc/debug_image".into(),
             marker_topic: "/gaussloc/marker".into(),
             image_marker_topic: "/gaussloc/image_marker".into(),
+            detections_topic: "/gaussloc/detections".into(),
+            detection_class_id: "target".into(),
             image_qos: QosSpec::sensor_data(),
             camera_info_qos: QosSpec::sensor_data(),
             ellipse_qos: QosSpec::reliable(10),
@@ -544,6 +551,8 @@ impl NodeParams {
             "debug_image_topic" => self.debug_image_topic = topic()?,
             "marker_topic" => self.marker_topic = topic()?,
             "image_marker_topic" => self.image_marker_topic = topic()?,
+            "detections_topic" => self.detections_topic = topic()?,
+            "detection_class_id" => self.detection_class_id = string()?,
             "ground_truth_topic" => self.ground_truth_topic = topic()?,
             "diagnostics_topic" => self.diagnostics_topic = topic()?,
             "diagnostics.period" => {
@@ -734,6 +743,8 @@ impl NodeParams {
             ("debug_image_topic".into(), s(&self.debug_image_topic)),
             ("marker_topic".into(), s(&self.marker_topic)),
             ("image_marker_topic".into(), s(&self.image_marker_topic)),
+            ("detections_topic".into(), s(&self.detections_topic)),
+            ("detection_class_id".into(), s(&self.detection_class_id)),
             ("ground_truth_topic".into(), s(&self.ground_truth_topic)),
             ("diagnostics_topic".into(), s(&self.diagnostics_topic)),
             (
@@ -919,6 +930,7 @@ impl NodeParams {
             &mut self.debug_image_topic,
             &mut self.marker_topic,
             &mut self.image_marker_topic,
+            &mut self.detections_topic,
             &mut self.ground_truth_topic,
             &mut self.ellipsoid_topic,
             &mut self.ellipsoid_marker_topic,
@@ -1665,6 +1677,7 @@ other_node:
                 &p.debug_image_topic,
                 &p.marker_topic,
                 &p.image_marker_topic,
+                &p.detections_topic,
                 &p.ground_truth_topic,
                 &p.ellipsoid_topic,
                 &p.ellipsoid_marker_topic,
@@ -1728,6 +1741,7 @@ other_node:
         // Output topics are topic names too (an empty one would fail only at start-up).
         for name in [
             "image_marker_topic",
+            "detections_topic",
             "ellipsoid_topic",
             "ellipsoid_marker_topic",
             "ellipsoid_pose_topic",

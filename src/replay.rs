@@ -1,7 +1,7 @@
 //! Offline replay: an MCAP recording's images through the [`Pipeline`] into a new
 //! rosbag2-compatible MCAP with one `gaussloc_msgs/GaussianEllipse` per processed image (and
 //! the same ellipse as a `visualization_msgs/ImageMarker`, for a viewer to draw over the input's
-//! images).
+//! images, and as a `vision_msgs/Detection2DArray`).
 //!
 //! Each ellipse carries its image's header and is written with the image's log and publish
 //! times, so the output lines up with the input in any viewer. Bad frames are reported (with
@@ -24,8 +24,8 @@ use crate::estimator::{
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
 use crate::msgs::{
-    CameraInfo, CompressedImage, EllipsoidEstimate, GaussianEllipse, Image, ImageMarker, Marker,
-    PoseStamped, PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
+    CameraInfo, CompressedImage, Detection2DArray, EllipsoidEstimate, GaussianEllipse, Image,
+    ImageMarker, Marker, PoseStamped, PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
 };
 use crate::params::NodeParams;
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
@@ -63,6 +63,10 @@ pub struct ReplayConfig {
     pub image_marker_topic: Option<String>,
     /// QoS recorded for the image marker (the node's `marker_qos`).
     pub image_marker_qos: QosSpec,
+    /// Each ellipse also as a `vision_msgs/Detection2DArray` of class `detection_class_id` on
+    /// this topic (the node's `detections_topic`, with `ellipse_qos`); `None`: not written.
+    pub detections_topic: Option<String>,
+    pub detection_class_id: String,
     /// Ground-truth topic (`GaussianEllipse`).
     pub ground_truth_topic: String,
     /// `sensor_msgs/CameraInfo` and `geometry_msgs/PoseStamped` (camera in target) inputs of
@@ -105,6 +109,8 @@ impl ReplayConfig {
             ellipse_qos: p.ellipse_qos,
             image_marker_topic: Some(p.image_marker_topic.clone()),
             image_marker_qos: p.marker_qos,
+            detections_topic: Some(p.detections_topic.clone()),
+            detection_class_id: p.detection_class_id.clone(),
             ground_truth_topic: p.ground_truth_topic.clone(),
             camera_info_topic: p.camera_info_topic.clone(),
             pose_topic: p.pose_topic.clone(),
@@ -293,6 +299,10 @@ pub fn replay(
         Some(t) => Some(writer.add_topic::<ImageMarker>(t, &config.image_marker_qos)?),
         None => None,
     };
+    let detections_topic = match &config.detections_topic {
+        Some(t) => Some(writer.add_topic::<Detection2DArray>(t, &config.ellipse_qos)?),
+        None => None,
+    };
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
@@ -427,6 +437,11 @@ pub fn replay(
                 if let Some(t) = &image_marker_topic {
                     let marker = image_marker(&frame.ellipse);
                     writer.write(t, msg.log_time, msg.publish_time, &marker)?;
+                }
+                if let Some(t) = &detections_topic {
+                    let d =
+                        Detection2DArray::from_ellipse(&frame.ellipse, &config.detection_class_id);
+                    writer.write(t, msg.log_time, msg.publish_time, &d)?;
                 }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();

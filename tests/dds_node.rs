@@ -12,11 +12,11 @@ use std::time::{Duration, Instant};
 
 use common::{ellipse_image, model_path, ort_available};
 use gaussloc::msgs::{
-    BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, DiagnosticArray,
-    DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse, GetAvailableStatesResponse,
-    GetAvailableTransitionsResponse, GetStateResponse, Image, ImageMarker, PoseStamped,
-    PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse, Transition, TransitionEvent,
-    encode,
+    BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, Detection2DArray,
+    DiagnosticArray, DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse,
+    GetAvailableStatesResponse, GetAvailableTransitionsResponse, GetStateResponse, Image,
+    ImageMarker, PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse,
+    Transition, TransitionEvent, encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::{Durability, QosSpec};
@@ -414,6 +414,11 @@ fn node_publishes_the_replays_ellipses() {
     );
     let reliable = qos_profile(&QosSpec::reliable(10));
     let (image_pub, ellipse_sub) = peer.camera_and_ellipses();
+    let detections_topic = peer.topic("/gaussloc/detections", "vision_msgs", "Detection2DArray");
+    let detections_sub = peer
+        .node
+        .create_subscription::<Detection2DArray>(&detections_topic, Some(reliable.clone()))
+        .unwrap();
     peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
 
     // One frame at a time (the node keeps only the newest), re-sent until its ellipse arrives.
@@ -424,6 +429,30 @@ fn node_publishes_the_replays_ellipses() {
     for (got, want) in received.iter().zip(&expected) {
         assert_eq!(got.header.stamp, want.header.stamp);
         assert_eq!(encode(got), encode(want), "DDS and replay differ");
+    }
+    // With each ellipse its detections (vision_msgs), as the replay writes them.
+    let mut detections: Vec<Detection2DArray> = Vec::new();
+    let t0 = Instant::now();
+    while !expected
+        .iter()
+        .all(|e| detections.iter().any(|d| d.header == e.header))
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "detections missing: {} received",
+            detections.len()
+        );
+        match detections_sub.take() {
+            Ok(Some((d, _))) => detections.push(d),
+            _ => std::thread::sleep(Duration::from_millis(20)),
+        }
+    }
+    for want in &expected {
+        let d = detections.iter().find(|d| d.header == want.header).unwrap();
+        assert_eq!(
+            encode(d),
+            encode(&Detection2DArray::from_ellipse(want, "target"))
+        );
     }
     // Processing, the pipeline's status is OK, with the counters, the camera's frame id and
     // the model.
@@ -534,6 +563,7 @@ fn node_publishes_the_replays_ellipses() {
         encode(&image_marker.unwrap()),
         encode(&gaussloc::debug_image::image_marker(&expected[0]))
     );
+
     assert_eq!(debug.header, frames[0].header);
     assert_eq!(
         (debug.width, debug.height, debug.encoding.as_str()),

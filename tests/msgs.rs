@@ -300,6 +300,51 @@ macro_rules! for_every_type {
             ],
             outline_colors: vec![color()],
         });
+        let point2d = Point2D {
+            x: 240.5,
+            y: -150.25,
+        };
+        let pose2d = Pose2D {
+            position: point2d,
+            theta: 0.5,
+        };
+        let bbox = BoundingBox2D {
+            center: pose2d,
+            size_x: 40.0,
+            size_y: 12.5,
+        };
+        let hypothesis = ObjectHypothesis {
+            class_id: "target".into(),
+            score: 0.875,
+        };
+        let hypothesis_with_pose = ObjectHypothesisWithPose {
+            hypothesis: hypothesis.clone(),
+            pose: pose_with_covariance(),
+        };
+        let detection = Detection2D {
+            header: header("camera_optical"),
+            results: vec![hypothesis_with_pose.clone(), hypothesis_with_pose.clone()],
+            bbox,
+            id: "7".into(),
+        };
+        $check(&point2d);
+        $check(&pose2d);
+        $check(&bbox);
+        $check(&hypothesis);
+        $check(&hypothesis_with_pose);
+        $check(&detection);
+        $check(&Detection2DArray {
+            header: header("camera_optical"),
+            detections: vec![
+                detection.clone(),
+                Detection2D {
+                    header: header(""),
+                    results: vec![hypothesis_with_pose],
+                    bbox,
+                    id: String::new(),
+                },
+            ],
+        });
         $check(&TransitionEvent {
             timestamp: 1_765_432_100_123_456_789,
             transition: activate(),
@@ -456,6 +501,7 @@ fn garbage_never_panics() {
         }
         let _ = decode::<Marker>(&bytes);
         let _ = decode::<ImageMarker>(&bytes);
+        let _ = decode::<Detection2DArray>(&bytes);
         let _ = decode::<MarkerArray>(&bytes);
         let _ = decode::<CameraInfo>(&bytes);
         let _ = decode::<Image>(&bytes);

@@ -6,7 +6,7 @@ mod common;
 use std::path::Path;
 
 use common::{ellipse_image, header, ort_available, pipeline};
-use gaussloc::msgs::{CompressedImage, GaussianEllipse, Image, ImageMarker};
+use gaussloc::msgs::{CompressedImage, Detection2DArray, GaussianEllipse, Image, ImageMarker};
 use gaussloc::qos::QosSpec;
 use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
@@ -81,15 +81,15 @@ fn replay_writes_one_ellipse_per_image() {
         .unwrap()
         .map(|m| m.unwrap())
         .collect();
-    // Each ellipse, then the same as an image marker, at the image's times.
-    assert_eq!(msgs.len(), 2 * (N as usize - 1));
+    // Each ellipse, then the same as an image marker and as detections, at the image's times.
+    assert_eq!(msgs.len(), 3 * (N as usize - 1));
     let mut k = 0;
     for i in 0..N {
         if i == 2 {
             continue;
         }
-        let (m, marker) = (&msgs[k], &msgs[k + 1]);
-        k += 2;
+        let (m, marker, detections) = (&msgs[k], &msgs[k + 1], &msgs[k + 2]);
+        k += 3;
         let t = 1_000_000_000 * (i as u64 + 1);
         assert_eq!(
             (m.topic.as_str(), m.log_time, m.publish_time),
@@ -105,6 +105,18 @@ fn replay_writes_one_ellipse_per_image() {
             marker.decode::<ImageMarker>().unwrap(),
             gaussloc::debug_image::image_marker(&e)
         );
+        assert_eq!(
+            (
+                detections.topic.as_str(),
+                detections.log_time,
+                detections.publish_time
+            ),
+            ("/gaussloc/detections", t + 5, t)
+        );
+        assert_eq!(
+            detections.decode::<Detection2DArray>().unwrap(),
+            Detection2DArray::from_ellipse(&e, "target")
+        );
         let c = (60.0 + 30.0 * i as f64, 50.0 + 10.0 * i as f64);
         assert!(
             (e.mean[0] - c.0).abs() < 8.0 && (e.mean[1] - c.1).abs() < 8.0,
@@ -114,7 +126,7 @@ fn replay_writes_one_ellipse_per_image() {
 }
 
 #[test]
-fn replay_without_image_markers_writes_only_the_ellipses() {
+fn replay_without_image_markers_and_detections_writes_only_the_ellipses() {
     if !ort_available() {
         return;
     }
@@ -124,6 +136,7 @@ fn replay_without_image_markers_writes_only_the_ellipses() {
     let out = dir.path().join("out.mcap");
     let config = ReplayConfig {
         image_marker_topic: None,
+        detections_topic: None,
         ..ReplayConfig::default()
     };
     let mut p = pipeline("gray_letterbox.onnx", 1);

@@ -147,10 +147,15 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
     let out2 = dir.path().join("off.mcap");
     let report = run(&off, &out2);
     assert_eq!(report.ellipsoids, 0);
-    // Only the 2-D outputs: each ellipse and its image marker.
+    // Only the 2-D outputs: each ellipse, its image marker and its detections.
     assert!(RecordingReader::open(&out2).unwrap().all(|m| {
         let topic = m.unwrap().topic;
-        topic == "/gaussloc/ellipse" || topic == "/gaussloc/image_marker"
+        [
+            "/gaussloc/ellipse",
+            "/gaussloc/image_marker",
+            "/gaussloc/detections",
+        ]
+        .contains(&topic.as_str())
     }));
 }
 

@@ -11,6 +11,7 @@
 //! | [`sensor_msgs`] | [`Image`], [`CompressedImage`], [`CameraInfo`], [`RegionOfInterest`] |
 //! | [`geometry_msgs`] | [`Point`], [`Quaternion`], [`Pose`], [`PoseStamped`], [`PoseWithCovariance`], [`PoseWithCovarianceStamped`], [`Vector3`], [`Transform`], [`TransformStamped`] |
 //! | [`tf2_msgs`] | [`TFMessage`] (`/tf`, `/tf_static`) |
+//! | [`vision_msgs`] | [`Detection2DArray`], [`Detection2D`], [`ObjectHypothesisWithPose`], [`ObjectHypothesis`], [`BoundingBox2D`], [`Pose2D`], [`Point2D`] |
 //! | [`diagnostic_msgs`] | [`DiagnosticArray`], [`DiagnosticStatus`], [`KeyValue`] |
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`], [`ImageMarker`] |
 //! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
@@ -49,6 +50,7 @@ pub mod sensor_msgs;
 pub mod std_msgs;
 pub mod std_srvs;
 pub mod tf2_msgs;
+pub mod vision_msgs;
 pub mod visualization_msgs;
 
 pub use bond::Status as BondStatus;
@@ -68,6 +70,10 @@ pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
 pub use std_srvs::{SetBoolRequest, SetBoolResponse};
 pub use tf2_msgs::TFMessage;
+pub use vision_msgs::{
+    BoundingBox2D, Detection2D, Detection2DArray, ObjectHypothesis, ObjectHypothesisWithPose,
+    Point2D, Pose2D,
+};
 pub use visualization_msgs::{ImageMarker, Marker, MarkerArray, MeshFile, UVCoordinate};
 
 /// The encapsulation header written by [`encode`]: representation `CDR_LE`, options 0.
@@ -310,6 +316,13 @@ pub fn all_descriptors() -> &'static [&'static MessageDescriptor] {
         TransformStamped::DESCRIPTOR,
         TFMessage::DESCRIPTOR,
         ImageMarker::DESCRIPTOR,
+        Point2D::DESCRIPTOR,
+        Pose2D::DESCRIPTOR,
+        BoundingBox2D::DESCRIPTOR,
+        ObjectHypothesis::DESCRIPTOR,
+        ObjectHypothesisWithPose::DESCRIPTOR,
+        Detection2D::DESCRIPTOR,
+        Detection2DArray::DESCRIPTOR,
     ]
 }
 

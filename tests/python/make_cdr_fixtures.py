@@ -25,6 +25,18 @@ ROOT = Path(__file__).resolve().parents[2]
 MSG_DIR = ROOT / "msg" / "msg"
 FIXTURE_DIR = ROOT / "tests" / "fixtures" / "cdr"
 GAUSSLOC_TYPES = ("GaussianEllipse", "EllipsoidEstimate")
+#: vision_msgs 4.x (Humble and later; `ros2 interface show`, comments left out), in no rosbags
+#: store: written out here, apart from the Rust side's definition files, so that a slip in
+#: either shows as a fixture mismatch.
+VISION_MSGS = {
+    "vision_msgs/msg/Point2D": "float64 x\nfloat64 y\n",
+    "vision_msgs/msg/Pose2D": "vision_msgs/Point2D position\nfloat64 theta\n",
+    "vision_msgs/msg/BoundingBox2D": "vision_msgs/Pose2D center\nfloat64 size_x\nfloat64 size_y\n",
+    "vision_msgs/msg/ObjectHypothesis": "string class_id\nfloat64 score\n",
+    "vision_msgs/msg/ObjectHypothesisWithPose": "ObjectHypothesis hypothesis\ngeometry_msgs/PoseWithCovariance pose\n",
+    "vision_msgs/msg/Detection2D": "std_msgs/Header header\nObjectHypothesisWithPose[] results\nBoundingBox2D bbox\nstring id\n",
+    "vision_msgs/msg/Detection2DArray": "std_msgs/Header header\nDetection2D[] detections\n",
+}
 
 
 def typestore():
@@ -37,6 +49,8 @@ def typestore():
     # bond/msg/Status is in no rosbags store: our definition file (the .msg of ros/bond_core).
     text = (ROOT / "src" / "msgs" / "definitions" / "bond__Status.msg").read_text()
     types.update(get_types_from_msg(text, "bond/msg/Status"))
+    for name, text in VISION_MSGS.items():
+        types.update(get_types_from_msg(text, name))
     ts.register(types)
     return ts
 
@@ -149,6 +163,16 @@ def instances(ts) -> dict[str, object]:
                 translation=T["geometry_msgs/msg/Vector3"](x=0.1, y=0.2, z=0.3),
                 rotation=T["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0))),
     ])
+    point2d = T["vision_msgs/msg/Point2D"](x=240.5, y=-150.25)
+    pose2d = T["vision_msgs/msg/Pose2D"](position=point2d, theta=0.5)
+    bbox = T["vision_msgs/msg/BoundingBox2D"](center=pose2d, size_x=40.0, size_y=12.5)
+    hypothesis = T["vision_msgs/msg/ObjectHypothesis"](class_id="target", score=0.875)
+    hypothesis_with_pose = T["vision_msgs/msg/ObjectHypothesisWithPose"](hypothesis=hypothesis, pose=pose_cov)
+    detection = T["vision_msgs/msg/Detection2D"](
+        header=header("camera_optical"), results=[hypothesis_with_pose, hypothesis_with_pose], bbox=bbox, id="7")
+    detections = T["vision_msgs/msg/Detection2DArray"](
+        header=header("camera_optical"),
+        detections=[detection, T["vision_msgs/msg/Detection2D"](header=header(""), results=[hypothesis_with_pose], bbox=bbox, id="")])
     image_marker = T["visualization_msgs/msg/ImageMarker"](
         header=header("camera_optical"), ns="gaussloc", id=3, type=3, action=0,
         position=T["geometry_msgs/msg/Point"](x=240.5, y=150.5, z=0.0), scale=2.0,
@@ -193,6 +217,13 @@ def instances(ts) -> dict[str, object]:
         "geometry_msgs/msg/TransformStamped": transform_stamped,
         "tf2_msgs/msg/TFMessage": tf,
         "visualization_msgs/msg/ImageMarker": image_marker,
+        "vision_msgs/msg/Point2D": point2d,
+        "vision_msgs/msg/Pose2D": pose2d,
+        "vision_msgs/msg/BoundingBox2D": bbox,
+        "vision_msgs/msg/ObjectHypothesis": hypothesis,
+        "vision_msgs/msg/ObjectHypothesisWithPose": hypothesis_with_pose,
+        "vision_msgs/msg/Detection2D": detection,
+        "vision_msgs/msg/Detection2DArray": detections,
     }
 
 

@@ -20,6 +20,7 @@ TOPICS = {
     "/camera/camera_info": "sensor_msgs/msg/CameraInfo",
     "/gaussloc/ellipse": "gaussloc_msgs/msg/GaussianEllipse",
     "/gaussloc/image_marker": "visualization_msgs/msg/ImageMarker",
+    "/gaussloc/detections": "vision_msgs/msg/Detection2DArray",
     "/gaussloc/ellipsoid": "gaussloc_msgs/msg/EllipsoidEstimate",
     "/gaussloc/ellipsoid_pose": "geometry_msgs/msg/PoseWithCovarianceStamped",
     "/gaussloc/markers": "visualization_msgs/msg/MarkerArray",
@@ -30,6 +31,7 @@ TOPICS = {
     "/tf": "tf2_msgs/msg/TFMessage",
 }
 COUNTS = {"/camera/image_raw": N, "/camera/camera_info": N, "/gaussloc/ellipse": N, "/gaussloc/image_marker": N,
+          "/gaussloc/detections": N,
           "/gaussloc/ellipsoid": 2, "/gaussloc/ellipsoid_pose": 2, "/gaussloc/markers": N, "/target/pose": N,
           "/diagnostics": N, "/gaussloc/transition_event": 1, "/bond": 1,
           "/tf": N}
@@ -119,6 +121,23 @@ def test_layout_with_python_mcap(recording):
                 for p in decoded.points:
                     d = np.array([p.x - 20.5 - i, p.y - 24.5])
                     assert abs(d @ inv @ d - 1.0) < 1e-9
+            elif channel.topic == "/gaussloc/detections":
+                (d,) = decoded.detections
+                assert d.header.frame_id == decoded.header.frame_id == "camera_optical"
+                assert d.header.stamp.sec * 10**9 + d.header.stamp.nanosec == stamp
+                (h,) = d.results
+                assert (h.hypothesis.class_id, h.hypothesis.score) == ("target", 0.9)
+                assert (h.pose.pose.position.x, h.pose.pose.position.y) == (20.0 + i, 24.0)
+                cov = list(h.pose.covariance)
+                assert [cov[0], cov[1], cov[6], cov[7]] == [16.0, 2.0, 2.0, 9.0]
+                assert (d.bbox.center.position.x, d.bbox.center.position.y) == (20.0 + i, 24.0)
+                # The 1-sigma ellipse's box: twice the semi-axes (the square roots of the
+                # covariance's eigenvalues), turned by the major axis' angle.
+                w, v = np.linalg.eigh(np.array([[16.0, 2.0], [2.0, 9.0]]))
+                assert abs(d.bbox.size_x - 2 * np.sqrt(w[1])) < 1e-12
+                assert abs(d.bbox.size_y - 2 * np.sqrt(w[0])) < 1e-12
+                major = v[:, 1] if v[0, 1] >= 0 else -v[:, 1]
+                assert abs(np.tan(d.bbox.center.theta) - major[1] / major[0]) < 1e-12
             elif channel.topic == "/gaussloc/markers":
                 (marker,) = decoded.markers
                 assert marker.type == 2 and marker.ns == "gaussloc"
