@@ -230,28 +230,33 @@ fn topic(
     .map_err(|e| create_err(format!("topic {name}"))(format!("{e:?}")))
 }
 
-/// A publisher on topic `name` of ROS type `ty` with QoS `q`.
-fn publisher<M: serde::Serialize>(
+/// `package/msg/Name` as ros2-client's (package, name) of a message type.
+fn message_type<M: RosMessage>() -> (&'static str, &'static str) {
+    let (package, rest) = M::TYPE_NAME.split_once('/').unwrap_or(("", M::TYPE_NAME));
+    (package, rest.rsplit('/').next().unwrap_or(rest))
+}
+
+/// A publisher on topic `name` of `M`'s ROS type with QoS `q` (the type named once, by the
+/// message struct, as the graph check names it).
+fn publisher<M: serde::Serialize + RosMessage>(
     node: &mut Node,
     name: &str,
-    ty: (&str, &str),
     q: &QosSpec,
 ) -> Result<Publisher<M>, NodeError> {
     let qos = qos_profile(q);
-    let t = topic(node, name, ty, &qos)?;
+    let t = topic(node, name, message_type::<M>(), &qos)?;
     node.create_publisher(&t, Some(qos))
         .map_err(|e| create_err(format!("the publisher on {name}"))(format!("{e:?}")))
 }
 
-/// A subscription to topic `name` of ROS type `ty` with QoS `q`.
-fn subscription<M: 'static>(
+/// A subscription to topic `name` of `M`'s ROS type with QoS `q`.
+fn subscription<M: 'static + RosMessage>(
     node: &mut Node,
     name: &str,
-    ty: (&str, &str),
     q: &QosSpec,
 ) -> Result<Subscription<M>, NodeError> {
     let qos = qos_profile(q);
-    let t = topic(node, name, ty, &qos)?;
+    let t = topic(node, name, message_type::<M>(), &qos)?;
     node.create_subscription(&t, Some(qos))
         .map_err(|e| create_err(format!("the subscription to {name}"))(format!("{e:?}")))
 }
@@ -656,7 +661,6 @@ impl LifecycleInterface {
             events: publisher(
                 node,
                 &format!("{}/transition_event", names.fully_qualified()),
-                (pkg, "TransitionEvent"),
                 &QosSpec::reliable(10),
             )?,
         })
@@ -774,7 +778,6 @@ impl Bond {
         let publisher: Publisher<BondStatus> = publisher(
             node,
             &fully_qualified(&names.namespace, "bond"),
-            ("bond", "Status"),
             &QosSpec::reliable(5),
         )?;
         let shared = Arc::new(Mutex::new(BondState::default()));
@@ -1058,58 +1061,18 @@ impl Configured {
     ) -> Result<Self, NodeError> {
         let p = &params;
         let outputs = Outputs {
-            ellipse: publisher(
-                node,
-                &p.ellipse_topic,
-                ("gaussloc_msgs", "GaussianEllipse"),
-                &p.ellipse_qos,
-            )?,
-            debug: publisher(
-                node,
-                &p.debug_image_topic,
-                ("sensor_msgs", "Image"),
-                &p.debug_image_qos,
-            )?,
-            marker: publisher(
-                node,
-                &p.marker_topic,
-                ("visualization_msgs", "Marker"),
-                &p.marker_qos,
-            )?,
-            image_marker: publisher(
-                node,
-                &p.image_marker_topic,
-                ("visualization_msgs", "ImageMarker"),
-                &p.marker_qos,
-            )?,
-            detections: publisher(
-                node,
-                &p.detections_topic,
-                ("vision_msgs", "Detection2DArray"),
-                &p.ellipse_qos,
-            )?,
+            ellipse: publisher(node, &p.ellipse_topic, &p.ellipse_qos)?,
+            debug: publisher(node, &p.debug_image_topic, &p.debug_image_qos)?,
+            marker: publisher(node, &p.marker_topic, &p.marker_qos)?,
+            image_marker: publisher(node, &p.image_marker_topic, &p.marker_qos)?,
+            detections: publisher(node, &p.detections_topic, &p.ellipse_qos)?,
             estimate: EstimatePublishers {
-                estimate: publisher(
-                    node,
-                    &p.ellipsoid_topic,
-                    ("gaussloc_msgs", "EllipsoidEstimate"),
-                    &p.ellipse_qos,
-                )?,
-                marker: publisher(
-                    node,
-                    &p.ellipsoid_marker_topic,
-                    ("visualization_msgs", "Marker"),
-                    &p.marker_qos,
-                )?,
-                pose: publisher(
-                    node,
-                    &p.ellipsoid_pose_topic,
-                    ("geometry_msgs", "PoseWithCovarianceStamped"),
-                    &p.ellipse_qos,
-                )?,
+                estimate: publisher(node, &p.ellipsoid_topic, &p.ellipse_qos)?,
+                marker: publisher(node, &p.ellipsoid_marker_topic, &p.marker_qos)?,
+                pose: publisher(node, &p.ellipsoid_pose_topic, &p.ellipse_qos)?,
                 tf: if p.ellipsoid_enabled && !p.ellipsoid_tf_frame.is_empty() {
                     Some((
-                        publisher(node, &p.tf_topic, ("tf2_msgs", "TFMessage"), &TF_QOS)?,
+                        publisher(node, &p.tf_topic, &TF_QOS)?,
                         p.ellipsoid_tf_frame.clone(),
                     ))
                 } else {
@@ -1160,45 +1123,20 @@ impl Configured {
     fn activate(&mut self, node: &mut Node) -> Result<(), NodeError> {
         let p = &self.params;
         let image = if p.use_compressed {
-            ImageSub::Compressed(subscription(
-                node,
-                &p.compressed_topic,
-                ("sensor_msgs", "CompressedImage"),
-                &p.image_qos,
-            )?)
+            ImageSub::Compressed(subscription(node, &p.compressed_topic, &p.image_qos)?)
         } else {
-            ImageSub::Raw(subscription(
-                node,
-                &p.image_topic,
-                ("sensor_msgs", "Image"),
-                &p.image_qos,
-            )?)
+            ImageSub::Raw(subscription(node, &p.image_topic, &p.image_qos)?)
         };
-        let camera_info = subscription(
-            node,
-            &p.camera_info_topic,
-            ("sensor_msgs", "CameraInfo"),
-            &p.camera_info_qos,
-        )?;
+        let camera_info = subscription(node, &p.camera_info_topic, &p.camera_info_qos)?;
         // Camera poses (the camera's optical frame in the target frame) for the ellipsoid
         // estimator: PoseStamped with the camera_info QoS, or TF with tf2_ros's QoS.
         let poses = if self.tf_poses.is_some() {
             PoseInput::Tf {
-                dynamic: subscription(node, &p.tf_topic, ("tf2_msgs", "TFMessage"), &TF_QOS)?,
-                fixed: subscription(
-                    node,
-                    &p.tf_static_topic,
-                    ("tf2_msgs", "TFMessage"),
-                    &TF_STATIC_QOS,
-                )?,
+                dynamic: subscription(node, &p.tf_topic, &TF_QOS)?,
+                fixed: subscription(node, &p.tf_static_topic, &TF_STATIC_QOS)?,
             }
         } else {
-            PoseInput::Topic(subscription(
-                node,
-                &p.pose_topic,
-                ("geometry_msgs", "PoseStamped"),
-                &p.camera_info_qos,
-            )?)
+            PoseInput::Topic(subscription(node, &p.pose_topic, &p.camera_info_qos)?)
         };
         self.inputs = Some(Inputs {
             image,
@@ -1700,7 +1638,6 @@ pub fn run(
     let diagnostics_pub: Publisher<DiagnosticArray> = publisher(
         &mut node,
         &params.diagnostics_topic,
-        ("diagnostic_msgs", "DiagnosticArray"),
         &params.diagnostics_qos,
     )?;
     // `~/enable` (std_srvs/SetBool).
@@ -1916,6 +1853,21 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn message_types_come_from_the_message_structs() {
+        assert_eq!(message_type::<TFMessage>(), ("tf2_msgs", "TFMessage"));
+        assert_eq!(
+            message_type::<Detection2DArray>(),
+            ("vision_msgs", "Detection2DArray")
+        );
+        assert_eq!(message_type::<BondStatus>(), ("bond", "Status"));
+        assert_eq!(
+            MessageTypeName::new(message_type::<Image>().0, message_type::<Image>().1)
+                .dds_msg_type(),
+            "sensor_msgs::msg::dds_::Image_"
+        );
+    }
 
     /// The graph check covers every topic the node publishes or subscribes (all the `*_topic`
     /// parameters but the replay's ground truth), with the types the node creates them with.
