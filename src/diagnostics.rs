@@ -53,6 +53,8 @@ pub struct EstimatorState {
     /// Ellipses left out (truncated, below `ellipsoid.min_confidence`, or beyond the lens
     /// model's field).
     pub skipped: u64,
+    /// Times the stamps went back and the estimator started over (a looped recording).
+    pub restarts: u64,
 }
 
 /// The node's configuration as the report names it.
@@ -482,6 +484,7 @@ impl Health {
                 s.waiting_for_pose.to_string(),
             ),
             KeyValue::new("ellipses left out", s.skipped.to_string()),
+            KeyValue::new("restarts (time went back)", s.restarts.to_string()),
             KeyValue::new("poses held", s.poses.to_string()),
             KeyValue::new("estimates published", self.estimates.to_string()),
             KeyValue::new(
@@ -850,11 +853,14 @@ mod tests {
             "{m}"
         );
         state.views = 3;
+        state.restarts = 2;
         let (level, m) = msg(&mut h, state);
         assert_eq!(
             (level, m.as_str()),
             (DiagnosticStatus::OK, "gathering views")
         );
+        let st = h.report(s(1.0), &stats, &ctx(Some(state))).remove(1);
+        assert_eq!(st.value("restarts (time went back)"), Some("2"));
         assert!(h.camera_info(Err("distortion model \"equidistant\" is not supported")));
         assert!(
             !h.camera_info(Err("distortion model \"equidistant\" is not supported")),

@@ -249,6 +249,8 @@ pub struct EllipsoidEstimator {
     newest_ellipse_ns: Option<u64>,
     /// The last time jump, until taken.
     time_jump: Option<TimeJump>,
+    /// Restarts on a time jump so far.
+    restarts: u64,
 }
 
 impl EllipsoidEstimator {
@@ -266,6 +268,7 @@ impl EllipsoidEstimator {
             newest_pose_ns: None,
             newest_ellipse_ns: None,
             time_jump: None,
+            restarts: 0,
         }
     }
 
@@ -276,8 +279,14 @@ impl EllipsoidEstimator {
             camera: self.camera.take(),
             skipped: self.skipped,
             time_jump: self.time_jump,
+            restarts: self.restarts,
             ..Self::new(self.config)
         };
+    }
+
+    /// How many times the stamps went back and the estimator started over.
+    pub fn restarts(&self) -> u64 {
+        self.restarts
     }
 
     /// The last time the stamps went back (and the estimator restarted), once.
@@ -291,6 +300,7 @@ impl EllipsoidEstimator {
             && stamp_ns.saturating_add(self.config.time_jump_ns()) < from_ns
         {
             self.restart();
+            self.restarts += 1;
             self.time_jump = Some(TimeJump {
                 from_ns,
                 to_ns: stamp_ns,
@@ -1068,6 +1078,7 @@ mod tests {
         );
         assert!(jump.to_string().contains("time jumped back"), "{jump}");
         assert_eq!(est.take_time_jump(), None, "taken once");
+        assert_eq!(est.restarts(), 1);
         assert_eq!(est.window_len(), 12, "the old pass's views are gone");
         let again = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
         assert_eq!(again, first);

@@ -1555,6 +1555,7 @@ fn report_health(
                 waiting_for_pose: e.pending_len(),
                 poses: e.poses_len(),
                 skipped: e.skipped(),
+                restarts: e.restarts(),
             },
             None => EstimatorState::default(),
         }),
