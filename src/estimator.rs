@@ -62,11 +62,11 @@ pub struct EstimatorConfig {
 }
 
 impl EstimatorConfig {
-    /// How far back a stamp must go, before the newest one of its kind, to count as time
-    /// starting over rather than a late message: `pose_history_ns` (which already bounds how
-    /// late a message may be), at least [`MIN_TIME_JUMP_NS`].
+    /// How far back a stamp must go to count as time starting over:
+    /// [`time_jump_threshold`] of `pose_history_ns` (which already bounds how late a message
+    /// may be).
     pub fn time_jump_ns(&self) -> u64 {
-        self.pose_history_ns.max(MIN_TIME_JUMP_NS)
+        time_jump_threshold(self.pose_history_ns)
     }
 }
 
@@ -205,6 +205,14 @@ pub const MAX_POSES: usize = 10_000;
 /// The least jump back in stamps taken for a restart of time (ns), whatever
 /// `pose_history_ns`: images and poses out of order by less are late, not a new timeline.
 pub const MIN_TIME_JUMP_NS: u64 = 1_000_000_000;
+
+/// How far back a stamp must go, before the newest one of its stream, to count as time
+/// starting over rather than a late message, for a stream whose messages may be late by up to
+/// `history_ns` (the estimator's `pose_history_ns`, [`crate::tf::TfPoses`]'s wait): that, at
+/// least [`MIN_TIME_JUMP_NS`].
+pub fn time_jump_threshold(history_ns: u64) -> u64 {
+    history_ns.max(MIN_TIME_JUMP_NS)
+}
 
 /// Time went back: a stamp `to_ns` arrived after one at `from_ns`, further back than
 /// [`EstimatorConfig::time_jump_ns`].

@@ -101,7 +101,7 @@ pub struct Remote {
 }
 
 /// Something that keeps one of our topics from connecting to another endpoint.
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Problem {
     /// Our topic.
     pub topic: String,
@@ -275,11 +275,6 @@ impl GraphWatch {
             ours,
             ..Self::default()
         }
-    }
-
-    /// Our endpoints watched.
-    pub fn watched(&self) -> &[Watched] {
-        &self.ours
     }
 
     /// Takes a new view of the other endpoints (`inputs`: whether our subscriptions exist, as

@@ -295,14 +295,12 @@ pub fn replay(
     let reader = RecordingReader::open(input)?;
     let mut writer = RecordingWriter::create(output)?;
     let topic = writer.add_topic::<GaussianEllipse>(&config.ellipse_topic, &config.ellipse_qos)?;
-    let image_marker_topic = match &config.image_marker_topic {
-        Some(t) => Some(writer.add_topic::<ImageMarker>(t, &config.image_marker_qos)?),
-        None => None,
-    };
-    let detections_topic = match &config.detections_topic {
-        Some(t) => Some(writer.add_topic::<Detection2DArray>(t, &config.ellipse_qos)?),
-        None => None,
-    };
+    let image_marker_topic = (config.image_marker_topic.as_ref())
+        .map(|t| writer.add_topic::<ImageMarker>(t, &config.image_marker_qos))
+        .transpose()?;
+    let detections_topic = (config.detections_topic.as_ref())
+        .map(|t| writer.add_topic::<Detection2DArray>(t, &config.ellipse_qos))
+        .transpose()?;
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();

@@ -45,7 +45,7 @@ use transforms::time::{Stamp, Timestamp};
 
 use crate::camera::Pose;
 use crate::estimator::{
-    EllipsoidEstimator, MIN_TIME_JUMP_NS, TimeJump, pose_from_camera_in_target,
+    EllipsoidEstimator, TimeJump, pose_from_camera_in_target, time_jump_threshold,
 };
 use crate::msgs::{self, EllipsoidEstimate, Header, TFMessage, Time, TransformStamped};
 use crate::qos::{Durability, QosSpec};
@@ -284,10 +284,10 @@ impl TfPoses {
         }
     }
 
-    /// How far back a stamp must go to be time starting over: as the estimator's
-    /// ([`crate::estimator::EstimatorConfig::time_jump_ns`]), `wait_ns` at least 1 s.
+    /// How far back a stamp must go to be time starting over: the estimator's rule
+    /// ([`time_jump_threshold`]) for requests that wait up to `wait_ns`.
     fn time_jump_ns(&self) -> u64 {
-        self.wait_ns.max(MIN_TIME_JUMP_NS)
+        time_jump_threshold(self.wait_ns)
     }
 
     /// The last time `/tf`'s stamps went back (and the dynamic transforms were forgotten),

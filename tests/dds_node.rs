@@ -15,8 +15,8 @@ use gaussloc::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, Detection2DArray,
     DiagnosticArray, DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse,
     GetAvailableStatesResponse, GetAvailableTransitionsResponse, GetStateResponse, Image,
-    ImageMarker, PoseStamped, PoseWithCovarianceStamped, SetBoolRequest, SetBoolResponse,
-    Transition, TransitionEvent, encode,
+    ImageMarker, PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest,
+    SetBoolResponse, Transition, TransitionEvent, encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::{Durability, QosSpec};
@@ -121,6 +121,32 @@ struct Peer {
 }
 
 impl Peer {
+    /// A publisher on `name` of `M`'s ROS type (named by the message struct, as the node
+    /// names it).
+    fn publisher<M: RosMessage + serde::Serialize>(
+        &mut self,
+        name: &str,
+        qos: ros2_client::QosProfile,
+    ) -> ros2_client::Publisher<M> {
+        let t = self.typed_topic::<M>(name);
+        self.node.create_publisher(&t, Some(qos)).unwrap()
+    }
+
+    /// A subscription to `name` of `M`'s ROS type.
+    fn subscription<M: RosMessage + 'static>(
+        &mut self,
+        name: &str,
+        qos: ros2_client::QosProfile,
+    ) -> ros2_client::Subscription<M> {
+        let t = self.typed_topic::<M>(name);
+        self.node.create_subscription(&t, Some(qos)).unwrap()
+    }
+
+    fn typed_topic<M: RosMessage>(&mut self, name: &str) -> ros2_client::dds::rustdds::Topic {
+        let (package, rest) = M::TYPE_NAME.split_once('/').unwrap();
+        self.topic(name, package, rest.rsplit('/').next().unwrap())
+    }
+
     fn new(domain: u16, name: &str) -> Self {
         let ctx = context(&DdsEnv {
             domain_id: domain,
@@ -169,17 +195,10 @@ impl Peer {
         ros2_client::Subscription<GaussianEllipse>,
     ) {
         let reliable = qos_profile(&QosSpec::reliable(10));
-        let image_topic = self.topic("/camera/image_raw", "sensor_msgs", "Image");
-        let ellipse_topic = self.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
-        let image_pub = self
-            .node
-            .create_publisher::<Image>(&image_topic, Some(reliable.clone()))
-            .unwrap();
-        let ellipse_sub = self
-            .node
-            .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(reliable))
-            .unwrap();
-        (image_pub, ellipse_sub)
+        (
+            self.publisher::<Image>("/camera/image_raw", reliable.clone()),
+            self.subscription::<GaussianEllipse>("/gaussloc/ellipse", reliable),
+        )
     }
 
     /// Waits (≤ 60 s) until the node under test subscribes to each of `topics`.
@@ -382,14 +401,8 @@ fn node_publishes_the_replays_ellipses() {
     let mut peer = Peer::new(DOMAIN, "dds_test_peer");
     // Health on /diagnostics (diagnostic_msgs/DiagnosticArray): before any image, the pipeline
     // warns that none came and names the topic; the estimator that it has no CameraInfo.
-    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
-    let diagnostics_sub = peer
-        .node
-        .create_subscription::<DiagnosticArray>(
-            &diagnostics_topic,
-            Some(qos_profile(&QosSpec::reliable(10))),
-        )
-        .unwrap();
+    let diagnostics_sub =
+        peer.subscription::<DiagnosticArray>("/diagnostics", qos_profile(&QosSpec::reliable(10)));
     let pipeline_status = "/gaussloc_dds_test: pipeline";
     let waiting = diagnostics_until(&diagnostics_sub, pipeline_status, "a warning", |s| {
         s.level == DiagnosticStatus::WARN
@@ -414,11 +427,8 @@ fn node_publishes_the_replays_ellipses() {
     );
     let reliable = qos_profile(&QosSpec::reliable(10));
     let (image_pub, ellipse_sub) = peer.camera_and_ellipses();
-    let detections_topic = peer.topic("/gaussloc/detections", "vision_msgs", "Detection2DArray");
-    let detections_sub = peer
-        .node
-        .create_subscription::<Detection2DArray>(&detections_topic, Some(reliable.clone()))
-        .unwrap();
+    let detections_sub =
+        peer.subscription::<Detection2DArray>("/gaussloc/detections", reliable.clone());
     peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
 
     // One frame at a time (the node keeps only the newest), re-sent until its ellipse arrives.
@@ -472,11 +482,7 @@ fn node_publishes_the_replays_ellipses() {
     assert!(ok.value("inference median (ms)").is_some());
     // A CameraInfo with a lens model the estimator does not support: its status says so, by
     // name (the node logs it once, not at the camera's rate).
-    let info_topic = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
-    let info_pub = peer
-        .node
-        .create_publisher::<CameraInfo>(&info_topic, Some(reliable.clone()))
-        .unwrap();
+    let info_pub = peer.publisher::<CameraInfo>("/camera/camera_info", reliable.clone());
     let mut fisheye = CameraInfo::pinhole(
         frames[0].header.clone(),
         320,
@@ -518,20 +524,10 @@ fn node_publishes_the_replays_ellipses() {
     );
 
     // The debug image and the image marker are published once someone subscribes to them.
-    let debug_topic = peer.topic("/gaussloc/debug_image", "sensor_msgs", "Image");
-    let debug_sub = peer
-        .node
-        .create_subscription::<Image>(&debug_topic, Some(qos_profile(&QosSpec::reliable(1))))
-        .unwrap();
-    let image_marker_topic = peer.topic(
-        "/gaussloc/image_marker",
-        "visualization_msgs",
-        "ImageMarker",
-    );
-    let image_marker_sub = peer
-        .node
-        .create_subscription::<ImageMarker>(&image_marker_topic, Some(reliable.clone()))
-        .unwrap();
+    let debug_sub =
+        peer.subscription::<Image>("/gaussloc/debug_image", qos_profile(&QosSpec::reliable(1)));
+    let image_marker_sub =
+        peer.subscription::<ImageMarker>("/gaussloc/image_marker", reliable.clone());
     let t0 = Instant::now();
     let (mut debug, mut image_marker) = (None, None);
     let debug = loop {
@@ -730,25 +726,13 @@ fn node_names_endpoints_it_cannot_connect_to() {
         ],
     );
     let mut peer = Peer::new(DOMAIN, "dds_qos_peer");
-    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
-    let diagnostics = peer
-        .node
-        .create_subscription::<DiagnosticArray>(
-            &diagnostics_topic,
-            Some(qos_profile(&QosSpec::reliable(10))),
-        )
-        .unwrap();
-    let image_topic = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
-    let best_effort_camera = peer
-        .node
-        .create_publisher::<Image>(&image_topic, Some(qos_profile(&QosSpec::sensor_data())))
-        .unwrap();
-    let ellipse_topic = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
+    let diagnostics =
+        peer.subscription::<DiagnosticArray>("/diagnostics", qos_profile(&QosSpec::reliable(10)));
+    let best_effort_camera =
+        peer.publisher::<Image>("/camera/image_raw", qos_profile(&QosSpec::sensor_data()));
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
-    let _latched_ellipses = peer
-        .node
-        .create_subscription::<GaussianEllipse>(&ellipse_topic, Some(qos_profile(&latched)))
-        .unwrap();
+    let _latched_ellipses =
+        peer.subscription::<GaussianEllipse>("/gaussloc/ellipse", qos_profile(&latched));
     let frame = ellipse_image(0, 320, 200, (120.0, 90.0));
     let status = format!("/{node}: pipeline");
     let named = diagnostics_until(&diagnostics, &status, "both endpoints named", |s| {
@@ -776,10 +760,8 @@ fn node_names_endpoints_it_cannot_connect_to() {
     assert_eq!(count(&named, "frames received"), 0);
     // A reliable camera is one the node takes: its frames come through (the best-effort one
     // is still named).
-    let reliable_camera = peer
-        .node
-        .create_publisher::<Image>(&image_topic, Some(qos_profile(&QosSpec::reliable(5))))
-        .unwrap();
+    let reliable_camera =
+        peer.publisher::<Image>("/camera/image_raw", qos_profile(&QosSpec::reliable(5)));
     let flowing = diagnostics_until(&diagnostics, &status, "frames", |s| {
         let _ = reliable_camera.publish(frame.clone());
         count(s, "frames processed") > 0
@@ -950,39 +932,14 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
     let mut peer = Peer::new(DOMAIN, "dds_ellipsoid_peer");
     let reliable = qos_profile(&QosSpec::reliable(10));
     let deep = qos_profile(&QosSpec::reliable(100));
-    let t_img = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
-    let t_info = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
-    let t_pose = peer.topic("/camera/pose", "geometry_msgs", "PoseStamped");
-    let t_ell = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
-    let t_est = peer.topic("/gaussloc/ellipsoid", "gaussloc_msgs", "EllipsoidEstimate");
-    let t_est_pose = peer.topic(
-        "/gaussloc/ellipsoid_pose",
-        "geometry_msgs",
-        "PoseWithCovarianceStamped",
-    );
-    let t_diag = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
-    let node = &mut peer.node;
-    let diagnostics_sub = node
-        .create_subscription::<DiagnosticArray>(&t_diag, Some(reliable.clone()))
-        .unwrap();
-    let image_pub = node
-        .create_publisher::<Image>(&t_img, Some(reliable.clone()))
-        .unwrap();
-    let info_pub = node
-        .create_publisher::<CameraInfo>(&t_info, Some(reliable.clone()))
-        .unwrap();
-    let pose_pub = node
-        .create_publisher::<PoseStamped>(&t_pose, Some(reliable.clone()))
-        .unwrap();
-    let ellipse_sub = node
-        .create_subscription::<GaussianEllipse>(&t_ell, Some(deep.clone()))
-        .unwrap();
-    let estimate_sub = node
-        .create_subscription::<EllipsoidEstimate>(&t_est, Some(deep.clone()))
-        .unwrap();
-    let estimate_pose_sub = node
-        .create_subscription::<PoseWithCovarianceStamped>(&t_est_pose, Some(deep))
-        .unwrap();
+    let diagnostics_sub = peer.subscription::<DiagnosticArray>("/diagnostics", reliable.clone());
+    let image_pub = peer.publisher::<Image>("/camera/image_raw", reliable.clone());
+    let info_pub = peer.publisher::<CameraInfo>("/camera/camera_info", reliable.clone());
+    let pose_pub = peer.publisher::<PoseStamped>("/camera/pose", reliable.clone());
+    let ellipse_sub = peer.subscription::<GaussianEllipse>("/gaussloc/ellipse", deep.clone());
+    let estimate_sub = peer.subscription::<EllipsoidEstimate>("/gaussloc/ellipsoid", deep.clone());
+    let estimate_pose_sub =
+        peer.subscription::<PoseWithCovarianceStamped>("/gaussloc/ellipsoid_pose", deep);
     peer.wait_for_subscriptions(
         &mut child,
         &["/camera/image_raw", "/camera/pose", "/camera/camera_info"],
@@ -1152,47 +1109,27 @@ fn node_takes_camera_poses_from_tf() {
 
     let mut peer = Peer::new(DOMAIN, "dds_tf_peer");
     let reliable = qos_profile(&QosSpec::reliable(10));
-    let t_img = peer.topic("/camera/image_raw", "sensor_msgs", "Image");
-    let t_info = peer.topic("/camera/camera_info", "sensor_msgs", "CameraInfo");
-    let t_tf = peer.topic("/tf", "tf2_msgs", "TFMessage");
-    let t_static = peer.topic("/tf_static", "tf2_msgs", "TFMessage");
-    let t_ell = peer.topic("/gaussloc/ellipse", "gaussloc_msgs", "GaussianEllipse");
-    let t_est = peer.topic("/gaussloc/ellipsoid", "gaussloc_msgs", "EllipsoidEstimate");
-    let node = &mut peer.node;
     // The mount, latched before the node exists (a static broadcaster keeps its last message).
-    let static_pub = node
-        .create_publisher::<TFMessage>(
-            &t_static,
-            Some(qos_profile(
-                &QosSpec::reliable(1).with_durability(gaussloc::qos::Durability::TransientLocal),
-            )),
-        )
-        .unwrap();
+    let static_pub = peer.publisher::<TFMessage>(
+        "/tf_static",
+        qos_profile(
+            &QosSpec::reliable(1).with_durability(gaussloc::qos::Durability::TransientLocal),
+        ),
+    );
     let mount = messages.iter().find(|m| m.topic == "/tf_static").unwrap();
     static_pub
         .publish(mount.decode::<TFMessage>().unwrap())
         .unwrap();
-    let tf_pub = node
-        .create_publisher::<TFMessage>(&t_tf, Some(qos_profile(&TF_QOS)))
-        .unwrap();
-    let tf_sub = node
-        .create_subscription::<TFMessage>(&t_tf, Some(qos_profile(&TF_QOS)))
-        .unwrap();
-    let image_pub = node
-        .create_publisher::<Image>(&t_img, Some(reliable.clone()))
-        .unwrap();
-    let info_pub = node
-        .create_publisher::<CameraInfo>(&t_info, Some(reliable.clone()))
-        .unwrap();
-    let ellipse_sub = node
-        .create_subscription::<GaussianEllipse>(&t_ell, Some(qos_profile(&QosSpec::reliable(100))))
-        .unwrap();
-    let estimate_sub = node
-        .create_subscription::<EllipsoidEstimate>(
-            &t_est,
-            Some(qos_profile(&QosSpec::reliable(100))),
-        )
-        .unwrap();
+    let tf_pub = peer.publisher::<TFMessage>("/tf", qos_profile(&TF_QOS));
+    let tf_sub = peer.subscription::<TFMessage>("/tf", qos_profile(&TF_QOS));
+    let image_pub = peer.publisher::<Image>("/camera/image_raw", reliable.clone());
+    let info_pub = peer.publisher::<CameraInfo>("/camera/camera_info", reliable.clone());
+    let ellipse_sub = peer
+        .subscription::<GaussianEllipse>("/gaussloc/ellipse", qos_profile(&QosSpec::reliable(100)));
+    let estimate_sub = peer.subscription::<EllipsoidEstimate>(
+        "/gaussloc/ellipsoid",
+        qos_profile(&QosSpec::reliable(100)),
+    );
     let mut child = start_node(
         DOMAIN,
         "gaussloc_dds_tf_test",
@@ -1386,25 +1323,10 @@ fn managed_node_follows_the_lifecycle() {
     );
     let mut peer = Peer::new(DOMAIN, "dds_lifecycle_peer");
     let reliable = qos_profile(&QosSpec::reliable(10));
-    let events_topic = peer.topic(
-        &format!("{NODE}/transition_event"),
-        "lifecycle_msgs",
-        "TransitionEvent",
-    );
-    let events = peer
-        .node
-        .create_subscription::<TransitionEvent>(&events_topic, Some(reliable.clone()))
-        .unwrap();
-    let diagnostics_topic = peer.topic("/diagnostics", "diagnostic_msgs", "DiagnosticArray");
-    let diagnostics_sub = peer
-        .node
-        .create_subscription::<DiagnosticArray>(&diagnostics_topic, Some(reliable.clone()))
-        .unwrap();
-    let bond_topic = peer.topic("/bond", "bond", "Status");
-    let bond_sub = peer
-        .node
-        .create_subscription::<BondStatus>(&bond_topic, Some(reliable.clone()))
-        .unwrap();
+    let events =
+        peer.subscription::<TransitionEvent>(&format!("{NODE}/transition_event"), reliable.clone());
+    let diagnostics_sub = peer.subscription::<DiagnosticArray>("/diagnostics", reliable.clone());
+    let bond_sub = peer.subscription::<BondStatus>("/bond", reliable.clone());
     // The next bond status of the node's bond with `active` (≤ 30 s).
     let bond_until = |active: bool| {
         let t0 = Instant::now();
