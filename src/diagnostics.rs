@@ -16,6 +16,7 @@
 use std::fmt::Display;
 use std::time::Duration;
 
+use crate::estimator::ImageSizeMismatch;
 use crate::graph::Problem;
 use crate::msgs::{DiagnosticStatus, EllipsoidEstimate, Header, KeyValue, Time};
 use crate::pipeline::StageTimings;
@@ -55,6 +56,10 @@ pub struct EstimatorState {
     pub skipped: u64,
     /// Times the stamps went back and the estimator started over (a looped recording).
     pub restarts: u64,
+    /// The images are not of the size their `CameraInfo` describes (the last case, while it
+    /// lasts), and the ellipses left out for it so far.
+    pub size_mismatch: Option<ImageSizeMismatch>,
+    pub size_mismatches: u64,
 }
 
 /// The node's configuration as the report names it.
@@ -435,6 +440,8 @@ impl Health {
                 DiagnosticStatus::WARN,
                 format!("CameraInfo on {} refused: {reason}", ctx.camera_info_topic),
             )
+        } else if let Some(m) = &s.size_mismatch {
+            (DiagnosticStatus::WARN, m.to_string())
         } else if !s.has_intrinsics {
             (
                 DiagnosticStatus::WARN,
@@ -485,6 +492,10 @@ impl Health {
             ),
             KeyValue::new("ellipses left out", s.skipped.to_string()),
             KeyValue::new("restarts (time went back)", s.restarts.to_string()),
+            KeyValue::new(
+                "ellipses of another image size than the CameraInfo's",
+                s.size_mismatches.to_string(),
+            ),
             KeyValue::new("poses held", s.poses.to_string()),
             KeyValue::new("estimates published", self.estimates.to_string()),
             KeyValue::new(
@@ -861,6 +872,25 @@ mod tests {
         );
         let st = h.report(s(1.0), &stats, &ctx(Some(state))).remove(1);
         assert_eq!(st.value("restarts (time went back)"), Some("2"));
+        // Images of another size than the CameraInfo's: said, and counted.
+        let mut mismatched = state;
+        mismatched.size_mismatch = Some(ImageSizeMismatch {
+            stamp_ns: 5_000_000_000,
+            image: (1920, 1200),
+            camera_info: (960, 600),
+        });
+        mismatched.size_mismatches = 7;
+        let st = h.report(s(1.0), &stats, &ctx(Some(mismatched))).remove(1);
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert!(
+            st.message.contains("1920×1200") && st.message.contains("960×600"),
+            "{}",
+            st.message
+        );
+        assert_eq!(
+            st.value("ellipses of another image size than the CameraInfo's"),
+            Some("7")
+        );
         assert!(h.camera_info(Err("distortion model \"equidistant\" is not supported")));
         assert!(
             !h.camera_info(Err("distortion model \"equidistant\" is not supported")),

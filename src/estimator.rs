@@ -7,6 +7,10 @@
 //! distorted pixels; each is mapped into the pinhole image before it joins the window
 //! ([`crate::geometry::undistort_gaussian`]), since the triangulation's projection holds there.
 //! With `rectified` images the intrinsics are `CameraInfo.p`'s, as ROS's image pipeline means.
+//! A camera that bins or crops its images says so in `CameraInfo` (`binning_x`, `binning_y`,
+//! `roi`), whose `k`, `d` and `p` stay the full sensor's: the model is then the images'
+//! ([`image_intrinsics`]), and an image of another size than the `CameraInfo` describes is left
+//! out ([`ImageSizeMismatch`]).
 //!
 //! Stamps are nanoseconds (`builtin_interfaces/Time` as `u64`). Poses are world (target) →
 //! camera, `X_cam = R X + t`; [`pose_from_camera_in_target`] converts the `/camera/pose`
@@ -28,7 +32,8 @@ use serde::{Deserialize, Serialize};
 use crate::camera::{Camera, Distortion, Pose};
 use crate::geometry::{Gaussian2, undistort_gaussian};
 use crate::msgs::{
-    self, EllipsoidEstimate, Header, Marker, PoseWithCovariance, PoseWithCovarianceStamped, Time,
+    self, EllipsoidEstimate, GaussianEllipse, Header, Marker, PoseWithCovariance,
+    PoseWithCovarianceStamped, Time,
 };
 use crate::triangulation::{self, Estimate, Options, TriangulationError, View};
 
@@ -131,16 +136,47 @@ pub fn pose_from_camera_in_target(m: &msgs::Pose) -> Result<Pose, String> {
 }
 
 /// The camera model the estimator needs: the intrinsics and, when the images are seen through
-/// a lens, the camera with its distortion.
+/// a lens, the camera with its distortion, both in the pixels of the images received (a
+/// `CameraInfo`'s binning and region of interest applied: [`camera_from_camera_info`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
     /// `K` of the pinhole image the triangulation works in.
     pub k: Matrix3<f64>,
     /// The camera with its lens distortion; `None` for a pinhole (or rectified images).
     pub lens: Option<Camera>,
+    /// The size (width, height) of the images this model is for: a `CameraInfo`'s `width` ×
+    /// `height`, reduced by its region of interest and binning. `None` where it gives none;
+    /// then any image size is taken.
+    pub image_size: Option<(u32, u32)>,
 }
 
 impl CameraModel {
+    /// A pinhole camera `K` for images of any size.
+    pub fn pinhole(k: Matrix3<f64>) -> Self {
+        Self {
+            k,
+            lens: None,
+            image_size: None,
+        }
+    }
+
+    /// Whether an image of `size` (width, height), stamped `stamp_ns`, is one this model
+    /// describes; `Err` says what it expected.
+    pub fn check_image_size(
+        &self,
+        stamp_ns: u64,
+        size: (u32, u32),
+    ) -> Result<(), ImageSizeMismatch> {
+        match self.image_size {
+            Some(expected) if expected != size => Err(ImageSizeMismatch {
+                stamp_ns,
+                image: size,
+                camera_info: expected,
+            }),
+            _ => Ok(()),
+        }
+    }
+
     /// An observed ellipse in the pinhole image: undistorted through the lens, if any.
     pub fn undistort(&self, g: &Gaussian2) -> Result<Gaussian2, crate::geometry::GeometryError> {
         match &self.lens {
@@ -156,6 +192,10 @@ impl CameraModel {
 /// `plumb_bob` (OpenCV's k1, k2, p1, p2, k3), `rational_polynomial` whose k4…k6 are zero, and
 /// any model whose coefficients are all zero (a pinhole, for which only `k` is checked, as
 /// before lenses were read: the image size may be 0).
+///
+/// `k`, `d` and `p` describe the sensor at full resolution; a camera driver that bins or crops
+/// says so in `binning_x`, `binning_y` and `roi` (REP 104), and its images are smaller. The
+/// model is then the one of those images: see [`image_intrinsics`].
 pub fn camera_from_camera_info(
     info: &msgs::CameraInfo,
     rectified: bool,
@@ -172,6 +212,7 @@ pub fn camera_from_camera_info(
     {
         return Err(bad(format!("{name} = {k:?}", k = k.transpose().as_slice())));
     }
+    let (k, image_size) = image_intrinsics(&k, info)?;
     let distortion = if rectified || info.d.iter().all(|&c| c == 0.0) {
         None
     } else {
@@ -190,13 +231,141 @@ pub fn camera_from_camera_info(
             }
         }
     };
+    let (width, height) = image_size.unwrap_or((info.width, info.height));
     let lens = distortion
         .map(|d| {
-            Camera::new(info.width, info.height, k, Some(Distortion::from_opencv(d)))
+            Camera::new(width, height, k, Some(Distortion::from_opencv(d)))
                 .map_err(|e| bad(e.to_string()))
         })
         .transpose()?;
-    Ok(CameraModel { k, lens })
+    Ok(CameraModel {
+        k,
+        lens,
+        image_size,
+    })
+}
+
+/// An image's (width, height), px.
+pub type ImageSize = (u32, u32);
+
+/// Most binning a `CameraInfo` may give per axis (drivers bin 2×, 4×, sometimes 8×).
+pub const MAX_BINNING: u32 = 64;
+
+/// The intrinsics `K` (of the full-resolution sensor) as they are in the pixels of the images
+/// a `CameraInfo` describes, and those images' size (`None` where it gives no `width` ×
+/// `height`): its region of interest (`roi`, in full-resolution pixels; all zero = the whole
+/// sensor) cut out, then `binning_x` × `binning_y` sensor pixels to an image pixel (0 = 1).
+///
+/// With the pixel origin at the centre of the top-left pixel (the crate's convention, and
+/// OpenCV's calibration's), image pixel `u` is the centre of sensor pixels `x_offset + b·u …
+/// x_offset + b·u + b − 1`, i.e. `u_sensor = b·u + (b − 1)/2 + x_offset`, so
+/// `fx' = fx/b` and `cx' = (cx − x_offset − (b − 1)/2)/b` (and the skew `s/b`). Since a lens
+/// acts on normalised coordinates, which this affine map leaves as they are, the same `K'`
+/// serves the distortion model too. (image_geometry's `PinholeCameraModel` leaves out the
+/// `(b − 1)/2`: half a sensor pixel at 2× binning.) Refused, by name: a region of interest
+/// of zero size or outside the sensor, a binning above [`MAX_BINNING`], or one that leaves
+/// no pixel.
+pub fn image_intrinsics(
+    k: &Matrix3<f64>,
+    info: &msgs::CameraInfo,
+) -> Result<(Matrix3<f64>, Option<ImageSize>), EstimatorError> {
+    let bad = |what: String| EstimatorError::BadIntrinsics(what);
+    let (bx, by) = (info.binning_x.max(1), info.binning_y.max(1));
+    if bx > MAX_BINNING || by > MAX_BINNING {
+        return Err(bad(format!(
+            "binning {bx}×{by}: at most {MAX_BINNING} per axis"
+        )));
+    }
+    let roi = &info.roi;
+    let whole = roi.x_offset == 0 && roi.y_offset == 0 && roi.width == 0 && roi.height == 0;
+    let region = if whole {
+        (info.width > 0 && info.height > 0).then_some((info.width, info.height))
+    } else {
+        if roi.width == 0 || roi.height == 0 {
+            return Err(bad(format!(
+                "roi {}×{} at ({}, {}) has no pixels",
+                roi.width, roi.height, roi.x_offset, roi.y_offset
+            )));
+        }
+        let beyond = |offset: u32, size: u32, sensor: u32| {
+            sensor > 0 && u64::from(offset) + u64::from(size) > u64::from(sensor)
+        };
+        if beyond(roi.x_offset, roi.width, info.width)
+            || beyond(roi.y_offset, roi.height, info.height)
+        {
+            return Err(bad(format!(
+                "roi {}×{} at ({}, {}) leaves the {}×{} sensor",
+                roi.width, roi.height, roi.x_offset, roi.y_offset, info.width, info.height
+            )));
+        }
+        Some((roi.width, roi.height))
+    };
+    let image_size = region.map(|(w, h)| (w / bx, h / by));
+    if let Some((w, h)) = image_size
+        && (w == 0 || h == 0)
+    {
+        return Err(bad(format!(
+            "binning {bx}×{by} of a {}×{} region leaves no pixel",
+            w * bx,
+            h * by
+        )));
+    }
+    let (ox, oy) = if whole {
+        (0.0, 0.0)
+    } else {
+        (f64::from(roi.x_offset), f64::from(roi.y_offset))
+    };
+    let (bx, by) = (f64::from(bx), f64::from(by));
+    // K' = A⁻¹ K with A the map from image to sensor pixels: [[bx, 0, cx0], [0, by, cy0], [0, 0, 1]].
+    let to_image = Matrix3::new(
+        1.0 / bx,
+        0.0,
+        -(ox + (bx - 1.0) / 2.0) / bx,
+        0.0,
+        1.0 / by,
+        -(oy + (by - 1.0) / 2.0) / by,
+        0.0,
+        0.0,
+        1.0,
+    );
+    Ok((to_image * k, image_size))
+}
+
+/// Images of another size than their `CameraInfo` describes: the intrinsics do not apply to
+/// them (a driver that bins or crops without saying so in `binning_x`/`binning_y`/`roi`, or
+/// the CameraInfo of another camera or mode), so their ellipses are left out of the estimate.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ImageSizeMismatch {
+    /// The stamp of the first image of this size (ns).
+    pub stamp_ns: u64,
+    /// The image's width × height.
+    pub image: (u32, u32),
+    /// What the `CameraInfo` describes (its size, region of interest and binning).
+    pub camera_info: (u32, u32),
+}
+
+impl ImageSizeMismatch {
+    /// The same sizes (whatever the stamp).
+    pub fn same_case(&self, other: &Self) -> bool {
+        (self.image, self.camera_info) == (other.image, other.camera_info)
+    }
+}
+
+impl std::fmt::Display for ImageSizeMismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the images are {}×{} (from stamp {}) but their CameraInfo describes {}×{} (width \
+             × height, after its roi and binning): its intrinsics do not apply, so their \
+             ellipses are left out of the ellipsoid estimate (fix the camera driver's \
+             CameraInfo: width, height, binning_x, binning_y, roi)",
+            self.image.0,
+            self.image.1,
+            Time::from_nanos(self.stamp_ns),
+            self.camera_info.0,
+            self.camera_info.1
+        )
+    }
 }
 
 /// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
@@ -243,12 +412,16 @@ pub struct EllipsoidEstimator {
     /// `K`, and the lens through which ellipses are undistorted.
     camera: Option<CameraModel>,
     poses: BTreeMap<u64, Pose>,
-    pending: BTreeMap<u64, Gaussian2>,
+    /// Ellipses waiting for their pose, with their image's size where known.
+    pending: BTreeMap<u64, (Gaussian2, Option<(u32, u32)>)>,
     window: VecDeque<(u64, View)>,
     last_estimate_ns: Option<u64>,
     new_views: usize,
     /// Ellipses left out (truncated, below `min_confidence`, or not undistortable).
     skipped: u64,
+    /// Ellipses left out because their image is not of the camera's size, and the last case.
+    size_mismatches: u64,
+    size_mismatch: Option<ImageSizeMismatch>,
     /// Orientation of the last estimate: the next one's axis directions are chosen nearest to
     /// it ([`crate::geometry::Ellipsoid::aligned_to`]).
     last_orientation: Option<Rotation3<f64>>,
@@ -272,6 +445,8 @@ impl EllipsoidEstimator {
             last_estimate_ns: None,
             new_views: 0,
             skipped: 0,
+            size_mismatches: 0,
+            size_mismatch: None,
             last_orientation: None,
             newest_pose_ns: None,
             newest_ellipse_ns: None,
@@ -286,6 +461,8 @@ impl EllipsoidEstimator {
         *self = Self {
             camera: self.camera.take(),
             skipped: self.skipped,
+            size_mismatches: self.size_mismatches,
+            size_mismatch: self.size_mismatch,
             time_jump: self.time_jump,
             restarts: self.restarts,
             ..Self::new(self.config)
@@ -356,14 +533,29 @@ impl EllipsoidEstimator {
         self.skipped
     }
 
-    /// Sets pinhole intrinsics (no distortion).
+    /// Ellipses left out because their image's size is not the one the camera describes
+    /// ([`CameraModel::check_image_size`]).
+    pub fn size_mismatches(&self) -> u64 {
+        self.size_mismatches
+    }
+
+    /// The last image-size mismatch, until an ellipse of the camera's size comes (or a new
+    /// camera is set).
+    pub fn size_mismatch(&self) -> Option<ImageSizeMismatch> {
+        self.size_mismatch
+    }
+
+    /// Sets pinhole intrinsics (no distortion), for images of any size.
     pub fn set_intrinsics(&mut self, k: Matrix3<f64>) {
-        self.set_camera(CameraModel { k, lens: None });
+        self.set_camera(CameraModel::pinhole(k));
     }
 
     /// Sets the camera: its `K`, and its lens, through which ellipses paired from now on are
     /// undistorted.
     pub fn set_camera(&mut self, camera: CameraModel) {
+        if self.camera.as_ref() != Some(&camera) {
+            self.size_mismatch = None;
+        }
         self.camera = Some(camera);
     }
 
@@ -400,14 +592,43 @@ impl EllipsoidEstimator {
     /// within the tolerance is known. A `truncated` one (its box leaves the image) is ignored
     /// when [`EstimatorConfig::skip_truncated`] is set, one whose `confidence` is below
     /// [`EstimatorConfig::min_confidence`] always.
+    ///
+    /// Its image's size is not known here, so it is not checked against the camera's; the
+    /// node and the replay use [`EllipsoidEstimator::add_frame_ellipse`].
     pub fn add_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, truncated: bool, confidence: f64) {
+        self.add(stamp_ns, g, truncated, confidence, None);
+    }
+
+    /// Adds the ellipse of a processed frame: `g` (source pixels, f64) and the published
+    /// `ellipse`, whose `truncated`, `confidence` and image size are read. As
+    /// [`EllipsoidEstimator::add_ellipse`], and the ellipse is left out if its image is not of
+    /// the size the camera describes ([`EllipsoidEstimator::size_mismatch`]).
+    pub fn add_frame_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, ellipse: &GaussianEllipse) {
+        let size = (ellipse.image_width, ellipse.image_height);
+        self.add(
+            stamp_ns,
+            g,
+            ellipse.truncated,
+            ellipse.confidence,
+            Some(size),
+        );
+    }
+
+    fn add(
+        &mut self,
+        stamp_ns: u64,
+        g: Gaussian2,
+        truncated: bool,
+        confidence: f64,
+        image_size: Option<(u32, u32)>,
+    ) {
         self.follow_time(self.newest_ellipse_ns, stamp_ns);
         self.newest_ellipse_ns = Some(self.newest_ellipse_ns.map_or(stamp_ns, |n| n.max(stamp_ns)));
         if (truncated && self.config.skip_truncated) || confidence < self.config.min_confidence {
             self.skipped += 1;
             return;
         }
-        self.pending.insert(stamp_ns, g);
+        self.pending.insert(stamp_ns, (g, image_size));
         // Bound the pending set: an ellipse that no pose matched after `window` newer ones is dropped.
         while self.pending.len() > self.config.window {
             self.pending.pop_first();
@@ -432,10 +653,26 @@ impl EllipsoidEstimator {
         let k = camera.k;
         let stamps: Vec<u64> = self.pending.keys().copied().collect();
         for stamp in stamps {
+            // An image of another size than the camera's is left out at once, pose or not, so
+            // that the node says so even before the first pose.
+            if let Some((_, Some(size))) = self.pending.get(&stamp) {
+                match camera.check_image_size(stamp, *size) {
+                    Ok(()) => self.size_mismatch = None,
+                    Err(mismatch) => {
+                        self.pending.remove(&stamp);
+                        self.size_mismatches += 1;
+                        // The first image of a case names it (the node logs each case once).
+                        if !self.size_mismatch.is_some_and(|m| m.same_case(&mismatch)) {
+                            self.size_mismatch = Some(mismatch);
+                        }
+                        continue;
+                    }
+                }
+            }
             let Some(pose) = self.nearest_pose(stamp).copied() else {
                 continue;
             };
-            let Some(g) = self.pending.remove(&stamp) else {
+            let Some((g, _)) = self.pending.remove(&stamp) else {
                 continue;
             };
             let Ok(g) = camera.undistort(&g) else {
@@ -636,6 +873,7 @@ mod tests {
     use super::*;
     use crate::camera::Camera;
     use crate::geometry::{Ellipsoid, project_ellipsoid};
+    use nalgebra::Point2;
 
     fn camera_in_target(pose: &Pose) -> msgs::Pose {
         let inv = pose.inverse();
@@ -773,6 +1011,7 @@ mod tests {
             est.set_camera(CameraModel {
                 k: cam.k,
                 lens: Some(cam.clone()),
+                image_size: None,
             });
         } else {
             est.set_intrinsics(cam.k);
@@ -823,6 +1062,7 @@ mod tests {
         est.set_camera(CameraModel {
             k: cam.k,
             lens: Some(cam),
+            image_size: None,
         });
         let far = Gaussian2::new(
             nalgebra::Vector2::new(9000.0, 7000.0),
@@ -906,6 +1146,177 @@ mod tests {
         info.p[10] = 1.0;
         est.set_camera_info(&info).unwrap();
         assert!(est.has_intrinsics());
+    }
+
+    /// SPEED+'s 1920×1200 sensor, read out as a 1792×1120 region at (64, 40), binned 2×2:
+    /// 896×560 images. (`binning` 0 = 1, as `CameraInfo` says.)
+    fn binned_info(binning: u32) -> msgs::CameraInfo {
+        let cam = Camera::speed_plus();
+        let k = cam.k;
+        let mut info = msgs::CameraInfo::pinhole(
+            Header::default(),
+            cam.width,
+            cam.height,
+            k[(0, 0)],
+            k[(1, 1)],
+            k[(0, 2)],
+            k[(1, 2)],
+        );
+        info.d = cam.distortion.unwrap().to_opencv().to_vec();
+        (info.binning_x, info.binning_y) = (binning, binning);
+        info.roi = msgs::RegionOfInterest {
+            x_offset: 64,
+            y_offset: 40,
+            width: 1792,
+            height: 1120,
+            do_rectify: false,
+        };
+        info
+    }
+
+    /// A camera that bins and crops: `k` and `d` are the full-resolution sensor's, the images
+    /// are its binned region of interest. The model is the images': every world point projects
+    /// (through the lens) to the image pixel whose block of sensor pixels sees it, and an
+    /// image pixel's centre is the centre of its 2×2 block.
+    #[test]
+    fn camera_info_binning_and_roi_give_the_images_intrinsics() {
+        let sensor = Camera::speed_plus();
+        let info = binned_info(2);
+        let model = camera_from_camera_info(&info, false).unwrap();
+        assert_eq!(model.image_size, Some((896, 560)));
+        let lens = model.lens.as_ref().unwrap();
+        assert_eq!((lens.width, lens.height), (896, 560));
+        // Image pixel (0, 0) is the block of sensor pixels (64..=65, 40..=41): its centre is
+        // the sensor's (64.5, 40.5), whose ray K' maps back to (0, 0).
+        let ray = sensor.k.try_inverse().unwrap() * Vector3::new(64.5, 40.5, 1.0);
+        let uv = model.k * ray;
+        assert!(uv.x.abs() < 1e-12 && uv.y.abs() < 1e-12, "{uv:?}");
+        // Points all over the field, through the lens: sensor pixel = 2·image pixel + ½ + offset.
+        let pose = Pose::identity();
+        for (x, y) in [(0.0, 0.0), (-0.3, -0.2), (0.35, 0.2), (0.1, -0.15)] {
+            let world = Point3::new(x, y, 1.0);
+            let on_sensor = sensor.project(&pose, &world).unwrap();
+            let in_image = lens.project(&pose, &world).unwrap();
+            let expected = Point2::new(
+                (on_sensor.x - 64.0 - 0.5) / 2.0,
+                (on_sensor.y - 40.0 - 0.5) / 2.0,
+            );
+            assert!(
+                (in_image - expected).norm() < 1e-9,
+                "{in_image} vs {expected}"
+            );
+            // Undistorted in the image's pixels as in the sensor's.
+            let ideal = sensor.undistort_pixel(&on_sensor);
+            let ideal_image = lens.undistort_pixel(&in_image);
+            assert!(
+                (ideal_image - Point2::new((ideal.x - 64.5) / 2.0, (ideal.y - 40.5) / 2.0)).norm()
+                    < 1e-9
+            );
+        }
+        // Binning alone (no roi): the whole sensor at half the resolution, as Camera::scaled.
+        let mut whole = binned_info(2);
+        whole.roi = msgs::RegionOfInterest::default();
+        let half = camera_from_camera_info(&whole, false).unwrap();
+        let scaled = sensor.scaled(0.5).unwrap();
+        assert_eq!(half.image_size, Some((960, 600)));
+        assert!((half.k - scaled.k).abs().max() < 1e-12);
+        // Rectified images: p scaled and shifted alike.
+        let rectified = camera_from_camera_info(&info, true).unwrap();
+        assert!((rectified.k - model.k).abs().max() < 1e-12);
+        assert_eq!(rectified.image_size, Some((896, 560)));
+        // No binning, no roi: k as it is.
+        let mut plain = binned_info(0);
+        plain.roi = msgs::RegionOfInterest::default();
+        let plain = camera_from_camera_info(&plain, false).unwrap();
+        assert_eq!((plain.k, plain.image_size), (sensor.k, Some((1920, 1200))));
+    }
+
+    #[test]
+    fn camera_info_binning_and_roi_are_checked() {
+        let refused = |edit: &dyn Fn(&mut msgs::CameraInfo)| {
+            let mut info = binned_info(2);
+            edit(&mut info);
+            camera_from_camera_info(&info, false)
+                .unwrap_err()
+                .to_string()
+        };
+        let e = refused(&|i| i.roi.x_offset = 200);
+        assert!(
+            e.contains("roi 1792×1120 at (200, 40) leaves the 1920×1200 sensor"),
+            "{e}"
+        );
+        let e = refused(&|i| i.roi.height = 0);
+        assert!(e.contains("has no pixels"), "{e}");
+        let e = refused(&|i| i.binning_y = 65);
+        assert!(e.contains("binning 2×65"), "{e}");
+        let e = refused(&|i| {
+            i.roi.width = 3;
+            i.binning_x = 4;
+        });
+        assert!(e.contains("leaves no pixel"), "{e}");
+        // A sizeless CameraInfo: the region is taken as given, and any image size is accepted.
+        let mut sizeless = binned_info(2);
+        (sizeless.width, sizeless.height) = (0, 0);
+        sizeless.d = vec![0.0; 5];
+        let model = camera_from_camera_info(&sizeless, false).unwrap();
+        assert_eq!(model.image_size, Some((896, 560)));
+        sizeless.roi = msgs::RegionOfInterest::default();
+        let model = camera_from_camera_info(&sizeless, false).unwrap();
+        assert_eq!(model.image_size, None);
+        assert!(model.check_image_size(0, (123, 45)).is_ok());
+    }
+
+    /// Images of another size than their CameraInfo describes: their ellipses are left out,
+    /// counted, and the first of the case named (until one of the right size pairs).
+    #[test]
+    fn ellipses_of_another_image_size_are_left_out() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        let mut info = binned_info(2);
+        info.d = vec![0.0; 5];
+        est.set_camera_info(&info).unwrap();
+        let g = Gaussian2::new(
+            nalgebra::Vector2::new(400.0, 300.0),
+            nalgebra::Matrix2::new(40.0, 5.0, 5.0, 20.0),
+        )
+        .unwrap();
+        let ellipse = |w: u32, h: u32| GaussianEllipse {
+            image_width: w,
+            image_height: h,
+            confidence: 0.9,
+            ..Default::default()
+        };
+        // Said at once, before any pose.
+        est.add_frame_ellipse(1_000, g, &ellipse(1792, 1120));
+        assert_eq!((est.size_mismatches(), est.pending_len()), (1, 0));
+        est.add_pose(2_000, Pose::identity());
+        est.add_frame_ellipse(2_000, g, &ellipse(1792, 1120));
+        assert_eq!((est.size_mismatches(), est.window_len()), (2, 0));
+        let m = est.size_mismatch().unwrap();
+        assert_eq!(
+            (m.stamp_ns, m.image, m.camera_info),
+            (1_000, (1792, 1120), (896, 560))
+        );
+        let text = m.to_string();
+        assert!(
+            text.contains("1792×1120") && text.contains("896×560") && text.contains("binning_x"),
+            "{text}"
+        );
+        // The right size pairs, and the case is over.
+        est.add_pose(3_000, Pose::identity());
+        est.add_frame_ellipse(3_000, g, &ellipse(896, 560));
+        assert_eq!((est.size_mismatches(), est.window_len()), (2, 1));
+        assert_eq!(est.size_mismatch(), None);
+        // add_ellipse (size unknown) is not checked.
+        est.add_pose(4_000, Pose::identity());
+        est.add_ellipse(4_000, g, false, 0.9);
+        assert_eq!(est.window_len(), 2);
+        // A new camera forgets the case.
+        est.add_pose(5_000, Pose::identity());
+        est.add_frame_ellipse(5_000, g, &ellipse(10, 10));
+        assert!(est.size_mismatch().is_some());
+        info.binning_x = 1;
+        est.set_camera_info(&info).unwrap();
+        assert_eq!(est.size_mismatch(), None);
     }
 
     /// An estimator that estimates at every view, fed [`feed_twelve_views`].

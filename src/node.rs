@@ -46,8 +46,8 @@ use ros2_client::{
 use crate::debug_image;
 use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
-    CameraModel, EllipsoidEstimator, EstimatorError, camera_from_camera_info, estimate_marker,
-    estimate_message, estimate_pose_message, pose_from_camera_in_target,
+    CameraModel, EllipsoidEstimator, EstimatorError, ImageSizeMismatch, camera_from_camera_info,
+    estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::graph::{GraphWatch, Watched, remote_endpoints};
 use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
@@ -1040,6 +1040,8 @@ struct Configured {
     tf_poses: Option<TfPoses>,
     /// The last TF refusal logged (each new reason is logged once, not at the TF rate).
     tf_refusal_logged: Option<String>,
+    /// The image-size mismatch last logged (each new one is logged once, not per frame).
+    size_mismatch_logged: Option<ImageSizeMismatch>,
     /// The frame of the last pose (the estimate's frame).
     pose_frame: String,
     /// The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
@@ -1101,6 +1103,7 @@ impl Configured {
                 .map_or_else(|| String::from("target"), |t| t.target_frame().to_owned()),
             tf_poses,
             tf_refusal_logged: None,
+            size_mismatch_logged: None,
             camera: None,
             debug_decoder: Decoder::new(),
         })
@@ -1266,6 +1269,22 @@ impl Configured {
     fn turn(&mut self, node: &Node, m: &mut Monitor) {
         self.process_inputs(node, m);
         self.log_time_jumps(node);
+        self.log_size_mismatch(node);
+    }
+
+    /// Says on `/rosout`, once per case, when the images are not of the size their
+    /// `CameraInfo` describes (their ellipses are then left out of the ellipsoid estimate).
+    fn log_size_mismatch(&mut self, node: &Node) {
+        let now = self
+            .estimator
+            .as_ref()
+            .and_then(EllipsoidEstimator::size_mismatch);
+        if now != self.size_mismatch_logged {
+            if let Some(m) = &now {
+                rosout!(*node, LogLevel::Warn, "{m}");
+            }
+            self.size_mismatch_logged = now;
+        }
     }
 
     /// Says on `/rosout` when the stamps went back and the estimator (or the TF buffer)
@@ -1368,12 +1387,7 @@ impl Configured {
                 tf.request(stamp, &frame.ellipse.header.frame_id);
                 tf.resolve_into(est);
             }
-            est.add_ellipse(
-                stamp,
-                frame.gaussian,
-                frame.ellipse.truncated,
-                frame.ellipse.confidence,
-            );
+            est.add_frame_ellipse(stamp, frame.gaussian, &frame.ellipse);
             publish_estimate(
                 est,
                 stamp,
@@ -1556,6 +1570,8 @@ fn report_health(
                 poses: e.poses_len(),
                 skipped: e.skipped(),
                 restarts: e.restarts(),
+                size_mismatch: e.size_mismatch(),
+                size_mismatches: e.size_mismatches(),
             },
             None => EstimatorState::default(),
         }),

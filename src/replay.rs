@@ -179,9 +179,15 @@ pub struct ReplayReport {
     /// Each time the stamps went back and the estimator (or the TF buffer) started over, as
     /// the node logs it (e.g. two recordings one after the other).
     pub time_jumps: Vec<String>,
+    /// Each case of images of another size than their `CameraInfo` describes (their ellipses
+    /// were left out of the estimate), as the node logs it.
+    pub size_mismatches: Vec<String>,
+    /// The ellipses left out for it.
+    pub size_mismatched: u64,
 }
 
-/// Notes in `report` the time jumps the estimator and the TF poses saw since the last call.
+/// Notes in `report` the time jumps the estimator and the TF poses saw since the last call,
+/// and a new case of images of another size than their `CameraInfo`'s.
 fn note_time_jumps(
     estimator: Option<&mut EllipsoidEstimator>,
     tf: Option<&mut TfPoses>,
@@ -192,11 +198,21 @@ fn note_time_jumps(
             "/tf: {j}: the dynamic transforms are forgotten, the static ones kept"
         ));
     }
-    if let Some(j) = estimator.and_then(EllipsoidEstimator::take_time_jump) {
+    let Some(est) = estimator else {
+        return;
+    };
+    if let Some(j) = est.take_time_jump() {
         report
             .time_jumps
             .push(format!("{j}: the ellipsoid estimator starts over"));
     }
+    if let Some(m) = est.size_mismatch() {
+        let text = m.to_string();
+        if report.size_mismatches.last() != Some(&text) {
+            report.size_mismatches.push(text);
+        }
+    }
+    report.size_mismatched = est.size_mismatches();
 }
 
 enum Input {
@@ -449,12 +465,7 @@ pub fn replay(
                         tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
                         tf.resolve_into(est);
                     }
-                    est.add_ellipse(
-                        stamp.to_nanos(),
-                        frame.gaussian,
-                        frame.ellipse.truncated,
-                        frame.ellipse.confidence,
-                    );
+                    est.add_frame_ellipse(stamp.to_nanos(), frame.gaussian, &frame.ellipse);
                     write_estimate(
                         est,
                         &mut writer,

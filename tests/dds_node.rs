@@ -343,13 +343,30 @@ fn diagnostics_until(
     what: &str,
     want: impl Fn(&DiagnosticStatus) -> bool,
 ) -> DiagnosticStatus {
+    diagnostics_resending(sub, name, what, want, || {})
+}
+
+/// As [`diagnostics_until`], calling `resend` (which publishes the input the report is about)
+/// at once and every 300 ms meanwhile.
+fn diagnostics_resending(
+    sub: &ros2_client::Subscription<DiagnosticArray>,
+    name: &str,
+    what: &str,
+    want: impl Fn(&DiagnosticStatus) -> bool,
+    mut resend: impl FnMut(),
+) -> DiagnosticStatus {
     let t0 = Instant::now();
     let mut last = None;
+    let mut sent: Option<Instant> = None;
     loop {
         assert!(
             t0.elapsed() < Duration::from_secs(30),
             "no diagnostics report with {what}; last {name}: {last:?}"
         );
+        if sent.is_none_or(|t| t.elapsed() >= Duration::from_millis(300)) {
+            resend();
+            sent = Some(Instant::now());
+        }
         match sub.take() {
             Ok(Some((report, _))) => {
                 if let Some(s) = report.status.into_iter().find(|s| s.name == name) {
@@ -494,33 +511,57 @@ fn node_publishes_the_replays_ellipses() {
     );
     fisheye.distortion_model = "equidistant".into();
     fisheye.d = vec![0.1, 0.01, 0.0, 0.0];
-    let t0 = Instant::now();
-    let refused = loop {
-        assert!(
-            t0.elapsed() < Duration::from_secs(30),
-            "the CameraInfo refusal was not reported"
-        );
-        let _ = info_pub.publish(fisheye.clone());
-        std::thread::sleep(Duration::from_millis(200));
-        let mut found = None;
-        while let Ok(Some((report, _))) = diagnostics_sub.take() {
-            found = report
-                .status
-                .into_iter()
-                .find(|s| {
-                    s.name == "/gaussloc_dds_test: ellipsoid" && s.message.contains("refused")
-                })
-                .or(found);
-        }
-        if let Some(s) = found {
-            break s;
-        }
-    };
+    let ellipsoid_status = "/gaussloc_dds_test: ellipsoid";
+    let refused = diagnostics_resending(
+        &diagnostics_sub,
+        ellipsoid_status,
+        "the CameraInfo refused",
+        |s| s.message.contains("refused"),
+        || {
+            let _ = info_pub.publish(fisheye.clone());
+        },
+    );
     assert_eq!(refused.level, DiagnosticStatus::WARN);
     assert!(
         refused.message.contains("equidistant"),
         "{}",
         refused.message
+    );
+    // A valid CameraInfo that says the camera bins 2×2 (160×100 images) while the images are
+    // 320×200: its intrinsics do not apply, so their ellipses are left out of the estimate,
+    // and the status says why (before any pose), with the count.
+    let mut binned = CameraInfo::pinhole(
+        frames[0].header.clone(),
+        320,
+        200,
+        300.0,
+        300.0,
+        160.0,
+        100.0,
+    );
+    (binned.binning_x, binned.binning_y) = (2, 2);
+    let mismatch = diagnostics_resending(
+        &diagnostics_sub,
+        ellipsoid_status,
+        "the image size mismatch",
+        |s| s.message.contains("CameraInfo describes"),
+        || {
+            let _ = info_pub.publish(binned.clone());
+            let _ = image_pub.publish(frames[FRAMES as usize - 1].clone());
+        },
+    );
+    assert_eq!(mismatch.level, DiagnosticStatus::WARN);
+    assert!(
+        mismatch.message.contains("the images are 320×200")
+            && mismatch.message.contains("describes 160×100"),
+        "{}",
+        mismatch.message
+    );
+    assert!(
+        count(
+            &mismatch,
+            "ellipses of another image size than the CameraInfo's"
+        ) >= 1
     );
 
     // The debug image and the image marker are published once someone subscribes to them.

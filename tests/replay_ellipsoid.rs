@@ -294,6 +294,97 @@ fn replay_undistorts_through_the_camera_info_lens() {
     );
 }
 
+/// A camera driver that bins or crops says so in `CameraInfo` (`binning_x`, `binning_y`, `roi`:
+/// REP 104), whose `k`, `d` and `p` stay the full-resolution sensor's. The replay takes the
+/// images' intrinsics from them: the recording's 480×300 images as the 2× binned 960×600
+/// region at (40, 16) of a 1040×632 sensor give the very same estimates, byte for byte, with
+/// and without a lens; a `CameraInfo` that describes another image size leaves every ellipse
+/// out of the estimate, said by name and counted.
+#[test]
+fn replay_reads_binning_and_roi_from_the_camera_info() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let mut params = NodeParams::default();
+    params.ellipsoid.options.min_baseline_deg = 0.0;
+    let lens = |info: &mut CameraInfo| {
+        info.d = vec![-0.22, 0.51, -0.0007, -0.0002, -0.13];
+    };
+    // The sensor pixel under image pixel u is 2u + ½ + offset (pixel centres at integers).
+    let binned = |info: &mut CameraInfo| {
+        let (w, h) = (info.width, info.height);
+        (info.width, info.height) = (2 * w + 80, 2 * h + 32);
+        (info.binning_x, info.binning_y) = (2, 2);
+        info.roi = gaussloc::msgs::RegionOfInterest {
+            x_offset: 40,
+            y_offset: 16,
+            width: 2 * w,
+            height: 2 * h,
+            do_rectify: false,
+        };
+        for (f, c, offset) in [(0, 2, 40.0), (4, 5, 16.0)] {
+            info.k[f] *= 2.0;
+            info.k[c] = 2.0 * info.k[c] + 0.5 + offset;
+        }
+        for (f, c, offset) in [(0, 2, 40.0), (5, 6, 16.0)] {
+            info.p[f] *= 2.0;
+            info.p[c] = 2.0 * info.p[c] + 0.5 + offset;
+        }
+    };
+    for with_lens in [false, true] {
+        let plain = dir.path().join("plain.mcap");
+        common::with_camera_info(&plain, Some(60), |info| {
+            if with_lens {
+                lens(info);
+            }
+        });
+        let (reference, failures) = estimates_of(&plain, &params, &dir.path().join("a.mcap"));
+        assert!(reference.len() >= 3, "{failures:?}");
+        let sensor = dir.path().join("binned.mcap");
+        common::with_camera_info(&sensor, Some(60), |info| {
+            if with_lens {
+                lens(info);
+            }
+            binned(info);
+        });
+        let (from_sensor, _) = estimates_of(&sensor, &params, &dir.path().join("b.mcap"));
+        assert!(from_sensor == reference, "lens: {with_lens}");
+    }
+    // Binning said, but k and the size left the images': 240×150 expected, 480×300 received.
+    let wrong = dir.path().join("wrong.mcap");
+    common::with_camera_info(&wrong, Some(60), |info| {
+        (info.binning_x, info.binning_y) = (2, 2);
+    });
+    let mut pipeline = Pipeline::new(
+        common::load("gray_letterbox.onnx", 1),
+        PipelineOptions::default(),
+    );
+    let out = dir.path().join("c.mcap");
+    let report = replay(
+        &wrong,
+        &out,
+        &mut pipeline,
+        &ReplayConfig::from_params(&params),
+        |_| {},
+    )
+    .unwrap();
+    assert_eq!(report.ellipsoids, 0);
+    assert!(
+        report.size_mismatched > 50 && report.size_mismatched <= 60,
+        "{}",
+        report.size_mismatched
+    );
+    assert_eq!(
+        report.size_mismatches.len(),
+        1,
+        "{:?}",
+        report.size_mismatches
+    );
+    let m = &report.size_mismatches[0];
+    assert!(m.contains("480×300") && m.contains("240×150"), "{m}");
+}
+
 /// `input`'s camera poses as TF gives them: each image followed by the `/camera/pose` that
 /// the whole TF tree (`/tf`, `/tf_static`) gives for its `frame_id` in `target` at its stamp,
 /// the TF topics left out. Returns the poses (stamp, pose) written.

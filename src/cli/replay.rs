@@ -128,6 +128,16 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
     for jump in &report.time_jumps {
         eprintln!("note: {jump}");
     }
+    for mismatch in &report.size_mismatches {
+        eprintln!("warning: {mismatch}");
+    }
+    if report.size_mismatched > 0 {
+        eprintln!(
+            "warning: {} ellipses left out of the ellipsoid estimate: their images are not of \
+             the size their CameraInfo describes",
+            report.size_mismatched
+        );
+    }
     if let Some((summary, unevaluated)) = &report.metrics {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());

@@ -113,8 +113,10 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         match message.topic.as_str() {
             "/camera/camera_info" if k.is_none() => {
                 let info: CameraInfo = message.decode()?;
-                k = Some(camera_from_camera_info(&info, args.rectified)?);
-                size = (info.width, info.height);
+                let model = camera_from_camera_info(&info, args.rectified)?;
+                // The images' size: the sensor's, less the roi and binning it reads out.
+                size = model.image_size.unwrap_or((info.width, info.height));
+                k = Some(model);
             }
             "/camera/pose" => {
                 let p: PoseStamped = message.decode()?;
@@ -162,6 +164,21 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             );
             continue;
         };
+        if let (Some(image), Some(expected)) = (e.image_size, camera.image_size)
+            && image != expected
+        {
+            eprintln!(
+                "{}: ellipse at {} left out: its image is {}×{}, the CameraInfo describes {}×{} \
+                 (after its roi and binning)",
+                source.display(),
+                e.key,
+                image.0,
+                image.1,
+                expected.0,
+                expected.1
+            );
+            continue;
+        }
         let g = e
             .ellipse
             .to_gaussian()
@@ -193,6 +210,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
     let model = CameraModel {
         k: cam.k,
         lens: cam.distortion.is_some().then(|| cam.clone()),
+        image_size: Some((cam.width, cam.height)),
     };
     let measured = args.ellipses_in == Some(EllipsesIn::Image);
     let Some(ellipses) = &args.ellipses else {
