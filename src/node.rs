@@ -9,7 +9,8 @@
 //!   [`RUNTIME_PARAMETERS`] from the next frame (validated
 //!   first); the others are read once at start-up and a `set` of them is refused. `enabled`
 //!   false pauses the node: images are taken and discarded, nothing is published. The
-//!   `~/enable` service (`std_srvs/SetBool`) sets that parameter.
+//!   `~/enable` service (`std_srvs/SetBool`) sets that parameter. The `~/reset_ellipsoid`
+//!   service (`std_srvs/Trigger`) starts the ellipsoid estimator over.
 //! * **Images**: one subscription (raw, or compressed with `use_compressed`), QoS from
 //!   `image_qos` (sensor data by default). The node always processes the *latest* frame: after
 //!   each wake-up it drains the queue, keeps the newest sample and counts the others as dropped.
@@ -57,7 +58,7 @@ use crate::msgs::{
     Detection2DArray, DiagnosticArray, EllipsoidEstimate, EmptyRequest, GaussianEllipse,
     GetAvailableStatesResponse, GetAvailableTransitionsResponse, GetStateResponse, Header, Image,
     ImageMarker, Marker, PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest,
-    SetBoolResponse, TFMessage, Time, TransitionEvent,
+    SetBoolResponse, TFMessage, Time, TransitionEvent, TriggerRequest, TriggerResponse,
 };
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
@@ -162,6 +163,50 @@ fn serve_enable(node: &Node, server: &Server<SetBoolRequest, SetBoolResponse>) {
         };
         if let Err(e) = server.send_response(id, response) {
             tracing::warn!("cannot answer the {ENABLE_SERVICE} service: {e:?}");
+        }
+    }
+}
+
+// The `~/reset_ellipsoid` service's halves.
+impl ros2_client::Message for TriggerRequest {}
+impl ros2_client::Message for TriggerResponse {}
+
+/// The base name of the node's `std_srvs/srv/Trigger` service that starts the ellipsoid
+/// estimator over: `/<ns>/<node>/reset_ellipsoid`.
+pub const RESET_ELLIPSOID_SERVICE: &str = "reset_ellipsoid";
+
+/// Answers the `~/reset_ellipsoid` requests waiting: the estimator of `configured` (`None`: a
+/// managed node not configured) forgets its views, waiting ellipses, poses and rate limit
+/// ([`Configured::reset_ellipsoid`]); each reset is logged.
+fn serve_reset_ellipsoid(
+    node: &Node,
+    server: &Server<TriggerRequest, TriggerResponse>,
+    mut configured: Option<&mut Configured>,
+) {
+    while let Ok(Some((id, _))) = server.receive_request() {
+        let result = match configured.as_deref_mut() {
+            Some(c) => c.reset_ellipsoid(),
+            None => Err("the node is not configured (managed node): no estimator to reset".into()),
+        };
+        let response = match result {
+            Ok(message) => {
+                rosout!(
+                    *node,
+                    LogLevel::Info,
+                    "{RESET_ELLIPSOID_SERVICE}: {message}"
+                );
+                TriggerResponse {
+                    success: true,
+                    message,
+                }
+            }
+            Err(message) => TriggerResponse {
+                success: false,
+                message,
+            },
+        };
+        if let Err(e) = server.send_response(id, response) {
+            tracing::warn!("cannot answer the {RESET_ELLIPSOID_SERVICE} service: {e:?}");
         }
     }
 }
@@ -1272,6 +1317,22 @@ impl Configured {
         self.log_size_mismatch(node);
     }
 
+    /// `~/reset_ellipsoid`: the estimator starts over — its views, the ellipses waiting for a
+    /// pose, the poses and the rate limit go, its camera stays — as when the stamps go back
+    /// (for a navigation filter that re-initialised its poses, or a new target). The TF
+    /// buffer keeps its transforms: they are no estimate. Says what was forgotten.
+    fn reset_ellipsoid(&mut self) -> Result<String, String> {
+        let Some(est) = self.estimator.as_mut() else {
+            return Err("ellipsoid.enabled is false: no estimator to reset".into());
+        };
+        let (views, waiting, poses) = (est.window_len(), est.pending_len(), est.poses_len());
+        est.restart();
+        Ok(format!(
+            "the ellipsoid estimator starts over: {views} views, {waiting} ellipses waiting \
+             for a pose and {poses} poses forgotten"
+        ))
+    }
+
     /// Says on `/rosout`, once per case, when the images are not of the size their
     /// `CameraInfo` describes (their ellipses are then left out of the ellipsoid estimate).
     fn log_size_mismatch(&mut self, node: &Node) {
@@ -1660,6 +1721,13 @@ pub fn run(
     // `~/enable` (std_srvs/SetBool).
     let enable_server: Server<SetBoolRequest, SetBoolResponse> =
         server(&mut node, names, ENABLE_SERVICE, ("std_srvs", "SetBool"))?;
+    // `~/reset_ellipsoid` (std_srvs/Trigger).
+    let reset_server: Server<TriggerRequest, TriggerResponse> = server(
+        &mut node,
+        names,
+        RESET_ELLIPSOID_SERVICE,
+        ("std_srvs", "Trigger"),
+    )?;
     let mut lifecycle = if managed {
         Some(LifecycleInterface::new(
             &mut node,
@@ -1721,6 +1789,7 @@ pub fn run(
     };
     while !stop.load(Ordering::SeqCst) {
         serve_enable(&node, &enable_server);
+        serve_reset_ellipsoid(&node, &reset_server, configured.as_mut());
         if let Some(lc) = lifecycle.as_mut() {
             lc.serve_queries();
             while let Ok(Some((id, request))) = lc.change_state.receive_request() {
@@ -1862,6 +1931,7 @@ pub fn run(
     drop(lifecycle);
     drop(diagnostics_pub);
     drop(enable_server);
+    drop(reset_server);
     drop(node);
     drop(ctx);
     Ok(stats)

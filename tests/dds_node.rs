@@ -16,7 +16,7 @@ use gaussloc::msgs::{
     DiagnosticArray, DiagnosticStatus, EllipsoidEstimate, EmptyRequest, GaussianEllipse,
     GetAvailableStatesResponse, GetAvailableTransitionsResponse, GetStateResponse, Image,
     ImageMarker, PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest,
-    SetBoolResponse, Transition, TransitionEvent, encode,
+    SetBoolResponse, Transition, TransitionEvent, TriggerRequest, TriggerResponse, encode,
 };
 use gaussloc::node::{DdsEnv, context, qos_profile};
 use gaussloc::qos::{Durability, QosSpec};
@@ -1116,6 +1116,51 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         std::thread::sleep(Duration::from_millis(300));
         drain(&mut estimates, &mut poses);
     }
+    // `ros2 service call /gaussloc_dds_ellipsoid_test/reset_ellipsoid std_srvs/srv/Trigger`:
+    // the estimator forgets its views and poses (and says how many), and gathers anew.
+    let views = count(
+        &diagnostics_until(
+            &diagnostics_sub,
+            "/gaussloc_dds_ellipsoid_test: ellipsoid",
+            "views",
+            |s| count(s, "views in window") >= 3,
+        ),
+        "views in window",
+    );
+    let reset: TriggerResponse = peer.call(
+        NODE,
+        "reset_ellipsoid",
+        ("std_srvs", "Trigger"),
+        TriggerRequest::default(),
+    );
+    assert!(reset.success, "{}", reset.message);
+    assert!(
+        reset
+            .message
+            .starts_with("the ellipsoid estimator starts over: ")
+            && reset.message.contains(" views, "),
+        "{}",
+        reset.message
+    );
+    let forgotten: u64 = reset.message["the ellipsoid estimator starts over: ".len()..]
+        .split(' ')
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(forgotten >= views.min(3), "{} (had {views})", reset.message);
+    let after = diagnostics_until(
+        &diagnostics_sub,
+        "/gaussloc_dds_ellipsoid_test: ellipsoid",
+        "an empty window",
+        |s| count(s, "views in window") == 0 && count(s, "poses held") == 0,
+    );
+    assert_eq!(after.level, DiagnosticStatus::WARN, "{}", after.message);
+    assert!(
+        after.message.contains("no camera pose"),
+        "{}",
+        after.message
+    );
     drop(child);
 }
 

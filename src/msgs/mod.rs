@@ -16,7 +16,7 @@
 //! | [`visualization_msgs`] | [`Marker`], [`MarkerArray`], [`UVCoordinate`], [`MeshFile`], [`ImageMarker`] |
 //! | [`lifecycle_msgs`] | [`State`], [`Transition`], [`TransitionDescription`], [`TransitionEvent`], and the lifecycle services' halves |
 //! | [`bond`] | [`BondStatus`] (the heartbeat Nav2's lifecycle manager waits for) |
-//! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`] (a service, not recorded) |
+//! | [`std_srvs`] | [`SetBoolRequest`], [`SetBoolResponse`], [`TriggerRequest`], [`TriggerResponse`] (services, not recorded) |
 //! | [`gaussloc_msgs`] | [`GaussianEllipse`], [`EllipsoidEstimate`] (our own package, `msg/`) |
 //!
 //! Each type implements [`RosMessage`], which carries the ROS type name and the full
@@ -68,7 +68,7 @@ pub use lifecycle_msgs::{
 };
 pub use sensor_msgs::{CameraInfo, CompressedImage, Image, RegionOfInterest};
 pub use std_msgs::{ColorRGBA, Header};
-pub use std_srvs::{SetBoolRequest, SetBoolResponse};
+pub use std_srvs::{SetBoolRequest, SetBoolResponse, TriggerRequest, TriggerResponse};
 pub use tf2_msgs::TFMessage;
 pub use vision_msgs::{
     BoundingBox2D, Detection2D, Detection2DArray, ObjectHypothesis, ObjectHypothesisWithPose,
