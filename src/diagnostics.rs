@@ -156,6 +156,8 @@ pub struct Health {
     last_estimate: Option<EstimateSummary>,
     estimate_refusal: Option<String>,
     camera_refusal: Option<String>,
+    /// Images received stamped 0 (a camera driver that sets no stamp), over the run.
+    unstamped: u64,
 }
 
 impl Health {
@@ -181,6 +183,7 @@ impl Health {
             last_estimate: None,
             estimate_refusal: None,
             camera_refusal: None,
+            unstamped: 0,
         }
     }
 
@@ -191,12 +194,17 @@ impl Health {
     }
 
     /// An image arrived at `now` with `header` (its frame id names the camera: the statuses'
-    /// `hardware_id`).
-    pub fn image_received(&mut self, now: Duration, header: &Header) {
+    /// `hardware_id`). True when it is stamped 0 and the image before was not (or there was
+    /// none): a camera driver that sets no stamp, for the node to say once.
+    pub fn image_received(&mut self, now: Duration, header: &Header) -> bool {
+        let unstamped = header.stamp == Time::default();
+        let newly = unstamped && self.last_image.is_none_or(|(_, t)| t != Time::default());
+        self.unstamped += u64::from(unstamped);
         self.last_image = Some((now, header.stamp));
         if self.frame_id != header.frame_id {
             self.frame_id.clone_from(&header.frame_id);
         }
+        newly
     }
 
     /// A frame went through the pipeline in `timings`.
@@ -349,6 +357,21 @@ impl Health {
             )
         };
 
+        // Images stamped 0 flow, but every output carries that stamp: worth a warning.
+        let (level, message) = match self.last_image {
+            Some((_, stamp))
+                if stamp == Time::default()
+                    && level == DiagnosticStatus::OK
+                    && ctx.enabled
+                    && ctx.inactive_state().is_none() =>
+            {
+                (
+                    DiagnosticStatus::WARN,
+                    format!("{message}; {}", unstamped_text(ctx.image_topic)),
+                )
+            }
+            _ => (level, message),
+        };
         // An endpoint that cannot connect is worth a warning even while frames flow (another
         // camera, or a subscriber of the outputs that receives nothing).
         let (level, message) = match ctx.graph_problems.first() {
@@ -404,6 +427,7 @@ impl Health {
             ),
             KeyValue::new("frames failed", stats.failed.to_string()),
             KeyValue::new("frames discarded while paused", stats.paused.to_string()),
+            KeyValue::new("images stamped 0", self.unstamped.to_string()),
             KeyValue::new("ellipses published", stats.published.to_string()),
             KeyValue::new("last error", last_error),
             KeyValue::new("model", ctx.model),
@@ -533,6 +557,15 @@ impl Health {
 
 /// Median, in ms, of one stage over the period's frames (`None` without frames). For an even
 /// count, the mean of the two middle values.
+/// What images stamped 0 on `topic` mean, for the driver's owner.
+pub fn unstamped_text(topic: &str) -> String {
+    format!(
+        "the images on {topic} are stamped 0: the camera driver sets no stamp, and every output \
+         carries the image's (time synchronisation downstream fails, and the ellipsoid \
+         estimator cannot pair views with poses)"
+    )
+}
+
 fn median_ms(timings: &[StageTimings], stage: impl Fn(&StageTimings) -> Duration) -> Option<f64> {
     let mut v: Vec<f64> = timings
         .iter()
@@ -925,6 +958,51 @@ mod tests {
             Some(""),
             "a success clears the refusal"
         );
+    }
+
+    /// A camera driver that sets no stamp: frames flow, but the pipeline status warns (after
+    /// its processing message), counts the images, and `image_received` says it once.
+    #[test]
+    fn images_stamped_0_are_a_warning() {
+        let mut h = Health::new(Duration::ZERO);
+        let unstamped = Header::new(Time::default(), "cam0_optical");
+        let said: Vec<bool> = (0..10)
+            .map(|i| {
+                let said = h.image_received(s(i as f64 / 10.0), &unstamped);
+                h.frame_processed(timings(40));
+                said
+            })
+            .collect();
+        assert_eq!(
+            said,
+            [
+                true, false, false, false, false, false, false, false, false, false
+            ]
+        );
+        let stats = NodeStats {
+            received: 10,
+            processed: 10,
+            published: 10,
+            ..Default::default()
+        };
+        let st = h.report(s(1.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert!(
+            st.message.starts_with("processing: ")
+                && st
+                    .message
+                    .contains("the images on /camera/image_raw are stamped 0"),
+            "{}",
+            st.message
+        );
+        assert_eq!(st.value("images stamped 0"), Some("10"));
+        // Stamped again: OK, the count stays; stamp 0 once more is said again.
+        assert!(!h.image_received(s(1.1), &header()));
+        h.frame_processed(timings(40));
+        let st = h.report(s(2.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(st.level, DiagnosticStatus::OK, "{}", st.message);
+        assert_eq!(st.value("images stamped 0"), Some("10"));
+        assert!(h.image_received(s(2.1), &unstamped));
     }
 
     #[test]

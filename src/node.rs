@@ -1401,8 +1401,16 @@ impl Configured {
         let (newest, dropped, err) = keep_latest(latest, || inputs.image.take());
         latest = newest;
         stats.received += dropped;
-        m.health
-            .image_received(m.started.elapsed(), latest.header());
+        if m.health
+            .image_received(m.started.elapsed(), latest.header())
+        {
+            rosout!(
+                *node,
+                LogLevel::Warn,
+                "{}",
+                crate::diagnostics::unstamped_text(&self.topics.image)
+            );
+        }
         if let Some(e) = err {
             rosout!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
         }

@@ -1080,6 +1080,24 @@ fn split_assign(s: &str, flag: &str) -> Result<(String, String), ParamsError> {
         .ok_or_else(|| ParamsError::RosArgs(format!("{flag} expects NAME:=VALUE, got {s:?}")))
 }
 
+/// A `-p NAME:=VALUE` assignment: the name and the value, parsed as YAML as ROS does
+/// ([`ParamValue::parse`]).
+///
+/// ```
+/// use gaussloc::params::{parse_param_assignment, ParamValue};
+/// assert_eq!(
+///     parse_param_assignment("adaptive_sigmas:=2.0").unwrap(),
+///     ("adaptive_sigmas".to_string(), ParamValue::Double(2.0))
+/// );
+/// assert!(parse_param_assignment("threads=2").is_err());
+/// ```
+pub fn parse_param_assignment(text: &str) -> Result<(String, ParamValue), ParamsError> {
+    let (name, v) = split_assign(text, "-p")?;
+    let pv =
+        ParamValue::parse(&v).map_err(|e| ParamsError::RosArgs(format!("-p {name}:={v}: {e}")))?;
+    Ok((name, pv))
+}
+
 impl RosArgs {
     /// Parses a command line (without the program name); arguments outside `--ros-args`
     /// sections are kept in [`RosArgs::other`].
@@ -1108,12 +1126,7 @@ impl RosArgs {
                 "--" => in_ros = false,
                 "--ros-args" => {}
                 "--params-file" => r.params_files.push(PathBuf::from(value(&mut i, a)?)),
-                "-p" | "--param" => {
-                    let (name, v) = split_assign(&value(&mut i, a)?, a)?;
-                    let pv = ParamValue::parse(&v)
-                        .map_err(|e| ParamsError::RosArgs(format!("-p {name}:={v}: {e}")))?;
-                    r.params.push((name, pv));
-                }
+                "-p" | "--param" => r.params.push(parse_param_assignment(&value(&mut i, a)?)?),
                 "-r" | "--remap" => {
                     let (from, to) = split_assign(&value(&mut i, a)?, a)?;
                     // A node-specific remap `node:from:=to`: keep the rule part.

@@ -184,6 +184,8 @@ pub struct ReplayReport {
     pub size_mismatches: Vec<String>,
     /// The ellipses left out for it.
     pub size_mismatched: u64,
+    /// Images stamped 0 (a camera driver that set no stamp; every output carries the stamp).
+    pub unstamped: u64,
 }
 
 /// Notes in `report` the time jumps the estimator and the TF poses saw since the last call,
@@ -430,6 +432,14 @@ pub fn replay(
         };
         let index = report.frames;
         report.frames += 1;
+        let header = match &decoded {
+            Ok(Input::Raw(img)) => Some(&img.header),
+            Ok(Input::Compressed(c)) => Some(&c.header),
+            Err(_) => None,
+        };
+        if header.is_some_and(|h| h.stamp == Time::default()) {
+            report.unstamped += 1;
+        }
         let (stamp, result) = match decoded {
             Err(e) => (Time::from_nanos(msg.log_time), Err(PipelineErrorText(e))),
             Ok(Input::Raw(img)) => (

@@ -67,6 +67,7 @@ fn replay_writes_one_ellipse_per_image() {
     assert_eq!(report.frames, N as u64);
     assert_eq!(report.written, N as u64 - 1);
     assert_eq!(report.failures.len(), 1);
+    assert_eq!(report.unstamped, 0);
     assert_eq!(report.failures[0].0, header(2).header_stamp());
     assert!(
         lines[2].starts_with("error: frame 2 stamp 1700000002.000002000"),
@@ -123,6 +124,34 @@ fn replay_writes_one_ellipse_per_image() {
             "{e:?}"
         );
     }
+}
+
+/// A camera driver that sets no stamp: the replay counts its images stamped 0 (the CLI warns
+/// of it), and still processes them.
+#[test]
+fn replay_counts_the_images_stamped_0() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let img = w
+        .add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+        .unwrap();
+    for i in 0..4u32 {
+        let mut frame = ellipse_image(i, 320, 200, (100.0, 80.0));
+        if i != 1 {
+            frame.header.stamp = gaussloc::msgs::Time::default();
+        }
+        let t = 1_000_000_000 * u64::from(i + 1);
+        w.write(&img, t, t, &frame).unwrap();
+    }
+    w.finish().unwrap();
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let out = dir.path().join("out.mcap");
+    let report = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert_eq!((report.frames, report.written, report.unstamped), (4, 4, 3));
 }
 
 #[test]

@@ -163,6 +163,55 @@ fn enabled_false_does_not_pause_a_replay() {
     );
 }
 
+/// `-p NAME:=VALUE`, as the node takes it: applied over the params file (here a topic), and a
+/// parameter the node does not have, or a value of the wrong type, is an error naming it.
+#[test]
+fn param_overrides_apply_over_the_params_file() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    let out = dir.path().join("out.mcap");
+    let o = replay_to(&input, &params, &out)
+        .args(["-p", "detections_topic:=/chaser/detections", "-q"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let topics: Vec<String> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap().topic)
+        .collect();
+    assert_eq!(
+        topics.iter().filter(|t| *t == "/chaser/detections").count(),
+        2
+    );
+    assert!(!topics.iter().any(|t| t == "/gaussloc/detections"));
+    // After the file: the file's image topic replaced, so no image is found.
+    let o = replay_to(&input, &params, &out)
+        .args(["--param", "image_topic:=/none", "-q"])
+        .output()
+        .unwrap();
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("no images on /none"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for (bad, named) in [
+        ("no_such_parameter:=1", "no_such_parameter"),
+        ("threads:=many", "threads"),
+        ("threads", "NAME:=VALUE"),
+    ] {
+        let o = replay_to(&input, &params, &out)
+            .args(["-p", bad])
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{bad}");
+        assert!(stderr.contains(named), "{bad}: {stderr}");
+    }
+}
+
 /// The number of ellipses in a replay's output (each also has its image marker).
 fn ellipses_in(out: &std::path::Path) -> usize {
     let topics: Vec<String> = RecordingReader::open(out)

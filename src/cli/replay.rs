@@ -8,7 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use gaussloc::inference::{InferenceOptions, Model};
 use gaussloc::metrics::MetricsSummary;
-use gaussloc::params::NodeParams;
+use gaussloc::params::{NodeParams, parse_param_assignment};
 use gaussloc::pipeline::Pipeline;
 use gaussloc::replay::{ReplayConfig, count_images, frame_line, replay};
 
@@ -22,6 +22,10 @@ pub struct ReplayArgs {
     /// ROS 2 parameter file (the node's: topics, model, threads, resize, …).
     #[arg(long)]
     params_file: Option<PathBuf>,
+    /// A parameter, as the node's `-p` (YAML-typed, e.g. `-p adaptive_sigmas:=2.0`); repeatable,
+    /// applied after the parameter file.
+    #[arg(short = 'p', long = "param", value_name = "NAME:=VALUE")]
+    param: Vec<String>,
     /// Model (overrides the `model_path` parameter).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -41,6 +45,13 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         Some(f) => NodeParams::from_file(f)?,
         None => NodeParams::default(),
     };
+    for assignment in &a.param {
+        let (name, value) = parse_param_assignment(assignment)?;
+        params
+            .set(&name, &value)
+            .with_context(|| format!("-p {assignment}"))?;
+    }
+    params.check()?;
     if let Some(m) = &a.model {
         params.model_path = m.display().to_string();
     }
@@ -127,6 +138,14 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
     }
     for jump in &report.time_jumps {
         eprintln!("note: {jump}");
+    }
+    if report.unstamped > 0 {
+        eprintln!(
+            "warning: {} of {} images: {}",
+            report.unstamped,
+            report.frames,
+            gaussloc::diagnostics::unstamped_text(&config.image_topic)
+        );
     }
     for mismatch in &report.size_mismatches {
         eprintln!("warning: {mismatch}");
