@@ -123,8 +123,13 @@ pub fn image_marker(ellipse: &GaussianEllipse) -> ImageMarker {
 /// A `LINE_STRIP` marker of the ellipse back-projected onto the plane `z = depth` (m) of the
 /// camera's optical frame (the image's `frame_id`), through `camera` as the ellipsoid estimator
 /// reads a `CameraInfo` ([`crate::estimator::camera_from_camera_info`]: `k` and the lens `d`,
-/// each outline point undistorted, or `p` of rectified images).
-pub fn marker(ellipse: &GaussianEllipse, camera: &CameraModel, depth: f64) -> Marker {
+/// each outline point undistorted, or `p` of rectified images). `None` for an image of another
+/// size than the camera describes ([`CameraModel::check_image_size`]): its intrinsics do not
+/// apply, and no marker is better than a wrong one.
+pub fn marker(ellipse: &GaussianEllipse, camera: &CameraModel, depth: f64) -> Option<Marker> {
+    let size = (ellipse.image_width, ellipse.image_height);
+    let stamp = ellipse.header.stamp.to_nanos();
+    camera.check_image_size(stamp, size).ok()?;
     let k = camera.k;
     let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
     let points = (0..=ELLIPSE_POINTS)
@@ -144,7 +149,7 @@ pub fn marker(ellipse: &GaussianEllipse, camera: &CameraModel, depth: f64) -> Ma
             }
         })
         .collect();
-    Marker {
+    Some(Marker {
         header: ellipse.header.clone(),
         ns: "gaussloc".into(),
         id: 0,
@@ -164,7 +169,7 @@ pub fn marker(ellipse: &GaussianEllipse, camera: &CameraModel, depth: f64) -> Ma
         },
         points,
         ..Default::default()
-    }
+    })
 }
 
 #[cfg(test)]
@@ -241,7 +246,7 @@ mod tests {
         };
         let camera =
             |info: &CameraInfo, rectified| camera_from_camera_info(info, rectified).unwrap();
-        let m = marker(&e, &camera(&info, false), 10.0);
+        let m = marker(&e, &camera(&info, false), 10.0).unwrap();
         assert_eq!(m.points.len(), ELLIPSE_POINTS + 1);
         assert!((m.points[0].x - 1.0).abs() < 1e-12 && m.points[0].z == 10.0);
         // Through a lens, each outline point is undistorted before it is back-projected.
@@ -252,7 +257,7 @@ mod tests {
             height: 30,
             ..info.clone()
         };
-        let m = marker(&e, &camera(&lensed, false), 10.0);
+        let m = marker(&e, &camera(&lensed, false), 10.0).unwrap();
         let lens = camera(&lensed, false).lens.unwrap();
         let ideal = lens.undistort_pixel(&nalgebra::Point2::new(30.0, 15.0));
         assert!((m.points[0].x - (ideal.x - 20.0) / 100.0 * 10.0).abs() < 1e-12);
@@ -262,8 +267,27 @@ mod tests {
         rectified.p = [
             200.0, 0.0, 20.0, 0.0, 0.0, 200.0, 15.0, 0.0, 0.0, 0.0, 1.0, 0.0,
         ];
-        let m = marker(&e, &camera(&rectified, true), 10.0);
+        let m = marker(&e, &camera(&rectified, true), 10.0).unwrap();
         assert!((m.points[0].x - 0.5).abs() < 1e-12);
+        // A CameraInfo of 2× binned images (20×15) for this 40×30 image: no marker; one of
+        // 80×60 binned 2× describes it, and its binned intrinsics are the ones above.
+        let binned = CameraInfo {
+            binning_x: 2,
+            binning_y: 2,
+            ..lensed.clone()
+        };
+        assert_eq!(marker(&e, &camera(&binned, false), 10.0), None);
+        let sensor = CameraInfo {
+            width: 80,
+            height: 60,
+            k: [200.0, 0.0, 40.5, 0.0, 200.0, 30.5, 0.0, 0.0, 1.0],
+            ..binned
+        };
+        let from_sensor = marker(&e, &camera(&sensor, false), 10.0).unwrap();
+        let unbinned = marker(&e, &camera(&lensed, false), 10.0).unwrap();
+        for (a, b) in from_sensor.points.iter().zip(&unbinned.points) {
+            assert!((a.x - b.x).abs() < 1e-12 && (a.y - b.y).abs() < 1e-12);
+        }
         // No usable camera (invalid k, an unsupported lens): the node has none, so no marker
         // rather than a wrong one.
         assert!(camera_from_camera_info(&CameraInfo::default(), false).is_err());

@@ -1486,13 +1486,12 @@ impl Configured {
         {
             tracing::debug!("image marker not published: {e:?}");
         }
+        // None for images of another size than the CameraInfo describes (the estimator's
+        // status says so).
         if node.subscription_count(&self.topics.marker) > 0
             && let Some(model) = &self.camera
-            && let Err(e) = self.outputs.marker.publish(debug_image::marker(
-                &frame.ellipse,
-                model,
-                self.live.marker_depth,
-            ))
+            && let Some(marker) = debug_image::marker(&frame.ellipse, model, self.live.marker_depth)
+            && let Err(e) = self.outputs.marker.publish(marker)
         {
             tracing::debug!("marker not published: {e:?}");
         }
