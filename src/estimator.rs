@@ -147,7 +147,7 @@ pub struct CameraModel {
     /// The size (width, height) of the images this model is for: a `CameraInfo`'s `width` ×
     /// `height`, reduced by its region of interest and binning. `None` where it gives none;
     /// then any image size is taken.
-    pub image_size: Option<(u32, u32)>,
+    pub image_size: Option<ImageSize>,
 }
 
 impl CameraModel {
@@ -165,7 +165,7 @@ impl CameraModel {
     pub fn check_image_size(
         &self,
         stamp_ns: u64,
-        size: (u32, u32),
+        size: ImageSize,
     ) -> Result<(), ImageSizeMismatch> {
         match self.image_size {
             Some(expected) if expected != size => Err(ImageSizeMismatch {
@@ -301,13 +301,11 @@ pub fn image_intrinsics(
         Some((roi.width, roi.height))
     };
     let image_size = region.map(|(w, h)| (w / bx, h / by));
-    if let Some((w, h)) = image_size
+    if let (Some((rw, rh)), Some((w, h))) = (region, image_size)
         && (w == 0 || h == 0)
     {
         return Err(bad(format!(
-            "binning {bx}×{by} of a {}×{} region leaves no pixel",
-            w * bx,
-            h * by
+            "binning {bx}×{by} of a {rw}×{rh} region leaves no pixel"
         )));
     }
     let (ox, oy) = if whole {
@@ -339,9 +337,9 @@ pub struct ImageSizeMismatch {
     /// The stamp of the first image of this size (ns).
     pub stamp_ns: u64,
     /// The image's width × height.
-    pub image: (u32, u32),
+    pub image: ImageSize,
     /// What the `CameraInfo` describes (its size, region of interest and binning).
-    pub camera_info: (u32, u32),
+    pub camera_info: ImageSize,
 }
 
 impl ImageSizeMismatch {
@@ -413,7 +411,7 @@ pub struct EllipsoidEstimator {
     camera: Option<CameraModel>,
     poses: BTreeMap<u64, Pose>,
     /// Ellipses waiting for their pose, with their image's size where known.
-    pending: BTreeMap<u64, (Gaussian2, Option<(u32, u32)>)>,
+    pending: BTreeMap<u64, (Gaussian2, Option<ImageSize>)>,
     window: VecDeque<(u64, View)>,
     last_estimate_ns: Option<u64>,
     new_views: usize,
@@ -620,7 +618,7 @@ impl EllipsoidEstimator {
         g: Gaussian2,
         truncated: bool,
         confidence: f64,
-        image_size: Option<(u32, u32)>,
+        image_size: Option<ImageSize>,
     ) {
         self.follow_time(self.newest_ellipse_ns, stamp_ns);
         self.newest_ellipse_ns = Some(self.newest_ellipse_ns.map_or(stamp_ns, |n| n.max(stamp_ns)));
@@ -1253,7 +1251,10 @@ mod tests {
             i.roi.width = 3;
             i.binning_x = 4;
         });
-        assert!(e.contains("leaves no pixel"), "{e}");
+        assert!(
+            e.contains("binning 4×2 of a 3×1120 region leaves no pixel"),
+            "{e}"
+        );
         // A sizeless CameraInfo: the region is taken as given, and any image size is accepted.
         let mut sizeless = binned_info(2);
         (sizeless.width, sizeless.height) = (0, 0);

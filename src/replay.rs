@@ -190,7 +190,7 @@ pub struct ReplayReport {
 
 /// Notes in `report` the time jumps the estimator and the TF poses saw since the last call,
 /// and a new case of images of another size than their `CameraInfo`'s.
-fn note_time_jumps(
+fn note_estimator_events(
     estimator: Option<&mut EllipsoidEstimator>,
     tf: Option<&mut TfPoses>,
     report: &mut ReplayReport,
@@ -355,7 +355,7 @@ pub fn replay(
         |(t, _, _)| t.target_frame().to_owned(),
     );
     for msg in reader {
-        note_time_jumps(
+        note_estimator_events(
             estimator.as_mut(),
             tf_input.as_mut().map(|(t, _, _)| t),
             &mut report,
@@ -501,7 +501,7 @@ pub fn replay(
             timings,
         });
     }
-    note_time_jumps(
+    note_estimator_events(
         estimator.as_mut(),
         tf_input.as_mut().map(|(t, _, _)| t),
         &mut report,

@@ -500,7 +500,7 @@ fn node_publishes_the_replays_ellipses() {
     // A CameraInfo with a lens model the estimator does not support: its status says so, by
     // name (the node logs it once, not at the camera's rate).
     let info_pub = peer.publisher::<CameraInfo>("/camera/camera_info", reliable.clone());
-    let mut fisheye = CameraInfo::pinhole(
+    let camera_320x200 = CameraInfo::pinhole(
         frames[0].header.clone(),
         320,
         200,
@@ -509,6 +509,7 @@ fn node_publishes_the_replays_ellipses() {
         160.0,
         100.0,
     );
+    let mut fisheye = camera_320x200.clone();
     fisheye.distortion_model = "equidistant".into();
     fisheye.d = vec![0.1, 0.01, 0.0, 0.0];
     let ellipsoid_status = "/gaussloc_dds_test: ellipsoid";
@@ -530,15 +531,7 @@ fn node_publishes_the_replays_ellipses() {
     // A valid CameraInfo that says the camera bins 2×2 (160×100 images) while the images are
     // 320×200: its intrinsics do not apply, so their ellipses are left out of the estimate,
     // and the status says why (before any pose), with the count.
-    let mut binned = CameraInfo::pinhole(
-        frames[0].header.clone(),
-        320,
-        200,
-        300.0,
-        300.0,
-        160.0,
-        100.0,
-    );
+    let mut binned = camera_320x200;
     (binned.binning_x, binned.binning_y) = (2, 2);
     let mismatch = diagnostics_resending(
         &diagnostics_sub,

@@ -144,7 +144,10 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             "warning: {} of {} images: {}",
             report.unstamped,
             report.frames,
-            gaussloc::diagnostics::unstamped_text(&config.image_topic)
+            gaussloc::diagnostics::unstamped_text(&match &config.compressed_topic {
+                Some(c) => format!("{} / {c}", config.image_topic),
+                None => config.image_topic.clone(),
+            })
         );
     }
     for mismatch in &report.size_mismatches {
