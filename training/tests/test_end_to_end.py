@@ -355,3 +355,43 @@ def test_augment_option_and_old_checkpoints():
     assert train.augmentation(argparse.Namespace(**old)) == "full"
     with pytest.raises(SystemExit):
         parse(base + ["--augment", "geometric"])
+
+
+def test_targetless_frames_tool(tmp_path, capsys):
+    """training/tools/targetless_frames.py (docs/NODE.md, "No target in view"): the recording's
+    first image, then the four target-less ones, of its size, encoding and frame, a second
+    apart; a recording without images is refused."""
+    from mcap.reader import make_reader
+    from rosbags.typesys import Stores, get_typestore
+
+    tool = load_tool("targetless_frames")
+    root = Path(__file__).resolve().parents[2]
+    like = root / "recordings" / "tumbling.mcap"
+    out = tmp_path / "targetless.mcap"
+    tool.main(["--like", str(like), "--out", str(out)])
+    assert capsys.readouterr().out.splitlines() == [
+        "frame 0: real", "frame 1: black", "frame 2: noise", "frame 3: gradient", "frame 4: half_lit"]
+    store = get_typestore(Stores.ROS2_JAZZY)
+    with like.open("rb") as f:
+        _, _, first = next(make_reader(f).iter_messages(topics=["/camera/image_raw"]))
+    real = store.deserialize_cdr(first.data, "sensor_msgs/msg/Image")
+    with out.open("rb") as f:
+        images = [store.deserialize_cdr(m.data, "sensor_msgs/msg/Image")
+                  for _, _, m in make_reader(f).iter_messages(topics=["/camera/image_raw"])]
+    assert len(images) == 5
+    assert bytes(images[0].data) == bytes(real.data)
+    for i, img in enumerate(images):
+        assert (img.width, img.height, img.encoding, img.step) == (real.width, real.height, real.encoding, real.step)
+        assert img.header.frame_id == real.header.frame_id
+        assert img.header.stamp.sec == real.header.stamp.sec + i
+    assert not np.asarray(images[1].data).any()
+    half = np.asarray(images[4].data).reshape(real.height, real.step)
+    assert half[:, : real.step // 2].min() == 180 and half[:, real.step // 2 :].max() == 0
+    empty = tmp_path / "empty.mcap"
+    from mcap.writer import Writer
+    with empty.open("wb") as f:
+        w = Writer(f)
+        w.start(profile="ros2", library="test")
+        w.finish()
+    with pytest.raises(SystemExit, match="empty.mcap: no sensor_msgs/msg/Image on /camera/image_raw"):
+        tool.main(["--like", str(empty), "--out", str(tmp_path / "x.mcap")])
