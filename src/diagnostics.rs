@@ -18,7 +18,7 @@ use std::time::Duration;
 
 use crate::estimator::ImageSizeMismatch;
 use crate::graph::Problem;
-use crate::msgs::{DiagnosticStatus, EllipsoidEstimate, Header, KeyValue, Time};
+use crate::msgs::{DiagnosticStatus, EllipsoidEstimate, GaussianEllipse, Header, KeyValue, Time};
 use crate::pipeline::StageTimings;
 use crate::triangulation::MIN_VIEWS;
 
@@ -158,6 +158,8 @@ pub struct Health {
     camera_refusal: Option<String>,
     /// Images received stamped 0 (a camera driver that sets no stamp), over the run.
     unstamped: u64,
+    /// The period's ellipses: confidence (NaN when not computed) and `truncated`.
+    ellipses: Vec<(f64, bool)>,
 }
 
 impl Health {
@@ -184,6 +186,7 @@ impl Health {
             estimate_refusal: None,
             camera_refusal: None,
             unstamped: 0,
+            ellipses: Vec::new(),
         }
     }
 
@@ -211,6 +214,15 @@ impl Health {
     pub fn frame_processed(&mut self, timings: StageTimings) {
         if self.timings.len() < MAX_TIMINGS {
             self.timings.push(timings);
+        }
+    }
+
+    /// An ellipse was published: its confidence and whether it is truncated go into the
+    /// period's figures (a confidence that falls, or ellipses cut by the border, are what
+    /// losing the target looks like: docs/NODE.md, "No target in view").
+    pub fn ellipse_published(&mut self, e: &GaussianEllipse) {
+        if self.ellipses.len() < MAX_TIMINGS {
+            self.ellipses.push((e.confidence, e.truncated));
         }
     }
 
@@ -267,6 +279,7 @@ impl Health {
         self.period_start = now;
         self.at_period_start = *stats;
         self.timings.clear();
+        self.ellipses.clear();
         out
     }
 
@@ -386,6 +399,17 @@ impl Health {
             _ => (level, message),
         };
         let ms = |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.1}"));
+        let three_digits =
+            |v: Option<f64>| v.map_or_else(|| "n/a".to_string(), |v| format!("{v:.3}"));
+        let mut confidences: Vec<f64> = self
+            .ellipses
+            .iter()
+            .map(|(c, _)| *c)
+            .filter(|c| !c.is_nan())
+            .collect();
+        confidences.sort_by(f64::total_cmp);
+        let confidence_median = median(&confidences);
+        let confidence_min = confidences.first().copied();
         let max_total = self
             .timings
             .iter()
@@ -429,6 +453,12 @@ impl Health {
             KeyValue::new("frames discarded while paused", stats.paused.to_string()),
             KeyValue::new("images stamped 0", self.unstamped.to_string()),
             KeyValue::new("ellipses published", stats.published.to_string()),
+            KeyValue::new("confidence median", three_digits(confidence_median)),
+            KeyValue::new("confidence min", three_digits(confidence_min)),
+            KeyValue::new(
+                "ellipses truncated",
+                self.ellipses.iter().filter(|(_, t)| *t).count().to_string(),
+            ),
             KeyValue::new("last error", last_error),
             KeyValue::new("model", ctx.model),
             KeyValue::new("execution provider", ctx.execution_provider),
@@ -571,10 +601,15 @@ fn median_ms(timings: &[StageTimings], stage: impl Fn(&StageTimings) -> Duration
         .iter()
         .map(|t| stage(t).as_secs_f64() * 1e3)
         .collect();
+    v.sort_by(f64::total_cmp);
+    median(&v)
+}
+
+/// The median of sorted values; `None` for none.
+fn median(v: &[f64]) -> Option<f64> {
     if v.is_empty() {
         return None;
     }
-    v.sort_by(f64::total_cmp);
     let n = v.len();
     Some(if n % 2 == 1 {
         v[n / 2]
@@ -1003,6 +1038,29 @@ mod tests {
         assert_eq!(st.level, DiagnosticStatus::OK, "{}", st.message);
         assert_eq!(st.value("images stamped 0"), Some("10"));
         assert!(h.image_received(s(2.1), &unstamped));
+    }
+
+    /// The period's ellipses: the median and least confidence (NaN ones, not computed, left
+    /// out) and how many were truncated; a period without ellipses says n/a and 0.
+    #[test]
+    fn the_periods_confidence_and_truncated_ellipses() {
+        let (mut h, stats) = processing(4, 40);
+        for (confidence, truncated) in [(0.9, false), (0.5, true), (f64::NAN, false), (0.7, false)]
+        {
+            h.ellipse_published(&GaussianEllipse {
+                confidence,
+                truncated,
+                ..Default::default()
+            });
+        }
+        let st = h.report(s(1.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(st.value("confidence median"), Some("0.700"));
+        assert_eq!(st.value("confidence min"), Some("0.500"));
+        assert_eq!(st.value("ellipses truncated"), Some("1"));
+        let st = h.report(s(2.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(st.value("confidence median"), Some("n/a"));
+        assert_eq!(st.value("confidence min"), Some("n/a"));
+        assert_eq!(st.value("ellipses truncated"), Some("0"));
     }
 
     #[test]

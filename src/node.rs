@@ -1440,6 +1440,7 @@ impl Configured {
         };
         stats.processed += 1;
         m.health.frame_processed(frame.timings);
+        m.health.ellipse_published(&frame.ellipse);
         match self.outputs.ellipse.publish(frame.ellipse.clone()) {
             Ok(()) => stats.published += 1,
             Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
