@@ -31,6 +31,7 @@ pub mod lifecycle;
 pub mod metrics;
 pub mod msgs;
 pub mod node;
+mod param_services;
 pub mod params;
 pub mod pipeline;
 pub mod preprocess;

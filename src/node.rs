@@ -60,6 +60,7 @@ use crate::msgs::{
     ImageMarker, Marker, PoseStamped, PoseWithCovarianceStamped, RosMessage, SetBoolRequest,
     SetBoolResponse, TFMessage, Time, TransitionEvent, TriggerRequest, TriggerResponse,
 };
+use crate::param_services::ParameterServices;
 use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_runtime_parameter};
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
 use crate::preprocess::{Decoder, ImageView};
@@ -589,7 +590,7 @@ impl ros2_client::Message for GetAvailableTransitionsResponse {}
 
 /// A service `/<ns>/<node>/<base>` of type `package/srv/type_name`, with the service mapping of
 /// the parameter services (that of rmw_fastrtps, which `ros2 service call` uses by default).
-fn server<Q, A>(
+pub(crate) fn server<Q, A>(
     node: &mut Node,
     names: &NodeNames,
     base: &str,
@@ -1660,9 +1661,11 @@ pub fn run(
 ) -> Result<NodeStats, NodeError> {
     let ctx = context(env)?;
     let managed = matches!(start, Start::Managed);
+    // The parameter services are the node's own (crate::param_services: descriptors with
+    // descriptions and ranges); ros2-client keeps the values, the validator and the events.
     let mut options = NodeOptions::new()
         .enable_rosout(true)
-        .start_parameter_services(true);
+        .start_parameter_services(false);
     for (name, value) in params.to_parameters() {
         options = options.declare_parameter(&name, to_ros_value(&value));
     }
@@ -1726,6 +1729,7 @@ pub fn run(
         &params.diagnostics_topic,
         &params.diagnostics_qos,
     )?;
+    let parameter_services = ParameterServices::new(&mut node, names, managed)?;
     // `~/enable` (std_srvs/SetBool).
     let enable_server: Server<SetBoolRequest, SetBoolResponse> =
         server(&mut node, names, ENABLE_SERVICE, ("std_srvs", "SetBool"))?;
@@ -1796,6 +1800,7 @@ pub fn run(
         last_report: Instant::now(),
     };
     while !stop.load(Ordering::SeqCst) {
+        parameter_services.serve(&node);
         serve_enable(&node, &enable_server);
         serve_reset_ellipsoid(&node, &reset_server, configured.as_mut());
         if let Some(lc) = lifecycle.as_mut() {
@@ -1939,6 +1944,7 @@ pub fn run(
     drop(lifecycle);
     drop(diagnostics_pub);
     drop(enable_server);
+    drop(parameter_services);
     drop(reset_server);
     drop(node);
     drop(ctx);

@@ -360,6 +360,294 @@ pub const RUNTIME_PARAMETERS: &[&str] = &[
     "diagnostics.image_timeout",
 ];
 
+/// A numeric parameter's inclusive range, for `ros2 param describe` and rqt_reconfigure's
+/// sliders (`rcl_interfaces/ParameterDescriptor`'s `integer_range` / `floating_point_range`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ParamRange {
+    Integer { from: i64, to: i64 },
+    Double { from: f64, to: f64 },
+}
+
+/// What `ros2 param describe` says of a parameter: a one-line description, the constraints a
+/// range cannot express (checked when the value is set), and the range where both ends are
+/// bounded. Whether it is read-only depends on the node (start-up parameters are, unless the
+/// node is managed: [`is_runtime_parameter`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ParamInfo {
+    pub description: &'static str,
+    pub additional_constraints: &'static str,
+    pub range: Option<ParamRange>,
+}
+
+/// The description of parameter `name`; `None` for a name the node does not have.
+///
+/// ```
+/// use gaussloc::params::{describe_parameter, NodeParams, ParamRange};
+/// let threads = describe_parameter("threads").unwrap();
+/// assert_eq!(threads.range, Some(ParamRange::Integer { from: 0, to: 1024 }));
+/// // Every parameter the node declares is described.
+/// for (name, _) in NodeParams::default().to_parameters() {
+///     assert!(describe_parameter(&name).is_some(), "{name}");
+/// }
+/// assert!(describe_parameter("no_such").is_none());
+/// ```
+pub fn describe_parameter(name: &str) -> Option<ParamInfo> {
+    use ParamRange::{Double, Integer};
+    let info = |description, additional_constraints, range| {
+        Some(ParamInfo {
+            description,
+            additional_constraints,
+            range,
+        })
+    };
+    let topic = "a topic name (relative names resolve in the node's namespace)";
+    let at_least_0 = "≥ 0";
+    if let Some((prefix, field)) = name.split_once('.')
+        && QOS_NAMES.contains(&prefix)
+    {
+        return match field {
+            "reliability" => info(
+                "QoS reliability of the topic this prefix names",
+                "reliable or best_effort",
+                None,
+            ),
+            "durability" => info(
+                "QoS durability of the topic this prefix names",
+                "volatile or transient_local",
+                None,
+            ),
+            "depth" => info(
+                "QoS keep-last depth of the topic this prefix names",
+                "",
+                Some(Integer {
+                    from: 1,
+                    to: 10_000,
+                }),
+            ),
+            _ => None,
+        };
+    }
+    match name {
+        "model_path" => info(
+            "ONNX model (gaussloc's export contract, its metadata checked)",
+            "",
+            None,
+        ),
+        "image_topic" => info("raw images in (sensor_msgs/Image)", topic, None),
+        "use_compressed" => info(
+            "subscribe compressed_topic instead of image_topic",
+            "",
+            None,
+        ),
+        "compressed_topic" => info(
+            "compressed images in (sensor_msgs/CompressedImage, JPEG or PNG), with use_compressed",
+            topic,
+            None,
+        ),
+        "camera_info_topic" => info(
+            "intrinsics and lens in (sensor_msgs/CameraInfo: k, d, p, binning, roi) for the marker and the ellipsoid estimator",
+            topic,
+            None,
+        ),
+        "pose_topic" => info(
+            "camera poses in (geometry_msgs/PoseStamped: the optical frame in the target frame), unless ellipsoid.target_frame",
+            topic,
+            None,
+        ),
+        "ellipse_topic" => info(
+            "ellipses out (gaussloc_msgs/GaussianEllipse), with each image's header",
+            topic,
+            None,
+        ),
+        "debug_image_topic" => info(
+            "debug image out (rgb8: heatmap and ellipse), while subscribed",
+            topic,
+            None,
+        ),
+        "marker_topic" => info(
+            "the ellipse as an RViz Marker in the camera frame, while subscribed",
+            topic,
+            None,
+        ),
+        "image_marker_topic" => info(
+            "the ellipse as a visualization_msgs/ImageMarker over the image, while subscribed",
+            topic,
+            None,
+        ),
+        "detections_topic" => info("the ellipse as a vision_msgs/Detection2DArray", topic, None),
+        "detection_class_id" => info("class_id of those detections", "", None),
+        "ground_truth_topic" => info(
+            "replay only: ground truth (GaussianEllipse) for the metrics",
+            topic,
+            None,
+        ),
+        "diagnostics_topic" => info(
+            "health reports out (diagnostic_msgs/DiagnosticArray)",
+            topic,
+            None,
+        ),
+        "diagnostics.period" => info(
+            "seconds between two health reports",
+            "0 (none) or 0.001–86400 s",
+            Some(Double {
+                from: 0.0,
+                to: MAX_DIAGNOSTICS_S,
+            }),
+        ),
+        "diagnostics.image_timeout" => info(
+            "seconds without an image before the pipeline status warns",
+            "",
+            Some(Double {
+                from: MIN_DIAGNOSTICS_S,
+                to: MAX_DIAGNOSTICS_S,
+            }),
+        ),
+        "threads" => info(
+            "ONNX Runtime intra-op threads (0: one per core); outputs do not depend on it",
+            "",
+            Some(Integer { from: 0, to: 1024 }),
+        ),
+        "execution_provider" => info(
+            "where the network runs",
+            "cpu, cuda or tensorrt (the last two need their cargo feature and a GPU build of ONNX Runtime)",
+            None,
+        ),
+        "resize" => info(
+            "how the image is fitted into the network input",
+            "'' (the model's), letterbox or stretch",
+            None,
+        ),
+        "enabled" => info(
+            "process images (false: pause, nothing published; also the ~/enable service)",
+            "",
+            None,
+        ),
+        "lifecycle" => info(
+            "a managed (lifecycle) node; read when the process starts",
+            "",
+            None,
+        ),
+        "bond_heartbeat_period" => info(
+            "seconds between bond heartbeats while active (managed node; 0: none)",
+            "0 or 0.01–10 s",
+            Some(Double {
+                from: 0.0,
+                to: 10.0,
+            }),
+        ),
+        "confidence" => info("compute each ellipse's JS confidence", "", None),
+        "truncation_aware" => info(
+            "at the image border, recover the uncut Gaussian by moment matching",
+            "",
+            None,
+        ),
+        "adaptive_sigmas" => info(
+            "distractor-robust extraction: the width (in σ) of the Gaussian weight about the estimate (0: off)",
+            "0 or ≥ 0.5",
+            None,
+        ),
+        "flip_average" => info(
+            "average the network's output with its run on the mirrored image (twice the inference time)",
+            "",
+            None,
+        ),
+        "ellipse_calibration" => info(
+            "apply the model's ellipse calibration (its shape-bias correction), where its file has one",
+            "",
+            None,
+        ),
+        "marker_depth" => info(
+            "distance (m) of the marker's ellipse plane from the camera",
+            "> 0",
+            None,
+        ),
+        "ellipsoid_topic" => info(
+            "ellipsoid estimates out (gaussloc_msgs/EllipsoidEstimate)",
+            topic,
+            None,
+        ),
+        "ellipsoid_marker_topic" => info("the estimate as an RViz SPHERE marker", topic, None),
+        "ellipsoid_pose_topic" => info(
+            "the estimate as a geometry_msgs/PoseWithCovarianceStamped",
+            topic,
+            None,
+        ),
+        "ellipsoid.enabled" => info(
+            "triangulate the target's ellipsoid from the ellipses and the camera poses",
+            "",
+            None,
+        ),
+        "ellipsoid.rectified" => info(
+            "the images are rectified: the intrinsics are CameraInfo.p's and the lens is ignored",
+            "",
+            None,
+        ),
+        "ellipsoid.target_frame" => info(
+            "'': camera poses from pose_topic; a frame: from TF, each image's frame in it",
+            "",
+            None,
+        ),
+        "ellipsoid.tf_frame" => info(
+            "'': none; a frame: each estimate also broadcast on TF as this frame",
+            "not ellipsoid.target_frame",
+            None,
+        ),
+        "tf_topic" => info("the TF topic", topic, None),
+        "tf_static_topic" => info(
+            "the static TF topic",
+            "a topic name other than tf_topic",
+            None,
+        ),
+        "ellipsoid.window" => info("views kept (the newest)", "≥ 3", None),
+        "ellipsoid.max_views" => info(
+            "views per estimate, chosen for spread of viewing direction",
+            "≥ 3",
+            None,
+        ),
+        "ellipsoid.rate" => info(
+            "estimates per second of stamp time at most (0: one per new view)",
+            at_least_0,
+            None,
+        ),
+        "ellipsoid.pose_tolerance" => info(
+            "largest stamp difference (s) between an ellipse and its camera pose",
+            at_least_0,
+            None,
+        ),
+        "ellipsoid.pose_history" => info(
+            "seconds of poses kept for ellipses still in inference; also how far (≥ 1 s) stamps must go back to restart",
+            at_least_0,
+            None,
+        ),
+        "ellipsoid.min_confidence" => info(
+            "leave out views whose ellipse confidence is below this (0: keep all)",
+            "",
+            Some(Double { from: 0.0, to: 1.0 }),
+        ),
+        "ellipsoid.min_baseline_deg" => info(
+            "smallest angle (deg) between viewing lines before triangulating",
+            at_least_0,
+            None,
+        ),
+        "ellipsoid.robust_scale_px" => info(
+            "scale (px) of the refinement's Cauchy loss (0: plain least squares)",
+            at_least_0,
+            None,
+        ),
+        "ellipsoid.covariance_scale" => info(
+            "factor on every covariance of the estimate (calibrate it with gaussloc triangulate's NEES)",
+            "> 0",
+            None,
+        ),
+        "ellipsoid.known_dimensions" => info(
+            "the target's full extents (m) along its principal axes, held by the refinement ([]: estimate the size)",
+            "[] or three lengths > 0",
+            None,
+        ),
+        _ => None,
+    }
+}
+
 /// Shortest and longest `diagnostics.period` (other than 0, off) and
 /// `diagnostics.image_timeout`, s: a millisecond, a day.
 pub const MIN_DIAGNOSTICS_S: f64 = 0.001;

@@ -24,8 +24,9 @@ use gaussloc::recording::{RecordingReader, RecordingWriter};
 use gaussloc::replay::{ReplayConfig, replay};
 use ros2_client::parameters::{Parameter, ParameterValue, raw};
 use ros2_client::rcl_interfaces::{
-    GetParametersRequest, GetParametersResponse, ListParametersRequest, ListParametersResponse,
-    SetParametersRequest, SetParametersResponse,
+    DescribeParametersRequest, DescribeParametersResponse, GetParametersRequest,
+    GetParametersResponse, ListParametersRequest, ListParametersResponse, SetParametersRequest,
+    SetParametersResponse,
 };
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
 
@@ -623,6 +624,43 @@ fn node_publishes_the_replays_ellipses() {
     ] {
         assert!(names.iter().any(|n| n == want), "{want} not in {names:?}");
     }
+    // `ros2 param describe` (rcl_interfaces/DescribeParameters): each parameter's type,
+    // description, constraints, range, and read-only for a start-up one.
+    let described = peer
+        .call::<_, DescribeParametersResponse>(
+            "/gaussloc_dds_test",
+            "describe_parameters",
+            ("rcl_interfaces", "DescribeParameters"),
+            DescribeParametersRequest {
+                names: vec![
+                    "threads".into(),
+                    "ellipsoid.min_confidence".into(),
+                    "no_such_parameter".into(),
+                ],
+            },
+        )
+        .values;
+    assert_eq!(described.len(), 3);
+    let (threads, min_confidence, unknown) = (&described[0], &described[1], &described[2]);
+    assert_eq!((threads.name.as_str(), threads.r#type), ("threads", 2));
+    assert!(
+        threads
+            .description
+            .starts_with("ONNX Runtime intra-op threads")
+            && threads.read_only,
+        "{threads:?}"
+    );
+    assert_eq!(
+        (
+            threads.integer_range[0].from_value,
+            threads.integer_range[0].to_value
+        ),
+        (0, 1024)
+    );
+    assert_eq!(min_confidence.r#type, 3);
+    assert!(!min_confidence.read_only);
+    assert_eq!(min_confidence.floating_point_range[0].to_value, 1.0);
+    assert_eq!(unknown.r#type, 0);
 
     // `ros2 param set` (rcl_interfaces/SetParameters): a run-time parameter is applied from the
     // next frame; a start-up one and an invalid value are refused with a reason.
