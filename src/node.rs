@@ -623,7 +623,7 @@ const PROCESS_PARAMETERS: [&str; 4] = [
     "diagnostics_qos.",
 ];
 
-fn is_process_parameter(name: &str) -> bool {
+pub(crate) fn is_process_parameter(name: &str) -> bool {
     PROCESS_PARAMETERS
         .iter()
         .any(|p| name == *p || (p.ends_with('.') && name.starts_with(p)))

@@ -20,7 +20,7 @@ use ros2_client::rcl_interfaces::{
 use ros2_client::service::Server;
 use ros2_client::{Node, Parameter, ParameterValue};
 
-use crate::node::{NodeError, server};
+use crate::node::{NodeError, is_process_parameter, server};
 use crate::params::{NodeNames, ParamRange, describe_parameter, is_runtime_parameter};
 
 /// The six servers.
@@ -180,7 +180,7 @@ pub(crate) fn list(names: &[String], prefixes: &[String], depth: u64) -> ListPar
 
 /// The descriptor `ros2 param describe` shows: the type of the current value, the description,
 /// constraints and range of [`describe_parameter`], read-only for an unmanaged node's start-up
-/// parameters. A parameter the node does not declare is described as unknown (`NotSet`).
+/// parameters and, managed, for those the process reads once. A parameter the node does not declare is described as unknown (`NotSet`).
 pub(crate) fn descriptor(
     name: &str,
     value: Option<&ParameterValue>,
@@ -216,9 +216,13 @@ pub(crate) fn descriptor(
         None => (String::new(), String::new(), NumericRange::NotSpecified),
     };
     let start_up = !is_runtime_parameter(name) && name != "use_sim_time";
-    let description = match (start_up, managed) {
-        (true, false) => format!("{description} (start-up: restart the node with -p to change)"),
-        (true, true) => format!("{description} (start-up: set it while unconfigured)"),
+    // A managed node takes the start-up parameters while unconfigured, except those the
+    // process reads once (the lifecycle switch, the bond, the diagnostics publisher).
+    let read_only = start_up && (!managed || is_process_parameter(name));
+    let description = match (start_up, read_only) {
+        (true, true) if managed => format!("{description} (read when the process starts)"),
+        (true, true) => format!("{description} (start-up: restart the node with -p to change)"),
+        (true, false) => format!("{description} (start-up: set it while unconfigured)"),
         (false, _) => description,
     };
     ParameterDescriptor {
@@ -230,7 +234,7 @@ pub(crate) fn descriptor(
         },
         description,
         additional_constraints,
-        read_only: start_up && !managed,
+        read_only,
         dynamic_typing: false,
         range,
     }
@@ -319,6 +323,19 @@ mod tests {
                 .description
                 .ends_with("(start-up: set it while unconfigured)")
         );
+        // Except what the process reads once, as the node refuses to set it.
+        let bond = descriptor(
+            "bond_heartbeat_period",
+            Some(&ParameterValue::Double(0.1)),
+            true,
+        );
+        assert!(bond.read_only && bond.description.ends_with("(read when the process starts)"));
+        let qos = descriptor(
+            "diagnostics_qos.depth",
+            Some(&ParameterValue::Integer(10)),
+            true,
+        );
+        assert!(qos.read_only);
         // A runtime one.
         let rate = descriptor(
             "ellipsoid.min_confidence",
