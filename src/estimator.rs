@@ -148,6 +148,8 @@ pub struct CameraModel {
     /// `height`, reduced by its region of interest and binning. `None` where it gives none;
     /// then any image size is taken.
     pub image_size: Option<ImageSize>,
+    /// The optical frame the `CameraInfo` is for (its `header.frame_id`); `""` where unknown.
+    pub frame_id: String,
 }
 
 impl CameraModel {
@@ -157,6 +159,7 @@ impl CameraModel {
             k,
             lens: None,
             image_size: None,
+            frame_id: String::new(),
         }
     }
 
@@ -242,6 +245,7 @@ pub fn camera_from_camera_info(
         k,
         lens,
         image_size,
+        frame_id: info.header.frame_id.clone(),
     })
 }
 
@@ -366,6 +370,37 @@ impl std::fmt::Display for ImageSizeMismatch {
     }
 }
 
+/// Images whose `frame_id` is not their `CameraInfo`'s: is `camera_info_topic` the images'
+/// camera? Their views are kept (the intrinsics may be right under another frame name).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct FrameMismatch {
+    /// The stamp of the first image of the case (ns).
+    pub stamp_ns: u64,
+    pub image_frame: String,
+    pub camera_frame: String,
+}
+
+impl FrameMismatch {
+    /// The same frames (whatever the stamp).
+    pub fn same_case(&self, other: &Self) -> bool {
+        (&self.image_frame, &self.camera_frame) == (&other.image_frame, &other.camera_frame)
+    }
+}
+
+impl std::fmt::Display for FrameMismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "the images are in frame {:?} (from stamp {}) but their CameraInfo is for frame {:?}: \
+             is camera_info_topic the images' camera? (the ellipsoid estimator uses its \
+             intrinsics all the same)",
+            self.image_frame,
+            Time::from_nanos(self.stamp_ns),
+            self.camera_frame
+        )
+    }
+}
+
 /// Most poses the estimator keeps (10 s of a 1 kHz pose stream).
 pub const MAX_POSES: usize = 10_000;
 
@@ -420,6 +455,8 @@ pub struct EllipsoidEstimator {
     /// Ellipses left out because their image is not of the camera's size, and the last case.
     size_mismatches: u64,
     size_mismatch: Option<ImageSizeMismatch>,
+    /// The images' frame when it is not their CameraInfo's (the last case, until they agree).
+    frame_mismatch: Option<FrameMismatch>,
     /// Orientation of the last estimate: the next one's axis directions are chosen nearest to
     /// it ([`crate::geometry::Ellipsoid::aligned_to`]).
     last_orientation: Option<Rotation3<f64>>,
@@ -445,6 +482,7 @@ impl EllipsoidEstimator {
             skipped: 0,
             size_mismatches: 0,
             size_mismatch: None,
+            frame_mismatch: None,
             last_orientation: None,
             newest_pose_ns: None,
             newest_ellipse_ns: None,
@@ -461,6 +499,7 @@ impl EllipsoidEstimator {
             skipped: self.skipped,
             size_mismatches: self.size_mismatches,
             size_mismatch: self.size_mismatch,
+            frame_mismatch: self.frame_mismatch.take(),
             time_jump: self.time_jump,
             restarts: self.restarts,
             ..Self::new(self.config)
@@ -602,6 +641,7 @@ impl EllipsoidEstimator {
     /// [`EllipsoidEstimator::add_ellipse`], and the ellipse is left out if its image is not of
     /// the size the camera describes ([`EllipsoidEstimator::size_mismatch`]).
     pub fn add_frame_ellipse(&mut self, stamp_ns: u64, g: Gaussian2, ellipse: &GaussianEllipse) {
+        self.check_frame(stamp_ns, &ellipse.header.frame_id);
         let size = (ellipse.image_width, ellipse.image_height);
         self.add(
             stamp_ns,
@@ -610,6 +650,37 @@ impl EllipsoidEstimator {
             ellipse.confidence,
             Some(size),
         );
+    }
+
+    /// Notes an image whose `frame_id` is not the camera's (both known): the intrinsics may be
+    /// another camera's (a `camera_info_topic` of the wrong camera of a rig). The view is kept:
+    /// a renamed frame is as likely, and the node says it rather than guessing.
+    fn check_frame(&mut self, stamp_ns: u64, image_frame: &str) {
+        let Some(camera) = &self.camera else {
+            return;
+        };
+        if camera.frame_id.is_empty() || image_frame.is_empty() || camera.frame_id == image_frame {
+            self.frame_mismatch = None;
+            return;
+        }
+        let case = FrameMismatch {
+            stamp_ns,
+            image_frame: image_frame.to_string(),
+            camera_frame: camera.frame_id.clone(),
+        };
+        if !self
+            .frame_mismatch
+            .as_ref()
+            .is_some_and(|m| m.same_case(&case))
+        {
+            self.frame_mismatch = Some(case);
+        }
+    }
+
+    /// The images' frame when it differs from their `CameraInfo`'s (the first image of the
+    /// case), until an image of the camera's frame comes.
+    pub fn frame_mismatch(&self) -> Option<&FrameMismatch> {
+        self.frame_mismatch.as_ref()
     }
 
     fn add(
@@ -1010,6 +1081,7 @@ mod tests {
                 k: cam.k,
                 lens: Some(cam.clone()),
                 image_size: None,
+                frame_id: String::new(),
             });
         } else {
             est.set_intrinsics(cam.k);
@@ -1061,6 +1133,7 @@ mod tests {
             k: cam.k,
             lens: Some(cam),
             image_size: None,
+            frame_id: String::new(),
         });
         let far = Gaussian2::new(
             nalgebra::Vector2::new(9000.0, 7000.0),
@@ -1318,6 +1391,45 @@ mod tests {
         info.binning_x = 1;
         est.set_camera_info(&info).unwrap();
         assert_eq!(est.size_mismatch(), None);
+    }
+
+    /// An image in another frame than its CameraInfo's is said (the first of the case) but
+    /// kept; an image in the camera's frame ends the case; an unknown frame is no case.
+    #[test]
+    fn images_in_another_frame_than_the_camera_info_are_said() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default());
+        let mut info = binned_info(0);
+        (info.d, info.roi) = (vec![0.0; 5], msgs::RegionOfInterest::default());
+        info.header.frame_id = "cam_left_optical".into();
+        est.set_camera_info(&info).unwrap();
+        let g = Gaussian2::new(
+            nalgebra::Vector2::new(400.0, 300.0),
+            nalgebra::Matrix2::new(40.0, 5.0, 5.0, 20.0),
+        )
+        .unwrap();
+        let ellipse = |frame: &str| GaussianEllipse {
+            header: Header::new(Time::default(), frame),
+            image_width: 1920,
+            image_height: 1200,
+            confidence: 0.9,
+            ..Default::default()
+        };
+        for stamp in [1_000, 2_000] {
+            est.add_pose(stamp, Pose::identity());
+            est.add_frame_ellipse(stamp, g, &ellipse("cam_right_optical"));
+        }
+        assert_eq!(est.window_len(), 2, "kept");
+        let m = est.frame_mismatch().unwrap();
+        assert_eq!(m.stamp_ns, 1_000);
+        let text = m.to_string();
+        assert!(
+            text.contains("\"cam_right_optical\"") && text.contains("\"cam_left_optical\""),
+            "{text}"
+        );
+        est.add_frame_ellipse(3_000, g, &ellipse("cam_left_optical"));
+        assert_eq!(est.frame_mismatch(), None);
+        est.add_frame_ellipse(4_000, g, &ellipse(""));
+        assert_eq!(est.frame_mismatch(), None);
     }
 
     /// An estimator that estimates at every view, fed [`feed_twelve_views`].

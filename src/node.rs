@@ -47,8 +47,9 @@ use ros2_client::{
 use crate::debug_image;
 use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
-    CameraModel, EllipsoidEstimator, EstimatorError, ImageSizeMismatch, camera_from_camera_info,
-    estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
+    CameraModel, EllipsoidEstimator, EstimatorError, FrameMismatch, ImageSizeMismatch,
+    camera_from_camera_info, estimate_marker, estimate_message, estimate_pose_message,
+    pose_from_camera_in_target,
 };
 use crate::graph::{GraphWatch, Watched, remote_endpoints};
 use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
@@ -1088,6 +1089,8 @@ struct Configured {
     tf_refusal_logged: Option<String>,
     /// The image-size mismatch last logged (each new one is logged once, not per frame).
     size_mismatch_logged: Option<ImageSizeMismatch>,
+    /// Likewise the images' frame against their CameraInfo's.
+    frame_mismatch_logged: Option<FrameMismatch>,
     /// The frame of the last pose (the estimate's frame).
     pose_frame: String,
     /// The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
@@ -1150,6 +1153,7 @@ impl Configured {
             tf_poses,
             tf_refusal_logged: None,
             size_mismatch_logged: None,
+            frame_mismatch_logged: None,
             camera: None,
             debug_decoder: Decoder::new(),
         })
@@ -1335,7 +1339,8 @@ impl Configured {
     }
 
     /// Says on `/rosout`, once per case, when the images are not of the size their
-    /// `CameraInfo` describes (their ellipses are then left out of the ellipsoid estimate).
+    /// `CameraInfo` describes (their ellipses are then left out of the ellipsoid estimate), or
+    /// not in its frame.
     fn log_size_mismatch(&mut self, node: &Node) {
         let now = self
             .estimator
@@ -1346,6 +1351,16 @@ impl Configured {
                 rosout!(*node, LogLevel::Warn, "{m}");
             }
             self.size_mismatch_logged = now;
+        }
+        let frame = self
+            .estimator
+            .as_ref()
+            .and_then(EllipsoidEstimator::frame_mismatch);
+        if frame != self.frame_mismatch_logged.as_ref() {
+            if let Some(m) = frame {
+                rosout!(*node, LogLevel::Warn, "{m}");
+            }
+            self.frame_mismatch_logged = frame.cloned();
         }
     }
 

@@ -184,6 +184,8 @@ pub struct ReplayReport {
     pub size_mismatches: Vec<String>,
     /// The ellipses left out for it.
     pub size_mismatched: u64,
+    /// Each case of images in another frame than their `CameraInfo`'s, as the node logs it.
+    pub frame_mismatches: Vec<String>,
     /// Images stamped 0 (a camera driver that set no stamp; every output carries the stamp).
     pub unstamped: u64,
 }
@@ -215,6 +217,12 @@ fn note_estimator_events(
         }
     }
     report.size_mismatched = est.size_mismatches();
+    if let Some(m) = est.frame_mismatch() {
+        let text = m.to_string();
+        if report.frame_mismatches.last() != Some(&text) {
+            report.frame_mismatches.push(text);
+        }
+    }
 }
 
 enum Input {

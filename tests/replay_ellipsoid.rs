@@ -385,6 +385,64 @@ fn replay_reads_binning_and_roi_from_the_camera_info() {
     assert!(m.contains("480×300") && m.contains("240×150"), "{m}");
 }
 
+/// A `CameraInfo` for another frame than the images' (the wrong camera of a rig?): the replay
+/// warns, once, naming both frames, and keeps the views (the same estimates).
+#[test]
+fn replay_warns_of_a_camera_info_for_another_frame() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let run = |path: &Path, out: &str| {
+        let mut pipeline = Pipeline::new(
+            common::load("gray_letterbox.onnx", 1),
+            PipelineOptions::default(),
+        );
+        let out = dir.path().join(out);
+        let report = replay(
+            path,
+            &out,
+            &mut pipeline,
+            &ReplayConfig::from_params(&NodeParams::default()),
+            |_| {},
+        )
+        .unwrap();
+        let estimates: Vec<Vec<u8>> = RecordingReader::open(&out)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .filter(|m| m.topic == "/gaussloc/ellipsoid")
+            .map(|m| m.data)
+            .collect();
+        (report, estimates)
+    };
+    let plain = dir.path().join("plain.mcap");
+    common::with_camera_info(&plain, Some(40), |_| {});
+    let (report, reference) = run(&plain, "a.mcap");
+    assert!(
+        report.frame_mismatches.is_empty(),
+        "{:?}",
+        report.frame_mismatches
+    );
+    assert!(!reference.is_empty());
+    let other = dir.path().join("other.mcap");
+    common::with_camera_info(&other, Some(40), |info| {
+        info.header.frame_id = "other_camera_optical".into();
+    });
+    let (report, estimates) = run(&other, "b.mcap");
+    assert_eq!(
+        report.frame_mismatches.len(),
+        1,
+        "{:?}",
+        report.frame_mismatches
+    );
+    assert!(
+        report.frame_mismatches[0].contains("\"other_camera_optical\""),
+        "{}",
+        report.frame_mismatches[0]
+    );
+    assert!(estimates == reference);
+}
+
 /// `input`'s camera poses as TF gives them: each image followed by the `/camera/pose` that
 /// the whole TF tree (`/tf`, `/tf_static`) gives for its `frame_id` in `target` at its stamp,
 /// the TF topics left out. Returns the poses (stamp, pose) written.

@@ -150,7 +150,11 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             })
         );
     }
-    for mismatch in &report.size_mismatches {
+    for mismatch in report
+        .size_mismatches
+        .iter()
+        .chain(&report.frame_mismatches)
+    {
         eprintln!("warning: {mismatch}");
     }
     if report.size_mismatched > 0 {

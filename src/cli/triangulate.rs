@@ -211,6 +211,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         k: cam.k,
         lens: cam.distortion.is_some().then(|| cam.clone()),
         image_size: Some((cam.width, cam.height)),
+        frame_id: String::new(),
     };
     let measured = args.ellipses_in == Some(EllipsesIn::Image);
     let Some(ellipses) = &args.ellipses else {
