@@ -483,6 +483,29 @@ fn publish_estimate(
 /// Logs a transform of `/tf` or `/tf_static` that was not stored, once per reason (parent, child
 /// and why, not the stamp): a broadcaster that keeps sending a bad transform is reported once
 /// to `/rosout`, and at debug level each time.
+/// `now`, when it is a case other than the one last logged (which it then becomes); `None` when
+/// it is the same, and none when the case is over (the next one is new again).
+fn new_case<T: PartialEq + Clone>(now: Option<T>, logged: &mut Option<T>) -> Option<T> {
+    if now == *logged {
+        return None;
+    }
+    logged.clone_from(&now);
+    now
+}
+
+/// Restarts the estimator (`None`: `ellipsoid.enabled` false) and says what it forgot.
+fn reset_estimator(est: Option<&mut EllipsoidEstimator>) -> Result<String, String> {
+    let Some(est) = est else {
+        return Err("ellipsoid.enabled is false: no estimator to reset".into());
+    };
+    let (views, waiting, poses) = (est.window_len(), est.pending_len(), est.poses_len());
+    est.restart();
+    Ok(format!(
+        "the ellipsoid estimator starts over: {views} views, {waiting} ellipses waiting for a \
+         pose and {poses} poses forgotten"
+    ))
+}
+
 fn log_tf_refusal(node: &Node, logged: &mut Option<String>, e: &TfError) {
     if is_new_refusal(logged, e) {
         rosout!(*node, LogLevel::Warn, "{e}");
@@ -1327,40 +1350,24 @@ impl Configured {
     /// (for a navigation filter that re-initialised its poses, or a new target). The TF
     /// buffer keeps its transforms: they are no estimate. Says what was forgotten.
     fn reset_ellipsoid(&mut self) -> Result<String, String> {
-        let Some(est) = self.estimator.as_mut() else {
-            return Err("ellipsoid.enabled is false: no estimator to reset".into());
-        };
-        let (views, waiting, poses) = (est.window_len(), est.pending_len(), est.poses_len());
-        est.restart();
-        Ok(format!(
-            "the ellipsoid estimator starts over: {views} views, {waiting} ellipses waiting \
-             for a pose and {poses} poses forgotten"
-        ))
+        reset_estimator(self.estimator.as_mut())
     }
 
     /// Says on `/rosout`, once per case, when the images are not of the size their
     /// `CameraInfo` describes (their ellipses are then left out of the ellipsoid estimate), or
     /// not in its frame.
     fn log_size_mismatch(&mut self, node: &Node) {
-        let now = self
-            .estimator
-            .as_ref()
-            .and_then(EllipsoidEstimator::size_mismatch);
-        if now != self.size_mismatch_logged {
-            if let Some(m) = &now {
-                rosout!(*node, LogLevel::Warn, "{m}");
-            }
-            self.size_mismatch_logged = now;
+        let Some(est) = self.estimator.as_ref() else {
+            return;
+        };
+        if let Some(m) = new_case(est.size_mismatch(), &mut self.size_mismatch_logged) {
+            rosout!(*node, LogLevel::Warn, "{m}");
         }
-        let frame = self
-            .estimator
-            .as_ref()
-            .and_then(EllipsoidEstimator::frame_mismatch);
-        if frame != self.frame_mismatch_logged.as_ref() {
-            if let Some(m) = frame {
-                rosout!(*node, LogLevel::Warn, "{m}");
-            }
-            self.frame_mismatch_logged = frame.cloned();
+        if let Some(m) = new_case(
+            est.frame_mismatch().cloned(),
+            &mut self.frame_mismatch_logged,
+        ) {
+            rosout!(*node, LogLevel::Warn, "{m}");
         }
     }
 
@@ -1969,6 +1976,36 @@ pub fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Each case once, and again after it was over.
+    #[test]
+    fn new_cases_are_said_once() {
+        let mut logged = None;
+        let said: Vec<Option<u8>> = [Some(1), Some(1), Some(2), None, None, Some(2)]
+            .into_iter()
+            .map(|now| new_case(now, &mut logged))
+            .collect();
+        assert_eq!(said, [Some(1), None, Some(2), None, None, Some(2)]);
+    }
+
+    /// `~/reset_ellipsoid`'s answers: what was forgotten, and the estimator empty; without
+    /// an estimator, the reason.
+    #[test]
+    fn reset_says_what_the_estimator_forgot() {
+        use crate::camera::Pose;
+        let mut est = EllipsoidEstimator::new(Default::default());
+        est.add_pose(1_000, Pose::identity());
+        est.add_pose(2_000, Pose::identity());
+        let answer = reset_estimator(Some(&mut est)).unwrap();
+        assert_eq!(
+            answer,
+            "the ellipsoid estimator starts over: 0 views, 0 ellipses waiting for a pose and 2 \
+             poses forgotten"
+        );
+        assert_eq!(est.poses_len(), 0);
+        let refused = reset_estimator(None).unwrap_err();
+        assert!(refused.contains("ellipsoid.enabled is false"), "{refused}");
+    }
 
     #[test]
     fn message_types_come_from_the_message_structs() {

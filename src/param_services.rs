@@ -10,7 +10,7 @@
 //! [`Node::get_parameter`] and [`Node::set_parameter`], so the node's validator and set action
 //! (and `/parameter_events`) apply to every change as before.
 
-use ros2_client::parameters::{NumericRange, ParameterDescriptor, ParameterType};
+use ros2_client::parameters::{NumericRange, ParameterDescriptor};
 use ros2_client::rcl_interfaces::{
     DescribeParametersRequest, DescribeParametersResponse, GetParameterTypesRequest,
     GetParameterTypesResponse, GetParametersRequest, GetParametersResponse, ListParametersRequest,
@@ -227,11 +227,7 @@ pub(crate) fn descriptor(
     };
     ParameterDescriptor {
         name: name.to_string(),
-        param_type: if matches!(value, ParameterValue::NotSet) {
-            ParameterType::NotSet
-        } else {
-            value.to_parameter_type()
-        },
+        param_type: value.to_parameter_type(),
         description,
         additional_constraints,
         read_only,
@@ -243,6 +239,7 @@ pub(crate) fn descriptor(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ros2_client::parameters::ParameterType;
 
     fn names(v: &[&str]) -> Vec<String> {
         v.iter().map(|s| s.to_string()).collect()

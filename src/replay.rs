@@ -18,8 +18,8 @@ use std::time::Duration;
 
 use crate::debug_image::image_marker;
 use crate::estimator::{
-    EllipsoidEstimator, EstimatorConfig, EstimatorError, estimate_marker, estimate_message,
-    estimate_pose_message, pose_from_camera_in_target,
+    EllipsoidEstimator, EstimatorConfig, EstimatorError, FrameMismatch, ImageSizeMismatch,
+    estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
@@ -181,11 +181,11 @@ pub struct ReplayReport {
     pub time_jumps: Vec<String>,
     /// Each case of images of another size than their `CameraInfo` describes (their ellipses
     /// were left out of the estimate), as the node logs it.
-    pub size_mismatches: Vec<String>,
+    pub size_mismatches: Vec<ImageSizeMismatch>,
     /// The ellipses left out for it.
     pub size_mismatched: u64,
     /// Each case of images in another frame than their `CameraInfo`'s, as the node logs it.
-    pub frame_mismatches: Vec<String>,
+    pub frame_mismatches: Vec<FrameMismatch>,
     /// Images stamped 0 (a camera driver that set no stamp; every output carries the stamp).
     pub unstamped: u64,
 }
@@ -210,18 +210,17 @@ fn note_estimator_events(
             .time_jumps
             .push(format!("{j}: the ellipsoid estimator starts over"));
     }
-    if let Some(m) = est.size_mismatch() {
-        let text = m.to_string();
-        if report.size_mismatches.last() != Some(&text) {
-            report.size_mismatches.push(text);
-        }
+    // The estimator keeps each case's first image, so a case seen again compares equal.
+    if let Some(m) = est.size_mismatch()
+        && report.size_mismatches.last() != Some(&m)
+    {
+        report.size_mismatches.push(m);
     }
     report.size_mismatched = est.size_mismatches();
-    if let Some(m) = est.frame_mismatch() {
-        let text = m.to_string();
-        if report.frame_mismatches.last() != Some(&text) {
-            report.frame_mismatches.push(text);
-        }
+    if let Some(m) = est.frame_mismatch()
+        && report.frame_mismatches.last() != Some(m)
+    {
+        report.frame_mismatches.push(m.clone());
     }
 }
 

@@ -182,25 +182,7 @@ fn a_looped_recording_gives_the_same_estimates_each_pass() {
         common::looped(&input, &twice, 2);
         let (reference, _) = estimates_of(&input, &params, &dir.path().join("a.mcap"));
         assert!(reference.len() >= 2, "{}", reference.len());
-        let mut pipeline = Pipeline::new(
-            common::load("gray_letterbox.onnx", 1),
-            PipelineOptions::default(),
-        );
-        let out = dir.path().join("b.mcap");
-        let report = replay(
-            &twice,
-            &out,
-            &mut pipeline,
-            &ReplayConfig::from_params(&params),
-            |_| {},
-        )
-        .unwrap();
-        let looped: Vec<Vec<u8>> = RecordingReader::open(&out)
-            .unwrap()
-            .map(|m| m.unwrap())
-            .filter(|m| m.topic == "/gaussloc/ellipsoid")
-            .map(|m| m.data)
-            .collect();
+        let (report, looped) = replay_estimates(&twice, &params, &dir.path().join("b.mcap"));
         let n = reference.len();
         assert_eq!(looped.len(), 2 * n, "{:?}", report.time_jumps);
         assert!(looped[..n] == reference[..] && looped[n..] == reference[..]);
@@ -223,7 +205,13 @@ fn a_looped_recording_gives_the_same_estimates_each_pass() {
     }
 }
 
-fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
+/// `input` replayed to `out` with the test model: the report and the `/gaussloc/ellipsoid`
+/// messages' bytes.
+fn replay_estimates(
+    input: &Path,
+    params: &NodeParams,
+    out: &Path,
+) -> (gaussloc::replay::ReplayReport, Vec<Vec<u8>>) {
     let mut pipeline = Pipeline::new(
         common::load("gray_letterbox.onnx", 1),
         PipelineOptions::default(),
@@ -242,6 +230,12 @@ fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>,
         .filter(|m| m.topic == "/gaussloc/ellipsoid")
         .map(|m| m.data)
         .collect();
+    (report, estimates)
+}
+
+/// The estimates' bytes and the failed triangulations' reasons.
+fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
+    let (report, estimates) = replay_estimates(input, params, out);
     let failures = report
         .ellipsoid_failures
         .into_iter()
@@ -356,19 +350,7 @@ fn replay_reads_binning_and_roi_from_the_camera_info() {
     common::with_camera_info(&wrong, Some(60), |info| {
         (info.binning_x, info.binning_y) = (2, 2);
     });
-    let mut pipeline = Pipeline::new(
-        common::load("gray_letterbox.onnx", 1),
-        PipelineOptions::default(),
-    );
-    let out = dir.path().join("c.mcap");
-    let report = replay(
-        &wrong,
-        &out,
-        &mut pipeline,
-        &ReplayConfig::from_params(&params),
-        |_| {},
-    )
-    .unwrap();
+    let (report, _) = replay_estimates(&wrong, &params, &dir.path().join("c.mcap"));
     assert_eq!(report.ellipsoids, 0);
     assert!(
         report.size_mismatched > 50 && report.size_mismatched <= 60,
@@ -381,7 +363,7 @@ fn replay_reads_binning_and_roi_from_the_camera_info() {
         "{:?}",
         report.size_mismatches
     );
-    let m = &report.size_mismatches[0];
+    let m = report.size_mismatches[0].to_string();
     assert!(m.contains("480×300") && m.contains("240×150"), "{m}");
 }
 
@@ -394,26 +376,7 @@ fn replay_warns_of_a_camera_info_for_another_frame() {
     }
     let dir = tempfile::tempdir().unwrap();
     let run = |path: &Path, out: &str| {
-        let mut pipeline = Pipeline::new(
-            common::load("gray_letterbox.onnx", 1),
-            PipelineOptions::default(),
-        );
-        let out = dir.path().join(out);
-        let report = replay(
-            path,
-            &out,
-            &mut pipeline,
-            &ReplayConfig::from_params(&NodeParams::default()),
-            |_| {},
-        )
-        .unwrap();
-        let estimates: Vec<Vec<u8>> = RecordingReader::open(&out)
-            .unwrap()
-            .map(|m| m.unwrap())
-            .filter(|m| m.topic == "/gaussloc/ellipsoid")
-            .map(|m| m.data)
-            .collect();
-        (report, estimates)
+        replay_estimates(path, &NodeParams::default(), &dir.path().join(out))
     };
     let plain = dir.path().join("plain.mcap");
     common::with_camera_info(&plain, Some(40), |_| {});
@@ -436,7 +399,9 @@ fn replay_warns_of_a_camera_info_for_another_frame() {
         report.frame_mismatches
     );
     assert!(
-        report.frame_mismatches[0].contains("\"other_camera_optical\""),
+        report.frame_mismatches[0]
+            .to_string()
+            .contains("\"other_camera_optical\""),
         "{}",
         report.frame_mismatches[0]
     );

@@ -150,11 +150,10 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             })
         );
     }
-    for mismatch in report
-        .size_mismatches
-        .iter()
-        .chain(&report.frame_mismatches)
-    {
+    for mismatch in &report.size_mismatches {
+        eprintln!("warning: {mismatch}");
+    }
+    for mismatch in &report.frame_mismatches {
         eprintln!("warning: {mismatch}");
     }
     if report.size_mismatched > 0 {

@@ -164,18 +164,18 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             );
             continue;
         };
-        if let (Some(image), Some(expected)) = (e.image_size, camera.image_size)
-            && image != expected
+        if let Some(image) = e.image_size
+            && let Err(m) = camera.check_image_size(0, image)
         {
             eprintln!(
                 "{}: ellipse at {} left out: its image is {}×{}, the CameraInfo describes {}×{} \
                  (after its roi and binning)",
                 source.display(),
                 e.key,
-                image.0,
-                image.1,
-                expected.0,
-                expected.1
+                m.image.0,
+                m.image.1,
+                m.camera_info.0,
+                m.camera_info.1
             );
             continue;
         }
