@@ -16,7 +16,8 @@
 //!   `gaussloc::debug_image::image_marker` draws it (a 72-point POLYGON, half a pixel down and
 //!   right), QoS reliable 10;
 //! * `/gaussloc/detections` — `vision_msgs/msg/Detection2DArray`, each ellipse as
-//!   `Detection2DArray::from_ellipse` states it, class `target`, QoS reliable 10;
+//!   `Detection2DArray::from_ellipse` states it, class `target`, with the centre covariance
+//!   `[4, 0.5, 0.5, 2.25]` px² (the pose's), QoS reliable 10;
 //! * `/gaussloc/ellipsoid` — `gaussloc_msgs/msg/EllipsoidEstimate` every 5th frame, frame `world`,
 //!   num_views i + 1, QoS reliable 1 transient local;
 //! * `/gaussloc/ellipsoid_pose` — `geometry_msgs/msg/PoseWithCovarianceStamped` with each estimate:
@@ -101,7 +102,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         w.write(&ellipse_topic, log, publish, &ellipse)?;
         let image_marker = gaussloc::debug_image::image_marker(&ellipse);
         w.write(&image_marker_topic, log, publish, &image_marker)?;
-        let detections = Detection2DArray::from_ellipse(&ellipse, "target");
+        let detections = Detection2DArray::from_ellipse(&ellipse, [4.0, 0.5, 0.5, 2.25], "target");
         w.write(&detections_topic, log, publish, &detections)?;
         let world = Header::new(header.stamp, "world");
         if i % 5 == 0 {

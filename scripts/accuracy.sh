@@ -26,11 +26,13 @@ mkdir -p "$OUT"
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-truncation-aware \
     --out "$OUT/pred_test_plain.json"
 # Without the model's ellipse calibration (E-DSNT's Gaussians as extracted), and the
-# calibration refitted on the validation split (it prints that split before and after).
+# calibration and the centre's uncertainty refitted on the validation split (it prints that
+# split before and after, and the test split, held out).
 "$BIN" predict --data "$DATA" --split test --model "$MODEL" --threads 1 --no-ellipse-calibration \
     --out "$OUT/pred_test_uncalibrated.json"
 "$BIN" calibrate --data "$DATA" --split validation --model "$MODEL" --threads 1 \
-    --out "$OUT/ellipse_calibration.json" | tee "$OUT/calibration_validation.md"
+    --out "$OUT/ellipse_calibration.json" --centre-out "$OUT/centre_uncertainty.json" --holdout test \
+    | tee "$OUT/calibration_validation.md"
 "$BIN" evaluate --truth "$DATA/labels/test.json" --camera "$DATA/camera.json" \
     --pred "$OUT/pred_test.json" --name "Ours (bundled model), truncation-aware" \
     --pred "$OUT/pred_test_adaptive.json" --name "Ours (bundled model), + adaptive moments" \

@@ -17,11 +17,32 @@
 //!
 //! [`EllipseCalibration::fit`] is a robust (Huber) linear regression of the true `s`, `r` on the
 //! predicted ones, so the gross misses that give the test split its MHD tail do not set the map.
+//!
+//! # The centre's uncertainty
+//!
+//! Also beyond the paper, and fitted on the same split: [`CentreUncertainty`] (metadata key
+//! [`CENTRE_METADATA_KEY`]), the covariance of the error of the mean `μ`, which a tracker or an
+//! angles-only navigation filter fuses as measurement noise. `Σ` itself is the target's
+//! *spread* (the projected ellipsoid), hundreds of px² up close, while `μ` is off by a fraction
+//! of the ellipse's size: the network's centre errors scale with the target's image size
+//! (docs/ACCURACY.md). So the model is a scaled spread plus a floor, on the network grid:
+//!
+//! `C = k² Σ + f² I`,
+//!
+//! with its own `k` for ellipses cut by the image border (the target partly out of frame: its
+//! centre is extrapolated, and off by about twice as much on the validation split),
+//! fitted by maximum likelihood of the true means under `N(μ, C)` over every frame of the split,
+//! gross misses included: the errors are heavy-tailed (more of them than a Gaussian's inside
+//! the 1-σ ellipse, and more beyond 3 σ), and no one Gaussian fits both the core and the tail.
+//! Fitting all of them gives the errors' true second moments (mean NEES ≈ 2), which is what a
+//! Kalman filter needs to be the best linear estimator; trimming the misses would make `C`
+//! over-confident exactly where the filter is hurt. [`CentreCoverage`] says how the split's
+//! errors fall against it.
 
 // `!(x > t)` is deliberate: it is also true for NaN, which must be rejected.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-use nalgebra::{Matrix2, Matrix3, Vector3};
+use nalgebra::{Matrix2, Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
 use crate::geometry::{Gaussian2, GeometryError};
@@ -37,6 +58,10 @@ const HUBER_K: f64 = 1.345;
 /// Iterations of the reweighted least squares (the weights settle in under ten).
 const IRLS_ITERATIONS: usize = 30;
 
+/// The model metadata key carrying the centre's uncertainty (its [`CentreUncertainty::to_json`]).
+pub const CENTRE_METADATA_KEY: &str = "gaussloc.centre_uncertainty";
+/// The form name of [`CentreUncertainty`]'s JSON: `C = k² Σ + f² I`.
+pub const CENTRE_FORM: &str = "scaled_spread";
 /// Why a calibration could not be fitted, read or applied.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CalibrationError {
@@ -46,6 +71,8 @@ pub enum CalibrationError {
     Singular,
     #[error("ellipse calibration {0}")]
     Invalid(String),
+    #[error("centre uncertainty {0}")]
+    InvalidCentre(String),
     #[error(transparent)]
     Geometry(#[from] GeometryError),
 }
@@ -186,6 +213,236 @@ impl EllipseCalibration {
     }
 }
 
+/// The covariance of the centre's error (module docs, "The centre's uncertainty"):
+/// `C = k² Σ + f² I` in the network grid's pixels, with `k = scale` or, for an ellipse cut by
+/// the image border ([`crate::msgs::GaussianEllipse::truncated`]), `k = scale_truncated`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CentreUncertainty {
+    /// `k` of an ellipse inside the image: the centre's error in units of its own spread.
+    pub scale: f64,
+    /// `k` of a truncated ellipse: part of the target is out of frame, and its centre is
+    /// extrapolated (about twice as far off on the validation split).
+    pub scale_truncated: f64,
+    /// `f`: an error every frame has whatever the target's size (px of the network grid).
+    pub floor_px: f64,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StoredCentre {
+    form: String,
+    scale: f64,
+    scale_truncated: f64,
+    floor_px: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    fitted_on: Option<String>,
+}
+
+/// One frame for [`CentreUncertainty::fit`] and [`CentreUncertainty::coverage`]: the predicted
+/// and the true Gaussian (network grid) and whether the predicted ellipse is truncated.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CentreSample {
+    pub pred: Gaussian2,
+    pub truth: Gaussian2,
+    pub truncated: bool,
+}
+
+/// Fewer truncated frames than this, and [`CentreUncertainty::fit`] fits one `k` for all.
+pub const MIN_TRUNCATED_SAMPLES: usize = 10;
+
+/// How a set of frames' centre errors fall against a [`CentreUncertainty`]: the fractions of
+/// true means inside its 1-, 2- and 3-σ ellipses ([`COVERAGE_OF_A_GAUSSIAN`] for a true 2-D
+/// Gaussian) and their mean squared Mahalanobis distance (the NEES: 2 for an honest covariance).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CentreCoverage {
+    pub frames: usize,
+    pub within: [f64; 3],
+    pub mean_nees: f64,
+}
+
+/// A 2-D Gaussian's mass inside its 1-, 2- and 3-σ ellipses: `1 − e^{−k²/2}`.
+pub const COVERAGE_OF_A_GAUSSIAN: [f64; 3] = [0.3935, 0.8647, 0.9889];
+
+impl CentreCoverage {
+    /// How centre errors `e` fall against their covariances `C`, given as `(e, C)` in any one
+    /// set of pixels (a singular `C` counts as outside every ellipse, with an infinite NEES).
+    /// Empty: NaN fractions.
+    pub fn of(errors: impl IntoIterator<Item = (Vector2<f64>, Matrix2<f64>)>) -> Self {
+        let d2: Vec<f64> = errors
+            .into_iter()
+            .map(|(e, c)| {
+                c.try_inverse()
+                    .map_or(f64::INFINITY, |inv| (e.transpose() * inv * e)[(0, 0)])
+            })
+            .collect();
+        let n = d2.len() as f64;
+        Self {
+            frames: d2.len(),
+            within: [1.0, 4.0, 9.0].map(|k2| d2.iter().filter(|&&d| d <= k2).count() as f64 / n),
+            mean_nees: d2.iter().sum::<f64>() / n,
+        }
+    }
+}
+
+impl CentreUncertainty {
+    /// Checks the parameters: finite, non-negative, and a covariance that is regular for every
+    /// ellipse (`floor_px > 0`, or both scales > 0).
+    pub fn new(scale: f64, scale_truncated: f64, floor_px: f64) -> Result<Self, CalibrationError> {
+        let all = [scale, scale_truncated, floor_px];
+        if !all.iter().all(|v| v.is_finite() && *v >= 0.0) {
+            return Err(CalibrationError::InvalidCentre(format!(
+                "needs finite scale, scale_truncated, floor_px ≥ 0 (scale = \
+                 {scale}, scale_truncated = {scale_truncated}, floor_px = {floor_px})"
+            )));
+        }
+        if floor_px == 0.0 && (scale == 0.0 || scale_truncated == 0.0) {
+            return Err(CalibrationError::InvalidCentre(
+                "with floor_px 0 and a scale 0 is no covariance".into(),
+            ));
+        }
+        Ok(Self {
+            scale,
+            scale_truncated,
+            floor_px,
+        })
+    }
+
+    /// `C = k² Σ + f² I` for an ellipse of spread `spread` (both on the network grid),
+    /// truncated or not.
+    ///
+    /// ```
+    /// use gaussloc::calibration::CentreUncertainty;
+    /// use nalgebra::Matrix2;
+    /// let c = CentreUncertainty::new(0.1, 0.2, 0.5).unwrap();
+    /// let spread = Matrix2::new(400.0, 0.0, 0.0, 100.0);
+    /// // σx = √(0.01·400 + 0.25), σy = √(0.01·100 + 0.25)
+    /// assert!((c.covariance(&spread, false) - Matrix2::new(4.25, 0.0, 0.0, 1.25)).abs().max() < 1e-12);
+    /// assert!((c.covariance(&spread, true) - Matrix2::new(16.25, 0.0, 0.0, 4.25)).abs().max() < 1e-12);
+    /// ```
+    pub fn covariance(&self, spread: &Matrix2<f64>, truncated: bool) -> Matrix2<f64> {
+        let k = if truncated {
+            self.scale_truncated
+        } else {
+            self.scale
+        };
+        spread * (k * k) + Matrix2::identity() * (self.floor_px * self.floor_px)
+    }
+
+    /// Fits `k`, `k_truncated` and `f` on samples on the network grid (module docs): the
+    /// likelihood's maximum, searched on grids of `ln f` and, for each, of `ln k` of either
+    /// kind of frame (the likelihood separates into the two given `f`). With fewer than
+    /// [`MIN_TRUNCATED_SAMPLES`] truncated frames one `k` is fitted to all and used for both.
+    pub fn fit(samples: &[CentreSample]) -> Result<Self, CalibrationError> {
+        if samples.len() < MIN_FIT_PAIRS {
+            return Err(CalibrationError::TooFewPairs(samples.len()));
+        }
+        let row = |s: &CentreSample| (s.pred.covariance, s.truth.mean - s.pred.mean);
+        let truncated: Vec<_> = samples.iter().filter(|s| s.truncated).map(row).collect();
+        let inside: Vec<_> = samples.iter().filter(|s| !s.truncated).map(row).collect();
+        if truncated.len() < MIN_TRUNCATED_SAMPLES || inside.len() < MIN_TRUNCATED_SAMPLES {
+            let all: Vec<_> = samples.iter().map(row).collect();
+            let (k, f) = maximum_likelihood(&[&all])?;
+            return Self::new(k[0], k[0], f);
+        }
+        let (k, f) = maximum_likelihood(&[&inside, &truncated])?;
+        Self::new(k[0], k[1], f)
+    }
+
+    /// How the samples' centre errors fall against this ([`CentreCoverage`]).
+    pub fn coverage(&self, samples: &[CentreSample]) -> CentreCoverage {
+        CentreCoverage::of(samples.iter().map(|s| {
+            (
+                s.truth.mean - s.pred.mean,
+                self.covariance(&s.pred.covariance, s.truncated),
+            )
+        }))
+    }
+
+    /// The metadata value: a JSON object with the form name, the three parameters and,
+    /// optionally, what it was fitted on.
+    pub fn to_json(&self, fitted_on: Option<&str>) -> String {
+        let stored = StoredCentre {
+            form: CENTRE_FORM.into(),
+            scale: self.scale,
+            scale_truncated: self.scale_truncated,
+            floor_px: self.floor_px,
+            fitted_on: fitted_on.map(str::to_string),
+        };
+        serde_json::to_string_pretty(&stored).expect("plain struct serialises")
+    }
+
+    /// Reads a [`to_json`](Self::to_json) value; another form, a missing or unknown field, or
+    /// values [`new`](Self::new) refuses are errors.
+    pub fn from_json(text: &str) -> Result<Self, CalibrationError> {
+        let s: StoredCentre = serde_json::from_str(text).map_err(|e| {
+            CalibrationError::InvalidCentre(format!("is not valid JSON of it: {e}"))
+        })?;
+        if s.form != CENTRE_FORM {
+            return Err(CalibrationError::InvalidCentre(format!(
+                "has form {:?}; this version reads {CENTRE_FORM:?}",
+                s.form
+            )));
+        }
+        Self::new(s.scale, s.scale_truncated, s.floor_px)
+    }
+}
+
+/// The minimum of `f` over `[lo, hi]`: a 0.25 grid, then 0.05, 0.01 and 0.001 grids of ±10
+/// steps about the best point (for smooth costs with one basin, as the likelihoods here are in
+/// log parameters). A search, not a gradient method: the costs are cheap, and a search has no
+/// starting point to get wrong.
+fn grid_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
+    let search = |a: f64, b: f64, step: f64| {
+        let n = ((b - a) / step).round() as i64;
+        (0..=n)
+            .map(|i| a + i as f64 * step)
+            .map(|x| (x, f(x)))
+            .fold(
+                (a, f64::INFINITY),
+                |best, p| if p.1 < best.1 { p } else { best },
+            )
+    };
+    let mut best = search(lo, hi, 0.25);
+    for step in [0.05, 0.01, 0.001] {
+        best = search(best.0 - 10.0 * step, best.0 + 10.0 * step, step);
+    }
+    best
+}
+
+/// The maximum of the Gaussian likelihood of the groups' centre errors `(Σ, e)` under
+/// `C = k_g² Σ + f² I`, one `k_g` per group and one `f`: minimises
+/// `Σ ln det C + eᵀ C⁻¹ e` over `ln f ∈ [−9, 5]` and, for each `f`, over each group's
+/// `ln k_g ∈ [−9, 3]` (given `f` the groups' terms are independent).
+fn maximum_likelihood(
+    groups: &[&[(Matrix2<f64>, Vector2<f64>)]],
+) -> Result<(Vec<f64>, f64), CalibrationError> {
+    let cost = |rows: &[(Matrix2<f64>, Vector2<f64>)], u: f64, v: f64| -> f64 {
+        let (k2, f2) = ((2.0 * u).exp(), (2.0 * v).exp());
+        rows.iter()
+            .map(|(s, e)| {
+                let c = s * k2 + Matrix2::identity() * f2;
+                let det = c[(0, 0)] * c[(1, 1)] - c[(0, 1)] * c[(1, 0)];
+                // eᵀ C⁻¹ e with the adjugate: C⁻¹ = adj(C) / det.
+                let q = (e.x * e.x * c[(1, 1)] - 2.0 * e.x * e.y * c[(0, 1)]
+                    + e.y * e.y * c[(0, 0)])
+                    / det;
+                det.ln() + q
+            })
+            .sum()
+    };
+    let best_k = |v: f64| -> Vec<(f64, f64)> {
+        groups
+            .iter()
+            .map(|rows| grid_minimum(|u| cost(rows, u, v), -9.0, 3.0))
+            .collect()
+    };
+    let (v, total) = grid_minimum(|v| best_k(v).iter().map(|(_, c)| c).sum(), -9.0, 5.0);
+    if !total.is_finite() {
+        return Err(CalibrationError::Singular);
+    }
+    Ok((best_k(v).iter().map(|(u, _)| u.exp()).collect(), v.exp()))
+}
+
 /// Huber IRLS for `y ≈ xᵀβ` with the first `n` (≤ 3) of the regressors `x(row)`; the scale is
 /// re-estimated each pass from the residuals' median absolute deviation. Written here because
 /// it is 30 lines on nalgebra, where a statistics crate would be a large dependency for it.
@@ -319,6 +576,137 @@ mod tests {
             EllipseCalibration::fit(&vec![(p, p); 30]),
             Err(CalibrationError::Singular)
         );
+    }
+
+    /// `n` centre errors drawn from `N(0, C)` of `truth` for ellipses of many sizes and
+    /// shapes, one in `every` of them truncated.
+    fn centre_samples(
+        truth: CentreUncertainty,
+        n: usize,
+        every: usize,
+        seed: u64,
+    ) -> Vec<CentreSample> {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        (0..n)
+            .map(|i| {
+                let t = i as f64;
+                let pred = g(2.0 + (t * 0.37) % 60.0, 1.0 + (t * 0.71) % 15.0, t * 0.13);
+                let truncated = i % every == 0;
+                let c = truth
+                    .covariance(&pred.covariance, truncated)
+                    .cholesky()
+                    .unwrap()
+                    .l();
+                // Box–Muller: two independent standard normals.
+                let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-300), rng.random());
+                let (r, a) = ((-2.0 * u1.ln()).sqrt(), std::f64::consts::TAU * u2);
+                let mut truth = pred;
+                truth.mean += c * Vector2::new(r * a.cos(), r * a.sin());
+                CentreSample {
+                    pred,
+                    truth,
+                    truncated,
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn centre_uncertainty_fit_recovers_its_parameters() {
+        let truth = CentreUncertainty::new(0.15, 0.35, 0.8).unwrap();
+        let samples = centre_samples(truth, 1500, 4, 1);
+        let fit = CentreUncertainty::fit(&samples).unwrap();
+        for (got, want, tol) in [
+            (fit.scale, 0.15, 0.06),
+            (fit.scale_truncated, 0.35, 0.08),
+            (fit.floor_px, 0.8, 0.12),
+        ] {
+            assert!((got / want - 1.0).abs() < tol, "{fit:?}");
+        }
+        // At the likelihood's maximum over a family closed under scaling, the mean NEES is 2.
+        assert!((fit.coverage(&samples).mean_nees - 2.0).abs() < 0.01);
+        // Errors drawn from it fall as a Gaussian's do, on a sample it was not fitted on.
+        let c = fit.coverage(&centre_samples(truth, 1500, 4, 2));
+        assert_eq!(c.frames, 1500);
+        for (got, want) in c.within.iter().zip(COVERAGE_OF_A_GAUSSIAN) {
+            assert!((got - want).abs() < 0.04, "{c:?}");
+        }
+        assert!((c.mean_nees - 2.0).abs() < 0.2, "{c:?}");
+        // A floor-only truth: the scale goes to (nearly) nothing.
+        let floor_only = CentreUncertainty::new(0.0, 0.0, 1.5).unwrap();
+        let fit = CentreUncertainty::fit(&centre_samples(floor_only, 800, 4, 3)).unwrap();
+        assert!(
+            fit.scale < 0.02 && (fit.floor_px / 1.5 - 1.0).abs() < 0.1,
+            "{fit:?}"
+        );
+        // Too few truncated frames to fit their own k: one k for all.
+        let few = centre_samples(CentreUncertainty::new(0.2, 0.2, 0.5).unwrap(), 200, 50, 4);
+        let fit = CentreUncertainty::fit(&few).unwrap();
+        assert_eq!(fit.scale, fit.scale_truncated);
+        assert!((fit.scale / 0.2 - 1.0).abs() < 0.15, "{fit:?}");
+        assert_eq!(
+            CentreUncertainty::fit(&samples[..5]),
+            Err(CalibrationError::TooFewPairs(5))
+        );
+    }
+
+    #[test]
+    fn centre_uncertainty_is_scaled_spread_plus_floor_and_refuses_bad_values() {
+        let e = g(12.0, 5.0, 0.7);
+        let u = CentreUncertainty::new(0.5, 1.0, 2.0).unwrap();
+        let want = e.covariance * 0.25 + Matrix2::identity() * 4.0;
+        assert!((u.covariance(&e.covariance, false) - want).abs().max() < 1e-12);
+        let want = e.covariance + Matrix2::identity() * 4.0;
+        assert!((u.covariance(&e.covariance, true) - want).abs().max() < 1e-12);
+        // An exact centre is at distance 0; one 1 σ off along x (a diagonal C) at 1.
+        let diag = g(4.0, 2.0, 0.0);
+        let c = CentreUncertainty::new(0.5, 0.5, 0.0).unwrap();
+        let mut off = diag;
+        off.mean.x += 2.0;
+        let sample = |truth| CentreSample {
+            pred: diag,
+            truth,
+            truncated: false,
+        };
+        assert_eq!(c.coverage(&[sample(diag)]).mean_nees, 0.0);
+        let one = c.coverage(&[sample(off)]);
+        assert!((one.mean_nees - 1.0).abs() < 1e-12);
+        assert_eq!(one.within, [1.0, 1.0, 1.0]);
+        // Singular covariances count as outside.
+        let singular = CentreCoverage::of([(Vector2::new(1.0, 0.0), Matrix2::zeros())]);
+        assert_eq!(
+            (singular.within, singular.mean_nees),
+            ([0.0; 3], f64::INFINITY)
+        );
+        for (k, kt, f) in [
+            (f64::NAN, 1.0, 1.0),
+            (1.0, 1.0, f64::INFINITY),
+            (-0.1, 1.0, 1.0),
+            (0.1, -0.1, 1.0),
+            (0.1, 0.1, -1.0),
+            (0.0, 1.0, 0.0),
+            (1.0, 0.0, 0.0),
+        ] {
+            assert!(
+                matches!(
+                    CentreUncertainty::new(k, kt, f),
+                    Err(CalibrationError::InvalidCentre(_))
+                ),
+                "{k} {kt} {f}"
+            );
+        }
+        let text = u.to_json(Some("validation"));
+        assert_eq!(CentreUncertainty::from_json(&text).unwrap(), u);
+        assert!(
+            CentreUncertainty::from_json(&text.replace(CENTRE_FORM, "student_t"))
+                .unwrap_err()
+                .to_string()
+                .contains("student_t")
+        );
+        assert!(CentreUncertainty::from_json(&text.replace("0.5", "-0.5")).is_err());
+        let no_truncated = r#"{"form": "scaled_spread", "scale": 1, "floor_px": 1}"#;
+        assert!(CentreUncertainty::from_json(no_truncated).is_err());
     }
 
     #[test]

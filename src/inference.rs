@@ -43,7 +43,7 @@ use ort::session::Session;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::value::{TensorElementType, TensorRef, ValueType};
 
-use crate::calibration::{self, EllipseCalibration};
+use crate::calibration::{self, CentreUncertainty, EllipseCalibration};
 use crate::transform::ResizeMode;
 
 /// The default location of the bundled model, relative to the repository (or working directory).
@@ -227,6 +227,10 @@ pub struct ModelSpec {
     /// The shape-bias correction fitted for this model (optional key
     /// `gaussloc.ellipse_calibration`, [`crate::calibration`]); `None`: the model has none.
     pub ellipse_calibration: Option<EllipseCalibration>,
+    /// The covariance of the centre's error fitted for this model (optional key
+    /// `gaussloc.centre_uncertainty`, [`crate::calibration::CentreUncertainty`]); `None`: the
+    /// model has none.
+    pub centre_uncertainty: Option<CentreUncertainty>,
     /// All `metadata_props` (including the informational keys).
     pub metadata: BTreeMap<String, String>,
 }
@@ -256,8 +260,9 @@ impl ModelSpec {
     /// ("gray" | "rgb", consistent with the channels), `gaussloc.layout` (= "NCHW"),
     /// `gaussloc.pixel_scale` (> 0), `gaussloc.mean`, `gaussloc.std` (comma-separated, one per
     /// channel, std > 0), `gaussloc.resize` ("letterbox" | "stretch"), `gaussloc.output`
-    /// ("logits" | "probabilities"). Optional: `gaussloc.ellipse_calibration`
-    /// ([`crate::calibration`]; present but unreadable is an error, as for the others). Other
+    /// ("logits" | "probabilities"). Optional: `gaussloc.ellipse_calibration` and
+    /// `gaussloc.centre_uncertainty` ([`crate::calibration`]; present but unreadable is an
+    /// error, as for the others). Other
     /// keys are kept in [`ModelSpec::metadata`].
     ///
     /// ```
@@ -414,6 +419,13 @@ impl ModelSpec {
                     .map_err(|e| invalid(calibration::METADATA_KEY, v, &e.to_string()))?,
             ),
         };
+        let centre_uncertainty = match meta.get(calibration::CENTRE_METADATA_KEY) {
+            None => None,
+            Some(v) => Some(
+                CentreUncertainty::from_json(v)
+                    .map_err(|e| invalid(calibration::CENTRE_METADATA_KEY, v, &e.to_string()))?,
+            ),
+        };
         Ok(Self {
             input_name,
             output_name,
@@ -426,6 +438,7 @@ impl ModelSpec {
             resize,
             output,
             ellipse_calibration,
+            centre_uncertainty,
             metadata: meta.clone(),
         })
     }

@@ -1468,8 +1468,7 @@ impl Configured {
             Ok(()) => stats.published += 1,
             Err(e) => tracing::warn!("cannot publish the ellipse: {e:?}"),
         }
-        let detections =
-            Detection2DArray::from_ellipse(&frame.ellipse, &self.params.detection_class_id);
+        let detections = frame.detections(&self.params.detection_class_id);
         if let Err(e) = self.outputs.detections.publish(detections) {
             tracing::warn!("cannot publish the detections: {e:?}");
         }

@@ -21,13 +21,14 @@
 use std::time::{Duration, Instant};
 
 use multiversion::multiversion;
+use nalgebra::Matrix2;
 
 use crate::calibration::CalibrationError;
 use crate::edsnt::{Edsnt, EdsntError};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
 use crate::labels;
-use crate::msgs::{CompressedImage, GaussianEllipse, Header, Image};
+use crate::msgs::{CompressedImage, Detection2DArray, GaussianEllipse, Header, Image};
 use crate::preprocess::{Decoder, ImageView, PreprocessError, Preprocessor};
 use crate::transform::{NetTransform, ResizeMode, normalized_gaussian_to_pixels};
 
@@ -142,10 +143,26 @@ pub struct FrameResult {
     pub gaussian: Gaussian2,
     /// The Gaussian in network pixels (after the model's ellipse calibration, where applied).
     pub gaussian_net: Gaussian2,
+    /// The covariance of the error of `gaussian.mean`, source px²: the model's
+    /// [`crate::calibration::CentreUncertainty`] of `gaussian_net` (and of whether the ellipse
+    /// is `truncated`), mapped to the source image;
+    /// for a model without one, `gaussian.covariance` itself (the spread: a loose bound, as the
+    /// centre errors are a fraction of it).
+    pub centre_covariance: Matrix2<f64>,
     /// The source → network map used.
     pub transform: NetTransform,
     /// Stage timings (not part of the deterministic output).
     pub timings: StageTimings,
+}
+
+impl FrameResult {
+    /// The ellipse as a `vision_msgs/Detection2DArray` of class `class_id`
+    /// ([`Detection2DArray::from_ellipse`]), with the centre's covariance as its pose's.
+    pub fn detections(&self, class_id: &str) -> Detection2DArray {
+        let c = self.centre_covariance;
+        let c = [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]];
+        Detection2DArray::from_ellipse(&self.ellipse, c, class_id)
+    }
 }
 
 /// The pipeline (see the module documentation).
@@ -404,11 +421,22 @@ impl Stages {
             view.width(),
             view.height(),
         );
+        // C maps to the source like Σ (the same linear map), so through a Gaussian with it.
+        let centre_covariance = match model.spec().centre_uncertainty {
+            Some(u) => {
+                let c = u.covariance(&gaussian_net.covariance, ellipse.truncated);
+                transform
+                    .gaussian_to_source(&Gaussian2::new(gaussian_net.mean, c)?)?
+                    .covariance
+            }
+            None => gaussian.covariance,
+        };
         timings.postprocess = t.elapsed();
         Ok(FrameResult {
             ellipse,
             gaussian,
             gaussian_net,
+            centre_covariance,
             transform,
             timings,
         })

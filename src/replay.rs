@@ -16,6 +16,9 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
+use nalgebra::{Matrix2, Vector2};
+
+use crate::calibration::CentreCoverage;
 use crate::debug_image::image_marker;
 use crate::estimator::{
     EllipsoidEstimator, EstimatorConfig, EstimatorError, FrameMismatch, ImageSizeMismatch,
@@ -170,6 +173,10 @@ pub struct ReplayReport {
     /// Metrics over the predictions matched to ground truth by stamp (`None` without ground
     /// truth); with the number of pairs that could not be evaluated.
     pub metrics: Option<(MetricsSummary, usize)>,
+    /// How the true centres fall against the published centre covariances (the detections'
+    /// pose covariance, [`crate::pipeline::FrameResult::centre_covariance`]), over the same
+    /// matched predictions (`None` without ground truth).
+    pub centre_coverage: Option<CentreCoverage>,
     /// Total pipeline time.
     pub pipeline_time: Duration,
     /// Ellipsoid estimates written.
@@ -327,7 +334,7 @@ pub fn replay(
         .map(|t| writer.add_topic::<Detection2DArray>(t, &config.ellipse_qos))
         .transpose()?;
     let mut report = ReplayReport::default();
-    let mut predictions: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    let mut predictions: BTreeMap<Time, (GaussianEllipse, Matrix2<f64>)> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     let mut estimator = config
         .ellipsoid
@@ -470,13 +477,12 @@ pub fn replay(
                     writer.write(t, msg.log_time, msg.publish_time, &marker)?;
                 }
                 if let Some(t) = &detections_topic {
-                    let d =
-                        Detection2DArray::from_ellipse(&frame.ellipse, &config.detection_class_id);
+                    let d = frame.detections(&config.detection_class_id);
                     writer.write(t, msg.log_time, msg.publish_time, &d)?;
                 }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
-                predictions.insert(stamp, frame.ellipse.clone());
+                predictions.insert(stamp, (frame.ellipse.clone(), frame.centre_covariance));
                 if let Some(est) = estimator.as_mut() {
                     if let Some((tf, _, _)) = tf_input.as_mut() {
                         tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
@@ -516,17 +522,21 @@ pub fn replay(
     writer.finish()?;
     if !truths.is_empty() {
         let mut pairs: Vec<PairMetrics> = Vec::new();
+        let mut centre_errors = Vec::new();
         let mut unevaluated = 0;
-        for (stamp, pred) in &predictions {
+        for (stamp, (pred, centre_covariance)) in &predictions {
             let Some(truth) = truths.get(stamp) else {
                 continue;
             };
+            let error = Vector2::from(truth.mean) - Vector2::from(pred.mean);
+            centre_errors.push((error, *centre_covariance));
             match evaluate(pred, truth) {
                 Some(m) => pairs.push(m),
                 None => unevaluated += 1,
             }
         }
         report.metrics = Some((MetricsSummary::of(&pairs), unevaluated));
+        report.centre_coverage = Some(CentreCoverage::of(centre_errors));
     }
     Ok(report)
 }

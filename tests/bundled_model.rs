@@ -39,6 +39,11 @@ fn bundled_model_metadata() {
         .ellipse_calibration
         .expect("the bundled model carries its ellipse calibration");
     assert!(c.b > 1.0, "{c:?}");
+    // And the centre's uncertainty (the same step): a fraction of the spread, plus a floor.
+    let u = s
+        .centre_uncertainty
+        .expect("the bundled model carries its centre uncertainty");
+    assert!(u.scale > 0.05 && u.scale < 0.5 && u.floor_px < 3.0, "{u:?}");
     assert!(
         std::fs::metadata(bundled()).unwrap().len() <= 32 << 20,
         "bundled model over 32 MB"

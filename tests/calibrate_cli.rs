@@ -1,10 +1,11 @@
-//! `gaussloc calibrate` fits an ellipse calibration on a labelled split; `gaussloc predict`
-//! applies a model's calibration unless `--no-ellipse-calibration`.
+//! `gaussloc calibrate` fits an ellipse calibration and the centre's uncertainty on a labelled
+//! split (and scores a held-out one); `gaussloc predict` applies a model's calibration unless
+//! `--no-ellipse-calibration`.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use gaussloc::calibration::EllipseCalibration;
+use gaussloc::calibration::{CentreUncertainty, EllipseCalibration};
 
 fn gaussloc(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_gaussloc"))
@@ -36,7 +37,7 @@ fn model(name: &str) -> PathBuf {
 }
 
 /// A simulated data set of `count` images at `scale` of SPEED+'s resolution, with labels for
-/// its train split.
+/// its train and validation splits.
 fn dataset(dir: &Path, count: &str, scale: &str) -> PathBuf {
     let data = dir.join("ds");
     let d = data.to_str().unwrap();
@@ -44,17 +45,19 @@ fn dataset(dir: &Path, count: &str, scale: &str) -> PathBuf {
         "simulate", "dataset", "--out", d, "--count", count, "--scale", scale, "--seed", "4",
     ]));
     std::fs::create_dir_all(data.join("labels")).unwrap();
-    ok(gaussloc(&[
-        "labels",
-        "--camera",
-        data.join("camera.json").to_str().unwrap(),
-        "--poses",
-        data.join("train.json").to_str().unwrap(),
-        "--dims",
-        "0.80,0.75,0.32",
-        "--out",
-        data.join("labels/train.json").to_str().unwrap(),
-    ]));
+    for split in ["train", "validation"] {
+        ok(gaussloc(&[
+            "labels",
+            "--camera",
+            data.join("camera.json").to_str().unwrap(),
+            "--poses",
+            data.join(format!("{split}.json")).to_str().unwrap(),
+            "--dims",
+            "0.80,0.75,0.32",
+            "--out",
+            data.join(format!("labels/{split}.json")).to_str().unwrap(),
+        ]));
+    }
     data
 }
 
@@ -69,8 +72,8 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     let data = dataset(dir.path(), "40", "0.25");
     let bundled =
         Path::new(env!("CARGO_MANIFEST_DIR")).join(gaussloc::inference::DEFAULT_MODEL_PATH);
-    let calibrate = |model: &Path, data: &Path, cal: &Path| {
-        gaussloc(&[
+    let calibrate_with = |model: &Path, data: &Path, cal: &Path, extra: &[&str]| {
+        let mut args = vec![
             "calibrate",
             "--data",
             data.to_str().unwrap(),
@@ -80,8 +83,11 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
             model.to_str().unwrap(),
             "--out",
             cal.to_str().unwrap(),
-        ])
+        ];
+        args.extend_from_slice(extra);
+        gaussloc(&args)
     };
+    let calibrate = |model: &Path, data: &Path, cal: &Path| calibrate_with(model, data, cal, &[]);
     let cal = dir.path().join("cal.json");
     let out = ok(calibrate(&bundled, &data, &cal));
     // The bundled file carries a calibration already: it is fitted on the uncalibrated output.
@@ -103,6 +109,38 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     assert_ne!(fitted, EllipseCalibration::IDENTITY);
     // It makes the ellipses more elongated, as on the validation split (docs/ACCURACY.md).
     assert!(fitted.b > 1.0, "{fitted:?}");
+
+    // With the centre's uncertainty written, and a held-out split scored with both.
+    let centre = dir.path().join("centre.json");
+    let out = ok(calibrate_with(
+        &bundled,
+        &data,
+        &cal,
+        &[
+            "--centre-out",
+            centre.to_str().unwrap(),
+            "--holdout",
+            "validation",
+        ],
+    ));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    for row in [
+        "| validation: calibrated (held out) | 4 |",
+        "| train: the spread Σ (k = 1, f = 0) | 32 |",
+        "| train: C (in-sample) | 32 |",
+        "| validation: C (held out) | 4 |",
+    ] {
+        assert!(stdout.contains(row), "{row} in {stdout}");
+    }
+    let u = CentreUncertainty::from_json(&std::fs::read_to_string(&centre).unwrap()).unwrap();
+    // The centre errors are a fraction of the ellipse's spread (docs/ACCURACY.md).
+    assert!(u.scale > 0.0 && u.scale < 1.0, "{u:?}");
+    assert!(stdout.contains(&format!("k {:.6}", u.scale)), "{stdout}");
+    assert_eq!(
+        EllipseCalibration::from_json(&std::fs::read_to_string(&cal).unwrap()).unwrap(),
+        fitted,
+        "the same calibration"
+    );
 
     // A map that would make larger ellipses smaller is refused, and nothing is written.
     let not_written = dir.path().join("refused.json");

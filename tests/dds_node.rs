@@ -479,7 +479,12 @@ fn node_publishes_the_replays_ellipses() {
         let d = detections.iter().find(|d| d.header == want.header).unwrap();
         assert_eq!(
             encode(d),
-            encode(&Detection2DArray::from_ellipse(want, "target"))
+            // gray_letterbox.onnx has no centre uncertainty: the pose's covariance is Σ.
+            encode(&Detection2DArray::from_ellipse(
+                want,
+                want.covariance,
+                "target"
+            ))
         );
     }
     // Processing, the pipeline's status is OK, with the counters, the camera's frame id and

@@ -38,13 +38,18 @@ fn loads_the_test_models() {
     );
     assert_eq!(s.mean.len(), 3);
     assert_eq!(
-        s.ellipse_calibration, None,
-        "a model without the key has none"
+        (s.ellipse_calibration, s.centre_uncertainty),
+        (None, None),
+        "a model without the keys has neither"
     );
     let m = load("gray_letterbox_calibrated.onnx", 1);
     assert_eq!(
         m.spec().ellipse_calibration,
         Some(gaussloc::calibration::EllipseCalibration::new(0.1, 1.0, 0.0, 1.5).unwrap())
+    );
+    assert_eq!(
+        m.spec().centre_uncertainty,
+        Some(gaussloc::calibration::CentreUncertainty::new(0.2, 0.4, 0.5).unwrap())
     );
 }
 
@@ -114,6 +119,18 @@ fn refuses_bad_metadata() {
         "{e:?}"
     );
     assert!(e.to_string().contains("b ≥ 0"), "{e}");
+    let e = err("bad_centre_uncertainty.onnx");
+    assert!(
+        matches!(
+            e,
+            InferenceError::InvalidMetadata {
+                key: "gaussloc.centre_uncertainty",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("scale = -0.2"), "{e}");
     // The messages name the key.
     assert!(
         err("bad_width.onnx")

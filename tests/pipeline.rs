@@ -331,3 +331,49 @@ fn the_models_ellipse_calibration_is_applied_on_the_grid() {
     let off = calibrated.process_image(&img).unwrap();
     assert_eq!(encode(&off.ellipse), encode(&p.ellipse));
 }
+
+/// The centre's covariance is the model's `C = k² Σ + f² I` of the grid's Gaussian, mapped to
+/// the source image as Σ is; without the key it is Σ itself. The detections carry it as their
+/// pose's covariance, the spread staying in their box.
+#[test]
+fn the_centre_covariance_is_the_models_centre_uncertainty_in_source_pixels() {
+    if !ort_available() {
+        return;
+    }
+    let pixels = common::ellipse_pixels(320, 200, (150.0, 90.0), (60.0, 25.0), 0.4);
+    let img = Image::mono8(header(6), 320, 200, pixels);
+    let plain = pipeline("gray_letterbox.onnx", 1)
+        .process_image(&img)
+        .unwrap();
+    assert_eq!(plain.centre_covariance, plain.gaussian.covariance);
+    let mut calibrated = pipeline("gray_letterbox_calibrated.onnx", 1);
+    let u = calibrated.spec().centre_uncertainty.unwrap();
+    let c = calibrated.process_image(&img).unwrap();
+    // The letterbox scales both axes alike, by s (source px per grid px): C_src = s² C_net.
+    let s = c.gaussian.covariance[(0, 0)] / c.gaussian_net.covariance[(0, 0)];
+    assert!(!c.ellipse.truncated);
+    let want = u.covariance(&c.gaussian_net.covariance, false) * s;
+    assert!(
+        (c.centre_covariance - want).abs().max() < 1e-9 * want.abs().max(),
+        "{} vs {want}",
+        c.centre_covariance
+    );
+    // k = 0.2: about 0.04 Σ, plus the floor.
+    let ratio = c.centre_covariance[(0, 0)] / c.gaussian.covariance[(0, 0)];
+    assert!(ratio > 0.04 && ratio < 0.06, "{ratio}");
+    let d = &c.detections("target").detections[0];
+    let cv = d.results[0].pose.covariance;
+    assert_eq!(
+        [cv[0], cv[1], cv[6], cv[7]],
+        [
+            c.centre_covariance[(0, 0)],
+            c.centre_covariance[(0, 1)],
+            c.centre_covariance[(1, 0)],
+            c.centre_covariance[(1, 1)]
+        ]
+    );
+    assert_eq!(
+        (d.bbox.size_x, d.bbox.size_y),
+        (2.0 * c.ellipse.semi_major, 2.0 * c.ellipse.semi_minor)
+    );
+}

@@ -77,6 +77,15 @@ fn replay_writes_one_ellipse_per_image() {
     let (metrics, unevaluated) = report.metrics.unwrap();
     assert_eq!((metrics.iou.count, unevaluated), (N as usize - 1, 0));
     assert!(metrics.iou.mean > 0.3, "{metrics:?}");
+    // The true centres against the published centre covariance: this model has no centre
+    // uncertainty, so it is Σ, a loose bound (well under the NEES of 2 of an honest one).
+    let centre = report.centre_coverage.unwrap();
+    assert_eq!(centre.frames, N as usize - 1);
+    assert!(
+        centre.mean_nees > 0.0 && centre.mean_nees < 1.0,
+        "{centre:?}"
+    );
+    assert_eq!(centre.within[2], 1.0, "{centre:?}");
 
     let msgs: Vec<_> = RecordingReader::open(&out)
         .unwrap()
@@ -116,7 +125,8 @@ fn replay_writes_one_ellipse_per_image() {
         );
         assert_eq!(
             detections.decode::<Detection2DArray>().unwrap(),
-            Detection2DArray::from_ellipse(&e, "target")
+            // This model has no centre uncertainty: the pose's covariance is Σ.
+            Detection2DArray::from_ellipse(&e, e.covariance, "target")
         );
         let c = (60.0 + 30.0 * i as f64, 50.0 + 10.0 * i as f64);
         assert!(

@@ -85,6 +85,10 @@ fn replay_command() {
         stdout.contains("| IoU (↑) |") && stdout.contains("| gaussloc | 2 |"),
         "{stdout}"
     );
+    assert!(
+        stdout.contains("centre errors against the published centre covariance (2 frames): "),
+        "{stdout}"
+    );
     assert!(stderr.contains("3 frames, 2 ellipses written"), "{stderr}");
     assert_eq!(ellipses_in(&out), 2);
 

@@ -4,7 +4,10 @@
 //! It runs the pipeline with the calibration off (E-DSNT's Gaussians as extracted, whatever the
 //! model carries already), maps each true Gaussian onto the network grid through the frame's
 //! own transform, fits, prints the split's metrics before and after, and writes the metadata
-//! value. `python -m gaussloc_train.calibration` puts it into the model file.
+//! value. Then, on the calibrated ellipses, it fits the centre's uncertainty
+//! ([`gaussloc::calibration::CentreUncertainty`]) and prints how the split's centre errors fall
+//! against it. With `--holdout`, a second split (the test split) is scored with both, never
+//! fitted on. `python -m gaussloc_train.calibration` puts the values into the model file.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -12,12 +15,16 @@ use std::path::PathBuf;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 
-use gaussloc::calibration::{EllipseCalibration, METADATA_KEY};
+use gaussloc::calibration::{
+    CENTRE_METADATA_KEY, COVERAGE_OF_A_GAUSSIAN, CentreCoverage, CentreSample, CentreUncertainty,
+    EllipseCalibration, METADATA_KEY,
+};
 use gaussloc::evaluation::{KeyedEllipse, score};
 use gaussloc::geometry::Gaussian2;
 use gaussloc::inference::{DEFAULT_MODEL_PATH, InferenceOptions, Model, resolve_model_path};
 use gaussloc::labels::LabelRecord;
 use gaussloc::metrics::MetricsSummary;
+use gaussloc::msgs::{GaussianEllipse, Header};
 use gaussloc::pipeline::{Pipeline, PipelineOptions};
 use gaussloc::transform::NetTransform;
 
@@ -43,6 +50,14 @@ pub struct CalibrateArgs {
     /// Where to write the calibration (the value of the model's `gaussloc.ellipse_calibration`).
     #[arg(long)]
     out: PathBuf,
+    /// Where to write the centre's uncertainty (the value of the model's
+    /// `gaussloc.centre_uncertainty`); it is fitted and printed either way.
+    #[arg(long)]
+    centre_out: Option<PathBuf>,
+    /// A split to score the fitted calibration and centre uncertainty on, held out (e.g. `test`;
+    /// its labels `<data>/labels/<split>.json`).
+    #[arg(long)]
+    holdout: Option<String>,
 }
 
 /// One frame: the extracted Gaussian and the truth on the network grid, the frame's transform
@@ -81,14 +96,16 @@ fn summary(
     Ok(score(&pred, truth, None).summary(|_| true))
 }
 
-pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
-    let truth_path = args.truth.clone().unwrap_or_else(|| {
-        args.data
-            .join("labels")
-            .join(format!("{}.json", args.split))
-    });
+/// The labelled frames of `split`: the pipeline's (uncalibrated) Gaussians with their truth,
+/// both on the network grid.
+fn labelled_frames(
+    data: &std::path::Path,
+    split: &str,
+    truth_path: &std::path::Path,
+    pipeline: &mut Pipeline,
+) -> Result<Vec<Frame>> {
     let truth_rows: Vec<LabelRecord> = serde_json::from_str(
-        &std::fs::read_to_string(&truth_path)
+        &std::fs::read_to_string(truth_path)
             .with_context(|| format!("reading {}", truth_path.display()))?,
     )
     .with_context(|| format!("parsing {}", truth_path.display()))?;
@@ -101,6 +118,57 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
             Err(e) => eprintln!("{}: {}: {e}", truth_path.display(), r.filename),
         }
     }
+    let mut frames = Vec::new();
+    let mut unlabelled = 0usize;
+    let mut unmappable = 0usize;
+    let (failed, total) = for_each_prediction(data, split, pipeline, |name, r| {
+        let Some(t) = truth.get(name) else {
+            unlabelled += 1;
+            return;
+        };
+        match r.transform.gaussian_to_net(t) {
+            Ok(t_net) => frames.push(Frame {
+                name: name.to_string(),
+                net: (r.gaussian_net, t_net),
+                transform: r.transform,
+                size: (r.ellipse.image_width, r.ellipse.image_height),
+            }),
+            Err(e) => {
+                eprintln!("{name}: the true Gaussian on the network grid: {e}");
+                unmappable += 1;
+            }
+        }
+    })?;
+    if unlabelled > 0 {
+        eprintln!(
+            "{unlabelled} images have no label in {}",
+            truth_path.display()
+        );
+    }
+    if failed + unmappable > 0 {
+        eprintln!("{failed} images could not be predicted, {unmappable} labels not mapped");
+    }
+    if frames.is_empty() {
+        bail!("no labelled predictions among the {total} images of the {split} split");
+    }
+    Ok(frames)
+}
+
+/// A row of the centre-coverage table.
+fn coverage_row(name: &str, c: &CentreCoverage) -> String {
+    let [a, b, d] = c.within.map(|w| format!("{:.1} %", 100.0 * w));
+    format!(
+        "| {name} | {} | {a} | {b} | {d} | {:.2} |",
+        c.frames, c.mean_nees
+    )
+}
+
+pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
+    let truth_path_of = |split: &str| args.data.join("labels").join(format!("{split}.json"));
+    let truth_path = args
+        .truth
+        .clone()
+        .unwrap_or_else(|| truth_path_of(&args.split));
 
     let options = InferenceOptions {
         threads: args.threads,
@@ -121,40 +189,7 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
             ..PipelineOptions::default()
         },
     );
-    let mut frames = Vec::new();
-    let mut unlabelled = 0usize;
-    let mut unmappable = 0usize;
-    let (failed, total) =
-        for_each_prediction(&args.data, &args.split, &mut pipeline, |name, r| {
-            let Some(t) = truth.get(name) else {
-                unlabelled += 1;
-                return;
-            };
-            match r.transform.gaussian_to_net(t) {
-                Ok(t_net) => frames.push(Frame {
-                    name: name.to_string(),
-                    net: (r.gaussian_net, t_net),
-                    transform: r.transform,
-                    size: (r.ellipse.image_width, r.ellipse.image_height),
-                }),
-                Err(e) => {
-                    eprintln!("{name}: the true Gaussian on the network grid: {e}");
-                    unmappable += 1;
-                }
-            }
-        })?;
-    if unlabelled > 0 {
-        eprintln!(
-            "{unlabelled} images have no label in {}",
-            truth_path.display()
-        );
-    }
-    if failed + unmappable > 0 {
-        eprintln!("{failed} images could not be predicted, {unmappable} labels not mapped");
-    }
-    if frames.is_empty() {
-        bail!("no labelled predictions among the {total} images of the split");
-    }
+    let frames = labelled_frames(&args.data, &args.split, &truth_path, &mut pipeline)?;
     let pairs: Vec<(Gaussian2, Gaussian2)> = frames.iter().map(|f| f.net).collect();
     let fitted = EllipseCalibration::fit(&pairs)
         .with_context(|| format!("fitting on {} frames", pairs.len()))?;
@@ -166,6 +201,39 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     );
     std::fs::write(&args.out, fitted.to_json(Some(&fitted_on)) + "\n")
         .with_context(|| format!("writing {}", args.out.display()))?;
+    // The centre's uncertainty is of the ellipses as published: the calibrated ones, truncated
+    // by the source image's border as the message says.
+    let calibrated = |frames: &[Frame]| -> Result<Vec<CentreSample>> {
+        frames
+            .iter()
+            .map(|f| {
+                let pred = fitted.apply(&f.net.0)?;
+                let source = f.transform.gaussian_to_source(&pred)?;
+                let c = source.covariance;
+                let truncated = GaussianEllipse::from_gaussian(
+                    Header::default(),
+                    [source.mean.x, source.mean.y],
+                    [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]],
+                    1.0,
+                    f.size.0,
+                    f.size.1,
+                )
+                .truncated;
+                Ok(CentreSample {
+                    pred,
+                    truth: f.net.1,
+                    truncated,
+                })
+            })
+            .collect()
+    };
+    let centre_pairs = calibrated(&frames)?;
+    let centre = CentreUncertainty::fit(&centre_pairs)
+        .with_context(|| format!("fitting the centre's uncertainty on {} frames", pairs.len()))?;
+    if let Some(path) = &args.centre_out {
+        std::fs::write(path, centre.to_json(Some(&fitted_on)) + "\n")
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
 
     outln!(
         "{METADATA_KEY}: a0 {:.6}, a1 {:.6}, a2 {:.6}, b {:.6} ({} frames)",
@@ -186,6 +254,93 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     ] {
         outln!("{}", summary(&frames, &truth, c)?.markdown_row(name));
     }
+    let holdout = match &args.holdout {
+        Some(split) => {
+            let h = labelled_frames(&args.data, split, &truth_path_of(split), &mut pipeline)?;
+            let truth = h
+                .iter()
+                .map(|f| keyed(f, &f.net.1))
+                .collect::<Result<Vec<_>>>()?;
+            for (name, c) in [
+                (format!("{split}: extracted (uncalibrated)"), None),
+                (format!("{split}: calibrated (held out)"), Some(&fitted)),
+            ] {
+                outln!("{}", summary(&h, &truth, c)?.markdown_row(&name));
+            }
+            Some((split, calibrated(&h)?))
+        }
+        None => None,
+    };
+
+    outln!();
+    outln!(
+        "{CENTRE_METADATA_KEY}: C = k² Σ + f² I, k {:.6} ({:.6} truncated), f {:.6} px of the \
+         network grid",
+        centre.scale,
+        centre.scale_truncated,
+        centre.floor_px
+    );
+    // The form's ablation: one k for every frame (the truncated ones marked as not).
+    let untruncated: Vec<CentreSample> = centre_pairs
+        .iter()
+        .map(|s| CentreSample {
+            truncated: false,
+            ..*s
+        })
+        .collect();
+    let one_k = CentreUncertainty::fit(&untruncated)?;
+    let one_k = CentreUncertainty::new(one_k.scale, one_k.scale, one_k.floor_px)?;
+    outln!(
+        "(with one k for all frames: k {:.6}, f {:.6})",
+        one_k.scale,
+        one_k.floor_px
+    );
+    outln!("| centre error under | frames | within 1 σ | 2 σ | 3 σ | mean NEES |");
+    outln!("|---|---|---|---|---|---|");
+    let [a, b, d] = COVERAGE_OF_A_GAUSSIAN.map(|w| format!("{:.1} %", 100.0 * w));
+    outln!("| (a 2-D Gaussian) | | {a} | {b} | {d} | 2.00 |");
+    let spread = CentreUncertainty::new(1.0, 1.0, 0.0)?;
+    outln!(
+        "{}",
+        coverage_row(
+            &format!("{}: the spread Σ (k = 1, f = 0)", args.split),
+            &spread.coverage(&centre_pairs)
+        )
+    );
+    let splits = std::iter::once((args.split.as_str(), "in-sample", &centre_pairs)).chain(
+        holdout
+            .iter()
+            .map(|(split, h)| (split.as_str(), "held out", h)),
+    );
+    for (split, kind, samples) in splits {
+        outln!(
+            "{}",
+            coverage_row(&format!("{split}: C ({kind})"), &centre.coverage(samples))
+        );
+        for (part, truncated) in [("inside the image", false), ("truncated", true)] {
+            let subset: Vec<CentreSample> = samples
+                .iter()
+                .filter(|s| s.truncated == truncated)
+                .copied()
+                .collect();
+            outln!(
+                "{}",
+                coverage_row(&format!("{split}: C, {part}"), &centre.coverage(&subset))
+            );
+            if truncated {
+                outln!(
+                    "{}",
+                    coverage_row(
+                        &format!("{split}: C with one k for all, {part}"),
+                        &one_k.coverage(&subset)
+                    )
+                );
+            }
+        }
+    }
     eprintln!("calibration written to {}", args.out.display());
+    if let Some(path) = &args.centre_out {
+        eprintln!("centre uncertainty written to {}", path.display());
+    }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
+use gaussloc::calibration::COVERAGE_OF_A_GAUSSIAN;
 use gaussloc::inference::{InferenceOptions, Model};
 use gaussloc::metrics::MetricsSummary;
 use gaussloc::params::{NodeParams, parse_param_assignment};
@@ -167,6 +168,18 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());
         outln!("{}", summary.markdown_row("gaussloc"));
+        if let Some(c) = &report.centre_coverage {
+            let [a, b, d] = c.within.map(|w| 100.0 * w);
+            let [ga, gb, gd] = COVERAGE_OF_A_GAUSSIAN.map(|w| 100.0 * w);
+            outln!();
+            outln!(
+                "centre errors against the published centre covariance ({} frames): {a:.1} % \
+                 within 1 σ, {b:.1} % within 2 σ, {d:.1} % within 3 σ, mean NEES {:.2} \
+                 (a Gaussian: {ga:.1} %, {gb:.1} %, {gd:.1} %, 2)",
+                c.frames,
+                c.mean_nees
+            );
+        }
         if *unevaluated > 0 {
             eprintln!("{unevaluated} matched pairs could not be evaluated (degenerate ellipse)");
         }

@@ -2,8 +2,9 @@
 //! ROS message for detections that trackers, fusion nodes and perception tooling read.
 //!
 //! [`Detection2DArray::from_ellipse`] states the node's ellipse in its terms: the hypothesis
-//! carries the mean and covariance `N(μ, Σ)` (the part a tracker or filter fuses), the
-//! bounding box is the 1-σ ellipse's own rotated box.
+//! carries the mean `μ` with the covariance of its error (the part a tracker or filter fuses:
+//! [`crate::calibration::CentreUncertainty`]), the bounding box is the 1-σ ellipse's own
+//! rotated box (the spread `Σ`).
 
 use serde::{Deserialize, Serialize};
 
@@ -153,23 +154,25 @@ impl Detection2DArray {
     ///
     /// * the hypothesis: `score` = the ellipse's `confidence` (NaN when not computed), and the
     ///   pose = the mean `(μx, μy, 0)` in source pixels (origin at the top-left pixel's centre,
-    ///   as [`GaussianEllipse`]'s) turned by the major axis' angle about z, with `Σ` in the
-    ///   x–y block of the 6×6 covariance (px²) and [`crate::estimator::UNKNOWN_VARIANCE`] on
-    ///   the diagonal of the rest (z and the rotations: `PoseWithCovariance` has no "unknown");
+    ///   as [`GaussianEllipse`]'s) turned by the major axis' angle about z, with
+    ///   `centre_covariance` (row-major 2×2, px²: the uncertainty of `μ`,
+    ///   [`crate::pipeline::FrameResult::centre_covariance`]) in the x–y block of the 6×6
+    ///   covariance and [`crate::estimator::UNKNOWN_VARIANCE`] on the diagonal of the rest (z and
+    ///   the rotations: `PoseWithCovariance` has no "unknown");
     /// * the box: centred on `μ`, turned by the angle, `2a × 2b` (the 1-σ ellipse's box).
     ///
     /// ```
     /// use gaussloc::msgs::{Detection2DArray, GaussianEllipse, Header};
     ///
     /// let e = GaussianEllipse::from_gaussian(Header::default(), [240.0, 150.0], [64.0, 0.0, 0.0, 16.0], 0.9, 480, 300);
-    /// let d = &Detection2DArray::from_ellipse(&e, "target").detections[0];
+    /// let d = &Detection2DArray::from_ellipse(&e, [4.0, 0.5, 0.5, 2.0], "target").detections[0];
     /// assert_eq!((d.bbox.size_x, d.bbox.size_y), (16.0, 8.0));
     /// let h = &d.results[0];
     /// assert_eq!((h.hypothesis.class_id.as_str(), h.hypothesis.score), ("target", 0.9));
-    /// assert_eq!((h.pose.covariance[0], h.pose.covariance[7]), (64.0, 16.0));
+    /// assert_eq!((h.pose.covariance[0], h.pose.covariance[1], h.pose.covariance[7]), (4.0, 0.5, 2.0));
     /// ```
-    pub fn from_ellipse(e: &GaussianEllipse, class_id: &str) -> Self {
-        let [xx, xy, yx, yy] = e.covariance;
+    pub fn from_ellipse(e: &GaussianEllipse, centre_covariance: [f64; 4], class_id: &str) -> Self {
+        let [xx, xy, yx, yy] = centre_covariance;
         let mut covariance = [0.0; 36];
         for k in 2..6 {
             covariance[7 * k] = crate::estimator::UNKNOWN_VARIANCE;
@@ -227,7 +230,8 @@ mod tests {
         ];
         let header = Header::new(Time::new(5, 6), "camera_optical");
         let e = GaussianEllipse::from_gaussian(header.clone(), [100.0, 80.0], cov, 0.75, 480, 300);
-        let a = Detection2DArray::from_ellipse(&e, "tango");
+        let centre = [4.0, 1.0, 1.0, 2.0];
+        let a = Detection2DArray::from_ellipse(&e, centre, "tango");
         assert_eq!(a.header, header);
         assert_eq!(a.detections.len(), 1);
         let d = &a.detections[0];
@@ -250,7 +254,7 @@ mod tests {
         let yaw = 2.0 * p.orientation.z.atan2(p.orientation.w);
         assert!((yaw - e.angle).abs() < 1e-12);
         let cv = h.pose.covariance;
-        assert_eq!([cv[0], cv[1], cv[6], cv[7]], cov);
+        assert_eq!([cv[0], cv[1], cv[6], cv[7]], centre);
         for k in 2..6 {
             assert_eq!(cv[7 * k], crate::estimator::UNKNOWN_VARIANCE);
         }

@@ -87,10 +87,15 @@ def main():
     save(model(1), dict(gray, **{"gaussloc.format_version": "2"}), "bad_version.onnx")
     # The ellipse calibration (src/calibration.rs): b = 1.5 makes the ellipses more elongated.
     calibration = '{"form": "log_size_anisotropy", "a0": 0.1, "a1": 1.0, "a2": 0.0, "b": 1.5}'
-    save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration}),
+    # With the centre's uncertainty C = k² Σ + f² I (k = 0.2, 0.4 truncated; f = 0.5 px of the grid).
+    centre = '{"form": "scaled_spread", "scale": 0.2, "scale_truncated": 0.4, "floor_px": 0.5}'
+    save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration,
+                                 "gaussloc.centre_uncertainty": centre}),
          "gray_letterbox_calibrated.onnx")
     save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration.replace("1.5", "-1")}),
          "bad_calibration.onnx")
+    save(model(1), dict(gray, **{"gaussloc.centre_uncertainty": centre.replace("0.2,", "-0.2,")}),
+         "bad_centre_uncertainty.onnx")
 
 
 if __name__ == "__main__":

@@ -128,8 +128,9 @@ def test_layout_with_python_mcap(recording):
                 (h,) = d.results
                 assert (h.hypothesis.class_id, h.hypothesis.score) == ("target", 0.9)
                 assert (h.pose.pose.position.x, h.pose.pose.position.y) == (20.0 + i, 24.0)
+                # The pose's covariance is the centre's (the example's), the box the spread's.
                 cov = list(h.pose.covariance)
-                assert [cov[0], cov[1], cov[6], cov[7]] == [16.0, 2.0, 2.0, 9.0]
+                assert [cov[0], cov[1], cov[6], cov[7]] == [4.0, 0.5, 0.5, 2.25]
                 assert (d.bbox.center.position.x, d.bbox.center.position.y) == (20.0 + i, 24.0)
                 # The 1-sigma ellipse's box: twice the semi-axes (the square roots of the
                 # covariance's eigenvalues), turned by the major axis' angle.

@@ -46,8 +46,10 @@ while read -r stage epochs lr seed loss options; do
     BEST="$stage/best.pt"
 done <<< "$STAGES"
 .venv/bin/python -m gaussloc_train.export --checkpoint "$BEST" --out models/gaussloc.onnx
-# The ellipse calibration (the network's shape-bias correction, src/calibration.rs), fitted on the
-# validation split and written into the file: docs/ACCURACY.md, "Ellipse calibration".
+# The ellipse calibration (the network's shape-bias correction, src/calibration.rs) and the
+# centre's uncertainty, fitted on the validation split and written into the file:
+# docs/ACCURACY.md, "Ellipse calibration" and "The centre's uncertainty".
 target/release/gaussloc calibrate --data "$DATA" --split validation --model models/gaussloc.onnx \
-    --out "$RUN/ellipse_calibration.json"
-.venv/bin/python -m gaussloc_train.calibration --model models/gaussloc.onnx --calibration "$RUN/ellipse_calibration.json"
+    --out "$RUN/ellipse_calibration.json" --centre-out "$RUN/centre_uncertainty.json"
+.venv/bin/python -m gaussloc_train.calibration --model models/gaussloc.onnx --calibration "$RUN/ellipse_calibration.json" \
+    --centre-uncertainty "$RUN/centre_uncertainty.json"

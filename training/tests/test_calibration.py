@@ -7,7 +7,7 @@ from pathlib import Path
 import onnx
 import pytest
 
-from gaussloc_train.calibration import KEY, check, embed
+from gaussloc_train.calibration import CENTRE_KEY, KEY, check, check_centre, embed
 
 # The Rust tests' box-filter model (tests/python/make_test_models.py): a real gaussloc file.
 FIXTURE = Path(__file__).resolve().parents[2] / "tests" / "fixtures" / "models" / "gray_letterbox.onnx"
@@ -58,4 +58,49 @@ def test_a_refused_file_leaves_the_model_alone(tmp_path):
     cal.write_text(json.dumps(dict(GOOD, b=-1)))
     with pytest.raises(ValueError):
         embed(model, cal)
+    assert model.read_bytes() == data
+
+
+CENTRE = {"form": "scaled_spread", "scale": 0.2, "scale_truncated": 0.37, "floor_px": 1.1,
+          "fitted_on": "validation"}
+
+
+def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
+    model = fixture_copy(tmp_path)
+    cal, centre = tmp_path / "cal.json", tmp_path / "centre.json"
+    cal.write_text(json.dumps(GOOD))
+    centre.write_text(json.dumps(CENTRE))
+    embed(model, cal, centre=centre)
+    centre.write_text(json.dumps(dict(CENTRE, scale=0.3)))
+    embed(model, centre=centre)  # the centre alone: the calibration stays
+    meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
+    assert json.loads(meta[CENTRE_KEY])["scale"] == 0.3
+    assert json.loads(meta[KEY]) == GOOD
+    keys = [p.key for p in onnx.load(str(model)).metadata_props]
+    assert keys.count(CENTRE_KEY) == 1 and keys.count(KEY) == 1
+    with pytest.raises(ValueError, match="nothing to write"):
+        embed(model)
+
+
+@pytest.mark.parametrize("bad, says", [
+    (json.dumps(dict(CENTRE, form="log_size_anisotropy")), "log_size_anisotropy"),
+    (json.dumps(dict(CENTRE, scale=-0.1)), "scale = -0.1"),
+    (json.dumps(dict(CENTRE, scale_truncated=0, floor_px=0)), "no covariance"),
+    (json.dumps({k: v for k, v in CENTRE.items() if k != "scale_truncated"}), "scale_truncated"),
+    (json.dumps(dict(CENTRE, floor_px="1")), "floor_px"),
+    (json.dumps(dict(CENTRE, k=1)), "unknown"),
+])
+def test_check_centre_refuses_what_the_consumer_would(bad, says):
+    with pytest.raises(ValueError, match=says):
+        check_centre(bad)
+
+
+def test_a_refused_centre_file_leaves_the_model_alone(tmp_path):
+    model = fixture_copy(tmp_path)
+    data = model.read_bytes()
+    cal, centre = tmp_path / "cal.json", tmp_path / "centre.json"
+    cal.write_text(json.dumps(GOOD))
+    centre.write_text(json.dumps(dict(CENTRE, floor_px=-1)))
+    with pytest.raises(ValueError):
+        embed(model, cal, centre=centre)  # the good calibration is not written either
     assert model.read_bytes() == data

@@ -63,3 +63,9 @@ def test_the_bundled_model_carries_the_calibration_the_recipe_fits():
     text = (ROOT / "training/jobs/bundled.sh").read_text()
     assert "gaussloc calibrate --data \"$DATA\" --split validation" in text
     assert "gaussloc_train.calibration --model models/gaussloc.onnx" in text
+    # The centre's uncertainty, fitted by the same step.
+    from gaussloc_train.calibration import CENTRE_KEY, check_centre
+    u = check_centre(meta[CENTRE_KEY])
+    assert "validation split" in u["fitted_on"] and 0 < u["scale"] < 1
+    assert "--centre-out \"$RUN/centre_uncertainty.json\"" in text
+    assert "--centre-uncertainty \"$RUN/centre_uncertainty.json\"" in text
