@@ -30,7 +30,8 @@
 //! `C = k² Σ + f² I`,
 //!
 //! with its own `k` for ellipses cut by the image border (the target partly out of frame: its
-//! centre is extrapolated, and off by about twice as much on the validation split),
+//! centre is extrapolated; on the validation split, the frames with part of the target out of
+//! frame have about twice the centre error of the others in units of Σ),
 //! fitted by maximum likelihood of the true means under `N(μ, C)` over every frame of the split,
 //! gross misses included: the errors are heavy-tailed (more of them than a Gaussian's inside
 //! the 1-σ ellipse, and more beyond 3 σ), and no one Gaussian fits both the core and the tail.
@@ -65,7 +66,7 @@ pub const CENTRE_FORM: &str = "scaled_spread";
 /// Why a calibration could not be fitted, read or applied.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CalibrationError {
-    #[error("{0} pairs are too few to fit an ellipse calibration (at least {MIN_FIT_PAIRS})")]
+    #[error("{0} pairs are too few to fit (at least {MIN_FIT_PAIRS})")]
     TooFewPairs(usize),
     #[error("the predicted ellipses do not vary enough to fit a calibration (singular regression)")]
     Singular,
@@ -221,10 +222,33 @@ pub struct CentreUncertainty {
     /// `k` of an ellipse inside the image: the centre's error in units of its own spread.
     pub scale: f64,
     /// `k` of a truncated ellipse: part of the target is out of frame, and its centre is
-    /// extrapolated (about twice as far off on the validation split).
+    /// extrapolated (module docs).
     pub scale_truncated: f64,
-    /// `f`: an error every frame has whatever the target's size (px of the network grid).
+    /// `f`: an error every frame has whatever the target's size (px of the network grid, so
+    /// in source pixels it grows with the source image's resolution, as Σ does).
     pub floor_px: f64,
+    /// The ellipse calibration of the ellipses it was fitted on (`None`: uncalibrated ones): `C`
+    /// scales the published Σ, so a model must carry this same calibration
+    /// ([`crate::inference::ModelSpec`] refuses another).
+    pub fitted_with: Option<EllipseCalibration>,
+}
+
+/// The largest `k` accepted: a centre off by 100 ellipses is no measurement.
+const MAX_CENTRE_SCALE: f64 = 100.0;
+/// The largest floor accepted, px of the grid (a grid is at most 16384 px a side).
+const MAX_CENTRE_FLOOR_PX: f64 = 1e4;
+/// The smallest non-zero parameter accepted: below it `k²` or `f²` underflow towards the
+/// subnormals, and `C` could be singular.
+const MIN_CENTRE_PARAMETER: f64 = 1e-6;
+
+/// The coefficients of an [`EllipseCalibration`] as [`StoredCentre`] records them.
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StoredCoefficients {
+    a0: f64,
+    a1: f64,
+    a2: f64,
+    b: f64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -234,6 +258,8 @@ struct StoredCentre {
     scale: f64,
     scale_truncated: f64,
     floor_px: f64,
+    /// `null`: fitted on uncalibrated ellipses.
+    ellipse_calibration: Option<StoredCoefficients>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     fitted_on: Option<String>,
 }
@@ -285,13 +311,19 @@ impl CentreCoverage {
 }
 
 impl CentreUncertainty {
-    /// Checks the parameters: finite, non-negative, and a covariance that is regular for every
-    /// ellipse (`floor_px > 0`, or both scales > 0).
+    /// Checks the parameters: the scales in `[0, 100]`, the floor in `[0, 10⁴]` px, each 0 or
+    /// at least 10⁻⁶, and a covariance that is regular for every ellipse (`floor_px > 0`, or
+    /// both scales > 0). Fitted on uncalibrated ellipses ([`with_calibration`](Self::with_calibration)
+    /// names the calibration).
     pub fn new(scale: f64, scale_truncated: f64, floor_px: f64) -> Result<Self, CalibrationError> {
-        let all = [scale, scale_truncated, floor_px];
-        if !all.iter().all(|v| v.is_finite() && *v >= 0.0) {
+        let in_range = |v: f64, max: f64| v == 0.0 || (MIN_CENTRE_PARAMETER..=max).contains(&v);
+        if !(in_range(scale, MAX_CENTRE_SCALE)
+            && in_range(scale_truncated, MAX_CENTRE_SCALE)
+            && in_range(floor_px, MAX_CENTRE_FLOOR_PX))
+        {
             return Err(CalibrationError::InvalidCentre(format!(
-                "needs finite scale, scale_truncated, floor_px ≥ 0 (scale = \
+                "needs scale, scale_truncated in [0, {MAX_CENTRE_SCALE}] and floor_px in [0, \
+                 {MAX_CENTRE_FLOOR_PX}], each 0 or at least {MIN_CENTRE_PARAMETER:e} (scale = \
                  {scale}, scale_truncated = {scale_truncated}, floor_px = {floor_px})"
             )));
         }
@@ -304,7 +336,16 @@ impl CentreUncertainty {
             scale,
             scale_truncated,
             floor_px,
+            fitted_with: None,
         })
+    }
+
+    /// The same, fitted on ellipses calibrated by `calibration`.
+    pub fn with_calibration(self, calibration: Option<EllipseCalibration>) -> Self {
+        Self {
+            fitted_with: calibration,
+            ..self
+        }
     }
 
     /// `C = k² Σ + f² I` for an ellipse of spread `spread` (both on the network grid),
@@ -331,10 +372,26 @@ impl CentreUncertainty {
     /// Fits `k`, `k_truncated` and `f` on samples on the network grid (module docs): the
     /// likelihood's maximum, searched on grids of `ln f` and, for each, of `ln k` of either
     /// kind of frame (the likelihood separates into the two given `f`). With fewer than
-    /// [`MIN_TRUNCATED_SAMPLES`] truncated frames one `k` is fitted to all and used for both.
+    /// [`MIN_TRUNCATED_SAMPLES`] truncated frames, or fewer than that many inside the image,
+    /// one `k` is fitted to all and used for both. A sample that is not finite, or a fit that
+    /// reaches the search's upper bounds, is an error.
     pub fn fit(samples: &[CentreSample]) -> Result<Self, CalibrationError> {
         if samples.len() < MIN_FIT_PAIRS {
             return Err(CalibrationError::TooFewPairs(samples.len()));
+        }
+        let finite = |g: &Gaussian2| {
+            g.mean
+                .iter()
+                .chain(g.covariance.iter())
+                .all(|v| v.is_finite())
+        };
+        if let Some(i) = samples
+            .iter()
+            .position(|s| !(finite(&s.pred) && finite(&s.truth)))
+        {
+            return Err(CalibrationError::InvalidCentre(format!(
+                "cannot be fitted: sample {i} is not finite"
+            )));
         }
         let row = |s: &CentreSample| (s.pred.covariance, s.truth.mean - s.pred.mean);
         let truncated: Vec<_> = samples.iter().filter(|s| s.truncated).map(row).collect();
@@ -358,14 +415,21 @@ impl CentreUncertainty {
         }))
     }
 
-    /// The metadata value: a JSON object with the form name, the three parameters and,
-    /// optionally, what it was fitted on.
+    /// The metadata value: a JSON object with the form name, the three parameters, the
+    /// ellipse calibration it was fitted with (`null`: none) and, optionally, what it was
+    /// fitted on.
     pub fn to_json(&self, fitted_on: Option<&str>) -> String {
         let stored = StoredCentre {
             form: CENTRE_FORM.into(),
             scale: self.scale,
             scale_truncated: self.scale_truncated,
             floor_px: self.floor_px,
+            ellipse_calibration: self.fitted_with.map(|c| StoredCoefficients {
+                a0: c.a0,
+                a1: c.a1,
+                a2: c.a2,
+                b: c.b,
+            }),
             fitted_on: fitted_on.map(str::to_string),
         };
         serde_json::to_string_pretty(&stored).expect("plain struct serialises")
@@ -383,7 +447,32 @@ impl CentreUncertainty {
                 s.form
             )));
         }
-        Self::new(s.scale, s.scale_truncated, s.floor_px)
+        let calibration = s
+            .ellipse_calibration
+            .map(|c| EllipseCalibration::new(c.a0, c.a1, c.a2, c.b))
+            .transpose()
+            .map_err(|e| CalibrationError::InvalidCentre(format!("fitted with an {e}")))?;
+        Ok(Self::new(s.scale, s.scale_truncated, s.floor_px)?.with_calibration(calibration))
+    }
+}
+
+impl std::fmt::Display for CentreUncertainty {
+    /// `C = k² Σ + f² I (k 0.2031, 0.3642 truncated; f 0.849 px of the network grid)`.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "C = k² Σ + f² I (k {:.4}, {:.4} truncated; f {:.3} px of the network grid)",
+            self.scale, self.scale_truncated, self.floor_px
+        )
+    }
+}
+
+/// What a model's detections carry as their pose covariance, in words (the node's start-up
+/// log and `/diagnostics`).
+pub fn centre_covariance_text(uncertainty: Option<&CentreUncertainty>) -> String {
+    match uncertainty {
+        Some(u) => format!("the model's centre uncertainty {u}"),
+        None => "the spread Σ (the model has no centre uncertainty)".into(),
     }
 }
 
@@ -416,31 +505,51 @@ fn grid_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> (f64, f64) {
 fn maximum_likelihood(
     groups: &[&[(Matrix2<f64>, Vector2<f64>)]],
 ) -> Result<(Vec<f64>, f64), CalibrationError> {
-    let cost = |rows: &[(Matrix2<f64>, Vector2<f64>)], u: f64, v: f64| -> f64 {
+    const U_MAX: f64 = 3.0;
+    const V_MAX: f64 = 5.0;
+    // Each row as plain numbers: Σxx, Σxy, Σyy and the products of e (the search evaluates
+    // the cost millions of times; scalar arithmetic keeps debug builds quick too).
+    let groups: Vec<Vec<[f64; 6]>> = groups
+        .iter()
+        .map(|rows| {
+            rows.iter()
+                .map(|(s, e)| {
+                    let sxy = 0.5 * (s[(0, 1)] + s[(1, 0)]);
+                    [s[(0, 0)], sxy, s[(1, 1)], e.x * e.x, e.x * e.y, e.y * e.y]
+                })
+                .collect()
+        })
+        .collect();
+    let cost = |rows: &[[f64; 6]], u: f64, v: f64| -> f64 {
         let (k2, f2) = ((2.0 * u).exp(), (2.0 * v).exp());
         rows.iter()
-            .map(|(s, e)| {
-                let c = s * k2 + Matrix2::identity() * f2;
-                let det = c[(0, 0)] * c[(1, 1)] - c[(0, 1)] * c[(1, 0)];
+            .map(|&[sxx, sxy, syy, exx, exy, eyy]| {
+                let (cxx, cxy, cyy) = (k2 * sxx + f2, k2 * sxy, k2 * syy + f2);
+                let det = cxx * cyy - cxy * cxy;
                 // eᵀ C⁻¹ e with the adjugate: C⁻¹ = adj(C) / det.
-                let q = (e.x * e.x * c[(1, 1)] - 2.0 * e.x * e.y * c[(0, 1)]
-                    + e.y * e.y * c[(0, 0)])
-                    / det;
-                det.ln() + q
+                det.ln() + (exx * cyy - 2.0 * exy * cxy + eyy * cxx) / det
             })
             .sum()
     };
     let best_k = |v: f64| -> Vec<(f64, f64)> {
         groups
             .iter()
-            .map(|rows| grid_minimum(|u| cost(rows, u, v), -9.0, 3.0))
+            .map(|rows| grid_minimum(|u| cost(rows, u, v), -9.0, U_MAX))
             .collect()
     };
-    let (v, total) = grid_minimum(|v| best_k(v).iter().map(|(_, c)| c).sum(), -9.0, 5.0);
+    let (v, total) = grid_minimum(|v| best_k(v).iter().map(|(_, c)| c).sum(), -9.0, V_MAX);
     if !total.is_finite() {
         return Err(CalibrationError::Singular);
     }
-    Ok((best_k(v).iter().map(|(u, _)| u.exp()).collect(), v.exp()))
+    let u: Vec<f64> = best_k(v).iter().map(|(u, _)| *u).collect();
+    // At the upper bounds the likelihood still rises: errors hundreds of px, or of ellipses,
+    // off — labels that do not belong to the images, not a centre uncertainty.
+    if v >= V_MAX - 0.25 || u.iter().any(|&u| u >= U_MAX - 0.25) {
+        return Err(CalibrationError::InvalidCentre(format!(
+            "fit reached its search bound (k ≤ e^{U_MAX}, f ≤ e^{V_MAX} px): do the labels belong to the images?"
+        )));
+    }
+    Ok((u.iter().map(|u| u.exp()).collect(), v.exp()))
 }
 
 /// Huber IRLS for `y ≈ xᵀβ` with the first `n` (≤ 3) of the regressors `x(row)`; the scale is
@@ -645,6 +754,28 @@ mod tests {
         let fit = CentreUncertainty::fit(&few).unwrap();
         assert_eq!(fit.scale, fit.scale_truncated);
         assert!((fit.scale / 0.2 - 1.0).abs() < 0.15, "{fit:?}");
+        // And too few inside the image (every frame but one in 50 truncated): the same.
+        let mostly: Vec<CentreSample> = few
+            .iter()
+            .map(|s| CentreSample {
+                truncated: !s.truncated,
+                ..*s
+            })
+            .collect();
+        let fit = CentreUncertainty::fit(&mostly).unwrap();
+        assert_eq!(fit.scale, fit.scale_truncated);
+        // A sample that is not finite is refused by index; errors of thousands of ellipses
+        // (labels of other images) reach the search's bound and are refused too.
+        let mut bad = few.clone();
+        bad[7].truth.mean.x = f64::NAN;
+        let e = CentreUncertainty::fit(&bad).unwrap_err();
+        assert!(e.to_string().contains("sample 7"), "{e}");
+        let mut far = few.clone();
+        for s in &mut far {
+            s.truth.mean *= 1e6;
+        }
+        let e = CentreUncertainty::fit(&far).unwrap_err();
+        assert!(e.to_string().contains("search bound"), "{e}");
         assert_eq!(
             CentreUncertainty::fit(&samples[..5]),
             Err(CalibrationError::TooFewPairs(5))
@@ -687,6 +818,10 @@ mod tests {
             (0.1, 0.1, -1.0),
             (0.0, 1.0, 0.0),
             (1.0, 0.0, 0.0),
+            (1e-100, 1.0, 1.0),
+            (1.0, 1.0, 1e-100),
+            (1e160, 1.0, 1.0),
+            (1.0, 1.0, 1e5),
         ] {
             assert!(
                 matches!(
@@ -698,6 +833,16 @@ mod tests {
         }
         let text = u.to_json(Some("validation"));
         assert_eq!(CentreUncertainty::from_json(&text).unwrap(), u);
+        assert_eq!(u.fitted_with, None);
+        // The calibration it was fitted with travels with it, to the last bit.
+        let k = EllipseCalibration::new(-0.076811429, 1.0388239160643702, -0.16, 1.2161).unwrap();
+        let with = u.with_calibration(Some(k));
+        assert_eq!(
+            CentreUncertainty::from_json(&with.to_json(None)).unwrap(),
+            with
+        );
+        let bad_cal = with.to_json(None).replace("1.2161", "-1.0");
+        assert!(CentreUncertainty::from_json(&bad_cal).is_err());
         assert!(
             CentreUncertainty::from_json(&text.replace(CENTRE_FORM, "student_t"))
                 .unwrap_err()

@@ -78,6 +78,9 @@ pub struct ReportContext<'a> {
     pub pose_error: Option<&'a str>,
     /// The model file.
     pub model: &'a str,
+    /// What the detections' pose covariance is
+    /// ([`crate::calibration::centre_covariance_text`]; no model loaded: `None`).
+    pub centre_covariance: Option<&'a str>,
     /// The execution provider's name.
     pub execution_provider: &'a str,
     /// The `enabled` parameter (false: paused).
@@ -123,7 +126,8 @@ struct EstimateSummary {
 ///
 /// let ctx = ReportContext {
 ///     node: "/gaussloc", image_topic: "/camera/image_raw", camera_info_topic: "/camera/camera_info",
-///     pose_topic: "/camera/pose", pose_error: None, model: "models/gaussloc.onnx", execution_provider: "cpu",
+///     pose_topic: "/camera/pose", pose_error: None, model: "models/gaussloc.onnx", centre_covariance: None,
+///     execution_provider: "cpu",
 ///     enabled: true, lifecycle: None, image_timeout: Duration::from_secs(5), estimator: None,
 ///     graph_problems: &[],
 /// };
@@ -461,6 +465,10 @@ impl Health {
             ),
             KeyValue::new("last error", last_error),
             KeyValue::new("model", ctx.model),
+            KeyValue::new(
+                "detections' pose covariance",
+                ctx.centre_covariance.unwrap_or("(no model loaded)"),
+            ),
             KeyValue::new("execution provider", ctx.execution_provider),
             KeyValue::new(
                 "endpoints that cannot connect",
@@ -630,6 +638,7 @@ mod tests {
             pose_topic: "/camera/pose",
             pose_error: None,
             model: "m.onnx",
+            centre_covariance: None,
             execution_provider: "cpu",
             enabled: true,
             lifecycle: None,
@@ -685,6 +694,28 @@ mod tests {
         assert!(st[0].message.contains("QoS"), "{}", st[0].message);
         assert_eq!(st[0].name, "/chaser/gaussloc: pipeline");
         assert_eq!(st[0].value("frame time median (ms)"), Some("n/a"));
+    }
+
+    #[test]
+    fn the_detections_covariance_is_named() {
+        let (mut h, stats) = processing(10, 40);
+        let st = h.report(s(2.0), &stats, &ctx(None)).remove(0);
+        assert_eq!(
+            st.value("detections' pose covariance"),
+            Some("(no model loaded)")
+        );
+        let u = crate::calibration::CentreUncertainty::new(0.2, 0.4, 0.5).unwrap();
+        let text = crate::calibration::centre_covariance_text(Some(&u));
+        assert_eq!(
+            text,
+            "the model's centre uncertainty C = k² Σ + f² I (k 0.2000, 0.4000 truncated; f 0.500 px of the network grid)"
+        );
+        let c = ReportContext {
+            centre_covariance: Some(&text),
+            ..ctx(None)
+        };
+        let st = h.report(s(3.0), &stats, &c).remove(0);
+        assert_eq!(st.value("detections' pose covariance"), Some(text.as_str()));
     }
 
     #[test]

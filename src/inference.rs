@@ -421,10 +421,24 @@ impl ModelSpec {
         };
         let centre_uncertainty = match meta.get(calibration::CENTRE_METADATA_KEY) {
             None => None,
-            Some(v) => Some(
-                CentreUncertainty::from_json(v)
-                    .map_err(|e| invalid(calibration::CENTRE_METADATA_KEY, v, &e.to_string()))?,
-            ),
+            Some(v) => {
+                let u = CentreUncertainty::from_json(v)
+                    .map_err(|e| invalid(calibration::CENTRE_METADATA_KEY, v, &e.to_string()))?;
+                // C scales the published Σ: fitted on other ellipses than the model publishes,
+                // it would be another model's uncertainty.
+                if u.fitted_with != ellipse_calibration {
+                    return Err(invalid(
+                        calibration::CENTRE_METADATA_KEY,
+                        v,
+                        &format!(
+                            "fitted on ellipses of another calibration ({:?}) than the model's \
+                             gaussloc.ellipse_calibration ({:?}): refit both with gaussloc calibrate",
+                            u.fitted_with, ellipse_calibration
+                        ),
+                    ));
+                }
+                Some(u)
+            }
         };
         Ok(Self {
             input_name,

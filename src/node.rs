@@ -1637,6 +1637,9 @@ fn report_health(
 ) {
     let topics = TopicNames::new(who.namespace, p);
     let execution_provider = p.execution_provider.to_string();
+    let centre_covariance = configured.map(|c| {
+        crate::calibration::centre_covariance_text(c.pipeline.spec().centre_uncertainty.as_ref())
+    });
     let estimator = configured.and_then(|c| c.estimator.as_ref());
     let pose_error = configured
         .and_then(|c| c.tf_poses.as_ref())
@@ -1649,6 +1652,7 @@ fn report_health(
         pose_topic: &topics.pose,
         pose_error: pose_error.as_deref(),
         model: &p.model_path,
+        centre_covariance: centre_covariance.as_deref(),
         execution_provider: &execution_provider,
         enabled: p.enabled,
         lifecycle: who.state.map(State::label),

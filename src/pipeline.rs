@@ -23,7 +23,7 @@ use std::time::{Duration, Instant};
 use multiversion::multiversion;
 use nalgebra::Matrix2;
 
-use crate::calibration::CalibrationError;
+use crate::calibration::{CalibrationError, CentreUncertainty};
 use crate::edsnt::{Edsnt, EdsntError};
 use crate::geometry::{Gaussian2, GeometryError};
 use crate::inference::{InferenceError, Model, ModelSpec, OutputKind};
@@ -421,16 +421,13 @@ impl Stages {
             view.width(),
             view.height(),
         );
-        // C maps to the source like Σ (the same linear map), so through a Gaussian with it.
-        let centre_covariance = match model.spec().centre_uncertainty {
-            Some(u) => {
-                let c = u.covariance(&gaussian_net.covariance, ellipse.truncated);
-                transform
-                    .gaussian_to_source(&Gaussian2::new(gaussian_net.mean, c)?)?
-                    .covariance
-            }
-            None => gaussian.covariance,
-        };
+        let centre_covariance = centre_covariance(
+            model.spec().centre_uncertainty.as_ref(),
+            &gaussian_net,
+            &gaussian,
+            ellipse.truncated,
+            &transform,
+        );
         timings.postprocess = t.elapsed();
         Ok(FrameResult {
             ellipse,
@@ -441,6 +438,27 @@ impl Stages {
             timings,
         })
     }
+}
+
+/// The covariance of the centre's error in source pixels ([`FrameResult::centre_covariance`]):
+/// `uncertainty`'s `C` of the grid's Gaussian, truncated or not, mapped to the source like Σ
+/// (the same linear map, so through a Gaussian with it); without an uncertainty, the source
+/// Gaussian's Σ. It never fails the frame: where `C` were no covariance (the checks on the
+/// model's values rule that out), Σ stands in too.
+fn centre_covariance(
+    uncertainty: Option<&CentreUncertainty>,
+    gaussian_net: &Gaussian2,
+    gaussian: &Gaussian2,
+    truncated: bool,
+    transform: &NetTransform,
+) -> Matrix2<f64> {
+    uncertainty
+        .and_then(|u| {
+            let c = u.covariance(&gaussian_net.covariance, truncated);
+            let g = Gaussian2::new(gaussian_net.mean, c).ok()?;
+            Some(transform.gaussian_to_source(&g).ok()?.covariance)
+        })
+        .unwrap_or(gaussian.covariance)
 }
 
 /// Writes `planes` (rows of `w` values, planar channels one after the other) mirrored left to
@@ -723,6 +741,35 @@ mod tests {
     use super::*;
     use crate::distances;
     use crate::transform::pixel_gaussian_to_normalized;
+
+    /// The centre's covariance: C of the grid's Gaussian for the ellipse's kind, mapped by the
+    /// transform's scales (a stretch: one per axis); Σ without an uncertainty.
+    #[test]
+    fn centre_covariance_is_c_of_its_kind_in_source_pixels() {
+        let t = NetTransform::new((1920, 1200), (512, 320), ResizeMode::Stretch).unwrap();
+        let net = Gaussian2::from_arrays([100.0, 80.0], [[400.0, 30.0], [30.0, 100.0]]).unwrap();
+        let source = t.gaussian_to_source(&net).unwrap();
+        let u = CentreUncertainty::new(0.2, 0.5, 1.0).unwrap();
+        let (sx, sy) = (1920.0 / 512.0, 1200.0 / 320.0);
+        for (truncated, k) in [(false, 0.2), (true, 0.5)] {
+            let c = centre_covariance(Some(&u), &net, &source, truncated, &t);
+            let grid = net.covariance * (k * k) + Matrix2::identity();
+            let want = Matrix2::new(
+                grid[(0, 0)] * sx * sx,
+                grid[(0, 1)] * sx * sy,
+                grid[(1, 0)] * sx * sy,
+                grid[(1, 1)] * sy * sy,
+            );
+            assert!(
+                (c - want).abs().max() < 1e-9 * want.abs().max(),
+                "{c} vs {want}"
+            );
+        }
+        assert_eq!(
+            centre_covariance(None, &net, &source, true, &t),
+            source.covariance
+        );
+    }
 
     fn normalized(mean: [f64; 2], sigma: f64) -> Gaussian2 {
         let g = Gaussian2::from_arrays(mean, [[sigma * sigma, 0.0], [0.0, sigma * sigma]]).unwrap();

@@ -528,10 +528,14 @@ pub fn replay(
             let Some(truth) = truths.get(stamp) else {
                 continue;
             };
-            let error = Vector2::from(truth.mean) - Vector2::from(pred.mean);
-            centre_errors.push((error, *centre_covariance));
             match evaluate(pred, truth) {
-                Some(m) => pairs.push(m),
+                Some(m) => {
+                    pairs.push(m);
+                    let error = Vector2::from(truth.mean) - Vector2::from(pred.mean);
+                    if error.iter().all(|v| v.is_finite()) {
+                        centre_errors.push((error, *centre_covariance));
+                    }
+                }
                 None => unevaluated += 1,
             }
         }

@@ -44,6 +44,13 @@ fn bundled_model_metadata() {
         .centre_uncertainty
         .expect("the bundled model carries its centre uncertainty");
     assert!(u.scale > 0.05 && u.scale < 0.5 && u.floor_px < 3.0, "{u:?}");
+    // A target cut by the border is further off (docs/ACCURACY.md): its own, larger k.
+    assert!(u.scale_truncated > u.scale, "{u:?}");
+    assert_eq!(
+        u.fitted_with,
+        Some(c),
+        "fitted on this calibration's ellipses"
+    );
     assert!(
         std::fs::metadata(bundled()).unwrap().len() <= 32 << 20,
         "bundled model over 32 MB"

@@ -502,6 +502,11 @@ fn node_publishes_the_replays_ellipses() {
         ok.value("model"),
         Some(model.display().to_string().as_str())
     );
+    // This model has no centre uncertainty: the status says what the detections carry.
+    assert_eq!(
+        ok.value("detections' pose covariance"),
+        Some("the spread Σ (the model has no centre uncertainty)")
+    );
     assert!(ok.value("inference median (ms)").is_some());
     // A CameraInfo with a lens model the estimator does not support: its status says so, by
     // name (the node logs it once, not at the camera's rate).

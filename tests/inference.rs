@@ -49,7 +49,11 @@ fn loads_the_test_models() {
     );
     assert_eq!(
         m.spec().centre_uncertainty,
-        Some(gaussloc::calibration::CentreUncertainty::new(0.2, 0.4, 0.5).unwrap())
+        Some(
+            gaussloc::calibration::CentreUncertainty::new(0.2, 0.4, 0.5)
+                .unwrap()
+                .with_calibration(m.spec().ellipse_calibration)
+        )
     );
 }
 
@@ -131,6 +135,18 @@ fn refuses_bad_metadata() {
         "{e:?}"
     );
     assert!(e.to_string().contains("scale = -0.2"), "{e}");
+    let e = err("bad_centre_calibration.onnx");
+    assert!(
+        matches!(
+            e,
+            InferenceError::InvalidMetadata {
+                key: "gaussloc.centre_uncertainty",
+                ..
+            }
+        ),
+        "{e:?}"
+    );
+    assert!(e.to_string().contains("another calibration"), "{e}");
     // The messages name the key.
     assert!(
         err("bad_width.onnx")

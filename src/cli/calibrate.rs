@@ -154,13 +154,17 @@ fn labelled_frames(
     Ok(frames)
 }
 
-/// A row of the centre-coverage table.
-fn coverage_row(name: &str, c: &CentreCoverage) -> String {
+/// Prints a row of the centre-coverage table (none for no frames).
+fn coverage_row(name: &str, c: &CentreCoverage) {
+    if c.frames == 0 {
+        return;
+    }
     let [a, b, d] = c.within.map(|w| format!("{:.1} %", 100.0 * w));
-    format!(
+    outln!(
         "| {name} | {} | {a} | {b} | {d} | {:.2} |",
-        c.frames, c.mean_nees
-    )
+        c.frames,
+        c.mean_nees
+    );
 }
 
 pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
@@ -199,8 +203,6 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         args.data.display(),
         pairs.len()
     );
-    std::fs::write(&args.out, fitted.to_json(Some(&fitted_on)) + "\n")
-        .with_context(|| format!("writing {}", args.out.display()))?;
     // The centre's uncertainty is of the ellipses as published: the calibrated ones, truncated
     // by the source image's border as the message says.
     let calibrated = |frames: &[Frame]| -> Result<Vec<CentreSample>> {
@@ -229,7 +231,11 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     };
     let centre_pairs = calibrated(&frames)?;
     let centre = CentreUncertainty::fit(&centre_pairs)
-        .with_context(|| format!("fitting the centre's uncertainty on {} frames", pairs.len()))?;
+        .with_context(|| format!("fitting the centre's uncertainty on {} frames", pairs.len()))?
+        .with_calibration(Some(fitted));
+    // Both fitted: now the files (a failed fit writes neither).
+    std::fs::write(&args.out, fitted.to_json(Some(&fitted_on)) + "\n")
+        .with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(path) = &args.centre_out {
         std::fs::write(path, centre.to_json(Some(&fitted_on)) + "\n")
             .with_context(|| format!("writing {}", path.display()))?;
@@ -288,24 +294,24 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
             ..*s
         })
         .collect();
-    let one_k = CentreUncertainty::fit(&untruncated)?;
-    let one_k = CentreUncertainty::new(one_k.scale, one_k.scale, one_k.floor_px)?;
-    outln!(
-        "(with one k for all frames: k {:.6}, f {:.6})",
-        one_k.scale,
-        one_k.floor_px
-    );
+    let one_k = CentreUncertainty::fit(&untruncated)
+        .and_then(|u| CentreUncertainty::new(u.scale, u.scale, u.floor_px));
+    match &one_k {
+        Ok(u) => outln!(
+            "(with one k for all frames: k {:.6}, f {:.6})",
+            u.scale,
+            u.floor_px
+        ),
+        Err(e) => eprintln!("one k for all frames: {e}"),
+    }
     outln!("| centre error under | frames | within 1 σ | 2 σ | 3 σ | mean NEES |");
     outln!("|---|---|---|---|---|---|");
     let [a, b, d] = COVERAGE_OF_A_GAUSSIAN.map(|w| format!("{:.1} %", 100.0 * w));
     outln!("| (a 2-D Gaussian) | | {a} | {b} | {d} | 2.00 |");
     let spread = CentreUncertainty::new(1.0, 1.0, 0.0)?;
-    outln!(
-        "{}",
-        coverage_row(
-            &format!("{}: the spread Σ (k = 1, f = 0)", args.split),
-            &spread.coverage(&centre_pairs)
-        )
+    coverage_row(
+        &format!("{}: the spread Σ (k = 1, f = 0)", args.split),
+        &spread.coverage(&centre_pairs),
     );
     let splits = std::iter::once((args.split.as_str(), "in-sample", &centre_pairs)).chain(
         holdout
@@ -313,27 +319,18 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
             .map(|(split, h)| (split.as_str(), "held out", h)),
     );
     for (split, kind, samples) in splits {
-        outln!(
-            "{}",
-            coverage_row(&format!("{split}: C ({kind})"), &centre.coverage(samples))
-        );
+        coverage_row(&format!("{split}: C ({kind})"), &centre.coverage(samples));
         for (part, truncated) in [("inside the image", false), ("truncated", true)] {
             let subset: Vec<CentreSample> = samples
                 .iter()
                 .filter(|s| s.truncated == truncated)
                 .copied()
                 .collect();
-            outln!(
-                "{}",
-                coverage_row(&format!("{split}: C, {part}"), &centre.coverage(&subset))
-            );
-            if truncated {
-                outln!(
-                    "{}",
-                    coverage_row(
-                        &format!("{split}: C with one k for all, {part}"),
-                        &one_k.coverage(&subset)
-                    )
+            coverage_row(&format!("{split}: C, {part}"), &centre.coverage(&subset));
+            if let (true, Ok(one_k)) = (truncated, &one_k) {
+                coverage_row(
+                    &format!("{split}: C with one k for all, {part}"),
+                    &one_k.coverage(&subset),
                 );
             }
         }

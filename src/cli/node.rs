@@ -47,6 +47,9 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
             model = %model_path.display(),
             input = %format!("{}x{}", spec.width, spec.height),
             ellipse_calibration = spec.ellipse_calibration.is_some() && params.ellipse_calibration,
+            detections_covariance = %gaussloc::calibration::centre_covariance_text(
+                spec.centre_uncertainty.as_ref()
+            ),
             "model loaded"
         );
         Start::Loaded(Box::new(pipeline))

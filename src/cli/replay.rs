@@ -168,7 +168,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());
         outln!("{}", summary.markdown_row("gaussloc"));
-        if let Some(c) = &report.centre_coverage {
+        if let Some(c) = report.centre_coverage.filter(|c| c.frames > 0) {
             let [a, b, d] = c.within.map(|w| 100.0 * w);
             let [ga, gb, gd] = COVERAGE_OF_A_GAUSSIAN.map(|w| 100.0 * w);
             outln!();

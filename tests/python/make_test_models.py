@@ -88,10 +88,16 @@ def main():
     # The ellipse calibration (src/calibration.rs): b = 1.5 makes the ellipses more elongated.
     calibration = '{"form": "log_size_anisotropy", "a0": 0.1, "a1": 1.0, "a2": 0.0, "b": 1.5}'
     # With the centre's uncertainty C = k² Σ + f² I (k = 0.2, 0.4 truncated; f = 0.5 px of the grid).
-    centre = '{"form": "scaled_spread", "scale": 0.2, "scale_truncated": 0.4, "floor_px": 0.5}'
+    # Fitted on the ellipses of that calibration, which it records.
+    centre = ('{"form": "scaled_spread", "scale": 0.2, "scale_truncated": 0.4, "floor_px": 0.5, '
+              '"ellipse_calibration": {"a0": 0.1, "a1": 1.0, "a2": 0.0, "b": 1.5}}')
     save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration,
                                  "gaussloc.centre_uncertainty": centre}),
          "gray_letterbox_calibrated.onnx")
+    # A centre uncertainty of another calibration's ellipses than the model's: refused.
+    save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration,
+                                 "gaussloc.centre_uncertainty": centre.replace('"b": 1.5', '"b": 1.25')}),
+         "bad_centre_calibration.onnx")
     save(model(1), dict(gray, **{"gaussloc.ellipse_calibration": calibration.replace("1.5", "-1")}),
          "bad_calibration.onnx")
     save(model(1), dict(gray, **{"gaussloc.centre_uncertainty": centre.replace("0.2,", "-0.2,")}),

@@ -25,14 +25,25 @@ FORM = "log_size_anisotropy"
 FIELDS = {"form", "a0", "a1", "a2", "b", "fitted_on"}
 CENTRE_KEY = "gaussloc.centre_uncertainty"
 CENTRE_FORM = "scaled_spread"
-CENTRE_FIELDS = {"form", "scale", "scale_truncated", "floor_px", "fitted_on"}
+CENTRE_FIELDS = {"form", "scale", "scale_truncated", "floor_px", "ellipse_calibration", "fitted_on"}
+COEFFICIENTS = ("a0", "a1", "a2", "b")
+# The Rust reader's ranges (src/calibration.rs): the scales in [0, 100], the floor in
+# [0, 1e4] px, each 0 or at least 1e-6.
+MAX_SCALE, MAX_FLOOR, MIN_PARAMETER = 100.0, 1e4, 1e-6
 
 
 def _parse(text: str, fields: set, form: str, numbers: tuple) -> dict:
     """The JSON object with exactly ``fields`` (``fitted_on`` optional), of ``form``, whose
     ``numbers`` are finite; or ValueError naming what is wrong."""
+    def no_duplicates(pairs):
+        keys = [k for k, _ in pairs]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:  # serde refuses them: so must this
+            raise ValueError(f"duplicate field(s) {dup}")
+        return dict(pairs)
+
     try:
-        c = json.loads(text)
+        c = json.loads(text, object_pairs_hook=no_duplicates)
     except json.JSONDecodeError as e:
         raise ValueError(f"not JSON: {e}") from None
     if not isinstance(c, dict):
@@ -42,11 +53,21 @@ def _parse(text: str, fields: set, form: str, numbers: tuple) -> dict:
         raise ValueError(f"unknown field(s) {sorted(unknown)}")
     if c.get("form") != form:
         raise ValueError(f"form {c.get('form')!r}; the consumer reads {form!r}")
+    _finite(c, numbers)
+    if "fitted_on" in c and not isinstance(c["fitted_on"], str):
+        raise ValueError(f"fitted_on must be a string, got {c['fitted_on']!r}")
+    return c
+
+
+def _finite(c: dict, numbers) -> None:
     for k in numbers:
         v = c.get(k)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        try:
+            ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v)
+        except OverflowError:  # an integer beyond the doubles
+            ok = False
+        if not ok:
             raise ValueError(f"{k} must be a finite number, got {v!r}")
-    return c
 
 
 def check(text: str) -> dict:
@@ -61,12 +82,29 @@ def check_centre(text: str) -> dict:
     """The parsed centre uncertainty, or ValueError naming what is wrong."""
     numbers = ("scale", "scale_truncated", "floor_px")
     c = _parse(text, CENTRE_FIELDS, CENTRE_FORM, numbers)
-    if any(c[k] < 0 for k in numbers):
-        raise ValueError("needs scale, scale_truncated, floor_px >= 0 ("
+    top = {"scale": MAX_SCALE, "scale_truncated": MAX_SCALE, "floor_px": MAX_FLOOR}
+    if not all(c[k] == 0 or MIN_PARAMETER <= c[k] <= top[k] for k in numbers):
+        raise ValueError(f"needs scale, scale_truncated in [0, {MAX_SCALE}] and floor_px in "
+                         f"[0, {MAX_FLOOR}], each 0 or at least {MIN_PARAMETER} ("
                          + ", ".join(f"{k} = {c[k]}" for k in numbers) + ")")
     if c["floor_px"] == 0 and (c["scale"] == 0 or c["scale_truncated"] == 0):
         raise ValueError("floor_px 0 and a scale 0 is no covariance")
+    if "ellipse_calibration" not in c:
+        raise ValueError("missing field 'ellipse_calibration' (null: fitted on uncalibrated ellipses)")
+    cal = c["ellipse_calibration"]
+    if cal is not None:
+        if not isinstance(cal, dict) or set(cal) != set(COEFFICIENTS):
+            raise ValueError(f"ellipse_calibration must be null or have exactly {list(COEFFICIENTS)}")
+        _finite(cal, COEFFICIENTS)
     return c
+
+
+def _coefficients(calibration_text):
+    """The coefficients a centre uncertainty records for a calibration value (None: none)."""
+    if calibration_text is None:
+        return None
+    c = json.loads(calibration_text)
+    return {k: c[k] for k in COEFFICIENTS}
 
 
 def embed(model, calibration=None, out=None, centre=None) -> None:
@@ -83,6 +121,15 @@ def embed(model, calibration=None, out=None, centre=None) -> None:
     if not values:
         raise ValueError("nothing to write: give a calibration, a centre uncertainty or both")
     proto = onnx.load(str(model))
+    if CENTRE_KEY in values:
+        # C scales the published Σ: it must have been fitted on this calibration's ellipses.
+        existing = {p.key: p.value for p in proto.metadata_props}
+        calibration_text = values.get(KEY, existing.get(KEY))
+        fitted_with = json.loads(values[CENTRE_KEY])["ellipse_calibration"]
+        if fitted_with != _coefficients(calibration_text):
+            raise ValueError(f"the centre uncertainty was fitted with the ellipse calibration "
+                             f"{fitted_with}, the model would carry {_coefficients(calibration_text)}: "
+                             f"write the calibration fitted with it")
     kept = [(p.key, p.value) for p in proto.metadata_props if p.key not in values]
     del proto.metadata_props[:]
     for k, v in kept + sorted(values.items()):

@@ -61,8 +61,9 @@ def test_a_refused_file_leaves_the_model_alone(tmp_path):
     assert model.read_bytes() == data
 
 
+COEFFICIENTS = {k: GOOD[k] for k in ("a0", "a1", "a2", "b")}
 CENTRE = {"form": "scaled_spread", "scale": 0.2, "scale_truncated": 0.37, "floor_px": 1.1,
-          "fitted_on": "validation"}
+          "ellipse_calibration": COEFFICIENTS, "fitted_on": "validation"}
 
 
 def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
@@ -74,6 +75,20 @@ def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
     centre.write_text(json.dumps(dict(CENTRE, scale=0.3)))
     embed(model, centre=centre)  # the centre alone: the calibration stays
     meta = {p.key: p.value for p in onnx.load(str(model)).metadata_props}
+    # Fitted on another calibration's ellipses than the model carries: refused, both ways.
+    centre.write_text(json.dumps(dict(CENTRE, ellipse_calibration=dict(COEFFICIENTS, b=1.3))))
+    with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
+        embed(model, centre=centre)
+    cal.write_text(json.dumps(dict(GOOD, b=1.3)))
+    centre.write_text(json.dumps(CENTRE))
+    with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
+        embed(model, cal, centre=centre)
+    (tmp_path / "bare").mkdir()
+    bare = fixture_copy(tmp_path / "bare")  # no calibration: only one of uncalibrated ellipses
+    with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
+        embed(bare, centre=centre)
+    centre.write_text(json.dumps(dict(CENTRE, ellipse_calibration=None)))
+    embed(bare, centre=centre)
     assert json.loads(meta[CENTRE_KEY])["scale"] == 0.3
     assert json.loads(meta[KEY]) == GOOD
     keys = [p.key for p in onnx.load(str(model)).metadata_props]
@@ -89,6 +104,13 @@ def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
     (json.dumps({k: v for k, v in CENTRE.items() if k != "scale_truncated"}), "scale_truncated"),
     (json.dumps(dict(CENTRE, floor_px="1")), "floor_px"),
     (json.dumps(dict(CENTRE, k=1)), "unknown"),
+    (json.dumps(dict(CENTRE, scale=1e-100)), "at least"),
+    (json.dumps(dict(CENTRE, scale=1000)), "in \\[0, 100"),
+    (json.dumps({k: v for k, v in CENTRE.items() if k != "ellipse_calibration"}), "missing field"),
+    (json.dumps(dict(CENTRE, ellipse_calibration={"a0": 1})), "exactly"),
+    (json.dumps(dict(CENTRE, fitted_on=3)), "fitted_on"),
+    ('{"form": "scaled_spread", "scale": 0.2, "scale": 0.3}', "duplicate"),
+    (json.dumps(dict(CENTRE, scale=10**400)), "scale must be a finite number"),
 ])
 def test_check_centre_refuses_what_the_consumer_would(bad, says):
     with pytest.raises(ValueError, match=says):
