@@ -542,8 +542,8 @@ fn maximum_likelihood(
         return Err(CalibrationError::Singular);
     }
     let u: Vec<f64> = best_k(v).iter().map(|(u, _)| *u).collect();
-    // At the upper bounds the likelihood still rises: errors hundreds of px, or of ellipses,
-    // off — labels that do not belong to the images, not a centre uncertainty.
+    // A best point at an upper bound means the likelihood would still grow beyond it: errors
+    // hundreds of px, or of ellipses, off — labels that do not belong to the images.
     if v >= V_MAX - 0.25 || u.iter().any(|&u| u >= U_MAX - 0.25) {
         return Err(CalibrationError::InvalidCentre(format!(
             "fit reached its search bound (k ≤ e^{U_MAX}, f ≤ e^{V_MAX} px): do the labels belong to the images?"

@@ -769,6 +769,17 @@ mod tests {
             centre_covariance(None, &net, &source, true, &t),
             source.covariance
         );
+        // A C that is no covariance (which `CentreUncertainty::new` refuses to build): Σ.
+        let singular = CentreUncertainty {
+            scale: 0.0,
+            scale_truncated: 0.0,
+            floor_px: 0.0,
+            fitted_with: None,
+        };
+        assert_eq!(
+            centre_covariance(Some(&singular), &net, &source, false, &t),
+            source.covariance
+        );
     }
 
     fn normalized(mean: [f64; 2], sigma: f64) -> Gaussian2 {

@@ -111,42 +111,31 @@ fn refuses_bad_metadata() {
             ..
         }
     ));
-    let e = err("bad_calibration.onnx");
-    assert!(
-        matches!(
-            e,
-            InferenceError::InvalidMetadata {
-                key: "gaussloc.ellipse_calibration",
-                ..
-            }
+    // Refused by the key, with the reason in the message.
+    for (file, key, says) in [
+        (
+            "bad_calibration.onnx",
+            "gaussloc.ellipse_calibration",
+            "b ≥ 0",
         ),
-        "{e:?}"
-    );
-    assert!(e.to_string().contains("b ≥ 0"), "{e}");
-    let e = err("bad_centre_uncertainty.onnx");
-    assert!(
-        matches!(
-            e,
-            InferenceError::InvalidMetadata {
-                key: "gaussloc.centre_uncertainty",
-                ..
-            }
+        (
+            "bad_centre_uncertainty.onnx",
+            "gaussloc.centre_uncertainty",
+            "scale = -0.2",
         ),
-        "{e:?}"
-    );
-    assert!(e.to_string().contains("scale = -0.2"), "{e}");
-    let e = err("bad_centre_calibration.onnx");
-    assert!(
-        matches!(
-            e,
-            InferenceError::InvalidMetadata {
-                key: "gaussloc.centre_uncertainty",
-                ..
-            }
+        (
+            "bad_centre_calibration.onnx",
+            "gaussloc.centre_uncertainty",
+            "another calibration",
         ),
-        "{e:?}"
-    );
-    assert!(e.to_string().contains("another calibration"), "{e}");
+    ] {
+        let e = err(file);
+        assert!(
+            matches!(&e, InferenceError::InvalidMetadata { key: k, .. } if *k == key),
+            "{file}: {e:?}"
+        );
+        assert!(e.to_string().contains(says), "{file}: {e}");
+    }
     // The messages name the key.
     assert!(
         err("bad_width.onnx")
