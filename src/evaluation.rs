@@ -4,9 +4,11 @@
 //! JSON (`gaussloc labels`' output, or predictions in the same layout), or the header stamp of a
 //! `gaussloc_msgs/GaussianEllipse` in an MCAP recording (`/gaussloc/ground_truth` of a simulated
 //! recording, `/gaussloc/ellipse` of a replay's output). Predictions are matched to the truth by
-//! key; unmatched frames are counted, not scored.
+//! key; unmatched frames are counted, not scored, and so are keys that come twice (which
+//! prediction goes with which truth is then unknown). A row or message that does not decode is
+//! skipped and named; the rest is read.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
 
 use serde::Deserialize;
@@ -52,21 +54,42 @@ struct JsonRow {
     ellipse: Ellipse,
 }
 
+/// The ellipses of a file, and what was skipped in it.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct EllipseFile {
+    pub ellipses: Vec<KeyedEllipse>,
+    /// Rows or messages that could not be read, each with the file and the row index or the
+    /// message's byte offset: left out, the rest read.
+    pub skipped: Vec<String>,
+}
+
 /// Reads ellipses from a labels-format JSON array (`filename` + `ellipse` per row), or from the
-/// `GaussianEllipse` messages on `topic` of an MCAP file (chosen by the `.mcap` extension).
-pub fn read_ellipses(path: &Path, topic: &str) -> Result<Vec<KeyedEllipse>, EvaluationError> {
+/// `GaussianEllipse` messages on `topic` of an MCAP file (chosen by the `.mcap` extension). A
+/// row or message that does not decode is skipped and named in [`EllipseFile::skipped`]; a
+/// file that cannot be read, is no JSON array or no recording, or holds nothing on `topic`, is an
+/// error.
+pub fn read_ellipses(path: &Path, topic: &str) -> Result<EllipseFile, EvaluationError> {
     let shown = path.display().to_string();
     if path
         .extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
     {
-        let mut out = Vec::new();
+        let mut file = EllipseFile::default();
+        let out = &mut file.ellipses;
+        let mut on_topic = 0_usize;
         for message in RecordingReader::open(path)? {
             let message = message?;
             if message.topic != topic {
                 continue;
             }
-            let m: GaussianEllipse = message.decode()?;
+            on_topic += 1;
+            let m: GaussianEllipse = match message.decode() {
+                Ok(m) => m,
+                Err(e) => {
+                    file.skipped.push(format!("{shown}: {e}"));
+                    continue;
+                }
+            };
             out.push(KeyedEllipse {
                 key: stamp_key(m.header.stamp.sec, m.header.stamp.nanosec),
                 ellipse: Ellipse {
@@ -80,13 +103,13 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<Vec<KeyedEllipse>, Eval
                 confidence: m.confidence.is_finite().then_some(m.confidence),
             });
         }
-        if out.is_empty() {
+        if on_topic == 0 {
             return Err(EvaluationError::Invalid {
                 path: shown,
                 reason: format!("no message on topic {topic}"),
             });
         }
-        return Ok(out);
+        return Ok(file);
     }
     let text = std::fs::read_to_string(path).map_err(|source| EvaluationError::Io {
         path: shown.clone(),
@@ -97,21 +120,19 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<Vec<KeyedEllipse>, Eval
             path: shown.clone(),
             reason: format!("expected a JSON array: {e}"),
         })?;
-    rows.into_iter()
-        .enumerate()
-        .map(|(i, v)| {
-            let row: JsonRow = serde_json::from_value(v).map_err(|e| EvaluationError::Invalid {
-                path: shown.clone(),
-                reason: format!("row {i}: {e}"),
-            })?;
-            Ok(KeyedEllipse {
+    let mut file = EllipseFile::default();
+    for (i, v) in rows.into_iter().enumerate() {
+        match serde_json::from_value::<JsonRow>(v) {
+            Ok(row) => file.ellipses.push(KeyedEllipse {
                 key: row.filename,
                 ellipse: row.ellipse,
                 image_size: None,
                 confidence: None,
-            })
-        })
-        .collect()
+            }),
+            Err(e) => file.skipped.push(format!("{shown}: row {i}: {e}")),
+        }
+    }
+    Ok(file)
 }
 
 /// The scored pairs of one prediction set.
@@ -125,6 +146,13 @@ pub struct Scores {
     pub unmatched: Vec<String>,
     /// Frames that could not be scored, with the reason (e.g. the truth covers no pixel).
     pub failed: Vec<(String, MetricError)>,
+    /// Truth frames without an image size (neither their source, the prediction's nor
+    /// `default_size` gives one): not scored.
+    pub sizeless: Vec<String>,
+    /// Keys carried by more than one truth or more than one prediction (e.g. two recordings
+    /// joined end to end, both starting at the same stamp): which prediction goes with which
+    /// truth is unknown, so they are not scored.
+    pub ambiguous: Vec<String>,
 }
 
 impl Scores {
@@ -147,18 +175,33 @@ pub fn score(
     truth: &[KeyedEllipse],
     default_size: Option<(u32, u32)>,
 ) -> Scores {
-    let predicted: BTreeMap<&str, &KeyedEllipse> =
-        pred.iter().map(|p| (p.key.as_str(), p)).collect();
-    let mut scores = Scores::default();
+    let mut predicted: BTreeMap<&str, &KeyedEllipse> = BTreeMap::new();
+    let mut ambiguous: BTreeSet<&str> = BTreeSet::new();
+    for p in pred {
+        if predicted.insert(p.key.as_str(), p).is_some() {
+            ambiguous.insert(p.key.as_str());
+        }
+    }
+    let mut truth_keys: BTreeSet<&str> = BTreeSet::new();
     for t in truth {
+        if !truth_keys.insert(t.key.as_str()) {
+            ambiguous.insert(t.key.as_str());
+        }
+    }
+    let mut scores = Scores {
+        ambiguous: ambiguous.iter().map(|k| k.to_string()).collect(),
+        ..Scores::default()
+    };
+    for t in truth {
+        if ambiguous.contains(t.key.as_str()) {
+            continue;
+        }
         let Some(p) = predicted.get(t.key.as_str()) else {
             scores.missing.push(t.key.clone());
             continue;
         };
         let Some((w, h)) = t.image_size.or(p.image_size).or(default_size) else {
-            scores
-                .failed
-                .push((t.key.clone(), MetricError::EmptyTruth(0, 0)));
+            scores.sizeless.push(t.key.clone());
             continue;
         };
         match evaluate_pair(&p.ellipse, &t.ellipse, ImageGrid::new(w, h)) {
@@ -168,8 +211,6 @@ pub fn score(
             Err(e) => scores.failed.push((t.key.clone(), e)),
         }
     }
-    let truth_keys: std::collections::BTreeSet<&str> =
-        truth.iter().map(|t| t.key.as_str()).collect();
     scores.unmatched = pred
         .iter()
         .filter(|p| !truth_keys.contains(p.key.as_str()))
@@ -208,5 +249,49 @@ mod tests {
         assert_eq!(s.failed.len(), 1);
         assert_eq!(s.summary(|_| true).iou.count, 1);
         assert_eq!(stamp_key(12, 5), "12.000000005");
+        // Without any image size the frame is not scored, and said to lack one.
+        let s = score(&pred, &truth, None);
+        assert!(s.pairs.is_empty() && s.failed.is_empty());
+        assert_eq!(s.sizeless, vec!["a".to_string(), "c".to_string()]);
+    }
+
+    #[test]
+    fn a_key_seen_twice_is_left_out_not_mispaired() {
+        // Two recordings joined end to end: the stamps of the second repeat the first's.
+        let truth = vec![
+            ke("t0", 50.0, 20.0),
+            ke("t1", 50.0, 20.0),
+            ke("t0", 30.0, 9.0),
+        ];
+        let pred = vec![ke("t0", 30.0, 9.0), ke("t1", 50.0, 20.0)];
+        let s = score(&pred, &truth, Some((100, 100)));
+        assert_eq!(s.ambiguous, vec!["t0".to_string()]);
+        assert_eq!(s.pairs.keys().collect::<Vec<_>>(), vec!["t1"]);
+        assert!(s.missing.is_empty() && s.unmatched.is_empty());
+        let pred = vec![ke("t1", 50.0, 20.0), ke("t1", 10.0, 20.0)];
+        let s = score(&pred, &truth[..2], Some((100, 100)));
+        assert_eq!(s.ambiguous, vec!["t1".to_string()]);
+        assert_eq!(s.missing, vec!["t0".to_string()]);
+        assert!(s.pairs.is_empty());
+    }
+
+    #[test]
+    fn a_bad_row_is_skipped_and_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("pred.json");
+        let good = r#"{"filename": "a.png", "ellipse": {"center": [1, 2], "semi_major": 3, "semi_minor": 2, "angle": 0}}"#;
+        std::fs::write(
+            &path,
+            format!("[{good}, {{\"filename\": \"b.png\"}}, {good}]"),
+        )
+        .unwrap();
+        let f = read_ellipses(&path, "").unwrap();
+        assert_eq!(f.ellipses.len(), 2);
+        assert_eq!(f.skipped.len(), 1);
+        assert!(
+            f.skipped[0].contains("pred.json: row 1: missing field `ellipse`"),
+            "{:?}",
+            f.skipped
+        );
     }
 }

@@ -235,6 +235,9 @@ pub struct RecordingWriter<W: Write + Seek = BufWriter<File>> {
     options: WriterOptions,
     topics: Vec<TopicState>,
     path: Option<PathBuf>,
+    /// With [`RecordingWriter::create_atomic`]: the temporary file being written, renamed to
+    /// `path` by [`RecordingWriter::finish`] (and removed if the writer is dropped).
+    pending: Option<tempfile::TempPath>,
     time_range: Option<(u64, u64)>,
 }
 
@@ -256,6 +259,42 @@ impl RecordingWriter<BufWriter<File>> {
         })?;
         let mut writer = Self::new(BufWriter::with_capacity(1 << 20, file), options)?;
         writer.path = Some(path.to_path_buf());
+        Ok(writer)
+    }
+
+    /// Writes the recording to a temporary file beside `path` and renames it to `path` in
+    /// [`RecordingWriter::finish`], so that a run that fails before it (a bad input, a full
+    /// disk, Ctrl-C) leaves whatever file was at `path` untouched and no partial file behind.
+    /// The rename also never writes through a hard link: a `path` that is another name of a
+    /// file still being read stays intact.
+    pub fn create_atomic(
+        path: impl AsRef<Path>,
+        options: WriterOptions,
+    ) -> Result<Self, RecordingError> {
+        let path = path.as_ref();
+        let io = |source| RecordingError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let dir = match path.parent() {
+            Some(d) if !d.as_os_str().is_empty() => d,
+            _ => Path::new("."),
+        };
+        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        let prefix = format!(".{}.", name.as_deref().unwrap_or("recording"));
+        let mut builder = tempfile::Builder::new();
+        builder.prefix(&prefix).suffix(".partial");
+        // The final file gets the permissions `File::create` would give it (0o666 less the
+        // umask), not a temporary file's 0o600.
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            builder.permissions(std::fs::Permissions::from_mode(0o666));
+        }
+        let (file, temp) = builder.tempfile_in(dir).map_err(io)?.into_parts();
+        let mut writer = Self::new(BufWriter::with_capacity(1 << 20, file), options)?;
+        writer.path = Some(path.to_path_buf());
+        writer.pending = Some(temp);
         Ok(writer)
     }
 }
@@ -282,6 +321,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             options,
             topics: Vec::new(),
             path: None,
+            pending: None,
             time_range: None,
         })
     }
@@ -440,12 +480,19 @@ impl<W: Write + Seek> RecordingWriter<W> {
             )?;
         }
         self.writer.finish().map_err(RecordingError::Write)?;
-        let path = self.path.take();
+        let path = self.path.take().unwrap_or_default();
+        let pending = self.pending.take();
         let mut output = self.writer.into_inner();
         output.flush().map_err(|source| RecordingError::Io {
-            path: path.unwrap_or_default(),
+            path: path.clone(),
             source,
         })?;
+        if let Some(temp) = pending {
+            temp.persist(&path).map_err(|e| RecordingError::Io {
+                path,
+                source: e.error,
+            })?;
+        }
         Ok(output)
     }
 

@@ -12,7 +12,7 @@
 //! `/gaussloc/ground_truth`), the predictions are matched to it by header stamp and the paper's
 //! metrics (IoU, Overlap, Dice, RVD, MHD) are summarised ([`ReplayReport::metrics`]).
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -34,7 +34,7 @@ use crate::params::NodeParams;
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
 use crate::qos::QosSpec;
 use crate::recording::{
-    RecordedMessage, RecordingError, RecordingReader, RecordingWriter, TopicId,
+    RecordedMessage, RecordingError, RecordingReader, RecordingWriter, TopicId, WriterOptions,
 };
 use crate::tf::{TF_QOS, TfPoses, estimate_transform};
 
@@ -183,6 +183,21 @@ pub struct ReplayReport {
     pub ellipsoids: u64,
     /// Triangulation attempts that failed (stamp, reason): e.g. too small a baseline yet.
     pub ellipsoid_failures: Vec<(Time, String)>,
+    /// Inputs of the ellipsoid estimator refused (log time, reason naming the topic): a
+    /// `CameraInfo` (an unsupported lens, an invalid `k`), a pose or a `/tf` message that does
+    /// not decode or is no rigid transform. The estimator goes on without them.
+    pub estimator_input_failures: Vec<(Time, String)>,
+    /// Ground-truth messages that do not decode (log time, reason naming the topic): left out
+    /// of the metrics.
+    pub ground_truth_failures: Vec<(Time, String)>,
+    /// Stamps carried by more than one ground-truth message or more than one processed image
+    /// (e.g. two recordings joined end to end, both starting at the same time): their
+    /// predictions cannot be paired with their truths, so they are left out of the metrics.
+    pub ambiguous_stamps: Vec<Time>,
+    /// The input's read error that ended the replay early (a truncated or corrupt recording,
+    /// e.g. a recorder that crashed): everything before it was processed and written, and the
+    /// output is a complete recording of it.
+    pub input_error: Option<String>,
     /// Each time the stamps went back and the estimator (or the TF buffer) started over, as
     /// the node logs it (e.g. two recordings one after the other).
     pub time_jumps: Vec<String>,
@@ -319,13 +334,14 @@ pub fn replay(
     config: &ReplayConfig,
     mut on_frame: impl FnMut(&FrameOutcome),
 ) -> Result<ReplayReport, ReplayError> {
-    if let (Ok(a), Ok(b)) = (input.canonicalize(), output.canonicalize())
-        && a == b
-    {
+    // `is_same_file` compares device and inode: it also sees a hard link or a symbolic link
+    // to the input (an error means the output does not exist yet).
+    if same_file::is_same_file(input, output).unwrap_or(false) {
         return Err(ReplayError::SameFile(output.to_path_buf()));
     }
     let reader = RecordingReader::open(input)?;
-    let mut writer = RecordingWriter::create(output)?;
+    // Renamed into place at the end: a replay that fails leaves an earlier output untouched.
+    let mut writer = RecordingWriter::create_atomic(output, WriterOptions::default())?;
     let topic = writer.add_topic::<GaussianEllipse>(&config.ellipse_topic, &config.ellipse_qos)?;
     let image_marker_topic = (config.image_marker_topic.as_ref())
         .map(|t| writer.add_topic::<ImageMarker>(t, &config.image_marker_qos))
@@ -336,6 +352,7 @@ pub fn replay(
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, (GaussianEllipse, Matrix2<f64>)> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    let mut ambiguous: BTreeSet<Time> = BTreeSet::new();
     let mut estimator = config
         .ellipsoid
         .as_ref()
@@ -368,13 +385,23 @@ pub fn replay(
         || String::from("target"),
         |(t, _, _)| t.target_frame().to_owned(),
     );
-    for msg in reader {
+    for (messages_read, msg) in reader.enumerate() {
         note_estimator_events(
             estimator.as_mut(),
             tf_input.as_mut().map(|(t, _, _)| t),
             &mut report,
         );
-        let msg = msg?;
+        let msg = match msg {
+            Ok(m) => m,
+            // A file that yields no message at all is not a recording: nothing is written.
+            Err(e) if messages_read == 0 => return Err(e.into()),
+            // A recording cut short: what came before it is kept, and the report says why
+            // it ends there.
+            Err(e) => {
+                report.input_error = Some(e.to_string());
+                break;
+            }
+        };
         if let Some(est) = estimator.as_mut() {
             let mut added = false;
             if let Some((tf, tf_topic, tf_static_topic)) = tf_input.as_mut()
@@ -383,26 +410,28 @@ pub fn replay(
                 match msg.decode::<TFMessage>() {
                     Ok(m) => {
                         for e in tf.add(&m, msg.topic == *tf_static_topic) {
-                            report
-                                .ellipsoid_failures
-                                .push((Time::from_nanos(msg.log_time), e.to_string()));
+                            report.estimator_input_failures.push((
+                                Time::from_nanos(msg.log_time),
+                                format!("{}: {e}", msg.topic),
+                            ));
                         }
                     }
-                    Err(e) => report.ellipsoid_failures.push((
-                        Time::from_nanos(msg.log_time),
-                        format!("{}: {e}", msg.topic),
-                    )),
+                    Err(e) => report
+                        .estimator_input_failures
+                        .push((Time::from_nanos(msg.log_time), e.to_string())),
                 }
                 added = tf.resolve_into(est).is_some();
             } else if msg.topic == config.camera_info_topic {
+                // (A decode error names the topic itself.)
                 match msg
                     .decode::<CameraInfo>()
                     .map_err(|e| e.to_string())
-                    .and_then(|info| est.set_camera_info(&info).map_err(|e| e.to_string()))
-                {
+                    .and_then(|info| {
+                        (est.set_camera_info(&info)).map_err(|e| format!("{}: {e}", msg.topic))
+                    }) {
                     Ok(()) => {}
                     Err(e) => report
-                        .ellipsoid_failures
+                        .estimator_input_failures
                         .push((Time::from_nanos(msg.log_time), e)),
                 }
                 continue;
@@ -410,15 +439,18 @@ pub fn replay(
                 match msg
                     .decode::<PoseStamped>()
                     .map_err(|e| e.to_string())
-                    .and_then(|p| pose_from_camera_in_target(&p.pose).map(|pose| (p.header, pose)))
-                {
+                    .and_then(|p| {
+                        pose_from_camera_in_target(&p.pose)
+                            .map(|pose| (p.header, pose))
+                            .map_err(|e| format!("{}: {e}", msg.topic))
+                    }) {
                     Ok((header, pose)) => {
                         pose_frame = header.frame_id.clone();
                         est.add_pose(header.stamp.to_nanos(), pose);
                         added = true;
                     }
                     Err(e) => report
-                        .ellipsoid_failures
+                        .estimator_input_failures
                         .push((Time::from_nanos(msg.log_time), e)),
                 }
             }
@@ -435,9 +467,17 @@ pub fn replay(
             }
         }
         if msg.topic == config.ground_truth_topic {
-            if let Ok(gt) = msg.decode::<GaussianEllipse>() {
-                report.ground_truth += 1;
-                truths.insert(gt.header.stamp, gt);
+            match msg.decode::<GaussianEllipse>() {
+                Ok(gt) => {
+                    report.ground_truth += 1;
+                    let stamp = gt.header.stamp;
+                    if truths.insert(stamp, gt).is_some() {
+                        ambiguous.insert(stamp);
+                    }
+                }
+                Err(e) => report
+                    .ground_truth_failures
+                    .push((Time::from_nanos(msg.log_time), e.to_string())),
             }
             continue;
         }
@@ -482,7 +522,12 @@ pub fn replay(
                 }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
-                predictions.insert(stamp, (frame.ellipse.clone(), frame.centre_covariance));
+                if predictions
+                    .insert(stamp, (frame.ellipse.clone(), frame.centre_covariance))
+                    .is_some()
+                {
+                    ambiguous.insert(stamp);
+                }
                 if let Some(est) = estimator.as_mut() {
                     if let Some((tf, _, _)) = tf_input.as_mut() {
                         tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
@@ -525,7 +570,7 @@ pub fn replay(
         let mut centre_errors = Vec::new();
         let mut unevaluated = 0;
         for (stamp, (pred, centre_covariance)) in &predictions {
-            let Some(truth) = truths.get(stamp) else {
+            let Some(truth) = truths.get(stamp).filter(|_| !ambiguous.contains(stamp)) else {
                 continue;
             };
             match evaluate(pred, truth) {
@@ -540,6 +585,7 @@ pub fn replay(
             }
         }
         report.metrics = Some((MetricsSummary::of(&pairs), unevaluated));
+        report.ambiguous_stamps = ambiguous.into_iter().collect();
         report.centre_coverage = Some(CentreCoverage::of(centre_errors));
     }
     Ok(report)

@@ -154,6 +154,85 @@ fn errors_name_the_input() {
     );
     assert!(!ok);
     assert!(stderr.contains("no prediction matches"), "{stderr}");
+    // Which file is bad is said: the truth or the predictions.
+    std::fs::write(d.join("junk.mcap"), "not a recording").unwrap();
+    let (ok, _, stderr) = evaluate(d, &["--pred", d.join("junk.mcap").to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("reading the predictions, ") && stderr.contains("junk.mcap"),
+        "{stderr}"
+    );
+    // Without an image size, JSON frames cannot be scored: that is what is said.
+    write(
+        &d.join("same.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    let (ok, _, stderr) = evaluate(d, &["--pred", d.join("same.json").to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        stderr.contains("no image size: give --image-size or --camera"),
+        "{stderr}"
+    );
+    // Two predictions of one name would share a row (and a --json key).
+    std::fs::create_dir(d.join("again")).unwrap();
+    write(
+        &d.join("again/same.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    let (ok, _, stderr) = evaluate(
+        d,
+        &[
+            "--pred",
+            d.join("same.json").to_str().unwrap(),
+            "--pred",
+            d.join("again/same.json").to_str().unwrap(),
+            "--image-size",
+            "200x120",
+        ],
+    );
+    assert!(!ok);
+    assert!(
+        stderr.contains("two predictions are named \"same\""),
+        "{stderr}"
+    );
+}
+
+/// A row that cannot be read is named and left out; the others are scored.
+#[test]
+fn a_bad_row_is_skipped_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(
+        &d.join("truth.json"),
+        &json!([
+            row("a.png", 100.0, 40.0, 20.0),
+            row("b.png", 60.0, 30.0, 20.0)
+        ]),
+    );
+    write(
+        &d.join("pred.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0), {"filename": "b.png"}]),
+    );
+    let (ok, stdout, stderr) = evaluate(
+        d,
+        &[
+            "--pred",
+            d.join("pred.json").to_str().unwrap(),
+            "--image-size",
+            "200x120",
+        ],
+    );
+    assert!(ok, "{stderr}");
+    assert!(
+        stderr.contains("warning: skipped in the predictions: ")
+            && stderr.contains("pred.json: row 1: missing field `ellipse`"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("1 true frames have no prediction (first: b.png)"),
+        "{stderr}"
+    );
+    assert!(stdout.contains("| pred | 1 | 1.00±0.00 |"), "{stdout}");
 }
 
 #[test]

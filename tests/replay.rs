@@ -221,6 +221,132 @@ fn replay_refuses_to_overwrite_its_input() {
     let mut p = pipeline("gray_letterbox.onnx", 1);
     assert!(replay(&input, &input, &mut p, &ReplayConfig::default(), |_| {}).is_err());
     assert!(RecordingReader::open(&input).unwrap().all(|m| m.is_ok()));
+    // Another name of the same file (a hard link, a symbolic link) is the input too.
+    let bytes = std::fs::read(&input).unwrap();
+    let hard = dir.path().join("hard.mcap");
+    std::fs::hard_link(&input, &hard).unwrap();
+    let soft = dir.path().join("soft.mcap");
+    std::os::unix::fs::symlink(&input, &soft).unwrap();
+    for other in [&hard, &soft] {
+        let e = replay(&input, other, &mut p, &ReplayConfig::default(), |_| {}).unwrap_err();
+        assert!(e.to_string().contains("is the input"), "{e}");
+    }
+    assert_eq!(std::fs::read(&input).unwrap(), bytes);
+}
+
+/// A recording cut short (a recorder that crashed): the frames before the cut are processed,
+/// written and reported, and the report says why it stops; a file that holds no message at
+/// all is an error that leaves an earlier output as it was, and no partial file behind.
+#[test]
+fn replay_keeps_what_comes_before_a_truncation() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    let bytes = std::fs::read(&input).unwrap();
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let out = dir.path().join("out.mcap");
+    let full = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert!(full.input_error.is_none());
+    let whole = std::fs::read(&out).unwrap();
+    // Small uncompressed chunks (the images fill the file), so that a cut half way leaves
+    // whole chunks, and frames, before it.
+    let chunked = dir.path().join("chunked.mcap");
+    common::rechunked(&input, &chunked, 1024);
+    let cut = dir.path().join("cut.mcap");
+    let chunked_bytes = std::fs::read(&chunked).unwrap();
+    std::fs::write(&cut, &chunked_bytes[..chunked_bytes.len() / 2]).unwrap();
+    let report = replay(&cut, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    let why = report.input_error.as_deref().unwrap();
+    assert!(why.contains("truncated"), "{why}");
+    assert!(
+        report.frames > 0 && report.frames < full.frames,
+        "{} of {}",
+        report.frames,
+        full.frames
+    );
+    assert!(report.metrics.is_some());
+    // The output is a complete recording of what was read.
+    let written = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipse")
+        .count();
+    assert_eq!(written as u64, report.written);
+    assert!(gaussloc::recording::summary(&out).is_ok());
+    // Not a recording at all: an error; the earlier output stays, and nothing else is left.
+    std::fs::write(&out, &whole).unwrap();
+    for junk in [&b""[..], &bytes[..40]] {
+        let bad = dir.path().join("bad.mcap");
+        std::fs::write(&bad, junk).unwrap();
+        assert!(replay(&bad, &out, &mut p, &ReplayConfig::default(), |_| {}).is_err());
+        assert_eq!(std::fs::read(&out).unwrap(), whole);
+    }
+    let mut names: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().file_name().into_string().unwrap())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "bad.mcap",
+            "chunked.mcap",
+            "cut.mcap",
+            "in.mcap",
+            "out.mcap"
+        ]
+    );
+}
+
+/// Two recordings joined end to end carry every stamp twice: the replay cannot tell which
+/// prediction goes with which truth, so it scores none of them and says which; a ground-truth
+/// message that does not decode is named, not dropped in silence.
+#[test]
+fn replay_reports_repeated_stamps_and_bad_ground_truth() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    make_recording(&input);
+    let twice = dir.path().join("twice.mcap");
+    common::looped(&input, &twice, 2);
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let out = dir.path().join("out.mcap");
+    let report = replay(&twice, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert_eq!(report.written, 2 * (N as u64 - 1));
+    assert_eq!(report.ambiguous_stamps.len(), N as usize);
+    assert_eq!(report.ambiguous_stamps[0], header(0).header_stamp());
+    let (metrics, _) = report.metrics.unwrap();
+    assert_eq!(metrics.iou.count, 0);
+    // One ground-truth message cut to 20 bytes.
+    let damaged = dir.path().join("damaged.mcap");
+    {
+        let mut w = RecordingWriter::create(&damaged).unwrap();
+        let mut copier = common::Copier::default();
+        let mut seen = 0;
+        for m in RecordingReader::open(&input).unwrap() {
+            let mut m = m.unwrap();
+            if m.topic == "/gaussloc/ground_truth" {
+                seen += 1;
+                if seen == 2 {
+                    m.data.truncate(20);
+                }
+            }
+            copier.copy_shifted(&mut w, &m, 0);
+        }
+        w.finish().unwrap();
+    }
+    let report = replay(&damaged, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert!(report.ambiguous_stamps.is_empty());
+    assert_eq!(report.ground_truth, N as u64 - 1);
+    assert_eq!(report.ground_truth_failures.len(), 1);
+    let (_, why) = &report.ground_truth_failures[0];
+    assert!(why.contains("/gaussloc/ground_truth"), "{why}");
+    assert_eq!(report.metrics.unwrap().0.iou.count, N as usize - 2);
 }
 
 trait Stamp {

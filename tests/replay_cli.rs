@@ -104,6 +104,45 @@ fn replay_command() {
     );
 }
 
+/// A recording cut short: the report covers what was read, the error says where it stops and
+/// that the output holds it, and the exit status is a failure.
+#[test]
+fn a_truncated_recording_is_reported_and_fails_the_command() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    // Re-written in small uncompressed chunks, so that a cut leaves whole frames before it.
+    let chunked = dir.path().join("chunked.mcap");
+    common::rechunked(&input, &chunked, 512);
+    let bytes = std::fs::read(&chunked).unwrap();
+    // Cut a few bytes past the chunk that holds the fourth message (frame 1's truth).
+    let ends: Vec<u64> = RecordingReader::open(&chunked)
+        .unwrap()
+        .map(|m| m.unwrap().offset)
+        .collect();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..ends[3] as usize + 10]).unwrap();
+    let out = dir.path().join("out.mcap");
+    let o = replay_to(&cut, &params, &out).output().unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!o.status.success(), "{stderr}");
+    assert!(stdout.contains("| gaussloc | 1 |"), "{stdout}");
+    assert!(
+        stderr.contains("cut.mcap: corrupt or truncated recording")
+            && stderr.contains("the replay stopped there, and ")
+            && stderr.contains("out.mcap holds everything before it"),
+        "{stderr}"
+    );
+    // Frames 0 and 2 (frame 1's encoding is unsupported); frame 2's truth was cut off, hence
+    // the one scored.
+    assert_eq!(ellipses_in(&out), 2);
+}
+
 /// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
 /// not the replay (it used to panic in `println!`, ending the replay mid-recording).
 #[test]

@@ -233,12 +233,11 @@ fn replay_estimates(
     (report, estimates)
 }
 
-/// The estimates' bytes and the failed triangulations' reasons.
+/// The estimates' bytes and the reasons of the failed triangulations and refused inputs.
 fn estimates_of(input: &Path, params: &NodeParams, out: &Path) -> (Vec<Vec<u8>>, Vec<String>) {
     let (report, estimates) = replay_estimates(input, params, out);
-    let failures = report
-        .ellipsoid_failures
-        .into_iter()
+    let failures = (report.ellipsoid_failures.into_iter())
+        .chain(report.estimator_input_failures)
         .map(|(_, e)| e)
         .collect();
     (estimates, failures)

@@ -170,15 +170,40 @@ fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
         .is_ok_and(|g| g.leaves_image(size.0, size.1))
 }
 
+/// Reads `what` (the truth or a prediction set), warning of each row or message skipped.
+fn read_file(path: &Path, topic: &str, what: &str) -> Result<Vec<KeyedEllipse>> {
+    let file = read_ellipses(path, topic)
+        .with_context(|| format!("reading {what}, {}", path.display()))?;
+    for skipped in &file.skipped {
+        eprintln!("warning: skipped in {what}: {skipped}");
+    }
+    Ok(file.ellipses)
+}
+
 fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, MetricsSummary)> {
     for (key, e) in &scores.failed {
         eprintln!("{name}: frame {key}: not scored: {e}");
+    }
+    if let Some(first) = scores.sizeless.first() {
+        eprintln!(
+            "{name}: {} frames (first: {first}) not scored: no image size (give --image-size or \
+             --camera)",
+            scores.sizeless.len()
+        );
     }
     if !scores.missing.is_empty() {
         eprintln!(
             "{name}: {} true frames have no prediction (first: {})",
             scores.missing.len(),
             scores.missing[0]
+        );
+    }
+    if let Some(first) = scores.ambiguous.first() {
+        eprintln!(
+            "warning: {name}: {} frames (first: {first}) carry a stamp or file name that comes \
+             more than once in the truth or the predictions (recordings joined end to end?): \
+             not scored, as they cannot be paired",
+            scores.ambiguous.len()
         );
     }
     let mut rows = vec![(name.to_string(), scores.summary(|_| true))];
@@ -200,7 +225,23 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         }
         (None, None) => None,
     };
-    let truth = read_ellipses(&args.truth, &args.truth_topic)?;
+    let names: Vec<String> = (args.pred.iter().enumerate())
+        .map(|(i, pred_path)| {
+            args.name.get(i).cloned().unwrap_or_else(|| {
+                pred_path
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            })
+        })
+        .collect();
+    // Rows are keyed by name (in the --json output too), so two predictions may not share one.
+    for (i, name) in names.iter().enumerate() {
+        if names[..i].contains(name) {
+            bail!("two predictions are named {name:?}: give each a --name");
+        }
+    }
+    let truth = read_file(&args.truth, &args.truth_topic, "the truth")?;
     let mut subsets = vec![Subset {
         label: "truncated".into(),
         keys: truth
@@ -214,15 +255,15 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
         subsets.extend(condition_subsets(poses, list, &args.range_edges)?);
     }
     let mut rows = Vec::new();
-    for (i, pred_path) in args.pred.iter().enumerate() {
-        let name = args.name.get(i).cloned().unwrap_or_else(|| {
-            pred_path
-                .file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_default()
-        });
-        let pred = read_ellipses(pred_path, &args.pred_topic)?;
+    for (pred_path, name) in args.pred.iter().zip(names) {
+        let pred = read_file(pred_path, &args.pred_topic, "the predictions")?;
         let scores = score(&pred, &truth, size);
+        if scores.pairs.is_empty() && !scores.sizeless.is_empty() {
+            bail!(
+                "{}: the frames have no image size: give --image-size or --camera",
+                pred_path.display()
+            );
+        }
         if scores.pairs.is_empty() {
             bail!(
                 "{}: no prediction matches a true frame of {}",

@@ -73,10 +73,31 @@ pub fn main() -> ExitCode {
         Ok(_) if STDOUT_STATE.load(Ordering::Relaxed) == STDOUT_FAILED => ExitCode::FAILURE,
         Ok(code) => code,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", error_line(&e));
             ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes on one line, as anyhow's `{:#}` writes them, less each cause whose
+/// text the error before it already contains. The library's errors name their source in their
+/// own message (so that a report that keeps only `to_string()` loses nothing) and also expose it
+/// as `source()`, for callers that walk the chain; printed as a chain, it would come twice
+/// ("x.mcap: No such file or directory: No such file or directory").
+pub(crate) fn error_line(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    let mut previous = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if previous.is_empty() || !previous.contains(&text) {
+            if !line.is_empty() {
+                line.push_str(": ");
+            }
+            line.push_str(&text);
+        }
+        previous = text;
+    }
+    line
 }
 
 const STDOUT_OPEN: u8 = 0;
@@ -114,4 +135,30 @@ fn init_tracing() {
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
         .init();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::error_line;
+    use anyhow::Context;
+
+    #[test]
+    fn error_line_writes_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "No such file");
+        let err = gaussloc::recording::RecordingError::Io {
+            path: "x.mcap".into(),
+            source: io,
+        };
+        let e = anyhow::Error::new(err).context("replaying x.mcap");
+        assert_eq!(
+            format!("{e:#}"),
+            "replaying x.mcap: x.mcap: No such file: No such file"
+        );
+        assert_eq!(error_line(&e), "replaying x.mcap: x.mcap: No such file");
+        // A cause its parent does not spell out is kept.
+        let e = Err::<(), _>(std::io::Error::other("disk full"))
+            .context("writing out.json")
+            .unwrap_err();
+        assert_eq!(error_line(&e), "writing out.json: disk full");
+    }
 }

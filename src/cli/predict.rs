@@ -127,7 +127,7 @@ pub(crate) fn for_each_prediction(
         match result {
             Ok(r) => on_frame(name, &r),
             Err(e) => {
-                eprintln!("{}: {e:#}", path.display());
+                eprintln!("{}: {}", path.display(), super::error_line(&e));
                 failed += 1;
             }
         }

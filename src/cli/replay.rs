@@ -137,6 +137,17 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 .unwrap_or_default()
         );
     }
+    warn_each("estimator input refused", &report.estimator_input_failures);
+    warn_each("ground truth skipped", &report.ground_truth_failures);
+    if let Some(first) = report.ambiguous_stamps.first() {
+        eprintln!(
+            "warning: {} stamps (the first {first}) are carried by more than one image or more \
+             than one message on {} (recordings joined end to end?): their frames are left out \
+             of the metrics, as they cannot be paired with their truths",
+            report.ambiguous_stamps.len(),
+            config.ground_truth_topic
+        );
+    }
     for jump in &report.time_jumps {
         eprintln!("note: {jump}");
     }
@@ -200,5 +211,25 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 .unwrap_or_default()
         );
     }
+    if let Some(e) = &report.input_error {
+        // The report above covers what was read; the exit status says the input is damaged.
+        eprintln!(
+            "error: {}: {e}; the replay stopped there, and {} holds everything before it",
+            a.input.display(),
+            output.display()
+        );
+        return Ok(std::process::ExitCode::FAILURE);
+    }
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Prints a replay's list of skipped inputs as warnings: the first few, then how many more.
+fn warn_each(what: &str, failures: &[(gaussloc::msgs::Time, String)]) {
+    const SHOWN: usize = 5;
+    for (log_time, reason) in failures.iter().take(SHOWN) {
+        eprintln!("warning: {what} (log time {log_time}): {reason}");
+    }
+    if failures.len() > SHOWN {
+        eprintln!("warning: {what}: {} more", failures.len() - SHOWN);
+    }
 }

@@ -127,7 +127,7 @@ pub fn run(args: SimulateArgs) -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", super::error_line(&e));
             ExitCode::FAILURE
         }
     }

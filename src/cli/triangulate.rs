@@ -155,7 +155,12 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         },
     ) == EllipsesIn::Image;
     let mut views = Vec::new();
-    for e in read_ellipses(source, &topic)? {
+    let file = read_ellipses(source, &topic)
+        .with_context(|| format!("reading the ellipses, {}", source.display()))?;
+    for skipped in &file.skipped {
+        eprintln!("warning: skipped: {skipped}");
+    }
+    for e in file.ellipses {
         let Some(pose) = poses.get(&e.key) else {
             eprintln!(
                 "{}: ellipse at {} has no pose of the same stamp",
@@ -179,10 +184,13 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
             );
             continue;
         }
-        let g = e
-            .ellipse
-            .to_gaussian()
-            .with_context(|| format!("ellipse at {}", e.key))?;
+        let g = match e.ellipse.to_gaussian() {
+            Ok(g) => g,
+            Err(err) => {
+                eprintln!("{}: ellipse at {} left out: {err}", source.display(), e.key);
+                continue;
+            }
+        };
         if !args.keep_truncated && {
             let (w, h) = e.image_size.unwrap_or(size);
             g.leaves_image(w, h)
@@ -192,8 +200,17 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         if e.confidence.is_some_and(|c| c < args.min_confidence) {
             continue;
         }
-        let g = in_pinhole(&camera, g, measured)
-            .with_context(|| format!("ellipse at {} (undistorted through the lens)", e.key))?;
+        let g = match in_pinhole(&camera, g, measured) {
+            Ok(g) => g,
+            Err(err) => {
+                eprintln!(
+                    "{}: ellipse at {} left out: undistorting it through the lens: {err:#}",
+                    source.display(),
+                    e.key
+                );
+                continue;
+            }
+        };
         views.push(View::new(g, k * pose.extrinsic_matrix()));
     }
     Ok(views)
@@ -227,20 +244,41 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         }
     }
     let mut views = Vec::new();
-    for e in read_ellipses(ellipses, "")? {
+    let file = read_ellipses(ellipses, "")
+        .with_context(|| format!("reading the ellipses, {}", ellipses.display()))?;
+    for skipped in &file.skipped {
+        eprintln!("warning: skipped: {skipped}");
+    }
+    for e in file.ellipses {
         let Some(pose) = by_name.get(&e.key) else {
             eprintln!("{}: {} has no pose", ellipses.display(), e.key);
             continue;
         };
-        let g = e
-            .ellipse
-            .to_gaussian()
-            .with_context(|| format!("ellipse of {}", e.key))?;
+        let g = match e.ellipse.to_gaussian() {
+            Ok(g) => g,
+            Err(err) => {
+                eprintln!(
+                    "{}: ellipse of {} left out: {err}",
+                    ellipses.display(),
+                    e.key
+                );
+                continue;
+            }
+        };
         if !args.keep_truncated && g.leaves_image(cam.width, cam.height) {
             continue;
         }
-        let g = in_pinhole(&model, g, measured)
-            .with_context(|| format!("ellipse of {} (undistorted through the lens)", e.key))?;
+        let g = match in_pinhole(&model, g, measured) {
+            Ok(g) => g,
+            Err(err) => {
+                eprintln!(
+                    "{}: ellipse of {} left out: undistorting it through the lens: {err:#}",
+                    ellipses.display(),
+                    e.key
+                );
+                continue;
+            }
+        };
         views.push(View::from_camera(g, &cam, pose));
     }
     Ok(views)

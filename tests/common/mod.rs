@@ -24,10 +24,13 @@ pub fn ort_available() -> bool {
     if gaussloc::inference::onnxruntime_library().is_ok() {
         return true;
     }
-    eprintln!(
-        "SKIPPED: ONNX Runtime (libonnxruntime.so) not found; looked in {}. Run scripts/setup_python.sh or set ORT_DYLIB_PATH.",
+    let why = format!(
+        "ONNX Runtime (libonnxruntime.so) not found; looked in {}. Run scripts/setup_python.sh or set ORT_DYLIB_PATH.",
         searched.join(", ")
     );
+    // scripts/test.sh (the whole suite) sets it: there a missing library fails the test.
+    assert!(std::env::var_os("GAUSSLOC_NO_SKIP").is_none(), "{why}");
+    eprintln!("SKIPPED: {why}");
     false
 }
 
@@ -283,6 +286,23 @@ impl Copier {
         w.write_raw(&t, m.log_time, m.publish_time, &m.data)
             .unwrap();
     }
+}
+
+/// `input` re-written in uncompressed chunks of about `chunk_size` bytes, so that a file cut
+/// part-way (a recorder that crashed) keeps whole chunks, and frames, before the cut.
+pub fn rechunked(input: &std::path::Path, output: &std::path::Path, chunk_size: u64) {
+    use gaussloc::recording::{Compression, RecordingReader, RecordingWriter, WriterOptions};
+    let options = WriterOptions {
+        chunk_size,
+        compression: Compression::None,
+        ..Default::default()
+    };
+    let mut w = RecordingWriter::create_with_options(output, options).unwrap();
+    let mut copier = Copier::default();
+    for m in RecordingReader::open(input).unwrap() {
+        copier.copy_shifted(&mut w, &m.unwrap(), 0);
+    }
+    w.finish().unwrap();
 }
 
 /// `input` played `passes` times in a row, as `ros2 bag play --loop` delivers it and a
