@@ -720,6 +720,7 @@ impl EllipsoidEstimator {
             return;
         };
         let k = camera.k;
+        let newest_pose = self.poses.keys().next_back().copied();
         let stamps: Vec<u64> = self.pending.keys().copied().collect();
         for stamp in stamps {
             // An image of another size than the camera's is left out at once, pose or not, so
@@ -737,6 +738,13 @@ impl EllipsoidEstimator {
                         continue;
                     }
                 }
+            }
+            // Which pose is nearest is known only once one at or after the stamp is in (poses
+            // come in stamp order): before it, a nearer one may still come — the TF path
+            // resolves the poses of several waiting images at once, oldest first, and a fast
+            // pose stream runs ahead of inference.
+            if newest_pose.is_none_or(|n| n < stamp) {
+                continue;
             }
             let Some(pose) = self.nearest_pose(stamp).copied() else {
                 continue;
@@ -1442,6 +1450,41 @@ mod tests {
         est
     }
 
+    /// An ellipse pairs with the nearest pose within the tolerance, not the first one to come:
+    /// it waits for a pose at or after its stamp.
+    #[test]
+    fn an_ellipse_pairs_with_the_nearest_pose_not_the_first() {
+        let mut est = EllipsoidEstimator::new(EstimatorConfig::default()); // tolerance 5 ms
+        est.set_intrinsics(Camera::speed().k);
+        let g = Gaussian2::new(
+            nalgebra::Vector2::new(100.0, 80.0),
+            nalgebra::Matrix2::new(40.0, 5.0, 5.0, 20.0),
+        )
+        .unwrap();
+        let at = |x: f64| Pose::new(Rotation3::identity(), Vector3::new(x, 0.0, 10.0)).unwrap();
+        const MS: u64 = 1_000_000;
+        est.add_ellipse(100 * MS, g, false, 0.9);
+        est.add_ellipse(103 * MS, g, false, 0.9);
+        est.add_pose(96 * MS, at(1.0)); // within 5 ms of the first, but a nearer one may come
+        assert_eq!((est.pending_len(), est.window_len()), (2, 0));
+        est.add_pose(100 * MS, at(2.0)); // the first's own stamp
+        est.add_pose(103 * MS, at(3.0)); // the second's
+        assert_eq!((est.pending_len(), est.window_len()), (0, 2));
+        // Which pose each view took: its translation, K⁻¹ times the projection's last column.
+        let k_inv = Camera::speed().k.try_inverse().unwrap();
+        let x = |v: &View| (k_inv * v.projection.column(3)).x;
+        let taken: Vec<f64> = est.window.iter().map(|(_, v)| x(v).round()).collect();
+        assert_eq!(taken, vec![2.0, 3.0]);
+        // A pose after the stamp settles it: of 104 and 109 ms, 104 is nearer 105.
+        est.add_ellipse(105 * MS, g, false, 0.9);
+        est.add_pose(104 * MS, at(4.0));
+        assert_eq!(est.pending_len(), 1);
+        est.add_pose(109 * MS, at(5.0));
+        assert_eq!((est.pending_len(), est.window_len()), (0, 3));
+        let (_, v) = est.window.back().unwrap();
+        assert_eq!(x(v).round(), 4.0);
+    }
+
     #[test]
     fn pairs_within_tolerance_and_recovers_the_ellipsoid() {
         let mut est = EllipsoidEstimator::new(EstimatorConfig {
@@ -1684,7 +1727,7 @@ mod tests {
         gated.add_ellipse(1_000, g, false, 0.94);
         assert_eq!(gated.window_len(), 0);
         gated.add_ellipse(1_000, g, false, 0.96);
-        gated.add_ellipse(1_001, g, false, f64::NAN);
+        gated.add_ellipse(999, g, false, f64::NAN);
         assert_eq!(gated.window_len(), 2);
         let bad = msgs::Pose {
             orientation: msgs::Quaternion {

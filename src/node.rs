@@ -1250,6 +1250,9 @@ impl Configured {
         if let Some(est) = self.estimator.as_mut() {
             est.set_config(self.live.ellipsoid);
         }
+        if let Some(tf) = self.tf_poses.as_mut() {
+            tf.set_wait(self.live.ellipsoid.pose_history_ns);
+        }
     }
 
     /// Takes the CameraInfos and poses waiting.
@@ -1572,6 +1575,12 @@ fn transition_work(
                 *why = Some("parameter state poisoned".into());
                 return Outcome::Error;
             };
+            // (The parameter services check every change; this keeps `configure` from
+            // building a node the command line would have refused, whatever the path.)
+            if let Err(e) = params.check() {
+                *why = Some(e.to_string());
+                return Outcome::Failure;
+            }
             let model = resolve_model_path(&params.model_path);
             let made = load_pipeline(&params)
                 .map_err(|e| format!("loading the model {}: {e}", model.display()))
@@ -1717,7 +1726,10 @@ pub fn run(
         let value = from_ros_value(v)
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
         let mut trial = view.params.clone();
-        trial.set(name, &value).map_err(|e| e.to_string())
+        trial.set(name, &value).map_err(|e| e.to_string())?;
+        // The checks across parameters too (a managed node's start-up parameters change
+        // while it is unconfigured): refused here as on the command line.
+        trial.check().map_err(|e| e.to_string())
     }));
     let (lock, view, queue) = (
         Arc::clone(&locked),
@@ -1736,7 +1748,10 @@ pub fn run(
         view.settable(name)?;
         let value = from_ros_value(v)
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
-        view.params.set(name, &value).map_err(|e| e.to_string())?;
+        let mut trial = view.params.clone();
+        trial.set(name, &value).map_err(|e| e.to_string())?;
+        trial.check().map_err(|e| e.to_string())?;
+        view.params = trial;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));
         }

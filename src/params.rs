@@ -927,12 +927,16 @@ impl NodeParams {
                 }
                 match name {
                     "ellipsoid.rate" => {
-                        self.ellipsoid.min_interval_ns = if d > 0.0 { (1e9 / d) as u64 } else { 0 }
+                        self.ellipsoid.min_interval_ns =
+                            if d > 0.0 { (1e9 / d).round() as u64 } else { 0 }
                     }
                     "ellipsoid.pose_tolerance" => {
-                        self.ellipsoid.pose_tolerance_ns = (d * 1e9) as u64
+                        // Rounded: 0.0157 s × 1e9 is 15 699 999.99… in binary floating point.
+                        self.ellipsoid.pose_tolerance_ns = (d * 1e9).round() as u64
                     }
-                    "ellipsoid.pose_history" => self.ellipsoid.pose_history_ns = (d * 1e9) as u64,
+                    "ellipsoid.pose_history" => {
+                        self.ellipsoid.pose_history_ns = (d * 1e9).round() as u64
+                    }
                     "ellipsoid.min_confidence" if d > 1.0 => {
                         return Err(invalid(&d.to_string(), "must be in [0, 1]".into()));
                     }
@@ -1635,6 +1639,20 @@ mod tests {
             "ellipsoid.tf_frame".to_string(),
             ParamValue::String("gaussloc_target".into())
         )));
+    }
+
+    #[test]
+    fn durations_in_seconds_round_to_the_nearest_nanosecond() {
+        let mut p = NodeParams::default();
+        // 0.0157 × 1e9 = 15 699 999.999…: truncated, a pose exactly 15.7 ms away was refused.
+        p.set("ellipsoid.pose_tolerance", &ParamValue::Double(0.0157))
+            .unwrap();
+        assert_eq!(p.ellipsoid.pose_tolerance_ns, 15_700_000);
+        p.set("ellipsoid.pose_history", &ParamValue::Double(2.3))
+            .unwrap();
+        assert_eq!(p.ellipsoid.pose_history_ns, 2_300_000_000);
+        p.set("ellipsoid.rate", &ParamValue::Double(3.0)).unwrap();
+        assert_eq!(p.ellipsoid.min_interval_ns, 333_333_333);
     }
 
     #[test]

@@ -120,6 +120,18 @@ impl TfBuffer {
         }
     }
 
+    /// The history kept of each dynamic edge, ns.
+    pub fn cache_ns(&self) -> u64 {
+        self.cache_ns
+    }
+
+    /// Keeps `cache_ns` of history from now on. The buffer's store cannot change its age limit
+    /// in place, so this starts the dynamic transforms afresh (the static ones kept).
+    pub fn set_cache(&mut self, cache_ns: u64) {
+        self.cache_ns = cache_ns;
+        self.clear_dynamic();
+    }
+
     /// Forgets every dynamic transform and keeps the static ones, as tf2 does when time jumps
     /// back: the history of the old timeline would refuse the new one's samples (each edge
     /// keeps `cache_ns` before its newest sample).
@@ -284,6 +296,17 @@ impl TfPoses {
         }
     }
 
+    /// Changes how long a request waits (`ellipsoid.pose_history` set on a running node), and
+    /// with it the time-jump threshold, as the estimator's. A wait longer than the buffer's
+    /// history grows the history ([`TfBuffer::set_cache`]: the dynamic transforms start
+    /// afresh); the requests waiting keep waiting.
+    pub fn set_wait(&mut self, wait_ns: u64) {
+        self.wait_ns = wait_ns;
+        if wait_ns > self.buffer.cache_ns() {
+            self.buffer.set_cache(wait_ns);
+        }
+    }
+
     /// How far back a stamp must go to be time starting over: the estimator's rule
     /// ([`time_jump_threshold`]) for requests that wait up to `wait_ns`.
     fn time_jump_ns(&self) -> u64 {
@@ -327,17 +350,18 @@ impl TfPoses {
     /// the buffer forget every dynamic transform, keeping the static ones, as tf2_ros does on
     /// a jump back in time ([`TfPoses::take_time_jump`]).
     pub fn add(&mut self, msg: &TFMessage, is_static: bool) -> Vec<TfError> {
-        if !is_static {
-            self.follow_time(msg);
-        }
-        match &self.ignored_child {
+        // The node's own estimate is left out before anything else: its stamp (the newest of
+        // the views the estimate chose, [`crate::estimator`]) may go back from one estimate to
+        // the next, which must not read as time starting over.
+        let kept;
+        let msg = match &self.ignored_child {
             Some(own)
                 if msg
                     .transforms
                     .iter()
                     .any(|t| strip_slash(&t.child_frame_id) == own) =>
             {
-                let kept = TFMessage {
+                kept = TFMessage {
                     transforms: msg
                         .transforms
                         .iter()
@@ -345,10 +369,14 @@ impl TfPoses {
                         .cloned()
                         .collect(),
                 };
-                self.buffer.add(&kept, is_static)
+                &kept
             }
-            _ => self.buffer.add(msg, is_static),
+            _ => msg,
+        };
+        if !is_static {
+            self.follow_time(msg);
         }
+        self.buffer.add(msg, is_static)
     }
 
     fn follow_time(&mut self, msg: &TFMessage) {
@@ -806,6 +834,39 @@ mod tests {
     }
 
     #[test]
+    fn a_longer_wait_set_at_run_time_keeps_the_requests_longer() {
+        let camera = |t| {
+            msg(vec![edge(
+                "target",
+                "camera",
+                t,
+                [0.0, 0.0, -20.0],
+                UnitQuaternion::identity(),
+            )])
+        };
+        let mut poses = TfPoses::new("target", 2 * S);
+        poses.request(10 * S, "camera");
+        // An image 3 s later: the first request has waited longer than 2 s and goes.
+        poses.request(13 * S, "camera");
+        assert_eq!(poses.waiting_len(), 1);
+        poses.set_wait(5 * S);
+        poses.request(14 * S, "camera");
+        poses.request(18 * S, "camera");
+        assert_eq!(poses.waiting_len(), 3, "14 s, 18 s and 13 s all within 5 s");
+        // Time going back by 4 s is no jump under a 5 s wait (it was under 2 s).
+        poses.add(&camera(20 * S), false);
+        poses.add(&camera(16 * S), false);
+        assert_eq!(poses.take_time_jump(), None);
+        // Longer than the buffer's history: it grows, and keeps what is added after.
+        poses.set_wait(30 * S);
+        assert_eq!(poses.buffer().cache_ns(), 30 * S);
+        poses.add(&camera(13 * S), false);
+        poses.add(&camera(19 * S), false);
+        let resolved: Vec<u64> = poses.resolve().into_iter().map(|(t, _)| t).collect();
+        assert_eq!(resolved, vec![13 * S, 14 * S, 18 * S]);
+    }
+
+    #[test]
     fn requests_wait_for_their_transforms() {
         let mut poses = TfPoses::new("target", 2 * S).ignoring_child("gaussloc_target");
         poses.add(
@@ -851,6 +912,20 @@ mod tests {
                 .lookup("target", "gaussloc_target", 11 * S)
                 .is_err()
         );
+        // Nor is its stamp followed: the next estimate may be stamped seconds earlier (the
+        // newest of the views it chose), which is no time jump.
+        poses.add(
+            &msg(vec![edge(
+                "target",
+                "gaussloc_target",
+                S,
+                [0.0; 3],
+                UnitQuaternion::identity(),
+            )]),
+            false,
+        );
+        assert_eq!(poses.take_time_jump(), None);
+        assert_eq!(poses.waiting_len(), 1);
         poses.add(
             &msg(vec![edge(
                 "target",

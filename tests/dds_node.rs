@@ -1544,6 +1544,19 @@ fn managed_node_follows_the_lifecycle() {
         !results[0].successful,
         "diagnostics_topic set while unconfigured"
     );
+    // A start-up parameter is checked against the others too, as on the command line.
+    let results = peer.set_parameters(
+        NODE,
+        vec![param(
+            "tf_static_topic",
+            ParameterValue::String("/tf".into()),
+        )],
+    );
+    assert!(
+        !results[0].successful && results[0].reason.contains("it is also tf_topic"),
+        "tf_static_topic = tf_topic accepted: {}",
+        results[0].reason
+    );
 
     // Configure with a missing model fails and leaves the node unconfigured. (The events'
     // reader is matched first: they are volatile.)
