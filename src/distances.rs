@@ -32,14 +32,26 @@ pub enum DistanceError {
 /// For 2×2 SPD matrices `tr Z^½ = √(tr Z + 2√det Z)`, and `Z = Σ₂^½ Σ₁ Σ₂^½` has
 /// `tr Z = tr(Σ₁Σ₂)` and `det Z = det Σ₁ · det Σ₂`, so no square root of a matrix is needed
 /// (algorithms.md §1.3). Every square-root argument is clamped at 0, which keeps the result
-/// finite as a determinant goes to 0; the total is clamped at 0 against rounding.
+/// finite as a determinant goes to 0; the total is clamped at 0 against rounding. Where the
+/// determinants' product overflows (variances beyond ~1e77) their roots are taken one by one
+/// (only there: elsewhere the product's root keeps the results of earlier versions to the
+/// bit), and a total that is not finite stays so, not clamped to a confident 0.
 pub fn wasserstein2_squared(a: &Gaussian2, b: &Gaussian2) -> f64 {
     let dm = (a.mean - b.mean).norm_squared();
     let (sa, sb) = (&a.covariance, &b.covariance);
     let tr_prod = (sa * sb).trace();
-    let det_prod = (sa.determinant() * sb.determinant()).max(0.0);
-    let cross = (tr_prod + 2.0 * det_prod.sqrt()).max(0.0).sqrt();
-    (dm + sa.trace() + sb.trace() - 2.0 * cross).max(0.0)
+    let (det_a, det_b) = (sa.determinant(), sb.determinant());
+    let root_dets = match det_a * det_b {
+        p if p.is_finite() => p.max(0.0).sqrt(),
+        _ => det_a.max(0.0).sqrt() * det_b.max(0.0).sqrt(),
+    };
+    let cross = (tr_prod + 2.0 * root_dets).max(0.0).sqrt();
+    let total = dm + sa.trace() + sb.trace() - 2.0 * cross;
+    if total.is_finite() {
+        total.max(0.0)
+    } else {
+        f64::NAN
+    }
 }
 
 /// `W2`, in the units of the Gaussians' coordinates.
@@ -127,6 +139,25 @@ mod tests {
         assert!(w.is_finite() && w >= 0.0);
         // Degenerate vs itself: zero.
         assert_relative_eq!(wasserstein2_squared(&a, &a), 0.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn huge_variances_do_not_overflow_to_a_confident_zero() {
+        // det a · det b = 1e312 overflows; the roots one by one do not.
+        let a = Gaussian2::from_arrays([0.0, 0.0], [[1e80, 0.0], [0.0, 1e80]]).unwrap();
+        let b = Gaussian2::from_arrays([0.0, 0.0], [[1e78, 0.0], [0.0, 1e78]]).unwrap();
+        // Commuting covariances: W2² = Σ_k (σa_k − σb_k)² = 2 (1e40 − 1e39)².
+        assert_relative_eq!(
+            wasserstein2_squared(&a, &b),
+            2.0 * (1e40f64 - 1e39).powi(2),
+            max_relative = 1e-12
+        );
+        // A mean that is not finite (built past the checks) gives NaN, not 0.
+        let nan = Gaussian2 {
+            mean: nalgebra::Vector2::new(f64::NAN, 0.0),
+            covariance: b.covariance,
+        };
+        assert!(wasserstein2_squared(&nan, &b).is_nan());
     }
 
     #[test]

@@ -275,6 +275,9 @@ impl Gaussian2 {
         if !(cov[(0, 0)] > 0.0 && cov[(1, 1)] > 0.0 && det > 0.0) {
             return Err(GeometryError::NotPositiveDefinite);
         }
+        // A determinant that overflows (variances beyond ~1e154) would give an infinite axis
+        // downstream (`to_ellipse`), not an error.
+        check_finite("Gaussian covariance determinant", [det].iter())?;
         Ok(Self {
             mean,
             covariance: cov,
@@ -838,6 +841,22 @@ pub(crate) mod tests {
             Ellipsoid::from_dimensions([0.8, f64::NAN, 0.3]),
             Err(GeometryError::NonFinite(_))
         ));
+    }
+
+    #[test]
+    fn a_covariance_whose_determinant_overflows_is_refused() {
+        // 1e300 · I: det = 1e600 would have made the minor axis infinite (and longer than the
+        // major one) in `to_ellipse`.
+        assert!(matches!(
+            Gaussian2::from_arrays([0.0, 0.0], [[1e300, 0.0], [0.0, 1e300]]),
+            Err(GeometryError::NonFinite(_))
+        ));
+        let g = Gaussian2::from_arrays([0.0, 0.0], [[1e150, 0.0], [0.0, 1e150]]).unwrap();
+        let e = g.to_ellipse();
+        assert!(
+            e.semi_major.is_finite() && e.semi_minor.is_finite(),
+            "{e:?}"
+        );
     }
 
     #[test]

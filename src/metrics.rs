@@ -90,6 +90,11 @@ fn row_span(inv: &(f64, f64, f64), mean: (f64, f64), y: f64, width: u32) -> Opti
         return None;
     }
     let root = disc.sqrt();
+    // A needle ellipse can have an infinite entry of Σ⁻¹; the bounds would then be NaN, which
+    // `max` and `min` below turn into the whole row.
+    if !(p.is_finite() && q.is_finite() && r.is_finite() && root.is_finite()) {
+        return None;
+    }
     let lo = (mean.0 + (-q * dy - root) / p).ceil().max(0.0);
     let hi = (mean.0 + (-q * dy + root) / p)
         .floor()
@@ -304,6 +309,19 @@ mod tests {
             }
         }
         c
+    }
+
+    #[test]
+    fn a_needle_ellipse_is_not_counted_as_whole_rows() {
+        // Semi-axes ~3e-159 and 1e5 px: Σ⁻¹ has an infinite entry, and the chord's bounds
+        // were NaN, which clipping turned into every pixel of every row.
+        let needle = Gaussian2 {
+            mean: nalgebra::Vector2::new(960.0, 600.0),
+            covariance: nalgebra::Matrix2::new(1e-318, 0.0, 0.0, 1e10),
+        };
+        let grid = ImageGrid::new(1920, 1200);
+        let c = region_counts(&needle, &needle, grid);
+        assert!(c.pred <= 1200, "{c:?}");
     }
 
     #[test]
