@@ -17,6 +17,18 @@ REQ="$ROOT/training/requirements.txt"
 STAMP="$VENV/.gaussloc-requirements.sha256"
 
 if [ ! -x "$VENV/bin/python" ]; then
+    # The pinned wheels (numpy 2.4, cyclonedds' cp311) need Python 3.11 or newer.
+    if ! "${PYTHON:-python3}" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
+        echo "setup_python.sh: ${PYTHON:-python3} is $("${PYTHON:-python3}" --version 2>&1); Python >= 3.11 is needed (set PYTHON)" >&2
+        exit 1
+    fi
+    # Debian's python3 has no venv module until python3-venv is installed.
+    if ! "${PYTHON:-python3}" -c 'import ensurepip, venv' 2>/dev/null; then
+        echo "installing python3-venv"
+        export DEBIAN_FRONTEND=noninteractive
+        apt-get update -qq
+        apt-get install -y -qq python3-venv
+    fi
     echo "creating $VENV"
     "${PYTHON:-python3}" -m venv "$VENV"
 fi
@@ -47,6 +59,9 @@ fi
 
 # The onnxruntime shared library the Rust ort crate can load (ORT_DYLIB_PATH).
 ORT_LIB="$(ls "$VENV"/lib/python3*/site-packages/onnxruntime/capi/libonnxruntime.so* 2>/dev/null | head -n1 || true)"
-if [ -n "$ORT_LIB" ]; then
-    echo "ORT_DYLIB_PATH=$ORT_LIB"
+if [ -z "$ORT_LIB" ]; then
+    # Without it every inference test would skip (and the node could not load a model).
+    echo "setup_python.sh: the onnxruntime wheel in $VENV has no libonnxruntime.so" >&2
+    exit 1
 fi
+echo "ORT_DYLIB_PATH=$ORT_LIB"

@@ -12,7 +12,10 @@ cargo test --offline --test dds_node --no-run
 # the one under rmw_cyclonedds_cpp, talking to the node) when the venv has cyclonedds.
 PYTEST=""
 if [ -x .venv/bin/python ] && .venv/bin/python -c 'import cyclonedds, pytest' 2>/dev/null; then
-    PYTEST="&& GAUSSLOC_BIN=target/debug/gaussloc .venv/bin/python -m pytest -q tests/python/test_dds_interop.py"
+    PYTEST="&& GAUSSLOC_BIN=${CARGO_TARGET_DIR:-target}/debug/gaussloc .venv/bin/python -m pytest -q tests/python/test_dds_interop.py"
+elif [ -n "${GAUSSLOC_NO_SKIP:-}" ]; then
+    echo "test-dds.sh: .venv lacks cyclonedds/pytest (scripts/setup.sh installs them)" >&2
+    exit 1
 else
     echo "test-dds.sh: .venv lacks cyclonedds/pytest (scripts/setup.sh installs them); interop test not run" >&2
 fi

@@ -5,9 +5,16 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 scripts/setup.sh
+# The whole suite: a test that would skip for want of ONNX Runtime (or the DDS interop test
+# for want of cyclonedds) fails instead, so that a broken set-up cannot pass as green.
+export GAUSSLOC_NO_SKIP=1
 
+# In a private network namespace too (loopback only), built first (no registry in there): the
+# tests open no DDS participant outside scripts/test-dds.sh, and if one ever did, its packets
+# could not leave the machine.
 echo "== Rust tests"
-cargo test --locked
+cargo test --locked --no-run
+unshare -n sh -c 'ip link set lo up; exec cargo test --locked --offline'
 
 # The SIMD-multiversioned loops (pre-processing's vertical and horizontal filters, the JS confidence) must round
 # exactly like their scalar expressions; only an optimised build vectorises them, so check there.
@@ -23,10 +30,8 @@ cargo check --locked --no-default-features --features humble,cuda,tensorrt --all
 echo "== API documentation (rustdoc, warnings are errors)"
 RUSTDOCFLAGS="-D warnings" cargo doc --locked --no-deps
 
-if [ -x scripts/test-dds.sh ]; then
-    echo "== DDS tests (private network namespace)"
-    scripts/test-dds.sh
-fi
+echo "== DDS tests (private network namespace)"
+sh scripts/test-dds.sh
 
 echo "== Tiny end-to-end: train a few steps, export, load and run it from Rust"
 rm -rf target/tiny-e2e

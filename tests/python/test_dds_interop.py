@@ -122,6 +122,9 @@ def node_binary() -> Path:
 def node():
     binary = node_binary()
     if not binary.exists():
+        # (scripts/test.sh, the whole suite, sets GAUSSLOC_NO_SKIP: there it is a failure.)
+        if os.environ.get("GAUSSLOC_NO_SKIP"):
+            pytest.fail(f"{binary} not built")
         pytest.skip(f"{binary} not built")
     model = ROOT / "tests/fixtures/models/gray_letterbox.onnx"
     env = dict(os.environ, ROS_DOMAIN_ID=str(DOMAIN), ROS_LOCALHOST_ONLY="1", RUST_LOG="info,rustdds=warn")

@@ -96,6 +96,9 @@ def check_centre(text: str) -> dict:
         if not isinstance(cal, dict) or set(cal) != set(COEFFICIENTS):
             raise ValueError(f"ellipse_calibration must be null or have exactly {list(COEFFICIENTS)}")
         _finite(cal, COEFFICIENTS)
+        # The coefficients are a calibration's, under its rules (Rust: EllipseCalibration::new).
+        if cal["a1"] <= 0 or cal["b"] < 0:
+            raise ValueError(f"ellipse_calibration needs a1 > 0 and b >= 0 (a1 = {cal['a1']}, b = {cal['b']})")
     return c
 
 
@@ -121,11 +124,13 @@ def embed(model, calibration=None, out=None, centre=None) -> None:
     if not values:
         raise ValueError("nothing to write: give a calibration, a centre uncertainty or both")
     proto = onnx.load(str(model))
-    if CENTRE_KEY in values:
-        # C scales the published Σ: it must have been fitted on this calibration's ellipses.
-        existing = {p.key: p.value for p in proto.metadata_props}
+    existing = {p.key: p.value for p in proto.metadata_props}
+    centre_text = values.get(CENTRE_KEY, existing.get(CENTRE_KEY))
+    if centre_text is not None:
+        # C scales the published Σ: it must have been fitted on this calibration's ellipses —
+        # also when only a new calibration is written beside a centre uncertainty already there.
         calibration_text = values.get(KEY, existing.get(KEY))
-        fitted_with = json.loads(values[CENTRE_KEY])["ellipse_calibration"]
+        fitted_with = json.loads(centre_text)["ellipse_calibration"]
         if fitted_with != _coefficients(calibration_text):
             raise ValueError(f"the centre uncertainty was fitted with the ellipse calibration "
                              f"{fitted_with}, the model would carry {_coefficients(calibration_text)}: "

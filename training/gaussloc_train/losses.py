@@ -31,17 +31,21 @@ def _sqrt(x: torch.Tensor, eps: float) -> torch.Tensor:
 def wasserstein2_sq(mu1, s1, mu2, s2, eps: float = 1e-12) -> torch.Tensor:
     """Squared W2 between 2-D Gaussians, [B] for mu [B, 2], Sigma [B, 2, 2].
 
-    Uses tr((S2^1/2 S1 S2^1/2)^1/2) = sqrt(tr(S1 S2) + 2 sqrt(det S1 det S2))
+    Uses tr((S2^1/2 S1 S2^1/2)^1/2) = sqrt(tr(S1 S2) + 2 sqrt(det S1) sqrt(det S2))
     (mmrotate ``gwd_loss``), so no matrix square root is needed.  Each sqrt
-    argument is clamped at ``eps`` (in the squared units of the inputs) to keep
-    gradients finite for singular covariances.
+    argument (a determinant, in units^4, or tr(S1 S2) + ..., also units^4) is
+    clamped at ``eps`` to keep gradients finite for singular covariances.  The
+    determinants are clamped one by one: clamping their product (units^8) at
+    ``eps`` would have cut off every target smaller than a few pixels at
+    L = max(W, H)/2 (det S1 det S2 < 1e-12 already at a std of 3 px), where the
+    clamp made W2 negative and the final clamp then zeroed value and gradient.
     """
     d_mu = ((mu1 - mu2) ** 2).sum(-1)
     tr1 = s1.diagonal(dim1=-2, dim2=-1).sum(-1)
     tr2 = s2.diagonal(dim1=-2, dim2=-1).sum(-1)
     tr12 = (s1 * s2.transpose(-1, -2)).sum((-2, -1))  # tr(S1 S2)
-    det_prod = torch.linalg.det(s1) * torch.linalg.det(s2)
-    cross = _sqrt(tr12 + 2.0 * _sqrt(det_prod, eps), eps)
+    root_dets = _sqrt(torch.linalg.det(s1), eps) * _sqrt(torch.linalg.det(s2), eps)
+    cross = _sqrt(tr12 + 2.0 * root_dets, eps)
     return torch.clamp(d_mu + tr1 + tr2 - 2.0 * cross, min=0.0)
 
 

@@ -26,7 +26,6 @@ import json
 import math
 import os
 import random
-import shutil
 import time
 from pathlib import Path
 
@@ -125,13 +124,20 @@ def seed_everything(seed: int) -> None:
 
 
 def rng_state() -> dict:
-    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    # The CUDA generators too: drop-connect (efficientnet) and dropout draw from them on a GPU,
+    # and a resumed run must continue their streams, not restart them from the seed.
+    cuda = torch.cuda.get_rng_state_all() if torch.cuda.is_available() else None
+    return {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state(),
+            "cuda": cuda}
 
 
 def set_rng_state(state: dict) -> None:
     random.setstate(state["python"])
     np.random.set_state(state["numpy"])
     torch.set_rng_state(state["torch"])
+    # (Checkpoints from before the CUDA state was saved, or made on a CPU, have none.)
+    if state.get("cuda") is not None and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
 
 
 def model_from_args(args: dict) -> torch.nn.Module:
@@ -376,9 +382,12 @@ def run(args: argparse.Namespace) -> Path:
             state["ema_updates"] = int(ema.n_averaged)
         with open(log_path, "a") as f:
             f.write(json.dumps(record) + "\n")
-        save_atomic(state, last_path)
+        # best.pt first: killed between the two, the resumed run repeats this epoch (last.pt is
+        # still the previous one) and rewrites best.pt, where the other order would leave a
+        # stale best.pt behind a last.pt whose best_val says it is current.
         if improved:
-            shutil.copyfile(last_path, best_path)
+            save_atomic(state, best_path)
+        save_atomic(state, last_path)
         print(json.dumps(record), flush=True)
     return out
 

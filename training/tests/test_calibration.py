@@ -83,6 +83,9 @@ def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
     centre.write_text(json.dumps(CENTRE))
     with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
         embed(model, cal, centre=centre)
+    # ... and a new calibration alone beside the centre uncertainty already in the model.
+    with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
+        embed(model, cal)
     (tmp_path / "bare").mkdir()
     bare = fixture_copy(tmp_path / "bare")  # no calibration: only one of uncalibrated ellipses
     with pytest.raises(ValueError, match="fitted with the ellipse calibration"):
@@ -108,6 +111,8 @@ def test_embed_writes_the_centre_uncertainty_beside_the_calibration(tmp_path):
     (json.dumps(dict(CENTRE, scale=1000)), "in \\[0, 100"),
     (json.dumps({k: v for k, v in CENTRE.items() if k != "ellipse_calibration"}), "missing field"),
     (json.dumps(dict(CENTRE, ellipse_calibration={"a0": 1})), "exactly"),
+    (json.dumps(dict(CENTRE, ellipse_calibration=dict(COEFFICIENTS, a1=-1.0))), "a1 > 0"),
+    (json.dumps(dict(CENTRE, ellipse_calibration=dict(COEFFICIENTS, b=-2.0))), "b >= 0"),
     (json.dumps(dict(CENTRE, fitted_on=3)), "fitted_on"),
     ('{"form": "scaled_spread", "scale": 0.2, "scale": 0.3}', "duplicate"),
     (json.dumps(dict(CENTRE, scale=10**400)), "scale must be a finite number"),

@@ -35,6 +35,25 @@ def test_w2_matches_eigen_route_and_is_nonnegative():
     assert wasserstein2_sq(mu1, s1, mu1, s1).abs().max() < 1e-9
 
 
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_w2_is_exact_for_small_targets(dtype):
+    # A target 1.5-3 px across at L = 128 px (256x160): covariances of ~1e-4 units^2, whose
+    # determinants multiply to ~1e-16. W2 must stay exact there, with a gradient that pulls.
+    scale = pixel_loss_scale(256, 160)
+    s_true = torch.tensor([[[3.0**2, 0.5], [0.5, 1.5**2]]], dtype=torch.float64) / scale**2
+    s_pred = torch.tensor([[[2.5**2, 0.0], [0.0, 1.8**2]]], dtype=torch.float64) / scale**2
+    mu_true = torch.zeros(1, 2, dtype=torch.float64)
+    for offset_px in [0.5, 2.0]:
+        mu_pred = torch.tensor([[offset_px, 0.0]], dtype=torch.float64) / scale
+        want = w2_eigen(mu_pred, s_pred, mu_true, s_true)
+        mu = mu_pred.to(dtype).requires_grad_()
+        got = wasserstein2_sq(mu, s_pred.to(dtype), mu_true.to(dtype), s_true.to(dtype))
+        torch.testing.assert_close(got.double(), want, rtol=1e-3 if dtype == torch.float32 else 1e-9, atol=0.0)
+        got.sum().backward()
+        # d W2 / d mu_x = 2 (mu_x - mu_true_x): the loss pulls the centre back.
+        torch.testing.assert_close(mu.grad[0, 0].double(), 2 * mu_pred[0, 0], rtol=1e-3, atol=0.0)
+
+
 def test_w2_commuting_closed_form():
     # Diagonal covariances: W2^2 = |dmu|^2 + sum (sigma1_k - sigma2_k)^2.
     s1 = torch.diag(torch.tensor([4.0, 1.0], dtype=torch.float64))[None]
