@@ -134,7 +134,14 @@ pub enum InferenceError {
     /// Running the model failed, or its output is not what the metadata says.
     #[error("inference failed: {0}")]
     Run(String),
+    /// More intra-op threads than [`MAX_THREADS`] (ONNX Runtime takes an `int`: a larger
+    /// count would wrap to a negative one).
+    #[error("{0} threads asked for; at most {MAX_THREADS}")]
+    TooManyThreads(usize),
 }
+
+/// The most intra-op threads a session is given (the node's `threads` parameter's range).
+pub const MAX_THREADS: usize = 1024;
 
 /// Where the network runs.
 #[derive(
@@ -749,7 +756,10 @@ impl Model {
         if !path.is_file() {
             return Err(InferenceError::ModelNotFound(path));
         }
-        // Refuse unsupported providers before touching ONNX Runtime.
+        // Refuse unsupported providers (and thread counts) before touching ONNX Runtime.
+        if options.threads > MAX_THREADS {
+            return Err(InferenceError::TooManyThreads(options.threads));
+        }
         let providers = providers(options.execution_provider)?;
         let rt = runtime()?;
         let session_err = |detail: String| InferenceError::Session {
@@ -843,7 +853,9 @@ impl Model {
             InferenceError::Run(format!("no output named {:?}", self.spec.output_name))
         })?;
         let (shape, data) = value.try_extract_tensor::<f32>().map_err(run_err)?;
-        if data.len() != self.spec.output_len() {
+        // The shape itself, not only the element count: a graph whose output dims are dynamic
+        // passes the load-time check, and a [1, 1, W, H] heatmap read as H × W is garbage.
+        if **shape != [1, 1, h as i64, w as i64] {
             return Err(InferenceError::Run(format!(
                 "output shape {:?}, expected [1, 1, {h}, {w}]",
                 &**shape

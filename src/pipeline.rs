@@ -310,8 +310,23 @@ fn reaches_border(g: &Gaussian2, w: usize, h: usize) -> bool {
 }
 
 impl Stages {
-    /// Pre-process, infer, extract and build the message for one decoded frame.
+    /// [`Stages::run_frame`], leaving no heatmap behind when any stage fails (as
+    /// [`Pipeline::heatmap`] promises), whichever it is.
     fn run(
+        &mut self,
+        view: &ImageView<'_>,
+        header: &Header,
+        decode: Duration,
+    ) -> Result<FrameResult, PipelineError> {
+        let result = self.run_frame(view, header, decode);
+        if result.is_err() {
+            self.heatmap.clear();
+        }
+        result
+    }
+
+    /// Pre-process, infer, extract and build the message for one decoded frame.
+    fn run_frame(
         &mut self,
         view: &ImageView<'_>,
         header: &Header,
@@ -361,13 +376,7 @@ impl Stages {
                 HeatmapLogs::Computed
             }
         };
-        let whole = match edsnt.extract(heatmap.as_slice()) {
-            Ok(g) => g,
-            Err(e) => {
-                heatmap.clear();
-                return Err(e.into());
-            }
-        };
+        let whole = edsnt.extract(heatmap.as_slice())?;
         let mut g_norm = whole;
         // (Run before the border test: a distractor widens the whole heatmap's moments until
         // they seem to reach the border, and the located target may not.)

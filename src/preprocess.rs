@@ -42,7 +42,7 @@ pub const MAX_IMAGE_PIXELS: u64 = 256 << 20;
 pub enum PreprocessError {
     /// `sensor_msgs/Image.encoding` is not one this node reads.
     #[error(
-        "unsupported image encoding {0:?} (supported: mono8, mono16, rgb8, bgr8, rgba8, bgra8)"
+        "unsupported image encoding {0:?} (supported: mono8, mono16, rgb8, bgr8, rgba8, bgra8, and OpenCV's 8UC1, 16UC1, 8UC3 as bgr8, 8UC4 as bgra8)"
     )]
     UnknownEncoding(String),
     /// Zero or absurd dimensions.
@@ -76,6 +76,20 @@ pub enum PreprocessError {
     /// `CompressedImage.format` names no format this node decodes.
     #[error("unsupported compressed image format {0:?} (supported: jpeg, png)")]
     UnknownCompressedFormat(String),
+    /// The compressed data declares more pixels than it could hold.
+    #[error(
+        "{format} image declares {width}×{height} px in {len} bytes, more than any {format} encoder compresses (at most {MAX_PIXEL_BYTES_PER_BYTE} bytes of pixels per byte): corrupt or forged"
+    )]
+    ImplausibleSize {
+        /// "jpeg" or "png".
+        format: &'static str,
+        /// Declared width, px.
+        width: u32,
+        /// Declared height, px.
+        height: u32,
+        /// Bytes of compressed data.
+        len: usize,
+    },
     /// The compressed data is corrupt.
     #[error("cannot decode {format} image: {detail}")]
     Decode {
@@ -267,6 +281,24 @@ pub struct Decoder {
     format: Option<PixelFormat>,
 }
 
+/// The most bytes of decoded pixels one byte of PNG or JPEG data can stand for (plus
+/// [`DECODE_SLACK_BYTES`]): deflate's limit is about 1032:1 (a 258-byte match in ~2 bits), and
+/// JPEG's is lower (at least ~2 bits per 8×8 block and component). A header that claims more —
+/// a 57-byte PNG declaring 16384² RGBA pixels — would have the decoder allocate and fill a
+/// gigabyte for nothing, so it is refused before any allocation.
+pub const MAX_PIXEL_BYTES_PER_BYTE: u64 = 1200;
+/// Headroom of [`MAX_PIXEL_BYTES_PER_BYTE`] for tiny images (headers, per-row filter bytes).
+const DECODE_SLACK_BYTES: u64 = 1 << 16;
+
+/// Whether JPEG data ends with the end-of-image marker `FF D9` (trailing zero padding, which
+/// some drivers add, allowed). The `image` crate's JPEG decoder fills a cut-off scan in and
+/// reports success, so a frame cut short in transit would give an ellipse from invented
+/// pixels; this catches that.
+fn jpeg_is_complete(data: &[u8]) -> bool {
+    let end = data.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    data[..end].ends_with(&[0xFF, 0xD9])
+}
+
 /// The compressed format named by `CompressedImage.format`, else sniffed from the data.
 fn compressed_format(msg: &CompressedImage) -> Result<image::ImageFormat, PreprocessError> {
     let f = msg.format.to_ascii_lowercase();
@@ -306,6 +338,12 @@ impl Decoder {
             format: name,
             detail: e.to_string(),
         };
+        if format == image::ImageFormat::Jpeg && !jpeg_is_complete(&msg.data) {
+            return Err(PreprocessError::Decode {
+                format: name,
+                detail: "no end-of-image marker (FF D9): the data is cut short".into(),
+            });
+        }
         let cursor = Cursor::new(msg.data.as_slice());
         let mut limits = image::Limits::default();
         limits.max_image_width = Some(MAX_IMAGE_SIDE);
@@ -316,12 +354,12 @@ impl Decoder {
             image::ImageFormat::Png => {
                 let mut d = image::codecs::png::PngDecoder::new(cursor).map_err(err)?;
                 d.set_limits(limits).map_err(err)?;
-                self.read(d, err)?
+                self.read(d, (name, msg.data.len()), err)?
             }
             _ => {
                 let mut d = image::codecs::jpeg::JpegDecoder::new(cursor).map_err(err)?;
                 d.set_limits(limits).map_err(err)?;
-                self.read(d, err)?
+                self.read(d, (name, msg.data.len()), err)?
             }
         };
         let pf = match color {
@@ -346,9 +384,12 @@ impl Decoder {
         )
     }
 
+    /// Reads `d`'s pixels into the buffer; `(format, len)`: the compressed data's format name
+    /// and length, against which the declared size is checked first.
     fn read<D: ImageDecoder>(
         &mut self,
         d: D,
+        (format, len): (&'static str, usize),
         err: impl Fn(image::ImageError) -> PreprocessError,
     ) -> Result<(u32, u32, ColorType), PreprocessError> {
         let (w, h) = d.dimensions();
@@ -361,12 +402,28 @@ impl Decoder {
             return Err(PreprocessError::UnsupportedPixelType(format!("{color:?}")));
         }
         let total = d.total_bytes();
+        let plausible = (len as u64)
+            .saturating_mul(MAX_PIXEL_BYTES_PER_BYTE)
+            .saturating_add(DECODE_SLACK_BYTES);
+        if total > plausible {
+            return Err(PreprocessError::ImplausibleSize {
+                format,
+                width: w,
+                height: h,
+                len,
+            });
+        }
         let total = usize::try_from(total).map_err(|_| PreprocessError::Dimensions {
             width: w,
             height: h,
             reason: "too large",
         })?;
         self.buf.clear();
+        // A buffer grown for a much larger frame is given back, so that one large image does
+        // not hold its memory for the node's lifetime.
+        if self.buf.capacity() > 2 * total.max(1 << 20) {
+            self.buf.shrink_to(total);
+        }
         self.buf.resize(total, 0);
         d.read_image(&mut self.buf).map_err(err)?;
         Ok((w, h, color))
@@ -795,6 +852,37 @@ impl Preprocessor {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A buffer grown for one large frame shrinks back on the next small one.
+    #[test]
+    fn the_pixel_buffer_shrinks_after_a_large_frame() {
+        use image::ImageEncoder;
+        let png = |w: u32, h: u32| {
+            let mut buf = Vec::new();
+            image::codecs::png::PngEncoder::new(&mut buf)
+                .write_image(
+                    &vec![9u8; (w * h) as usize],
+                    w,
+                    h,
+                    image::ExtendedColorType::L8,
+                )
+                .unwrap();
+            CompressedImage {
+                format: "png".into(),
+                data: buf,
+                ..Default::default()
+            }
+        };
+        let mut d = Decoder::new();
+        d.decode(&png(3000, 3000)).unwrap();
+        assert!(d.buf.capacity() >= 9_000_000);
+        d.decode(&png(480, 300)).unwrap();
+        assert!(d.buf.capacity() < 1 << 21, "{}", d.buf.capacity());
+        // Frames of about one size keep their buffer (no reallocation per frame).
+        let before = d.buf.as_ptr();
+        d.decode(&png(400, 300)).unwrap();
+        assert_eq!(d.buf.as_ptr(), before);
+    }
 
     #[test]
     fn taps_identity_and_halving() {

@@ -172,6 +172,21 @@ fn provider_not_compiled_in() {
     assert_eq!(e, InferenceError::ProviderNotCompiled("cuda"));
 }
 
+/// A thread count ONNX Runtime's `int` would wrap (`--threads 4294967295`) is refused, before
+/// ONNX Runtime is touched.
+#[test]
+fn too_many_threads_are_refused() {
+    let e = Model::load(
+        model_path("gray_letterbox.onnx"),
+        &InferenceOptions {
+            threads: u32::MAX as usize,
+            ..Default::default()
+        },
+    )
+    .unwrap_err();
+    assert_eq!(e, InferenceError::TooManyThreads(u32::MAX as usize));
+}
+
 #[test]
 fn wrong_input_length_is_an_error() {
     if !ort_available() {
@@ -189,6 +204,21 @@ fn wrong_input_length_is_an_error() {
     // Still usable.
     m.run(&vec![0.5; 64 * 48], &mut out).unwrap();
     assert_eq!(out.len(), 64 * 48);
+}
+
+/// An output of the right size but the wrong shape (a graph with dynamic output dims that
+/// transposes the heatmap) is refused at run time, not read as a garbled heatmap.
+#[test]
+fn an_output_of_the_wrong_shape_is_an_error() {
+    if !ort_available() {
+        return;
+    }
+    let mut m = load("bad_transposed_output.onnx", 1);
+    let mut out = Vec::new();
+    assert_eq!(
+        m.run(&vec![0.5; 64 * 48], &mut out).unwrap_err(),
+        InferenceError::Run("output shape [1, 1, 64, 48], expected [1, 1, 48, 64]".into())
+    );
 }
 
 #[test]

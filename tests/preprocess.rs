@@ -351,4 +351,48 @@ fn bad_compressed_images() {
         e(compressed("png", data)),
         PreprocessError::Decode { .. }
     ));
+    // A JPEG cut short: the decoder would fill the missing scan in and succeed; it is
+    // refused by its missing end-of-image marker. Trailing zero padding is fine.
+    let noise: Vec<u8> = (0..64 * 64u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 24) as u8)
+        .collect();
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 90)
+        .encode(&noise, 64, 64, image::ExtendedColorType::L8)
+        .unwrap();
+    let mut padded = jpeg.clone();
+    padded.extend_from_slice(&[0; 16]);
+    assert!(d_ok(&padded));
+    for cut in [jpeg.len() / 2, jpeg.len() - 2] {
+        match e(compressed("jpeg", jpeg[..cut].to_vec())) {
+            PreprocessError::Decode {
+                format: "jpeg",
+                detail,
+            } => {
+                assert!(detail.contains("end-of-image"), "{detail}")
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    // A header that declares far more pixels than the data could hold (here a JPEG whose
+    // frame header says 16384×16384 in a few hundred bytes) is refused before the decoder
+    // allocates a gigabyte for it.
+    let mut forged = jpeg.clone();
+    let sof = forged.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+    forged[sof + 5..sof + 9].copy_from_slice(&[0x40, 0x00, 0x40, 0x00]); // height, width
+    assert_eq!(
+        e(compressed("jpeg", forged.clone())),
+        PreprocessError::ImplausibleSize {
+            format: "jpeg",
+            width: 16384,
+            height: 16384,
+            len: forged.len()
+        }
+    );
+}
+
+fn d_ok(jpeg: &[u8]) -> bool {
+    Decoder::new()
+        .decode(&compressed("jpeg", jpeg.to_vec()))
+        .is_ok()
 }

@@ -61,6 +61,21 @@ def model(channels, output="logits", width=W, height=H, out_name="logits"):
     return m
 
 
+def transposed_model():
+    """The box filter with its output transposed to [1, 1, W, H], its input and output
+    declared with dynamic dims: the load-time graph check cannot see it; the run-time shape
+    check must."""
+    m = model(1, out_name="conv")
+    g = m.graph
+    g.node.append(helper.make_node("Transpose", ["conv"], ["logits"], perm=[0, 1, 3, 2]))
+    del g.input[:]
+    g.input.append(helper.make_tensor_value_info("image", TensorProto.FLOAT, [1, 1, "h", "w"]))
+    del g.output[:]
+    g.output.append(helper.make_tensor_value_info("logits", TensorProto.FLOAT, [1, 1, "w", "h"]))
+    onnx.checker.check_model(m)
+    return m
+
+
 def save(m, meta, name):
     del m.metadata_props[:]
     for key, value in meta.items():
@@ -85,6 +100,7 @@ def main():
     save(model(1), dict(gray, **{"gaussloc.output_name": "heatmap"}), "bad_output_name.onnx")
     save(model(1), dict(gray, **{"gaussloc.std": "0"}), "bad_std.onnx")
     save(model(1), dict(gray, **{"gaussloc.format_version": "2"}), "bad_version.onnx")
+    save(transposed_model(), gray, "bad_transposed_output.onnx")
     # The ellipse calibration (src/calibration.rs): b = 1.5 makes the ellipses more elongated.
     calibration = '{"form": "log_size_anisotropy", "a0": 0.1, "a1": 1.0, "a2": 0.0, "b": 1.5}'
     # With the centre's uncertainty C = k² Σ + f² I (k = 0.2, 0.4 truncated; f = 0.5 px of the grid).
