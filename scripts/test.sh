@@ -14,7 +14,7 @@ export GAUSSLOC_NO_SKIP=1
 # could not leave the machine.
 echo "== Rust tests"
 cargo test --locked --no-run
-unshare -n sh -c 'ip link set lo up; exec cargo test --locked --offline'
+unshare -n sh -ec 'ip link set lo up; exec cargo test --locked --offline'
 
 # The SIMD-multiversioned loops (pre-processing's vertical and horizontal filters, the JS confidence) must round
 # exactly like their scalar expressions; only an optimised build vectorises them, so check there.

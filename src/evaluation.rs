@@ -149,10 +149,13 @@ pub struct Scores {
     /// Truth frames without an image size (neither their source, the prediction's nor
     /// `default_size` gives one): not scored.
     pub sizeless: Vec<String>,
-    /// Keys carried by more than one truth or more than one prediction (e.g. two recordings
-    /// joined end to end, both starting at the same stamp): which prediction goes with which
-    /// truth is unknown, so they are not scored.
+    /// Keys carried by two different truths (e.g. two recordings joined end to end, both
+    /// starting at the same stamp): which prediction goes with which truth is unknown, so they
+    /// are not scored.
     pub ambiguous: Vec<String>,
+    /// Keys with more than one prediction and one truth (a replay of a raw and a compressed
+    /// topic of the same frames): the last prediction is scored.
+    pub repeated: Vec<String>,
 }
 
 impl Scores {
@@ -176,24 +179,31 @@ pub fn score(
     default_size: Option<(u32, u32)>,
 ) -> Scores {
     let mut predicted: BTreeMap<&str, &KeyedEllipse> = BTreeMap::new();
-    let mut ambiguous: BTreeSet<&str> = BTreeSet::new();
+    let mut repeated: BTreeSet<&str> = BTreeSet::new();
     for p in pred {
         if predicted.insert(p.key.as_str(), p).is_some() {
-            ambiguous.insert(p.key.as_str());
+            repeated.insert(p.key.as_str());
         }
     }
-    let mut truth_keys: BTreeSet<&str> = BTreeSet::new();
+    let mut truths: BTreeMap<&str, &KeyedEllipse> = BTreeMap::new();
+    let mut ambiguous: BTreeSet<&str> = BTreeSet::new();
     for t in truth {
-        if !truth_keys.insert(t.key.as_str()) {
+        // (The same truth given twice is no ambiguity.)
+        if truths.insert(t.key.as_str(), t).is_some_and(|old| old != t) {
             ambiguous.insert(t.key.as_str());
         }
     }
     let mut scores = Scores {
         ambiguous: ambiguous.iter().map(|k| k.to_string()).collect(),
+        repeated: (repeated.iter())
+            .filter(|k| truths.contains_key(*k) && !ambiguous.contains(*k))
+            .map(|k| k.to_string())
+            .collect(),
         ..Scores::default()
     };
+    let mut scored: BTreeSet<&str> = BTreeSet::new();
     for t in truth {
-        if ambiguous.contains(t.key.as_str()) {
+        if ambiguous.contains(t.key.as_str()) || !scored.insert(t.key.as_str()) {
             continue;
         }
         let Some(p) = predicted.get(t.key.as_str()) else {
@@ -213,7 +223,7 @@ pub fn score(
     }
     scores.unmatched = pred
         .iter()
-        .filter(|p| !truth_keys.contains(p.key.as_str()))
+        .filter(|p| !truths.contains_key(p.key.as_str()))
         .map(|p| p.key.clone())
         .collect();
     scores
@@ -267,12 +277,19 @@ mod tests {
         let s = score(&pred, &truth, Some((100, 100)));
         assert_eq!(s.ambiguous, vec!["t0".to_string()]);
         assert_eq!(s.pairs.keys().collect::<Vec<_>>(), vec!["t1"]);
-        assert!(s.missing.is_empty() && s.unmatched.is_empty());
-        let pred = vec![ke("t1", 50.0, 20.0), ke("t1", 10.0, 20.0)];
+        assert!(s.missing.is_empty() && s.unmatched.is_empty() && s.repeated.is_empty());
+        // One truth given twice alike is one truth.
+        let twice = vec![ke("t1", 50.0, 20.0), ke("t1", 50.0, 20.0)];
+        let s = score(&pred, &twice, Some((100, 100)));
+        assert!(s.ambiguous.is_empty());
+        assert_eq!(s.pairs.len(), 1);
+        // Two predictions of one frame (a raw and a compressed topic): the last is scored.
+        let pred = vec![ke("t1", 10.0, 20.0), ke("t1", 50.0, 20.0)];
         let s = score(&pred, &truth[..2], Some((100, 100)));
-        assert_eq!(s.ambiguous, vec!["t1".to_string()]);
+        assert!(s.ambiguous.is_empty());
+        assert_eq!(s.repeated, vec!["t1".to_string()]);
         assert_eq!(s.missing, vec!["t0".to_string()]);
-        assert!(s.pairs.is_empty());
+        assert_eq!(s.pairs["t1"].iou, 1.0);
     }
 
     #[test]

@@ -281,7 +281,7 @@ pub struct Decoder {
     format: Option<PixelFormat>,
 }
 
-/// The most bytes of decoded pixels one byte of PNG or JPEG data can stand for (plus
+/// The most bytes of stored pixels one byte of PNG or JPEG data can stand for (plus
 /// [`DECODE_SLACK_BYTES`]): deflate's limit is about 1032:1 (a 258-byte match in ~2 bits), and
 /// JPEG's is lower (at least ~2 bits per 8×8 block and component). A header that claims more —
 /// a 57-byte PNG declaring 16384² RGBA pixels — would have the decoder allocate and fill a
@@ -290,14 +290,44 @@ pub const MAX_PIXEL_BYTES_PER_BYTE: u64 = 1200;
 /// Headroom of [`MAX_PIXEL_BYTES_PER_BYTE`] for tiny images (headers, per-row filter bytes).
 const DECODE_SLACK_BYTES: u64 = 1 << 16;
 
-/// Whether JPEG data ends with the end-of-image marker `FF D9` (trailing zero padding, which
-/// some drivers add, allowed). The `image` crate's JPEG decoder fills a cut-off scan in and
-/// reports success, so a frame cut short in transit would give an ellipse from invented
-/// pixels; this catches that.
-fn jpeg_is_complete(data: &[u8]) -> bool {
-    let end = data.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
-    data[..end].ends_with(&[0xFF, 0xD9])
+/// The bytes of pixels a PNG stores before its decoder expands them (to 8 bits per sample, a
+/// palette to RGB, a transparency chunk to an alpha channel), from its header: what the
+/// compression bound applies to. `None` if the header cannot be read (the decoder then says
+/// why).
+fn png_stored_bytes(data: &[u8]) -> Option<u64> {
+    // Signature (8 bytes), then IHDR: length, "IHDR", width, height, bit depth, colour type.
+    let ihdr = data.get(8..26)?;
+    if &ihdr[4..8] != b"IHDR" {
+        return None;
+    }
+    let be = |b: &[u8]| u64::from(u32::from_be_bytes([b[0], b[1], b[2], b[3]]));
+    let (w, h) = (be(&ihdr[8..12]), be(&ihdr[12..16]));
+    let samples = match ihdr[17] {
+        0 | 3 => 1, // gray, palette index
+        2 => 3,     // RGB
+        4 => 2,     // gray + alpha
+        6 => 4,     // RGBA
+        _ => return None,
+    };
+    let bits_per_pixel = u64::from(ihdr[16]) * samples;
+    // Each row: its filter byte and its packed pixels. (Saturating: the size limits are
+    // checked after this, and a forged header may declare 2³² − 1 px.)
+    Some(h.saturating_mul(1 + w.saturating_mul(bits_per_pixel).div_ceil(8)))
 }
+
+/// Whether JPEG data holds its end-of-image marker `FF D9` within its last
+/// [`JPEG_TRAILER_BYTES`] (padding or a few bytes of trailer after it, which some drivers add,
+/// allowed). The `image` crate's JPEG decoder fills a cut-off scan in and reports success, so a
+/// frame cut short in transit would give an ellipse from invented pixels; this catches that
+/// (the entropy-coded data cannot hold `FF D9`: a 0xFF there is followed by 0x00). A stream
+/// that omits the marker altogether (some MJPEG cameras) is refused with it.
+fn jpeg_is_complete(data: &[u8]) -> bool {
+    let tail = &data[data.len().saturating_sub(JPEG_TRAILER_BYTES)..];
+    tail.windows(2).any(|w| w == [0xFF, 0xD9])
+}
+
+/// How far before the end of JPEG data its end-of-image marker may be.
+const JPEG_TRAILER_BYTES: usize = 1024;
 
 /// The compressed format named by `CompressedImage.format`, else sniffed from the data.
 fn compressed_format(msg: &CompressedImage) -> Result<image::ImageFormat, PreprocessError> {
@@ -354,12 +384,13 @@ impl Decoder {
             image::ImageFormat::Png => {
                 let mut d = image::codecs::png::PngDecoder::new(cursor).map_err(err)?;
                 d.set_limits(limits).map_err(err)?;
-                self.read(d, (name, msg.data.len()), err)?
+                let stored = png_stored_bytes(&msg.data);
+                self.read(d, (name, msg.data.len(), stored), err)?
             }
             _ => {
                 let mut d = image::codecs::jpeg::JpegDecoder::new(cursor).map_err(err)?;
                 d.set_limits(limits).map_err(err)?;
-                self.read(d, (name, msg.data.len()), err)?
+                self.read(d, (name, msg.data.len(), None), err)?
             }
         };
         let pf = match color {
@@ -384,12 +415,13 @@ impl Decoder {
         )
     }
 
-    /// Reads `d`'s pixels into the buffer; `(format, len)`: the compressed data's format name
-    /// and length, against which the declared size is checked first.
+    /// Reads `d`'s pixels into the buffer; `(format, len, stored)`: the compressed data's
+    /// format name and length, against which the declared size is checked first, and the bytes
+    /// the format stores before decoding expands them (`None`: the decoded size).
     fn read<D: ImageDecoder>(
         &mut self,
         d: D,
-        (format, len): (&'static str, usize),
+        (format, len, stored): (&'static str, usize, Option<u64>),
         err: impl Fn(image::ImageError) -> PreprocessError,
     ) -> Result<(u32, u32, ColorType), PreprocessError> {
         let (w, h) = d.dimensions();
@@ -405,7 +437,7 @@ impl Decoder {
         let plausible = (len as u64)
             .saturating_mul(MAX_PIXEL_BYTES_PER_BYTE)
             .saturating_add(DECODE_SLACK_BYTES);
-        if total > plausible {
+        if stored.unwrap_or(total) > plausible {
             return Err(PreprocessError::ImplausibleSize {
                 format,
                 width: w,

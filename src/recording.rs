@@ -235,9 +235,10 @@ pub struct RecordingWriter<W: Write + Seek = BufWriter<File>> {
     options: WriterOptions,
     topics: Vec<TopicState>,
     path: Option<PathBuf>,
-    /// With [`RecordingWriter::create_atomic`]: the temporary file being written, renamed to
-    /// `path` by [`RecordingWriter::finish`] (and removed if the writer is dropped).
-    pending: Option<tempfile::TempPath>,
+    /// With [`RecordingWriter::create_atomic`]: the temporary file being written and the file
+    /// it is renamed to by [`RecordingWriter::finish`] (`path`, or the file a symbolic link at
+    /// `path` points to); removed if the writer is dropped unfinished.
+    pending: Option<(tempfile::TempPath, PathBuf)>,
     time_range: Option<(u64, u64)>,
 }
 
@@ -264,37 +265,61 @@ impl RecordingWriter<BufWriter<File>> {
 
     /// Writes the recording to a temporary file beside `path` and renames it to `path` in
     /// [`RecordingWriter::finish`], so that a run that fails before it (a bad input, a full
-    /// disk, Ctrl-C) leaves whatever file was at `path` untouched and no partial file behind.
-    /// The rename also never writes through a hard link: a `path` that is another name of a
-    /// file still being read stays intact.
+    /// disk) leaves whatever file was at `path` untouched. The temporary file
+    /// (`.NAME.XXXXXX.partial`) is removed when the writer is dropped unfinished; a process
+    /// killed outright leaves it behind. The rename also never writes through a hard link: a
+    /// `path` that is another name of a file still being read stays intact.
+    ///
+    /// An existing `path` that is no regular file (`/dev/null`, a FIFO) is refused: an MCAP
+    /// writer seeks back to fill in its chunk headers. Where no temporary file can be created
+    /// beside it (a writable file in a read-only folder), the file is written in place, as
+    /// [`RecordingWriter::create_with_options`] does. A symbolic link is followed (its target
+    /// is replaced, the link kept), and an existing file's permissions are kept.
     pub fn create_atomic(
         path: impl AsRef<Path>,
         options: WriterOptions,
     ) -> Result<Self, RecordingError> {
         let path = path.as_ref();
-        let io = |source| RecordingError::Io {
-            path: path.to_path_buf(),
-            source,
+        // (`metadata` follows symbolic links.)
+        let existing = std::fs::metadata(path).ok();
+        if existing.as_ref().is_some_and(|m| !m.is_file()) {
+            return Err(RecordingError::Io {
+                path: path.to_path_buf(),
+                source: io::Error::new(
+                    io::ErrorKind::InvalidInput,
+                    "not a regular file (an MCAP recording is written with seeks)",
+                ),
+            });
+        }
+        let target = match &existing {
+            Some(_) => std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()),
+            None => path.to_path_buf(),
         };
-        let dir = match path.parent() {
+        let dir = match target.parent() {
             Some(d) if !d.as_os_str().is_empty() => d,
             _ => Path::new("."),
         };
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+        let name = target.file_name().map(|n| n.to_string_lossy().into_owned());
         let prefix = format!(".{}.", name.as_deref().unwrap_or("recording"));
         let mut builder = tempfile::Builder::new();
         builder.prefix(&prefix).suffix(".partial");
-        // The final file gets the permissions `File::create` would give it (0o666 less the
-        // umask), not a temporary file's 0o600.
+        // The final file gets the permissions `File::create` would give a new one (0o666 less
+        // the umask), not a temporary file's 0o600; an existing one keeps its own.
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
             builder.permissions(std::fs::Permissions::from_mode(0o666));
         }
-        let (file, temp) = builder.tempfile_in(dir).map_err(io)?.into_parts();
+        if let Some(m) = &existing {
+            builder.permissions(m.permissions());
+        }
+        let Ok(temp) = builder.tempfile_in(dir) else {
+            return Self::create_with_options(path, options);
+        };
+        let (file, temp) = temp.into_parts();
         let mut writer = Self::new(BufWriter::with_capacity(1 << 20, file), options)?;
         writer.path = Some(path.to_path_buf());
-        writer.pending = Some(temp);
+        writer.pending = Some((temp, target));
         Ok(writer)
     }
 }
@@ -487,8 +512,8 @@ impl<W: Write + Seek> RecordingWriter<W> {
             path: path.clone(),
             source,
         })?;
-        if let Some(temp) = pending {
-            temp.persist(&path).map_err(|e| RecordingError::Io {
+        if let Some((temp, target)) = pending {
+            temp.persist(&target).map_err(|e| RecordingError::Io {
                 path,
                 source: e.error,
             })?;

@@ -190,9 +190,10 @@ pub struct ReplayReport {
     /// Ground-truth messages that do not decode (log time, reason naming the topic): left out
     /// of the metrics.
     pub ground_truth_failures: Vec<(Time, String)>,
-    /// Stamps carried by more than one ground-truth message or more than one processed image
+    /// Stamps carried by two different ground-truth messages or by two images on one topic
     /// (e.g. two recordings joined end to end, both starting at the same time): their
     /// predictions cannot be paired with their truths, so they are left out of the metrics.
+    /// (A raw and a compressed image of one stamp are one frame: the later one is scored.)
     pub ambiguous_stamps: Vec<Time>,
     /// The input's read error that ended the replay early (a truncated or corrupt recording,
     /// e.g. a recorder that crashed): everything before it was processed and written, and the
@@ -352,7 +353,12 @@ pub fn replay(
     let mut report = ReplayReport::default();
     let mut predictions: BTreeMap<Time, (GaussianEllipse, Matrix2<f64>)> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
+    // Stamps whose truth or prediction is not one: two different ground-truth messages, or two
+    // different ellipses from one topic (a raw and a compressed topic carrying the same frames,
+    // as image_transport publishes them, are one frame seen twice: the later is scored; a
+    // recording played twice over gives the same messages again, which is no ambiguity).
     let mut ambiguous: BTreeSet<Time> = BTreeSet::new();
+    let mut predicted: BTreeMap<(String, Time), GaussianEllipse> = BTreeMap::new();
     let mut estimator = config
         .ellipsoid
         .as_ref()
@@ -471,7 +477,11 @@ pub fn replay(
                 Ok(gt) => {
                     report.ground_truth += 1;
                     let stamp = gt.header.stamp;
-                    if truths.insert(stamp, gt).is_some() {
+                    // (The same message delivered twice is no ambiguity.)
+                    if truths
+                        .insert(stamp, gt.clone())
+                        .is_some_and(|old| old != gt)
+                    {
                         ambiguous.insert(stamp);
                     }
                 }
@@ -522,9 +532,10 @@ pub fn replay(
                 }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
-                if predictions
-                    .insert(stamp, (frame.ellipse.clone(), frame.centre_covariance))
-                    .is_some()
+                predictions.insert(stamp, (frame.ellipse.clone(), frame.centre_covariance));
+                if predicted
+                    .insert((msg.topic.clone(), stamp), frame.ellipse.clone())
+                    .is_some_and(|old| old != frame.ellipse)
                 {
                     ambiguous.insert(stamp);
                 }

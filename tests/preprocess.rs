@@ -363,6 +363,8 @@ fn bad_compressed_images() {
     let mut padded = jpeg.clone();
     padded.extend_from_slice(&[0; 16]);
     assert!(d_ok(&padded));
+    padded.extend_from_slice(b"a trailer a driver appended");
+    assert!(d_ok(&padded));
     for cut in [jpeg.len() / 2, jpeg.len() - 2] {
         match e(compressed("jpeg", jpeg[..cut].to_vec())) {
             PreprocessError::Decode {
@@ -389,6 +391,37 @@ fn bad_compressed_images() {
             len: forged.len()
         }
     );
+}
+
+/// The compression bound applies to what a PNG stores, not to what its decoder expands it to:
+/// a uniform 1-bit palette image of 1920×1200 (a few hundred bytes, 6.9 MB as RGB) is read.
+#[test]
+fn a_highly_compressed_palette_png_is_read() {
+    let (w, h) = (1920u32, 1200u32);
+    let mut data = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut data, w, h);
+        enc.set_color(png::ColorType::Indexed);
+        enc.set_depth(png::BitDepth::One);
+        enc.set_palette(vec![10, 20, 30, 200, 210, 220]);
+        enc.set_compression(png::Compression::High);
+        let mut writer = enc.write_header().unwrap();
+        writer
+            .write_image_data(&vec![0u8; (w as usize).div_ceil(8) * h as usize])
+            .unwrap();
+    }
+    assert!(
+        data.len() * 1200 < (w * h * 3) as usize,
+        "{} bytes",
+        data.len()
+    );
+    let mut d = Decoder::new();
+    let v = d.decode(&compressed("png", data)).unwrap();
+    assert_eq!(
+        (v.width(), v.height(), v.format()),
+        (w, h, PixelFormat::Rgb8)
+    );
+    assert_eq!(v.rgb(5, 7), [10.0, 20.0, 30.0]);
 }
 
 fn d_ok(jpeg: &[u8]) -> bool {

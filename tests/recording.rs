@@ -535,3 +535,63 @@ fn reads_files_written_by_rosbags_and_mcap_ros2() {
         }
     }
 }
+
+/// `create_atomic`: the file appears whole at `finish`, an unfinished writer leaves the earlier
+/// file as it was and nothing beside it, a symbolic link is followed (the link kept) and an
+/// existing file keeps its permissions; `/dev/null` (no regular file, no seeks) is refused.
+#[test]
+fn atomic_writes_replace_the_file_only_when_finished() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out.mcap");
+    let write = |path: &std::path::Path, finish: bool| {
+        let mut w = RecordingWriter::create_atomic(path, WriterOptions::default()).unwrap();
+        let t = w.add_topic::<Header>("/h", &QosSpec::reliable(10)).unwrap();
+        w.write(&t, 1, 1, &Header::default()).unwrap();
+        if finish {
+            w.finish().unwrap();
+        }
+    };
+    write(&out, true);
+    let first = std::fs::read(&out).unwrap();
+    assert_eq!(read_all(&first).len(), 1);
+    std::fs::set_permissions(&out, std::fs::Permissions::from_mode(0o640)).unwrap();
+    write(&out, false); // dropped unfinished
+    assert!(std::fs::read(&out).unwrap() == first);
+    let names = |d: &std::path::Path| {
+        let mut n: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names(dir.path()), ["out.mcap"]);
+    // Through a symbolic link: the target is replaced, the link stays, so do the permissions.
+    let link = dir.path().join("link.mcap");
+    std::os::unix::fs::symlink(&out, &link).unwrap();
+    write(&link, true);
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    // The target holds the new recording (its rosbag2 metadata names the path written to).
+    let through_link = std::fs::read(&out).unwrap();
+    assert_eq!(read_all(&through_link).len(), 1);
+    assert!(through_link != first);
+    let mode = std::fs::metadata(&out).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o640);
+    assert_eq!(names(dir.path()), ["link.mcap", "out.mcap"]);
+    // No regular file (`gaussloc replay in.mcap -o /dev/null`): a clear error, not a panic in
+    // the MCAP writer's seeks.
+    let e = RecordingWriter::create_atomic("/dev/null", WriterOptions::default())
+        .err()
+        .unwrap();
+    assert!(
+        e.to_string().contains("/dev/null: not a regular file"),
+        "{e}"
+    );
+    assert!(!std::fs::metadata("/dev/null").unwrap().is_file());
+}

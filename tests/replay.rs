@@ -312,12 +312,40 @@ fn replay_reports_repeated_stamps_and_bad_ground_truth() {
     let dir = tempfile::tempdir().unwrap();
     let input = dir.path().join("in.mcap");
     make_recording(&input);
+    // The same recording twice over: the same messages again, no ambiguity.
     let twice = dir.path().join("twice.mcap");
     common::looped(&input, &twice, 2);
     let mut p = pipeline("gray_letterbox.onnx", 1);
     let out = dir.path().join("out.mcap");
     let report = replay(&twice, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
     assert_eq!(report.written, 2 * (N as u64 - 1));
+    assert!(report.ambiguous_stamps.is_empty());
+    assert_eq!(report.metrics.unwrap().0.iou.count, N as usize - 1);
+    // Then another recording of the same stamps (its truths 5 px off): not one of them can be
+    // paired.
+    let joined = dir.path().join("joined.mcap");
+    {
+        let messages: Vec<_> = RecordingReader::open(&input)
+            .unwrap()
+            .map(|m| m.unwrap())
+            .collect();
+        let mut w = RecordingWriter::create(&joined).unwrap();
+        let mut copier = common::Copier::default();
+        for m in &messages {
+            copier.copy_shifted(&mut w, m, 0);
+        }
+        for m in &messages {
+            let mut m = m.clone();
+            if m.topic == "/gaussloc/ground_truth" {
+                let mut truth: GaussianEllipse = m.decode().unwrap();
+                truth.mean[0] += 5.0;
+                m.data = gaussloc::msgs::encode(&truth);
+            }
+            copier.copy_shifted(&mut w, &m, 100_000_000_000);
+        }
+        w.finish().unwrap();
+    }
+    let report = replay(&joined, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
     assert_eq!(report.ambiguous_stamps.len(), N as usize);
     assert_eq!(report.ambiguous_stamps[0], header(0).header_stamp());
     let (metrics, _) = report.metrics.unwrap();
@@ -374,6 +402,9 @@ fn replay_reads_the_compressed_topic_when_enabled() {
     let comp = w
         .add_topic::<CompressedImage>("/camera/image_raw/compressed", &QosSpec::sensor_data())
         .unwrap();
+    let gt = w
+        .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
+        .unwrap();
     for i in 0..3 {
         let img = ellipse_image(i, 200, 150, (60.0 + 30.0 * i as f64, 70.0));
         let mut png = Vec::new();
@@ -388,6 +419,19 @@ fn replay_reads_the_compressed_topic_when_enabled() {
             data: png,
         };
         w.write(&comp, t, t, &c).unwrap();
+        let centre = [60.0 + 30.0 * i as f64, 70.0];
+        let truth = GaussianEllipse::from_gaussian(
+            header(i),
+            centre,
+            [81.0, 0.0, 0.0, 25.0],
+            1.0,
+            200,
+            150,
+        );
+        // The first truth delivered twice (a transient-local redelivery): still one truth.
+        for _ in 0..1 + usize::from(i == 0) {
+            w.write(&gt, t, t, &truth).unwrap();
+        }
     }
     w.finish().unwrap();
     let config = ReplayConfig {
@@ -402,6 +446,13 @@ fn replay_reads_the_compressed_topic_when_enabled() {
     })
     .unwrap();
     assert_eq!((report.frames, report.written), (6, 6));
+    // A raw and a compressed image of one stamp are one frame: every frame is scored.
+    assert!(
+        report.ambiguous_stamps.is_empty(),
+        "{:?}",
+        report.ambiguous_stamps
+    );
+    assert_eq!(report.metrics.as_ref().unwrap().0.iou.count, 3);
     assert!(topics.iter().filter(|t| t.ends_with("compressed")).count() == 3);
     let e: Vec<GaussianEllipse> = RecordingReader::open(&out)
         .unwrap()

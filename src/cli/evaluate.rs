@@ -200,10 +200,17 @@ fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, Metri
     }
     if let Some(first) = scores.ambiguous.first() {
         eprintln!(
-            "warning: {name}: {} frames (first: {first}) carry a stamp or file name that comes \
-             more than once in the truth or the predictions (recordings joined end to end?): \
-             not scored, as they cannot be paired",
+            "warning: {name}: {} frames (first: {first}) carry a stamp or file name that two \
+             different truths carry (recordings joined end to end?): not scored, as they cannot \
+             be paired",
             scores.ambiguous.len()
+        );
+    }
+    if let Some(first) = scores.repeated.first() {
+        eprintln!(
+            "warning: {name}: {} frames (first: {first}) have more than one prediction (a raw \
+             and a compressed image topic?): the last is scored",
+            scores.repeated.len()
         );
     }
     let mut rows = vec![(name.to_string(), scores.summary(|_| true))];

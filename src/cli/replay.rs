@@ -141,8 +141,8 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
     warn_each("ground truth skipped", &report.ground_truth_failures);
     if let Some(first) = report.ambiguous_stamps.first() {
         eprintln!(
-            "warning: {} stamps (the first {first}) are carried by more than one image or more \
-             than one message on {} (recordings joined end to end?): their frames are left out \
+            "warning: {} stamps (the first {first}) are carried by two images on one topic or two \
+             different messages on {} (recordings joined end to end?): their frames are left out \
              of the metrics, as they cannot be paired with their truths",
             report.ambiguous_stamps.len(),
             config.ground_truth_topic

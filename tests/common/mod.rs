@@ -29,7 +29,10 @@ pub fn ort_available() -> bool {
         searched.join(", ")
     );
     // scripts/test.sh (the whole suite) sets it: there a missing library fails the test.
-    assert!(std::env::var_os("GAUSSLOC_NO_SKIP").is_none(), "{why}");
+    assert!(
+        std::env::var("GAUSSLOC_NO_SKIP").map_or(true, |v| v.is_empty()),
+        "{why}"
+    );
     eprintln!("SKIPPED: {why}");
     false
 }
