@@ -282,7 +282,7 @@ pub struct Decoder {
 }
 
 /// The most bytes of stored pixels one byte of PNG or JPEG data can stand for (plus
-/// [`DECODE_SLACK_BYTES`]): deflate's limit is about 1032:1 (a 258-byte match in ~2 bits), and
+/// 64 KiB of headroom for tiny images): deflate's limit is about 1032:1 (a 258-byte match in ~2 bits), and
 /// JPEG's is lower (at least ~2 bits per 8×8 block and component). A header that claims more —
 /// a 57-byte PNG declaring 16384² RGBA pixels — would have the decoder allocate and fill a
 /// gigabyte for nothing, so it is refused before any allocation.
