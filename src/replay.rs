@@ -478,12 +478,10 @@ pub fn replay(
                     report.ground_truth += 1;
                     let stamp = gt.header.stamp;
                     // (The same message delivered twice is no ambiguity.)
-                    if truths
-                        .insert(stamp, gt.clone())
-                        .is_some_and(|old| old != gt)
-                    {
+                    if truths.get(&stamp).is_some_and(|old| *old != gt) {
                         ambiguous.insert(stamp);
                     }
+                    truths.insert(stamp, gt);
                 }
                 Err(e) => report
                     .ground_truth_failures

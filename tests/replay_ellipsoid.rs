@@ -279,11 +279,21 @@ fn replay_undistorts_through_the_camera_info_lens() {
         info.distortion_model = "equidistant".into();
         info.d = vec![0.1, 0.01, 0.0, 0.0];
     });
-    let (none, failures) = estimates_of(&fisheye, &params, &dir.path().join("d.mcap"));
+    let (report, none) = replay_estimates(&fisheye, &params, &dir.path().join("d.mcap"));
     assert!(none.is_empty());
+    // A refused input, not a failed triangulation (none was attempted without a camera).
+    let refused = &report.estimator_input_failures;
     assert!(
-        !failures.is_empty() && failures.iter().all(|f| f.contains("equidistant")),
-        "{failures:?}"
+        !refused.is_empty()
+            && refused
+                .iter()
+                .all(|(_, f)| f.starts_with("/camera/camera_info: ") && f.contains("equidistant")),
+        "{refused:?}"
+    );
+    assert!(
+        report.ellipsoid_failures.is_empty(),
+        "{:?}",
+        report.ellipsoid_failures
     );
 }
 
@@ -588,8 +598,11 @@ fn replay_takes_camera_poses_from_tf() {
             .any(|f| f.contains(&format!("{target} → antenna")) && f.contains("quaternion")),
         "{failures:?}"
     );
+    // (The refused transform is named "/tf: …", the undecodable message by the reader.)
     assert!(
-        failures.iter().any(|f| f.starts_with("/tf: ")),
+        failures
+            .iter()
+            .any(|f| f.starts_with("topic /tf: ") && f.contains("byte offset")),
         "{failures:?}"
     );
 

@@ -8,7 +8,9 @@ use clap::Args;
 use serde_json::Value;
 
 use gaussloc::dataset::{parse_pose_row, read_camera};
-use gaussloc::evaluation::{KeyedEllipse, Scores, read_ellipses, score};
+use gaussloc::evaluation::{KeyedEllipse, Scores, score};
+
+use super::read_ellipse_file;
 use gaussloc::geometry::Ellipse;
 use gaussloc::metrics::MetricsSummary;
 use gaussloc::transform::parse_size;
@@ -170,16 +172,6 @@ fn truncated(t: &KeyedEllipse, size: (u32, u32)) -> bool {
         .is_ok_and(|g| g.leaves_image(size.0, size.1))
 }
 
-/// Reads `what` (the truth or a prediction set), warning of each row or message skipped.
-fn read_file(path: &Path, topic: &str, what: &str) -> Result<Vec<KeyedEllipse>> {
-    let file = read_ellipses(path, topic)
-        .with_context(|| format!("reading {what}, {}", path.display()))?;
-    for skipped in &file.skipped {
-        eprintln!("warning: skipped in {what}: {skipped}");
-    }
-    Ok(file.ellipses)
-}
-
 fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, MetricsSummary)> {
     for (key, e) in &scores.failed {
         eprintln!("{name}: frame {key}: not scored: {e}");
@@ -248,7 +240,7 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             bail!("two predictions are named {name:?}: give each a --name");
         }
     }
-    let truth = read_file(&args.truth, &args.truth_topic, "the truth")?;
+    let truth = read_ellipse_file(&args.truth, &args.truth_topic, "the truth")?;
     let mut subsets = vec![Subset {
         label: "truncated".into(),
         keys: truth
@@ -263,7 +255,7 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
     }
     let mut rows = Vec::new();
     for (pred_path, name) in args.pred.iter().zip(names) {
-        let pred = read_file(pred_path, &args.pred_topic, "the predictions")?;
+        let pred = read_ellipse_file(pred_path, &args.pred_topic, "the predictions")?;
         let scores = score(&pred, &truth, size);
         if scores.pairs.is_empty() && !scores.sizeless.is_empty() {
             bail!(

@@ -79,6 +79,23 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Reads `what` (the truth, a prediction set, the ellipses to triangulate) with
+/// [`gaussloc::evaluation::read_ellipses`], warning of each row or message skipped; an error
+/// names `what` and the file.
+pub(crate) fn read_ellipse_file(
+    path: &std::path::Path,
+    topic: &str,
+    what: &str,
+) -> anyhow::Result<Vec<gaussloc::evaluation::KeyedEllipse>> {
+    use anyhow::Context;
+    let file = gaussloc::evaluation::read_ellipses(path, topic)
+        .with_context(|| format!("reading {what}, {}", path.display()))?;
+    for skipped in &file.skipped {
+        eprintln!("warning: skipped in {what}: {skipped}");
+    }
+    Ok(file.ellipses)
+}
+
 /// An error and its causes on one line, as anyhow's `{:#}` writes them, less each cause whose
 /// text the error before it already contains. The library's errors name their source in their
 /// own message (so that a report that keeps only `to_string()` loses nothing) and also expose it

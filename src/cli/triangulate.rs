@@ -10,7 +10,9 @@ use nalgebra::Point3;
 
 use gaussloc::dataset::{read_camera, read_pose_rows};
 use gaussloc::estimator::{CameraModel, camera_from_camera_info, pose_from_camera_in_target};
-use gaussloc::evaluation::{read_ellipses, stamp_key};
+use gaussloc::evaluation::stamp_key;
+
+use super::read_ellipse_file;
 use gaussloc::geometry::Ellipsoid;
 use gaussloc::geometry::Gaussian2;
 use gaussloc::msgs::{CameraInfo, PoseStamped};
@@ -155,12 +157,7 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         },
     ) == EllipsesIn::Image;
     let mut views = Vec::new();
-    let file = read_ellipses(source, &topic)
-        .with_context(|| format!("reading the ellipses, {}", source.display()))?;
-    for skipped in &file.skipped {
-        eprintln!("warning: skipped: {skipped}");
-    }
-    for e in file.ellipses {
+    for e in read_ellipse_file(source, &topic, "the ellipses")? {
         let Some(pose) = poses.get(&e.key) else {
             eprintln!(
                 "{}: ellipse at {} has no pose of the same stamp",
@@ -244,12 +241,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         }
     }
     let mut views = Vec::new();
-    let file = read_ellipses(ellipses, "")
-        .with_context(|| format!("reading the ellipses, {}", ellipses.display()))?;
-    for skipped in &file.skipped {
-        eprintln!("warning: skipped: {skipped}");
-    }
-    for e in file.ellipses {
+    for e in read_ellipse_file(ellipses, "", "the ellipses")? {
         let Some(pose) = by_name.get(&e.key) else {
             eprintln!("{}: {} has no pose", ellipses.display(), e.key);
             continue;
