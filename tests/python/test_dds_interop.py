@@ -187,17 +187,24 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
         assert not e.truncated
 
     # The node's health on /diagnostics, as rqt_robot_monitor or the aggregator would read it:
-    # the pipeline's status is OK once the frames are processed (a report every second).
+    # the pipeline's status is OK once the frames are processed (a report every second). The
+    # reader may still hold reports published before the last frame was processed (a CI run once
+    # read one that counted 2 of the 3 frames), so wait for the first report that counts them all.
+    def counted(status):
+        return int({kv.key: kv.value for kv in status.values}["frames processed"])
+
     pipeline = None
     deadline = time.time() + 30
-    while pipeline is None or pipeline.level != 0:
-        assert time.time() < deadline, f"no OK pipeline status on /diagnostics; last {pipeline}"
+    while pipeline is None or pipeline.level != 0 or counted(pipeline) < len(centres):
+        assert time.time() < deadline, (
+            f"no OK pipeline status counting {len(centres)} frames on /diagnostics; last {pipeline}"
+        )
         for report in diagnostics.take(N=10):
             for status in report.status:
                 if status.name == "/gaussloc_cyclone_test: pipeline":
                     pipeline = status
         time.sleep(0.05)
     values = {kv.key: kv.value for kv in pipeline.values}
-    assert int(values["frames processed"]) >= len(centres), values
+    assert counted(pipeline) >= len(centres), values
     assert values["frames failed"] == "0"
     assert pipeline.hardware_id == "camera_optical_frame"
