@@ -159,7 +159,7 @@ pub fn write_camera(path: &Path, camera: &Camera, pitch: f64) -> Result<(), Data
             source,
         },
     )?;
-    std::fs::write(path, text + "\n").map_err(|source| DatasetError::Io {
+    crate::atomic_file::write(path, (text + "\n").as_bytes()).map_err(|source| DatasetError::Io {
         path: path.display().to_string(),
         source,
     })

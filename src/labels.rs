@@ -90,15 +90,17 @@ impl Heatmap {
             path: path.display().to_string(),
             source,
         };
-        let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
+        // Encoded in memory, then written whole or not at all (`atomic_file`).
+        let mut file = Vec::with_capacity(128 + 4 * self.data.len());
         let mut w = npyz::WriteOptions::new()
             .default_dtype()
             .shape(&[self.height as u64, self.width as u64])
-            .writer(file)
+            .writer(&mut file)
             .begin_nd()
             .map_err(io)?;
         w.extend(self.data.iter().map(|&v| v as f32)).map_err(io)?;
-        w.finish().map_err(io)
+        w.finish().map_err(io)?;
+        crate::atomic_file::write(path, &file).map_err(io)
     }
 
     /// Saves as a 16-bit grayscale PNG scaled so that the maximum is 65535. The scale is lost
@@ -120,8 +122,8 @@ impl Heatmap {
             bytes
                 .extend_from_slice(&((v * scale).round().clamp(0.0, 65535.0) as u16).to_be_bytes());
         }
-        let file = std::io::BufWriter::new(std::fs::File::create(path).map_err(io)?);
-        let mut enc = png::Encoder::new(file, self.width as u32, self.height as u32);
+        let mut file = Vec::new();
+        let mut enc = png::Encoder::new(&mut file, self.width as u32, self.height as u32);
         enc.set_color(png::ColorType::Grayscale);
         enc.set_depth(png::BitDepth::Sixteen);
         enc.add_text_chunk("gaussloc:max".into(), format!("{max:e}"))
@@ -129,7 +131,7 @@ impl Heatmap {
         let mut writer = enc.write_header().map_err(png_err)?;
         writer.write_image_data(&bytes).map_err(png_err)?;
         writer.finish().map_err(png_err)?;
-        Ok(())
+        crate::atomic_file::write(path, &file).map_err(io)
     }
 
     /// Writes raw little-endian f32 values (for tools without an npy reader).

@@ -14,6 +14,7 @@
 //! MHD). [`triangulation`] recovers the 3-D ellipsoid from ≥ 3 views (§IV, Rubino et al.).
 //! [`dataset`] reads and writes the SPEED / SPEED+ files.
 
+pub mod atomic_file;
 pub mod calibration;
 pub mod camera;
 pub mod dataset;

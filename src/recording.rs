@@ -238,7 +238,7 @@ pub struct RecordingWriter<W: Write + Seek = BufWriter<File>> {
     /// With [`RecordingWriter::create_atomic`]: the temporary file being written and the file
     /// it is renamed to by [`RecordingWriter::finish`] (`path`, or the file a symbolic link at
     /// `path` points to); removed if the writer is dropped unfinished.
-    pending: Option<(tempfile::TempPath, PathBuf)>,
+    pending: Option<crate::atomic_file::Pending>,
     time_range: Option<(u64, u64)>,
 }
 
@@ -280,46 +280,24 @@ impl RecordingWriter<BufWriter<File>> {
         options: WriterOptions,
     ) -> Result<Self, RecordingError> {
         let path = path.as_ref();
-        // (`metadata` follows symbolic links.)
-        let existing = std::fs::metadata(path).ok();
-        if existing.as_ref().is_some_and(|m| !m.is_file()) {
-            return Err(RecordingError::Io {
-                path: path.to_path_buf(),
-                source: io::Error::new(
-                    io::ErrorKind::InvalidInput,
-                    "not a regular file (an MCAP recording is written with seeks)",
-                ),
-            });
-        }
-        let target = match &existing {
-            Some(_) => std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()),
-            None => path.to_path_buf(),
+        let (file, pending) = match crate::atomic_file::destination(path) {
+            crate::atomic_file::Destination::Temporary(file, pending) => (file, pending),
+            crate::atomic_file::Destination::NotRegular => {
+                return Err(RecordingError::Io {
+                    path: path.to_path_buf(),
+                    source: io::Error::new(
+                        io::ErrorKind::InvalidInput,
+                        "not a regular file (an MCAP recording is written with seeks)",
+                    ),
+                });
+            }
+            crate::atomic_file::Destination::NoTemporary => {
+                return Self::create_with_options(path, options);
+            }
         };
-        let dir = match target.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        let name = target.file_name().map(|n| n.to_string_lossy().into_owned());
-        let prefix = format!(".{}.", name.as_deref().unwrap_or("recording"));
-        let mut builder = tempfile::Builder::new();
-        builder.prefix(&prefix).suffix(".partial");
-        // The final file gets the permissions `File::create` would give a new one (0o666 less
-        // the umask), not a temporary file's 0o600; an existing one keeps its own.
-        #[cfg(unix)]
-        {
-            use std::os::unix::fs::PermissionsExt;
-            builder.permissions(std::fs::Permissions::from_mode(0o666));
-        }
-        if let Some(m) = &existing {
-            builder.permissions(m.permissions());
-        }
-        let Ok(temp) = builder.tempfile_in(dir) else {
-            return Self::create_with_options(path, options);
-        };
-        let (file, temp) = temp.into_parts();
         let mut writer = Self::new(BufWriter::with_capacity(1 << 20, file), options)?;
         writer.path = Some(path.to_path_buf());
-        writer.pending = Some((temp, target));
+        writer.pending = Some(pending);
         Ok(writer)
     }
 }
@@ -512,11 +490,10 @@ impl<W: Write + Seek> RecordingWriter<W> {
             path: path.clone(),
             source,
         })?;
-        if let Some((temp, target)) = pending {
-            temp.persist(&target).map_err(|e| RecordingError::Io {
-                path,
-                source: e.error,
-            })?;
+        if let Some(pending) = pending {
+            pending
+                .commit()
+                .map_err(|source| RecordingError::Io { path, source })?;
         }
         Ok(output)
     }

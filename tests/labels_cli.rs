@@ -171,3 +171,52 @@ fn missing_files_name_the_path() {
     assert!(!output.status.success());
     assert!(String::from_utf8_lossy(&output.stderr).contains("/nonexistent/camera.json"));
 }
+
+/// The output is replaced whole (`atomic_file`): written beside it and renamed, so another name
+/// of the old file (a hard link: a copy kept, a file another tool is reading) keeps the old
+/// contents, and no temporary file is left, beside the JSON or among the heatmaps.
+#[test]
+fn outputs_are_replaced_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let kept = dir.path().join("earlier.json");
+    let out = dir.path().join("labels.json");
+    let hm = dir.path().join("hm");
+    std::fs::write(&kept, "earlier results\n").unwrap();
+    std::fs::hard_link(&kept, &out).unwrap();
+    let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("labels")
+        .arg("--camera")
+        .arg(fixture("camera.json"))
+        .arg("--poses")
+        .arg(fixture("train.json"))
+        .args(["--dims", "0.80,0.75,0.32", "--net-size", "64x40", "--out"])
+        .arg(&out)
+        .arg("--heatmaps")
+        .arg(&hm)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), "earlier results\n");
+    let rows: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(rows.len(), 5);
+    let names = |d: &Path| -> Vec<String> {
+        let mut n: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        n.sort();
+        n
+    };
+    assert_eq!(names(dir.path()), ["earlier.json", "hm", "labels.json"]);
+    assert!(
+        names(&hm)
+            .iter()
+            .all(|n| n.ends_with(".npy") && !n.starts_with('.')),
+        "{:?}",
+        names(&hm)
+    );
+}

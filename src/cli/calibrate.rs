@@ -234,10 +234,13 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         .with_context(|| format!("fitting the centre's uncertainty on {} frames", pairs.len()))?
         .with_calibration(Some(fitted));
     // Both fitted: now the files (a failed fit writes neither).
-    std::fs::write(&args.out, fitted.to_json(Some(&fitted_on)) + "\n")
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    gaussloc::atomic_file::write(
+        &args.out,
+        (fitted.to_json(Some(&fitted_on)) + "\n").as_bytes(),
+    )
+    .with_context(|| format!("writing {}", args.out.display()))?;
     if let Some(path) = &args.centre_out {
-        std::fs::write(path, centre.to_json(Some(&fitted_on)) + "\n")
+        gaussloc::atomic_file::write(path, (centre.to_json(Some(&fitted_on)) + "\n").as_bytes())
             .with_context(|| format!("writing {}", path.display()))?;
     }
 

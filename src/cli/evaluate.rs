@@ -307,8 +307,11 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             .iter()
             .map(|(n, s)| (n.clone(), serde_json::to_value(s).unwrap_or(Value::Null)))
             .collect();
-        std::fs::write(path, serde_json::to_string_pretty(&map)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        gaussloc::atomic_file::write(
+            path,
+            (serde_json::to_string_pretty(&map)? + "\n").as_bytes(),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -73,8 +73,11 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
         for_each_prediction(&args.data, &args.split, &mut pipeline, |name, r| {
             out.push(LabelRecord::new(name, &r.gaussian))
         })?;
-    std::fs::write(&args.out, serde_json::to_string_pretty(&out)? + "\n")
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    gaussloc::atomic_file::write(
+        &args.out,
+        (serde_json::to_string_pretty(&out)? + "\n").as_bytes(),
+    )
+    .with_context(|| format!("writing {}", args.out.display()))?;
     eprintln!(
         "{} predictions written to {} ({failed} failed)",
         out.len(),

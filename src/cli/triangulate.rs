@@ -391,8 +391,11 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         results.insert("experiment".into(), serde_json::to_value(&report)?);
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&results)? + "\n")
-            .with_context(|| format!("writing {}", path.display()))?;
+        gaussloc::atomic_file::write(
+            path,
+            (serde_json::to_string_pretty(&results)? + "\n").as_bytes(),
+        )
+        .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -370,7 +370,7 @@ pub fn write_dataset(
 
 fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), SimError> {
     let text = serde_json::to_string_pretty(value)?;
-    fs::write(path, text + "\n").map_err(|e| SimError::io(path, e))
+    crate::atomic_file::write(path, (text + "\n").as_bytes()).map_err(|e| SimError::io(path, e))
 }
 
 /// A JSON array with one row per line.
@@ -381,5 +381,5 @@ fn write_rows(path: &Path, rows: &[DatasetRow]) -> Result<(), SimError> {
         text.push_str(&serde_json::to_string(r)?);
     }
     text.push_str("\n]\n");
-    fs::write(path, text).map_err(|e| SimError::io(path, e))
+    crate::atomic_file::write(path, text.as_bytes()).map_err(|e| SimError::io(path, e))
 }

@@ -217,7 +217,8 @@ pub fn write_recording(
         plan.states.truncate(n);
     }
     let rec_err = |e: crate::recording::RecordingError| SimError::Recording(e.to_string());
-    let mut w = RecordingWriter::create(path).map_err(rec_err)?;
+    let mut w = RecordingWriter::create_atomic(path, crate::recording::WriterOptions::default())
+        .map_err(rec_err)?;
     let reliable = QosSpec::reliable(10);
     let t_img = w
         .add_topic::<Image>(IMAGE_TOPIC, &QosSpec::sensor_data())
