@@ -108,7 +108,9 @@ pub enum EstimatorError {
 #[derive(Debug, Clone, PartialEq)]
 pub struct WindowEstimate {
     pub estimate: Estimate,
-    /// Stamp of the newest view used (ns).
+    /// Stamp of the newest view in the window when it was made (ns): the estimate is
+    /// conditioned on the views up to it (those chosen for spread were used). Stamps strictly
+    /// increase from estimate to estimate within a timeline.
     pub stamp_ns: u64,
     pub num_views: usize,
 }
@@ -449,6 +451,8 @@ pub struct EllipsoidEstimator {
     pending: BTreeMap<u64, (Gaussian2, Option<ImageSize>)>,
     window: VecDeque<(u64, View)>,
     last_estimate_ns: Option<u64>,
+    /// The stamp of the last estimate (the next one's must be later).
+    last_stamp_ns: Option<u64>,
     new_views: usize,
     /// Ellipses left out (truncated, below `min_confidence`, or not undistortable).
     skipped: u64,
@@ -478,6 +482,7 @@ impl EllipsoidEstimator {
             pending: BTreeMap::new(),
             window: VecDeque::new(),
             last_estimate_ns: None,
+            last_stamp_ns: None,
             new_views: 0,
             skipped: 0,
             size_mismatches: 0,
@@ -783,16 +788,20 @@ impl EllipsoidEstimator {
         {
             return Ok(None);
         }
+        // The estimate's stamp: the newest view it could use. Not that of the newest view the
+        // selection chose, which can be earlier than the last estimate's: a filter or a tf2
+        // buffer fed the estimates expects their stamps to move forward. A view that came in
+        // late (older than the last estimate) waits, with the rest, for a newer one.
+        let stamp_ns = self.window.iter().map(|(t, _)| *t).max().unwrap_or(now_ns);
+        if self.last_stamp_ns.is_some_and(|last| stamp_ns <= last) {
+            return Ok(None);
+        }
         self.last_estimate_ns = Some(now_ns);
+        self.last_stamp_ns = Some(stamp_ns);
         self.new_views = 0;
         let views: Vec<View> = self.window.iter().map(|(_, v)| *v).collect();
         let chosen = triangulation::select_views(&views, self.config.max_views);
         let subset: Vec<View> = chosen.iter().map(|&i| views[i]).collect();
-        let stamp_ns = chosen
-            .iter()
-            .map(|&i| self.window[i].0)
-            .max()
-            .unwrap_or(now_ns);
         let mut estimate = triangulation::triangulate(&subset, &self.config.options)?;
         // The published orientation moves continuously from estimate to estimate (a filter
         // fed the pose would see a 180° jump otherwise); the world-frame covariances do not
@@ -1019,6 +1028,7 @@ mod tests {
             let previous = Rotation3::from_euler_angles(0.05, -0.03, 0.02) * raw * flip;
             est.last_orientation = Some(previous);
             est.new_views = 1;
+            est.last_stamp_ns = None; // the same window again
             let next = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
             let published = estimate_message(&next, "target").pose.orientation;
             let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
@@ -1448,6 +1458,64 @@ mod tests {
         });
         feed_twelve_views(&mut est);
         est
+    }
+
+    /// The estimates' stamps move forward: each is the newest view's in the window, even when
+    /// the views chosen for spread leave it out; a view
+    /// that comes in late gives no estimate of an earlier or repeated stamp.
+    #[test]
+    fn estimate_stamps_move_forward() {
+        let cam = Camera::speed();
+        let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let mut est = EllipsoidEstimator::new(EstimatorConfig {
+            min_interval_ns: 0,
+            max_views: 3,
+            ..Default::default()
+        });
+        est.set_intrinsics(cam.k);
+        // Out to 1.8 rad round the target and back: the views of the way back lie between
+        // those already in, and the selection for spread leaves them out.
+        let view = |k: u64| {
+            let a = 0.3 * (if k <= 6 { k } else { 12 - k.min(12) }) as f64;
+            let eye = Point3::new(9.0 * a.cos(), 9.0 * a.sin(), 2.0 + 0.3 * k as f64);
+            let r = Rotation3::face_towards(&(Point3::origin() - eye), &Vector3::z());
+            let pose = Pose::new(r.inverse(), -(r.inverse() * eye.coords)).unwrap();
+            (project_ellipsoid(&tango, &cam, &pose).unwrap(), pose)
+        };
+        let add = |est: &mut EllipsoidEstimator, k: u64, stamp: u64| {
+            let (g, pose) = view(k);
+            est.add_pose(stamp, pose);
+            est.add_ellipse(stamp, g, false, f64::NAN);
+        };
+        let mut stamps = Vec::new();
+        let mut left_out_newest = 0;
+        for k in 0..12u64 {
+            let stamp = 1_000_000_000 * k;
+            add(&mut est, k, stamp);
+            // (The first windows' baseline is too small: refused, and no estimate.)
+            if let Ok(Some(e)) = est.maybe_estimate(stamp) {
+                assert_eq!(e.stamp_ns, stamp, "the newest view's stamp");
+                let views: Vec<View> = est.window.iter().map(|(_, v)| *v).collect();
+                let chosen = triangulation::select_views(&views, 3);
+                if !chosen.contains(&(views.len() - 1)) {
+                    left_out_newest += 1;
+                }
+                stamps.push(e.stamp_ns);
+            }
+        }
+        assert!(stamps.len() >= 6, "{stamps:?}");
+        assert!(
+            left_out_newest > 0,
+            "the case where the chosen views are older"
+        );
+        assert!(stamps.windows(2).all(|w| w[0] < w[1]), "{stamps:?}");
+        // A view stamped between two earlier ones: no estimate until a newer view comes.
+        add(&mut est, 20, 10_500_000_000);
+        assert_eq!(est.window_len(), 13);
+        assert_eq!(est.maybe_estimate(11_000_000_000).unwrap(), None);
+        add(&mut est, 12, 12_000_000_000);
+        let e = est.maybe_estimate(12_000_000_000).unwrap().unwrap();
+        assert_eq!(e.stamp_ns, 12_000_000_000);
     }
 
     /// An ellipse pairs with the nearest pose within the tolerance, not the first one to come:

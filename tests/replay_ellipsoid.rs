@@ -133,11 +133,11 @@ fn replay_writes_ellipsoid_estimates_in_the_pose_frame() {
         with_orientation > 0,
         "no estimate carried an orientation covariance"
     );
-    // Stamps never go backwards.
+    // Stamps move forward (the newest view's in the window, not the newest chosen one's).
     assert!(
         estimates
             .windows(2)
-            .all(|w| w[0].header.stamp <= w[1].header.stamp)
+            .all(|w| w[0].header.stamp < w[1].header.stamp)
     );
 
     let off = NodeParams {

@@ -2,7 +2,8 @@
 # ellipses of several views with known camera poses.
 
 # frame_id: the frame of the estimate, which is the frame the camera poses are expressed in.
-# stamp: the stamp of the newest view used.
+# stamp: the stamp of the newest view in the window when the estimate was made (the views up
+# to it were candidates); it increases from estimate to estimate.
 std_msgs/Header header
 
 # Centre of the ellipsoid (position, m) and orientation of its principal axes: the columns of
