@@ -51,9 +51,10 @@ scripts/setup_python.sh
 # Python packages for the tests' independent cross-checks (mcap, mcap-ros2-support, rosbags).
 TEST_REQ="$ROOT/scripts/requirements-test.txt"
 TEST_STAMP="$ROOT/.venv/.gaussloc-test-requirements.sha256"
-TEST_HASH="$(sha256sum "$TEST_REQ" | cut -d' ' -f1)"
+CONSTRAINTS="$ROOT/training/constraints.txt"
+TEST_HASH="$(cat "$TEST_REQ" "$CONSTRAINTS" | sha256sum | cut -d' ' -f1)"
 if [ ! -f "$TEST_STAMP" ] || [ "$(cat "$TEST_STAMP")" != "$TEST_HASH" ]; then
-    "$ROOT/.venv/bin/python" -m pip install --disable-pip-version-check -q -r "$TEST_REQ"
+    "$ROOT/.venv/bin/python" -m pip install --disable-pip-version-check -q -r "$TEST_REQ" -c "$CONSTRAINTS"
     echo "$TEST_HASH" > "$TEST_STAMP"
 fi
 

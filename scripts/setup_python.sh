@@ -2,11 +2,12 @@
 # Set up the Python training environment (idempotent, safe to re-run).
 #
 # * creates <repo>/.venv with `python3 -m venv` if it does not exist;
-# * installs training/requirements.txt into it;
+# * installs training/requirements.txt into it, under training/constraints.txt (every
+#   package pinned, the transitive ones too: scripts/freeze_constraints.sh);
 # * makes the `gaussloc_train` package importable through a .pth file that
 #   points at <repo>/training (an editable install without a build step).
 #
-# A stamp file in the venv holds the hash of the requirements and the repository
+# A stamp file in the venv holds the hash of the requirements, the constraints and the repository
 # path; when it matches, nothing is installed again.  Environment overrides:
 # PYTHON (interpreter used to create the venv, default python3).
 set -euo pipefail
@@ -14,6 +15,7 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="$ROOT/.venv"
 REQ="$ROOT/training/requirements.txt"
+CONSTRAINTS="$ROOT/training/constraints.txt"
 STAMP="$VENV/.gaussloc-requirements.sha256"
 
 if [ ! -x "$VENV/bin/python" ]; then
@@ -34,14 +36,14 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 PY="$VENV/bin/python"
 
-HASH="$( { cat "$REQ"; echo "$ROOT"; } | sha256sum | cut -d' ' -f1)"
+HASH="$( { cat "$REQ" "$CONSTRAINTS"; echo "$ROOT"; } | sha256sum | cut -d' ' -f1)"
 if [ -f "$STAMP" ] && [ "$(cat "$STAMP")" = "$HASH" ]; then
     echo "python environment up to date ($VENV)"
 else
     # A download can arrive corrupt (seen once: torch's wheel failing its pinned hash, and
     # fine on the next try); pip retries connection errors but not that, so try again here.
     for attempt in 1 2 3; do
-        if "$PY" -m pip install --disable-pip-version-check -q -r "$REQ"; then
+        if "$PY" -m pip install --disable-pip-version-check -q -r "$REQ" -c "$CONSTRAINTS"; then
             break
         elif [ "$attempt" = 3 ]; then
             echo "setup_python.sh: pip install failed three times" >&2

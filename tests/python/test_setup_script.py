@@ -92,3 +92,29 @@ def test_the_check_can_be_skipped(tmp_path):
     result = subprocess.run(["bash", str(repo / "scripts" / "setup.sh")], capture_output=True, text=True, env=env)
     assert "GiB free" not in result.stderr
     assert "reached-python-step" in result.stdout
+
+
+def _pins(path: Path) -> dict:
+    """`name==version` lines of a requirements file, by normalised name."""
+    pins = {}
+    for line in path.read_text().splitlines():
+        line = line.split("#", 1)[0].strip()
+        if line:
+            name, _, version = line.partition("==")
+            pins[name.strip().lower().replace("_", "-").replace(".", "-")] = version.strip() or None
+    return pins
+
+
+def test_the_constraints_pin_every_requirement_at_its_own_version():
+    # pip refuses a requirement whose pin contradicts its constraint, which would stop a fresh
+    # set-up; a requirement missing from the constraints would install unpinned. Either means
+    # scripts/freeze_constraints.sh was not re-run after a requirement changed.
+    constraints = _pins(ROOT / "training" / "constraints.txt")
+    assert all(v for v in constraints.values()), "every constraint is a pin"
+    for req in (ROOT / "training" / "requirements.txt", ROOT / "scripts" / "requirements-test.txt"):
+        for name, version in _pins(req).items():
+            assert name in constraints, f"{req.name}: {name} is not in training/constraints.txt"
+            if version is not None:
+                assert constraints[name] == version, (
+                    f"{req.name} pins {name}=={version}, training/constraints.txt {constraints[name]}"
+                )
