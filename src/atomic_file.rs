@@ -1,15 +1,24 @@
 //! Output files replaced whole or not at all.
 //!
 //! Every file the binary writes (a replay's recording, `predict`'s and `labels`' JSON, a
-//! calibration, a data set's pose lists) is first written to a temporary file beside it and
-//! renamed over it at the end, so a run that fails part-way (a bad input, a full disk, a
-//! kill) leaves whatever file was there before untouched: an earlier run's results are never
-//! lost to a half-written one. The rename also never writes through a hard link, so an output
-//! that is another name of an input stays intact.
+//! calibration, a label heatmap, a data set's images and pose lists) is first written to a
+//! temporary file beside it and renamed over it at the end, so a run that fails part-way (a
+//! bad input, a full disk, a kill) leaves whatever file was there before untouched: an earlier
+//! run's results are never lost to a half-written one. The rename also never writes through a
+//! hard link, so an output that is another name of an input stays intact.
 //!
 //! `tempfile` makes the temporary file (unique name, removed if dropped); what it does not do,
-//! and this module adds, is keep the replaced file's permissions and follow a symbolic link
-//! (its target is replaced, the link kept), as writing the file in place would.
+//! and this module adds, is keep what writing the file in place would have kept: the replaced
+//! file's permissions, a symbolic link (its target is replaced, the link kept), and the cases
+//! a rename cannot serve, which are written in place as before —
+//! - a file that is read-only or belongs to another user or group (a rename would replace a
+//!   protected file, or change its owner);
+//! - a dangling symbolic link (writing creates its target);
+//! - anything under `/dev` or `/proc` (`/dev/stdout` redirected to a file: a rename would
+//!   replace the file behind the shell's descriptor);
+//! - a folder where no file can be made (read-only);
+//! - an output that is a mount point (a file bind-mounted into a container) or whose rename
+//!   crosses file systems: the finished temporary file is copied over it.
 
 use std::fs::File;
 use std::io::{self, Write};
@@ -21,12 +30,12 @@ pub enum Destination {
     /// A temporary file beside the target, open for writing, and what renames it over the
     /// target ([`Pending::commit`]).
     Temporary(File, Pending),
-    /// The path exists and is no regular file (`/dev/null`, `/dev/stdout`, a FIFO): it can only
-    /// be written in place.
+    /// The path exists and is no regular file (`/dev/null`, a FIFO): it can only be written in
+    /// place.
     NotRegular,
-    /// No temporary file can be made beside it (e.g. a writable file in a read-only folder):
-    /// write in place.
-    NoTemporary,
+    /// A regular file (or the place for one) that is written in place: see the
+    /// [module docs](self) for when.
+    InPlace,
 }
 
 /// A temporary file that becomes the output when committed (and is removed if dropped).
@@ -38,8 +47,26 @@ pub struct Pending {
 
 impl Pending {
     /// Renames the temporary file over the output (its contents must be written and flushed).
+    /// Where the output cannot be renamed over (a mount point, another file system), its
+    /// contents are copied over it instead.
     pub fn commit(self) -> io::Result<()> {
-        self.temp.persist(&self.target).map_err(|e| e.error)
+        match self.temp.persist(&self.target) {
+            Ok(()) => Ok(()),
+            Err(e)
+                if matches!(
+                    e.error.kind(),
+                    io::ErrorKind::ResourceBusy | io::ErrorKind::CrossesDevices
+                ) =>
+            {
+                let temp = e.path;
+                let mut from = File::open(&temp)?;
+                let mut to = File::create(&self.target)?;
+                io::copy(&mut from, &mut to)?;
+                to.flush()
+                // (`temp` is removed as it drops.)
+            }
+            Err(e) => Err(e.error),
+        }
     }
 
     /// The file the rename will replace (the output, or the file a symbolic link at it names).
@@ -50,12 +77,19 @@ impl Pending {
 
 /// Makes the temporary file for an output at `path`: `.NAME.XXXXXX.partial` in the folder of
 /// `path` (of the file it links to, for a symbolic link), with the permissions of the file it
-/// will replace, or those `File::create` gives a new file.
-pub fn destination(path: &Path) -> Destination {
+/// will replace, or those `File::create` gives a new file. An error is one creating the
+/// temporary file other than a refused permission (a full disk, a missing folder): the output,
+/// written in place, would fail the same way after being truncated.
+pub fn destination(path: &Path) -> io::Result<Destination> {
     // (`metadata` follows symbolic links.)
     let existing = std::fs::metadata(path).ok();
-    if existing.as_ref().is_some_and(|m| !m.is_file()) {
-        return Destination::NotRegular;
+    let special = path.starts_with("/dev") || path.starts_with("/proc");
+    match &existing {
+        Some(m) if !m.is_file() => return Ok(Destination::NotRegular),
+        Some(m) if special || m.permissions().readonly() => return Ok(Destination::InPlace),
+        None if special => return Ok(Destination::InPlace),
+        None if std::fs::symlink_metadata(path).is_ok() => return Ok(Destination::InPlace),
+        _ => {}
     }
     let target = match &existing {
         Some(_) => std::fs::canonicalize(path).unwrap_or_else(|_| path.to_path_buf()),
@@ -69,27 +103,37 @@ pub fn destination(path: &Path) -> Destination {
     let prefix = format!(".{}.", name.as_deref().unwrap_or("output"));
     let mut builder = tempfile::Builder::new();
     builder.prefix(&prefix).suffix(".partial");
-    // The final file gets the permissions `File::create` would give a new one (0o666 less
-    // the umask), not a temporary file's 0o600; an existing one keeps its own.
+    // A new file gets the permissions `File::create` would give it (0o666 less the umask), not
+    // a temporary file's 0o600.
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         builder.permissions(std::fs::Permissions::from_mode(0o666));
     }
+    let temp = match builder.tempfile_in(dir) {
+        Ok(temp) => temp,
+        Err(e) if e.kind() == io::ErrorKind::PermissionDenied => return Ok(Destination::InPlace),
+        Err(e) => return Err(e),
+    };
     if let Some(m) = &existing {
-        builder.permissions(m.permissions());
-    }
-    match builder.tempfile_in(dir) {
-        Ok(temp) => {
-            let (file, temp) = temp.into_parts();
-            Destination::Temporary(file, Pending { temp, target })
+        #[cfg(unix)]
+        {
+            // Another owner's (or group's) file keeps them: written in place, as before.
+            use std::os::unix::fs::MetadataExt;
+            let made = temp.as_file().metadata()?;
+            if (made.uid(), made.gid()) != (m.uid(), m.gid()) {
+                return Ok(Destination::InPlace);
+            }
         }
-        Err(_) => Destination::NoTemporary,
+        // Set on the open file, past the umask that applied when it was created.
+        temp.as_file().set_permissions(m.permissions())?;
     }
+    let (file, temp) = temp.into_parts();
+    Ok(Destination::Temporary(file, Pending { temp, target }))
 }
 
 /// Writes `contents` to `path` whole or not at all (see the [module docs](self)); a path that
-/// is no regular file, or beside which no temporary file can be made, is written in place.
+/// is no regular file, or one of the cases the module docs list, is written in place.
 ///
 /// ```
 /// let dir = tempfile::tempdir().unwrap();
@@ -98,13 +142,14 @@ pub fn destination(path: &Path) -> Destination {
 /// assert_eq!(std::fs::read(&path).unwrap(), b"{}\n");
 /// ```
 pub fn write(path: &Path, contents: &[u8]) -> io::Result<()> {
-    match destination(path) {
+    match destination(path)? {
         Destination::Temporary(mut file, pending) => {
             file.write_all(contents)?;
             file.flush()?;
+            drop(file);
             pending.commit()
         }
-        Destination::NotRegular | Destination::NoTemporary => std::fs::write(path, contents),
+        Destination::NotRegular | Destination::InPlace => std::fs::write(path, contents),
     }
 }
 
@@ -137,7 +182,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("out.json");
         std::fs::write(&path, b"earlier results").unwrap();
-        let Destination::Temporary(mut file, pending) = destination(&path) else {
+        let Ok(Destination::Temporary(mut file, pending)) = destination(&path) else {
             panic!("a temporary file")
         };
         file.write_all(b"half of a new").unwrap();
@@ -171,7 +216,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let real = dir.path().join("real.json");
         std::fs::write(&real, b"old").unwrap();
-        std::fs::set_permissions(&real, std::fs::Permissions::from_mode(0o640)).unwrap();
+        // 0o666: bits a umask of 022 would strip from a file created with this mode.
+        std::fs::set_permissions(&real, std::fs::Permissions::from_mode(0o666)).unwrap();
         let link = dir.path().join("link.json");
         std::os::unix::fs::symlink(&real, &link).unwrap();
         write(&link, b"new").unwrap();
@@ -183,14 +229,105 @@ mod tests {
         );
         assert_eq!(std::fs::read(&real).unwrap(), b"new");
         let mode = std::fs::metadata(&real).unwrap().permissions().mode();
-        assert_eq!(mode & 0o777, 0o640);
+        assert_eq!(mode & 0o777, 0o666);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn a_dangling_symbolic_link_gets_its_target_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let real = dir.path().join("elsewhere.json");
+        let link = dir.path().join("link.json");
+        std::os::unix::fs::symlink(&real, &link).unwrap();
+        write(&link, b"new").unwrap();
+        assert!(std::fs::symlink_metadata(&link).unwrap().is_symlink());
+        assert_eq!(std::fs::read(&real).unwrap(), b"new");
+    }
+
+    /// A read-only file is written in place: refused where the permissions bite (not as root),
+    /// never silently replaced by a new file.
+    #[cfg(unix)]
+    #[test]
+    fn a_read_only_file_is_written_in_place() {
+        use std::os::unix::fs::{MetadataExt, PermissionsExt};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("protected.json");
+        std::fs::write(&path, b"old").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o444)).unwrap();
+        let inode = std::fs::metadata(&path).unwrap().ino();
+        assert!(matches!(destination(&path), Ok(Destination::InPlace)));
+        match write(&path, b"new") {
+            Ok(()) => assert_eq!(std::fs::read(&path).unwrap(), b"new"),
+            Err(e) => {
+                assert_eq!(e.kind(), io::ErrorKind::PermissionDenied);
+                assert_eq!(std::fs::read(&path).unwrap(), b"old");
+            }
+        }
+        let m = std::fs::metadata(&path).unwrap();
+        assert_eq!((m.ino(), m.permissions().mode() & 0o777), (inode, 0o444));
+    }
+
+    /// Another user's file keeps its owner: written in place (the test needs root, to hand
+    /// the file to another user; elsewhere it checks nothing).
+    #[cfg(unix)]
+    #[test]
+    fn another_users_file_keeps_its_owner() {
+        use std::os::unix::fs::MetadataExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("theirs.json");
+        std::fs::write(&path, b"old").unwrap();
+        if std::os::unix::fs::chown(&path, Some(1), Some(1)).is_err() {
+            eprintln!("not root: cannot give the file to another user");
+            return;
+        }
+        assert!(matches!(destination(&path), Ok(Destination::InPlace)));
+        write(&path, b"new").unwrap();
+        let m = std::fs::metadata(&path).unwrap();
+        assert_eq!((m.uid(), m.gid()), (1, 1));
+        assert_eq!(std::fs::read(&path).unwrap(), b"new");
+    }
+
+    #[test]
+    fn a_missing_folder_is_an_error() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("no/such/folder/out.json");
+        let e = write(&path, b"x").unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::NotFound);
+    }
+
+    /// Where the rename cannot replace the output (here: the temporary file on another file
+    /// system; in use, a file bind-mounted into a container), its contents are copied over it.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_rename_across_file_systems_copies_instead() {
+        use std::os::unix::fs::MetadataExt;
+        let dir = tempfile::tempdir().unwrap();
+        let other = Path::new("/dev/shm");
+        let device = |p: &Path| std::fs::metadata(p).map(|m| m.dev()).ok();
+        if device(other).is_none() || device(other) == device(dir.path()) {
+            eprintln!("no second file system to try");
+            return;
+        }
+        let target = dir.path().join("out.json");
+        std::fs::write(&target, b"old").unwrap();
+        let mut temp = tempfile::NamedTempFile::new_in(other).unwrap();
+        temp.write_all(b"new contents").unwrap();
+        let temp = temp.into_temp_path();
+        let temp_path = temp.to_path_buf();
+        let pending = Pending {
+            temp,
+            target: target.clone(),
+        };
+        pending.commit().unwrap();
+        assert_eq!(std::fs::read(&target).unwrap(), b"new contents");
+        assert!(!temp_path.exists(), "the temporary file is removed");
     }
 
     #[cfg(unix)]
     #[test]
     fn a_device_is_written_in_place() {
         let path = Path::new("/dev/null");
-        assert!(matches!(destination(path), Destination::NotRegular));
+        assert!(matches!(destination(path), Ok(Destination::NotRegular)));
         write(path, b"discarded").unwrap();
     }
 }

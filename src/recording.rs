@@ -271,16 +271,22 @@ impl RecordingWriter<BufWriter<File>> {
     /// `path` that is another name of a file still being read stays intact.
     ///
     /// An existing `path` that is no regular file (`/dev/null`, a FIFO) is refused: an MCAP
-    /// writer seeks back to fill in its chunk headers. Where no temporary file can be created
-    /// beside it (a writable file in a read-only folder), the file is written in place, as
-    /// [`RecordingWriter::create_with_options`] does. A symbolic link is followed (its target
-    /// is replaced, the link kept), and an existing file's permissions are kept.
+    /// writer seeks back to fill in its chunk headers. The cases a rename cannot serve (a
+    /// read-only folder, another user's file, a mount point: [`crate::atomic_file`]) are
+    /// written in place, as [`RecordingWriter::create_with_options`] does, or copied over at
+    /// the end. A symbolic link is followed (its target is replaced, the link kept), and an
+    /// existing file's permissions are kept.
     pub fn create_atomic(
         path: impl AsRef<Path>,
         options: WriterOptions,
     ) -> Result<Self, RecordingError> {
         let path = path.as_ref();
-        let (file, pending) = match crate::atomic_file::destination(path) {
+        let destination =
+            crate::atomic_file::destination(path).map_err(|source| RecordingError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
+        let (file, pending) = match destination {
             crate::atomic_file::Destination::Temporary(file, pending) => (file, pending),
             crate::atomic_file::Destination::NotRegular => {
                 return Err(RecordingError::Io {
@@ -291,7 +297,7 @@ impl RecordingWriter<BufWriter<File>> {
                     ),
                 });
             }
-            crate::atomic_file::Destination::NoTemporary => {
+            crate::atomic_file::Destination::InPlace => {
                 return Self::create_with_options(path, options);
             }
         };

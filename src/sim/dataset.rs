@@ -13,7 +13,6 @@
 //! can be rendered in any order, in parallel, and a frame's content does not depend on `count`.
 
 use std::fs;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
@@ -250,19 +249,11 @@ pub fn row_from_coverage(
     }
 }
 
-/// Writes an 8-bit PNG (grey or RGB), atomically: to `path` + `.part`, then renamed, so that
+/// Writes an 8-bit PNG (grey or RGB), whole or not at all ([`crate::atomic_file`]), so that
 /// an interrupted run leaves no truncated image under the final name.
 pub fn write_png(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
-    let mut part = path.as_os_str().to_owned();
-    part.push(".part");
-    let part = PathBuf::from(part);
-    write_png_to(&part, frame)?;
-    fs::rename(&part, path).map_err(|e| SimError::io(path, e))
-}
-
-fn write_png_to(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
-    let file = fs::File::create(path).map_err(|e| SimError::io(path, e))?;
-    let mut enc = png::Encoder::new(BufWriter::new(file), frame.width, frame.height);
+    let mut file = Vec::new();
+    let mut enc = png::Encoder::new(&mut file, frame.width, frame.height);
     enc.set_color(match frame.encoding {
         Encoding::Mono8 => png::ColorType::Grayscale,
         Encoding::Rgb8 => png::ColorType::Rgb,
@@ -276,7 +267,7 @@ fn write_png_to(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
     let mut w = enc.write_header().map_err(png_err)?;
     w.write_image_data(&frame.data).map_err(png_err)?;
     w.finish().map_err(png_err)?;
-    Ok(())
+    crate::atomic_file::write(path, &file).map_err(|e| SimError::io(path, e))
 }
 
 /// Numbers of train / validation / test frames.
