@@ -7,6 +7,7 @@
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 OUT="$ROOT/training/constraints.txt"
+trap 'rm -f "$OUT.tmp"' EXIT
 {
     echo "# Every Python package of the project's .venv, pinned (scripts/freeze_constraints.sh writes"
     echo "# this file): scripts/setup_python.sh and scripts/setup.sh install training/requirements.txt"

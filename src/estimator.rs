@@ -110,7 +110,7 @@ pub struct WindowEstimate {
     pub estimate: Estimate,
     /// Stamp of the newest view in the window when it was made (ns): the estimate is
     /// conditioned on the views up to it (those chosen for spread were used). Stamps strictly
-    /// increase from estimate to estimate within a timeline.
+    /// increase from estimate to estimate until a [`EllipsoidEstimator::restart`].
     pub stamp_ns: u64,
     pub num_views: usize,
 }

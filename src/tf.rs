@@ -350,9 +350,10 @@ impl TfPoses {
     /// the buffer forget every dynamic transform, keeping the static ones, as tf2_ros does on
     /// a jump back in time ([`TfPoses::take_time_jump`]).
     pub fn add(&mut self, msg: &TFMessage, is_static: bool) -> Vec<TfError> {
-        // The node's own estimate is left out before anything else: its stamp (the newest of
-        // the views the estimate chose, [`crate::estimator`]) may go back from one estimate to
-        // the next, which must not read as time starting over.
+        // The node's own estimate is left out before anything else: it is the node's output,
+        // not a camera pose, and its stamps follow the estimator's timeline (they start over
+        // after the estimator's own restart, [`crate::estimator`]), which must not read as the
+        // camera's time starting over.
         let kept;
         let msg = match &self.ignored_child {
             Some(own)

@@ -3,7 +3,8 @@
 
 # frame_id: the frame of the estimate, which is the frame the camera poses are expressed in.
 # stamp: the stamp of the newest view in the window when the estimate was made (the views up
-# to it were candidates); it increases from estimate to estimate.
+# to it were candidates); it increases from estimate to estimate, and starts over only when the
+# estimator does (time going back, a reset).
 std_msgs/Header header
 
 # Centre of the ellipsoid (position, m) and orientation of its principal axes: the columns of

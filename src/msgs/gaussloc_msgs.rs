@@ -108,7 +108,8 @@ impl GaussianEllipse {
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct EllipsoidEstimate {
     /// Frame of the estimate (= frame of the camera poses); stamp of the newest view in the
-    /// window when the estimate was made (it increases from estimate to estimate).
+    /// window when the estimate was made (it increases from estimate to estimate, and starts
+    /// over only when the estimator does: time going back, a reset).
     pub header: Header,
     /// Centre (m) and orientation of the principal axes: the rotation's columns are the
     /// directions of `semi_axes.x`, `.y`, `.z`.
