@@ -215,17 +215,16 @@ impl Peer {
         }
     }
 
-    /// Calls a service of the node under test (`NODE/SERVICE`, type `package/srv/Type`), failing
-    /// after 90 s. The request is sent again every 5 s until an answer comes: right after
-    /// discovery a request can reach the node before its reply writer has matched this
-    /// client's reply reader, and that answer is lost (seen once on a loaded machine).
-    fn call<Req, Resp>(
+    /// Makes the client of a service of the node under test (`NODE/SERVICE`, type
+    /// `package/srv/Type`) unless it exists; its key in `clients`. Made well before its first
+    /// call, a client has matched the node's reply writer by then, so the first answer is not
+    /// lost: which matters for a call that must not be made twice (a reset).
+    fn prepare_client<Req, Resp>(
         &mut self,
         node: &str,
         service: &str,
         (package, type_name): (&str, &str),
-        request: Req,
-    ) -> Resp
+    ) -> String
     where
         Req: ros2_client::Message + Clone + 'static,
         Resp: ros2_client::Message + 'static,
@@ -245,6 +244,25 @@ impl Peer {
                 .unwrap();
             self.clients.insert(key.clone(), Box::new(client));
         }
+        key
+    }
+
+    /// Calls a service of the node under test (`NODE/SERVICE`, type `package/srv/Type`), failing
+    /// after 90 s. The request is sent again every 5 s until an answer comes: right after
+    /// discovery a request can reach the node before its reply writer has matched this
+    /// client's reply reader, and that answer is lost (seen once on a loaded machine).
+    fn call<Req, Resp>(
+        &mut self,
+        node: &str,
+        service: &str,
+        (package, type_name): (&str, &str),
+        request: Req,
+    ) -> Resp
+    where
+        Req: ros2_client::Message + Clone + 'static,
+        Resp: ros2_client::Message + 'static,
+    {
+        let key = self.prepare_client::<Req, Resp>(node, service, (package, type_name));
         let client = self.clients[&key]
             .downcast_ref::<ros2_client::Client<Req, Resp>>()
             .expect("one request type per service");
@@ -382,6 +400,22 @@ fn diagnostics_resending(
     }
 }
 
+/// Waits (≤ 60 s) until `matched` (the test's own writers and readers each report a matched
+/// endpoint of the node). The node's subscriptions show in discovery a moment before this
+/// side's writers have added their readers, and a message sent once in that gap is lost to a
+/// volatile reader: what the node's estimator is given must all arrive.
+fn wait_until_matched(child: &mut Child, matched: impl Fn() -> bool) {
+    let t0 = Instant::now();
+    while !matched() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the node's endpoints never matched this side's"
+        );
+        assert!(child.0.try_wait().unwrap().is_none(), "the node exited");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
 /// A numeric value of a diagnostics status.
 fn count(status: &DiagnosticStatus, key: &str) -> u64 {
     status
@@ -448,6 +482,12 @@ fn node_publishes_the_replays_ellipses() {
     let detections_sub =
         peer.subscription::<Detection2DArray>("/gaussloc/detections", reliable.clone());
     peer.wait_for_subscriptions(&mut child, &["/camera/image_raw"]);
+    // (A frame is re-sent until its ellipse comes, its detections are not: both readers first.)
+    wait_until_matched(&mut child, || {
+        image_pub.get_subscription_count(&peer.node) > 0
+            && ellipse_sub.get_publisher_count(&peer.node) > 0
+            && detections_sub.get_publisher_count(&peer.node) > 0
+    });
 
     // One frame at a time (the node keeps only the newest), re-sent until its ellipse arrives.
     let received: Vec<GaussianEllipse> = frames
@@ -488,13 +528,13 @@ fn node_publishes_the_replays_ellipses() {
         );
     }
     // Processing, the pipeline's status is OK, with the counters, the camera's frame id and
-    // the model.
-    let ok = diagnostics_until(&diagnostics_sub, pipeline_status, "OK", |s| {
-        s.level == DiagnosticStatus::OK
-    });
-    assert!(
-        count(&ok, "frames processed") >= u64::from(FRAMES),
-        "{ok:?}"
+    // the model. The reader still holds the reports published while the frames went through
+    // (their status is OK from the first frame on), so wait for one that counts them all.
+    let ok = diagnostics_until(
+        &diagnostics_sub,
+        pipeline_status,
+        "OK with every frame counted",
+        |s| s.level == DiagnosticStatus::OK && count(s, "frames processed") >= u64::from(FRAMES),
     );
     assert_eq!(count(&ok, "frames failed"), 0);
     assert_eq!(ok.hardware_id, frames[0].header.frame_id);
@@ -1026,6 +1066,24 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
         &mut child,
         &["/camera/image_raw", "/camera/pose", "/camera/camera_info"],
     );
+    wait_until_matched(&mut child, || {
+        [
+            image_pub.get_subscription_count(&peer.node),
+            info_pub.get_subscription_count(&peer.node),
+            pose_pub.get_subscription_count(&peer.node),
+            ellipse_sub.get_publisher_count(&peer.node),
+        ]
+        .iter()
+        .all(|&n| n > 0)
+    });
+    // The reset is called once, much later: its client has matched long before (a resent
+    // request would reset twice, and the second answer count no views).
+    const NODE: &str = "/gaussloc_dds_ellipsoid_test";
+    peer.prepare_client::<TriggerRequest, TriggerResponse>(
+        NODE,
+        "reset_ellipsoid",
+        ("std_srvs", "Trigger"),
+    );
 
     // The recorded messages in their order; each image waits for its ellipse, so the node's
     // estimator sees what the replay's saw.
@@ -1103,7 +1161,6 @@ fn node_publishes_the_replays_ellipsoid_estimates() {
     // Paused (`enabled: false`), the node publishes no estimate either, although the poses keep
     // coming and would complete a view the rate held back. To hold one back: one estimate per
     // 5 s of stamps, then the next frame (its view is newer than the last estimate).
-    const NODE: &str = "/gaussloc_dds_ellipsoid_test";
     let ok = |results: Vec<raw::SetParametersResult>| {
         assert!(results.iter().all(|r| r.successful), "{results:?}")
     };
@@ -1285,6 +1342,16 @@ fn node_takes_camera_poses_from_tf() {
             "/tf_static",
         ],
     );
+    wait_until_matched(&mut child, || {
+        [
+            image_pub.get_subscription_count(&peer.node),
+            info_pub.get_subscription_count(&peer.node),
+            tf_pub.get_subscription_count(&peer.node),
+            ellipse_sub.get_publisher_count(&peer.node),
+        ]
+        .iter()
+        .all(|&n| n > 0)
+    });
     assert_eq!(
         peer.node.subscription_count("/camera/pose"),
         0,

@@ -193,16 +193,20 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
     def counted(status):
         return int({kv.key: kv.value for kv in status.values}["frames processed"])
 
-    pipeline = None
+    # Each status is judged as it is read: a batch may hold a good report and, after it, one
+    # from after the image timeout (WARN from then on).
+    pipeline, last = None, None
     deadline = time.time() + 30
-    while pipeline is None or pipeline.level != 0 or counted(pipeline) < len(centres):
+    while pipeline is None:
         assert time.time() < deadline, (
-            f"no OK pipeline status counting {len(centres)} frames on /diagnostics; last {pipeline}"
+            f"no OK pipeline status counting {len(centres)} frames on /diagnostics; last {last}"
         )
         for report in diagnostics.take(N=10):
             for status in report.status:
                 if status.name == "/gaussloc_cyclone_test: pipeline":
-                    pipeline = status
+                    last = status
+                    if pipeline is None and status.level == 0 and counted(status) >= len(centres):
+                        pipeline = status
         time.sleep(0.05)
     values = {kv.key: kv.value for kv in pipeline.values}
     assert counted(pipeline) >= len(centres), values
