@@ -14,7 +14,9 @@
 //! The reader streams the file with memory bounded by the largest chunk, validates chunk CRCs
 //! before yielding a chunk's messages and the data and summary section CRCs, and reports
 //! truncation or corruption as an error (with the byte offset) after the messages that were
-//! intact — never a panic.
+//! intact — never a panic. A file whose summary section indexes its chunks (every finished
+//! rosbag2 or gaussloc recording) is read on past a damaged chunk: the chunk is reported (its
+//! offset, log times and topics) and skipped, and the chunks after it are read from the index.
 //!
 //! ```
 //! use gaussloc::msgs::{Header, Image, Time};
@@ -112,6 +114,28 @@ pub enum RecordingError {
         #[source]
         source: McapError,
     },
+    /// A chunk of a recording is damaged (its CRC, compression or records), found while
+    /// reading on past earlier damage from the summary's chunk index: its messages are lost, the
+    /// reader goes on with the next chunk.
+    #[error(
+        "damaged chunk at byte offset {offset} (messages logged {} to {}{}): {source}; its messages are skipped",
+        fmt_log_time(*start_time),
+        fmt_log_time(*end_time),
+        if topics.is_empty() { String::new() } else { format!(", on {}", topics.join(", ")) }
+    )]
+    DamagedChunk {
+        /// Where the chunk record starts in the file.
+        offset: u64,
+        /// Log time of the chunk's first message, ns (from the index).
+        start_time: u64,
+        /// Log time of its last message, ns.
+        end_time: u64,
+        /// The topics it holds messages of (from the index), sorted.
+        topics: Vec<String>,
+        /// What reading it found.
+        #[source]
+        source: McapError,
+    },
     /// A message was decoded as another type than its schema names.
     #[error(
         "topic {topic}: schema is {found:?}, cannot decode it as {expected} (message read at byte offset {offset})"
@@ -174,6 +198,11 @@ pub enum RecordingError {
     /// A [`TopicId`] of another writer was used.
     #[error("unknown topic id {0}")]
     UnknownTopic(usize),
+}
+
+/// A log time in ns as seconds, to the nanosecond (`1700000000.000000042 s`).
+fn fmt_log_time(ns: u64) -> String {
+    format!("{}.{:09} s", ns / 1_000_000_000, ns % 1_000_000_000)
 }
 
 /// Chunk compression of a recording.
@@ -630,11 +659,46 @@ impl<R: Read> Read for CountingReader<R> {
 ///
 /// Memory is bounded by the largest chunk, not the file. Each chunk's CRC is checked before
 /// any of its messages is yielded, so a corrupt chunk yields no (possibly wrong) messages. The
-/// iterator yields the intact messages, then at most one error, then ends.
+/// iterator yields the intact messages and an error for each damaged part of the file. From a
+/// stream ([`RecordingReader::new`]), or a file without a chunk index, the first error ends
+/// it. A file ([`RecordingReader::open`]) whose summary section indexes its chunks is read on
+/// past the damage: each later chunk is read by its index entry, one at a time, and a chunk
+/// that is damaged too is reported as [`RecordingError::DamagedChunk`] and skipped. No message
+/// is yielded twice: the chunks read from the index are those that start after the last one
+/// messages came from.
 pub struct RecordingReader<R: Read = BufReader<File>> {
     inner: mcap::io::MessageReader<CountingReader<R>>,
     position: Arc<AtomicU64>,
-    done: bool,
+    /// The file, for reading on from its chunk index after damage.
+    path: Option<PathBuf>,
+    /// Bytes read when a message was last yielded: chunks starting at or after it have
+    /// yielded nothing yet.
+    yielded_up_to: u64,
+    state: ReadState,
+}
+
+/// Where a [`RecordingReader`] is.
+enum ReadState {
+    /// Streaming the file (the normal case).
+    Linear,
+    /// Reading on past damage, chunk by chunk from the summary's index.
+    Indexed(Box<IndexedRecovery>),
+    /// Finished.
+    Done,
+}
+
+/// Reading a file's remaining chunks by their index entries.
+struct IndexedRecovery {
+    file: File,
+    summary: mcap::Summary,
+    /// Index entries of the chunks still to read, in file order.
+    chunks: std::vec::IntoIter<mcap::records::ChunkIndex>,
+    /// What is read and not yet yielded: a chunk's messages, or errors.
+    pending: std::collections::VecDeque<Result<RecordedMessage, RecordingError>>,
+    /// The streaming reader's error, and the bytes it had read: a chunk starting before that
+    /// point that is damaged explains it (and is reported instead); if every one reads well,
+    /// the damage was between chunks and the error is yielded where it was found.
+    linear_error: Option<(RecordingError, u64)>,
 }
 
 impl RecordingReader<BufReader<File>> {
@@ -645,7 +709,9 @@ impl RecordingReader<BufReader<File>> {
             path: path.to_path_buf(),
             source,
         })?;
-        Ok(Self::new(BufReader::with_capacity(1 << 16, file)))
+        let mut reader = Self::new(BufReader::with_capacity(1 << 16, file));
+        reader.path = Some(path.to_path_buf());
+        Ok(reader)
     }
 }
 
@@ -653,23 +719,19 @@ impl<R: Read> RecordingReader<R> {
     /// Reads a recording from any byte stream.
     pub fn new(source: R) -> Self {
         let position = Arc::new(AtomicU64::new(0));
-        let options = LinearReaderOptions::default()
-            .with_validate_chunk_crcs(true)
-            .with_prevalidate_chunk_crcs(true)
-            .with_validate_data_section_crc(true)
-            .with_validate_summary_section_crc(true)
-            .with_record_length_limit(DEFAULT_RECORD_LENGTH_LIMIT);
         let inner = mcap::io::MessageReader::new_with_options(
             CountingReader {
                 inner: source,
                 count: Arc::clone(&position),
             },
-            options,
+            streaming_options(),
         );
         Self {
             inner,
             position,
-            done: false,
+            path: None,
+            yielded_up_to: 0,
+            state: ReadState::Linear,
         }
     }
 
@@ -677,6 +739,46 @@ impl<R: Read> RecordingReader<R> {
     pub fn bytes_read(&self) -> u64 {
         self.position.load(Ordering::Relaxed)
     }
+
+    /// After the streaming reader's `error`: the way on through the chunk index, if the file
+    /// has one with chunks not yet read.
+    fn recovery(&self, error: RecordingError) -> Result<IndexedRecovery, RecordingError> {
+        let Some(path) = &self.path else {
+            return Err(error);
+        };
+        let Ok(Some(summary)) = read_mcap_summary(path) else {
+            return Err(error);
+        };
+        let Ok(file) = File::open(path) else {
+            return Err(error);
+        };
+        let mut chunks: Vec<_> = (summary.chunk_indexes.iter())
+            .filter(|c| c.chunk_start_offset >= self.yielded_up_to)
+            .cloned()
+            .collect();
+        if chunks.is_empty() {
+            return Err(error);
+        }
+        chunks.sort_by_key(|c| c.chunk_start_offset);
+        Ok(IndexedRecovery {
+            file,
+            summary,
+            chunks: chunks.into_iter(),
+            pending: Default::default(),
+            linear_error: Some((error, self.bytes_read())),
+        })
+    }
+}
+
+/// The streaming reader's checks: every CRC (each chunk's before any of its messages), and
+/// lengths past [`DEFAULT_RECORD_LENGTH_LIMIT`] refused as corruption.
+fn streaming_options() -> LinearReaderOptions {
+    LinearReaderOptions::default()
+        .with_validate_chunk_crcs(true)
+        .with_prevalidate_chunk_crcs(true)
+        .with_validate_data_section_crc(true)
+        .with_validate_summary_section_crc(true)
+        .with_record_length_limit(DEFAULT_RECORD_LENGTH_LIMIT)
 }
 
 /// The topic an MCAP error names, if any.
@@ -689,43 +791,176 @@ fn error_topic(err: &McapError) -> Option<String> {
     }
 }
 
+/// A message read, with the offset its errors will name.
+fn recorded(message: mcap::Message<'_>, offset: u64) -> RecordedMessage {
+    let channel = &message.channel;
+    RecordedMessage {
+        topic: channel.topic.clone(),
+        schema_name: (channel.schema.as_ref())
+            .map(|s| s.name.clone())
+            .unwrap_or_default(),
+        message_encoding: channel.message_encoding.clone(),
+        log_time: message.log_time,
+        publish_time: message.publish_time,
+        sequence: message.sequence,
+        data: message.data.into_owned(),
+        offset,
+    }
+}
+
+impl IndexedRecovery {
+    /// All messages of the chunk `index` names, or why it cannot be read. The whole chunk is
+    /// read (and its CRC checked) before any of its messages is yielded.
+    fn read_chunk(
+        &mut self,
+        index: &mcap::records::ChunkIndex,
+    ) -> Result<Vec<RecordedMessage>, McapError> {
+        // opcode (1) + record length (8), then the chunk header and data.
+        const RECORD_PREFIX: u64 = 9;
+        let length = index.chunk_length;
+        if length < RECORD_PREFIX || length > DEFAULT_RECORD_LENGTH_LIMIT as u64 {
+            return Err(McapError::BadIndex);
+        }
+        self.file
+            .seek(io::SeekFrom::Start(index.chunk_start_offset))?;
+        let mut record = vec![0; length as usize];
+        self.file.read_exact(&mut record)?;
+        let body_length = u64::from_le_bytes(record[1..9].try_into().expect("8 bytes"));
+        if record[0] != mcap::records::op::CHUNK || body_length != length - RECORD_PREFIX {
+            return Err(McapError::BadIndex);
+        }
+        // The chunk record alone, through the streaming reader with the same checks and
+        // limits as the whole file (mcap's `ChunkReader` allocates whatever lengths damaged
+        // data holds); its messages' channels are the summary's.
+        let mut reader = mcap::sans_io::LinearReader::new_with_options(
+            streaming_options()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true),
+        );
+        let end = index.chunk_start_offset + length;
+        let mut rest = &record[..];
+        let mut messages = Vec::new();
+        while let Some(event) = reader.next_event() {
+            match event? {
+                mcap::sans_io::LinearReadEvent::ReadRequest(need) => {
+                    let n = need.min(rest.len());
+                    reader.insert(n).copy_from_slice(&rest[..n]);
+                    reader.notify_read(n);
+                    rest = &rest[n..];
+                }
+                mcap::sans_io::LinearReadEvent::Record { opcode, data } => {
+                    let mcap::records::Record::Message { header, data } =
+                        mcap::read::parse_record(opcode, data)?
+                    else {
+                        continue;
+                    };
+                    let channel = (self.summary.channels.get(&header.channel_id)).ok_or(
+                        McapError::UnknownChannel(header.sequence, header.channel_id),
+                    )?;
+                    let message = mcap::Message {
+                        channel: Arc::clone(channel),
+                        sequence: header.sequence,
+                        log_time: header.log_time,
+                        publish_time: header.publish_time,
+                        data,
+                    };
+                    messages.push(recorded(message, end));
+                }
+            }
+        }
+        Ok(messages)
+    }
+
+    /// The topics a chunk's index entry says it holds, sorted.
+    fn topics(&self, index: &mcap::records::ChunkIndex) -> Vec<String> {
+        let mut topics: Vec<String> = (index.message_index_offsets.keys())
+            .map(|id| match self.summary.channels.get(id) {
+                Some(c) => c.topic.clone(),
+                None => format!("channel {id}"),
+            })
+            .collect();
+        topics.sort();
+        topics.dedup();
+        topics
+    }
+
+    fn next(&mut self) -> Option<Result<RecordedMessage, RecordingError>> {
+        loop {
+            if let Some(item) = self.pending.pop_front() {
+                return Some(item);
+            }
+            let Some(index) = self.chunks.next() else {
+                return self.linear_error.take().map(|(e, _)| Err(e));
+            };
+            let start = index.chunk_start_offset;
+            let before_the_failure = self.linear_error.as_ref().map(|(_, at)| start < *at);
+            if before_the_failure == Some(false) {
+                // Every chunk before the point of failure read well: the damage was between
+                // chunks (an index record), and no message was lost to it.
+                let (e, _) = self.linear_error.take().expect("checked");
+                self.pending.push_back(Err(e));
+            }
+            match self.read_chunk(&index) {
+                Ok(messages) => self.pending.extend(messages.into_iter().map(Ok)),
+                Err(source) => {
+                    if before_the_failure == Some(true) {
+                        // (This chunk's error says more than the streaming reader's.)
+                        self.linear_error = None;
+                    }
+                    self.pending.push_back(Err(RecordingError::DamagedChunk {
+                        offset: start,
+                        start_time: index.message_start_time,
+                        end_time: index.message_end_time,
+                        topics: self.topics(&index),
+                        source,
+                    }));
+                }
+            }
+        }
+    }
+}
+
 impl<R: Read> Iterator for RecordingReader<R> {
     type Item = Result<RecordedMessage, RecordingError>;
 
     fn next(&mut self) -> Option<Self::Item> {
-        if self.done {
-            return None;
-        }
-        match self.inner.next() {
-            None => {
-                self.done = true;
-                None
+        match &mut self.state {
+            ReadState::Done => None,
+            ReadState::Indexed(recovery) => {
+                let item = recovery.next();
+                if item.is_none() {
+                    self.state = ReadState::Done;
+                }
+                item
             }
-            Some(Err(source)) => {
-                self.done = true;
-                Some(Err(RecordingError::Corrupt {
-                    topic: error_topic(&source),
-                    offset: self.bytes_read(),
-                    source,
-                }))
-            }
-            Some(Ok(message)) => {
-                let channel = &message.channel;
-                Some(Ok(RecordedMessage {
-                    topic: channel.topic.clone(),
-                    schema_name: channel
-                        .schema
-                        .as_ref()
-                        .map(|s| s.name.clone())
-                        .unwrap_or_default(),
-                    message_encoding: channel.message_encoding.clone(),
-                    log_time: message.log_time,
-                    publish_time: message.publish_time,
-                    sequence: message.sequence,
-                    data: message.data.into_owned(),
-                    offset: self.bytes_read(),
-                }))
-            }
+            ReadState::Linear => match self.inner.next() {
+                None => {
+                    self.state = ReadState::Done;
+                    None
+                }
+                Some(Err(source)) => {
+                    let error = RecordingError::Corrupt {
+                        topic: error_topic(&source),
+                        offset: self.bytes_read(),
+                        source,
+                    };
+                    match self.recovery(error) {
+                        Ok(recovery) => {
+                            self.state = ReadState::Indexed(Box::new(recovery));
+                            self.next()
+                        }
+                        Err(error) => {
+                            self.state = ReadState::Done;
+                            Some(Err(error))
+                        }
+                    }
+                }
+                Some(Ok(message)) => {
+                    let offset = self.bytes_read();
+                    self.yielded_up_to = offset;
+                    Some(Ok(recorded(message, offset)))
+                }
+            },
         }
     }
 }
@@ -762,6 +997,14 @@ pub struct RecordingSummary {
 /// near the end of the file); otherwise streams through all messages.
 pub fn summary(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordingError> {
     let path = path.as_ref();
+    match read_mcap_summary(path)? {
+        Some(s) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
+        _ => summary_by_scanning(RecordingReader::open(path)?),
+    }
+}
+
+/// The file's MCAP summary section (`None` if it has none: a recording cut short).
+fn read_mcap_summary(path: &Path) -> Result<Option<mcap::Summary>, RecordingError> {
     let io_err = |source| RecordingError::Io {
         path: path.to_path_buf(),
         source,
@@ -790,10 +1033,7 @@ pub fn summary(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordingErro
             }
         }
     }
-    match reader.finish() {
-        Some(s) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
-        _ => summary_by_scanning(RecordingReader::open(path)?),
-    }
+    Ok(reader.finish())
 }
 
 fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {

@@ -195,10 +195,11 @@ pub struct ReplayReport {
     /// predictions cannot be paired with their truths, so they are left out of the metrics.
     /// (A raw and a compressed image of one stamp are one frame: the later one is scored.)
     pub ambiguous_stamps: Vec<Time>,
-    /// The input's read error that ended the replay early (a truncated or corrupt recording,
-    /// e.g. a recorder that crashed): everything before it was processed and written, and the
-    /// output is a complete recording of it.
-    pub input_error: Option<String>,
+    /// The input's read errors, in file order: a recording cut short (a recorder that
+    /// crashed) ends with one, after which nothing more could be read; a damaged chunk of a
+    /// file with a chunk index is one, and the replay went on with the chunks after it.
+    /// Everything else was processed and written, and the output is a complete recording of it.
+    pub input_errors: Vec<String>,
     /// Each time the stamps went back and the estimator (or the TF buffer) started over, as
     /// the node logs it (e.g. two recordings one after the other).
     pub time_jumps: Vec<String>,
@@ -391,7 +392,10 @@ pub fn replay(
         || String::from("target"),
         |(t, _, _)| t.target_frame().to_owned(),
     );
-    for (messages_read, msg) in reader.enumerate() {
+    // The first read error, returned if the file yields no message at all.
+    let mut first_error = None;
+    let mut messages_read = 0_u64;
+    for msg in reader {
         note_estimator_events(
             estimator.as_mut(),
             tf_input.as_mut().map(|(t, _, _)| t),
@@ -399,15 +403,15 @@ pub fn replay(
         );
         let msg = match msg {
             Ok(m) => m,
-            // A file that yields no message at all is not a recording: nothing is written.
-            Err(e) if messages_read == 0 => return Err(e.into()),
-            // A recording cut short: what came before it is kept, and the report says why
-            // it ends there.
+            // A recording cut short, or a damaged chunk: what is intact is kept, and the
+            // report says what was lost (the reader goes on where it can).
             Err(e) => {
-                report.input_error = Some(e.to_string());
-                break;
+                report.input_errors.push(e.to_string());
+                first_error.get_or_insert(e);
+                continue;
             }
         };
+        messages_read += 1;
         if let Some(est) = estimator.as_mut() {
             let mut added = false;
             if let Some((tf, tf_topic, tf_static_topic)) = tf_input.as_mut()
@@ -567,6 +571,10 @@ pub fn replay(
             result,
             timings,
         });
+    }
+    // A file that yields no message at all is not a recording: nothing is written.
+    if let (0, Some(e)) = (messages_read, first_error) {
+        return Err(e.into());
     }
     note_estimator_events(
         estimator.as_mut(),

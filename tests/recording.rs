@@ -337,6 +337,150 @@ fn flipped_bytes_in_a_chunk_are_an_error() {
     }
 }
 
+/// Reads `bytes` as a file (the reader that reads on past damage through the chunk index).
+fn read_as_file(bytes: &[u8]) -> Vec<Result<RecordedMessage, RecordingError>> {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("damaged.mcap");
+    std::fs::write(&path, bytes).unwrap();
+    // `take` bounds the loop: a reader that never ended would fail here instead of hanging.
+    RecordingReader::open(&path).unwrap().take(10_000).collect()
+}
+
+/// The chunk indexes of a recording, in file order.
+fn chunks_of(bytes: &[u8]) -> Vec<mcap::records::ChunkIndex> {
+    let mut chunks = mcap::Summary::read(bytes).unwrap().unwrap().chunk_indexes;
+    chunks.sort_by_key(|c| c.chunk_start_offset);
+    chunks
+}
+
+/// A file with damaged chunks (in the middle, the first, the last, two apart) yields every
+/// other chunk's messages in file order, and in place of each damaged one an error naming its
+/// offset, log times and topics; read as a stream, the first damage still ends it.
+#[test]
+fn a_file_is_read_on_past_damaged_chunks() {
+    let (bytes, _) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let chunks = chunks_of(&bytes);
+    assert!(chunks.len() >= 5, "want several chunks");
+    let last = chunks.len() - 1;
+    for damaged in [vec![2], vec![0], vec![last], vec![1, 3]] {
+        let mut corrupt = bytes.clone();
+        for &k in &damaged {
+            let c = &chunks[k];
+            corrupt[(c.chunk_start_offset + c.chunk_length / 2) as usize] ^= 0x5a;
+        }
+        let items = read_as_file(&corrupt);
+        let mut expected = 0;
+        let mut items = items.iter();
+        for (k, c) in chunks.iter().enumerate() {
+            let in_chunk = full
+                .iter()
+                .filter(|m| (c.message_start_time..=c.message_end_time).contains(&m.log_time));
+            if damaged.contains(&k) {
+                match items.next() {
+                    Some(Err(
+                        e @ RecordingError::DamagedChunk {
+                            offset,
+                            start_time,
+                            end_time,
+                            topics,
+                            ..
+                        },
+                    )) => {
+                        assert_eq!(*offset, c.chunk_start_offset, "{damaged:?}");
+                        assert_eq!(
+                            (*start_time, *end_time),
+                            (c.message_start_time, c.message_end_time)
+                        );
+                        assert!(topics.contains(&"/camera/image_raw".to_string()), "{e}");
+                        let text = e.to_string();
+                        assert!(text.contains(&format!("byte offset {offset}")), "{text}");
+                        assert!(
+                            text.contains(" s to ") && text.contains("skipped"),
+                            "{text}"
+                        );
+                    }
+                    other => panic!("{damaged:?}, chunk {k}: {other:?}"),
+                }
+            } else {
+                for m in in_chunk {
+                    let got = items
+                        .next()
+                        .unwrap_or_else(|| panic!("{damaged:?}: ends early"));
+                    assert_eq!(got.as_ref().unwrap(), m, "{damaged:?}, chunk {k}");
+                    expected += 1;
+                }
+            }
+        }
+        assert!(items.next().is_none(), "{damaged:?}: more items");
+        assert!(expected > 0 && expected < full.len());
+        // From a stream there is no index to read on with.
+        let streamed = read_all(&corrupt);
+        assert!(streamed.last().unwrap().is_err());
+        assert_eq!(streamed.iter().filter(|i| i.is_err()).count(), 1);
+    }
+}
+
+/// Damage between chunks (a message index record whose length is garbage) loses no message:
+/// the streaming reader's error is yielded, then the next chunk's messages from the index.
+#[test]
+fn damage_outside_the_chunks_loses_no_message() {
+    let (bytes, _) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let chunks = chunks_of(&bytes);
+    let c = &chunks[1];
+    let after = (c.chunk_start_offset + c.chunk_length) as usize;
+    assert_eq!(
+        bytes[after],
+        mcap::records::op::MESSAGE_INDEX,
+        "a message index record follows the chunk"
+    );
+    let mut corrupt = bytes.clone();
+    corrupt[after + 1..after + 9].copy_from_slice(&u64::MAX.to_le_bytes());
+    let items = read_as_file(&corrupt);
+    let errors: Vec<usize> = (items.iter().enumerate())
+        .filter_map(|(i, m)| m.is_err().then_some(i))
+        .collect();
+    assert_eq!(errors.len(), 1, "{items:?}");
+    assert!(matches!(
+        items[errors[0]],
+        Err(RecordingError::Corrupt { .. })
+    ));
+    let messages: Vec<&RecordedMessage> = items.iter().filter_map(|m| m.as_ref().ok()).collect();
+    assert_eq!(messages.len(), full.len());
+    assert!(messages.iter().zip(&full).all(|(m, f)| *m == f));
+    // The error comes where the damage is: after the second chunk's messages.
+    let before = full
+        .iter()
+        .filter(|m| m.log_time <= c.message_end_time)
+        .count();
+    assert_eq!(errors[0], before);
+}
+
+/// Flipped bytes anywhere in a file: no panic, and the messages that come through are the
+/// recording's own, in order, none twice.
+#[test]
+fn flipped_bytes_anywhere_in_a_file_yield_each_message_at_most_once() {
+    let (bytes, _) = sample_bytes(small_chunks(), 6);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("flipped.mcap");
+    for pos in (0..bytes.len()).step_by(61) {
+        let mut corrupt = bytes.clone();
+        corrupt[pos] ^= 0xff;
+        std::fs::write(&path, &corrupt).unwrap();
+        let items: Vec<_> = RecordingReader::open(&path).unwrap().take(1000).collect();
+        assert!(items.len() < 1000);
+        let mut rest = full.iter();
+        for m in items.iter().filter_map(|m| m.as_ref().ok()) {
+            assert!(
+                rest.any(|f| f == m),
+                "byte {pos}: a message out of order, repeated or not in the recording"
+            );
+        }
+    }
+}
+
 #[test]
 fn flipped_bytes_anywhere_never_panic() {
     let (bytes, _) = sample_bytes(small_chunks(), 6);

@@ -249,7 +249,7 @@ fn replay_keeps_what_comes_before_a_truncation() {
     let mut p = pipeline("gray_letterbox.onnx", 1);
     let out = dir.path().join("out.mcap");
     let full = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
-    assert!(full.input_error.is_none());
+    assert!(full.input_errors.is_empty());
     let whole = std::fs::read(&out).unwrap();
     // Small uncompressed chunks (the images fill the file), so that a cut half way leaves
     // whole chunks, and frames, before it.
@@ -259,7 +259,9 @@ fn replay_keeps_what_comes_before_a_truncation() {
     let chunked_bytes = std::fs::read(&chunked).unwrap();
     std::fs::write(&cut, &chunked_bytes[..chunked_bytes.len() / 2]).unwrap();
     let report = replay(&cut, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
-    let why = report.input_error.as_deref().unwrap();
+    // A file cut short has no chunk index to read on with: one error, where it ends.
+    assert_eq!(report.input_errors.len(), 1, "{:?}", report.input_errors);
+    let why = &report.input_errors[0];
     assert!(why.contains("truncated"), "{why}");
     assert!(
         report.frames > 0 && report.frames < full.frames,

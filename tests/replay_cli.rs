@@ -134,8 +134,8 @@ fn a_truncated_recording_is_reported_and_fails_the_command() {
     assert!(stdout.contains("| gaussloc | 1 |"), "{stdout}");
     assert!(
         stderr.contains("cut.mcap: corrupt or truncated recording")
-            && stderr.contains("the replay stopped there, and ")
-            && stderr.contains("out.mcap holds everything before it"),
+            && stderr.contains("cut.mcap is damaged (1 read error): ")
+            && stderr.contains("out.mcap holds everything that could be read"),
         "{stderr}"
     );
     // Frames 0 and 2 (frame 1's encoding is unsupported); frame 2's truth was cut off, hence
@@ -145,6 +145,48 @@ fn a_truncated_recording_is_reported_and_fails_the_command() {
 
 /// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
 /// not the replay (it used to panic in `println!`, ending the replay mid-recording).
+/// A damaged chunk in the middle of a recording costs its own frames only: the replay goes on
+/// with the chunks after it (found through the file's chunk index), the error names the chunk,
+/// and the exit status is a failure.
+#[test]
+fn a_damaged_chunk_costs_only_its_own_frames() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    // Small uncompressed chunks: each image has one of its own.
+    let chunked = dir.path().join("chunked.mcap");
+    common::rechunked(&input, &chunked, 512);
+    let mut bytes = std::fs::read(&chunked).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    // Frame 0's image: the large chunk of log time 0.
+    let frame0 = (summary.chunk_indexes.iter())
+        .find(|c| c.message_start_time == 0 && c.chunk_length > 10_000)
+        .expect("a chunk holding frame 0's image");
+    bytes[(frame0.chunk_start_offset + frame0.chunk_length / 2) as usize] ^= 0x5a;
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+    let out = dir.path().join("out.mcap");
+    let o = replay_to(&damaged, &params, &out).output().unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr),
+    );
+    assert!(!o.status.success(), "{stderr}");
+    let offset = frame0.chunk_start_offset;
+    assert!(
+        stderr.contains(&format!("damaged.mcap: damaged chunk at byte offset {offset} (messages logged 0.000000000 s to 0.000000000 s, on /cam/image)"))
+            && stderr.contains("damaged.mcap is damaged (1 read error): ")
+            && stderr.contains("out.mcap holds everything that could be read"),
+        "{stderr}"
+    );
+    // Frame 2 (after the damage; frame 1's encoding is unsupported) is replayed and scored.
+    assert!(stderr.contains("2 frames, 1 ellipses written"), "{stderr}");
+    assert!(stdout.contains("| gaussloc | 1 |"), "{stdout}");
+    assert_eq!(ellipses_in(&out), 1);
+}
+
 #[test]
 fn closed_stdout_still_writes_the_whole_output() {
     if !ort_available() {

@@ -211,11 +211,20 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 .unwrap_or_default()
         );
     }
-    if let Some(e) = &report.input_error {
+    if !report.input_errors.is_empty() {
         // The report above covers what was read; the exit status says the input is damaged.
+        for e in &report.input_errors {
+            eprintln!("error: {}: {e}", a.input.display());
+        }
         eprintln!(
-            "error: {}: {e}; the replay stopped there, and {} holds everything before it",
+            "error: {} is damaged ({} read error{}): {} holds everything that could be read",
             a.input.display(),
+            report.input_errors.len(),
+            if report.input_errors.len() == 1 {
+                ""
+            } else {
+                "s"
+            },
             output.display()
         );
         return Ok(std::process::ExitCode::FAILURE);
