@@ -14,9 +14,10 @@
 //! The reader streams the file with memory bounded by the largest chunk, validates chunk CRCs
 //! before yielding a chunk's messages and the data and summary section CRCs, and reports
 //! truncation or corruption as an error (with the byte offset) after the messages that were
-//! intact — never a panic. A file whose summary section indexes its chunks (every finished
-//! rosbag2 or gaussloc recording) is read on past a damaged chunk: the chunk is reported (its
-//! offset, log times and topics) and skipped, and the chunks after it are read from the index.
+//! intact — never a panic. A regular file whose summary section indexes its chunks (every
+//! finished rosbag2 or gaussloc recording), and is intact itself, is read on past a damaged
+//! chunk: the chunk is reported (its offset, log times and topics) and skipped, and the chunks
+//! after it are read from the index.
 //!
 //! ```
 //! use gaussloc::msgs::{Header, Image, Time};
@@ -660,17 +661,19 @@ impl<R: Read> Read for CountingReader<R> {
 /// Memory is bounded by the largest chunk, not the file. Each chunk's CRC is checked before
 /// any of its messages is yielded, so a corrupt chunk yields no (possibly wrong) messages. The
 /// iterator yields the intact messages and an error for each damaged part of the file. From a
-/// stream ([`RecordingReader::new`]), or a file without a chunk index, the first error ends
-/// it. A file ([`RecordingReader::open`]) whose summary section indexes its chunks is read on
-/// past the damage: each later chunk is read by its index entry, one at a time, and a chunk
+/// stream ([`RecordingReader::new`], a named pipe), or a file without an intact chunk index
+/// (cut short, or its summary section's CRC wrong), the first error ends it. A regular file
+/// ([`RecordingReader::open`]) whose summary section indexes its chunks is read on past the
+/// damage: each later chunk is read by its index entry, one at a time, and a chunk
 /// that is damaged too is reported as [`RecordingError::DamagedChunk`] and skipped. No message
 /// is yielded twice: the chunks read from the index are those that start after the last one
 /// messages came from.
 pub struct RecordingReader<R: Read = BufReader<File>> {
     inner: mcap::io::MessageReader<CountingReader<R>>,
     position: Arc<AtomicU64>,
-    /// The file, for reading on from its chunk index after damage.
-    path: Option<PathBuf>,
+    /// The file (a second handle: a regular file's, not a FIFO's), for reading on from its
+    /// chunk index after damage.
+    source_file: Option<(File, PathBuf)>,
     /// Bytes read when a message was last yielded: chunks starting at or after it have
     /// yielded nothing yet.
     yielded_up_to: u64,
@@ -709,8 +712,14 @@ impl RecordingReader<BufReader<File>> {
             path: path.to_path_buf(),
             source,
         })?;
+        // (The streaming reader never reads again once it has failed, so the handles' shared
+        // offset does not matter.)
+        let second = match file.metadata() {
+            Ok(m) if m.is_file() => file.try_clone().ok(),
+            _ => None,
+        };
         let mut reader = Self::new(BufReader::with_capacity(1 << 16, file));
-        reader.path = Some(path.to_path_buf());
+        reader.source_file = second.map(|f| (f, path.to_path_buf()));
         Ok(reader)
     }
 }
@@ -729,7 +738,7 @@ impl<R: Read> RecordingReader<R> {
         Self {
             inner,
             position,
-            path: None,
+            source_file: None,
             yielded_up_to: 0,
             state: ReadState::Linear,
         }
@@ -741,25 +750,40 @@ impl<R: Read> RecordingReader<R> {
     }
 
     /// After the streaming reader's `error`: the way on through the chunk index, if the file
-    /// has one with chunks not yet read.
-    fn recovery(&self, error: RecordingError) -> Result<IndexedRecovery, RecordingError> {
-        let Some(path) = &self.path else {
+    /// has an intact one (its CRC checked) with chunks not yet read.
+    fn recovery(&mut self, error: RecordingError) -> Result<IndexedRecovery, RecordingError> {
+        let Some((mut file, path)) = self.source_file.take() else {
             return Err(error);
         };
-        let Ok(Some(summary)) = read_mcap_summary(path) else {
+        let Ok(size) = file.metadata().map(|m| m.len()) else {
             return Err(error);
         };
-        let Ok(file) = File::open(path) else {
+        let Ok(true) = summary_crc_matches(&mut file, size) else {
+            return Err(error);
+        };
+        let Ok(Some(summary)) = read_mcap_summary(&mut file, &path) else {
             return Err(error);
         };
         let mut chunks: Vec<_> = (summary.chunk_indexes.iter())
             .filter(|c| c.chunk_start_offset >= self.yielded_up_to)
+            .filter(|c| {
+                (c.chunk_start_offset.checked_add(c.chunk_length)).is_some_and(|end| end <= size)
+            })
             .cloned()
             .collect();
+        chunks.sort_by_key(|c| c.chunk_start_offset);
+        // No chunk twice, none inside another (an index that says otherwise is not this file's).
+        let mut end = 0;
+        chunks.retain(|c| {
+            let keep = c.chunk_start_offset >= end;
+            if keep {
+                end = c.chunk_start_offset + c.chunk_length;
+            }
+            keep
+        });
         if chunks.is_empty() {
             return Err(error);
         }
-        chunks.sort_by_key(|c| c.chunk_start_offset);
         Ok(IndexedRecovery {
             file,
             summary,
@@ -997,19 +1021,26 @@ pub struct RecordingSummary {
 /// near the end of the file); otherwise streams through all messages.
 pub fn summary(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordingError> {
     let path = path.as_ref();
-    match read_mcap_summary(path)? {
+    let mut file = File::open(path).map_err(|source| RecordingError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    match read_mcap_summary(&mut file, path)? {
         Some(s) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
         _ => summary_by_scanning(RecordingReader::open(path)?),
     }
 }
 
-/// The file's MCAP summary section (`None` if it has none: a recording cut short).
-fn read_mcap_summary(path: &Path) -> Result<Option<mcap::Summary>, RecordingError> {
+/// The MCAP summary section of `file` (at `path`; `None` if it has none: a recording cut
+/// short).
+fn read_mcap_summary(
+    file: &mut File,
+    path: &Path,
+) -> Result<Option<mcap::Summary>, RecordingError> {
     let io_err = |source| RecordingError::Io {
         path: path.to_path_buf(),
         source,
     };
-    let mut file = File::open(path).map_err(io_err)?;
     let size = file.metadata().map_err(io_err)?.len();
     let mut reader = SummaryReader::new_with_options(
         SummaryReaderOptions::default()
@@ -1034,6 +1065,44 @@ fn read_mcap_summary(path: &Path) -> Result<Option<mcap::Summary>, RecordingErro
         }
     }
     Ok(reader.finish())
+}
+
+/// Whether the summary section's CRC, in the footer, matches it. mcap's summary reader does
+/// not check it, and reading on past damage trusts the chunk index the summary holds; a
+/// footer whose CRC is 0 (not computed by its writer) has nothing to check against.
+fn summary_crc_matches(file: &mut File, size: u64) -> io::Result<bool> {
+    // The footer record: opcode (1), length (8), summary_start (8), summary_offset_start (8),
+    // summary_crc (4); then the closing magic (8).
+    const FOOTER: u64 = 1 + 8 + 8 + 8 + 4;
+    const MAGIC: u64 = 8;
+    let Some(footer_start) = size.checked_sub(FOOTER + MAGIC) else {
+        return Ok(false);
+    };
+    file.seek(io::SeekFrom::Start(footer_start))?;
+    let mut footer = [0_u8; FOOTER as usize];
+    file.read_exact(&mut footer)?;
+    let field = |at: usize| u64::from_le_bytes(footer[at..at + 8].try_into().expect("8 bytes"));
+    let summary_start = field(9);
+    let crc = u32::from_le_bytes(footer[25..29].try_into().expect("4 bytes"));
+    if footer[0] != mcap::records::op::FOOTER || summary_start == 0 || summary_start > footer_start
+    {
+        return Ok(false);
+    }
+    if crc == 0 {
+        return Ok(true);
+    }
+    // From the summary's start through the footer's summary_offset_start (the MCAP spec).
+    file.seek(io::SeekFrom::Start(summary_start))?;
+    let mut hasher = crc32fast::Hasher::new();
+    let mut remaining = footer_start + FOOTER - 4 - summary_start;
+    let mut buf = vec![0; 1 << 16];
+    while remaining > 0 {
+        let n = remaining.min(buf.len() as u64) as usize;
+        file.read_exact(&mut buf[..n])?;
+        hasher.update(&buf[..n]);
+        remaining -= n as u64;
+    }
+    Ok(hasher.finalize() == crc)
 }
 
 fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {

@@ -457,15 +457,17 @@ fn damage_outside_the_chunks_loses_no_message() {
     assert_eq!(errors[0], before);
 }
 
-/// Flipped bytes anywhere in a file: no panic, and the messages that come through are the
-/// recording's own, in order, none twice.
+/// Flipped bytes anywhere in a file: no panic, the messages that come through are the
+/// recording's own, in order, none twice, and the only ones lost are those of the chunk the
+/// flip is in (a damaged chunk error names that chunk).
 #[test]
-fn flipped_bytes_anywhere_in_a_file_yield_each_message_at_most_once() {
+fn flipped_bytes_anywhere_in_a_file_cost_at_most_their_own_chunk() {
     let (bytes, _) = sample_bytes(small_chunks(), 6);
     let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let chunks = chunks_of(&bytes);
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("flipped.mcap");
-    for pos in (0..bytes.len()).step_by(61) {
+    for pos in (0..bytes.len()).step_by(29) {
         let mut corrupt = bytes.clone();
         corrupt[pos] ^= 0xff;
         std::fs::write(&path, &corrupt).unwrap();
@@ -478,7 +480,108 @@ fn flipped_bytes_anywhere_in_a_file_yield_each_message_at_most_once() {
                 "byte {pos}: a message out of order, repeated or not in the recording"
             );
         }
+        let hit = (chunks.iter()).find(|c| {
+            (c.chunk_start_offset..c.chunk_start_offset + c.chunk_length).contains(&(pos as u64))
+        });
+        let lost = full
+            .iter()
+            .filter(|f| !items.iter().any(|m| m.as_ref().ok() == Some(f)));
+        for f in lost {
+            let c = hit.unwrap_or_else(|| panic!("byte {pos} (in no chunk) lost {f:?}"));
+            assert!(
+                (c.message_start_time..=c.message_end_time).contains(&f.log_time),
+                "byte {pos}: lost a message of another chunk"
+            );
+        }
+        for e in items.iter().filter_map(|m| m.as_ref().err()) {
+            if let RecordingError::DamagedChunk { offset, .. } = e {
+                assert_eq!(
+                    Some(*offset),
+                    hit.map(|c| c.chunk_start_offset),
+                    "byte {pos}: {e}"
+                );
+            }
+        }
     }
+}
+
+/// Damage to the summary section alone (a chunk index entry's offset): every message comes
+/// through, then one error, and no chunk is reported lost. With a damaged chunk as well, the
+/// summary (its CRC checked) is not trusted to read on with: the file is read as a stream.
+#[test]
+fn a_damaged_summary_is_not_used_to_read_on() {
+    let (bytes, _) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let summary_start = mcap::read::footer(&bytes).unwrap().summary_start as usize;
+    let in_summary = |needle: &[u8]| {
+        summary_start
+            + (bytes[summary_start..].windows(needle.len()))
+                .position(|w| w == needle)
+                .unwrap()
+    };
+    // The first chunk index record: opcode, length (8), start and end times (16), then
+    // chunk_start_offset.
+    let index_entry = in_summary(&[mcap::records::op::CHUNK_INDEX]) + 1 + 8 + 16;
+    let mut corrupt = bytes.clone();
+    corrupt[index_entry] ^= 0x01;
+    let items = read_as_file(&corrupt);
+    assert_eq!(items.len(), full.len() + 1, "{:?}", items.last());
+    assert!(
+        items[..full.len()]
+            .iter()
+            .zip(&full)
+            .all(|(m, f)| m.as_ref().ok() == Some(f))
+    );
+    assert!(
+        matches!(items.last(), Some(Err(RecordingError::Corrupt { .. }))),
+        "{:?}",
+        items.last()
+    );
+    // A letter of a schema name in the summary (it still parses) and a damaged chunk.
+    let mut corrupt = bytes.clone();
+    corrupt[in_summary(b"sensor_msgs/msg/Image") + 1] ^= 0x20;
+    let c = &chunks_of(&bytes)[2];
+    corrupt[(c.chunk_start_offset + c.chunk_length / 2) as usize] ^= 0x5a;
+    let items = read_as_file(&corrupt);
+    let before = full
+        .iter()
+        .filter(|m| m.log_time < c.message_start_time)
+        .count();
+    assert_eq!(items.len(), before + 1, "{:?}", items.last());
+    assert!(items.last().unwrap().is_err());
+}
+
+/// A named pipe is read as a stream: its first error ends it (reading on would open it again,
+/// and wait for a writer that is gone).
+#[test]
+fn a_named_pipe_ends_at_its_first_error() {
+    let (bytes, _) = sample_bytes(small_chunks(), 6);
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("pipe.mcap");
+    assert!(
+        std::process::Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let cut = bytes[..bytes.len() / 2].to_vec();
+    let writer = {
+        let fifo = fifo.clone();
+        std::thread::spawn(move || std::fs::write(&fifo, &cut).unwrap())
+    };
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        let items: Vec<_> = RecordingReader::open(&fifo).unwrap().take(1000).collect();
+        tx.send(items).unwrap();
+    });
+    let items = rx
+        .recv_timeout(std::time::Duration::from_secs(60))
+        .expect("the reader ends");
+    writer.join().unwrap();
+    assert!(items.iter().any(|m| m.is_ok()));
+    assert_eq!(items.iter().filter(|m| m.is_err()).count(), 1);
+    assert!(items.last().unwrap().is_err());
 }
 
 #[test]

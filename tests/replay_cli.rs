@@ -143,8 +143,6 @@ fn a_truncated_recording_is_reported_and_fails_the_command() {
     assert_eq!(ellipses_in(&out), 2);
 }
 
-/// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
-/// not the replay (it used to panic in `println!`, ending the replay mid-recording).
 /// A damaged chunk in the middle of a recording costs its own frames only: the replay goes on
 /// with the chunks after it (found through the file's chunk index), the error names the chunk,
 /// and the exit status is a failure.
@@ -187,6 +185,8 @@ fn a_damaged_chunk_costs_only_its_own_frames() {
     assert_eq!(ellipses_in(&out), 1);
 }
 
+/// `gaussloc replay ... | head -1`: the reader closing standard output stops the frame lines,
+/// not the replay (it used to panic in `println!`, ending the replay mid-recording).
 #[test]
 fn closed_stdout_still_writes_the_whole_output() {
     if !ort_available() {
