@@ -551,6 +551,30 @@ fn a_damaged_summary_is_not_used_to_read_on() {
     assert!(items.last().unwrap().is_err());
 }
 
+/// A footer without a summary CRC (0, as rosbags writes it) has nothing to check it against:
+/// the index is used to read on past a damaged chunk.
+#[test]
+fn a_summary_without_a_crc_is_used_to_read_on() {
+    let (bytes, _) = sample_bytes(small_chunks(), 24);
+    let full: Vec<RecordedMessage> = read_all(&bytes).into_iter().map(Result::unwrap).collect();
+    let c = &chunks_of(&bytes)[2];
+    let mut corrupt = bytes.clone();
+    // The footer's summary_crc: the 4 bytes before the closing magic.
+    let n = corrupt.len();
+    corrupt[n - 8 - 4..n - 8].fill(0);
+    corrupt[(c.chunk_start_offset + c.chunk_length / 2) as usize] ^= 0x5a;
+    let items = read_as_file(&corrupt);
+    let errors: Vec<_> = items.iter().filter_map(|m| m.as_ref().err()).collect();
+    assert!(
+        matches!(errors[..], [RecordingError::DamagedChunk { offset, .. }] if *offset == c.chunk_start_offset),
+        "{errors:?}"
+    );
+    let in_chunk = (full.iter())
+        .filter(|m| (c.message_start_time..=c.message_end_time).contains(&m.log_time))
+        .count();
+    assert_eq!(items.len() - 1, full.len() - in_chunk);
+}
+
 /// A named pipe is read as a stream: its first error ends it (reading on would open it again,
 /// and wait for a writer that is gone).
 #[test]

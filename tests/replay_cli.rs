@@ -62,6 +62,24 @@ fn replay_to(input: &Path, params: &Path, out: &Path) -> Command {
     c
 }
 
+/// Runs a command: its exit status, standard output and standard error.
+fn outcome(mut command: Command) -> (std::process::ExitStatus, String, String) {
+    let o = command.output().unwrap();
+    let text = |b: &[u8]| String::from_utf8_lossy(b).into_owned();
+    (o.status, text(&o.stdout), text(&o.stderr))
+}
+
+/// The test input re-written in small uncompressed chunks (each image in one of its own, so
+/// that a cut or a damaged chunk leaves whole frames around it): its path, its bytes and the
+/// params file.
+fn chunked_input(dir: &Path) -> (PathBuf, Vec<u8>, PathBuf) {
+    let (input, params) = write_input(dir);
+    let chunked = dir.join("chunked.mcap");
+    common::rechunked(&input, &chunked, 512);
+    let bytes = std::fs::read(&chunked).unwrap();
+    (chunked, bytes, params)
+}
+
 #[test]
 fn replay_command() {
     if !ort_available() {
@@ -70,12 +88,8 @@ fn replay_command() {
     let dir = tempfile::tempdir().unwrap();
     let (input, params) = write_input(dir.path());
     let out = dir.path().join("out.mcap");
-    let o = replay_to(&input, &params, &out).output().unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert!(o.status.success(), "{stderr}");
+    let (status, stdout, stderr) = outcome(replay_to(&input, &params, &out));
+    assert!(status.success(), "{stderr}");
     assert!(
         stdout.contains("frame 0 stamp 1700000000.000000000: mean"),
         "{stdout}"
@@ -112,11 +126,7 @@ fn a_truncated_recording_is_reported_and_fails_the_command() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let (input, params) = write_input(dir.path());
-    // Re-written in small uncompressed chunks, so that a cut leaves whole frames before it.
-    let chunked = dir.path().join("chunked.mcap");
-    common::rechunked(&input, &chunked, 512);
-    let bytes = std::fs::read(&chunked).unwrap();
+    let (chunked, bytes, params) = chunked_input(dir.path());
     // Cut a few bytes past the chunk that holds the fourth message (frame 1's truth).
     let ends: Vec<u64> = RecordingReader::open(&chunked)
         .unwrap()
@@ -125,12 +135,8 @@ fn a_truncated_recording_is_reported_and_fails_the_command() {
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..ends[3] as usize + 10]).unwrap();
     let out = dir.path().join("out.mcap");
-    let o = replay_to(&cut, &params, &out).output().unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert!(!o.status.success(), "{stderr}");
+    let (status, stdout, stderr) = outcome(replay_to(&cut, &params, &out));
+    assert!(!status.success(), "{stderr}");
     assert!(stdout.contains("| gaussloc | 1 |"), "{stdout}");
     assert!(
         stderr.contains("cut.mcap: corrupt or truncated recording")
@@ -152,11 +158,7 @@ fn a_damaged_chunk_costs_only_its_own_frames() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let (input, params) = write_input(dir.path());
-    // Small uncompressed chunks: each image has one of its own.
-    let chunked = dir.path().join("chunked.mcap");
-    common::rechunked(&input, &chunked, 512);
-    let mut bytes = std::fs::read(&chunked).unwrap();
+    let (_, mut bytes, params) = chunked_input(dir.path());
     let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
     // Frame 0's image: the large chunk of log time 0.
     let frame0 = (summary.chunk_indexes.iter())
@@ -166,12 +168,8 @@ fn a_damaged_chunk_costs_only_its_own_frames() {
     let damaged = dir.path().join("damaged.mcap");
     std::fs::write(&damaged, &bytes).unwrap();
     let out = dir.path().join("out.mcap");
-    let o = replay_to(&damaged, &params, &out).output().unwrap();
-    let (stdout, stderr) = (
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr),
-    );
-    assert!(!o.status.success(), "{stderr}");
+    let (status, stdout, stderr) = outcome(replay_to(&damaged, &params, &out));
+    assert!(!status.success(), "{stderr}");
     let offset = frame0.chunk_start_offset;
     assert!(
         stderr.contains(&format!("damaged.mcap: damaged chunk at byte offset {offset} (messages logged 0.000000000 s to 0.000000000 s, on /cam/image)"))

@@ -234,14 +234,9 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         .with_context(|| format!("fitting the centre's uncertainty on {} frames", pairs.len()))?
         .with_calibration(Some(fitted));
     // Both fitted: now the files (a failed fit writes neither).
-    gaussloc::atomic_file::write(
-        &args.out,
-        (fitted.to_json(Some(&fitted_on)) + "\n").as_bytes(),
-    )
-    .with_context(|| format!("writing {}", args.out.display()))?;
+    super::write_text_file(&args.out, fitted.to_json(Some(&fitted_on)))?;
     if let Some(path) = &args.centre_out {
-        gaussloc::atomic_file::write(path, (centre.to_json(Some(&fitted_on)) + "\n").as_bytes())
-            .with_context(|| format!("writing {}", path.display()))?;
+        super::write_text_file(path, centre.to_json(Some(&fitted_on)))?;
     }
 
     outln!(

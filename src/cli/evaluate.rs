@@ -9,11 +9,11 @@ use serde_json::Value;
 
 use gaussloc::dataset::{parse_pose_row, read_camera};
 use gaussloc::evaluation::{KeyedEllipse, Scores, score};
-
-use super::read_ellipse_file;
 use gaussloc::geometry::Ellipse;
 use gaussloc::metrics::MetricsSummary;
 use gaussloc::transform::parse_size;
+
+use super::{read_ellipse_file, write_text_file};
 
 #[derive(Args, Debug)]
 pub struct EvaluateArgs {
@@ -307,11 +307,7 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             .iter()
             .map(|(n, s)| (n.clone(), serde_json::to_value(s).unwrap_or(Value::Null)))
             .collect();
-        gaussloc::atomic_file::write(
-            path,
-            (serde_json::to_string_pretty(&map)? + "\n").as_bytes(),
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+        write_text_file(path, serde_json::to_string_pretty(&map)?)?;
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -150,8 +150,7 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
         records.push(LabelRecord::new(record.filename, &label));
     }
     let json = serde_json::to_string_pretty(&records)?;
-    gaussloc::atomic_file::write(&args.out, (json + "\n").as_bytes())
-        .with_context(|| format!("writing {}", args.out.display()))?;
+    super::write_text_file(&args.out, json)?;
     tracing::info!(
         "{} labels written to {} ({failed} of {total} rows failed)",
         records.len(),

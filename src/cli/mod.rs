@@ -79,6 +79,15 @@ pub fn main() -> ExitCode {
     }
 }
 
+/// Writes `text` and a final newline to `path`, whole or not at all
+/// ([`gaussloc::atomic_file`]); an error names the file. Every JSON output of the CLI goes
+/// through it.
+pub(crate) fn write_text_file(path: &std::path::Path, text: String) -> anyhow::Result<()> {
+    use anyhow::Context;
+    gaussloc::atomic_file::write(path, (text + "\n").as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
 /// Reads `what` (the truth, a prediction set, the ellipses to triangulate) with
 /// [`gaussloc::evaluation::read_ellipses`], warning of each row or message skipped; an error
 /// names `what` and the file.

@@ -73,11 +73,7 @@ pub fn run(args: PredictArgs) -> Result<std::process::ExitCode> {
         for_each_prediction(&args.data, &args.split, &mut pipeline, |name, r| {
             out.push(LabelRecord::new(name, &r.gaussian))
         })?;
-    gaussloc::atomic_file::write(
-        &args.out,
-        (serde_json::to_string_pretty(&out)? + "\n").as_bytes(),
-    )
-    .with_context(|| format!("writing {}", args.out.display()))?;
+    super::write_text_file(&args.out, serde_json::to_string_pretty(&out)?)?;
     eprintln!(
         "{} predictions written to {} ({failed} failed)",
         out.len(),

@@ -11,8 +11,6 @@ use nalgebra::Point3;
 use gaussloc::dataset::{read_camera, read_pose_rows};
 use gaussloc::estimator::{CameraModel, camera_from_camera_info, pose_from_camera_in_target};
 use gaussloc::evaluation::stamp_key;
-
-use super::read_ellipse_file;
 use gaussloc::geometry::Ellipsoid;
 use gaussloc::geometry::Gaussian2;
 use gaussloc::msgs::{CameraInfo, PoseStamped};
@@ -21,6 +19,8 @@ use gaussloc::triangulation::{
     ExperimentConfig, Options, ReconstructionErrors, View, nees, reconstruction_errors,
     reconstruction_experiment, triangulate,
 };
+
+use super::{read_ellipse_file, write_text_file};
 
 /// Where a file's ellipses are measured (see `--ellipses-in`).
 #[derive(clap::ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
@@ -391,11 +391,7 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         results.insert("experiment".into(), serde_json::to_value(&report)?);
     }
     if let Some(path) = &args.json {
-        gaussloc::atomic_file::write(
-            path,
-            (serde_json::to_string_pretty(&results)? + "\n").as_bytes(),
-        )
-        .with_context(|| format!("writing {}", path.display()))?;
+        write_text_file(path, serde_json::to_string_pretty(&results)?)?;
     }
     Ok(std::process::ExitCode::SUCCESS)
 }
