@@ -213,16 +213,32 @@ pub fn camera_from_camera_info(
         Matrix3::from_row_slice(&info.k)
     };
     let name = if rectified { "p" } else { "k" };
-    if k.iter().any(|v| !v.is_finite()) || k[(0, 0)] <= 0.0 || k[(1, 1)] <= 0.0 || k[(2, 2)] != 1.0
+    // A pinhole K is upper triangular (fx, skew, cx; fy, cy; 1): anything below the diagonal
+    // is a corrupt or transposed matrix, not a camera.
+    if k.iter().any(|v| !v.is_finite())
+        || k[(0, 0)] <= 0.0
+        || k[(1, 1)] <= 0.0
+        || k[(2, 2)] != 1.0
+        || k[(1, 0)] != 0.0
+        || k[(2, 0)] != 0.0
+        || k[(2, 1)] != 0.0
     {
-        return Err(bad(format!("{name} = {k:?}", k = k.transpose().as_slice())));
+        return Err(bad(format!(
+            "{name} = {k:?} (a pinhole matrix [fx s cx; 0 fy cy; 0 0 1] with fx, fy > 0 is \
+             expected)",
+            k = k.transpose().as_slice()
+        )));
     }
     let (k, image_size) = image_intrinsics(&k, info)?;
-    let distortion = if rectified || info.d.iter().all(|&c| c == 0.0) {
+    let d = &info.d;
+    let model = info.distortion_model.as_str();
+    let distortion = if rectified {
         None
     } else {
-        let d = &info.d;
-        match (info.distortion_model.as_str(), d.len()) {
+        match (model, d.len()) {
+            // No distortion: zero coefficients of a model that is a pinhole without them. (An
+            // equidistant fisheye with zero coefficients is still a fisheye, r = f·θ.)
+            ("" | "plumb_bob" | "rational_polynomial", _) if d.iter().all(|&c| c == 0.0) => None,
             ("plumb_bob", 5) => Some([d[0], d[1], d[2], d[3], d[4]]),
             ("rational_polynomial", 8) if d[5..].iter().all(|&c| c == 0.0) => {
                 Some([d[0], d[1], d[2], d[3], d[4]])
@@ -456,6 +472,8 @@ pub struct EllipsoidEstimator {
     new_views: usize,
     /// Ellipses left out (truncated, below `min_confidence`, or not undistortable).
     skipped: u64,
+    /// Of `skipped`, those the lens model could not undistort.
+    outside_lens: u64,
     /// Ellipses left out because their image is not of the camera's size, and the last case.
     size_mismatches: u64,
     size_mismatch: Option<ImageSizeMismatch>,
@@ -485,6 +503,7 @@ impl EllipsoidEstimator {
             last_stamp_ns: None,
             new_views: 0,
             skipped: 0,
+            outside_lens: 0,
             size_mismatches: 0,
             size_mismatch: None,
             frame_mismatch: None,
@@ -502,6 +521,7 @@ impl EllipsoidEstimator {
         *self = Self {
             camera: self.camera.take(),
             skipped: self.skipped,
+            outside_lens: self.outside_lens,
             size_mismatches: self.size_mismatches,
             size_mismatch: self.size_mismatch,
             frame_mismatch: self.frame_mismatch.take(),
@@ -573,6 +593,13 @@ impl EllipsoidEstimator {
     /// undistort.
     pub fn skipped(&self) -> u64 {
         self.skipped
+    }
+
+    /// Of the [`skipped`](Self::skipped) ellipses, those the lens model could not undistort
+    /// (reaching where it folds over: far outside its field, or a `CameraInfo.d` that is not
+    /// this camera's).
+    pub fn outside_lens(&self) -> u64 {
+        self.outside_lens
     }
 
     /// Ellipses left out because their image's size is not the one the camera describes
@@ -760,6 +787,7 @@ impl EllipsoidEstimator {
             let Ok(g) = camera.undistort(&g) else {
                 // An ellipse reaching where the lens model folds over (far outside its field).
                 self.skipped += 1;
+                self.outside_lens += 1;
                 continue;
             };
             let p = k * pose.extrinsic_matrix();
@@ -1161,8 +1189,13 @@ mod tests {
         est.add_pose(1_000, Pose::identity());
         est.add_ellipse(1_000, far, false, f64::NAN);
         assert_eq!(
-            (est.skipped(), est.window_len(), est.pending_len()),
-            (1, 0, 0)
+            (
+                est.skipped(),
+                est.outside_lens(),
+                est.window_len(),
+                est.pending_len()
+            ),
+            (1, 1, 0, 0)
         );
     }
 
@@ -1171,10 +1204,37 @@ mod tests {
         let mut info =
             msgs::CameraInfo::pinhole(Header::default(), 1920, 1200, 2988.6, 2988.3, 960.0, 600.0);
         let speed_plus = Camera::speed_plus().distortion.unwrap().to_opencv();
-        // No distortion, whatever the model says.
-        info.distortion_model = "equidistant".into();
-        info.d = vec![0.0; 4];
-        assert_eq!(camera_from_camera_info(&info, false).unwrap().lens, None);
+        // No distortion: zero coefficients (or none) of a model that is a pinhole without
+        // them; a fisheye with zero coefficients (r = f·θ) or an unknown model is refused.
+        for (model, n) in [
+            ("plumb_bob", 5),
+            ("rational_polynomial", 8),
+            ("", 0),
+            ("", 5),
+        ] {
+            info.distortion_model = model.into();
+            info.d = vec![0.0; n];
+            assert_eq!(camera_from_camera_info(&info, false).unwrap().lens, None);
+        }
+        for model in ["equidistant", "fisheye", "xyz"] {
+            info.distortion_model = model.into();
+            info.d = vec![0.0; 4];
+            let e = camera_from_camera_info(&info, false)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(model) && e.contains("not supported"), "{e}");
+        }
+        info.distortion_model = "plumb_bob".into();
+        info.d = vec![0.0; 5];
+        // K must be upper triangular: garbage below the diagonal is refused.
+        for (i, v) in [(3, 50.0), (6, 0.01), (7, 0.02)] {
+            let mut bad = info.clone();
+            bad.k[i] = v;
+            let e = camera_from_camera_info(&bad, false)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("pinhole matrix"), "{e}");
+        }
         // A pinhole needs only k (the size may be missing, as before lenses were read).
         let mut sizeless = info.clone();
         (sizeless.width, sizeless.height) = (0, 0);

@@ -61,12 +61,16 @@ pub struct EllipseFile {
     /// Rows or messages that could not be read, each with the file and the row index or the
     /// message's byte offset: left out, the rest read.
     pub skipped: Vec<String>,
+    /// A recording's read errors, each naming the file: a damaged chunk (its messages are
+    /// missing; the reader went on with the chunks after it), or the file cut short.
+    pub read_errors: Vec<String>,
 }
 
 /// Reads ellipses from a labels-format JSON array (`filename` + `ellipse` per row), or from the
 /// `GaussianEllipse` messages on `topic` of an MCAP file (chosen by the `.mcap` extension). A
-/// row or message that does not decode is skipped and named in [`EllipseFile::skipped`]; a
-/// file that cannot be read, is no JSON array or no recording, or holds nothing on `topic`, is an
+/// row or message that does not decode is skipped and named in [`EllipseFile::skipped`], a
+/// damaged chunk of a recording in [`EllipseFile::read_errors`]; a file that cannot be read, is
+/// no JSON array or no recording, or holds nothing on `topic` (that could be read), is an
 /// error.
 pub fn read_ellipses(path: &Path, topic: &str) -> Result<EllipseFile, EvaluationError> {
     let shown = path.display().to_string();
@@ -77,8 +81,16 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<EllipseFile, Evaluation
         let mut file = EllipseFile::default();
         let out = &mut file.ellipses;
         let mut on_topic = 0_usize;
+        let mut first_error = None;
         for message in RecordingReader::open(path)? {
-            let message = message?;
+            let message = match message {
+                Ok(m) => m,
+                Err(e) => {
+                    file.read_errors.push(format!("{shown}: {e}"));
+                    first_error.get_or_insert(e);
+                    continue;
+                }
+            };
             if message.topic != topic {
                 continue;
             }
@@ -104,6 +116,9 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<EllipseFile, Evaluation
             });
         }
         if on_topic == 0 {
+            if let Some(e) = first_error {
+                return Err(e.into());
+            }
             return Err(EvaluationError::Invalid {
                 path: shown,
                 reason: format!("no message on topic {topic}"),

@@ -42,7 +42,13 @@ pub enum MetricError {
     Geometry(#[from] GeometryError),
     #[error("the true ellipse covers no pixel of the {0}×{1} image")]
     EmptyTruth(u32, u32),
+    #[error("an image of {0}×{1} px is too large to score (each side at most {MAX_GRID_SIDE} px)")]
+    GridTooLarge(u32, u32),
 }
+
+/// The largest image side a pair is scored on: the regions are counted row by row, so an image
+/// size from a corrupt message (2³² − 1 rows) would take minutes a pair.
+pub const MAX_GRID_SIDE: u32 = crate::transform::MAX_SIZE_SIDE;
 
 /// The source-image pixel grid the regions are counted on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -196,6 +202,9 @@ pub fn evaluate_pair(
     truth: &Ellipse,
     grid: ImageGrid,
 ) -> Result<PairMetrics, MetricError> {
+    if grid.width > MAX_GRID_SIDE || grid.height > MAX_GRID_SIDE {
+        return Err(MetricError::GridTooLarge(grid.width, grid.height));
+    }
     let (gp, gt) = (pred.to_gaussian()?, truth.to_gaussian()?);
     let c = region_counts(&gp, &gt, grid);
     if c.truth == 0 {
@@ -401,6 +410,24 @@ mod tests {
             evaluate_pair(&e, &e, grid),
             Err(MetricError::EmptyTruth(100, 100))
         );
+    }
+
+    /// An image size past [`MAX_GRID_SIDE`] (from a corrupt message) is refused, not counted
+    /// row by row for minutes; the largest accepted one is scored.
+    #[test]
+    fn an_absurd_image_size_is_refused() {
+        let e = Ellipse {
+            center: [50.0, 50.0],
+            semi_major: 1e12,
+            semi_minor: 1e12,
+            angle: 0.0,
+        };
+        assert_eq!(
+            evaluate_pair(&e, &e, ImageGrid::new(u32::MAX, u32::MAX)),
+            Err(MetricError::GridTooLarge(u32::MAX, u32::MAX))
+        );
+        let m = evaluate_pair(&e, &e, ImageGrid::new(MAX_GRID_SIDE, 10)).unwrap();
+        assert_eq!(m.iou, 1.0);
     }
 
     #[test]

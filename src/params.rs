@@ -1201,12 +1201,41 @@ impl NodeParams {
                 reason: "it is also ellipsoid.target_frame, the frame the estimate is in".into(),
             });
         }
-        if self.tf_topic == self.tf_static_topic {
-            return Err(ParamsError::Invalid {
-                name: "tf_static_topic".into(),
-                value: self.tf_static_topic.clone(),
-                reason: "it is also tf_topic".into(),
-            });
+        // Each topic carries one kind of message: two parameters naming one topic (say
+        // camera_info_topic set to the image topic) would have the one input taken for the
+        // other, every message refused as the wrong type, or two outputs of different types on
+        // one topic. An empty topic is a disabled output.
+        let mut topics = vec![
+            ("image_topic", &self.image_topic),
+            ("camera_info_topic", &self.camera_info_topic),
+            ("pose_topic", &self.pose_topic),
+            ("ground_truth_topic", &self.ground_truth_topic),
+            ("tf_topic", &self.tf_topic),
+            ("tf_static_topic", &self.tf_static_topic),
+            ("ellipse_topic", &self.ellipse_topic),
+            ("debug_image_topic", &self.debug_image_topic),
+            ("marker_topic", &self.marker_topic),
+            ("image_marker_topic", &self.image_marker_topic),
+            ("detections_topic", &self.detections_topic),
+            ("ellipsoid_topic", &self.ellipsoid_topic),
+            ("ellipsoid_marker_topic", &self.ellipsoid_marker_topic),
+            ("ellipsoid_pose_topic", &self.ellipsoid_pose_topic),
+            ("diagnostics_topic", &self.diagnostics_topic),
+        ];
+        if self.use_compressed {
+            topics.insert(1, ("compressed_topic", &self.compressed_topic));
+        }
+        for (i, (name, topic)) in topics.iter().enumerate() {
+            if topic.is_empty() {
+                continue;
+            }
+            if let Some((other, _)) = topics[..i].iter().find(|(_, t)| t == topic) {
+                return Err(ParamsError::Invalid {
+                    name: (*name).into(),
+                    value: (*topic).clone(),
+                    reason: format!("it is also {other}: each topic carries one kind of message"),
+                });
+            }
         }
         Ok(())
     }
@@ -1559,6 +1588,42 @@ mod tests {
             p.to_parameters()
                 .contains(&("ellipsoid.rectified".to_string(), ParamValue::Bool(true)))
         );
+    }
+
+    /// Two parameters naming one topic are refused, naming both (`camera_info_topic` set to
+    /// the image topic had every image refused as a bad CameraInfo); a disabled (empty) output
+    /// or the compressed topic unused clashes with nothing.
+    #[test]
+    fn two_parameters_may_not_name_one_topic() {
+        let p = NodeParams::default();
+        assert!(p.check().is_ok());
+        for (name, value, other) in [
+            ("camera_info_topic", "/camera/image_raw", "image_topic"),
+            ("ground_truth_topic", "/camera/image_raw", "image_topic"),
+            ("detections_topic", "/gaussloc/ellipse", "ellipse_topic"),
+            ("tf_static_topic", "/tf", "tf_topic"),
+        ] {
+            let mut clash = p.clone();
+            clash.set(name, &ParamValue::String(value.into())).unwrap();
+            let e = clash.check().unwrap_err().to_string();
+            assert!(
+                e.contains(name) && e.contains(&format!("it is also {other}")),
+                "{name}: {e}"
+            );
+        }
+        let mut compressed = p.clone();
+        compressed.compressed_topic = p.image_topic.clone();
+        assert!(compressed.check().is_ok(), "unused, so no clash");
+        compressed.use_compressed = true;
+        let e = compressed.check().unwrap_err().to_string();
+        assert!(
+            e.contains("image_topic") && e.contains("compressed_topic"),
+            "{e}"
+        );
+        let mut disabled = p.clone();
+        disabled.debug_image_topic = String::new();
+        disabled.image_marker_topic = String::new();
+        assert!(disabled.check().is_ok());
     }
 
     #[test]

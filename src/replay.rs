@@ -208,6 +208,13 @@ pub struct ReplayReport {
     pub size_mismatches: Vec<ImageSizeMismatch>,
     /// The ellipses left out for it.
     pub size_mismatched: u64,
+    /// Ellipses the estimator left out, by its settings (truncated with
+    /// `ellipsoid.skip_truncated`, below `ellipsoid.min_confidence`) or because the lens model
+    /// could not undistort them ([`EllipsoidEstimator::skipped`]).
+    pub estimator_skipped: u64,
+    /// Of those, the ones the lens model could not undistort
+    /// ([`EllipsoidEstimator::outside_lens`]).
+    pub outside_lens: u64,
     /// Each case of images in another frame than their `CameraInfo`'s, as the node logs it.
     pub frame_mismatches: Vec<FrameMismatch>,
     /// Images stamped 0 (a camera driver that set no stamp; every output carries the stamp).
@@ -241,6 +248,8 @@ fn note_estimator_events(
         report.size_mismatches.push(m);
     }
     report.size_mismatched = est.size_mismatches();
+    report.estimator_skipped = est.skipped();
+    report.outside_lens = est.outside_lens();
     if let Some(m) = est.frame_mismatch()
         && report.frame_mismatches.last() != Some(m)
     {
@@ -295,9 +304,11 @@ struct EstimateTopics {
     tf: Option<(TopicId, String)>,
 }
 
-/// Triangulates if due and writes the estimate, its marker and its pose at `msg`'s times.
+/// Triangulates if due at the stamp `now_ns` (the estimator's clock) and writes the estimate,
+/// its marker and its pose at `msg`'s log and publish times.
 fn write_estimate(
     est: &mut EllipsoidEstimator,
+    now_ns: u64,
     writer: &mut RecordingWriter,
     topics: Option<&EstimateTopics>,
     msg: &RecordedMessage,
@@ -307,8 +318,7 @@ fn write_estimate(
     let Some(topics) = topics else {
         return Ok(());
     };
-    let now = msg.log_time;
-    match est.maybe_estimate(now) {
+    match est.maybe_estimate(now_ns) {
         Ok(Some(e)) => {
             let m = estimate_message(&e, frame);
             let (log, publish) = (msg.log_time, msg.publish_time);
@@ -323,7 +333,7 @@ fn write_estimate(
         Ok(None) | Err(EstimatorError::NoIntrinsics) => {}
         Err(e) => report
             .ellipsoid_failures
-            .push((Time::from_nanos(now), e.to_string())),
+            .push((Time::from_nanos(now_ns), e.to_string())),
     }
     Ok(())
 }
@@ -413,7 +423,10 @@ pub fn replay(
         };
         messages_read += 1;
         if let Some(est) = estimator.as_mut() {
-            let mut added = false;
+            // The stamp of the views this message completes, if it completes any: the
+            // estimator's clock (its rate limit), as in the node, which goes by the stamps, not
+            // by when messages were logged.
+            let mut completed = None;
             if let Some((tf, tf_topic, tf_static_topic)) = tf_input.as_mut()
                 && (msg.topic == *tf_topic || msg.topic == *tf_static_topic)
             {
@@ -430,7 +443,7 @@ pub fn replay(
                         .estimator_input_failures
                         .push((Time::from_nanos(msg.log_time), e.to_string())),
                 }
-                added = tf.resolve_into(est).is_some();
+                completed = tf.resolve_into(est);
             } else if msg.topic == config.camera_info_topic {
                 // (A decode error names the topic itself.)
                 match msg
@@ -457,16 +470,17 @@ pub fn replay(
                     Ok((header, pose)) => {
                         pose_frame = header.frame_id.clone();
                         est.add_pose(header.stamp.to_nanos(), pose);
-                        added = true;
+                        completed = Some(header.stamp.to_nanos());
                     }
                     Err(e) => report
                         .estimator_input_failures
                         .push((Time::from_nanos(msg.log_time), e)),
                 }
             }
-            if added {
+            if let Some(now_ns) = completed {
                 write_estimate(
                     est,
+                    now_ns,
                     &mut writer,
                     ellipsoid_topics,
                     &msg,
@@ -549,6 +563,7 @@ pub fn replay(
                     est.add_frame_ellipse(stamp.to_nanos(), frame.gaussian, &frame.ellipse);
                     write_estimate(
                         est,
+                        stamp.to_nanos(),
                         &mut writer,
                         ellipsoid_topics,
                         &msg,

@@ -60,7 +60,22 @@ pub enum TransformError {
     UnknownMode(String),
     #[error("invalid size {0:?} (expected WIDTHxHEIGHT, e.g. 512x320)")]
     BadSize(String),
+    #[error("size {0:?} is too large (each side at most {MAX_SIZE_SIDE} pixels)")]
+    SizeTooLarge(String),
+    #[error(
+        "network input {}x{} is too large (each side at most {MAX_NET_SIDE} cells)",
+        .0.0, .0.1
+    )]
+    NetTooLarge((u32, u32)),
 }
+
+/// The largest side [`parse_size`] takes: past any camera's sensor, and small enough that a
+/// raster of that size (a metric's rows, a heatmap) is not an absurd allocation or loop.
+pub const MAX_SIZE_SIDE: u32 = 65_536;
+
+/// The largest network-grid side a transform is built for: a heatmap of 8192² float cells is
+/// 256 MiB already (a typo in `--net-size` would otherwise abort on the allocation).
+pub const MAX_NET_SIDE: u32 = 8192;
 
 /// Parses `"512x320"` into `(512, 320)`.
 pub fn parse_size(s: &str) -> Result<(u32, u32), TransformError> {
@@ -72,6 +87,9 @@ pub fn parse_size(s: &str) -> Result<(u32, u32), TransformError> {
     );
     if w == 0 || h == 0 {
         return Err(bad());
+    }
+    if w > MAX_SIZE_SIDE || h > MAX_SIZE_SIDE {
+        return Err(TransformError::SizeTooLarge(s.to_string()));
     }
     Ok((w, h))
 }
@@ -100,6 +118,9 @@ impl NetTransform {
     ) -> Result<Self, TransformError> {
         if source.0 == 0 || source.1 == 0 || net.0 == 0 || net.1 == 0 {
             return Err(TransformError::EmptySize { src: source, net });
+        }
+        if net.0 > MAX_NET_SIDE || net.1 > MAX_NET_SIDE {
+            return Err(TransformError::NetTooLarge(net));
         }
         let (content, offset) = match mode {
             ResizeMode::Stretch => (net, (0, 0)),
@@ -245,6 +266,17 @@ mod tests {
         assert_eq!(parse_size("512x320").unwrap(), (512, 320));
         assert!(parse_size("512").is_err());
         assert!(parse_size("0x3").is_err());
+        assert_eq!(parse_size("65536x1").unwrap(), (65536, 1));
+        assert!(matches!(
+            parse_size("65537x1"),
+            Err(TransformError::SizeTooLarge(_))
+        ));
+        // A network grid past MAX_NET_SIDE is refused before anything is allocated for it.
+        assert!(NetTransform::new((480, 300), (8192, 8192), ResizeMode::Stretch).is_ok());
+        assert_eq!(
+            NetTransform::new((480, 300), (100_000, 100_000), ResizeMode::Letterbox),
+            Err(TransformError::NetTooLarge((100_000, 100_000)))
+        );
         assert!("bogus".parse::<ResizeMode>().is_err());
     }
 }

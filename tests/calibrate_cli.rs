@@ -110,6 +110,45 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
     // It makes the ellipses more elongated, as on the validation split (docs/ACCURACY.md).
     assert!(fitted.b > 1.0, "{fitted:?}");
 
+    // A label that is no label (no mean) and a file name labelled twice, differently, are
+    // named and left out; the fit goes on with the other 30 frames. (The whole file was
+    // refused for one bad row.)
+    let mut rows: Vec<serde_json::Value> =
+        serde_json::from_str(&std::fs::read_to_string(data.join("labels/train.json")).unwrap())
+            .unwrap();
+    rows[3].as_object_mut().unwrap().remove("mean");
+    let mut moved = rows[5].clone();
+    moved["mean"][0] = serde_json::json!(moved["mean"][0].as_f64().unwrap() + 3.0);
+    rows.push(moved);
+    let bad = dir.path().join("bad_labels.json");
+    std::fs::write(&bad, serde_json::to_string(&rows).unwrap()).unwrap();
+    let out = ok(calibrate_with(
+        &bundled,
+        &data,
+        &dir.path().join("cal_bad.json"),
+        &["--truth", bad.to_str().unwrap()],
+    ));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("bad_labels.json: row 3: missing field `mean`; left out"),
+        "{stderr}"
+    );
+    let name = rows[5]["filename"].as_str().unwrap();
+    assert!(
+        stderr.contains(&format!("{name} has two different labels; left out")),
+        "{stderr}"
+    );
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("| extracted (uncalibrated) | 30 |"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    // The output may not be the truth it is fitted on.
+    refused(
+        calibrate_with(&bundled, &data, &bad, &["--truth", bad.to_str().unwrap()]),
+        "is the truth",
+    );
+
     // With the centre's uncertainty written, and a held-out split scored with both.
     let centre = dir.path().join("centre.json");
     let out = ok(calibrate_with(

@@ -233,6 +233,131 @@ fn a_bad_row_is_skipped_and_named() {
         "{stderr}"
     );
     assert!(stdout.contains("| pred | 1 | 1.00±0.00 |"), "{stdout}");
+    // The means are over 1 of the 2 true frames: said, so a prediction set that leaves frames
+    // out does not pass for a better one.
+    assert!(
+        stderr.contains("warning: pred: 1 of 2 true frames scored; the 1 others"),
+        "{stderr}"
+    );
+}
+
+/// Predictions of frames the truth does not have are counted, not silently dropped; a
+/// `silhouette_bbox` with a non-number in it is refused, not read as the numbers it holds.
+#[test]
+fn unmatched_predictions_and_bad_boxes_are_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(
+        &d.join("truth.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    write(
+        &d.join("pred.json"),
+        &json!([
+            row("a.png", 100.0, 40.0, 20.0),
+            row("other1.png", 100.0, 40.0, 20.0),
+            row("other2.png", 100.0, 40.0, 20.0)
+        ]),
+    );
+    write(
+        &d.join("poses.json"),
+        &json!([{"filename": "a.png", "silhouette_bbox": ["a", 60, 40, 140, 80]}]),
+    );
+    let (ok, _, stderr) = evaluate(
+        d,
+        &[
+            "--pred",
+            d.join("pred.json").to_str().unwrap(),
+            "--image-size",
+            "200x120",
+            "--poses",
+            d.join("poses.json").to_str().unwrap(),
+        ],
+    );
+    assert!(!ok, "no row has a usable silhouette_bbox: {stderr}");
+    assert!(
+        stderr.contains("pred: 2 predictions match no true frame (first: other1.png)"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("row 0 (a.png): silhouette_bbox needs 4 numbers"),
+        "{stderr}"
+    );
+}
+
+/// `--json` naming one of the inputs is refused before anything is read or written (it
+/// replaced the truth with the metrics).
+#[test]
+fn the_json_output_may_not_be_an_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let truth = json!([row("a.png", 100.0, 40.0, 20.0)]);
+    write(&d.join("truth.json"), &truth);
+    write(&d.join("pred.json"), &truth);
+    for target in ["truth.json", "pred.json"] {
+        let (ok, _, stderr) = evaluate(
+            d,
+            &[
+                "--pred",
+                d.join("pred.json").to_str().unwrap(),
+                "--image-size",
+                "200x120",
+                "--json",
+                d.join(".").join(target).to_str().unwrap(),
+            ],
+        );
+        assert!(!ok);
+        assert!(stderr.contains("it would be overwritten"), "{stderr}");
+        let kept: Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(target)).unwrap()).unwrap();
+        assert_eq!(kept, truth);
+    }
+}
+
+/// A recording with a damaged chunk is read on past it: the frames of the other chunks are
+/// scored, the damage named, and the exit status is 1.
+#[test]
+fn a_damaged_recording_is_scored_on_what_could_be_read() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let mut bytes = std::fs::read(root.join("recordings/tumbling.mcap")).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let middle = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+    bytes[(middle.chunk_start_offset + middle.chunk_length / 2) as usize] ^= 0x40;
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("evaluate")
+        .arg("--truth")
+        .arg(root.join("recordings/tumbling.mcap"))
+        .arg("--pred")
+        .arg(&damaged)
+        .args(["--pred-topic", "/gaussloc/ground_truth"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("warning: reading the predictions: ")
+            && stderr.contains("damaged.mcap: damaged chunk at byte offset"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("error: 1 read error in the inputs"),
+        "{stderr}"
+    );
+    // The truth scored against itself, less the damaged chunk's frames.
+    let scored: usize = (stdout.lines())
+        .find_map(|l| l.strip_prefix("| damaged | "))
+        .and_then(|l| l.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!((1..90).contains(&scored), "{stdout}");
+    assert!(
+        stdout.contains(&format!("| damaged | {scored} | 1.00±0.00 |")),
+        "{stdout}"
+    );
 }
 
 #[test]

@@ -45,12 +45,16 @@ fn close(v: &Value, expected: f64, rel: f64) {
 #[test]
 fn hand_computed_labels() {
     let (output, rows, _dir) = run_labels("train.json", &[]);
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
     assert_eq!(rows.len(), 5);
+    // The lens warning (the fixture's camera has distortion), in plain text: no colour codes
+    // when standard error is not a terminal.
+    assert!(
+        stderr.contains("WARN") && stderr.contains("lens distortion"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains('\x1b'), "{stderr:?}");
     // Target facing the camera at Z = 10 m on the optical axis, P = K[I | (0,0,Z)]:
     // C* = K diag(a², b², c² − Z²) Kᵀ, so μ = (cx, cy), Σxx = fx²a²/(Z² − c²), Σyy = fy²b²/(Z² − c²).
     // fx = 2988.5795163815555, fy = 2988.3401159176124, (a, b, c) = (0.40, 0.375, 0.16).
@@ -219,4 +223,121 @@ fn outputs_are_replaced_whole() {
         "{:?}",
         names(&hm)
     );
+}
+
+/// A network grid too large to allocate (a typo in `--net-size`) is refused, naming the
+/// option, before anything is written; it aborted on the allocation.
+#[test]
+fn a_huge_heatmap_grid_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let hm = dir.path().join("hm");
+    let (output, rows, _d) = run_labels(
+        "train.json",
+        &[
+            "--heatmaps",
+            hm.to_str().unwrap(),
+            "--net-size",
+            "20000x20000",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("--net-size") && stderr.contains("too large"),
+        "{stderr}"
+    );
+    assert!(rows.is_empty());
+    // Each side up to 65536 parses; past it the size itself is refused.
+    let (output, _, _d) = run_labels(
+        "train.json",
+        &["--heatmaps", hm.to_str().unwrap(), "--net-size", "70000x10"],
+    );
+    assert_eq!(output.status.code(), Some(2)); // clap's usage error
+    assert!(String::from_utf8_lossy(&output.stderr).contains("too large"));
+}
+
+/// An output that is one of the inputs (by another path, or a link) is refused before it is
+/// touched: `--out train.json` replaced the pose list with its labels.
+#[test]
+fn the_output_may_not_be_an_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let poses = dir.path().join("train.json");
+    std::fs::copy(fixture("train.json"), &poses).unwrap();
+    let before = std::fs::read(&poses).unwrap();
+    let link = dir.path().join("link.json");
+    std::os::unix::fs::symlink(&poses, &link).unwrap();
+    for out in [&poses, &link, &dir.path().join(".").join("train.json")] {
+        let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+            .arg("labels")
+            .arg("--camera")
+            .arg(fixture("camera.json"))
+            .arg("--poses")
+            .arg(&poses)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert_eq!(output.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains("is the pose list"), "{stderr}");
+    }
+    assert_eq!(std::fs::read(&poses).unwrap(), before);
+}
+
+/// Two rows whose images share a stem (`a.png` and `a.jpg`, or one name twice) would share a
+/// heatmap file: the second is reported and the first row's heatmap kept; both labels stay.
+/// A row without a stem to name its heatmap after is reported too.
+#[test]
+fn heatmaps_of_rows_with_one_stem_are_not_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows: Vec<Value> =
+        serde_json::from_str(&std::fs::read_to_string(fixture("train.json")).unwrap()).unwrap();
+    let mut twice = vec![rows[0].clone(), rows[3].clone(), rows[1].clone()];
+    twice[1]["filename"] = Value::from("img000001.png"); // the stem of row 0's image
+    twice[2]["filename"] = Value::from("");
+    let poses = dir.path().join("twice.json");
+    std::fs::write(&poses, serde_json::to_string(&twice).unwrap()).unwrap();
+    let hm = dir.path().join("hm");
+    let out = dir.path().join("labels.json");
+    let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("labels")
+        .arg("--camera")
+        .arg(fixture("camera.json"))
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--out")
+        .arg(&out)
+        .args(["--net-size", "128x80", "--heatmaps"])
+        .arg(&hm)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("row 1 (img000001.png)") && stderr.contains("is row 0's already"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("row 2 (\"\"): heatmap: no file name"),
+        "{stderr}"
+    );
+    let files: Vec<_> = std::fs::read_dir(&hm)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(files, ["img000001.npy"]);
+    // The heatmap is row 0's: its E-DSNT mean is row 0's label's (the image centre), not row 3's.
+    let labels: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(labels.len(), 3);
+    let bytes = std::fs::read(hm.join("img000001.npy")).unwrap();
+    let heatmap: Vec<f32> = npyz::NpyFile::new(&bytes[..]).unwrap().into_vec().unwrap();
+    let (w, h) = (128usize, 80usize);
+    let mean_x: f64 = (0..h * w).map(|i| heatmap[i] as f64 * (i % w) as f64).sum();
+    use gaussloc::transform::{NetTransform, ResizeMode};
+    let t = NetTransform::new((1920, 1200), (128, 80), ResizeMode::Stretch).unwrap();
+    let (x0, _) = t.source_to_net(
+        labels[0]["mean"][0].as_f64().unwrap(),
+        labels[0]["mean"][1].as_f64().unwrap(),
+    );
+    assert!((mean_x - x0).abs() < 0.5, "{mean_x} vs {x0}");
 }

@@ -76,6 +76,69 @@ fn predicts_every_image_of_a_split() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains(train[1]["filename"].as_str().unwrap()));
     assert_eq!(read_rows(&pred).len(), train.len() - 1);
+
+    // Rows that name no image inside images/, or an image of another size than camera.json
+    // says, are refused by row; a PNG under a .jpg name is read as the PNG it is.
+    let first = train[0]["filename"].as_str().unwrap();
+    let images = data.join("images");
+    std::fs::copy(images.join(first), images.join("copy.jpg")).unwrap();
+    image::GrayImage::new(20, 10)
+        .save(images.join("small.png"))
+        .unwrap();
+    let odd = serde_json::json!([
+        {"filename": first},
+        {"filename": "../camera.json"},
+        {"filename": 5},
+        {"filename": "small.png"},
+        {"filename": "copy.jpg"}
+    ]);
+    std::fs::write(data.join("odd.json"), odd.to_string()).unwrap();
+    let (model, pred_s) = (model.to_str().unwrap(), pred.to_str().unwrap());
+    let out = gaussloc(&[
+        "predict", "--data", d, "--split", "odd", "--model", model, "--out", pred_s,
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("row 1: filename \"../camera.json\" is not a path inside images/"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("row 2: \"filename\" is 5, not a string"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("small.png: the image is 20×10 px")
+            && stderr.contains("camera.json describes"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("3 of 5 images could not be predicted"),
+        "{stderr}"
+    );
+    let rows = read_rows(&pred);
+    assert_eq!(rows.len(), 2);
+    assert_eq!(
+        rows[0]["mean"], rows[1]["mean"],
+        "copy.jpg is row 0's image"
+    );
+    // The output may not be the split's own list.
+    let out = gaussloc(&[
+        "predict",
+        "--data",
+        d,
+        "--split",
+        "odd",
+        "--model",
+        model,
+        "--out",
+        data.join("odd.json").to_str().unwrap(),
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is the split's image list"));
+    assert_eq!(
+        std::fs::read_to_string(data.join("odd.json")).unwrap(),
+        odd.to_string()
+    );
 }
 
 /// `--adaptive-sigmas` is checked before anything is loaded: 0 (off) or at least 0.5.

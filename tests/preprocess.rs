@@ -429,3 +429,36 @@ fn d_ok(jpeg: &[u8]) -> bool {
         .decode(&compressed("jpeg", jpeg.to_vec()))
         .is_ok()
 }
+
+/// What a PNG decodes to is bounded too: a 1-bit palette PNG with a transparency chunk of
+/// 16384² px (tens of kilobytes, within the compression bound of what it stores) would expand
+/// to a gigabyte of RGBA; it is refused by its decoded size, before the buffer is allocated.
+#[test]
+fn a_png_that_decodes_to_too_much_is_refused() {
+    let (w, h) = (16384u32, 16384u32);
+    let mut data = Vec::new();
+    {
+        let mut enc = png::Encoder::new(&mut data, w, h);
+        enc.set_color(png::ColorType::Indexed);
+        enc.set_depth(png::BitDepth::One);
+        enc.set_palette(vec![0, 0, 0, 255, 255, 255]);
+        enc.set_trns(vec![0u8, 255]);
+        enc.set_compression(png::Compression::High);
+        let mut writer = enc.write_header().unwrap();
+        let mut stream = writer.stream_writer().unwrap();
+        let row = vec![0u8; (w as usize).div_ceil(8)];
+        for _ in 0..h {
+            std::io::Write::write_all(&mut stream, &row).unwrap();
+        }
+        stream.finish().unwrap();
+    }
+    assert!(data.len() < 100_000, "{} bytes", data.len());
+    match Decoder::new().decode(&compressed("png", data)) {
+        Err(PreprocessError::Dimensions {
+            width: 16384,
+            height: 16384,
+            reason,
+        }) => assert!(reason.contains("256 MiB"), "{reason}"),
+        other => panic!("{other:?}"),
+    }
+}

@@ -270,15 +270,18 @@ fn param_overrides_apply_over_the_params_file() {
         2
     );
     assert!(!topics.iter().any(|t| t == "/gaussloc/detections"));
-    // After the file: the file's image topic replaced, so no image is found.
+    // After the file: the file's image topic replaced, so no image is found: an error (exit
+    // status 1) that names the recording's image topics.
     let o = replay_to(&input, &params, &out)
         .args(["--param", "image_topic:=/none", "-q"])
         .output()
         .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("error: no images on /none"), "{stderr}");
     assert!(
-        String::from_utf8_lossy(&o.stderr).contains("no images on /none"),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
+        stderr.contains("its image topics: /cam/image (sensor_msgs/msg/Image, 3 messages)"),
+        "{stderr}"
     );
     for (bad, named) in [
         ("no_such_parameter:=1", "no_such_parameter"),
@@ -310,4 +313,37 @@ fn ellipses_in(out: &std::path::Path) -> usize {
         ellipses
     );
     ellipses
+}
+
+/// A replay none of whose images gives an ellipse (here, all in an unsupported encoding)
+/// exits with status 1 after its report, as one that finds no images does: an empty output is
+/// not a result.
+#[test]
+fn a_replay_without_a_single_ellipse_fails() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (_, params) = write_input(dir.path());
+    let input = dir.path().join("yuv.mcap");
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let img = w
+        .add_topic::<Image>("/cam/image", &QosSpec::sensor_data())
+        .unwrap();
+    for i in 0..2u32 {
+        let mut f = ellipse_image(i, 160, 100, (60.0, 50.0));
+        f.encoding = "yuv422".into();
+        w.write(&img, i as u64, i as u64, &f).unwrap();
+    }
+    w.finish().unwrap();
+    let out = dir.path().join("out.mcap");
+    let (status, _, stderr) = outcome(replay_to(&input, &params, &out));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("yuv422"), "{stderr}");
+    assert!(
+        stderr.contains("error: none of the 2 images of") && stderr.contains("gave an ellipse"),
+        "{stderr}"
+    );
+    // The output is still written (the frames' errors are in the report, not in it).
+    assert!(out.exists());
 }

@@ -618,3 +618,53 @@ fn replay_takes_camera_poses_from_tf() {
         .count();
     assert_eq!(ellipses, 40);
 }
+
+/// The estimator's clock (its rate limit, `ellipsoid.rate`) is the messages' header stamps, as
+/// in the node, not the times they were logged: a recording whose log times are all 0 (or all
+/// the same, a recorder's clock stuck) gives the same estimates, byte for byte. With the log
+/// times, it gave one triangulation attempt in place of 19.
+#[test]
+fn the_estimate_rate_follows_the_stamps_not_the_log_times() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    common::with_camera_info(&input, Some(40), |_| {});
+    let mut params = NodeParams::default();
+    params.ellipsoid.min_interval_ns = 1_000_000_000;
+    let (reference, _) = estimates_of(&input, &params, &dir.path().join("a.mcap"));
+    assert!(reference.len() >= 3, "{}", reference.len());
+    for log_time in [0, u64::MAX / 2] {
+        let stuck = dir.path().join("stuck.mcap");
+        let mut w = gaussloc::recording::RecordingWriter::create(&stuck).unwrap();
+        let mut copier = common::Copier::default();
+        for m in RecordingReader::open(&input).unwrap() {
+            copier.copy_at(&mut w, &m.unwrap(), log_time, log_time);
+        }
+        w.finish().unwrap();
+        let (estimates, _) = estimates_of(&stuck, &params, &dir.path().join("b.mcap"));
+        assert!(estimates == reference, "log times all {log_time}");
+    }
+}
+
+/// Ellipses the lens model cannot undistort (a `CameraInfo.d` that is not this camera's, here
+/// k1 = 10⁴) are counted in the report, which the replay command prints as a warning; with no
+/// view left there is no estimate and no triangulation attempt, which said nothing before.
+#[test]
+fn ellipses_the_lens_cannot_undistort_are_reported() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    common::with_camera_info(&input, Some(40), |info| {
+        info.distortion_model = "plumb_bob".into();
+        info.d = vec![1e4, 0.0, 0.0, 0.0, 0.0];
+    });
+    let (report, estimates) =
+        replay_estimates(&input, &NodeParams::default(), &dir.path().join("out.mcap"));
+    assert!(estimates.is_empty());
+    assert!(report.outside_lens > 0, "{report:?}");
+    assert_eq!(report.estimator_skipped, report.outside_lens);
+}

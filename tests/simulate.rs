@@ -62,7 +62,9 @@ fn dataset_is_deterministic_and_thread_count_independent() {
     with_threads(3, || write_dataset(b.path(), &opts, &|_, _| {})).unwrap();
     let fa = files(a.path());
     let fb = files(b.path());
-    assert_eq!(fa.len(), 6 + 4, "{:?}", fa.keys().collect::<Vec<_>>());
+    // The images, the three pose lists, camera.json and the options they were rendered with.
+    assert_eq!(fa.len(), 6 + 5, "{:?}", fa.keys().collect::<Vec<_>>());
+    assert!(fa.contains_key("/simulate_options.txt"), "{:?}", fa.keys());
     assert_eq!(fa, fb);
     // Another seed gives other images.
     let c = tempfile::tempdir().unwrap();
@@ -656,25 +658,76 @@ fn resume_keeps_written_images_and_gives_the_same_rows() {
     write_dataset(a.path(), &opts, &|_, _| {}).unwrap();
     let b = tempfile::tempdir().unwrap();
     fs::create_dir_all(b.path().join("images")).unwrap();
-    // An "interrupted" run: images 1, 2 and 5 written (1 replaced by a marker to show it is
-    // kept), no JSON yet.
+    // An "interrupted" run: images 1, 2 and 5 written (1 replaced by image 2, a PNG of the
+    // same size, to show it is kept), no JSON yet; image 3 a stray file and image 4 a PNG of
+    // another size, which are not this run's images and are rendered again.
     for k in [2, 5] {
         let name = format!("images/img{k:06}.png");
         fs::copy(a.path().join(&name), b.path().join(&name)).unwrap();
     }
-    fs::write(b.path().join("images/img000001.png"), b"kept").unwrap();
+    let marker = fs::read(a.path().join("images/img000002.png")).unwrap();
+    fs::write(b.path().join("images/img000001.png"), &marker).unwrap();
+    fs::write(b.path().join("images/img000003.png"), b"garbage").unwrap();
+    image::GrayImage::new(8, 5)
+        .save(b.path().join("images/img000004.png"))
+        .unwrap();
     let resumed = DatasetOptions {
         resume: true,
         ..opts.clone()
     };
     write_dataset(b.path(), &resumed, &|_, _| {}).unwrap();
     let (fa, mut fb) = (files(a.path()), files(b.path()));
-    assert_eq!(fb["images/img000001.png"], b"kept");
+    assert_eq!(fb["images/img000001.png"], marker);
     fb.insert(
         "images/img000001.png".into(),
         fa["images/img000001.png"].clone(),
     );
     assert_eq!(fa, fb);
+    // Resuming with other options (here the seed) is refused, naming both, and changes nothing:
+    // the kept images would be another run's scenes.
+    let other = DatasetOptions {
+        seed: 14,
+        ..resumed.clone()
+    };
+    let e = write_dataset(b.path(), &other, &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("seed 13") && e.contains("seed 14") && e.contains("--resume"),
+        "{e}"
+    );
+    assert_eq!(
+        files(b.path()),
+        files(a.path())
+            .into_iter()
+            .map(|(k, v)| {
+                let v = if k == "images/img000001.png" {
+                    marker.clone()
+                } else {
+                    v
+                };
+                (k, v)
+            })
+            .collect()
+    );
+    // Without --resume the folder is written anew with the new options.
+    let fresh = DatasetOptions {
+        resume: false,
+        ..other
+    };
+    write_dataset(b.path(), &fresh, &|_, _| {}).unwrap();
+    let options = fs::read_to_string(b.path().join(gaussloc::sim::dataset::OPTIONS_FILE)).unwrap();
+    assert!(options.contains("seed 14"), "{options}");
+}
+
+/// `--split` fractions whose sum overflows are refused (each fraction rounded to 0 before).
+#[test]
+fn an_overflowing_split_is_refused() {
+    assert!(gaussloc::sim::dataset::split_counts(3, [1e308, 1e308, 0.0]).is_err());
+    assert_eq!(
+        gaussloc::sim::dataset::split_counts(10, [8.0, 1.0, 1.0]).unwrap(),
+        [8, 1, 1]
+    );
 }
 
 #[test]

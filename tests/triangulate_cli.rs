@@ -83,6 +83,17 @@ fn too_few_views_is_a_clear_error() {
     let out = triangulate_tumbling(["--size", "5000"]);
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("fewer than --size 5000"));
+    // Options out of range are usage errors that name the option.
+    for (option, value, why) in [
+        ("--size", "0", "needs at least 3"),
+        ("--min-baseline-deg", "1000", "under 180°"),
+        ("--subsets", "100000000", "at most 100000"),
+    ] {
+        let out = triangulate_tumbling([option, value]);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{option} {value}: {stderr}");
+        assert!(stderr.contains(option) && stderr.contains(why), "{stderr}");
+    }
 }
 
 /// `--known-dimensions` reaches the refinement: with TANGO's true size the control stays
@@ -227,5 +238,101 @@ fn ellipses_are_undistorted_through_the_recordings_lens() {
     assert!(
         undistorted_again > 1e-3,
         "undistorted twice: {undistorted_again} m"
+    );
+}
+
+/// Bad input in a recording costs only itself: a first `CameraInfo` that does not decode (the
+/// next one is used), a pose that does not decode (its view left out), each named with the file
+/// and log time; and a damaged chunk, which costs its own messages, the rest read on past it,
+/// the result printed and the exit status 1 (as the replay's). Each of these stopped the command.
+#[test]
+fn bad_messages_and_a_damaged_chunk_cost_only_themselves() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.mcap");
+    let options = gaussloc::recording::WriterOptions {
+        chunk_size: 64 * 1024,
+        compression: gaussloc::recording::Compression::None,
+        ..Default::default()
+    };
+    let mut w = gaussloc::recording::RecordingWriter::create_with_options(&bad, options).unwrap();
+    let mut copier = common::Copier::default();
+    let (mut infos, mut poses) = (0, 0);
+    for m in
+        gaussloc::recording::RecordingReader::open(root.join("recordings/tumbling.mcap")).unwrap()
+    {
+        let mut m = m.unwrap();
+        let cut = match m.topic.as_str() {
+            "/camera/camera_info" => {
+                infos += 1;
+                infos == 1
+            }
+            "/camera/pose" => {
+                poses += 1;
+                poses == 40
+            }
+            _ => false,
+        };
+        if cut {
+            m.data.truncate(5);
+        }
+        copier.copy(&mut w, &m);
+    }
+    w.finish().unwrap();
+    let run = |input: &Path| {
+        Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+            .args(["triangulate", "--subsets", "0", "--recording"])
+            .arg(input)
+            .output()
+            .unwrap()
+    };
+    let out = run(&bad);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("bad.mcap: /camera/camera_info (log time")
+            && stderr.contains("the next one is tried"),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("bad.mcap: /camera/pose (log time") && stderr.contains("left out"),
+        "{stderr}"
+    );
+    // The pose's ellipse has no pose: one view fewer than the recording's 90.
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.starts_with("89 views"), "{stdout}");
+
+    // A damaged chunk in the middle: its views are lost, the others triangulated.
+    let mut bytes = std::fs::read(&bad).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    assert!(
+        summary.chunk_indexes.len() > 4,
+        "{}",
+        summary.chunk_indexes.len()
+    );
+    let middle = &summary.chunk_indexes[summary.chunk_indexes.len() / 2];
+    bytes[(middle.chunk_start_offset + middle.chunk_length / 2) as usize] ^= 0x40;
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+    let out = run(&damaged);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains(&format!(
+            "damaged.mcap: damaged chunk at byte offset {}",
+            middle.chunk_start_offset
+        )),
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("error: 1 read error in the inputs"),
+        "{stderr}"
+    );
+    let views: usize = stdout.split(' ').next().unwrap().parse().unwrap();
+    assert!((3..89).contains(&views), "{stdout}");
+    assert!(
+        stdout.contains("| axes (long / middle / short) |"),
+        "{stdout}"
     );
 }

@@ -9,7 +9,7 @@
 //! against it. With `--holdout`, a second split (the test split) is scored with both, never
 //! fitted on. `python -m gaussloc_train.calibration` puts the values into the model file.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::path::PathBuf;
 
 use anyhow::{Context, Result, bail};
@@ -104,19 +104,46 @@ fn labelled_frames(
     truth_path: &std::path::Path,
     pipeline: &mut Pipeline,
 ) -> Result<Vec<Frame>> {
-    let truth_rows: Vec<LabelRecord> = serde_json::from_str(
+    let truth_rows: Vec<serde_json::Value> = serde_json::from_str(
         &std::fs::read_to_string(truth_path)
             .with_context(|| format!("reading {}", truth_path.display()))?,
     )
-    .with_context(|| format!("parsing {}", truth_path.display()))?;
+    .with_context(|| format!("parsing {} (a JSON array of labels)", truth_path.display()))?;
+    // A row that is no label, or whose Gaussian is invalid, is named and left out, the rest
+    // read (as `gaussloc evaluate` does); a file name labelled twice, differently, is left out
+    // altogether, since which label is its truth is unknown.
     let mut truth = BTreeMap::new();
-    for r in &truth_rows {
+    let mut twice = BTreeSet::new();
+    for (i, row) in truth_rows.into_iter().enumerate() {
+        let r: LabelRecord = match serde_json::from_value(row) {
+            Ok(r) => r,
+            Err(e) => {
+                eprintln!("warning: {}: row {i}: {e}; left out", truth_path.display());
+                continue;
+            }
+        };
         match r.gaussian() {
             Ok(g) => {
-                truth.insert(r.filename.clone(), g);
+                if truth
+                    .insert(r.filename.clone(), g)
+                    .is_some_and(|old| old != g)
+                {
+                    twice.insert(r.filename);
+                }
             }
-            Err(e) => eprintln!("{}: {}: {e}", truth_path.display(), r.filename),
+            Err(e) => eprintln!(
+                "warning: {}: row {i} ({}): {e}; left out",
+                truth_path.display(),
+                r.filename
+            ),
         }
+    }
+    for name in &twice {
+        eprintln!(
+            "warning: {}: {name} has two different labels; left out",
+            truth_path.display()
+        );
+        truth.remove(name);
     }
     let mut frames = Vec::new();
     let mut unlabelled = 0usize;
@@ -173,6 +200,29 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         .truth
         .clone()
         .unwrap_or_else(|| truth_path_of(&args.split));
+    let list = args.data.join(format!("{}.json", args.split));
+    let holdout =
+        (args.holdout.as_deref()).map(|h| (args.data.join(format!("{h}.json")), truth_path_of(h)));
+    let mut inputs = vec![
+        ("truth", truth_path.as_path()),
+        ("split's image list", list.as_path()),
+        ("model", args.model.as_path()),
+    ];
+    if let Some((list, truth)) = &holdout {
+        inputs.push(("held-out split's image list", list));
+        inputs.push(("held-out truth", truth));
+    }
+    let mut outputs = vec![args.out.as_path()];
+    outputs.extend(args.centre_out.as_deref());
+    super::check_outputs_are_not_inputs(&outputs, &inputs)?;
+    if let Some(centre_out) = &args.centre_out
+        && same_file::is_same_file(&args.out, centre_out).unwrap_or(centre_out == &args.out)
+    {
+        bail!(
+            "--out and --centre-out are the same file, {}: give each its own",
+            args.out.display()
+        );
+    }
 
     let options = InferenceOptions {
         threads: args.threads,

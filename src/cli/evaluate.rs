@@ -75,8 +75,9 @@ fn rubino_baseline(poses: &Path, rows: &[Value]) -> Result<Vec<KeyedEllipse>> {
         else {
             continue;
         };
-        let b: Vec<f64> = bbox.iter().filter_map(Value::as_f64).collect();
-        if b.len() != 4 {
+        // Every entry a number: dropping a non-number first would make ["a", 1, 2, 3, 4] a box.
+        let b: Vec<f64> = bbox.iter().map_while(Value::as_f64).collect();
+        if b.len() != 4 || bbox.len() != 4 {
             eprintln!(
                 "{}: row {i} ({name}): silhouette_bbox needs 4 numbers",
                 poses.display()
@@ -190,6 +191,23 @@ fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, Metri
             scores.missing[0]
         );
     }
+    if let Some(first) = scores.unmatched.first() {
+        eprintln!(
+            "{name}: {} predictions match no true frame (first: {first}): not scored",
+            scores.unmatched.len()
+        );
+    }
+    // The table's means are over the scored frames only: a prediction set that leaves frames
+    // out, or gives invalid ellipses for them, is not scored on them, so say how many.
+    let left_out = scores.missing.len() + scores.failed.len() + scores.sizeless.len();
+    if left_out > 0 {
+        eprintln!(
+            "warning: {name}: {} of {} true frames scored; the {left_out} others (no \
+             prediction, or not scorable: above) are not in its means",
+            scores.pairs.len(),
+            scores.pairs.len() + left_out
+        );
+    }
     if let Some(first) = scores.ambiguous.first() {
         eprintln!(
             "warning: {name}: {} frames (first: {first}) carry a stamp or file name that two \
@@ -216,6 +234,13 @@ fn report(name: &str, scores: &Scores, subsets: &[Subset]) -> Vec<(String, Metri
 }
 
 pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
+    if let Some(json) = &args.json {
+        let mut inputs = vec![("truth", args.truth.as_path())];
+        inputs.extend(args.pred.iter().map(|p| ("prediction file", p.as_path())));
+        inputs.extend(args.camera.as_deref().map(|c| ("camera file", c)));
+        inputs.extend(args.poses.as_deref().map(|p| ("pose list", p)));
+        super::check_outputs_are_not_inputs(&[json], &inputs)?;
+    }
     let size = match (&args.image_size, &args.camera) {
         (Some(s), _) => Some(*s),
         (None, Some(c)) => {
@@ -240,7 +265,13 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             bail!("two predictions are named {name:?}: give each a --name");
         }
     }
-    let truth = read_ellipse_file(&args.truth, &args.truth_topic, "the truth")?;
+    let mut read_errors = 0;
+    let truth = read_ellipse_file(
+        &args.truth,
+        &args.truth_topic,
+        "the truth",
+        &mut read_errors,
+    )?;
     let mut subsets = vec![Subset {
         label: "truncated".into(),
         keys: truth
@@ -255,7 +286,12 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
     }
     let mut rows = Vec::new();
     for (pred_path, name) in args.pred.iter().zip(names) {
-        let pred = read_ellipse_file(pred_path, &args.pred_topic, "the predictions")?;
+        let pred = read_ellipse_file(
+            pred_path,
+            &args.pred_topic,
+            "the predictions",
+            &mut read_errors,
+        )?;
         let scores = score(&pred, &truth, size);
         if scores.pairs.is_empty() && !scores.sizeless.is_empty() {
             bail!(
@@ -309,5 +345,5 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             .collect();
         write_text_file(path, serde_json::to_string_pretty(&map)?)?;
     }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(super::damaged_inputs_status(read_errors))
 }

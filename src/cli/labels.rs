@@ -1,5 +1,6 @@
 //! `gaussloc labels`: extend a SPEED / SPEED+ pose list with 3-D-aware Gaussian labels.
 
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
@@ -73,22 +74,27 @@ pub(crate) fn parse_triple(s: &str) -> Result<[f64; 3], String> {
     Ok(out)
 }
 
-/// The heatmap file name for an image: its stem with the format's extension.
-fn heatmap_path(dir: &Path, filename: &str, format: HeatmapFormat) -> PathBuf {
+/// The heatmap file name for an image: its stem with the format's extension (none for a name
+/// without a stem, such as `""` or `..`).
+fn heatmap_path(dir: &Path, filename: &str, format: HeatmapFormat) -> Option<PathBuf> {
     let stem = Path::new(filename)
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    dir.join(format!(
+        .filter(|s| !s.is_empty())?;
+    Some(dir.join(format!(
         "{stem}.{}",
         match format {
             HeatmapFormat::Npy => "npy",
             HeatmapFormat::Png => "png",
         }
-    ))
+    )))
 }
 
 pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
+    super::check_outputs_are_not_inputs(
+        &[&args.out],
+        &[("camera file", &args.camera), ("pose list", &args.poses)],
+    )?;
     let camera = read_camera(&args.camera)?;
     let ellipsoid = Ellipsoid::from_dimensions(args.dims)
         .and_then(|e| e.with_center(Point3::from(args.center)))
@@ -102,11 +108,10 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
     let transform = match &args.heatmaps {
         Some(dir) => {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-            Some(NetTransform::new(
-                (camera.width, camera.height),
-                args.net_size,
-                args.resize,
-            )?)
+            Some(
+                NetTransform::new((camera.width, camera.height), args.net_size, args.resize)
+                    .context("the heatmaps' grid (--net-size)")?,
+            )
         }
         None => None,
     };
@@ -115,6 +120,10 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
     let mut records = Vec::with_capacity(total);
     let mut failed = 0usize;
     let source = args.poses.display();
+    // Heatmap file → the row that wrote it: two rows whose names share a stem (`a.png` and
+    // `a.jpg`, `x/a.png` and `y/a.png`, or one name twice) would otherwise leave one file, the
+    // last row's, for both.
+    let mut heatmap_rows: HashMap<PathBuf, usize> = HashMap::new();
     for row in rows {
         let record = match row {
             Ok(r) => r,
@@ -133,7 +142,29 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
             }
         };
         if let (Some(dir), Some(t)) = (&args.heatmaps, &transform) {
-            let path = heatmap_path(dir, &record.filename, args.heatmap_format);
+            let Some(path) = heatmap_path(dir, &record.filename, args.heatmap_format) else {
+                eprintln!(
+                    "{source}: row {} ({:?}): heatmap: no file name to name it after",
+                    record.index, record.filename
+                );
+                failed += 1;
+                records.push(LabelRecord::new(record.filename, &label));
+                continue;
+            };
+            if let Some(first) = heatmap_rows.get(&path) {
+                // Its label is kept; the heatmap stays the first row's.
+                eprintln!(
+                    "{source}: row {} ({}): heatmap: {} is row {first}'s already (file names \
+                     with the same stem); not overwritten",
+                    record.index,
+                    record.filename,
+                    path.display()
+                );
+                failed += 1;
+                records.push(LabelRecord::new(record.filename, &label));
+                continue;
+            }
+            heatmap_rows.insert(path.clone(), record.index);
             let written = render_label_heatmap(&label, t).and_then(|h| match args.heatmap_format {
                 HeatmapFormat::Npy => h.save_npy(&path),
                 HeatmapFormat::Png => h.save_png16(&path),

@@ -88,13 +88,39 @@ pub(crate) fn write_text_file(path: &std::path::Path, text: String) -> anyhow::R
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// Refuses to run a command one of whose `outputs` is one of its `inputs`, the same file by
+/// any path (a hard or symbolic link too): written whole in its place, the output would replace
+/// the input it was made from (`labels --poses train.json --out train.json`). Checked before
+/// any work; an output that does not exist yet is no input.
+pub(crate) fn check_outputs_are_not_inputs(
+    outputs: &[&std::path::Path],
+    inputs: &[(&str, &std::path::Path)],
+) -> anyhow::Result<()> {
+    for out in outputs {
+        for (what, input) in inputs {
+            // `is_same_file` compares device and inode; an error means one does not exist.
+            if same_file::is_same_file(out, input).unwrap_or(false) {
+                anyhow::bail!(
+                    "the output {} is the {what} {}: it would be overwritten; choose another \
+                     output path",
+                    out.display(),
+                    input.display()
+                );
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Reads `what` (the truth, a prediction set, the ellipses to triangulate) with
-/// [`gaussloc::evaluation::read_ellipses`], warning of each row or message skipped; an error
+/// [`gaussloc::evaluation::read_ellipses`], warning of each row or message skipped and of each
+/// damaged chunk of a recording (counted into `read_errors`, for the exit status); an error
 /// names `what` and the file.
 pub(crate) fn read_ellipse_file(
     path: &std::path::Path,
     topic: &str,
     what: &str,
+    read_errors: &mut usize,
 ) -> anyhow::Result<Vec<gaussloc::evaluation::KeyedEllipse>> {
     use anyhow::Context;
     let file = gaussloc::evaluation::read_ellipses(path, topic)
@@ -102,7 +128,25 @@ pub(crate) fn read_ellipse_file(
     for skipped in &file.skipped {
         eprintln!("warning: skipped in {what}: {skipped}");
     }
+    for e in &file.read_errors {
+        eprintln!("warning: reading {what}: {e}");
+    }
+    *read_errors += file.read_errors.len();
     Ok(file.ellipses)
+}
+
+/// The last line of a command that read on past damage in its inputs: what it printed stands
+/// for what could be read, and the exit status (1) says that was not everything.
+pub(crate) fn damaged_inputs_status(read_errors: usize) -> std::process::ExitCode {
+    if read_errors == 0 {
+        return std::process::ExitCode::SUCCESS;
+    }
+    eprintln!(
+        "error: {read_errors} read error{} in the inputs (above): the results are from what \
+         could be read",
+        if read_errors == 1 { "" } else { "s" }
+    );
+    std::process::ExitCode::FAILURE
 }
 
 /// An error and its causes on one line, as anyhow's `{:#}` writes them, less each cause whose
@@ -152,14 +196,17 @@ pub(crate) fn stdout_line(line: std::fmt::Arguments) {
 }
 
 /// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`, with
-/// RustDDS's chatty discovery logs at `warn`).
+/// RustDDS's chatty discovery logs at `warn`). Colours only on a terminal: a log file or a
+/// `2>&1 | grep` gets plain text.
 fn init_tracing() {
+    use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
     let filter =
         EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,rustdds=warn"));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
 }
 

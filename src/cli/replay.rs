@@ -175,6 +175,21 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             report.size_mismatched
         );
     }
+    if report.outside_lens > 0 {
+        eprintln!(
+            "warning: {} ellipses left out of the ellipsoid estimate: the camera's lens model \
+             (CameraInfo d) cannot undistort them (far outside its field, or not this camera's \
+             coefficients)",
+            report.outside_lens
+        );
+    }
+    if report.estimator_skipped > report.outside_lens {
+        eprintln!(
+            "note: {} ellipses left out of the ellipsoid estimate by its settings (truncated, \
+             with ellipsoid.skip_truncated; below ellipsoid.min_confidence)",
+            report.estimator_skipped - report.outside_lens
+        );
+    }
     if let Some((summary, unevaluated)) = &report.metrics {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());
@@ -200,16 +215,29 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             config.ground_truth_topic
         );
     }
+    // Nothing to show for the run: the exit status says so (as `labels` and `predict` do), so
+    // that a script does not take an empty output for a result.
+    let mut failed = false;
     if report.frames == 0 {
         eprintln!(
-            "warning: no images on {}{}",
+            "error: no images on {}{} in {}{}",
             config.image_topic,
             config
                 .compressed_topic
                 .as_deref()
                 .map(|t| format!(" or {t}"))
-                .unwrap_or_default()
+                .unwrap_or_default(),
+            a.input.display(),
+            image_topics_hint(&a.input)
         );
+        failed = true;
+    } else if report.written == 0 {
+        eprintln!(
+            "error: none of the {} images of {} gave an ellipse (see above)",
+            report.frames,
+            a.input.display()
+        );
+        failed = true;
     }
     if !report.input_errors.is_empty() {
         // The report above covers what was read; the exit status says the input is damaged.
@@ -227,9 +255,43 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             },
             output.display()
         );
-        return Ok(std::process::ExitCode::FAILURE);
+        failed = true;
     }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(if failed {
+        std::process::ExitCode::FAILURE
+    } else {
+        std::process::ExitCode::SUCCESS
+    })
+}
+
+/// The recording's image topics, for an error that found none where the parameters said: `"
+/// (its image topics: /a (sensor_msgs/msg/Image), …; set image_topic)"`, or `""`.
+fn image_topics_hint(input: &std::path::Path) -> String {
+    let Ok(summary) = gaussloc::recording::summary(input) else {
+        return String::new();
+    };
+    let topics: Vec<String> = (summary.topics.iter())
+        .filter(|t| {
+            matches!(
+                t.schema_name.as_str(),
+                "sensor_msgs/msg/Image" | "sensor_msgs/msg/CompressedImage"
+            )
+        })
+        .map(|t| {
+            format!(
+                "{} ({}, {} messages)",
+                t.topic, t.schema_name, t.message_count
+            )
+        })
+        .collect();
+    if topics.is_empty() {
+        " (it has no sensor_msgs/msg/Image or CompressedImage topic)".into()
+    } else {
+        format!(
+            " (its image topics: {}; set image_topic, or compressed_topic with use_compressed)",
+            topics.join(", ")
+        )
+    }
 }
 
 /// Prints a replay's list of skipped inputs as warnings: the first few, then how many more.

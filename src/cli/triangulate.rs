@@ -57,17 +57,18 @@ pub struct TriangulateArgs {
     /// The true ellipsoid's centre in the body frame (m).
     #[arg(long, value_parser = super::labels::parse_triple, default_value = "0,0,0")]
     center: [f64; 3],
-    /// Random subsets of the Table III experiment (0: only triangulate all views).
-    #[arg(long, default_value_t = 200)]
+    /// Random subsets of the Table III experiment (0: only triangulate all views; at most
+    /// 100000).
+    #[arg(long, default_value_t = 200, value_parser = parse_subsets)]
     subsets: usize,
-    /// Views per subset.
-    #[arg(long, default_value_t = 50)]
+    /// Views per subset (at least 3).
+    #[arg(long, default_value_t = 50, value_parser = parse_subset_size)]
     size: usize,
     /// Seed of the subset sampler.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Smallest baseline angle accepted (degrees).
-    #[arg(long, default_value_t = Options::default().min_baseline_deg)]
+    /// Smallest baseline angle accepted (degrees, 0 to 180).
+    #[arg(long, default_value_t = Options::default().min_baseline_deg, value_parser = parse_baseline_deg)]
     min_baseline_deg: f64,
     /// Scale (px) of the refinement's Cauchy loss on each view's residual (0: least squares);
     /// the node's `ellipsoid.robust_scale_px`.
@@ -105,23 +106,88 @@ pub struct TriangulateArgs {
     json: Option<PathBuf>,
 }
 
-/// Views from a recording: intrinsics from the first valid `CameraInfo`, poses by stamp.
-fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> {
+/// `--subsets`: 0 to 100000 (each subset is a triangulation; more would run for hours).
+fn parse_subsets(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|_| format!("{s:?} is not a count"))?;
+    if n > 100_000 {
+        return Err(format!("{n} subsets: at most 100000"));
+    }
+    Ok(n)
+}
+
+/// `--size`: at least the views a triangulation needs.
+fn parse_subset_size(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|_| format!("{s:?} is not a count"))?;
+    if n < gaussloc::triangulation::MIN_VIEWS {
+        return Err(format!(
+            "{n} views per subset: a triangulation needs at least {}",
+            gaussloc::triangulation::MIN_VIEWS
+        ));
+    }
+    Ok(n)
+}
+
+/// `--min-baseline-deg`: an angle between viewing directions, 0° to 180°.
+fn parse_baseline_deg(s: &str) -> Result<f64, String> {
+    let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(0.0..180.0).contains(&v) {
+        return Err(format!(
+            "{v}°: a baseline angle is at least 0° and under 180°"
+        ));
+    }
+    Ok(v)
+}
+
+/// Views from a recording: intrinsics from the first valid `CameraInfo`, poses by stamp; and
+/// the recording's read errors. A message that does not decode or is invalid (a pose, a
+/// `CameraInfo`) is reported, by log time, and left out; a damaged chunk costs its own messages
+/// ([`RecordingReader`] reads on past it) and is reported too.
+fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>, usize)> {
     let mut k = None;
     let mut size = (0, 0);
     let mut poses = BTreeMap::new();
+    let mut read_errors = 0;
     for message in RecordingReader::open(path)? {
-        let message = message?;
+        let message = match message {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("warning: {}: {e}", path.display());
+                read_errors += 1;
+                continue;
+            }
+        };
+        let at = || {
+            format!(
+                "{}: {} (log time {})",
+                path.display(),
+                message.topic,
+                gaussloc::msgs::Time::from_nanos(message.log_time)
+            )
+        };
         match message.topic.as_str() {
             "/camera/camera_info" if k.is_none() => {
-                let info: CameraInfo = message.decode()?;
-                let model = camera_from_camera_info(&info, args.rectified)?;
-                // The images' size: the sensor's, less the roi and binning it reads out.
-                size = model.image_size.unwrap_or((info.width, info.height));
-                k = Some(model);
+                let model = message
+                    .decode::<CameraInfo>()
+                    .map_err(anyhow::Error::from)
+                    .and_then(|info| {
+                        let model = camera_from_camera_info(&info, args.rectified)?;
+                        // The images' size: the sensor's, less the roi and binning it reads out.
+                        size = model.image_size.unwrap_or((info.width, info.height));
+                        Ok(model)
+                    });
+                match model {
+                    Ok(model) => k = Some(model),
+                    Err(e) => eprintln!("warning: {}: {e}; the next one is tried", at()),
+                }
             }
             "/camera/pose" => {
-                let p: PoseStamped = message.decode()?;
+                let p: PoseStamped = match message.decode() {
+                    Ok(p) => p,
+                    Err(e) => {
+                        eprintln!("warning: {}: {e}; left out", at());
+                        continue;
+                    }
+                };
                 let key = stamp_key(p.header.stamp.sec, p.header.stamp.nanosec);
                 match pose_from_camera_in_target(&p.pose) {
                     Ok(pose) => {
@@ -157,7 +223,13 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         },
     ) == EllipsesIn::Image;
     let mut views = Vec::new();
-    for e in read_ellipse_file(source, &topic, "the ellipses")? {
+    // (The recording's own ellipses: its damage is counted once, above.)
+    let mut ellipse_read_errors = 0;
+    let ellipses = read_ellipse_file(source, &topic, "the ellipses", &mut ellipse_read_errors)?;
+    if source != path {
+        read_errors += ellipse_read_errors;
+    }
+    for e in ellipses {
         let Some(pose) = poses.get(&e.key) else {
             eprintln!(
                 "{}: ellipse at {} has no pose of the same stamp",
@@ -210,7 +282,7 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<Vec<View>> 
         };
         views.push(View::new(g, k * pose.extrinsic_matrix()));
     }
-    Ok(views)
+    Ok((views, read_errors))
 }
 
 /// An ellipse in the pinhole image: a `measured` one undistorted through the camera's lens.
@@ -231,6 +303,16 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
     let Some(ellipses) = &args.ellipses else {
         bail!("--poses needs --ellipses (a labels-format JSON)")
     };
+    if ellipses
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+    {
+        bail!(
+            "{}: with --poses the ellipses are a labels-format JSON, keyed by file name as the \
+             pose list (an MCAP's are keyed by stamp: give it with --recording)",
+            ellipses.display()
+        );
+    }
     let mut by_name = BTreeMap::new();
     for row in read_pose_rows(poses)? {
         match row {
@@ -241,7 +323,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         }
     }
     let mut views = Vec::new();
-    for e in read_ellipse_file(ellipses, "", "the ellipses")? {
+    for e in read_ellipse_file(ellipses, "", "the ellipses", &mut 0)? {
         let Some(pose) = by_name.get(&e.key) else {
             eprintln!("{}: {} has no pose", ellipses.display(), e.key);
             continue;
@@ -288,9 +370,21 @@ fn row(name: &str, e: &ReconstructionErrors) -> String {
 }
 
 pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
-    let views = match (&args.recording, &args.camera, &args.poses) {
+    if let Some(json) = &args.json {
+        let inputs: Vec<(&str, &Path)> = [
+            ("recording", &args.recording),
+            ("camera file", &args.camera),
+            ("pose list", &args.poses),
+            ("ellipse file", &args.ellipses),
+        ]
+        .into_iter()
+        .filter_map(|(what, p)| Some((what, p.as_deref()?)))
+        .collect();
+        super::check_outputs_are_not_inputs(&[json], &inputs)?;
+    }
+    let (views, read_errors) = match (&args.recording, &args.camera, &args.poses) {
         (Some(r), _, _) => recording_views(&args, r)?,
-        (None, Some(c), Some(p)) => dataset_views(&args, c, p)?,
+        (None, Some(c), Some(p)) => (dataset_views(&args, c, p)?, 0),
         _ => bail!("give --recording, or --camera with --poses"),
     };
     let truth = Ellipsoid::from_dimensions(args.dims)?.with_center(Point3::from(args.center))?;
@@ -393,5 +487,5 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
     if let Some(path) = &args.json {
         write_text_file(path, serde_json::to_string_pretty(&results)?)?;
     }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(super::damaged_inputs_status(read_errors))
 }

@@ -36,6 +36,33 @@ pub const DATASET_STREAM: u64 = 0xDA7A;
 /// SPEED+ pixel pitch (m).
 pub const SPEED_PLUS_PIXEL_PITCH: f64 = 5.86e-6;
 
+/// The file in a data set's folder that holds the options its images were rendered with
+/// ([`options_fingerprint`]), which `--resume` checks.
+pub const OPTIONS_FILE: &str = "simulate_options.txt";
+
+/// The options that decide a data set's images and rows, and the renderer's version, as one
+/// line (everything but `resume`).
+pub fn options_fingerprint(opts: &DatasetOptions) -> String {
+    let DatasetOptions {
+        count,
+        seed,
+        scale,
+        split,
+        truncated_fraction,
+        earth_fraction,
+        distortion,
+        encoding,
+        placement,
+        resume: _,
+    } = opts;
+    format!(
+        "gaussloc {} simulate dataset: count {count}, seed {seed}, scale {scale:?}, split \
+         {split:?}, truncated fraction {truncated_fraction:?}, earth fraction \
+         {earth_fraction:?}, distortion {distortion}, encoding {encoding:?}, {placement:?}",
+        env!("CARGO_PKG_VERSION")
+    )
+}
+
 /// Options of `gaussloc simulate dataset`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DatasetOptions {
@@ -273,7 +300,8 @@ pub fn write_png(path: &Path, frame: &RenderedFrame) -> Result<(), SimError> {
 /// Numbers of train / validation / test frames.
 pub fn split_counts(count: usize, split: [f64; 3]) -> Result<[usize; 3], SimError> {
     let total: f64 = split.iter().sum();
-    if split.iter().any(|s| !(s.is_finite() && *s >= 0.0)) || total <= 0.0 {
+    // (A sum that overflows, 1e308 + 1e308, would round every fraction to 0.)
+    if split.iter().any(|s| !(s.is_finite() && *s >= 0.0)) || !(total.is_finite() && total > 0.0) {
         return Err(SimError::InvalidArgument(format!(
             "split {split:?} must be three non-negative fractions"
         )));
@@ -318,13 +346,35 @@ pub fn write_dataset(
     let target = Target::tango();
     let images = dir.join("images");
     fs::create_dir_all(&images).map_err(|e| SimError::io(&images, e))?;
+    // The options the images are rendered with, so that `--resume` keeps them only for the
+    // same options: with others, the kept images would not be the rows' scenes.
+    let options_path = dir.join(OPTIONS_FILE);
+    let fingerprint = options_fingerprint(opts);
+    if opts.resume
+        && let Ok(old) = fs::read_to_string(&options_path)
+        && old.trim_end() != fingerprint
+    {
+        return Err(SimError::InvalidArgument(format!(
+            "--resume: the images in {} were rendered with other options ({}), not these ({}): \
+             resume with the same options, or write to another folder",
+            dir.display(),
+            old.trim_end(),
+            fingerprint
+        )));
+    }
+    crate::atomic_file::write(&options_path, (fingerprint + "\n").as_bytes())
+        .map_err(|e| SimError::io(&options_path, e))?;
     let done = AtomicUsize::new(0);
     let rows: Vec<(DatasetRow, bool)> = (1..=opts.count as u64)
         .into_par_iter()
         .map(|k| {
             let (scene, truncated) = dataset_frame(&target, &camera, opts, k)?;
             let path = images.join(image_name(k));
-            let row = if opts.resume && path.is_file() {
+            // A kept image must be one this run would write: a PNG of the camera's size (not
+            // a stray or damaged file, nor one of an earlier run's other scale).
+            let keep = opts.resume
+                && image::image_dimensions(&path).is_ok_and(|d| d == (camera.width, camera.height));
+            let row = if keep {
                 let coverage = render_coverage(&target, &camera, &scene)?;
                 row_from_coverage(k, &scene, &coverage, camera.width, camera.height)
             } else {

@@ -279,6 +279,18 @@ impl Copier {
         .unwrap();
     }
 
+    /// Writes `m` with the log and publish times given.
+    pub fn copy_at(
+        &mut self,
+        w: &mut gaussloc::recording::RecordingWriter,
+        m: &gaussloc::recording::RecordedMessage,
+        log_time: u64,
+        publish_time: u64,
+    ) {
+        let t = self.topic(w, m);
+        w.write_raw(&t, log_time, publish_time, &m.data).unwrap();
+    }
+
     /// Writes `m` as it was recorded.
     pub fn copy(
         &mut self,
