@@ -113,7 +113,16 @@ pub fn destination(path: &Path) -> io::Result<Destination> {
     let temp = match builder.tempfile_in(dir) {
         Ok(temp) => temp,
         Err(e) if e.kind() == io::ErrorKind::PermissionDenied => return Ok(Destination::InPlace),
-        Err(e) => return Err(e),
+        Err(e) => {
+            // tempfile's error names the temporary file (`REASON at path ".out.json.Xa9.partial"`),
+            // which the user never asked for: name the folder, and keep the system's reason.
+            let text = e.to_string();
+            let reason = text.split(" at path ").next().unwrap_or(&text);
+            return Err(io::Error::new(
+                e.kind(),
+                format!("cannot create a file in {}: {reason}", dir.display()),
+            ));
+        }
     };
     if let Some(m) = &existing {
         #[cfg(unix)]
@@ -293,6 +302,13 @@ mod tests {
         let path = dir.path().join("no/such/folder/out.json");
         let e = write(&path, b"x").unwrap_err();
         assert_eq!(e.kind(), io::ErrorKind::NotFound);
+        // The error names the folder, not the temporary file the user never asked for.
+        let text = e.to_string();
+        assert!(
+            text.contains("cannot create a file in") && text.contains("no/such/folder"),
+            "{text}"
+        );
+        assert!(!text.contains(".partial"), "{text}");
     }
 
     /// Where the rename cannot replace the output (here: the temporary file on another file

@@ -193,9 +193,12 @@ pub fn parse_pose_row(index: usize, row: &Value) -> Result<PoseRecord, RowError>
         filename: filename.clone(),
         reason,
     };
-    let name = filename
-        .clone()
-        .ok_or_else(|| err("missing key \"filename\"".into()))?;
+    let name = filename.clone().ok_or_else(|| {
+        err(match row.get("filename") {
+            None => "missing key \"filename\"".into(),
+            Some(other) => format!("\"filename\" is {other}, not a string"),
+        })
+    })?;
     let q_key = if row.get("q_vbs2tango_true").is_some() {
         "q_vbs2tango_true"
     } else {
@@ -265,6 +268,9 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(e.to_string(), "row 4: missing key \"filename\"");
+        let e =
+            parse_pose_row(4, &json!({"filename": 5, "r_Vo2To_vbs_true": [0, 0, 5]})).unwrap_err();
+        assert_eq!(e.to_string(), "row 4: \"filename\" is 5, not a string");
         let e = parse_pose_row(5, &json!({"filename": "c", "q_vbs2tango_true": [0, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}))
             .unwrap_err();
         assert!(e.reason.contains("zero norm"), "{e}");

@@ -54,6 +54,8 @@ pub struct EstimatorState {
     /// Ellipses left out (truncated, below `ellipsoid.min_confidence`, or beyond the lens
     /// model's field).
     pub skipped: u64,
+    /// Of those, the ones the lens model could not undistort.
+    pub outside_lens: u64,
     /// Times the stamps went back and the estimator started over (a looped recording).
     pub restarts: u64,
     /// The images are not of the size their `CameraInfo` describes (the last case, while it
@@ -553,6 +555,10 @@ impl Health {
                 s.waiting_for_pose.to_string(),
             ),
             KeyValue::new("ellipses left out", s.skipped.to_string()),
+            KeyValue::new(
+                "ellipses the lens model cannot undistort",
+                s.outside_lens.to_string(),
+            ),
             KeyValue::new("restarts (time went back)", s.restarts.to_string()),
             KeyValue::new(
                 "ellipses of another image size than the CameraInfo's",
@@ -956,6 +962,7 @@ mod tests {
         state.views = 2;
         state.waiting_for_pose = 1;
         state.skipped = 4;
+        state.outside_lens = 1;
         let (level, m) = msg(&mut h, state);
         assert_eq!(level, DiagnosticStatus::WARN);
         assert!(
@@ -971,6 +978,10 @@ mod tests {
         );
         let st = h.report(s(1.0), &stats, &ctx(Some(state))).remove(1);
         assert_eq!(st.value("restarts (time went back)"), Some("2"));
+        assert_eq!(
+            st.value("ellipses the lens model cannot undistort"),
+            Some("1")
+        );
         // Images of another size than the CameraInfo's: said, and counted.
         let mut mismatched = state;
         mismatched.size_mismatch = Some(ImageSizeMismatch {

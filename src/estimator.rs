@@ -195,8 +195,10 @@ impl CameraModel {
 /// raw images, or, for `rectified` ones, the 3×3 part of `p` without distortion (the ROS
 /// convention: `p` holds the rectified image's intrinsics). Supported distortion models:
 /// `plumb_bob` (OpenCV's k1, k2, p1, p2, k3), `rational_polynomial` whose k4…k6 are zero, and
-/// any model whose coefficients are all zero (a pinhole, for which only `k` is checked, as
-/// before lenses were read: the image size may be 0).
+/// either of them or an empty model name with all coefficients zero (a pinhole, for which only
+/// `k` is checked, as before lenses were read: the image size may be 0). Any other model is
+/// refused, whatever its coefficients (an `equidistant` fisheye's zero coefficients are still a
+/// fisheye). `k` must be upper triangular, with positive focal lengths and `k[2][2] = 1`.
 ///
 /// `k`, `d` and `p` describe the sensor at full resolution; a camera driver that bins or crops
 /// says so in `binning_x`, `binning_y` and `roi` (REP 104), and its images are smaller. The

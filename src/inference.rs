@@ -64,6 +64,9 @@ pub enum InferenceError {
         .0.display()
     )]
     ModelNotFound(PathBuf),
+    /// The model path names something that is no file (a folder).
+    #[error("model path {} is not a file (a folder?): give the .onnx file", .0.display())]
+    ModelNotAFile(PathBuf),
     /// No ONNX Runtime library was found.
     #[error(
         "ONNX Runtime library not found; looked in: {}; set ORT_DYLIB_PATH to libonnxruntime.so, or install the wheel (onnxruntime==1.31.1) into <repo>/.venv (scripts/setup_python.sh) [{detail}]",
@@ -754,7 +757,11 @@ impl Model {
     ) -> Result<Self, InferenceError> {
         let path = path.as_ref().to_path_buf();
         if !path.is_file() {
-            return Err(InferenceError::ModelNotFound(path));
+            return Err(if path.exists() {
+                InferenceError::ModelNotAFile(path)
+            } else {
+                InferenceError::ModelNotFound(path)
+            });
         }
         // Refuse unsupported providers (and thread counts) before touching ONNX Runtime.
         if options.threads > MAX_THREADS {

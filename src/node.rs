@@ -1673,6 +1673,7 @@ fn report_health(
                 waiting_for_pose: e.pending_len(),
                 poses: e.poses_len(),
                 skipped: e.skipped(),
+                outside_lens: e.outside_lens(),
                 restarts: e.restarts(),
                 size_mismatch: e.size_mismatch(),
                 size_mismatches: e.size_mismatches(),

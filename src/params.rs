@@ -1201,39 +1201,92 @@ impl NodeParams {
                 reason: "it is also ellipsoid.target_frame, the frame the estimate is in".into(),
             });
         }
-        // Each topic carries one kind of message: two parameters naming one topic (say
-        // camera_info_topic set to the image topic) would have the one input taken for the
-        // other, every message refused as the wrong type, or two outputs of different types on
-        // one topic. An empty topic is a disabled output.
+        // Two parameters naming one topic: an input shared with anything else has its messages
+        // taken for the other's (camera_info_topic set to the image topic had every image
+        // refused as a bad CameraInfo) or fed back (an output into the image topic); two
+        // outputs may share a topic only if they are of one type (the ellipse's and the
+        // ellipsoid's RViz markers on one `/visualization_marker`, told apart by their
+        // namespaces). Names are compared as given (a relative and an absolute name of one
+        // topic are not caught). The ground truth is read from recordings only, so it clashes
+        // only with the other inputs.
+        #[derive(PartialEq)]
+        enum Use {
+            Input,
+            GroundTruth,
+            Output(&'static str),
+        }
         let mut topics = vec![
-            ("image_topic", &self.image_topic),
-            ("camera_info_topic", &self.camera_info_topic),
-            ("pose_topic", &self.pose_topic),
-            ("ground_truth_topic", &self.ground_truth_topic),
-            ("tf_topic", &self.tf_topic),
-            ("tf_static_topic", &self.tf_static_topic),
-            ("ellipse_topic", &self.ellipse_topic),
-            ("debug_image_topic", &self.debug_image_topic),
-            ("marker_topic", &self.marker_topic),
-            ("image_marker_topic", &self.image_marker_topic),
-            ("detections_topic", &self.detections_topic),
-            ("ellipsoid_topic", &self.ellipsoid_topic),
-            ("ellipsoid_marker_topic", &self.ellipsoid_marker_topic),
-            ("ellipsoid_pose_topic", &self.ellipsoid_pose_topic),
-            ("diagnostics_topic", &self.diagnostics_topic),
+            ("image_topic", &self.image_topic, Use::Input),
+            ("camera_info_topic", &self.camera_info_topic, Use::Input),
+            ("pose_topic", &self.pose_topic, Use::Input),
+            (
+                "ground_truth_topic",
+                &self.ground_truth_topic,
+                Use::GroundTruth,
+            ),
+            ("tf_topic", &self.tf_topic, Use::Input),
+            ("tf_static_topic", &self.tf_static_topic, Use::Input),
+            (
+                "ellipse_topic",
+                &self.ellipse_topic,
+                Use::Output("GaussianEllipse"),
+            ),
+            (
+                "debug_image_topic",
+                &self.debug_image_topic,
+                Use::Output("Image"),
+            ),
+            ("marker_topic", &self.marker_topic, Use::Output("Marker")),
+            (
+                "image_marker_topic",
+                &self.image_marker_topic,
+                Use::Output("ImageMarker"),
+            ),
+            (
+                "detections_topic",
+                &self.detections_topic,
+                Use::Output("Detection2DArray"),
+            ),
+            (
+                "ellipsoid_topic",
+                &self.ellipsoid_topic,
+                Use::Output("EllipsoidEstimate"),
+            ),
+            (
+                "ellipsoid_marker_topic",
+                &self.ellipsoid_marker_topic,
+                Use::Output("Marker"),
+            ),
+            (
+                "ellipsoid_pose_topic",
+                &self.ellipsoid_pose_topic,
+                Use::Output("PoseWithCovarianceStamped"),
+            ),
+            (
+                "diagnostics_topic",
+                &self.diagnostics_topic,
+                Use::Output("DiagnosticArray"),
+            ),
         ];
         if self.use_compressed {
-            topics.insert(1, ("compressed_topic", &self.compressed_topic));
+            topics.insert(1, ("compressed_topic", &self.compressed_topic, Use::Input));
         }
-        for (i, (name, topic)) in topics.iter().enumerate() {
-            if topic.is_empty() {
-                continue;
-            }
-            if let Some((other, _)) = topics[..i].iter().find(|(_, t)| t == topic) {
+        for (i, (name, topic, this)) in topics.iter().enumerate() {
+            let clash = topics[..i].iter().find(|(_, t, other)| {
+                t == topic
+                    && match (this, other) {
+                        (Use::Output(a), Use::Output(b)) => a != b,
+                        (Use::GroundTruth, Use::Output(_)) | (Use::Output(_), Use::GroundTruth) => {
+                            false
+                        }
+                        _ => true,
+                    }
+            });
+            if let Some((other, _, _)) = clash {
                 return Err(ParamsError::Invalid {
                     name: (*name).into(),
                     value: (*topic).clone(),
-                    reason: format!("it is also {other}: each topic carries one kind of message"),
+                    reason: format!("it is also {other}: the two would take each other's messages"),
                 });
             }
         }
@@ -1591,8 +1644,8 @@ mod tests {
     }
 
     /// Two parameters naming one topic are refused, naming both (`camera_info_topic` set to
-    /// the image topic had every image refused as a bad CameraInfo); a disabled (empty) output
-    /// or the compressed topic unused clashes with nothing.
+    /// the image topic had every image refused as a bad CameraInfo), unless both are outputs of
+    /// one type; the compressed topic unused clashes with nothing.
     #[test]
     fn two_parameters_may_not_name_one_topic() {
         let p = NodeParams::default();
@@ -1620,10 +1673,13 @@ mod tests {
             e.contains("image_topic") && e.contains("compressed_topic"),
             "{e}"
         );
-        let mut disabled = p.clone();
-        disabled.debug_image_topic = String::new();
-        disabled.image_marker_topic = String::new();
-        assert!(disabled.check().is_ok());
+        // Two outputs of one type may share a topic (both RViz markers on one topic), and the
+        // ground truth (read from recordings) an output's.
+        let mut shared = p.clone();
+        shared.marker_topic = "/visualization_marker".into();
+        shared.ellipsoid_marker_topic = "/visualization_marker".into();
+        shared.ground_truth_topic = p.ellipse_topic.clone();
+        assert!(shared.check().is_ok());
     }
 
     #[test]

@@ -36,10 +36,12 @@ use crate::transform::{NetTransform, ResizeMode, TransformError};
 pub const MAX_IMAGE_SIDE: u32 = 16384;
 /// Largest accepted image area, pixels (256 MPixel).
 pub const MAX_IMAGE_PIXELS: u64 = 256 << 20;
-/// Most bytes a compressed image may decode to (256 MiB: a 16384² grey image, an 8192² RGBA
-/// one). The compression bound ([`MAX_PIXEL_BYTES_PER_BYTE`]) applies to what a PNG stores,
-/// and a 1-bit palette PNG with transparency expands 32× on decoding (to RGBA8): a 33 KB file
-/// declaring 16384² px would have been decoded into a gigabyte.
+/// Most bytes a PNG whose decoder expands its pixels (a palette to RGB or RGBA, 1, 2 or 4 bits
+/// to 8) may decode to: 256 MiB. The compression bound ([`MAX_PIXEL_BYTES_PER_BYTE`])
+/// applies to what a PNG stores, and a 1-bit palette PNG with transparency expands 32× on
+/// decoding (to RGBA8): a 33 KB file declaring 16384² px would have been decoded into a
+/// gigabyte. A PNG stored at 8 or 16 bits per sample, and any JPEG, decodes to what it stores
+/// and is bounded by the image-size limits alone, as a raw `Image` is.
 pub const MAX_DECODED_BYTES: u64 = 256 << 20;
 
 /// Why an image could not be turned into a network input.
@@ -450,11 +452,12 @@ impl Decoder {
                 len,
             });
         }
-        if total > MAX_DECODED_BYTES {
+        if stored.is_some_and(|stored| total > stored) && total > MAX_DECODED_BYTES {
             return Err(PreprocessError::Dimensions {
                 width: w,
                 height: h,
-                reason: "too large to decode (more than 256 MiB of pixels)",
+                reason: "too large to decode (its palette or low bit depth expands to more than \
+                         256 MiB of pixels)",
             });
         }
         let total = usize::try_from(total).map_err(|_| PreprocessError::Dimensions {

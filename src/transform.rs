@@ -73,9 +73,10 @@ pub enum TransformError {
 /// raster of that size (a metric's rows, a heatmap) is not an absurd allocation or loop.
 pub const MAX_SIZE_SIDE: u32 = 65_536;
 
-/// The largest network-grid side a transform is built for: a heatmap of 8192² float cells is
-/// 256 MiB already (a typo in `--net-size` would otherwise abort on the allocation).
-pub const MAX_NET_SIDE: u32 = 8192;
+/// The largest network-grid side a transform is built for, as for a model's input
+/// ([`crate::inference::MAX_NET_SIDE`]): a typo in `--net-size` (100000x100000) would otherwise
+/// abort on the heatmap's allocation.
+pub const MAX_NET_SIDE: u32 = crate::inference::MAX_NET_SIDE;
 
 /// Parses `"512x320"` into `(512, 320)`.
 pub fn parse_size(s: &str) -> Result<(u32, u32), TransformError> {
@@ -272,7 +273,8 @@ mod tests {
             Err(TransformError::SizeTooLarge(_))
         ));
         // A network grid past MAX_NET_SIDE is refused before anything is allocated for it.
-        assert!(NetTransform::new((480, 300), (8192, 8192), ResizeMode::Stretch).is_ok());
+        assert!(NetTransform::new((480, 300), (16384, 16), ResizeMode::Stretch).is_ok());
+        assert!(NetTransform::new((480, 300), (16385, 16), ResizeMode::Stretch).is_err());
         assert_eq!(
             NetTransform::new((480, 300), (100_000, 100_000), ResizeMode::Letterbox),
             Err(TransformError::NetTooLarge((100_000, 100_000)))

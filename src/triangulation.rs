@@ -88,6 +88,18 @@ pub enum TriangulationError {
     InvalidInitial(&'static str),
 }
 
+impl TriangulationError {
+    /// The view (its index in the slice given) the error is about, where it is about one.
+    pub fn view(&self) -> Option<usize> {
+        match self {
+            Self::NonFinite { view }
+            | Self::InvalidView { view, .. }
+            | Self::NotInFront { view } => Some(*view),
+            _ => None,
+        }
+    }
+}
+
 /// Longest over shortest semi-axis beyond which a solution is [`TriangulationError::Degenerate`]:
 /// no target's enclosing ellipsoid is 10⁴ times longer than it is thick, while an ill-posed
 /// refinement drives a log semi-axis down without bound (seen on a 10-view window of the

@@ -146,6 +146,12 @@ fn refuses_bad_metadata() {
         err("does_not_exist.onnx"),
         InferenceError::ModelNotFound(_)
     ));
+    // A folder is said to be one, not "not found".
+    let folder = Model::load(model_path("."), &InferenceOptions::default()).err();
+    assert!(
+        matches!(folder, Some(InferenceError::ModelNotAFile(_))),
+        "{folder:?}"
+    );
     let not_onnx = Model::load(
         model_path("../cdr/../../../Cargo.toml"),
         &InferenceOptions::default(),

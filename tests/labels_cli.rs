@@ -285,8 +285,9 @@ fn the_output_may_not_be_an_input() {
 }
 
 /// Two rows whose images share a stem (`a.png` and `a.jpg`, or one name twice) would share a
-/// heatmap file: the second is reported and the first row's heatmap kept; both labels stay.
-/// A row without a stem to name its heatmap after is reported too.
+/// heatmap file: the second is reported and left out (training would read the first row's
+/// heatmap for its label), the first row's heatmap kept. A row without a stem to name its
+/// heatmap after is reported and left out too.
 #[test]
 fn heatmaps_of_rows_with_one_stem_are_not_overwritten() {
     let dir = tempfile::tempdir().unwrap();
@@ -328,7 +329,8 @@ fn heatmaps_of_rows_with_one_stem_are_not_overwritten() {
     assert_eq!(files, ["img000001.npy"]);
     // The heatmap is row 0's: its E-DSNT mean is row 0's label's (the image centre), not row 3's.
     let labels: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
-    assert_eq!(labels.len(), 3);
+    assert_eq!(labels.len(), 1);
+    assert_eq!(labels[0]["filename"], "img000001.jpg");
     let bytes = std::fs::read(hm.join("img000001.npy")).unwrap();
     let heatmap: Vec<f32> = npyz::NpyFile::new(&bytes[..]).unwrap().into_vec().unwrap();
     let (w, h) = (128usize, 80usize);

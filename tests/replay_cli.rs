@@ -330,14 +330,30 @@ fn a_replay_without_a_single_ellipse_fails() {
     let img = w
         .add_topic::<Image>("/cam/image", &QosSpec::sensor_data())
         .unwrap();
+    let gt = w
+        .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
+        .unwrap();
     for i in 0..2u32 {
         let mut f = ellipse_image(i, 160, 100, (60.0, 50.0));
         f.encoding = "yuv422".into();
         w.write(&img, i as u64, i as u64, &f).unwrap();
+        let truth = GaussianEllipse::from_gaussian(
+            header(i),
+            [60.0, 50.0],
+            [70.0, 15.0, 15.0, 30.0],
+            1.0,
+            160,
+            100,
+        );
+        w.write(&gt, i as u64, i as u64, &truth).unwrap();
     }
     w.finish().unwrap();
     let out = dir.path().join("out.mcap");
     let (status, _, stderr) = outcome(replay_to(&input, &params, &out));
+    assert!(
+        stderr.contains("warning: no prediction could be scored against /gaussloc/ground_truth"),
+        "{stderr}"
+    );
     assert_eq!(status.code(), Some(1), "{stderr}");
     assert!(stderr.contains("yuv422"), "{stderr}");
     assert!(
@@ -346,4 +362,33 @@ fn a_replay_without_a_single_ellipse_fails() {
     );
     // The output is still written (the frames' errors are in the report, not in it).
     assert!(out.exists());
+}
+
+/// A recording whose every image is in a damaged chunk: the error says the images are there
+/// but could not be read, not that the image topic is wrong.
+#[test]
+fn images_lost_to_damage_are_not_a_wrong_topic() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (_, mut bytes, params) = chunked_input(dir.path());
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let images: Vec<_> = (summary.chunk_indexes.iter())
+        .filter(|c| c.chunk_length > 10_000)
+        .collect();
+    assert_eq!(images.len(), 3);
+    for c in images {
+        bytes[(c.chunk_start_offset + c.chunk_length / 2) as usize] ^= 0x5a;
+    }
+    let damaged = dir.path().join("damaged.mcap");
+    std::fs::write(&damaged, &bytes).unwrap();
+    let (status, _, stderr) = outcome(replay_to(&damaged, &params, &dir.path().join("o.mcap")));
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("error: no images on /cam/image in")
+            && stderr.contains("it has images there, none of which could be read"),
+        "{stderr}"
+    );
+    assert!(!stderr.contains("set image_topic"), "{stderr}");
 }

@@ -580,6 +580,15 @@ fn first_frames_of_the_tumbling_recording_match_the_golden() {
         sha256_hex(&fs::read(&path).unwrap()),
         golden["tumbling_first3.mcap"]
     );
+    // The first 0 frames are refused, as --frames 0 is, and nothing is written.
+    let none = dir.path().join("none.mcap");
+    let zero = RecordingOptions {
+        only_first: Some(0),
+        ..opts
+    };
+    let e = write_recording(&none, &zero, &|_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("--only-first 0"), "{e}");
+    assert!(!none.exists());
 }
 
 #[test]
@@ -668,8 +677,12 @@ fn resume_keeps_written_images_and_gives_the_same_rows() {
     let marker = fs::read(a.path().join("images/img000002.png")).unwrap();
     fs::write(b.path().join("images/img000001.png"), &marker).unwrap();
     fs::write(b.path().join("images/img000003.png"), b"garbage").unwrap();
-    image::GrayImage::new(8, 5)
+    let size = image::image_dimensions(a.path().join("images/img000004.png")).unwrap();
+    image::RgbImage::new(size.0, size.1) // the right size, another encoding
         .save(b.path().join("images/img000004.png"))
+        .unwrap();
+    image::GrayImage::new(8, 5) // another size
+        .save(b.path().join("images/img000006.png"))
         .unwrap();
     let resumed = DatasetOptions {
         resume: true,
@@ -715,7 +728,20 @@ fn resume_keeps_written_images_and_gives_the_same_rows() {
         resume: false,
         ..other
     };
-    write_dataset(b.path(), &fresh, &|_, _| {}).unwrap();
+    // It first removes the earlier run's images it will write anew: interrupted, it leaves
+    // only its own, which a `--resume` under its options may keep. (At its first progress
+    // report, on one thread, exactly one image is there.)
+    let seen = std::sync::Mutex::new(Vec::new());
+    with_threads(1, || {
+        write_dataset(b.path(), &fresh, &|done, _| {
+            if done == 1 {
+                let n = fs::read_dir(b.path().join("images")).unwrap().count();
+                seen.lock().unwrap().push(n);
+            }
+        })
+    })
+    .unwrap();
+    assert_eq!(*seen.lock().unwrap(), [1]);
     let options = fs::read_to_string(b.path().join(gaussloc::sim::dataset::OPTIONS_FILE)).unwrap();
     assert!(options.contains("seed 14"), "{options}");
 }

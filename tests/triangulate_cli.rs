@@ -86,7 +86,7 @@ fn too_few_views_is_a_clear_error() {
     // Options out of range are usage errors that name the option.
     for (option, value, why) in [
         ("--size", "0", "needs at least 3"),
-        ("--min-baseline-deg", "1000", "under 180°"),
+        ("--min-baseline-deg", "1000", "from 0° to 180°"),
         ("--subsets", "100000000", "at most 100000"),
     ] {
         let out = triangulate_tumbling([option, value]);
@@ -298,6 +298,10 @@ fn bad_messages_and_a_damaged_chunk_cost_only_themselves() {
         stderr.contains("bad.mcap: /camera/pose (log time") && stderr.contains("left out"),
         "{stderr}"
     );
+    assert!(
+        stderr.contains("1 /camera/camera_info refused before the one used"),
+        "{stderr}"
+    );
     // The pose's ellipse has no pose: one view fewer than the recording's 90.
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(stdout.starts_with("89 views"), "{stdout}");
@@ -334,5 +338,88 @@ fn bad_messages_and_a_damaged_chunk_cost_only_themselves() {
     assert!(
         stdout.contains("| axes (long / middle / short) |"),
         "{stdout}"
+    );
+
+    // Every CameraInfo refused (a fisheye's): one warning, and an error that says they were
+    // there but refused, not that there were none.
+    let fisheye = dir.path().join("fisheye.mcap");
+    let mut w = gaussloc::recording::RecordingWriter::create(&fisheye).unwrap();
+    let mut copier = common::Copier::default();
+    for m in
+        gaussloc::recording::RecordingReader::open(root.join("recordings/tumbling.mcap")).unwrap()
+    {
+        let mut m = m.unwrap();
+        if m.topic == "/camera/camera_info" {
+            let mut info: gaussloc::msgs::CameraInfo = m.decode().unwrap();
+            info.distortion_model = "equidistant".into();
+            info.d = vec![0.1, 0.0, 0.0, 0.0];
+            m.data = gaussloc::msgs::encode(&info);
+        }
+        copier.copy(&mut w, &m);
+    }
+    w.finish().unwrap();
+    let out = run(&fisheye);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert_eq!(
+        stderr.matches("the next one is tried").count(),
+        1,
+        "{stderr}"
+    );
+    assert!(
+        stderr.contains("no usable /camera/camera_info (")
+            && stderr.contains(" refused; the first: ")
+            && stderr.contains("equidistant"),
+        "{stderr}"
+    );
+}
+
+/// A view the triangulation refuses is named by its ellipse's stamp, not only by its index
+/// among the views (which the views left out before it shift).
+#[test]
+fn a_refused_view_is_named_by_its_stamp() {
+    use gaussloc::msgs::PoseStamped;
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("origin.mcap");
+    let mut w = gaussloc::recording::RecordingWriter::create(&bad).unwrap();
+    let mut copier = common::Copier::default();
+    let mut poses = 0;
+    let mut stamp = None;
+    for m in
+        gaussloc::recording::RecordingReader::open(root.join("recordings/tumbling.mcap")).unwrap()
+    {
+        let mut m = m.unwrap();
+        if m.topic == "/camera/pose" {
+            poses += 1;
+            if poses == 41 {
+                // The camera at the target's centre: inside the ellipsoid, no view of it.
+                let mut p: PoseStamped = m.decode().unwrap();
+                p.pose.position = gaussloc::msgs::Point {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                };
+                stamp = Some(p.header.stamp);
+                m.data = gaussloc::msgs::encode(&p);
+            }
+        }
+        copier.copy(&mut w, &m);
+    }
+    w.finish().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--subsets", "0", "--recording"])
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    let stamp = stamp.unwrap();
+    assert!(
+        stderr.contains(&format!(
+            "(view 40 is the ellipse at {}.{:09})",
+            stamp.sec, stamp.nanosec
+        )),
+        "{stderr}"
     );
 }

@@ -201,11 +201,13 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
         .clone()
         .unwrap_or_else(|| truth_path_of(&args.split));
     let list = args.data.join(format!("{}.json", args.split));
+    let camera = args.data.join("camera.json");
     let holdout =
         (args.holdout.as_deref()).map(|h| (args.data.join(format!("{h}.json")), truth_path_of(h)));
     let mut inputs = vec![
         ("truth", truth_path.as_path()),
         ("split's image list", list.as_path()),
+        ("camera file", camera.as_path()),
         ("model", args.model.as_path()),
     ];
     if let Some((list, truth)) = &holdout {

@@ -142,26 +142,25 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
             }
         };
         if let (Some(dir), Some(t)) = (&args.heatmaps, &transform) {
+            // A row whose heatmap cannot be its own is left out of the labels too: training
+            // reads `<stem>.npy` for each label, and would read another row's.
             let Some(path) = heatmap_path(dir, &record.filename, args.heatmap_format) else {
                 eprintln!(
-                    "{source}: row {} ({:?}): heatmap: no file name to name it after",
+                    "{source}: row {} ({:?}): heatmap: no file name to name it after; left out",
                     record.index, record.filename
                 );
                 failed += 1;
-                records.push(LabelRecord::new(record.filename, &label));
                 continue;
             };
             if let Some(first) = heatmap_rows.get(&path) {
-                // Its label is kept; the heatmap stays the first row's.
                 eprintln!(
                     "{source}: row {} ({}): heatmap: {} is row {first}'s already (file names \
-                     with the same stem); not overwritten",
+                     with the same stem); left out",
                     record.index,
                     record.filename,
                     path.display()
                 );
                 failed += 1;
-                records.push(LabelRecord::new(record.filename, &label));
                 continue;
             }
             heatmap_rows.insert(path.clone(), record.index);

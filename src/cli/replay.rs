@@ -207,7 +207,16 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
             );
         }
         if *unevaluated > 0 {
-            eprintln!("{unevaluated} matched pairs could not be evaluated (degenerate ellipse)");
+            eprintln!(
+                "{unevaluated} matched pairs could not be evaluated (a degenerate ellipse, a \
+                 truth that covers no pixel of its image, or an image too large to score)"
+            );
+        }
+        if summary.iou.count == 0 {
+            eprintln!(
+                "warning: no prediction could be scored against {}: the table is empty",
+                config.ground_truth_topic
+            );
         }
     } else if report.frames > 0 {
         eprintln!(
@@ -228,7 +237,17 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
                 .map(|t| format!(" or {t}"))
                 .unwrap_or_default(),
             a.input.display(),
-            image_topics_hint(&a.input)
+            image_topics_hint(
+                &a.input,
+                &[
+                    Some(config.image_topic.as_str()),
+                    config.compressed_topic.as_deref()
+                ]
+                .into_iter()
+                .flatten()
+                .collect::<Vec<_>>(),
+                !report.input_errors.is_empty()
+            )
         );
         failed = true;
     } else if report.written == 0 {
@@ -265,11 +284,20 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
 }
 
 /// The recording's image topics, for an error that found none where the parameters said: `"
-/// (its image topics: /a (sensor_msgs/msg/Image), …; set image_topic)"`, or `""`.
-fn image_topics_hint(input: &std::path::Path) -> String {
+/// (its image topics: /a (sensor_msgs/msg/Image), …; set image_topic)"`, or `""`; or, for a
+/// `damaged` recording with images on a `configured` topic, that they could not be read.
+fn image_topics_hint(input: &std::path::Path, configured: &[&str], damaged: bool) -> String {
     let Ok(summary) = gaussloc::recording::summary(input) else {
         return String::new();
     };
+    if damaged
+        && (summary.topics.iter())
+            .any(|t| configured.contains(&t.topic.as_str()) && t.message_count > 0)
+    {
+        // The topic is right; its images were lost to the damage.
+        return " (it has images there, none of which could be read: see the read errors below)"
+            .into();
+    }
     let topics: Vec<String> = (summary.topics.iter())
         .filter(|t| {
             matches!(

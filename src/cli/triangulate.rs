@@ -130,10 +130,8 @@ fn parse_subset_size(s: &str) -> Result<usize, String> {
 /// `--min-baseline-deg`: an angle between viewing directions, 0° to 180°.
 fn parse_baseline_deg(s: &str) -> Result<f64, String> {
     let v: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if !(0.0..180.0).contains(&v) {
-        return Err(format!(
-            "{v}°: a baseline angle is at least 0° and under 180°"
-        ));
+    if !(0.0..=180.0).contains(&v) {
+        return Err(format!("{v}°: a baseline angle is from 0° to 180°"));
     }
     Ok(v)
 }
@@ -142,11 +140,15 @@ fn parse_baseline_deg(s: &str) -> Result<f64, String> {
 /// the recording's read errors. A message that does not decode or is invalid (a pose, a
 /// `CameraInfo`) is reported, by log time, and left out; a damaged chunk costs its own messages
 /// ([`RecordingReader`] reads on past it) and is reported too.
-fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>, usize)> {
+fn recording_views(
+    args: &TriangulateArgs,
+    path: &PathBuf,
+) -> Result<(Vec<View>, Vec<String>, usize)> {
     let mut k = None;
     let mut size = (0, 0);
     let mut poses = BTreeMap::new();
     let mut read_errors = 0;
+    let (mut refused_infos, mut first_refusal) = (0, None);
     for message in RecordingReader::open(path)? {
         let message = match message {
             Ok(m) => m,
@@ -177,7 +179,15 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>,
                     });
                 match model {
                     Ok(model) => k = Some(model),
-                    Err(e) => eprintln!("warning: {}: {e}; the next one is tried", at()),
+                    // The first refusal said; the others (a camera's every message, as a
+                    // fisheye's) counted.
+                    Err(e) => {
+                        if refused_infos == 0 {
+                            eprintln!("warning: {}: {e}; the next one is tried", at());
+                        }
+                        refused_infos += 1;
+                        first_refusal.get_or_insert_with(|| e.to_string());
+                    }
                 }
             }
             "/camera/pose" => {
@@ -199,7 +209,19 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>,
             _ => {}
         }
     }
-    let camera = k.with_context(|| format!("{}: no /camera/camera_info", path.display()))?;
+    let camera = k.with_context(|| match &first_refusal {
+        Some(first) => format!(
+            "{}: no usable /camera/camera_info ({refused_infos} refused; the first: {first})",
+            path.display()
+        ),
+        None => format!("{}: no /camera/camera_info", path.display()),
+    })?;
+    if refused_infos > 0 {
+        eprintln!(
+            "warning: {}: {refused_infos} /camera/camera_info refused before the one used",
+            path.display()
+        );
+    }
     let k = camera.k;
     let (source, topic) = match &args.ellipses {
         Some(p) => (
@@ -223,10 +245,11 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>,
         },
     ) == EllipsesIn::Image;
     let mut views = Vec::new();
+    let mut keys = Vec::new();
     // (The recording's own ellipses: its damage is counted once, above.)
     let mut ellipse_read_errors = 0;
     let ellipses = read_ellipse_file(source, &topic, "the ellipses", &mut ellipse_read_errors)?;
-    if source != path {
+    if !same_file::is_same_file(source, path).unwrap_or(false) {
         read_errors += ellipse_read_errors;
     }
     for e in ellipses {
@@ -281,8 +304,9 @@ fn recording_views(args: &TriangulateArgs, path: &PathBuf) -> Result<(Vec<View>,
             }
         };
         views.push(View::new(g, k * pose.extrinsic_matrix()));
+        keys.push(format!("the ellipse at {}", e.key));
     }
-    Ok((views, read_errors))
+    Ok((views, keys, read_errors))
 }
 
 /// An ellipse in the pinhole image: a `measured` one undistorted through the camera's lens.
@@ -291,7 +315,11 @@ fn in_pinhole(camera: &CameraModel, g: Gaussian2, measured: bool) -> Result<Gaus
 }
 
 /// Views from a data-set split: camera.json, the pose list and labels-format ellipses.
-fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<Vec<View>> {
+fn dataset_views(
+    args: &TriangulateArgs,
+    camera: &Path,
+    poses: &Path,
+) -> Result<(Vec<View>, Vec<String>)> {
     let cam = read_camera(camera)?;
     let model = CameraModel {
         k: cam.k,
@@ -323,6 +351,7 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
         }
     }
     let mut views = Vec::new();
+    let mut keys = Vec::new();
     for e in read_ellipse_file(ellipses, "", "the ellipses", &mut 0)? {
         let Some(pose) = by_name.get(&e.key) else {
             eprintln!("{}: {} has no pose", ellipses.display(), e.key);
@@ -354,8 +383,9 @@ fn dataset_views(args: &TriangulateArgs, camera: &Path, poses: &Path) -> Result<
             }
         };
         views.push(View::from_camera(g, &cam, pose));
+        keys.push(format!("the ellipse of {}", e.key));
     }
-    Ok(views)
+    Ok((views, keys))
 }
 
 fn fmt_nees(v: Option<f64>) -> String {
@@ -382,9 +412,13 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         .collect();
         super::check_outputs_are_not_inputs(&[json], &inputs)?;
     }
-    let (views, read_errors) = match (&args.recording, &args.camera, &args.poses) {
+    // Each view's source (for an error that names a view by its index).
+    let (views, keys, read_errors) = match (&args.recording, &args.camera, &args.poses) {
         (Some(r), _, _) => recording_views(&args, r)?,
-        (None, Some(c), Some(p)) => (dataset_views(&args, c, p)?, 0),
+        (None, Some(c), Some(p)) => {
+            let (views, keys) = dataset_views(&args, c, p)?;
+            (views, keys, 0)
+        }
         _ => bail!("give --recording, or --camera with --poses"),
     };
     let truth = Ellipsoid::from_dimensions(args.dims)?.with_center(Point3::from(args.center))?;
@@ -396,7 +430,12 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         ..Options::default()
     };
     outln!("{} views", views.len());
-    let all = triangulate(&views, &options).context("triangulating all views")?;
+    let all = triangulate(&views, &options).map_err(|e| {
+        let which = (e.view().and_then(|i| Some((i, keys.get(i)?))))
+            .map(|(i, key)| format!(" (view {i} is {key})"))
+            .unwrap_or_default();
+        anyhow::Error::new(e).context(format!("triangulating all views{which}"))
+    })?;
     let mut results = serde_json::Map::new();
     outln!(
         "| | position | orientation | axes (long / middle / short) | size |\n|---|---|---|---|---|"

@@ -63,14 +63,19 @@ impl Time {
 }
 
 /// `sec.nanosec` with nine digits, as `ros2 topic echo` shows a stamp and as every log and
-/// report of the node names one.
+/// report of the node names one. A `nanosec` out of its range (a second or more: a driver's
+/// bug) is shown as the two fields, as `2.1500000000` would read as 2.15 s.
 ///
 /// ```
 /// # use gaussloc::msgs::Time;
 /// assert_eq!(Time::new(12, 5).to_string(), "12.000000005");
+/// assert_eq!(Time::new(2, 1_500_000_000).to_string(), "2 s + 1500000000 ns");
 /// ```
 impl std::fmt::Display for Time {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if u64::from(self.nanosec) >= NANOS_PER_SEC {
+            return write!(f, "{} s + {} ns", self.sec, self.nanosec);
+        }
         write!(f, "{}.{:09}", self.sec, self.nanosec)
     }
 }

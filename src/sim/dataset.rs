@@ -63,6 +63,26 @@ pub fn options_fingerprint(opts: &DatasetOptions) -> String {
     )
 }
 
+/// Whether `--resume` keeps the image at `path`: a PNG of the camera's size and of the
+/// encoding's pixel format, as this run would write it (not a stray file, nor one of another
+/// scale or encoding). Its header only is read: a PNG damaged past its header is kept, but
+/// the writes are whole or not at all (`atomic_file`), so an interrupted run leaves none.
+fn is_kept(path: &Path, camera: &Camera, encoding: Encoding) -> bool {
+    use image::ImageDecoder;
+    let Ok(decoder) = image::ImageReader::open(path)
+        .and_then(|r| r.with_guessed_format())
+        .map_err(image::ImageError::from)
+        .and_then(|r| r.into_decoder())
+    else {
+        return false;
+    };
+    let color = match encoding {
+        Encoding::Mono8 => image::ColorType::L8,
+        Encoding::Rgb8 => image::ColorType::Rgb8,
+    };
+    decoder.dimensions() == (camera.width, camera.height) && decoder.color_type() == color
+}
+
 /// Options of `gaussloc simulate dataset`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DatasetOptions {
@@ -362,6 +382,19 @@ pub fn write_dataset(
             fingerprint
         )));
     }
+    if !opts.resume {
+        // This run writes every one of these anew: the ones an earlier run (with other
+        // options) left would otherwise be kept by a `--resume` of this run, were it
+        // interrupted, under this run's options.
+        for k in 1..=opts.count as u64 {
+            let path = images.join(image_name(k));
+            match fs::remove_file(&path) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(SimError::io(&path, e)),
+            }
+        }
+    }
     crate::atomic_file::write(&options_path, (fingerprint + "\n").as_bytes())
         .map_err(|e| SimError::io(&options_path, e))?;
     let done = AtomicUsize::new(0);
@@ -370,10 +403,7 @@ pub fn write_dataset(
         .map(|k| {
             let (scene, truncated) = dataset_frame(&target, &camera, opts, k)?;
             let path = images.join(image_name(k));
-            // A kept image must be one this run would write: a PNG of the camera's size (not
-            // a stray or damaged file, nor one of an earlier run's other scale).
-            let keep = opts.resume
-                && image::image_dimensions(&path).is_ok_and(|d| d == (camera.width, camera.height));
+            let keep = opts.resume && is_kept(&path, &camera, opts.encoding);
             let row = if keep {
                 let coverage = render_coverage(&target, &camera, &scene)?;
                 row_from_coverage(k, &scene, &coverage, camera.width, camera.height)

@@ -211,6 +211,12 @@ pub fn write_recording(
     opts: &RecordingOptions,
     progress: &dyn Fn(usize, usize),
 ) -> Result<RecordingSummary, SimError> {
+    if opts.only_first == Some(0) {
+        // As --frames 0: a recording of nothing, whose summary's range would read inf–0.
+        return Err(SimError::InvalidArgument(
+            "--only-first 0: at least one frame".into(),
+        ));
+    }
     let mut plan = plan(opts)?;
     if let Some(n) = opts.only_first {
         plan.scenes.truncate(n);
