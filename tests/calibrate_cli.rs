@@ -148,6 +148,18 @@ fn fits_on_a_labelled_split_and_reports_both_rows() {
         calibrate_with(&bundled, &data, &bad, &["--truth", bad.to_str().unwrap()]),
         "is the truth",
     );
+    let camera = data.join("camera.json");
+    let before = std::fs::read(&camera).unwrap();
+    refused(
+        calibrate_with(
+            &bundled,
+            &data,
+            &dir.path().join("c.json"),
+            &["--centre-out", camera.to_str().unwrap()],
+        ),
+        "is the camera file",
+    );
+    assert_eq!(std::fs::read(&camera).unwrap(), before);
 
     // With the centre's uncertainty written, and a held-out split scored with both.
     let centre = dir.path().join("centre.json");

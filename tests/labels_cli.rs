@@ -254,6 +254,19 @@ fn a_huge_heatmap_grid_is_refused() {
     );
     assert_eq!(output.status.code(), Some(2)); // clap's usage error
     assert!(String::from_utf8_lossy(&output.stderr).contains("too large"));
+    // A grid a model may have (16384 a side) but too large a raster to render per row.
+    let (output, _, _d) = run_labels(
+        "train.json",
+        &[
+            "--heatmaps",
+            hm.to_str().unwrap(),
+            "--net-size",
+            "16384x16384",
+        ],
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("too large for heatmaps"), "{stderr}");
 }
 
 /// An output that is one of the inputs (by another path, or a link) is refused before it is
@@ -342,4 +355,26 @@ fn heatmaps_of_rows_with_one_stem_are_not_overwritten() {
         labels[0]["mean"][1].as_f64().unwrap(),
     );
     assert!((mean_x - x0).abs() < 0.5, "{mean_x} vs {x0}");
+}
+
+/// A heatmap that cannot be written (here its path is a folder) leaves its row out of the
+/// labels, as training would read whatever `<stem>.npy` is there for it; the other rows are
+/// written.
+#[test]
+fn a_row_whose_heatmap_fails_is_left_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let hm = dir.path().join("hm");
+    std::fs::create_dir_all(hm.join("img000001.npy")).unwrap();
+    let (output, rows, _d) = run_labels(
+        "train.json",
+        &["--heatmaps", hm.to_str().unwrap(), "--net-size", "128x80"],
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert_eq!(output.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("row 0 (img000001.jpg): heatmap: ") && stderr.contains("; left out"),
+        "{stderr}"
+    );
+    assert_eq!(rows.len(), 4);
+    assert!(rows.iter().all(|r| r["filename"] != "img000001.jpg"));
 }

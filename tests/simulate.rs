@@ -820,3 +820,32 @@ fn cli_recording_smoke() {
     let n = RecordingReader::open(&out).unwrap().count();
     assert_eq!(n, 8);
 }
+
+/// A run whose options no pose can satisfy (here an empty range) fails before it touches the
+/// folder: an earlier data set there is left whole, its images, pose lists and options file.
+/// (The images it would write anew were removed first.)
+#[test]
+fn a_run_with_impossible_options_leaves_the_folder_as_it_was() {
+    let opts = small_dataset(4, 21);
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path(), &opts, &|_, _| {}).unwrap();
+    let before = files(dir.path());
+    let mut empty_range = opts.clone();
+    empty_range.placement.min_range = 50.0;
+    empty_range.placement.max_range = 30.0;
+    let e = write_dataset(dir.path(), &empty_range, &|_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("range"), "{e}");
+    assert_eq!(files(dir.path()), before);
+    // A JPEG under a kept image's name is no image the run writes: --resume renders it again.
+    let jpeg = dir.path().join("images/img000002.png");
+    let size = image::image_dimensions(&jpeg).unwrap();
+    image::DynamicImage::ImageLuma8(image::GrayImage::new(size.0, size.1))
+        .save_with_format(&jpeg, image::ImageFormat::Jpeg)
+        .unwrap();
+    let resumed = DatasetOptions {
+        resume: true,
+        ..opts
+    };
+    write_dataset(dir.path(), &resumed, &|_, _| {}).unwrap();
+    assert_eq!(files(dir.path()), before);
+}

@@ -94,6 +94,11 @@ fn too_few_views_is_a_clear_error() {
         assert_eq!(out.status.code(), Some(2), "{option} {value}: {stderr}");
         assert!(stderr.contains(option) && stderr.contains(why), "{stderr}");
     }
+    // The ends of the range are accepted (180°: no baseline suffices, a triangulation error).
+    let out = triangulate_tumbling(["--min-baseline-deg", "180", "--subsets", "0"]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("baseline too small"), "{stderr}");
 }
 
 /// `--known-dimensions` reaches the refinement: with TANGO's true size the control stays

@@ -55,6 +55,9 @@ enum HeatmapFormat {
     Png,
 }
 
+/// The most cells a label heatmap may have (`--net-size`), 8192².
+const MAX_HEATMAP_CELLS: u64 = 8192 * 8192;
+
 pub(crate) fn parse_triple(s: &str) -> Result<[f64; 3], String> {
     let parts: Vec<&str> = s.split(',').collect();
     if parts.len() != 3 {
@@ -108,6 +111,17 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
     let transform = match &args.heatmaps {
         Some(dir) => {
             std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            // A heatmap is rendered in f64 and saved whole: bounded by area, at 8192² cells
+            // (512 MiB a row), well past any network input.
+            let cells = u64::from(args.net_size.0) * u64::from(args.net_size.1);
+            if cells > MAX_HEATMAP_CELLS {
+                bail!(
+                    "--net-size {}x{}: too large for heatmaps (at most {MAX_HEATMAP_CELLS} cells, \
+                     8192x8192)",
+                    args.net_size.0,
+                    args.net_size.1
+                );
+            }
             Some(
                 NetTransform::new((camera.width, camera.height), args.net_size, args.resize)
                     .context("the heatmaps' grid (--net-size)")?,
@@ -169,12 +183,14 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
                 HeatmapFormat::Png => h.save_png16(&path),
             });
             if let Err(e) = written {
-                // The label is still valid and is kept; only its heatmap is missing.
+                // Left out as above: an older `<stem>.npy` (an earlier run's) may still be
+                // there, and training would read it for this label.
                 eprintln!(
-                    "{source}: row {} ({}): heatmap: {e}",
+                    "{source}: row {} ({}): heatmap: {e}; left out",
                     record.index, record.filename
                 );
                 failed += 1;
+                continue;
             }
         }
         records.push(LabelRecord::new(record.filename, &label));

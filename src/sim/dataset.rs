@@ -69,11 +69,14 @@ pub fn options_fingerprint(opts: &DatasetOptions) -> String {
 /// the writes are whole or not at all (`atomic_file`), so an interrupted run leaves none.
 fn is_kept(path: &Path, camera: &Camera, encoding: Encoding) -> bool {
     use image::ImageDecoder;
-    let Ok(decoder) = image::ImageReader::open(path)
-        .and_then(|r| r.with_guessed_format())
-        .map_err(image::ImageError::from)
-        .and_then(|r| r.into_decoder())
-    else {
+    let Ok(reader) = image::ImageReader::open(path).and_then(|r| r.with_guessed_format()) else {
+        return false;
+    };
+    // By its bytes: a JPEG named .png is no image this run writes.
+    if reader.format() != Some(image::ImageFormat::Png) {
+        return false;
+    }
+    let Ok(decoder) = reader.into_decoder() else {
         return false;
     };
     let color = match encoding {
@@ -364,6 +367,13 @@ pub fn write_dataset(
     let counts = split_counts(opts.count, opts.split)?;
     let camera = sim_camera(opts.scale, opts.distortion)?;
     let target = Target::tango();
+    // Every frame's scene first (cheap next to rendering; deterministic per frame): options
+    // that no pose can satisfy (a range that is empty or not finite) fail here, before
+    // anything in the folder is touched.
+    let scenes: Vec<(FrameScene, bool)> = (1..=opts.count as u64)
+        .into_par_iter()
+        .map(|k| dataset_frame(&target, &camera, opts, k))
+        .collect::<Result<_, SimError>>()?;
     let images = dir.join("images");
     fs::create_dir_all(&images).map_err(|e| SimError::io(&images, e))?;
     // The options the images are rendered with, so that `--resume` keeps them only for the
@@ -398,10 +408,11 @@ pub fn write_dataset(
     crate::atomic_file::write(&options_path, (fingerprint + "\n").as_bytes())
         .map_err(|e| SimError::io(&options_path, e))?;
     let done = AtomicUsize::new(0);
-    let rows: Vec<(DatasetRow, bool)> = (1..=opts.count as u64)
+    let rows: Vec<(DatasetRow, bool)> = scenes
         .into_par_iter()
-        .map(|k| {
-            let (scene, truncated) = dataset_frame(&target, &camera, opts, k)?;
+        .enumerate()
+        .map(|(i, (scene, truncated))| {
+            let k = i as u64 + 1;
             let path = images.join(image_name(k));
             let keep = opts.resume && is_kept(&path, &camera, opts.encoding);
             let row = if keep {
