@@ -320,16 +320,7 @@ pub fn context(env: &DdsEnv) -> Result<Context, NodeError> {
     Context::from_domain_participant(dp).map_err(|e| create_err("the ROS context")(e.to_string()))
 }
 
-/// A topic name resolved against the node's namespace (`~` is not supported).
-pub fn fully_qualified(namespace: &str, topic: &str) -> String {
-    if topic.starts_with('/') {
-        topic.to_string()
-    } else if namespace == "/" {
-        format!("/{topic}")
-    } else {
-        format!("{namespace}/{topic}")
-    }
-}
+pub use crate::params::fully_qualified;
 
 fn topic_name(name: &str) -> Result<Name, NodeError> {
     Name::parse(name).map_err(|e| create_err(format!("topic {name:?}"))(format!("{e:?}")))
@@ -1577,7 +1568,7 @@ fn transition_work(
             };
             // (The parameter services check every change; this keeps `configure` from
             // building a node the command line would have refused, whatever the path.)
-            if let Err(e) = params.check() {
+            if let Err(e) = params.check_in(&names.namespace) {
                 *why = Some(e.to_string());
                 return Outcome::Failure;
             }
@@ -1716,6 +1707,7 @@ pub fn run(
     }));
     let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
     let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
+    let namespace = names.namespace.clone();
     options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1730,13 +1722,14 @@ pub fn run(
         trial.set(name, &value).map_err(|e| e.to_string())?;
         // The checks across parameters too (a managed node's start-up parameters change
         // while it is unconfigured): refused here as on the command line.
-        trial.check().map_err(|e| e.to_string())
+        trial.check_in(&namespace).map_err(|e| e.to_string())
     }));
     let (lock, view, queue) = (
         Arc::clone(&locked),
         Arc::clone(&accepted),
         Arc::clone(&changes),
     );
+    let namespace = names.namespace.clone();
     options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1751,7 +1744,7 @@ pub fn run(
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
         let mut trial = view.params.clone();
         trial.set(name, &value).map_err(|e| e.to_string())?;
-        trial.check().map_err(|e| e.to_string())?;
+        trial.check_in(&namespace).map_err(|e| e.to_string())?;
         view.params = trial;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));

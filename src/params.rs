@@ -760,9 +760,7 @@ impl NodeParams {
         };
         let topic = || {
             let s = string()?;
-            if s.is_empty() || s.contains(char::is_whitespace) {
-                return Err(invalid(&s, "not a topic name".into()));
-            }
+            check_topic_name(&s).map_err(|why| invalid(&s, why))?;
             Ok(s)
         };
         // A TF frame id: any name without whitespace ("" = none); a leading `/` is dropped,
@@ -1188,10 +1186,16 @@ impl NodeParams {
         Ok(p)
     }
 
-    /// What no single parameter's check can see: the estimate's TF frame must not be the
-    /// target frame it is published in (a frame cannot be its own parent: tf2 would refuse the
-    /// broadcast), and the dynamic and static TF topics must differ (their QoS do).
+    /// [`check_in`](Self::check_in) for a node in the root namespace `/` (as the replay
+    /// resolves its topics).
     pub fn check(&self) -> Result<(), ParamsError> {
+        self.check_in("/")
+    }
+
+    /// What no single parameter's check can see, for a node in `namespace`: the estimate's TF
+    /// frame must not be the target frame it is published in (a frame cannot be its own parent:
+    /// tf2 would refuse the broadcast), and no two topic parameters may name one topic (below).
+    pub fn check_in(&self, namespace: &str) -> Result<(), ParamsError> {
         if !self.ellipsoid_tf_frame.is_empty()
             && self.ellipsoid_tf_frame == self.ellipsoid_target_frame
         {
@@ -1206,9 +1210,9 @@ impl NodeParams {
         // refused as a bad CameraInfo) or fed back (an output into the image topic); two
         // outputs may share a topic only if they are of one type (the ellipse's and the
         // ellipsoid's RViz markers on one `/visualization_marker`, told apart by their
-        // namespaces). Names are compared as given (a relative and an absolute name of one
-        // topic are not caught). The ground truth is read from recordings only, so it clashes
-        // only with the other inputs.
+        // namespaces). Names are compared as resolved in the node's namespace (`image` and
+        // `/image` are one topic in `/`). The ground truth is read from recordings only, so it
+        // clashes only with the other inputs.
         #[derive(PartialEq)]
         enum Use {
             Input,
@@ -1271,30 +1275,46 @@ impl NodeParams {
         if self.use_compressed {
             topics.insert(1, ("compressed_topic", &self.compressed_topic, Use::Input));
         }
+        let resolved: Vec<String> = topics
+            .iter()
+            .map(|(_, t, _)| fully_qualified(namespace, t))
+            .collect();
         for (i, (name, topic, this)) in topics.iter().enumerate() {
-            let clash = topics[..i].iter().find(|(_, t, other)| {
-                t == topic
-                    && match (this, other) {
-                        (Use::Output(a), Use::Output(b)) => a != b,
-                        (Use::GroundTruth, Use::Output(_)) | (Use::Output(_), Use::GroundTruth) => {
-                            false
+            let clash = topics[..i]
+                .iter()
+                .zip(&resolved)
+                .find(|((_, _, other), t)| {
+                    **t == resolved[i]
+                        && match (this, other) {
+                            (Use::Output(a), Use::Output(b)) => a != b,
+                            (Use::GroundTruth, Use::Output(_))
+                            | (Use::Output(_), Use::GroundTruth) => false,
+                            _ => true,
                         }
-                        _ => true,
-                    }
-            });
-            if let Some((other, _, _)) = clash {
+                });
+            if let Some(((other, given, _), _)) = clash {
+                let both = if given == topic && **topic == resolved[i] {
+                    String::new()
+                } else {
+                    format!(" ({given:?}; both are {})", resolved[i])
+                };
                 return Err(ParamsError::Invalid {
                     name: (*name).into(),
                     value: (*topic).clone(),
-                    reason: format!("it is also {other}: the two would take each other's messages"),
+                    reason: format!(
+                        "it is also {other}{both}: the two would take each other's messages"
+                    ),
                 });
             }
         }
         Ok(())
     }
 
-    /// Applies topic remaps (`FROM:=TO`) to the topic parameters.
-    pub fn remap_topics(&mut self, remaps: &[(String, String)]) {
+    /// Applies topic remaps (`FROM:=TO`) to the topic parameters of a node in `namespace`:
+    /// a rule applies to a topic when both resolve to one name (as ROS 2 matches them: the
+    /// rule `image:=/cam0/image` remaps the parameter `/image` of a node in `/`), the last
+    /// matching rule winning.
+    pub fn remap_topics(&mut self, remaps: &[(String, String)], namespace: &str) {
         for topic in [
             &mut self.image_topic,
             &mut self.compressed_topic,
@@ -1313,10 +1333,77 @@ impl NodeParams {
             &mut self.tf_topic,
             &mut self.tf_static_topic,
         ] {
-            if let Some((_, to)) = remaps.iter().rev().find(|(from, _)| from == topic) {
+            let resolved = fully_qualified(namespace, topic);
+            if let Some((_, to)) = remaps
+                .iter()
+                .rev()
+                .find(|(from, _)| fully_qualified(namespace, from) == resolved)
+            {
                 *topic = to.clone();
             }
         }
+    }
+}
+
+/// Whether `name` is a topic name the node can open, by the rules of ROS 2 (and of
+/// ros2-client's `Name`, which would otherwise refuse it only when the node configures):
+/// slash-separated tokens of ASCII letters, digits and `_`, each starting with a letter or `_`,
+/// no `__`, no empty token (`//`, a trailing `/`), an optional leading `/`. A private name
+/// (`~/x`) is not supported: the node's own name is not known where topics are resolved.
+///
+/// ```
+/// use gaussloc::params::check_topic_name;
+/// assert!(check_topic_name("/camera/image_raw").is_ok());
+/// assert!(check_topic_name("camera/image_raw").is_ok());
+/// for bad in ["", "/", "/camera/", "a//b", "a b", "image-raw", "/2d/image", "a__b", "~/ellipse"] {
+///     assert!(check_topic_name(bad).is_err(), "{bad}");
+/// }
+/// ```
+pub fn check_topic_name(name: &str) -> Result<(), String> {
+    if name.starts_with('~') {
+        return Err("a private (~) name, which is not supported: write the namespace out".into());
+    }
+    let relative = name.strip_prefix('/').unwrap_or(name);
+    if relative.is_empty() {
+        return Err("not a topic name (it is empty)".into());
+    }
+    for token in relative.split('/') {
+        let why = if token.is_empty() {
+            "an empty part (`//` or a trailing `/`)".to_string()
+        } else if let Some(c) = token
+            .chars()
+            .find(|c| !(c.is_ascii_alphanumeric() || *c == '_'))
+        {
+            format!("the character {c:?} (a topic name has letters, digits, `_` and `/`)")
+        } else if token.starts_with(|c: char| c.is_ascii_digit()) {
+            format!("a part that starts with a digit ({token:?})")
+        } else if token.contains("__") {
+            format!("`__` ({token:?}), which ROS 2 reserves")
+        } else {
+            continue;
+        };
+        return Err(format!("not a topic name: {why}"));
+    }
+    Ok(())
+}
+
+/// A topic name as ROS 2 resolves it for a node in `namespace` (`/` or `/a/b`): an absolute
+/// name as it is, a relative one under the namespace. (Private `~` names are refused by the
+/// topic parameters.)
+///
+/// ```
+/// use gaussloc::params::fully_qualified;
+/// assert_eq!(fully_qualified("/", "camera/image_raw"), "/camera/image_raw");
+/// assert_eq!(fully_qualified("/chaser", "camera/image_raw"), "/chaser/camera/image_raw");
+/// assert_eq!(fully_qualified("/chaser", "/tf"), "/tf");
+/// ```
+pub fn fully_qualified(namespace: &str, topic: &str) -> String {
+    if topic.starts_with('/') {
+        topic.to_string()
+    } else if namespace == "/" {
+        format!("/{topic}")
+    } else {
+        format!("{namespace}/{topic}")
     }
 }
 
@@ -1511,13 +1598,17 @@ impl RosArgs {
                     match from.as_str() {
                         "__ns" => r.namespace = Some(to),
                         "__node" | "__name" => r.node_name = Some(to),
-                        // The same rule as a topic parameter's value.
-                        _ if to.is_empty() || to.contains(char::is_whitespace) => {
-                            return Err(ParamsError::RosArgs(format!(
-                                "remap {from}:={to}: {to:?} is not a topic name"
-                            )));
+                        // The same rule as a topic parameter's value, for both sides.
+                        _ => {
+                            for side in [&from, &to] {
+                                check_topic_name(side).map_err(|why| {
+                                    ParamsError::RosArgs(format!(
+                                        "remap {from}:={to}: {side:?} is {why}"
+                                    ))
+                                })?;
+                            }
+                            r.remaps.push((from, to));
                         }
-                        _ => r.remaps.push((from, to)),
                     }
                 }
                 "--log-level" => r.log_levels.push(value(&mut i, a)?),
@@ -1578,8 +1669,8 @@ impl RosArgs {
         for (name, v) in &self.params {
             p.set(name, v)?;
         }
-        p.remap_topics(&self.remaps);
-        p.check()?;
+        p.remap_topics(&self.remaps, &names.namespace);
+        p.check_in(&names.namespace)?;
         Ok((p, names))
     }
 }
@@ -1682,6 +1773,104 @@ mod tests {
         assert!(shared.check().is_ok());
     }
 
+    /// Topic names are compared as ROS 2 resolves them: in `/`, `camera/camera_info` is the
+    /// absolute `/camera/camera_info`; in `/chaser` it is not, but `/chaser/x` and `x` are one
+    /// topic. A remap rule matches by resolved name too. Before, both were compared as given.
+    #[test]
+    fn topics_clash_and_remap_by_their_resolved_names() {
+        let p = NodeParams::default();
+        let mut relative = p.clone();
+        relative.camera_info_topic = "camera/image_raw".into();
+        let e = relative.check().unwrap_err().to_string();
+        assert!(
+            e.contains("camera_info_topic")
+                && e.contains("it is also image_topic")
+                && e.contains("both are /camera/image_raw"),
+            "{e}"
+        );
+        assert!(
+            relative.check_in("/chaser").is_ok(),
+            "/chaser/camera/image_raw"
+        );
+        let mut chaser = p.clone();
+        chaser.pose_topic = "/chaser/gaussloc/ellipse".into();
+        chaser.ellipse_topic = "gaussloc/ellipse".into();
+        assert!(chaser.check().is_ok());
+        let e = chaser.check_in("/chaser").unwrap_err().to_string();
+        assert!(
+            e.contains("ellipse_topic") && e.contains("pose_topic"),
+            "{e}"
+        );
+        // Through --ros-args: the namespace is the one the node gets.
+        let ros = RosArgs::parse(&args(&[
+            "--ros-args",
+            "-r",
+            "__ns:=/chaser",
+            "-p",
+            "pose_topic:=/chaser/pose",
+            "-p",
+            "camera_info_topic:=pose",
+        ]))
+        .unwrap();
+        let e = ros.resolve("gaussloc").unwrap_err().to_string();
+        assert!(e.contains("both are /chaser/pose"), "{e}");
+        // A relative rule remaps the absolute default it resolves to (and not in /chaser).
+        let remaps = [("camera/image_raw".to_string(), "/cam0/image".to_string())];
+        let mut root = p.clone();
+        root.remap_topics(&remaps, "/");
+        assert_eq!(root.image_topic, "/cam0/image");
+        let mut other = p.clone();
+        other.remap_topics(&remaps, "/chaser");
+        assert_eq!(other.image_topic, "/camera/image_raw");
+        other.image_topic = "camera/image_raw".into();
+        other.remap_topics(
+            &[("/chaser/camera/image_raw".into(), "image".into())],
+            "/chaser",
+        );
+        assert_eq!(other.image_topic, "image");
+    }
+
+    /// A topic name the node could not open is refused when it is set (it failed only when
+    /// the node configured, in ros2-client's `Name`), on the command line as in a remap.
+    #[test]
+    fn topic_names_follow_the_ros_rules() {
+        let mut p = NodeParams::default();
+        for good in ["/camera/image_raw", "camera/image_raw", "/_x/y_2", "/a/B"] {
+            p.set("image_topic", &ParamValue::String(good.into()))
+                .unwrap();
+            assert_eq!(p.image_topic, good);
+        }
+        for (bad, why) in [
+            ("", "empty"),
+            ("/", "empty"),
+            ("/camera/", "empty part"),
+            ("/a//b", "empty part"),
+            ("/camera/image-raw", "'-'"),
+            ("/camera/image raw", "' '"),
+            ("/2d/image", "digit"),
+            ("/a__b", "`__`"),
+            ("~/ellipse", "private"),
+        ] {
+            let e = p
+                .set("ellipse_topic", &ParamValue::String(bad.into()))
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("ellipse_topic") && e.contains(why),
+                "{bad:?}: {e}"
+            );
+            let rule = format!("/gaussloc/ellipse:={bad}");
+            let e = RosArgs::parse(&args(&["--ros-args", "-r", &rule]))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(why), "{bad:?}: {e}");
+        }
+        let e = RosArgs::parse(&args(&["--ros-args", "-r", "image-raw:=/cam0/image"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"image-raw\" is not a topic name"), "{e}");
+    }
+
     #[test]
     fn tf_parameters_are_start_up_frames_and_topics() {
         let mut p = NodeParams::default();
@@ -1743,7 +1932,7 @@ mod tests {
         .unwrap();
         assert!(ros.resolve("gaussloc").is_err());
         let mut topics = p.clone();
-        topics.remap_topics(&[("/tf_static".into(), "/tf".into())]);
+        topics.remap_topics(&[("/tf_static".into(), "/tf".into())], "/");
         assert!(
             topics
                 .check()
@@ -2140,7 +2329,7 @@ other_node:
             .map(|t| (t.clone(), format!("/chaser{t}")))
             .collect();
         let mut p = defaults.clone();
-        p.remap_topics(&remaps);
+        p.remap_topics(&remaps, "/");
         for (before, after) in topics(&defaults).iter().zip(topics(&p)) {
             assert_eq!(after, format!("/chaser{before}"));
         }

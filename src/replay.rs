@@ -30,7 +30,7 @@ use crate::msgs::{
     CameraInfo, CompressedImage, Detection2DArray, EllipsoidEstimate, GaussianEllipse, Image,
     ImageMarker, Marker, PoseStamped, PoseWithCovarianceStamped, RosMessage, TFMessage, Time,
 };
-use crate::params::NodeParams;
+use crate::params::{NodeParams, fully_qualified};
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
 use crate::qos::QosSpec;
 use crate::recording::{
@@ -103,30 +103,33 @@ pub struct EllipsoidOutput {
 
 impl ReplayConfig {
     /// From the node's parameters: the image topic, plus the compressed topic when
-    /// `use_compressed` is set.
+    /// `use_compressed` is set. Topics are resolved as for a node in `/` (a recording's topics
+    /// are absolute, as rosbag2 writes them), so a parameter file with relative names
+    /// (`image_topic: camera/image_raw`) reads `/camera/image_raw`.
     pub fn from_params(p: &NodeParams) -> Self {
+        let topic = |t: &str| fully_qualified("/", t);
         Self {
-            image_topic: p.image_topic.clone(),
-            compressed_topic: p.use_compressed.then(|| p.compressed_topic.clone()),
-            ellipse_topic: p.ellipse_topic.clone(),
+            image_topic: topic(&p.image_topic),
+            compressed_topic: p.use_compressed.then(|| topic(&p.compressed_topic)),
+            ellipse_topic: topic(&p.ellipse_topic),
             ellipse_qos: p.ellipse_qos,
-            image_marker_topic: Some(p.image_marker_topic.clone()),
+            image_marker_topic: Some(topic(&p.image_marker_topic)),
             image_marker_qos: p.marker_qos,
-            detections_topic: Some(p.detections_topic.clone()),
+            detections_topic: Some(topic(&p.detections_topic)),
             detection_class_id: p.detection_class_id.clone(),
-            ground_truth_topic: p.ground_truth_topic.clone(),
-            camera_info_topic: p.camera_info_topic.clone(),
-            pose_topic: p.pose_topic.clone(),
+            ground_truth_topic: topic(&p.ground_truth_topic),
+            camera_info_topic: topic(&p.camera_info_topic),
+            pose_topic: topic(&p.pose_topic),
             ellipsoid: p.ellipsoid_enabled.then(|| EllipsoidOutput {
-                topic: p.ellipsoid_topic.clone(),
-                marker_topic: p.ellipsoid_marker_topic.clone(),
-                pose_topic: p.ellipsoid_pose_topic.clone(),
+                topic: topic(&p.ellipsoid_topic),
+                marker_topic: topic(&p.ellipsoid_marker_topic),
+                pose_topic: topic(&p.ellipsoid_pose_topic),
                 marker_qos: p.marker_qos,
                 config: p.ellipsoid,
                 target_frame: non_empty(&p.ellipsoid_target_frame),
                 tf_frame: non_empty(&p.ellipsoid_tf_frame),
-                tf_topic: p.tf_topic.clone(),
-                tf_static_topic: p.tf_static_topic.clone(),
+                tf_topic: topic(&p.tf_topic),
+                tf_static_topic: topic(&p.tf_static_topic),
             }),
         }
     }

@@ -668,3 +668,42 @@ fn ellipses_the_lens_cannot_undistort_are_reported() {
     assert!(report.outside_lens > 0, "{report:?}");
     assert_eq!(report.estimator_skipped, report.outside_lens);
 }
+
+/// A parameter file with relative topic names (`image_topic: camera/image_raw`, as launch
+/// files write them) replays as the node in `/` would run: the names resolve to the
+/// recording's absolute topics, and the outputs are written under absolute names. Before,
+/// they were compared as given: no image was read (`camera/image_raw` is not
+/// `/camera/image_raw`).
+#[test]
+fn relative_topic_names_resolve_in_the_root_namespace() {
+    if !common::ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("in.mcap");
+    common::with_camera_info(&input, Some(40), |_| {});
+    let absolute = NodeParams::default();
+    let mut relative = absolute.clone();
+    for (name, topic) in [
+        ("image_topic", &absolute.image_topic),
+        ("camera_info_topic", &absolute.camera_info_topic),
+        ("pose_topic", &absolute.pose_topic),
+        ("ellipse_topic", &absolute.ellipse_topic),
+        ("ellipsoid_topic", &absolute.ellipsoid_topic),
+    ] {
+        let value = gaussloc::params::ParamValue::String(topic.trim_start_matches('/').into());
+        relative.set(name, &value).unwrap();
+    }
+    assert_eq!(relative.image_topic, "camera/image_raw");
+    let (reference, _) = estimates_of(&input, &absolute, &dir.path().join("a.mcap"));
+    assert!(reference.len() >= 2, "{}", reference.len());
+    let (report, estimates) = replay_estimates(&input, &relative, &dir.path().join("b.mcap"));
+    assert_eq!(report.frames, 40);
+    assert!(estimates == reference);
+    let topics: Vec<String> = RecordingReader::open(dir.path().join("b.mcap"))
+        .unwrap()
+        .map(|m| m.unwrap().topic)
+        .collect();
+    assert!(topics.iter().all(|t| t.starts_with('/')), "{topics:?}");
+    assert!(topics.iter().any(|t| t == "/gaussloc/ellipse"));
+}
