@@ -507,3 +507,25 @@ fn unwritable_stdout_fails_the_command() {
     );
     assert!(!stderr.contains("panicked"), "{stderr}");
 }
+
+/// A topic given without its leading `/` is the absolute one a node in `/` publishes, as a
+/// recording names it (before: "no ellipses on gaussloc/ground_truth").
+#[test]
+fn a_relative_topic_is_read_as_the_absolute_one() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let recording = root.join("recordings/tumbling.mcap");
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("evaluate")
+        .arg("--truth")
+        .arg(&recording)
+        .args(["--truth-topic", "gaussloc/ground_truth"])
+        .arg("--pred")
+        .arg(&recording)
+        .args(["--pred-topic", "gaussloc/ground_truth"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.contains("| tumbling | 90 | 1.00±0.00 |"), "{stdout}");
+}

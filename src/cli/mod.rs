@@ -123,7 +123,10 @@ pub(crate) fn read_ellipse_file(
     read_errors: &mut usize,
 ) -> anyhow::Result<Vec<gaussloc::evaluation::KeyedEllipse>> {
     use anyhow::Context;
-    let file = gaussloc::evaluation::read_ellipses(path, topic)
+    // A recording's topics are absolute, as rosbag2 writes them: `gaussloc/ellipse` is the
+    // `/gaussloc/ellipse` a node in `/` publishes.
+    let topic = gaussloc::params::fully_qualified("/", topic);
+    let file = gaussloc::evaluation::read_ellipses(path, &topic)
         .with_context(|| format!("reading {what}, {}", path.display()))?;
     for skipped in &file.skipped {
         eprintln!("warning: skipped in {what}: {skipped}");

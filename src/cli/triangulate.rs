@@ -237,6 +237,7 @@ fn recording_views(
                 .unwrap_or_else(|| "/gaussloc/ground_truth".into()),
         ),
     };
+    let topic = gaussloc::params::fully_qualified("/", &topic);
     let measured = args.ellipses_in.unwrap_or(
         if args.ellipses.is_some() && topic != "/gaussloc/ground_truth" {
             EllipsesIn::Image
