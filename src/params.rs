@@ -13,11 +13,14 @@
 //! # `--ros-args`
 //!
 //! After `--ros-args` (up to `--` or the end): `--params-file FILE`, `-p|--param NAME:=VALUE`
-//! (VALUE parsed as YAML, as ROS does), `-r|--remap FROM:=TO` with `__ns:=/x`, `__node:=n`
-//! (`__name` too) or a topic remap (applied to the topic parameters whose value is exactly
-//! FROM, after all parameters), `--log-level [NAME:=]LEVEL`; `--enclave`/`-e VALUE` and the
-//! `--enable-/--disable-` logging flags are accepted and ignored. Later arguments override
-//! earlier ones, `-p` overrides files regardless of order (as in ROS).
+//! (VALUE parsed as YAML, as ROS does), `-r|--remap [NODE:]FROM:=TO` with `__ns:=/x`,
+//! `__node:=n` (`__name` too) or a topic remap (applied to the topic parameters that resolve
+//! to FROM's name, after all parameters), `--log-level [NAME:=]LEVEL`; `--enclave`/`-e VALUE`
+//! and the `--enable-/--disable-` logging flags are accepted and ignored. As in ROS (rcl): a
+//! later `-p` overrides an earlier one and `-p` overrides files regardless of order; of the
+//! remap rules, the *first* that matches a name is used, and a rule with a `NODE:` prefix
+//! applies only to that node (the name it was started as for `__node` and `__ns`, its
+//! remapped name for topics).
 //!
 //! ```
 //! use gaussloc::params::RosArgs;
@@ -1312,8 +1315,8 @@ impl NodeParams {
 
     /// Applies topic remaps (`FROM:=TO`) to the topic parameters of a node in `namespace`:
     /// a rule applies to a topic when both resolve to one name (as ROS 2 matches them: the
-    /// rule `image:=/cam0/image` remaps the parameter `/image` of a node in `/`), the last
-    /// matching rule winning.
+    /// rule `image:=/cam0/image` remaps the parameter `/image` of a node in `/`), and the
+    /// first rule that applies is used, once (as rcl: `a:=b b:=c` remaps `a` to `b`).
     pub fn remap_topics(&mut self, remaps: &[(String, String)], namespace: &str) {
         for topic in [
             &mut self.image_topic,
@@ -1336,13 +1339,20 @@ impl NodeParams {
             let resolved = fully_qualified(namespace, topic);
             if let Some((_, to)) = remaps
                 .iter()
-                .rev()
                 .find(|(from, _)| fully_qualified(namespace, from) == resolved)
             {
                 *topic = to.clone();
             }
         }
     }
+}
+
+/// A node name or namespace token: ASCII letters, digits and `_`, not starting with a digit.
+fn valid_node_name(s: &str) -> bool {
+    let mut c = s.chars();
+    c.next()
+        .is_some_and(|f| f.is_ascii_alphabetic() || f == '_')
+        && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
 }
 
 /// Whether `name` is a topic name the node can open, by the rules of ROS 2 (and of
@@ -1522,16 +1532,29 @@ pub struct RosArgs {
     pub params_files: Vec<PathBuf>,
     /// `-p` parameters, in order.
     pub params: Vec<(String, ParamValue)>,
-    /// `-r __ns:=` value.
-    pub namespace: Option<String>,
-    /// `-r __node:=` value.
-    pub node_name: Option<String>,
-    /// Topic remaps `FROM:=TO`.
-    pub remaps: Vec<(String, String)>,
+    /// `-r` rules (`__ns`, `__node` and topic remaps), in order.
+    pub remaps: Vec<RemapRule>,
     /// `--log-level` values.
     pub log_levels: Vec<String>,
     /// Arguments outside `--ros-args … --`.
     pub other: Vec<String>,
+}
+
+/// One `-r [NODE:]FROM:=TO` rule.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RemapRule {
+    /// The node the rule is for (`NODE:`); `None`: every node.
+    pub node: Option<String>,
+    /// `__ns`, `__node` (`__name` is read as it) or a topic name.
+    pub from: String,
+    /// The replacement.
+    pub to: String,
+}
+
+impl RemapRule {
+    fn applies_to(&self, node: &str) -> bool {
+        self.node.as_deref().is_none_or(|n| n == node)
+    }
 }
 
 fn split_assign(s: &str, flag: &str) -> Result<(String, String), ParamsError> {
@@ -1589,27 +1612,31 @@ impl RosArgs {
                 "--params-file" => r.params_files.push(PathBuf::from(value(&mut i, a)?)),
                 "-p" | "--param" => r.params.push(parse_param_assignment(&value(&mut i, a)?)?),
                 "-r" | "--remap" => {
-                    let (from, to) = split_assign(&value(&mut i, a)?, a)?;
-                    // A node-specific remap `node:from:=to`: keep the rule part.
-                    let from = match from.rsplit_once(':') {
-                        Some((_, f)) if !from.starts_with("__") => f.to_string(),
+                    let rule = value(&mut i, a)?;
+                    let (from, to) = split_assign(&rule, a)?;
+                    let bad = |why: String| ParamsError::RosArgs(format!("remap {rule}: {why}"));
+                    // A node-specific rule `node:from:=to` (a name has no `:` otherwise).
+                    let (node, from) = match from.split_once(':') {
+                        Some((node, from)) => {
+                            if !valid_node_name(node) {
+                                return Err(bad(format!("{node:?} is not a node name")));
+                            }
+                            (Some(node.to_string()), from.to_string())
+                        }
+                        None => (None, from),
+                    };
+                    let from = match from.as_str() {
+                        "__name" => "__node".to_string(),
                         _ => from,
                     };
-                    match from.as_str() {
-                        "__ns" => r.namespace = Some(to),
-                        "__node" | "__name" => r.node_name = Some(to),
+                    if !matches!(from.as_str(), "__ns" | "__node") {
                         // The same rule as a topic parameter's value, for both sides.
-                        _ => {
-                            for side in [&from, &to] {
-                                check_topic_name(side).map_err(|why| {
-                                    ParamsError::RosArgs(format!(
-                                        "remap {from}:={to}: {side:?} is {why}"
-                                    ))
-                                })?;
-                            }
-                            r.remaps.push((from, to));
+                        for side in [&from, &to] {
+                            check_topic_name(side)
+                                .map_err(|why| bad(format!("{side:?} is {why}")))?;
                         }
                     }
+                    r.remaps.push(RemapRule { node, from, to });
                 }
                 "--log-level" => r.log_levels.push(value(&mut i, a)?),
                 "-e" | "--enclave" | "--log-config-file" => {
@@ -1627,22 +1654,35 @@ impl RosArgs {
         Ok(r)
     }
 
-    /// The node's names (default base name `default_name`, namespace `/`), validated.
+    /// The first rule for `from` that applies to `node`.
+    fn first_rule(&self, from: &str, node: &str) -> Option<&RemapRule> {
+        self.remaps
+            .iter()
+            .find(|r| r.from == from && r.applies_to(node))
+    }
+
+    /// The topic remaps that apply to the node `node` (its remapped name), in order.
+    pub fn topic_remaps(&self, node: &str) -> Vec<(String, String)> {
+        self.remaps
+            .iter()
+            .filter(|r| !matches!(r.from.as_str(), "__ns" | "__node") && r.applies_to(node))
+            .map(|r| (r.from.clone(), r.to.clone()))
+            .collect()
+    }
+
+    /// The node's names (default base name `default_name`, namespace `/`), validated: the
+    /// first `__node` and `__ns` rules for `default_name`, the name it is started as.
     pub fn names(&self, default_name: &str) -> Result<NodeNames, ParamsError> {
         let name = self
-            .node_name
-            .clone()
-            .unwrap_or_else(|| default_name.to_string());
-        let valid_name = |s: &str| {
-            let mut c = s.chars();
-            c.next()
-                .is_some_and(|f| f.is_ascii_alphabetic() || f == '_')
-                && c.all(|ch| ch.is_ascii_alphanumeric() || ch == '_')
-        };
+            .first_rule("__node", default_name)
+            .map_or_else(|| default_name.to_string(), |r| r.to.clone());
+        let valid_name = valid_node_name;
         if !valid_name(&name) {
             return Err(ParamsError::RosArgs(format!("invalid node name {name:?}")));
         }
-        let mut ns = self.namespace.clone().unwrap_or_else(|| "/".into());
+        let mut ns = self
+            .first_rule("__ns", default_name)
+            .map_or_else(|| "/".to_string(), |r| r.to.clone());
         if !ns.starts_with('/') {
             ns.insert(0, '/');
         }
@@ -1669,7 +1709,7 @@ impl RosArgs {
         for (name, v) in &self.params {
             p.set(name, v)?;
         }
-        p.remap_topics(&self.remaps, &names.namespace);
+        p.remap_topics(&self.topic_remaps(&names.name), &names.namespace);
         p.check_in(&names.namespace)?;
         Ok((p, names))
     }
@@ -1828,6 +1868,65 @@ mod tests {
             "/chaser",
         );
         assert_eq!(other.image_topic, "image");
+    }
+
+    /// Remap rules as rcl applies them: the first rule that matches a name is used (a later
+    /// `__node:=` or topic rule does not override an earlier one), once (`a:=b b:=c` gives
+    /// `b`), and a `NODE:` rule only for that node — the name it is started as for `__node`
+    /// and `__ns`, its remapped name for topics. Before, the last rule won and a `NODE:`
+    /// prefix was dropped (another node's rule applied to this one).
+    #[test]
+    fn remap_rules_first_match_and_node_prefix() {
+        let resolve = |a: &[&str]| {
+            let mut full = vec!["--ros-args"];
+            full.extend_from_slice(a);
+            RosArgs::parse(&args(&full))
+                .unwrap()
+                .resolve("gaussloc")
+                .unwrap()
+        };
+        let (p, names) = resolve(&["-r", "__node:=first", "-r", "__node:=second"]);
+        assert_eq!(names.name, "first");
+        assert_eq!(p.image_topic, "/camera/image_raw");
+        let (p, _) = resolve(&[
+            "-r",
+            "/camera/image_raw:=/cam0/image",
+            "-r",
+            "/camera/image_raw:=/cam1/image",
+            "-r",
+            "/cam0/image:=/cam2/image",
+        ]);
+        assert_eq!(p.image_topic, "/cam0/image");
+        // Another node's rules do not apply; this node's do.
+        let (p, names) = resolve(&[
+            "-r",
+            "other:__ns:=/elsewhere",
+            "-r",
+            "other:/camera/image_raw:=/wrong",
+            "-r",
+            "gaussloc:__ns:=/chaser",
+        ]);
+        assert_eq!(
+            (names.namespace.as_str(), p.image_topic.as_str()),
+            ("/chaser", "/camera/image_raw")
+        );
+        // __node matches the name the node is started as; topic rules its new name.
+        let (p, names) = resolve(&[
+            "-r",
+            "gaussloc:__node:=loc",
+            "-r",
+            "gaussloc:/camera/image_raw:=/wrong",
+            "-r",
+            "loc:/camera/image_raw:=/cam0/image",
+        ]);
+        assert_eq!(
+            (names.name.as_str(), p.image_topic.as_str()),
+            ("loc", "/cam0/image")
+        );
+        let e = RosArgs::parse(&args(&["--ros-args", "-r", "9bad:image:=/x"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"9bad\" is not a node name"), "{e}");
     }
 
     /// A topic name the node could not open is refused when it is set (it failed only when
