@@ -27,7 +27,8 @@
 //!   start.
 //! * **Health**: a `diagnostic_msgs/DiagnosticArray` on `diagnostics_topic` every
 //!   `diagnostics.period` ([`crate::diagnostics`]), checked on every wake-up of the loop.
-//! * **Logging**: `/rosout` (through `rosout!`, which also emits a `tracing` event) plus
+//! * **Logging**: `/rosout` (through `ros_log!`: ros2-client's `rosout!`, which also emits a
+//!   `tracing` event, for messages at or above `--log-level`, [`set_rosout_level`]) plus
 //!   `tracing` on stderr.
 //! * **Shutdown**: SIGINT/SIGTERM set a flag; the loop exits within 100 ms, the spinner is stopped
 //!   and the DDS entities are dropped in order so that RustDDS announces the node's departure.
@@ -38,6 +39,39 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use ros2_client::dds::rustdds::{DomainParticipant, DomainParticipantBuilder, Topic};
+
+/// The least severity published on `/rosout` (as `LogLevel`'s number; ROS 2's default, `info`).
+/// Process-wide, as rcl's logger levels are: set once from `--log-level` before the node runs.
+static ROSOUT_LEVEL: std::sync::atomic::AtomicU8 =
+    std::sync::atomic::AtomicU8::new(LogLevel::Info as u8);
+
+/// Sets the least severity the node publishes on `/rosout` (`--log-level`): messages below it
+/// are left out, as rcl leaves out those below a logger's level.
+pub fn set_rosout_level(level: crate::params::LogSeverity) {
+    use crate::params::LogSeverity;
+    let level = match level {
+        LogSeverity::Debug => LogLevel::Debug,
+        LogSeverity::Info => LogLevel::Info,
+        LogSeverity::Warn => LogLevel::Warn,
+        LogSeverity::Error => LogLevel::Error,
+        LogSeverity::Fatal => LogLevel::Fatal,
+    };
+    ROSOUT_LEVEL.store(level as u8, Ordering::Relaxed);
+}
+
+/// Whether a message of `level` goes to `/rosout` ([`set_rosout_level`]).
+fn rosout_enabled(level: LogLevel) -> bool {
+    level as u8 >= ROSOUT_LEVEL.load(Ordering::Relaxed)
+}
+
+/// ros2-client's `rosout!` for messages at or above the node's `--log-level`.
+macro_rules! ros_log {
+    ($node:expr, $lvl:expr, $($arg:tt)+) => {
+        if rosout_enabled($lvl) {
+            rosout!($node, $lvl, $($arg)+)
+        }
+    };
+}
 use ros2_client::log::LogLevel;
 use ros2_client::{
     Context, MessageTypeName, Name, Node, NodeName, NodeOptions, ParameterValue, Publisher,
@@ -192,7 +226,7 @@ fn serve_reset_ellipsoid(
         };
         let response = match result {
             Ok(message) => {
-                rosout!(
+                ros_log!(
                     *node,
                     LogLevel::Info,
                     "{RESET_ELLIPSOID_SERVICE}: {message}"
@@ -383,7 +417,7 @@ fn log_unconfigured_changes(changes: &Mutex<Vec<(String, ParamValue)>>, node: &r
         _ => return,
     };
     for (name, value) in &pending {
-        rosout!(
+        ros_log!(
             *node,
             LogLevel::Info,
             "parameter {name} set to {value:?} (taken at configure)"
@@ -409,9 +443,9 @@ fn report_status(last_report: &mut Instant, stats: &NodeStats) {
 /// Says on `/rosout` whether images are processed (`enabled`) or discarded.
 fn log_pause_state(node: &ros2_client::Node, enabled: bool) {
     if enabled {
-        rosout!(*node, LogLevel::Info, "enabled: processing images again");
+        ros_log!(*node, LogLevel::Info, "enabled: processing images again");
     } else {
-        rosout!(
+        ros_log!(
             *node,
             LogLevel::Info,
             "paused (enabled: false): images are discarded unprocessed and nothing is published until `enabled` is true"
@@ -499,7 +533,7 @@ fn reset_estimator(est: Option<&mut EllipsoidEstimator>) -> Result<String, Strin
 
 fn log_tf_refusal(node: &Node, logged: &mut Option<String>, e: &TfError) {
     if is_new_refusal(logged, e) {
-        rosout!(*node, LogLevel::Warn, "{e}");
+        ros_log!(*node, LogLevel::Warn, "{e}");
     } else {
         tracing::debug!("{e}");
     }
@@ -1182,7 +1216,7 @@ impl Configured {
         self.next_graph_check = now + GRAPH_CHECK_PERIOD;
         let remotes = remote_endpoints(participant);
         for p in self.graph.update(&remotes, self.inputs.is_some()) {
-            rosout!(*node, LogLevel::Warn, "{}", p.text);
+            ros_log!(*node, LogLevel::Warn, "{}", p.text);
         }
     }
 
@@ -1226,8 +1260,8 @@ impl Configured {
         let was_enabled = self.live.enabled;
         for (name, value) in &pending {
             match self.live.set(name, value) {
-                Ok(()) => rosout!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
-                Err(e) => rosout!(*node, LogLevel::Warn, "parameter change refused: {e}"),
+                Ok(()) => ros_log!(*node, LogLevel::Info, "parameter {name} set to {value:?}"),
+                Err(e) => ros_log!(*node, LogLevel::Warn, "parameter change refused: {e}"),
             }
         }
         if self.live.enabled != was_enabled {
@@ -1261,12 +1295,12 @@ impl Configured {
                 // Said once per reason, not at the camera's rate; the diagnostics repeat it.
                 if health.camera_info(parsed.as_ref().map(|_| ()).map_err(|e| e.to_string())) {
                     match health.camera_refusal() {
-                        Some(e) => rosout!(
+                        Some(e) => ros_log!(
                             *node,
                             LogLevel::Warn,
                             "camera_info ignored by the ellipsoid estimator: {e}"
                         ),
-                        None => rosout!(
+                        None => ros_log!(
                             *node,
                             LogLevel::Info,
                             "camera_info taken by the ellipsoid estimator"
@@ -1355,13 +1389,13 @@ impl Configured {
             return;
         };
         if let Some(m) = new_case(est.size_mismatch(), &mut self.size_mismatch_logged) {
-            rosout!(*node, LogLevel::Warn, "{m}");
+            ros_log!(*node, LogLevel::Warn, "{m}");
         }
         if let Some(m) = new_case(
             est.frame_mismatch().cloned(),
             &mut self.frame_mismatch_logged,
         ) {
-            rosout!(*node, LogLevel::Warn, "{m}");
+            ros_log!(*node, LogLevel::Warn, "{m}");
         }
     }
 
@@ -1369,7 +1403,7 @@ impl Configured {
     /// started over ([`crate::estimator`]'s module docs).
     fn log_time_jumps(&mut self, node: &Node) {
         if let Some(j) = self.tf_poses.as_mut().and_then(TfPoses::take_time_jump) {
-            rosout!(
+            ros_log!(
                 *node,
                 LogLevel::Warn,
                 "/tf: {j} (a recording looped, or a simulator restarted?): the dynamic transforms are forgotten, the static ones kept"
@@ -1380,7 +1414,7 @@ impl Configured {
             .as_mut()
             .and_then(EllipsoidEstimator::take_time_jump)
         {
-            rosout!(
+            ros_log!(
                 *node,
                 LogLevel::Warn,
                 "{j} (a recording looped, or a simulator restarted?): the ellipsoid estimator starts over (its views, poses and rate limit)"
@@ -1408,7 +1442,7 @@ impl Configured {
         let mut latest = match first {
             None => return,
             Some(Err(e)) => {
-                rosout!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
+                ros_log!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
                 return;
             }
             Some(Ok(f)) => f,
@@ -1421,7 +1455,7 @@ impl Configured {
         if m.health
             .image_received(m.started.elapsed(), latest.header())
         {
-            rosout!(
+            ros_log!(
                 *node,
                 LogLevel::Warn,
                 "{}",
@@ -1429,7 +1463,7 @@ impl Configured {
             );
         }
         if let Some(e) = err {
-            rosout!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
+            ros_log!(*node, LogLevel::Warn, "cannot read an image sample: {e}");
         }
         if !self.live.enabled {
             // Paused: the samples are taken (so that the queue holds no stale frame when the
@@ -1449,7 +1483,7 @@ impl Configured {
             Err(e) => {
                 stats.failed += 1;
                 let failure = format!("frame {}: {e}", latest.header().stamp);
-                rosout!(*node, LogLevel::Error, "{failure}; skipped");
+                ros_log!(*node, LogLevel::Error, "{failure}; skipped");
                 m.health.frame_failed(failure);
                 report_status(&mut m.last_report, stats);
                 return;
@@ -1526,7 +1560,7 @@ impl Configured {
     /// Says on `/rosout` what the node now listens to.
     fn log_listening(&self, node: &Node, env: &DdsEnv) {
         let spec = self.pipeline.spec();
-        rosout!(
+        ros_log!(
             *node,
             LogLevel::Info,
             "gaussloc {} ({}): model {} ({}×{} {:?}, {}), domain {}{}, listening on {}",
@@ -1812,7 +1846,7 @@ pub fn run(
     let node_fq = names.fully_qualified();
     match &configured {
         Some(c) => c.log_listening(&node, env),
-        None => rosout!(
+        None => ros_log!(
             node,
             LogLevel::Info,
             "gaussloc {} ({}): managed node {node_fq}, unconfigured; `ros2 lifecycle set {node_fq} configure` loads the model ({}), `activate` then subscribes to the camera",
@@ -1857,7 +1891,7 @@ pub fn run(
                 }
                 let success = match &result {
                     Ok(c) if c.outcome == Outcome::Success => {
-                        rosout!(
+                        ros_log!(
                             node,
                             LogLevel::Info,
                             "lifecycle: {} done, now {}",
@@ -1877,7 +1911,7 @@ pub fn run(
                         true
                     }
                     Ok(c) => {
-                        rosout!(
+                        ros_log!(
                             node,
                             LogLevel::Error,
                             "lifecycle: {} failed ({}), now {}",
@@ -1888,7 +1922,7 @@ pub fn run(
                         false
                     }
                     Err(e) => {
-                        rosout!(node, LogLevel::Warn, "lifecycle: {e}");
+                        ros_log!(node, LogLevel::Warn, "lifecycle: {e}");
                         false
                     }
                 };
@@ -1956,7 +1990,7 @@ pub fn run(
         }
     }
     let stats = monitor.stats;
-    rosout!(
+    ros_log!(
         node,
         LogLevel::Info,
         "shutting down: {} images received, {} processed, {} dropped (newer frame waiting), {} failed, {} discarded while paused",
@@ -2085,6 +2119,24 @@ mod tests {
             watched_topics("/chaser", &relative)[0].topic,
             "/chaser/image"
         );
+    }
+
+    /// `--log-level` sets the least severity published on `/rosout`: `warn` leaves `info`
+    /// out (as rcl leaves out messages below the logger's level), `error` the warnings too.
+    #[test]
+    fn rosout_follows_the_log_level() {
+        use crate::params::LogSeverity;
+        assert!(rosout_enabled(LogLevel::Info) && !rosout_enabled(LogLevel::Debug));
+        set_rosout_level(LogSeverity::Warn);
+        let warn = [LogLevel::Info, LogLevel::Warn, LogLevel::Error].map(rosout_enabled);
+        set_rosout_level(LogSeverity::Error);
+        let error = [LogLevel::Warn, LogLevel::Error, LogLevel::Fatal].map(rosout_enabled);
+        set_rosout_level(LogSeverity::Debug);
+        let debug = rosout_enabled(LogLevel::Debug);
+        set_rosout_level(LogSeverity::Info);
+        assert_eq!(warn, [false, true, true]);
+        assert_eq!(error, [false, true, true]);
+        assert!(debug);
     }
 
     /// A broadcaster that keeps sending the same bad transform is logged once, whatever the

@@ -1515,12 +1515,52 @@ pub struct NodeNames {
 }
 
 impl NodeNames {
+    /// The node's logger name, as rclcpp names it: the namespace and name joined by `.`
+    /// (`chaser.loc` for `/chaser/loc`, `gaussloc` in `/`), for `--log-level NAME:=LEVEL`.
+    pub fn logger_name(&self) -> String {
+        self.fully_qualified()[1..].replace('/', ".")
+    }
+
     /// `/ns/name`.
     pub fn fully_qualified(&self) -> String {
         if self.namespace == "/" {
             format!("/{}", self.name)
         } else {
             format!("{}/{}", self.namespace, self.name)
+        }
+    }
+}
+
+/// A logger severity, as `--log-level` names it (rcl's names, in any case).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum LogSeverity {
+    Debug,
+    Info,
+    Warn,
+    Error,
+    Fatal,
+}
+
+impl LogSeverity {
+    /// `debug`, `info`, `warn`, `error` or `fatal`, in any case.
+    pub fn parse(s: &str) -> Option<Self> {
+        Some(match s.to_ascii_lowercase().as_str() {
+            "debug" => Self::Debug,
+            "info" => Self::Info,
+            "warn" => Self::Warn,
+            "error" => Self::Error,
+            "fatal" => Self::Fatal,
+            _ => return None,
+        })
+    }
+
+    /// The `tracing` level that shows the same messages (`tracing` has no `fatal`).
+    pub fn tracing_level(self) -> tracing::Level {
+        match self {
+            Self::Debug => tracing::Level::DEBUG,
+            Self::Info => tracing::Level::INFO,
+            Self::Warn => tracing::Level::WARN,
+            Self::Error | Self::Fatal => tracing::Level::ERROR,
         }
     }
 }
@@ -1534,8 +1574,9 @@ pub struct RosArgs {
     pub params: Vec<(String, ParamValue)>,
     /// `-r` rules (`__ns`, `__node` and topic remaps), in order.
     pub remaps: Vec<RemapRule>,
-    /// `--log-level` values.
-    pub log_levels: Vec<String>,
+    /// `--log-level [NAME:=]LEVEL` settings, in order: the logger name (`None`: the default
+    /// level) and the severity (`None`: `unset`).
+    pub log_levels: Vec<(Option<String>, Option<LogSeverity>)>,
     /// Arguments outside `--ros-args … --`.
     pub other: Vec<String>,
 }
@@ -1638,7 +1679,23 @@ impl RosArgs {
                     }
                     r.remaps.push(RemapRule { node, from, to });
                 }
-                "--log-level" => r.log_levels.push(value(&mut i, a)?),
+                "--log-level" => {
+                    let arg = value(&mut i, a)?;
+                    let (name, level) = match arg.split_once(":=") {
+                        Some((name, level)) => (Some(name.to_string()), level),
+                        None => (None, arg.as_str()),
+                    };
+                    let severity = match level.to_ascii_lowercase().as_str() {
+                        "unset" => None,
+                        other => Some(LogSeverity::parse(other).ok_or_else(|| {
+                            ParamsError::RosArgs(format!(
+                                "--log-level {arg}: {level:?} is not a level (debug, info, warn, \
+                                 error, fatal or unset)"
+                            ))
+                        })?),
+                    };
+                    r.log_levels.push((name, severity));
+                }
                 "-e" | "--enclave" | "--log-config-file" => {
                     value(&mut i, a)?;
                 }
@@ -1696,6 +1753,22 @@ impl RosArgs {
             namespace: ns,
             name,
         })
+    }
+
+    /// The severity of the node's logger (`--log-level LEVEL`, or `NAME:=LEVEL` with the
+    /// node's logger name, [`NodeNames::logger_name`], which wins), the last setting of each
+    /// counting, as in rcl; `None` when none is given (ROS 2's default is `info`).
+    pub fn log_level(&self, names: &NodeNames) -> Option<LogSeverity> {
+        let logger = names.logger_name();
+        let last = |named: bool| {
+            (self.log_levels.iter().rev())
+                .find(|(name, _)| match name {
+                    Some(n) => named && *n == logger,
+                    None => !named,
+                })
+                .and_then(|(_, severity)| *severity)
+        };
+        last(true).or_else(|| last(false))
     }
 
     /// Defaults, then the parameter files in order, then `-p` values, then topic remaps.
@@ -1927,6 +2000,48 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("\"9bad\" is not a node name"), "{e}");
+    }
+
+    /// `--log-level LEVEL` sets the default, `NAME:=LEVEL` a logger, the node's (its rclcpp
+    /// name, `chaser.loc` for `/chaser/loc`) winning over the default; the last setting of
+    /// each counts, `unset` drops one; another logger's name changes nothing; a level that is
+    /// none is refused by name.
+    #[test]
+    fn log_level_of_the_node_logger() {
+        let level = |a: &[&str]| {
+            let mut full = vec!["--ros-args"];
+            full.extend_from_slice(a);
+            let r = RosArgs::parse(&args(&full)).unwrap();
+            r.log_level(&r.names("gaussloc").unwrap())
+        };
+        assert_eq!(level(&[]), None);
+        assert_eq!(level(&["--log-level", "WARN"]), Some(LogSeverity::Warn));
+        assert_eq!(
+            level(&["--log-level", "debug", "--log-level", "error"]),
+            Some(LogSeverity::Error)
+        );
+        assert_eq!(
+            level(&["--log-level", "gaussloc:=debug", "--log-level", "error"]),
+            Some(LogSeverity::Debug)
+        );
+        assert_eq!(level(&["--log-level", "rcl:=debug"]), None);
+        assert_eq!(
+            level(&["--log-level", "info", "--log-level", "gaussloc:=unset"]),
+            Some(LogSeverity::Info)
+        );
+        let ns = [
+            "-r",
+            "__ns:=/chaser",
+            "-r",
+            "__node:=loc",
+            "--log-level",
+            "chaser.loc:=fatal",
+        ];
+        assert_eq!(level(&ns), Some(LogSeverity::Fatal));
+        let e = RosArgs::parse(&args(&["--ros-args", "--log-level", "verbose"]))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("\"verbose\" is not a level"), "{e}");
     }
 
     /// A topic name the node could not open is refused when it is set (it failed only when
@@ -2388,7 +2503,8 @@ other_node:
         assert_eq!(p.resize, Some(ResizeMode::Stretch));
         assert_eq!(p.image_topic, "/cam0/image");
         assert_eq!(names.fully_qualified(), "/chaser/loc");
-        assert_eq!(r.log_levels, vec!["debug"]);
+        assert_eq!(r.log_levels, vec![(None, Some(LogSeverity::Debug))]);
+        assert_eq!(r.log_level(&names), Some(LogSeverity::Debug));
     }
 
     #[test]

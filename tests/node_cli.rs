@@ -31,6 +31,11 @@ fn refuses_before_touching_dds() {
     );
     let (ok, err) = node(&["--ros-args", "--params-file", "/nonexistent.yaml"], &[]);
     assert!(!ok && err.contains("/nonexistent.yaml"), "{err}");
+    let (ok, err) = node(&["--ros-args", "--log-level", "verbose"], &[]);
+    assert!(
+        !ok && err.contains("--log-level verbose: \"verbose\" is not a level"),
+        "{err}"
+    );
     let (ok, err) = node(&["stray"], &[]);
     assert!(
         !ok && err.contains("unexpected argument \"stray\""),

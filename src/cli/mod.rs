@@ -57,8 +57,13 @@ enum Command {
 }
 
 pub fn main() -> ExitCode {
-    init_tracing();
     let cli = Cli::parse();
+    // The node's `--log-level` sets the level of its logs, on stderr as on /rosout.
+    let log_level = match &cli.command {
+        Command::Node(a) => a.log_level(),
+        _ => None,
+    };
+    init_tracing(log_level);
     let result = match cli.command {
         Command::Labels(a) => labels::run(a),
         Command::Evaluate(a) => evaluate::run(a),
@@ -198,14 +203,14 @@ pub(crate) fn stdout_line(line: std::fmt::Arguments) {
     }
 }
 
-/// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter (default `info`, with
-/// RustDDS's chatty discovery logs at `warn`). Colours only on a terminal: a log file or a
-/// `2>&1 | grep` gets plain text.
-fn init_tracing() {
+/// Logs go to stderr through `tracing`; `RUST_LOG` sets the filter, else the node's
+/// `--log-level` (default `info`), with RustDDS's chatty discovery logs at `warn` at most.
+/// Colours only on a terminal: a log file or a `2>&1 | grep` gets plain text.
+fn init_tracing(log_level: Option<gaussloc::params::LogSeverity>) {
     use std::io::IsTerminal;
     use tracing_subscriber::EnvFilter;
-    let filter =
-        EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info,rustdds=warn"));
+    let filter = EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| EnvFilter::new(default_filter(log_level)));
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
@@ -213,9 +218,32 @@ fn init_tracing() {
         .init();
 }
 
+/// The `tracing` filter for a `--log-level` (none: `info`): RustDDS's own logs no lower than
+/// `warn`, which at `info` and `debug` are its discovery chatter.
+fn default_filter(log_level: Option<gaussloc::params::LogSeverity>) -> String {
+    let level = log_level.map_or(tracing::Level::INFO, |l| l.tracing_level());
+    if level > tracing::Level::WARN {
+        format!("{level},rustdds=warn")
+    } else {
+        level.to_string()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::error_line;
+
+    #[test]
+    fn the_log_level_sets_the_filter() {
+        use gaussloc::params::LogSeverity;
+        assert_eq!(super::default_filter(None), "INFO,rustdds=warn");
+        assert_eq!(
+            super::default_filter(Some(LogSeverity::Debug)),
+            "DEBUG,rustdds=warn"
+        );
+        assert_eq!(super::default_filter(Some(LogSeverity::Warn)), "WARN");
+        assert_eq!(super::default_filter(Some(LogSeverity::Fatal)), "ERROR");
+    }
     use anyhow::Context;
 
     #[test]

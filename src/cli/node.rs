@@ -25,12 +25,24 @@ pub struct NodeArgs {
     ros_args: Vec<String>,
 }
 
+impl NodeArgs {
+    /// The node logger's `--log-level`, read before logging starts (a bad command line is
+    /// reported by [`run_node`]).
+    pub fn log_level(&self) -> Option<gaussloc::params::LogSeverity> {
+        let ros = RosArgs::parse(&self.ros_args).ok()?;
+        ros.log_level(&ros.names("gaussloc").ok()?)
+    }
+}
+
 pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
     let ros = RosArgs::parse(&a.ros_args)?;
     if let Some(extra) = ros.other.first() {
         anyhow::bail!("unexpected argument {extra:?} (ROS arguments go after --ros-args)");
     }
     let (mut params, names) = ros.resolve("gaussloc")?;
+    if let Some(level) = ros.log_level(&names) {
+        gaussloc::node::set_rosout_level(level);
+    }
     if let Some(m) = &a.model {
         params.model_path = m.display().to_string();
     }
