@@ -5,7 +5,8 @@
     ros2 launch launch-configs/gaussloc.launch.py lifecycle:=true   # then: ros2 lifecycle set /gaussloc configure
 
 The node is a plain executable (Rust, ros2-client), started with ExecuteProcess:
-``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS [-p lifecycle:=true]``.
+``gaussloc node --ros-args --params-file PARAMS -r __ns:=NS --log-level LEVEL [-p lifecycle:=true]``.
+``RUST_LOG`` in the environment, when set, is the stderr filter instead of the level.
 """
 
 import os
@@ -23,14 +24,14 @@ def _node(context):
     ``lifecycle: true`` holds otherwise (``-p`` overrides the file)."""
     cmd = [LaunchConfiguration("binary"), "node", "--ros-args",
            "--params-file", LaunchConfiguration("params"),
-           "-r", ["__ns:=", LaunchConfiguration("namespace")]]
+           "-r", ["__ns:=", LaunchConfiguration("namespace")],
+           "--log-level", LaunchConfiguration("log_level")]
     lifecycle = LaunchConfiguration("lifecycle").perform(context)
     if lifecycle:
         cmd += ["-p", f"lifecycle:={lifecycle}"]
     return [ExecuteProcess(
         cmd=cmd,
         cwd=REPO,
-        additional_env={"RUST_LOG": LaunchConfiguration("log_level")},
         output="screen",
         emulate_tty=True,
         sigterm_timeout="10",
@@ -48,7 +49,9 @@ def generate_launch_description():
         DeclareLaunchArgument(
             "binary", default_value=default_binary, description="the gaussloc executable"),
         DeclareLaunchArgument("namespace", default_value="/", description="node namespace"),
-        DeclareLaunchArgument("log_level", default_value="info", description="RUST_LOG filter"),
+        DeclareLaunchArgument(
+            "log_level", default_value="info",
+            description="the node's --log-level: debug, info, warn, error or fatal (/rosout and stderr)"),
         DeclareLaunchArgument(
             "lifecycle", default_value="",
             description="true: a managed (lifecycle) node, driven by `ros2 lifecycle set` or Nav2's "

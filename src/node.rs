@@ -64,13 +64,27 @@ fn rosout_enabled(level: LogLevel) -> bool {
     level as u8 >= ROSOUT_LEVEL.load(Ordering::Relaxed)
 }
 
-/// ros2-client's `rosout!` for messages at or above the node's `--log-level`.
+/// ros2-client's `rosout!` (a `/rosout` message and a `tracing` event) for messages at or
+/// above the node's `--log-level`; below it, the `tracing` event only, so that `RUST_LOG`,
+/// when set, still decides what stderr shows.
 macro_rules! ros_log {
     ($node:expr, $lvl:expr, $($arg:tt)+) => {
         if rosout_enabled($lvl) {
             rosout!($node, $lvl, $($arg)+)
+        } else {
+            trace_only($lvl, &format!($($arg)+));
         }
     };
+}
+
+/// The `tracing` event of a message left out of `/rosout` ([`ros_log!`]).
+fn trace_only(level: LogLevel, msg: &str) {
+    match level {
+        LogLevel::Fatal | LogLevel::Error => tracing::error!("{msg}"),
+        LogLevel::Warn => tracing::warn!("{msg}"),
+        LogLevel::Info => tracing::info!("{msg}"),
+        LogLevel::Debug => tracing::debug!("{msg}"),
+    }
 }
 use ros2_client::log::LogLevel;
 use ros2_client::{
@@ -296,15 +310,18 @@ fn create_err(what: impl Into<String>) -> impl FnOnce(String) -> NodeError {
     move |detail| NodeError::Create { what, detail }
 }
 
-/// The topic `name` of ROS type `package/type_name`.
+/// The topic `name` of ROS type `package/type_name`, `name` resolved in the node's
+/// namespace here: ros2-client's DDS name of a relative name in `/` has a double slash
+/// (`rt//camera/image_raw`), a topic no other node opens.
 fn topic(
     node: &mut Node,
     name: &str,
     (package, type_name): (&str, &str),
     qos: &QosProfile,
 ) -> Result<Topic, NodeError> {
+    let resolved = fully_qualified(node.namespace(), name);
     node.create_topic(
-        &topic_name(name)?,
+        &topic_name(&resolved)?,
         MessageTypeName::new(package, type_name),
         qos,
     )

@@ -19,8 +19,8 @@
 //! and the `--enable-/--disable-` logging flags are accepted and ignored. As in ROS (rcl): a
 //! later `-p` overrides an earlier one and `-p` overrides files regardless of order; of the
 //! remap rules, the *first* that matches a name is used, and a rule with a `NODE:` prefix
-//! applies only to that node (the name it was started as for `__node` and `__ns`, its
-//! remapped name for topics).
+//! applies only to that node (the name it was started as for `__node`, its remapped name for
+//! `__ns` and topics).
 //!
 //! ```
 //! use gaussloc::params::RosArgs;
@@ -1347,6 +1347,16 @@ impl NodeParams {
     }
 }
 
+/// A namespace as the node takes it: a leading `/` added, trailing ones dropped (`chaser/` is
+/// `/chaser`); `None` unless each part is a [`valid_node_name`].
+fn normalized_namespace(ns: &str) -> Option<String> {
+    let inner = ns.trim_start_matches('/').trim_end_matches('/');
+    if ns.starts_with("//") || (!inner.is_empty() && !inner.split('/').all(valid_node_name)) {
+        return None;
+    }
+    Some(format!("/{inner}"))
+}
+
 /// A node name or namespace token: ASCII letters, digits and `_`, not starting with a digit.
 fn valid_node_name(s: &str) -> bool {
     let mut c = s.chars();
@@ -1518,7 +1528,8 @@ impl NodeNames {
     /// The node's logger name, as rclcpp names it: the namespace and name joined by `.`
     /// (`chaser.loc` for `/chaser/loc`, `gaussloc` in `/`), for `--log-level NAME:=LEVEL`.
     pub fn logger_name(&self) -> String {
-        self.fully_qualified()[1..].replace('/', ".")
+        let fq = self.fully_qualified();
+        fq.strip_prefix('/').unwrap_or(&fq).replace('/', ".")
     }
 
     /// `/ns/name`.
@@ -1657,24 +1668,40 @@ impl RosArgs {
                     let (from, to) = split_assign(&rule, a)?;
                     let bad = |why: String| ParamsError::RosArgs(format!("remap {rule}: {why}"));
                     // A node-specific rule `node:from:=to` (a name has no `:` otherwise).
-                    let (node, from) = match from.split_once(':') {
-                        Some((node, from)) => {
+                    // `[node:][rostopic://]from:=to` (a name has no `:` otherwise).
+                    let (node, from) = match from.find(':') {
+                        Some(i) if !from[i..].starts_with("://") => {
+                            let node = &from[..i];
                             if !valid_node_name(node) {
                                 return Err(bad(format!("{node:?} is not a node name")));
                             }
-                            (Some(node.to_string()), from.to_string())
+                            (Some(node.to_string()), from[i + 1..].to_string())
                         }
-                        None => (None, from),
+                        _ => (None, from),
                     };
-                    let from = match from.as_str() {
+                    if from.starts_with("rosservice://") {
+                        return Err(bad("service remaps are not supported".into()));
+                    }
+                    let from = match from.strip_prefix("rostopic://").unwrap_or(&from) {
                         "__name" => "__node".to_string(),
-                        _ => from,
+                        other => other.to_string(),
                     };
-                    if !matches!(from.as_str(), "__ns" | "__node") {
+                    // Checked here, as rcl checks a rule when it parses it, whether or not the
+                    // rule is the one used.
+                    match from.as_str() {
+                        "__node" if !valid_node_name(&to) => {
+                            return Err(bad(format!("{to:?} is not a node name")));
+                        }
+                        "__ns" if normalized_namespace(&to).is_none() => {
+                            return Err(bad(format!("{to:?} is not a namespace")));
+                        }
+                        "__node" | "__ns" => {}
                         // The same rule as a topic parameter's value, for both sides.
-                        for side in [&from, &to] {
-                            check_topic_name(side)
-                                .map_err(|why| bad(format!("{side:?} is {why}")))?;
+                        _ => {
+                            for side in [&from, &to] {
+                                check_topic_name(side)
+                                    .map_err(|why| bad(format!("{side:?} is {why}")))?;
+                            }
                         }
                     }
                     r.remaps.push(RemapRule { node, from, to });
@@ -1728,47 +1755,46 @@ impl RosArgs {
     }
 
     /// The node's names (default base name `default_name`, namespace `/`), validated: the
-    /// first `__node` and `__ns` rules for `default_name`, the name it is started as.
+    /// first `__node` rule for `default_name`, the name it is started as, then the first
+    /// `__ns` rule for the name that gives (as rcl's `rcl_node_init` remaps the namespace
+    /// with the remapped name).
     pub fn names(&self, default_name: &str) -> Result<NodeNames, ParamsError> {
         let name = self
             .first_rule("__node", default_name)
             .map_or_else(|| default_name.to_string(), |r| r.to.clone());
-        let valid_name = valid_node_name;
-        if !valid_name(&name) {
+        if !valid_node_name(&name) {
             return Err(ParamsError::RosArgs(format!("invalid node name {name:?}")));
         }
-        let mut ns = self
-            .first_rule("__ns", default_name)
+        let ns = self
+            .first_rule("__ns", &name)
             .map_or_else(|| "/".to_string(), |r| r.to.clone());
-        if !ns.starts_with('/') {
-            ns.insert(0, '/');
-        }
-        while ns.len() > 1 && ns.ends_with('/') {
-            ns.pop();
-        }
-        if ns.len() > 1 && !ns[1..].split('/').all(valid_name) {
-            return Err(ParamsError::RosArgs(format!("invalid namespace {ns:?}")));
-        }
-        Ok(NodeNames {
-            namespace: ns,
-            name,
-        })
+        let namespace = normalized_namespace(&ns)
+            .ok_or_else(|| ParamsError::RosArgs(format!("invalid namespace {ns:?}")))?;
+        Ok(NodeNames { namespace, name })
     }
 
-    /// The severity of the node's logger (`--log-level LEVEL`, or `NAME:=LEVEL` with the
-    /// node's logger name, [`NodeNames::logger_name`], which wins), the last setting of each
-    /// counting, as in rcl; `None` when none is given (ROS 2's default is `info`).
+    /// The severity of the node's logger, as rcutils finds it: the level set for its name
+    /// ([`NodeNames::logger_name`], `chaser.loc`) or else for its nearest ancestor
+    /// (`chaser`) by `--log-level NAME:=LEVEL`, else the default `--log-level LEVEL`; the last
+    /// setting of a name counts, and `unset` leaves it to the next; `None` when none is given
+    /// (ROS 2's default is `info`).
     pub fn log_level(&self, names: &NodeNames) -> Option<LogSeverity> {
-        let logger = names.logger_name();
-        let last = |named: bool| {
+        let last = |name: Option<&str>| {
             (self.log_levels.iter().rev())
-                .find(|(name, _)| match name {
-                    Some(n) => named && *n == logger,
-                    None => !named,
-                })
+                .find(|(n, _)| n.as_deref() == name)
                 .and_then(|(_, severity)| *severity)
         };
-        last(true).or_else(|| last(false))
+        let logger = names.logger_name();
+        let mut ancestor = logger.as_str();
+        loop {
+            if let Some(level) = last(Some(ancestor)) {
+                return Some(level);
+            }
+            match ancestor.rsplit_once('.') {
+                Some((parent, _)) => ancestor = parent,
+                None => return last(None),
+            }
+        }
     }
 
     /// Defaults, then the parameter files in order, then `-p` values, then topic remaps.
@@ -1945,9 +1971,10 @@ mod tests {
 
     /// Remap rules as rcl applies them: the first rule that matches a name is used (a later
     /// `__node:=` or topic rule does not override an earlier one), once (`a:=b b:=c` gives
-    /// `b`), and a `NODE:` rule only for that node — the name it is started as for `__node`
-    /// and `__ns`, its remapped name for topics. Before, the last rule won and a `NODE:`
-    /// prefix was dropped (another node's rule applied to this one).
+    /// `b`), and a `NODE:` rule only for that node — the name it is started as for `__node`,
+    /// its remapped name for `__ns` and topics. Before, the last rule won and a `NODE:`
+    /// prefix was dropped (another node's rule applied to this one). Every rule is checked
+    /// when parsed, used or not; `rostopic://` is a topic rule, service rules are refused.
     #[test]
     fn remap_rules_first_match_and_node_prefix() {
         let resolve = |a: &[&str]| {
@@ -1983,19 +2010,43 @@ mod tests {
             (names.namespace.as_str(), p.image_topic.as_str()),
             ("/chaser", "/camera/image_raw")
         );
-        // __node matches the name the node is started as; topic rules its new name.
+        // __node matches the name the node is started as; __ns and topic rules its new name.
         let (p, names) = resolve(&[
             "-r",
             "gaussloc:__node:=loc",
             "-r",
+            "gaussloc:__ns:=/wrong",
+            "-r",
+            "loc:__ns:=/chaser",
+            "-r",
             "gaussloc:/camera/image_raw:=/wrong",
             "-r",
-            "loc:/camera/image_raw:=/cam0/image",
+            "loc:rostopic:///camera/image_raw:=/cam0/image",
         ]);
         assert_eq!(
-            (names.name.as_str(), p.image_topic.as_str()),
-            ("loc", "/cam0/image")
+            (
+                names.name.as_str(),
+                names.namespace.as_str(),
+                p.image_topic.as_str()
+            ),
+            ("loc", "/chaser", "/cam0/image")
         );
+        let (_, names) = resolve(&["-r", "__ns:=chaser/"]);
+        assert_eq!(names.namespace, "/chaser");
+        for (rule, why) in [
+            ("__node:=9x", "\"9x\" is not a node name"),
+            ("other:__node:=a-b", "\"a-b\" is not a node name"),
+            ("__ns:=/a//b", "\"/a//b\" is not a namespace"),
+            (
+                "rosservice://reset:=other",
+                "service remaps are not supported",
+            ),
+        ] {
+            let e = RosArgs::parse(&args(&["--ros-args", "-r", "__node:=ok", "-r", rule]))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(why), "{rule}: {e}");
+        }
         let e = RosArgs::parse(&args(&["--ros-args", "-r", "9bad:image:=/x"]))
             .unwrap_err()
             .to_string();
@@ -2038,6 +2089,22 @@ mod tests {
             "chaser.loc:=fatal",
         ];
         assert_eq!(level(&ns), Some(LogSeverity::Fatal));
+        // The nearest ancestor's level, as rcutils: `chaser` for `chaser.loc`.
+        let ancestor = [
+            "-r",
+            "__ns:=/chaser",
+            "-r",
+            "__node:=loc",
+            "--log-level",
+            "error",
+            "--log-level",
+            "chaser:=debug",
+        ];
+        assert_eq!(level(&ancestor), Some(LogSeverity::Debug));
+        let unset = [&ancestor[..], &["--log-level", "chaser:=unset"]].concat();
+        assert_eq!(level(&unset), Some(LogSeverity::Error));
+        let other = [&ancestor[..4], &["--log-level", "chase:=fatal"]].concat();
+        assert_eq!(level(&other), None);
         let e = RosArgs::parse(&args(&["--ros-args", "--log-level", "verbose"]))
             .unwrap_err()
             .to_string();

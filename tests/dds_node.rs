@@ -444,11 +444,20 @@ fn node_publishes_the_replays_ellipses() {
     assert_eq!(expected.len(), FRAMES as usize);
 
     let model = model_path("gray_letterbox.onnx");
+    // The image and ellipse topics by relative names: in `/` they are the absolute ones the
+    // peer uses (ros2-client alone named them `rt//camera/image_raw`, no peer's topic).
     let mut child = start_node(
         DOMAIN,
         "gaussloc_dds_test",
         &model,
-        &["-p", "diagnostics.period:=0.25"],
+        &[
+            "-p",
+            "diagnostics.period:=0.25",
+            "-p",
+            "image_topic:=camera/image_raw",
+            "-p",
+            "ellipse_topic:=gaussloc/ellipse",
+        ],
     );
     let mut peer = Peer::new(DOMAIN, "dds_test_peer");
     // Health on /diagnostics (diagnostic_msgs/DiagnosticArray): before any image, the pipeline

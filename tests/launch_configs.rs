@@ -50,6 +50,12 @@ fn launch_file_passes_the_params_file() {
     // The managed-node switch reaches the node as its parameter, only when given (`-p` would
     // override a params file's `lifecycle: true`).
     assert!(text.contains("if lifecycle:") && text.contains("f\"lifecycle:={lifecycle}\""));
+    // The log level as the ROS argument (a RUST_LOG set by the launch file would override
+    // it on stderr).
+    assert!(
+        text.contains("\"--log-level\", LaunchConfiguration(\"log_level\")")
+            && !text.contains("RUST_LOG\":")
+    );
 }
 
 /// `default.yaml` is the user's template: it spells out every declared parameter, not only the
