@@ -48,6 +48,9 @@ gaussloc:
       rectified: false    # true for rectified images (image_rect): intrinsics from CameraInfo.p, no undistortion
       target_frame: ""    # "": camera poses from pose_topic; a frame: from TF (the images' frame_id in it)
       tf_frame: ""        # "": none; a frame: each estimate also broadcast on /tf as this frame
+    tensorrt:             # with execution_provider "tensorrt" only
+      fp16: false         # half-precision kernels where faster (outputs change)
+      engine_cache_path: ""  # a folder for TensorRT's engine cache ("" = build the engine at every start)
     diagnostics:
       period: 1.0         # s between health reports (0: none)
       image_timeout: 5.0  # s without an image before the pipeline status warns

@@ -137,6 +137,14 @@ pub enum InferenceError {
     /// Running the model failed, or its output is not what the metadata says.
     #[error("inference failed: {0}")]
     Run(String),
+    /// The TensorRT engine cache folder cannot be created.
+    #[error("TensorRT engine cache {}: {detail} (the `tensorrt.engine_cache_path` parameter)", path.display())]
+    EngineCache {
+        /// The folder.
+        path: PathBuf,
+        /// Why.
+        detail: String,
+    },
     /// More intra-op threads than [`MAX_THREADS`] (ONNX Runtime takes an `int`: a larger
     /// count would wrap to a negative one).
     #[error("{0} threads asked for; at most {MAX_THREADS}")]
@@ -185,12 +193,47 @@ impl std::fmt::Display for ExecutionProvider {
 }
 
 /// Session options.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct InferenceOptions {
     /// Intra-op threads; 0 = ONNX Runtime's default.
     pub threads: usize,
     /// Execution provider.
     pub execution_provider: ExecutionProvider,
+    /// The TensorRT provider's options (used only with [`ExecutionProvider::TensorRt`]).
+    pub tensorrt: TensorRtOptions,
+}
+
+/// Options of the TensorRT execution provider.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct TensorRtOptions {
+    /// Half-precision kernels where TensorRT finds them faster (`trt_fp16_enable`).
+    pub fp16: bool,
+    /// A folder for TensorRT's engine and timing caches (`trt_engine_cache_path`,
+    /// `trt_timing_cache_path`; created if missing). TensorRT builds an engine for the model
+    /// at every start otherwise, which takes minutes on an embedded GPU; with a cache, only
+    /// the first start does (ONNX Runtime rebuilds it when the model, the GPU or TensorRT
+    /// change). `None`: no cache.
+    pub engine_cache: Option<PathBuf>,
+}
+
+impl TensorRtOptions {
+    /// Creates the engine cache folder (if any) and gives its path as ONNX Runtime takes it.
+    /// Checked before the session is built, so that a cache path that cannot be a folder is
+    /// named instead of failing inside the provider.
+    pub fn prepare_engine_cache(&self) -> Result<Option<String>, InferenceError> {
+        let Some(dir) = &self.engine_cache else {
+            return Ok(None);
+        };
+        let bad = |detail: String| InferenceError::EngineCache {
+            path: dir.clone(),
+            detail,
+        };
+        std::fs::create_dir_all(dir).map_err(|e| bad(e.to_string()))?;
+        let path = dir
+            .to_str()
+            .ok_or_else(|| bad("the path is not UTF-8".into()))?;
+        Ok(Some(path.to_string()))
+    }
 }
 
 /// The colour model the network expects.
@@ -767,7 +810,7 @@ impl Model {
         if options.threads > MAX_THREADS {
             return Err(InferenceError::TooManyThreads(options.threads));
         }
-        let providers = providers(options.execution_provider)?;
+        let providers = providers(options.execution_provider, &options.tensorrt)?;
         let rt = runtime()?;
         let session_err = |detail: String| InferenceError::Session {
             path: path.clone(),
@@ -816,7 +859,7 @@ impl Model {
             session,
             spec,
             path,
-            options: *options,
+            options: options.clone(),
         })
     }
 
@@ -876,6 +919,7 @@ impl Model {
 
 fn providers(
     ep: ExecutionProvider,
+    #[cfg_attr(not(feature = "tensorrt"), allow(unused_variables))] tensorrt: &TensorRtOptions,
 ) -> Result<Vec<ort::ep::ExecutionProviderDispatch>, InferenceError> {
     match ep {
         ExecutionProvider::Cpu => Ok(Vec::new()),
@@ -892,8 +936,16 @@ fn providers(
         ExecutionProvider::TensorRt => {
             #[cfg(feature = "tensorrt")]
             {
+                let mut trt = ort::ep::TensorRT::default().with_fp16(tensorrt.fp16);
+                if let Some(dir) = tensorrt.prepare_engine_cache()? {
+                    trt = trt
+                        .with_engine_cache(true)
+                        .with_engine_cache_path(&dir)
+                        .with_timing_cache(true)
+                        .with_timing_cache_path(&dir);
+                }
                 Ok(vec![
-                    ort::ep::TensorRT::default().build().error_on_failure(),
+                    trt.build().error_on_failure(),
                     #[cfg(feature = "cuda")]
                     ort::ep::CUDA::default().build(),
                 ])
@@ -909,6 +961,38 @@ fn providers(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The TensorRT cache folder is created (nested too) and given to ONNX Runtime as a
+    /// string; a path that cannot be a folder is refused naming it and the parameter; none
+    /// means no cache.
+    #[test]
+    fn engine_cache_folder_is_prepared_or_named() {
+        assert_eq!(TensorRtOptions::default().prepare_engine_cache(), Ok(None));
+        let dir = tempfile::tempdir().unwrap();
+        let cache = dir.path().join("trt/engines");
+        let options = TensorRtOptions {
+            fp16: false,
+            engine_cache: Some(cache.clone()),
+        };
+        assert_eq!(
+            options.prepare_engine_cache(),
+            Ok(Some(cache.display().to_string()))
+        );
+        assert!(cache.is_dir());
+        let file = dir.path().join("a_file");
+        std::fs::write(&file, "x").unwrap();
+        let e = TensorRtOptions {
+            fp16: false,
+            engine_cache: Some(file.join("sub")),
+        }
+        .prepare_engine_cache()
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("a_file/sub") && e.contains("tensorrt.engine_cache_path"),
+            "{e}"
+        );
+    }
 
     pub(crate) fn gray_meta() -> BTreeMap<String, String> {
         [
@@ -1040,7 +1124,7 @@ mod tests {
         assert!("npu".parse::<ExecutionProvider>().is_err());
         #[cfg(not(feature = "cuda"))]
         assert_eq!(
-            providers(ExecutionProvider::Cuda).err(),
+            providers(ExecutionProvider::Cuda, &TensorRtOptions::default()).err(),
             Some(InferenceError::ProviderNotCompiled("cuda"))
         );
     }

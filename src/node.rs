@@ -100,7 +100,7 @@ use crate::estimator::{
     pose_from_camera_in_target,
 };
 use crate::graph::{GraphWatch, Watched, remote_endpoints};
-use crate::inference::{InferenceError, InferenceOptions, Model, resolve_model_path};
+use crate::inference::{InferenceError, Model, resolve_model_path};
 use crate::lifecycle::{self, Change, Edge, NotAvailable, Outcome, State, StateMachine};
 use crate::msgs::{
     BondStatus, CameraInfo, ChangeStateRequest, ChangeStateResponse, CompressedImage,
@@ -628,10 +628,7 @@ pub fn keep_latest<T, E>(
 pub fn load_pipeline(params: &NodeParams) -> Result<Pipeline, InferenceError> {
     let model = Model::load(
         resolve_model_path(&params.model_path),
-        &InferenceOptions {
-            threads: params.threads,
-            execution_provider: params.execution_provider,
-        },
+        &params.inference_options(),
     )?;
     Ok(Pipeline::new(model, params.pipeline_options()))
 }

@@ -287,6 +287,11 @@ pub struct NodeParams {
     pub threads: usize,
     /// `execution_provider`: `cpu` (default), `cuda` or `tensorrt`.
     pub execution_provider: ExecutionProvider,
+    /// `tensorrt.fp16` (default false): TensorRT may use half-precision kernels.
+    pub tensorrt_fp16: bool,
+    /// `tensorrt.engine_cache_path` (default `""`: none): a folder for TensorRT's engine and
+    /// timing caches, so that only the first start builds the engine.
+    pub tensorrt_engine_cache_path: String,
     /// `resize`: `""` (default: the model's), `letterbox` or `stretch`.
     pub resize: Option<ResizeMode>,
     /// `confidence` (default true): compute the JS confidence.
@@ -515,6 +520,16 @@ pub fn describe_parameter(name: &str) -> Option<ParamInfo> {
             "cpu, cuda or tensorrt (the last two need their cargo feature and a GPU build of ONNX Runtime)",
             None,
         ),
+        "tensorrt.fp16" => info(
+            "with execution_provider tensorrt: half-precision kernels where faster (outputs change)",
+            "",
+            None,
+        ),
+        "tensorrt.engine_cache_path" => info(
+            "with execution_provider tensorrt: a folder for the engine and timing caches, created if missing ('' = none: the engine is built at every start)",
+            "",
+            None,
+        ),
         "resize" => info(
             "how the image is fitted into the network input",
             "'' (the model's), letterbox or stretch",
@@ -691,6 +706,8 @@ impl Default for NodeParams {
             diagnostics_image_timeout: 5.0,
             threads: 0,
             execution_provider: ExecutionProvider::Cpu,
+            tensorrt_fp16: false,
+            tensorrt_engine_cache_path: String::new(),
             resize: None,
             confidence: true,
             truncation_aware: true,
@@ -882,6 +899,8 @@ impl NodeParams {
                     .parse()
                     .map_err(|e: crate::inference::InferenceError| invalid(&s, e.to_string()))?;
             }
+            "tensorrt.fp16" => self.tensorrt_fp16 = boolean()?,
+            "tensorrt.engine_cache_path" => self.tensorrt_engine_cache_path = string()?,
             "resize" => {
                 let s = string()?;
                 self.resize = match s.as_str() {
@@ -1053,6 +1072,11 @@ impl NodeParams {
                 "execution_provider".into(),
                 s(&self.execution_provider.to_string()),
             ),
+            ("tensorrt.fp16".into(), ParamValue::Bool(self.tensorrt_fp16)),
+            (
+                "tensorrt.engine_cache_path".into(),
+                s(&self.tensorrt_engine_cache_path),
+            ),
             (
                 "resize".into(),
                 s(&self.resize.map(|r| r.to_string()).unwrap_or_default()),
@@ -1187,6 +1211,20 @@ impl NodeParams {
         p.apply_file(path, "/gaussloc")?;
         p.check()?;
         Ok(p)
+    }
+
+    /// The ONNX Runtime session options these parameters give (`threads`,
+    /// `execution_provider`, `tensorrt.*`).
+    pub fn inference_options(&self) -> crate::inference::InferenceOptions {
+        crate::inference::InferenceOptions {
+            threads: self.threads,
+            execution_provider: self.execution_provider,
+            tensorrt: crate::inference::TensorRtOptions {
+                fp16: self.tensorrt_fp16,
+                engine_cache: (!self.tensorrt_engine_cache_path.is_empty())
+                    .then(|| PathBuf::from(&self.tensorrt_engine_cache_path)),
+            },
+        }
     }
 
     /// [`check_in`](Self::check_in) for a node in the root namespace `/` (as the replay
@@ -1851,6 +1889,38 @@ mod tests {
 
     fn args(s: &[&str]) -> Vec<String> {
         s.iter().map(|s| s.to_string()).collect()
+    }
+
+    /// The TensorRT options are start-up parameters that reach the session options; an empty
+    /// cache path is no cache.
+    #[test]
+    fn tensorrt_parameters_reach_the_session_options() {
+        let mut p = NodeParams::default();
+        assert_eq!(
+            p.inference_options().tensorrt,
+            crate::inference::TensorRtOptions::default()
+        );
+        p.set("execution_provider", &ParamValue::String("tensorrt".into()))
+            .unwrap();
+        p.set("tensorrt.fp16", &ParamValue::Bool(true)).unwrap();
+        p.set(
+            "tensorrt.engine_cache_path",
+            &ParamValue::String("/var/cache/gaussloc".into()),
+        )
+        .unwrap();
+        let o = p.inference_options();
+        assert_eq!(o.execution_provider, ExecutionProvider::TensorRt);
+        assert!(o.tensorrt.fp16);
+        assert_eq!(
+            o.tensorrt.engine_cache.as_deref(),
+            Some(Path::new("/var/cache/gaussloc"))
+        );
+        assert!(p.set("tensorrt.fp16", &ParamValue::Integer(1)).is_err());
+        for name in ["tensorrt.fp16", "tensorrt.engine_cache_path"] {
+            assert!(!is_runtime_parameter(name), "{name}");
+        }
+        let listed = p.to_parameters();
+        assert!(listed.contains(&("tensorrt.fp16".to_string(), ParamValue::Bool(true))));
     }
 
     #[test]

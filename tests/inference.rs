@@ -172,6 +172,7 @@ fn provider_not_compiled_in() {
         &InferenceOptions {
             threads: 0,
             execution_provider: ExecutionProvider::Cuda,
+            ..Default::default()
         },
     )
     .unwrap_err();

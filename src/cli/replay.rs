@@ -7,7 +7,7 @@ use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use gaussloc::calibration::COVERAGE_OF_A_GAUSSIAN;
-use gaussloc::inference::{InferenceOptions, Model};
+use gaussloc::inference::Model;
 use gaussloc::metrics::MetricsSummary;
 use gaussloc::params::{NodeParams, parse_param_assignment};
 use gaussloc::pipeline::Pipeline;
@@ -77,10 +77,7 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("creating the output folder {}", dir.display()))?;
     }
-    let options = InferenceOptions {
-        threads: params.threads,
-        execution_provider: params.execution_provider,
-    };
+    let options = params.inference_options();
     let model = Model::load(
         gaussloc::inference::resolve_model_path(&params.model_path),
         &options,
