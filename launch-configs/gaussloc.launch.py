@@ -24,14 +24,22 @@ def _node(context):
     ``lifecycle: true`` holds otherwise (``-p`` overrides the file)."""
     cmd = [LaunchConfiguration("binary"), "node", "--ros-args",
            "--params-file", LaunchConfiguration("params"),
-           "-r", ["__ns:=", LaunchConfiguration("namespace")],
-           "--log-level", LaunchConfiguration("log_level")]
+           "-r", ["__ns:=", LaunchConfiguration("namespace")]]
+    # A ROS level is the node's --log-level (/rosout and stderr); anything else, a RUST_LOG
+    # filter as this argument was before (``info,gaussloc=debug``), sets stderr only.
+    log_level = LaunchConfiguration("log_level").perform(context)
+    env = {}
+    if log_level.lower() in ("debug", "info", "warn", "error", "fatal"):
+        cmd += ["--log-level", log_level]
+    elif log_level:
+        env["RUST_LOG"] = log_level
     lifecycle = LaunchConfiguration("lifecycle").perform(context)
     if lifecycle:
         cmd += ["-p", f"lifecycle:={lifecycle}"]
     return [ExecuteProcess(
         cmd=cmd,
         cwd=REPO,
+        additional_env=env,
         output="screen",
         emulate_tty=True,
         sigterm_timeout="10",
@@ -51,7 +59,8 @@ def generate_launch_description():
         DeclareLaunchArgument("namespace", default_value="/", description="node namespace"),
         DeclareLaunchArgument(
             "log_level", default_value="info",
-            description="the node's --log-level: debug, info, warn, error or fatal (/rosout and stderr)"),
+            description="the node's --log-level: debug, info, warn, error or fatal (/rosout and "
+                        "stderr); anything else is a RUST_LOG filter for stderr (info,gaussloc=debug)"),
         DeclareLaunchArgument(
             "lifecycle", default_value="",
             description="true: a managed (lifecycle) node, driven by `ros2 lifecycle set` or Nav2's "

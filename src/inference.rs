@@ -209,18 +209,33 @@ pub struct TensorRtOptions {
     /// Half-precision kernels where TensorRT finds them faster (`trt_fp16_enable`).
     pub fp16: bool,
     /// A folder for TensorRT's engine and timing caches (`trt_engine_cache_path`,
-    /// `trt_timing_cache_path`; created if missing). TensorRT builds an engine for the model
-    /// at every start otherwise, which takes minutes on an embedded GPU; with a cache, only
-    /// the first start does (ONNX Runtime rebuilds it when the model, the GPU or TensorRT
-    /// change). `None`: no cache.
+    /// `trt_timing_cache_path`; created if missing; a relative path is taken from the working
+    /// directory). TensorRT builds an engine for the model at every start otherwise, which
+    /// takes minutes on an embedded GPU; with a cache, only the first start does. `None`: no
+    /// cache.
     pub engine_cache: Option<PathBuf>,
 }
 
+/// Where a model's TensorRT engines are cached ([`TensorRtOptions::prepare_engine_cache`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EngineCache {
+    /// The folder, absolute.
+    pub dir: String,
+    /// The engines' file-name prefix (`trt_engine_cache_prefix`): the model file's CRC-32
+    /// and length. ONNX Runtime's own cache key covers the graph's names and shapes and the
+    /// library versions, not the weights, so a retrained model of the same layout would load
+    /// the engine of the one before it.
+    pub prefix: String,
+}
+
 impl TensorRtOptions {
-    /// Creates the engine cache folder (if any) and gives its path as ONNX Runtime takes it.
-    /// Checked before the session is built, so that a cache path that cannot be a folder is
-    /// named instead of failing inside the provider.
-    pub fn prepare_engine_cache(&self) -> Result<Option<String>, InferenceError> {
+    /// Creates the engine cache folder (if any) and names `model`'s engines in it. Done
+    /// before the session is built, so that a cache path that cannot be a folder is named
+    /// instead of failing inside the provider.
+    pub fn prepare_engine_cache(
+        &self,
+        model: &Path,
+    ) -> Result<Option<EngineCache>, InferenceError> {
         let Some(dir) = &self.engine_cache else {
             return Ok(None);
         };
@@ -229,10 +244,16 @@ impl TensorRtOptions {
             detail,
         };
         std::fs::create_dir_all(dir).map_err(|e| bad(e.to_string()))?;
-        let path = dir
-            .to_str()
-            .ok_or_else(|| bad("the path is not UTF-8".into()))?;
-        Ok(Some(path.to_string()))
+        let absolute = std::path::absolute(dir).map_err(|e| bad(e.to_string()))?;
+        let dir = (absolute.to_str())
+            .ok_or_else(|| bad("the path is not UTF-8".into()))?
+            .to_string();
+        let bytes = std::fs::read(model).map_err(|e| InferenceError::Session {
+            path: model.to_path_buf(),
+            detail: format!("reading it for its TensorRT cache key: {e}"),
+        })?;
+        let prefix = format!("gaussloc_{:08x}_{}", crc32fast::hash(&bytes), bytes.len());
+        Ok(Some(EngineCache { dir, prefix }))
     }
 }
 
@@ -810,7 +831,7 @@ impl Model {
         if options.threads > MAX_THREADS {
             return Err(InferenceError::TooManyThreads(options.threads));
         }
-        let providers = providers(options.execution_provider, &options.tensorrt)?;
+        let providers = providers(options.execution_provider, &options.tensorrt, &path)?;
         let rt = runtime()?;
         let session_err = |detail: String| InferenceError::Session {
             path: path.clone(),
@@ -920,6 +941,7 @@ impl Model {
 fn providers(
     ep: ExecutionProvider,
     #[cfg_attr(not(feature = "tensorrt"), allow(unused_variables))] tensorrt: &TensorRtOptions,
+    #[cfg_attr(not(feature = "tensorrt"), allow(unused_variables))] model: &Path,
 ) -> Result<Vec<ort::ep::ExecutionProviderDispatch>, InferenceError> {
     match ep {
         ExecutionProvider::Cpu => Ok(Vec::new()),
@@ -937,12 +959,13 @@ fn providers(
             #[cfg(feature = "tensorrt")]
             {
                 let mut trt = ort::ep::TensorRT::default().with_fp16(tensorrt.fp16);
-                if let Some(dir) = tensorrt.prepare_engine_cache()? {
+                if let Some(cache) = tensorrt.prepare_engine_cache(model)? {
                     trt = trt
                         .with_engine_cache(true)
-                        .with_engine_cache_path(&dir)
+                        .with_engine_cache_path(&cache.dir)
+                        .with_engine_cache_prefix(&cache.prefix)
                         .with_timing_cache(true)
-                        .with_timing_cache_path(&dir);
+                        .with_timing_cache_path(&cache.dir);
                 }
                 Ok(vec![
                     trt.build().error_on_failure(),
@@ -967,25 +990,37 @@ mod tests {
     /// means no cache.
     #[test]
     fn engine_cache_folder_is_prepared_or_named() {
-        assert_eq!(TensorRtOptions::default().prepare_engine_cache(), Ok(None));
         let dir = tempfile::tempdir().unwrap();
+        let model = dir.path().join("m.onnx");
+        std::fs::write(&model, "weights").unwrap();
+        assert_eq!(
+            TensorRtOptions::default().prepare_engine_cache(&model),
+            Ok(None)
+        );
         let cache = dir.path().join("trt/engines");
         let options = TensorRtOptions {
             fp16: false,
             engine_cache: Some(cache.clone()),
         };
-        assert_eq!(
-            options.prepare_engine_cache(),
-            Ok(Some(cache.display().to_string()))
-        );
+        let prepared = options.prepare_engine_cache(&model).unwrap().unwrap();
+        assert_eq!(prepared.dir, cache.display().to_string());
         assert!(cache.is_dir());
+        // The engines are named by the model's bytes: a retrained model of the same layout
+        // does not load the engine of the one before it.
+        assert_eq!(
+            prepared.prefix,
+            format!("gaussloc_{:08x}_7", crc32fast::hash(b"weights"))
+        );
+        std::fs::write(&model, "weighs!").unwrap();
+        let retrained = options.prepare_engine_cache(&model).unwrap().unwrap();
+        assert_ne!(retrained.prefix, prepared.prefix);
         let file = dir.path().join("a_file");
         std::fs::write(&file, "x").unwrap();
         let e = TensorRtOptions {
             fp16: false,
             engine_cache: Some(file.join("sub")),
         }
-        .prepare_engine_cache()
+        .prepare_engine_cache(&model)
         .unwrap_err()
         .to_string();
         assert!(
@@ -1124,7 +1159,12 @@ mod tests {
         assert!("npu".parse::<ExecutionProvider>().is_err());
         #[cfg(not(feature = "cuda"))]
         assert_eq!(
-            providers(ExecutionProvider::Cuda, &TensorRtOptions::default()).err(),
+            providers(
+                ExecutionProvider::Cuda,
+                &TensorRtOptions::default(),
+                Path::new("m.onnx")
+            )
+            .err(),
             Some(InferenceError::ProviderNotCompiled("cuda"))
         );
     }

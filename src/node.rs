@@ -72,18 +72,29 @@ macro_rules! ros_log {
         if rosout_enabled($lvl) {
             rosout!($node, $lvl, $($arg)+)
         } else {
-            trace_only($lvl, &format!($($arg)+));
+            trace_only(
+                $lvl,
+                ros2_client::rosout::RosoutRaw::base_name(&$node),
+                &format!($($arg)+),
+            );
         }
     };
 }
 
-/// The `tracing` event of a message left out of `/rosout` ([`ros_log!`]).
-fn trace_only(level: LogLevel, msg: &str) {
+/// The `tracing` event of a message left out of `/rosout` ([`ros_log!`]): the target and
+/// text ros2-client's `rosout!` gives it, so that one `RUST_LOG` filter shows or hides a
+/// message whichever side of `--log-level` it is.
+fn trace_only(level: LogLevel, name: &str, msg: &str) {
+    const TARGET: &str = "ros2_client::rosout";
+    let span = tracing::span!(tracing::Level::ERROR, "rosout_raw");
+    let _inside = span.enter();
     match level {
-        LogLevel::Fatal | LogLevel::Error => tracing::error!("{msg}"),
-        LogLevel::Warn => tracing::warn!("{msg}"),
-        LogLevel::Info => tracing::info!("{msg}"),
-        LogLevel::Debug => tracing::debug!("{msg}"),
+        LogLevel::Fatal | LogLevel::Error => {
+            tracing::error!(target: TARGET, "[rosout] ({name}) {msg}")
+        }
+        LogLevel::Warn => tracing::warn!(target: TARGET, "[rosout] ({name}) {msg}"),
+        LogLevel::Info => tracing::info!(target: TARGET, "[rosout] ({name}) {msg}"),
+        LogLevel::Debug => tracing::debug!(target: TARGET, "[rosout] ({name}) {msg}"),
     }
 }
 use ros2_client::log::LogLevel;
@@ -2151,6 +2162,43 @@ mod tests {
         assert_eq!(warn, [false, true, true]);
         assert_eq!(error, [false, true, true]);
         assert!(debug);
+    }
+
+    /// A message below `--log-level` still gives the `tracing` event `rosout!` would (its
+    /// target and text), so that one `RUST_LOG` filter treats the node's messages alike.
+    #[test]
+    fn a_message_left_out_of_rosout_is_still_traced_as_rosout() {
+        #[derive(Clone, Default)]
+        struct Buffer(Arc<Mutex<Vec<u8>>>);
+        impl std::io::Write for Buffer {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.0.lock().unwrap().extend_from_slice(b);
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let buffer = Buffer::default();
+        let writer = buffer.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::new(
+                "ros2_client::rosout=info",
+            ))
+            .with_writer(move || writer.clone())
+            .with_ansi(false)
+            .finish();
+        tracing::subscriber::with_default(subscriber, || {
+            trace_only(LogLevel::Info, "loc", "parameter threads set");
+            trace_only(LogLevel::Debug, "loc", "filtered out");
+        });
+        let text = String::from_utf8(buffer.0.lock().unwrap().clone()).unwrap();
+        assert!(
+            text.contains("INFO")
+                && text.contains("ros2_client::rosout: [rosout] (loc) parameter threads set"),
+            "{text}"
+        );
+        assert!(!text.contains("filtered out"), "{text}");
     }
 
     /// A broadcaster that keeps sending the same bad transform is logged once, whatever the

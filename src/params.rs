@@ -1717,8 +1717,17 @@ impl RosArgs {
                         }
                         _ => (None, from),
                     };
-                    if from.starts_with("rosservice://") {
-                        return Err(bad("service remaps are not supported".into()));
+                    // A service rule: checked, kept, not applied (the node's services keep
+                    // their names; `unsupported_remaps` names the rule). Refusing it would
+                    // stop the node for a rule a launch file sets on a whole group.
+                    if let Some(service) = from.strip_prefix("rosservice://") {
+                        for side in [service, to.as_str()] {
+                            check_topic_name(side)
+                                .map_err(|why| bad(format!("{side:?} is {why}")))?;
+                        }
+                        r.remaps.push(RemapRule { node, from, to });
+                        i += 1;
+                        continue;
                     }
                     let from = match from.strip_prefix("rostopic://").unwrap_or(&from) {
                         "__name" => "__node".to_string(),
@@ -1787,8 +1796,24 @@ impl RosArgs {
     pub fn topic_remaps(&self, node: &str) -> Vec<(String, String)> {
         self.remaps
             .iter()
-            .filter(|r| !matches!(r.from.as_str(), "__ns" | "__node") && r.applies_to(node))
+            .filter(|r| {
+                !matches!(r.from.as_str(), "__ns" | "__node")
+                    && !r.from.starts_with("rosservice://")
+                    && r.applies_to(node)
+            })
             .map(|r| (r.from.clone(), r.to.clone()))
+            .collect()
+    }
+
+    /// The rules for the node `node` that are not applied (service remaps), as given, for a
+    /// warning: the node's services keep their names.
+    pub fn unsupported_remaps(&self, node: &str) -> Vec<String> {
+        (self.remaps.iter())
+            .filter(|r| r.from.starts_with("rosservice://") && r.applies_to(node))
+            .map(|r| match &r.node {
+                Some(n) => format!("{n}:{}:={}", r.from, r.to),
+                None => format!("{}:={}", r.from, r.to),
+            })
             .collect()
     }
 
@@ -2103,14 +2128,34 @@ mod tests {
         );
         let (_, names) = resolve(&["-r", "__ns:=chaser/"]);
         assert_eq!(names.namespace, "/chaser");
+        // Service rules are kept, not applied, and named for this node only (a launch
+        // file's group-wide rule must not stop the node).
+        let r = RosArgs::parse(&args(&[
+            "--ros-args",
+            "-r",
+            "rosservice://reset_ellipsoid:=reset",
+            "-r",
+            "other:rosservice://x:=y",
+            "-r",
+            "rostopic:///camera/image_raw:=/cam0/image",
+        ]))
+        .unwrap();
+        let (p, names) = r.resolve("gaussloc").unwrap();
+        assert_eq!(p.image_topic, "/cam0/image");
+        assert_eq!(
+            r.unsupported_remaps(&names.name),
+            ["rosservice://reset_ellipsoid:=reset"]
+        );
+        assert!(
+            RosArgs::parse(&args(&["--ros-args", "-r", "rosservice://a-b:=c"]))
+                .unwrap_err()
+                .to_string()
+                .contains("\"a-b\" is not a topic name")
+        );
         for (rule, why) in [
             ("__node:=9x", "\"9x\" is not a node name"),
             ("other:__node:=a-b", "\"a-b\" is not a node name"),
             ("__ns:=/a//b", "\"/a//b\" is not a namespace"),
-            (
-                "rosservice://reset:=other",
-                "service remaps are not supported",
-            ),
         ] {
             let e = RosArgs::parse(&args(&["--ros-args", "-r", "__node:=ok", "-r", rule]))
                 .unwrap_err()

@@ -53,8 +53,8 @@ fn launch_file_passes_the_params_file() {
     // The log level as the ROS argument (a RUST_LOG set by the launch file would override
     // it on stderr).
     assert!(
-        text.contains("\"--log-level\", LaunchConfiguration(\"log_level\")")
-            && !text.contains("RUST_LOG\":")
+        text.contains("cmd += [\"--log-level\", log_level]")
+            && text.contains("env[\"RUST_LOG\"] = log_level")
     );
 }
 

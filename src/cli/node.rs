@@ -43,6 +43,9 @@ pub fn run_node(a: NodeArgs) -> Result<std::process::ExitCode> {
     if let Some(level) = ros.log_level(&names) {
         gaussloc::node::set_rosout_level(level);
     }
+    for rule in ros.unsupported_remaps(&names.name) {
+        tracing::warn!("remap {rule} ignored: service remaps are not supported");
+    }
     if let Some(m) = &a.model {
         params.model_path = m.display().to_string();
     }
