@@ -1642,8 +1642,60 @@ pub struct RemapRule {
 }
 
 impl RemapRule {
+    /// A `-r` value, `[node:][rostopic://|rosservice://]from:=to`, checked here whether or not
+    /// it is the rule used, as rcl checks a rule when it parses it (`flag` names the option in
+    /// the error).
+    fn parse(rule: &str, flag: &str) -> Result<Self, ParamsError> {
+        let (from, to) = split_assign(rule, flag)?;
+        let bad = |why: String| ParamsError::RosArgs(format!("remap {rule}: {why}"));
+        // A node-specific rule `node:from:=to` (a name has no `:` otherwise).
+        let (node, from) = match from.find(':') {
+            Some(i) if !from[i..].starts_with("://") => {
+                let node = &from[..i];
+                if !valid_node_name(node) {
+                    return Err(bad(format!("{node:?} is not a node name")));
+                }
+                (Some(node.to_string()), from[i + 1..].to_string())
+            }
+            _ => (None, from),
+        };
+        let from = match from.strip_prefix("rostopic://").unwrap_or(&from) {
+            "__name" => "__node".to_string(),
+            other => other.to_string(),
+        };
+        let topics = |from: &str| {
+            [from, to.as_str()].into_iter().try_for_each(|side| {
+                check_topic_name(side).map_err(|why| bad(format!("{side:?} is {why}")))
+            })
+        };
+        match from.as_str() {
+            "__node" if !valid_node_name(&to) => {
+                return Err(bad(format!("{to:?} is not a node name")));
+            }
+            "__ns" if normalized_namespace(&to).is_none() => {
+                return Err(bad(format!("{to:?} is not a namespace")));
+            }
+            "__node" | "__ns" => {}
+            // A service rule: checked and kept, not applied (the node's services keep their
+            // names; `unsupported_remaps` names it). Refusing it would stop the node for a
+            // rule a launch file sets on a whole group.
+            _ if from.starts_with("rosservice://") => topics(&from["rosservice://".len()..])?,
+            // The same rule as a topic parameter's value, for both sides.
+            _ => topics(&from)?,
+        }
+        Ok(Self { node, from, to })
+    }
+
     fn applies_to(&self, node: &str) -> bool {
         self.node.as_deref().is_none_or(|n| n == node)
+    }
+
+    fn is_service(&self) -> bool {
+        self.from.starts_with("rosservice://")
+    }
+
+    fn is_topic(&self) -> bool {
+        !matches!(self.from.as_str(), "__ns" | "__node") && !self.is_service()
     }
 }
 
@@ -1701,58 +1753,7 @@ impl RosArgs {
                 "--ros-args" => {}
                 "--params-file" => r.params_files.push(PathBuf::from(value(&mut i, a)?)),
                 "-p" | "--param" => r.params.push(parse_param_assignment(&value(&mut i, a)?)?),
-                "-r" | "--remap" => {
-                    let rule = value(&mut i, a)?;
-                    let (from, to) = split_assign(&rule, a)?;
-                    let bad = |why: String| ParamsError::RosArgs(format!("remap {rule}: {why}"));
-                    // A node-specific rule `node:from:=to` (a name has no `:` otherwise).
-                    // `[node:][rostopic://]from:=to` (a name has no `:` otherwise).
-                    let (node, from) = match from.find(':') {
-                        Some(i) if !from[i..].starts_with("://") => {
-                            let node = &from[..i];
-                            if !valid_node_name(node) {
-                                return Err(bad(format!("{node:?} is not a node name")));
-                            }
-                            (Some(node.to_string()), from[i + 1..].to_string())
-                        }
-                        _ => (None, from),
-                    };
-                    // A service rule: checked, kept, not applied (the node's services keep
-                    // their names; `unsupported_remaps` names the rule). Refusing it would
-                    // stop the node for a rule a launch file sets on a whole group.
-                    if let Some(service) = from.strip_prefix("rosservice://") {
-                        for side in [service, to.as_str()] {
-                            check_topic_name(side)
-                                .map_err(|why| bad(format!("{side:?} is {why}")))?;
-                        }
-                        r.remaps.push(RemapRule { node, from, to });
-                        i += 1;
-                        continue;
-                    }
-                    let from = match from.strip_prefix("rostopic://").unwrap_or(&from) {
-                        "__name" => "__node".to_string(),
-                        other => other.to_string(),
-                    };
-                    // Checked here, as rcl checks a rule when it parses it, whether or not the
-                    // rule is the one used.
-                    match from.as_str() {
-                        "__node" if !valid_node_name(&to) => {
-                            return Err(bad(format!("{to:?} is not a node name")));
-                        }
-                        "__ns" if normalized_namespace(&to).is_none() => {
-                            return Err(bad(format!("{to:?} is not a namespace")));
-                        }
-                        "__node" | "__ns" => {}
-                        // The same rule as a topic parameter's value, for both sides.
-                        _ => {
-                            for side in [&from, &to] {
-                                check_topic_name(side)
-                                    .map_err(|why| bad(format!("{side:?} is {why}")))?;
-                            }
-                        }
-                    }
-                    r.remaps.push(RemapRule { node, from, to });
-                }
+                "-r" | "--remap" => r.remaps.push(RemapRule::parse(&value(&mut i, a)?, a)?),
                 "--log-level" => {
                     let arg = value(&mut i, a)?;
                     let (name, level) = match arg.split_once(":=") {
@@ -1796,11 +1797,7 @@ impl RosArgs {
     pub fn topic_remaps(&self, node: &str) -> Vec<(String, String)> {
         self.remaps
             .iter()
-            .filter(|r| {
-                !matches!(r.from.as_str(), "__ns" | "__node")
-                    && !r.from.starts_with("rosservice://")
-                    && r.applies_to(node)
-            })
+            .filter(|r| r.is_topic() && r.applies_to(node))
             .map(|r| (r.from.clone(), r.to.clone()))
             .collect()
     }
@@ -1809,7 +1806,7 @@ impl RosArgs {
     /// warning: the node's services keep their names.
     pub fn unsupported_remaps(&self, node: &str) -> Vec<String> {
         (self.remaps.iter())
-            .filter(|r| r.from.starts_with("rosservice://") && r.applies_to(node))
+            .filter(|r| r.is_service() && r.applies_to(node))
             .map(|r| match &r.node {
                 Some(n) => format!("{n}:{}:={}", r.from, r.to),
                 None => format!("{}:={}", r.from, r.to),
