@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use gaussloc::calibration::COVERAGE_OF_A_GAUSSIAN;
 use gaussloc::inference::Model;
 use gaussloc::metrics::MetricsSummary;
+use gaussloc::msgs::{CompressedImage, Image, RosMessage};
 use gaussloc::params::{NodeParams, parse_param_assignment};
 use gaussloc::pipeline::Pipeline;
 use gaussloc::replay::{ReplayConfig, count_images, frame_line, replay};
@@ -297,10 +298,7 @@ fn image_topics_hint(input: &std::path::Path, configured: &[&str], damaged: bool
     }
     let topics: Vec<String> = (summary.topics.iter())
         .filter(|t| {
-            matches!(
-                t.schema_name.as_str(),
-                "sensor_msgs/msg/Image" | "sensor_msgs/msg/CompressedImage"
-            )
+            [Image::TYPE_NAME, CompressedImage::TYPE_NAME].contains(&t.schema_name.as_str())
         })
         .map(|t| {
             format!(
