@@ -22,9 +22,14 @@ REPO = os.path.dirname(HERE)
 def _node(context):
     """The node's process. ``lifecycle`` is passed only when given, so that a params file's
     ``lifecycle: true`` holds otherwise (``-p`` overrides the file)."""
+    # The node, as rcl, takes only a fully qualified namespace; launch_ros's Node makes a
+    # relative one (``namespace:=chaser``) absolute, and so does this file.
+    namespace = LaunchConfiguration("namespace").perform(context)
+    if not namespace.startswith("/"):
+        namespace = "/" + namespace
     cmd = [LaunchConfiguration("binary"), "node", "--ros-args",
            "--params-file", LaunchConfiguration("params"),
-           "-r", ["__ns:=", LaunchConfiguration("namespace")]]
+           "-r", f"__ns:={namespace}"]
     # A ROS level is the node's --log-level (/rosout and stderr); anything else, a RUST_LOG
     # filter as this argument was before (``info,gaussloc=debug``), sets stderr only.
     log_level = LaunchConfiguration("log_level").perform(context)

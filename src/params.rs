@@ -1385,11 +1385,14 @@ impl NodeParams {
     }
 }
 
-/// A namespace as the node takes it: a leading `/` added, trailing ones dropped (`chaser/` is
-/// `/chaser`); `None` unless each part is a [`valid_node_name`].
+/// A `__ns` rule's namespace as the node takes it, by rcl's rule for it: fully qualified (a
+/// leading `/`: rcl refuses `chaser` with "Namespace not remapped to a fully qualified
+/// name"), one trailing `/` allowed and dropped (`/chaser/` is `/chaser`), each part a
+/// [`valid_node_name`]; `None` otherwise.
 fn normalized_namespace(ns: &str) -> Option<String> {
-    let inner = ns.trim_start_matches('/').trim_end_matches('/');
-    if ns.starts_with("//") || (!inner.is_empty() && !inner.split('/').all(valid_node_name)) {
+    let inner = ns.strip_prefix('/').filter(|rest| !rest.starts_with('/'))?;
+    let inner = inner.strip_suffix('/').unwrap_or(inner);
+    if !inner.is_empty() && !inner.split('/').all(valid_node_name) {
         return None;
     }
     Some(format!("/{inner}"))
@@ -1673,7 +1676,14 @@ impl RemapRule {
                 return Err(bad(format!("{to:?} is not a node name")));
             }
             "__ns" if normalized_namespace(&to).is_none() => {
-                return Err(bad(format!("{to:?} is not a namespace")));
+                let why = if to.starts_with('/') {
+                    ""
+                } else {
+                    " (it must start with \"/\")"
+                };
+                return Err(bad(format!(
+                    "{to:?} is not a fully qualified namespace{why}"
+                )));
             }
             "__node" | "__ns" => {}
             // A service rule: checked and kept, not applied (the node's services keep their
@@ -2123,8 +2133,10 @@ mod tests {
             ),
             ("loc", "/chaser", "/cam0/image")
         );
-        let (_, names) = resolve(&["-r", "__ns:=chaser/"]);
+        let (_, names) = resolve(&["-r", "__ns:=/chaser/"]);
         assert_eq!(names.namespace, "/chaser");
+        let (_, names) = resolve(&["-r", "__ns:=/"]);
+        assert_eq!(names.namespace, "/");
         // Service rules are kept, not applied, and named for this node only (a launch
         // file's group-wide rule must not stop the node).
         let r = RosArgs::parse(&args(&[
@@ -2152,7 +2164,25 @@ mod tests {
         for (rule, why) in [
             ("__node:=9x", "\"9x\" is not a node name"),
             ("other:__node:=a-b", "\"a-b\" is not a node name"),
-            ("__ns:=/a//b", "\"/a//b\" is not a namespace"),
+            (
+                "__ns:=/a//b",
+                "\"/a//b\" is not a fully qualified namespace",
+            ),
+            // rcl refuses a relative namespace ("Namespace not remapped to a fully
+            // qualified name"); before, `chaser` was taken as `/chaser`.
+            (
+                "__ns:=chaser",
+                "\"chaser\" is not a fully qualified namespace (it must start with \"/\")",
+            ),
+            (
+                "__ns:=chaser/",
+                "\"chaser/\" is not a fully qualified namespace",
+            ),
+            (
+                "__ns:=/chaser//",
+                "\"/chaser//\" is not a fully qualified namespace",
+            ),
+            ("__ns:=//", "\"//\" is not a fully qualified namespace"),
         ] {
             let e = RosArgs::parse(&args(&["--ros-args", "-r", "__node:=ok", "-r", rule]))
                 .unwrap_err()

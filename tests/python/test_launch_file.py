@@ -72,6 +72,13 @@ def test_lifecycle_only_when_given(launch_file):
     assert cmd[cmd.index("-p") + 1] == "lifecycle:=true"
 
 
+def test_a_relative_namespace_is_made_fully_qualified(launch_file):
+    for given, passed in [("/", "__ns:=/"), ("/chaser", "__ns:=/chaser"), ("chaser", "__ns:=/chaser"),
+                          ("", "__ns:=/")]:
+        cmd, _ = node_process(launch_file, namespace=given)
+        assert cmd[cmd.index("-r") + 1] == passed, given
+
+
 def test_the_description_declares_every_argument(launch_file):
     description = launch_file.generate_launch_description()
     declared = {a.args[0] for a in description.args[0] if a.args and isinstance(a.args[0], str)}
