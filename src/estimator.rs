@@ -100,8 +100,22 @@ pub enum EstimatorError {
     BadIntrinsics(String),
     #[error("invalid camera pose at {stamp_ns} ns: {reason}")]
     BadPose { stamp_ns: u64, reason: String },
+    #[error(
+        "stamp {0} is before the epoch: left out of the ellipsoid estimate (rclcpp refuses a \
+         negative time too)"
+    )]
+    BeforeEpoch(Time),
     #[error(transparent)]
     Triangulation(#[from] TriangulationError),
+}
+
+/// A message's stamp on the estimator's clock (ns since the epoch), or
+/// [`EstimatorError::BeforeEpoch`] for a negative one: the node and the replay leave such an
+/// ellipse or pose out rather than take it as 0, where every such stamp would be one instant.
+pub fn clock_ns(stamp: Time) -> Result<u64, EstimatorError> {
+    stamp
+        .checked_nanos()
+        .ok_or(EstimatorError::BeforeEpoch(stamp))
 }
 
 /// An estimate with what it was made from.

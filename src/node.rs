@@ -107,7 +107,7 @@ use crate::debug_image;
 use crate::diagnostics::{EstimatorState, Health, ReportContext};
 use crate::estimator::{
     CameraModel, EllipsoidEstimator, EstimatorError, FrameMismatch, ImageSizeMismatch,
-    camera_from_camera_info, estimate_marker, estimate_message, estimate_pose_message,
+    camera_from_camera_info, clock_ns, estimate_marker, estimate_message, estimate_pose_message,
     pose_from_camera_in_target,
 };
 use crate::graph::{GraphWatch, Watched, remote_endpoints};
@@ -1164,6 +1164,9 @@ struct Configured {
     size_mismatch_logged: Option<ImageSizeMismatch>,
     /// Likewise the images' frame against their CameraInfo's.
     frame_mismatch_logged: Option<FrameMismatch>,
+    /// Whether the last image's stamp was before the epoch and said so (said once per run of
+    /// such images, not per frame).
+    before_epoch_logged: bool,
     /// The frame of the last pose (the estimate's frame).
     pose_frame: String,
     /// The last CameraInfo as a camera model (for the marker; the estimator keeps its own).
@@ -1227,6 +1230,7 @@ impl Configured {
             tf_refusal_logged: None,
             size_mismatch_logged: None,
             frame_mismatch_logged: None,
+            before_epoch_logged: false,
             camera: None,
             debug_decoder: Decoder::new(),
         })
@@ -1365,10 +1369,12 @@ impl Configured {
             let Some(est) = self.estimator.as_mut() else {
                 continue;
             };
-            match pose_from_camera_in_target(&p.pose) {
-                Ok(pose) => {
+            let checked = pose_from_camera_in_target(&p.pose)
+                .map_err(|e| e.to_string())
+                .and_then(|pose| Ok((clock_ns(p.header.stamp).map_err(|e| e.to_string())?, pose)));
+            match checked {
+                Ok((stamp, pose)) => {
                     self.pose_frame.clone_from(&p.header.frame_id);
-                    let stamp = p.header.stamp.to_nanos();
                     est.add_pose(stamp, pose);
                     // A pose that arrives after its ellipse completes a view now (as in the
                     // replay), not at the next image. Paused, the node publishes nothing: the
@@ -1526,20 +1532,31 @@ impl Configured {
             tracing::warn!("cannot publish the detections: {e:?}");
         }
         if let Some(est) = self.estimator.as_mut() {
-            let stamp = frame.ellipse.header.stamp.to_nanos();
-            // With TF: the camera's pose at this image's stamp, now or when its transforms come.
-            if let Some(tf) = self.tf_poses.as_mut() {
-                tf.request(stamp, &frame.ellipse.header.frame_id);
-                tf.resolve_into(est);
+            match clock_ns(frame.ellipse.header.stamp) {
+                Ok(stamp) => {
+                    self.before_epoch_logged = false;
+                    // With TF: the camera's pose at this image's stamp, now or when its
+                    // transforms come.
+                    if let Some(tf) = self.tf_poses.as_mut() {
+                        tf.request(stamp, &frame.ellipse.header.frame_id);
+                        tf.resolve_into(est);
+                    }
+                    est.add_frame_ellipse(stamp, frame.gaussian, &frame.ellipse);
+                    publish_estimate(
+                        est,
+                        stamp,
+                        &self.pose_frame,
+                        &self.outputs.estimate,
+                        &mut m.health,
+                    );
+                }
+                // The ellipse is published (with its stamp); only the estimate leaves it out.
+                Err(e) if !self.before_epoch_logged => {
+                    self.before_epoch_logged = true;
+                    ros_log!(*node, LogLevel::Warn, "image on {}: {e}", self.topics.image);
+                }
+                Err(e) => tracing::debug!("image on {}: {e}", self.topics.image),
             }
-            est.add_frame_ellipse(stamp, frame.gaussian, &frame.ellipse);
-            publish_estimate(
-                est,
-                stamp,
-                &self.pose_frame,
-                &self.outputs.estimate,
-                &mut m.health,
-            );
         }
         if node.subscription_count(&self.topics.debug) > 0 {
             let (hm, hw, hh) = self.pipeline.heatmap();

@@ -22,7 +22,7 @@ use crate::calibration::CentreCoverage;
 use crate::debug_image::image_marker;
 use crate::estimator::{
     EllipsoidEstimator, EstimatorConfig, EstimatorError, FrameMismatch, ImageSizeMismatch,
-    estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
+    clock_ns, estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
@@ -188,7 +188,8 @@ pub struct ReplayReport {
     pub ellipsoid_failures: Vec<(Time, String)>,
     /// Inputs of the ellipsoid estimator refused (log time, reason naming the topic): a
     /// `CameraInfo` (an unsupported lens, an invalid `k`), a pose or a `/tf` message that does
-    /// not decode or is no rigid transform. The estimator goes on without them.
+    /// not decode or is no rigid transform, a pose or an image stamped before the epoch (the
+    /// image's ellipse is still written). The estimator goes on without them.
     pub estimator_input_failures: Vec<(Time, String)>,
     /// Ground-truth messages that do not decode (log time, reason naming the topic): left out
     /// of the metrics.
@@ -467,13 +468,17 @@ pub fn replay(
                     .map_err(|e| e.to_string())
                     .and_then(|p| {
                         pose_from_camera_in_target(&p.pose)
-                            .map(|pose| (p.header, pose))
+                            .map_err(|e| e.to_string())
+                            .and_then(|pose| {
+                                let ns = clock_ns(p.header.stamp).map_err(|e| e.to_string())?;
+                                Ok((p.header, ns, pose))
+                            })
                             .map_err(|e| format!("{}: {e}", msg.topic))
                     }) {
-                    Ok((header, pose)) => {
+                    Ok((header, stamp_ns, pose)) => {
                         pose_frame = header.frame_id.clone();
-                        est.add_pose(header.stamp.to_nanos(), pose);
-                        completed = Some(header.stamp.to_nanos());
+                        est.add_pose(stamp_ns, pose);
+                        completed = Some(stamp_ns);
                     }
                     Err(e) => report
                         .estimator_input_failures
@@ -558,21 +563,29 @@ pub fn replay(
                 {
                     ambiguous.insert(stamp);
                 }
-                if let Some(est) = estimator.as_mut() {
-                    if let Some((tf, _, _)) = tf_input.as_mut() {
-                        tf.request(stamp.to_nanos(), &frame.ellipse.header.frame_id);
-                        tf.resolve_into(est);
+                match estimator.as_mut().map(|est| (est, clock_ns(stamp))) {
+                    None => {}
+                    Some((est, Ok(stamp_ns))) => {
+                        if let Some((tf, _, _)) = tf_input.as_mut() {
+                            tf.request(stamp_ns, &frame.ellipse.header.frame_id);
+                            tf.resolve_into(est);
+                        }
+                        est.add_frame_ellipse(stamp_ns, frame.gaussian, &frame.ellipse);
+                        write_estimate(
+                            est,
+                            stamp_ns,
+                            &mut writer,
+                            ellipsoid_topics,
+                            &msg,
+                            &pose_frame,
+                            &mut report,
+                        )?;
                     }
-                    est.add_frame_ellipse(stamp.to_nanos(), frame.gaussian, &frame.ellipse);
-                    write_estimate(
-                        est,
-                        stamp.to_nanos(),
-                        &mut writer,
-                        ellipsoid_topics,
-                        &msg,
-                        &pose_frame,
-                        &mut report,
-                    )?;
+                    // The ellipse is written (with its stamp); only the estimate leaves it out.
+                    Some((_, Err(e))) => report.estimator_input_failures.push((
+                        Time::from_nanos(msg.log_time),
+                        format!("{}: {e}", msg.topic),
+                    )),
                 }
                 (Ok(frame.ellipse), frame.timings)
             }

@@ -179,7 +179,14 @@ impl TfBuffer {
         let stamp = if is_static {
             Stamp::Static
         } else {
-            Stamp::At(Timestamp::from_nanos(t.header.stamp.to_nanos()))
+            // tf2 (rclcpp::Time) refuses a negative time too; taken as 0, it would read as
+            // time starting over.
+            let ns = t
+                .header
+                .stamp
+                .checked_nanos()
+                .ok_or_else(|| refused("stamp before the epoch (negative sec)".to_owned()))?;
+            Stamp::At(Timestamp::from_nanos(ns))
         };
         let transform = TfTransform::new(
             parent,
@@ -383,7 +390,8 @@ impl TfPoses {
     fn follow_time(&mut self, msg: &TFMessage) {
         let threshold = self.time_jump_ns();
         let jump = msg.transforms.iter().find_map(|t| {
-            let to_ns = t.header.stamp.to_nanos();
+            // A stamp before the epoch is refused (`add_one`), not a jump to 0.
+            let to_ns = t.header.stamp.checked_nanos()?;
             let from_ns = *self.newest.get(strip_slash(&t.child_frame_id))?;
             (to_ns.saturating_add(threshold) < from_ns).then_some(TimeJump { from_ns, to_ns })
         });
@@ -395,7 +403,9 @@ impl TfPoses {
             self.time_jump = Some(jump);
         }
         for t in &msg.transforms {
-            let stamp = t.header.stamp.to_nanos();
+            let Some(stamp) = t.header.stamp.checked_nanos() else {
+                continue;
+            };
             let newest = self
                 .newest
                 .entry(strip_slash(&t.child_frame_id).to_owned())
@@ -947,6 +957,40 @@ mod tests {
         poses.request(20 * S, "camera");
         poses.request(30 * S, "camera");
         assert_eq!(poses.waiting_len(), 1);
+    }
+
+    /// A transform stamped before the epoch is refused by name (tf2 refuses a negative time
+    /// too). Before, it was taken as stamped 0: time starting over, which dropped the whole
+    /// dynamic history and the requests waiting.
+    #[test]
+    fn a_stamp_before_the_epoch_is_refused_and_is_no_time_jump() {
+        let mut poses = TfPoses::new("target", 2 * S);
+        let at = |stamp_ns| {
+            msg(vec![edge(
+                "target",
+                "camera",
+                stamp_ns,
+                [0.0, 0.0, -20.0],
+                UnitQuaternion::identity(),
+            )])
+        };
+        assert!(poses.add(&at(100 * S), false).is_empty());
+        poses.request(100 * S + S / 2, "camera");
+        let mut negative = at(0);
+        negative.transforms[0].header.stamp = Time::new(-3, 0);
+        let refused = poses.add(&negative, false);
+        assert_eq!(refused.len(), 1);
+        let e = refused[0].to_string();
+        assert!(
+            e.contains("before the epoch") && e.contains("-3 s + 0 ns"),
+            "{e}"
+        );
+        assert_eq!(poses.take_time_jump(), None);
+        assert_eq!(poses.waiting_len(), 1);
+        assert!(poses.buffer().lookup("target", "camera", 100 * S).is_ok());
+        // The request is answered by the next transform, as if the bad one never came.
+        assert!(poses.add(&at(101 * S), false).is_empty());
+        assert_eq!(poses.resolve().len(), 1);
     }
 
     #[test]

@@ -707,3 +707,81 @@ fn relative_topic_names_resolve_in_the_root_namespace() {
     assert!(topics.iter().all(|t| t.starts_with('/')), "{topics:?}");
     assert!(topics.iter().any(|t| t == "/gaussloc/ellipse"));
 }
+
+/// An image or a pose stamped before the epoch (a negative `sec`, which rclcpp refuses too) is
+/// left out of the estimate, said by topic and stamp; the image's ellipse is still written,
+/// with its stamp. Before, such a stamp was taken as 0: time starting over, which emptied the
+/// estimator's window.
+#[test]
+fn replay_leaves_stamps_before_the_epoch_out_of_the_estimate() {
+    if !common::ort_available() {
+        return;
+    }
+    use gaussloc::msgs::{GaussianEllipse, Image, PoseStamped, Time};
+    use gaussloc::recording::RecordingWriter;
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("negative.mcap");
+    let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/tumbling.mcap");
+    let before_epoch = Time::new(-1, 250_000_000);
+    let mut w = RecordingWriter::create(&input).unwrap();
+    let mut copier = common::Copier::default();
+    let (mut images, mut poses) = (0, 0);
+    for m in RecordingReader::open(&source).unwrap() {
+        let m = m.unwrap();
+        match m.topic.as_str() {
+            "/camera/image_raw" => {
+                images += 1;
+                if images > 30 {
+                    break;
+                }
+                if images == 12 {
+                    let mut img: Image = m.decode().unwrap();
+                    img.header.stamp = before_epoch;
+                    let t = copier.topic(&mut w, &m);
+                    w.write(&t, m.log_time, m.publish_time, &img).unwrap();
+                    continue;
+                }
+            }
+            "/camera/pose" => {
+                poses += 1;
+                if poses == 20 {
+                    let mut p: PoseStamped = m.decode().unwrap();
+                    p.header.stamp = before_epoch;
+                    let t = copier.topic(&mut w, &m);
+                    w.write(&t, m.log_time, m.publish_time, &p).unwrap();
+                    continue;
+                }
+            }
+            _ => {}
+        }
+        copier.copy(&mut w, &m);
+    }
+    w.finish().unwrap();
+    let mut params = NodeParams::default();
+    params.ellipsoid.min_interval_ns = 0;
+    params.ellipsoid.options.min_baseline_deg = 0.0;
+    let out = dir.path().join("out.mcap");
+    let (report, estimates) = replay_estimates(&input, &params, &out);
+    assert_eq!(report.written, 30);
+    assert!(report.time_jumps.is_empty(), "{:?}", report.time_jumps);
+    let refused: Vec<&str> = (report.estimator_input_failures.iter())
+        .map(|(_, e)| e.as_str())
+        .collect();
+    assert_eq!(refused.len(), 2, "{refused:?}");
+    for topic in ["/camera/image_raw", "/camera/pose"] {
+        assert!(
+            refused.iter().any(|e| e.starts_with(&format!("{topic}: "))
+                && e.contains("stamp -1 s + 250000000 ns is before the epoch")),
+            "{topic}: {refused:?}"
+        );
+    }
+    assert!(!estimates.is_empty());
+    let written: Vec<Time> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipse")
+        .map(|m| m.decode::<GaussianEllipse>().unwrap().header.stamp)
+        .collect();
+    assert_eq!(written.len(), 30);
+    assert_eq!(written[11], before_epoch);
+}

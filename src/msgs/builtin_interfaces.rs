@@ -56,6 +56,24 @@ impl Time {
         self.sec as u64 * NANOS_PER_SEC + self.nanosec as u64
     }
 
+    /// Nanoseconds since the epoch, or `None` for a time before it (a negative `sec`), which
+    /// rclcpp refuses too ("cannot store a negative time point in rclcpp::Time"). The
+    /// estimator's and the TF buffer's clocks take this: [`to_nanos`](Self::to_nanos) would
+    /// make every such stamp 0, one instant, and pair views and poses that are not.
+    ///
+    /// ```
+    /// # use gaussloc::msgs::Time;
+    /// assert_eq!(Time::new(2, 5).checked_nanos(), Some(2_000_000_005));
+    /// assert_eq!(Time::new(-1, 500_000_000).checked_nanos(), None);
+    /// ```
+    pub const fn checked_nanos(&self) -> Option<u64> {
+        if self.sec < 0 {
+            None
+        } else {
+            Some(self.to_nanos())
+        }
+    }
+
     /// Seconds since the epoch as a float.
     pub fn to_secs_f64(&self) -> f64 {
         f64::from(self.sec) + f64::from(self.nanosec) * 1e-9
@@ -64,16 +82,19 @@ impl Time {
 
 /// `sec.nanosec` with nine digits, as `ros2 topic echo` shows a stamp and as every log and
 /// report of the node names one. A `nanosec` out of its range (a second or more: a driver's
-/// bug) is shown as the two fields, as `2.1500000000` would read as 2.15 s.
+/// bug) is shown as the two fields, as `2.1500000000` would read as 2.15 s, and so is a time
+/// before the epoch, as `nanosec` counts forward from `sec` (`sec -1, nanosec 500 000 000` is
+/// −0.5 s, which `-1.500000000` would misread).
 ///
 /// ```
 /// # use gaussloc::msgs::Time;
 /// assert_eq!(Time::new(12, 5).to_string(), "12.000000005");
 /// assert_eq!(Time::new(2, 1_500_000_000).to_string(), "2 s + 1500000000 ns");
+/// assert_eq!(Time::new(-1, 500_000_000).to_string(), "-1 s + 500000000 ns");
 /// ```
 impl std::fmt::Display for Time {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if u64::from(self.nanosec) >= NANOS_PER_SEC {
+        if self.sec < 0 || u64::from(self.nanosec) >= NANOS_PER_SEC {
             return write!(f, "{} s + {} ns", self.sec, self.nanosec);
         }
         write!(f, "{}.{:09}", self.sec, self.nanosec)
