@@ -148,21 +148,48 @@ impl TfBuffer {
     /// are stored. A frame that moves to another parent is re-parented (its history under the
     /// old one is dropped), as a map switch does in tf2.
     pub fn add(&mut self, msg: &TFMessage, is_static: bool) -> Vec<TfError> {
-        msg.transforms
+        let checked = msg
+            .transforms
             .iter()
-            .filter_map(|t| self.add_one(t, is_static).err())
+            .map(|t| (t, Self::checked(t, is_static)))
+            .collect();
+        self.store(checked, is_static)
+    }
+
+    /// Stores the transforms [`checked`](Self::checked) accepted; returns the refusals, its
+    /// and the store's, in message order.
+    fn store(
+        &mut self,
+        checked: Vec<(&TransformStamped, Result<TfTransform, TfError>)>,
+        is_static: bool,
+    ) -> Vec<TfError> {
+        checked
+            .into_iter()
+            .filter_map(|(t, c)| c.and_then(|c| self.store_one(t, c, is_static)).err())
             .collect()
     }
 
     fn add_one(&mut self, t: &TransformStamped, is_static: bool) -> Result<(), TfError> {
-        let parent = strip_slash(&t.header.frame_id);
-        let child = strip_slash(&t.child_frame_id);
-        let refused = |reason: String| TfError::Refused {
-            parent: parent.to_owned(),
-            child: child.to_owned(),
+        let transform = Self::checked(t, is_static)?;
+        self.store_one(t, transform, is_static)
+    }
+
+    /// `t` refused by name (the frames, the stamp and why), for a reason of its own.
+    fn refusal(t: &TransformStamped, reason: String) -> TfError {
+        TfError::Refused {
+            parent: strip_slash(&t.header.frame_id).to_owned(),
+            child: strip_slash(&t.child_frame_id).to_owned(),
             stamp: t.header.stamp,
             reason,
-        };
+        }
+    }
+
+    /// `t` as the buffer stores it, or why it is refused on its own (frames, quaternion,
+    /// stamp, translation), whatever the buffer holds.
+    fn checked(t: &TransformStamped, is_static: bool) -> Result<TfTransform, TfError> {
+        let parent = strip_slash(&t.header.frame_id);
+        let child = strip_slash(&t.child_frame_id);
+        let refused = |reason: String| Self::refusal(t, reason);
         if parent.is_empty() || child.is_empty() {
             return Err(refused("empty frame id".into()));
         }
@@ -188,14 +215,25 @@ impl TfBuffer {
                 .ok_or_else(|| refused("stamp before the epoch (negative sec)".to_owned()))?;
             Stamp::At(Timestamp::from_nanos(ns))
         };
-        let transform = TfTransform::new(
+        TfTransform::new(
             parent,
             child,
             TfVector3::new(v.x, v.y, v.z),
             rotation,
             stamp,
         )
-        .map_err(|e| refused(e.to_string()))?;
+        .map_err(|e| refused(e.to_string()))
+    }
+
+    /// Stores `transform` (`t` [`checked`](Self::checked)); refused if the buffer's history
+    /// does not take it.
+    fn store_one(
+        &mut self,
+        t: &TransformStamped,
+        transform: TfTransform,
+        is_static: bool,
+    ) -> Result<(), TfError> {
+        let refused = |reason: String| Self::refusal(t, reason);
         match self.registry.add_transform(transform.clone()) {
             Ok(()) => Ok(()),
             Err(RegistryError::ReparentingNotSupported { .. }) => self
@@ -205,7 +243,8 @@ impl TfBuffer {
             Err(e) => Err(refused(e.to_string())),
         }?;
         if is_static {
-            self.statics.insert(child.to_owned(), t.clone());
+            self.statics
+                .insert(strip_slash(&t.child_frame_id).to_owned(), t.clone());
         }
         Ok(())
     }
@@ -381,16 +420,24 @@ impl TfPoses {
             }
             _ => msg,
         };
+        // Each transform is checked before its stamp is followed: one refused (a bad quaternion,
+        // a stamp before the epoch) must not read as time starting over, which would drop
+        // every dynamic transform.
+        let checked: Vec<_> = msg
+            .transforms
+            .iter()
+            .map(|t| (t, TfBuffer::checked(t, is_static)))
+            .collect();
         if !is_static {
-            self.follow_time(msg);
+            self.follow_time(checked.iter().filter(|(_, c)| c.is_ok()).map(|(t, _)| *t));
         }
-        self.buffer.add(msg, is_static)
+        self.buffer.store(checked, is_static)
     }
 
-    fn follow_time(&mut self, msg: &TFMessage) {
+    fn follow_time<'a>(&mut self, transforms: impl Iterator<Item = &'a TransformStamped> + Clone) {
         let threshold = self.time_jump_ns();
-        let jump = msg.transforms.iter().find_map(|t| {
-            // A stamp before the epoch is refused (`add_one`), not a jump to 0.
+        let jump = transforms.clone().find_map(|t| {
+            // Checked, so stamped after the epoch.
             let to_ns = t.header.stamp.checked_nanos()?;
             let from_ns = *self.newest.get(strip_slash(&t.child_frame_id))?;
             (to_ns.saturating_add(threshold) < from_ns).then_some(TimeJump { from_ns, to_ns })
@@ -402,7 +449,7 @@ impl TfPoses {
             self.last_error = None;
             self.time_jump = Some(jump);
         }
-        for t in &msg.transforms {
+        for t in transforms {
             let Some(stamp) = t.header.stamp.checked_nanos() else {
                 continue;
             };
@@ -960,7 +1007,8 @@ mod tests {
     }
 
     /// A transform stamped before the epoch is refused by name (tf2 refuses a negative time
-    /// too). Before, it was taken as stamped 0: time starting over, which dropped the whole
+    /// too), and no refused transform's stamp is followed. Before, a refused transform stamped
+    /// 0 (or before the epoch, taken as 0) read as time starting over, which dropped the whole
     /// dynamic history and the requests waiting.
     #[test]
     fn a_stamp_before_the_epoch_is_refused_and_is_no_time_jump() {
@@ -985,6 +1033,12 @@ mod tests {
             e.contains("before the epoch") && e.contains("-3 s + 0 ns"),
             "{e}"
         );
+        assert_eq!(poses.take_time_jump(), None);
+        // Nor is any other transform refused on its own (here a zero quaternion stamped 0): its
+        // stamp is not followed.
+        let mut zero = at(0);
+        zero.transforms[0].transform.rotation = Quaternion::new(0.0, 0.0, 0.0, 0.0);
+        assert_eq!(poses.add(&zero, false).len(), 1);
         assert_eq!(poses.take_time_jump(), None);
         assert_eq!(poses.waiting_len(), 1);
         assert!(poses.buffer().lookup("target", "camera", 100 * S).is_ok());
