@@ -98,9 +98,19 @@ pub enum RecordingError {
         #[source]
         source: io::Error,
     },
-    /// The MCAP writer failed (usually an I/O error of the output).
-    #[error("writing the recording failed: {0}")]
-    Write(#[source] McapError),
+    /// The MCAP writer failed (usually an I/O error of the output: a full disk), named by its
+    /// file where it has one.
+    #[error(
+        "writing the recording{} failed: {source}",
+        path.as_ref().map(|p| format!(" {}", p.display())).unwrap_or_default()
+    )]
+    Write {
+        /// The output file (`None` for a writer into memory or another stream).
+        path: Option<PathBuf>,
+        /// What the MCAP writer reported.
+        #[source]
+        source: McapError,
+    },
     /// The file is truncated or corrupt (or an I/O error occurred while reading it).
     #[error(
         "corrupt or truncated recording{}: {source} (detected after reading {offset} bytes)",
@@ -272,6 +282,14 @@ pub struct RecordingWriter<W: Write + Seek = BufWriter<File>> {
     time_range: Option<(u64, u64)>,
 }
 
+/// The writer's error, naming its file: a full disk is the output's, not the input's.
+fn write_error(path: &Option<PathBuf>, source: McapError) -> RecordingError {
+    RecordingError::Write {
+        path: path.clone(),
+        source,
+    }
+}
+
 impl RecordingWriter<BufWriter<File>> {
     /// Creates (or truncates) the file at `path` with the default options.
     pub fn create(path: impl AsRef<Path>) -> Result<Self, RecordingError> {
@@ -354,7 +372,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 // Multithreaded zstd would make the output depend on the machine's core count.
                 .compression_threads(0),
         };
-        let writer = mcap_options.create(output).map_err(RecordingError::Write)?;
+        let writer = mcap_options
+            .create(output)
+            .map_err(|source| RecordingError::Write { path: None, source })?;
         Ok(Self {
             writer,
             options,
@@ -389,7 +409,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let schema_id = self
             .writer
             .add_schema(type_name, SCHEMA_ENCODING, definition.as_bytes())
-            .map_err(RecordingError::Write)?;
+            .map_err(|source| write_error(&self.path, source))?;
         let metadata = BTreeMap::from([(
             QOS_METADATA_KEY.to_string(),
             qos.offered_qos_profiles_yaml(),
@@ -397,7 +417,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let channel_id = self
             .writer
             .add_channel(schema_id, topic, MESSAGE_ENCODING, &metadata)
-            .map_err(RecordingError::Write)?;
+            .map_err(|source| write_error(&self.path, source))?;
         self.topics.push(TopicState {
             topic: topic.to_string(),
             type_name: type_name.to_string(),
@@ -479,7 +499,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         };
         self.writer
             .write_to_known_channel(&header, data)
-            .map_err(RecordingError::Write)?;
+            .map_err(|source| write_error(&self.path, source))?;
         state.next_sequence = state.next_sequence.wrapping_add(1);
         state.message_count += 1;
         self.time_range = Some(match self.time_range {
@@ -500,7 +520,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 name: name.to_string(),
                 metadata,
             })
-            .map_err(RecordingError::Write)
+            .map_err(|source| write_error(&self.path, source))
     }
 
     /// Number of messages written so far.
@@ -518,7 +538,9 @@ impl<W: Write + Seek> RecordingWriter<W> {
                 BTreeMap::from([("serialized_metadata".to_string(), yaml)]),
             )?;
         }
-        self.writer.finish().map_err(RecordingError::Write)?;
+        self.writer
+            .finish()
+            .map_err(|source| write_error(&self.path, source))?;
         let path = self.path.take().unwrap_or_default();
         let pending = self.pending.take();
         let mut output = self.writer.into_inner();
@@ -1015,24 +1037,34 @@ pub struct RecordingSummary {
     pub message_count: u64,
     /// Earliest and latest log time, ns (`None` without messages).
     pub time_range: Option<(u64, u64)>,
+    /// The first read error of a scan (a recording cut short ends with one; a damaged chunk
+    /// is one, and the scan went on past it): the figures above are of the messages that
+    /// could be read. `None` for a summary section's figures or a clean scan.
+    pub read_error: Option<String>,
 }
 
 /// Summarises a recording. Uses the MCAP summary section when it has statistics (a few reads
-/// near the end of the file); otherwise streams through all messages.
+/// near the end of the file); otherwise (none, as in a recording cut short, or one without
+/// statistics) streams through all messages, counting those that can be read.
 pub fn summary(path: impl AsRef<Path>) -> Result<RecordingSummary, RecordingError> {
     let path = path.as_ref();
     let mut file = File::open(path).map_err(|source| RecordingError::Io {
         path: path.to_path_buf(),
         source,
     })?;
-    match read_mcap_summary(&mut file, path)? {
-        Some(s) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
-        _ => summary_by_scanning(RecordingReader::open(path)?),
+    // A summary section that cannot be read (a recording cut short has no footer, and mcap's
+    // summary reader then fails on the closing magic) is no summary: the messages are scanned.
+    match read_mcap_summary(&mut file, path) {
+        Ok(Some(s)) if s.stats.is_some() => Ok(summary_from_mcap(&s)),
+        Ok(_) | Err(RecordingError::Corrupt { .. }) => {
+            summary_by_scanning(RecordingReader::open(path)?)
+        }
+        Err(e) => Err(e),
     }
 }
 
-/// The MCAP summary section of `file` (at `path`; `None` if it has none: a recording cut
-/// short).
+/// The MCAP summary section of `file` (at `path`; `None` if it has none; an error for a file
+/// without a footer, as a recording cut short).
 fn read_mcap_summary(
     file: &mut File,
     path: &Path,
@@ -1107,9 +1139,12 @@ fn summary_crc_matches(file: &mut File, size: u64) -> io::Result<bool> {
 
 fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {
     let stats = s.stats.as_ref();
-    let mut topics: Vec<TopicSummary> = s
-        .channels
-        .iter()
+    // In channel id order (mcap's map is a HashMap, whose order changes from run to run), then
+    // by topic: two channels on one topic keep their file order.
+    let mut channels: Vec<_> = s.channels.iter().collect();
+    channels.sort_by_key(|(id, _)| **id);
+    let mut topics: Vec<TopicSummary> = channels
+        .into_iter()
         .map(|(id, channel)| TopicSummary {
             topic: channel.topic.clone(),
             schema_name: channel
@@ -1132,7 +1167,7 @@ fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {
                 .and_then(|y| QosSpec::from_offered_qos_profiles_yaml(y)),
         })
         .collect();
-    topics.sort_by(|a, b| a.topic.cmp(&b.topic));
+    topics.sort_by(|a, b| a.topic.cmp(&b.topic)); // stable
     let message_count = stats.map(|st| st.message_count).unwrap_or(0);
     let time_range = stats
         .filter(|st| st.message_count > 0)
@@ -1141,6 +1176,7 @@ fn summary_from_mcap(s: &mcap::Summary) -> RecordingSummary {
         topics,
         message_count,
         time_range,
+        read_error: None,
     }
 }
 
@@ -1150,7 +1186,14 @@ fn summary_by_scanning<R: Read>(
     let mut topics: BTreeMap<String, TopicSummary> = BTreeMap::new();
     let mut out = RecordingSummary::default();
     for message in reader {
-        let message = message?;
+        // The reader goes on past a damaged chunk and ends after a recording cut short.
+        let message = match message {
+            Ok(m) => m,
+            Err(e) => {
+                out.read_error.get_or_insert_with(|| e.to_string());
+                continue;
+            }
+        };
         out.message_count += 1;
         out.time_range = Some(match out.time_range {
             None => (message.log_time, message.log_time),

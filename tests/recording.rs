@@ -197,6 +197,79 @@ fn summary_reports_topics_counts_and_time_range() {
         Some(Reliability::Reliable)
     );
     assert!(s.topics.iter().all(|t| t.schema_encoding == "ros2msg"));
+    assert_eq!(s.read_error, None);
+}
+
+/// A recording cut short (a recorder that crashed: no summary section, no footer) is scanned:
+/// the summary counts the messages that can be read and names the error that ended the scan.
+/// Before, mcap's summary reader failed on the missing closing magic and so did `summary`.
+#[test]
+fn summary_of_a_recording_cut_short_counts_what_can_be_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cut.mcap");
+    let file = std::fs::File::create(&path).unwrap();
+    let (_, written) = write_sample(file, small_chunks(), 8);
+    let bytes = std::fs::read(&path).unwrap();
+    let data_end = bytes.len() * 3 / 4; // inside the data section: the chunks of 8 frames
+    std::fs::write(&path, &bytes[..data_end]).unwrap();
+    let readable = RecordingReader::open(&path)
+        .unwrap()
+        .filter(|m| m.is_ok())
+        .count() as u64;
+    assert!(
+        readable > 0 && readable < written.len() as u64,
+        "{readable}"
+    );
+    let s = summary(&path).unwrap();
+    assert_eq!(s.message_count, readable);
+    assert_eq!(
+        s.topics.iter().map(|t| t.message_count).sum::<u64>(),
+        readable
+    );
+    let e = s.read_error.expect("the scan's error");
+    assert!(e.contains("truncated"), "{e}");
+}
+
+/// The summary lists the topics in one order, run after run: two channels on one topic (bags
+/// merged, with other QoS or types) in their channel ids' order. Before, they came in the
+/// order of mcap's channel map, a `HashMap` whose order changes with each instance.
+#[test]
+fn summary_lists_channels_of_one_topic_in_file_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("channels.mcap");
+    let mut w = mcap::Writer::new(std::io::BufWriter::new(
+        std::fs::File::create(&path).unwrap(),
+    ))
+    .unwrap();
+    for i in 0..8u64 {
+        let schema = w
+            .add_schema(&format!("test_msgs/msg/T{i}"), "ros2msg", b"uint8 x")
+            .unwrap();
+        let channel = w
+            .add_channel(schema, "/camera/image_raw", "cdr", &BTreeMap::new())
+            .unwrap();
+        for k in 0..=i {
+            let header = mcap::records::MessageHeader {
+                channel_id: channel,
+                sequence: k as u32,
+                log_time: 10 * i + k,
+                publish_time: 10 * i + k,
+            };
+            w.write_to_known_channel(&header, &[0, 1, 0, 0, 7]).unwrap();
+        }
+    }
+    w.finish().unwrap();
+    drop(w);
+    for _ in 0..5 {
+        let s = summary(&path).unwrap();
+        let order: Vec<(String, u64)> = (s.topics.iter())
+            .map(|t| (t.schema_name.clone(), t.message_count))
+            .collect();
+        let expected: Vec<(String, u64)> = (0..8u64)
+            .map(|i| (format!("test_msgs/msg/T{i}"), i + 1))
+            .collect();
+        assert_eq!(order, expected);
+    }
 }
 
 #[test]
@@ -865,4 +938,32 @@ fn atomic_writes_replace_the_file_only_when_finished() {
         "{e}"
     );
     assert!(!std::fs::metadata("/dev/null").unwrap().is_file());
+}
+
+/// A write that fails (here `/dev/full`: "no space left on device") names the output file, as
+/// the replay's error then does: a full disk is the output's, not the input's. Before, the
+/// error named no file and the replay's context named only its input.
+#[test]
+fn a_failed_write_names_the_output_file() {
+    let full = std::path::Path::new("/dev/full");
+    if !full.exists() {
+        return;
+    }
+    let img = Image {
+        data: vec![7; 1 << 20],
+        ..Image::default()
+    };
+    // The writer buffers: the error comes at some later call or at the end.
+    let write = || -> Result<(), RecordingError> {
+        let mut w = RecordingWriter::create_with_options(full, WriterOptions::default())?;
+        let t = w.add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())?;
+        for i in 0..8 {
+            w.write(&t, i, i, &img)?;
+        }
+        w.finish().map(drop)
+    };
+    let e = write().expect_err("writing to /dev/full fails");
+    assert!(matches!(e, RecordingError::Write { .. }), "{e:?}");
+    let text = e.to_string();
+    assert!(text.contains("/dev/full"), "{text}");
 }
