@@ -18,7 +18,9 @@
 //!   replace the file behind the shell's descriptor);
 //! - a folder where no file can be made (read-only);
 //! - an output that is a mount point (a file bind-mounted into a container) or whose rename
-//!   crosses file systems: the finished temporary file is copied over it.
+//!   crosses file systems: the finished temporary file is copied over it. That copy cannot be
+//!   atomic; if it fails (a full disk), the complete output is kept in the temporary file and
+//!   the error says where.
 
 use std::fs::File;
 use std::io::{self, Write};
@@ -58,12 +60,7 @@ impl Pending {
                     io::ErrorKind::ResourceBusy | io::ErrorKind::CrossesDevices
                 ) =>
             {
-                let temp = e.path;
-                let mut from = File::open(&temp)?;
-                let mut to = File::create(&self.target)?;
-                io::copy(&mut from, &mut to)?;
-                to.flush()
-                // (`temp` is removed as it drops.)
+                copy_over(e.path, &self.target)
             }
             Err(e) => Err(e.error),
         }
@@ -73,6 +70,39 @@ impl Pending {
     pub fn target(&self) -> &Path {
         &self.target
     }
+}
+
+/// Copies the finished `temp` over `target` (where no rename can replace it). The temporary
+/// file is removed once the copy is complete; if the copy fails it is kept, and the error
+/// names it: it then holds the only complete copy of the output (the target may be cut short).
+fn copy_over(temp: tempfile::TempPath, target: &Path) -> io::Result<()> {
+    let mut opened = false;
+    let copied = (|| {
+        let mut from = File::open(&temp)?;
+        let mut to = File::create(target)?;
+        opened = true;
+        io::copy(&mut from, &mut to)?;
+        to.flush()
+    })();
+    let Err(e) = copied else {
+        return Ok(()); // (`temp` is removed as it drops.)
+    };
+    let state = if opened {
+        "is incomplete"
+    } else {
+        "was not changed"
+    };
+    let kept = match temp.keep() {
+        Ok(path) => format!("the complete output is kept at {}", path.display()),
+        Err(k) => format!("the complete output could not be kept either: {}", k.error),
+    };
+    Err(io::Error::new(
+        e.kind(),
+        format!(
+            "copying the output over {} failed ({e}): it {state}; {kept}",
+            target.display()
+        ),
+    ))
 }
 
 /// Makes the temporary file for an output at `path`: `.NAME.XXXXXX.partial` in the folder of
@@ -174,6 +204,44 @@ mod tests {
             .collect();
         n.sort();
         n
+    }
+
+    /// A copy over the output that fails (here onto `/dev/full`: no space left) keeps the
+    /// complete output in the temporary file and names it; one that succeeds leaves nothing.
+    /// Before, the temporary file was removed: the run's only complete output was lost.
+    #[test]
+    fn a_failed_copy_over_the_output_keeps_the_complete_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let temp_of = |content: &[u8]| {
+            let mut t = tempfile::NamedTempFile::new_in(dir.path()).unwrap();
+            t.write_all(content).unwrap();
+            t.into_temp_path()
+        };
+        let out = dir.path().join("out.mcap");
+        copy_over(temp_of(b"results"), &out).unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"results");
+        assert_eq!(names(dir.path()), ["out.mcap"]);
+        let full = Path::new("/dev/full");
+        if !full.exists() {
+            return;
+        }
+        let e = copy_over(temp_of(b"results"), full)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("/dev/full") && e.contains("is incomplete"),
+            "{e}"
+        );
+        let kept: Vec<String> = names(dir.path())
+            .into_iter()
+            .filter(|n| n != "out.mcap")
+            .collect();
+        assert_eq!(kept.len(), 1, "{kept:?}");
+        assert!(e.contains(&kept[0]), "{e}");
+        assert_eq!(
+            std::fs::read(dir.path().join(&kept[0])).unwrap(),
+            b"results"
+        );
     }
 
     #[test]
