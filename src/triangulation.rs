@@ -100,6 +100,19 @@ impl TriangulationError {
     }
 }
 
+/// Whether the Gauss–Newton matrix of the free parameters (centre 0–2, rotation 3–5, then
+/// the log semi-axes), as its eigen-decomposition `eig`, leaves the three parameters from
+/// `first` undetermined: a null direction (an eigenvalue at rounding level, 1e-12 of the
+/// largest) with a component among them, or no curvature at all.
+fn unobservable(eig: &nalgebra::SymmetricEigen<f64, nalgebra::Dyn>, first: usize) -> bool {
+    let largest = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
+    !(largest.is_finite() && largest > 0.0)
+        || (0..eig.eigenvalues.len()).any(|k| {
+            eig.eigenvalues[k] <= 1e-12 * largest
+                && eig.eigenvectors.column(k).rows(first, 3).norm() > 0.1
+        })
+}
+
 /// Longest over shortest semi-axis beyond which a solution is [`TriangulationError::Degenerate`]:
 /// no target's enclosing ellipsoid is 10⁴ times longer than it is thick, while an ill-posed
 /// refinement drives a log semi-axis down without bound (seen on a 10-view window of the
@@ -1047,18 +1060,22 @@ pub fn refine(
     // would fail otherwise).
     let block = jtj.view((0, 0), (fit.free, fit.free)).into_owned();
     let eig = block.symmetric_eigen();
-    let largest = eig.eigenvalues.iter().copied().fold(0.0, f64::max);
-    let rotation_unobservable = !(largest.is_finite() && largest > 0.0)
-        || (0..fit.free).any(|k| {
-            eig.eigenvalues[k] <= 1e-12 * largest
-                && eig.eigenvectors.column(k).rows(3, 3).norm() > 0.1
-        });
+    let rotation_unobservable = unobservable(&eig, 3);
     let singular = chol_inv.is_none() || rotation_unobservable;
+    // The pseudo-inverse gives a null direction zero variance: right for the centre when only
+    // the rotation is undetermined (the centre's block is then the observable part's), wrong
+    // when the centre itself is (a view's Jacobian column vanishing): then it has none
+    // (infinite, published as unknown), not a "perfectly known" direction.
+    let center_known = chol_inv.is_some() || !unobservable(&eig, 0);
     let inv = chol_inv
         .or_else(|| jtj.pseudo_inverse(1e-12).ok())
         .unwrap_or_else(|| DMatrix::from_element(9, 9, f64::INFINITY));
     let cov = inv * (sigma2 * options.covariance_scale);
-    let center_covariance = Matrix3::from_fn(|r, c| cov[(r, c)]);
+    let center_covariance = if center_known {
+        Matrix3::from_fn(|r, c| cov[(r, c)])
+    } else {
+        Matrix3::from_element(f64::INFINITY)
+    };
     let e = fit.ellipsoid;
     // The rotation parameters are body-frame increments, `R exp([δ]ₓ)`, about the final
     // orientation (the loop re-bases after every step); `R exp([δ]ₓ) = exp([Rδ]ₓ) R`, so the
@@ -1662,6 +1679,28 @@ mod tests {
     use super::*;
     use approx::assert_relative_eq;
     use nalgebra::Vector2;
+
+    /// Which parameters a Gauss–Newton matrix leaves undetermined: a null direction along the
+    /// rotation is the rotation's, not the centre's (a sphere's: its centre covariance comes
+    /// from the pseudo-inverse), and one along the centre is the centre's, which then has no
+    /// covariance (helper-34's review: the pseudo-inverse gave that direction zero variance,
+    /// published as perfectly known).
+    #[test]
+    fn unobservable_names_the_parameters_of_a_null_direction() {
+        let with_null = |k: usize| {
+            let mut d = nalgebra::DVector::from_element(9, 4.0);
+            d[k] = 1e-15;
+            nalgebra::DMatrix::from_diagonal(&d).symmetric_eigen()
+        };
+        let rotation_null = with_null(4);
+        assert!(unobservable(&rotation_null, 3) && !unobservable(&rotation_null, 0));
+        let centre_null = with_null(1);
+        assert!(unobservable(&centre_null, 0) && !unobservable(&centre_null, 3));
+        let full = with_null(8);
+        assert!(!unobservable(&full, 0) && !unobservable(&full, 3));
+        let none = nalgebra::DMatrix::<f64>::zeros(9, 9).symmetric_eigen();
+        assert!(unobservable(&none, 0) && unobservable(&none, 3));
+    }
 
     /// A collapsed or needle-like solution is refused as degenerate, naming its axes; a
     /// non-finite one is no ellipsoid; an elongated but real one (a solar array's 10:1) passes.
