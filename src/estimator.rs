@@ -105,6 +105,15 @@ pub enum EstimatorError {
          negative time too)"
     )]
     BeforeEpoch(Time),
+    /// The triangulation failed on one view (non-finite, invalid, or behind the solution):
+    /// that view is dropped from the window, so that one bad pose or ellipse does not fail
+    /// every estimate until it leaves the window.
+    #[error("{source} (the view of {stamp}, which is dropped from the window)")]
+    View {
+        stamp: Time,
+        #[source]
+        source: TriangulationError,
+    },
     #[error(transparent)]
     Triangulation(#[from] TriangulationError),
 }
@@ -142,8 +151,14 @@ pub fn pose_from_camera_in_target(m: &msgs::Pose) -> Result<Pose, String> {
     if values.iter().any(|v| !v.is_finite()) {
         return Err("non-finite pose".into());
     }
-    if q.norm() < 1e-9 {
-        return Err("zero quaternion".into());
+    // As on TF (and in tf2): a norm near 1 is normalised, another refused. A huge quaternion
+    // (norm overflowing to ∞) would otherwise normalise to 0 and give a zero rotation.
+    let norm = q.norm();
+    if !norm.is_finite() || (norm - 1.0).abs() > crate::tf::QUATERNION_TOLERANCE {
+        return Err(format!(
+            "invalid quaternion ({}, {}, {}, {}), norm {norm}",
+            q.i, q.j, q.k, q.w
+        ));
     }
     let r_ct = UnitQuaternion::from_quaternion(q).to_rotation_matrix();
     let c = Vector3::new(m.position.x, m.position.y, m.position.z);
@@ -216,7 +231,10 @@ impl CameraModel {
 ///
 /// `k`, `d` and `p` describe the sensor at full resolution; a camera driver that bins or crops
 /// says so in `binning_x`, `binning_y` and `roi` (REP 104), and its images are smaller. The
-/// model is then the one of those images: see [`image_intrinsics`].
+/// model is then the one of those images: see [`image_intrinsics`]. For rectified images `p`
+/// is offset by the raw `roi`, as image_geometry's `PinholeCameraModel` does (its "@todo
+/// Adjust P by rectified ROI instead": the rectified region's corner differs from the raw
+/// one's by the lens's displacement there), so that both read one `CameraInfo` alike.
 pub fn camera_from_camera_info(
     info: &msgs::CameraInfo,
     rectified: bool,
@@ -806,8 +824,14 @@ impl EllipsoidEstimator {
                 self.outside_lens += 1;
                 continue;
             };
-            let p = k * pose.extrinsic_matrix();
-            self.window.push_back((stamp, View::new(g, p)));
+            let view = View::new(g, k * pose.extrinsic_matrix());
+            // One view per stamp: an image sent again (or one frame both raw and compressed)
+            // replaces its view, as the replay scores the later one; two would weigh it twice
+            // and narrow the covariance.
+            match self.window.iter_mut().find(|(s, _)| *s == stamp) {
+                Some(slot) => slot.1 = view,
+                None => self.window.push_back((stamp, view)),
+            }
             self.new_views += 1;
             while self.window.len() > self.config.window {
                 self.window.pop_front();
@@ -846,7 +870,19 @@ impl EllipsoidEstimator {
         let views: Vec<View> = self.window.iter().map(|(_, v)| *v).collect();
         let chosen = triangulation::select_views(&views, self.config.max_views);
         let subset: Vec<View> = chosen.iter().map(|&i| views[i]).collect();
-        let mut estimate = triangulation::triangulate(&subset, &self.config.options)?;
+        let mut estimate = match triangulation::triangulate(&subset, &self.config.options) {
+            Ok(e) => e,
+            Err(source) => {
+                let at = source.view().and_then(|i| chosen.get(i));
+                let Some((stamp, _)) = at.and_then(|&at| self.window.remove(at)) else {
+                    return Err(source.into());
+                };
+                return Err(EstimatorError::View {
+                    stamp: Time::from_nanos(stamp),
+                    source,
+                });
+            }
+        };
         // The published orientation moves continuously from estimate to estimate (a filter
         // fed the pose would see a 180° jump otherwise); the world-frame covariances do not
         // depend on which of the equivalent axis directions is reported.
@@ -1536,6 +1572,70 @@ mod tests {
         est
     }
 
+    /// One view per stamp: an ellipse of a stamp already in the window (an image sent again)
+    /// replaces its view. Before, both stayed: the view weighed twice and the covariance,
+    /// counting it as another, came out too narrow.
+    #[test]
+    fn an_ellipse_of_a_stamp_in_the_window_replaces_its_view() {
+        let mut est = twelve_views_every_one_estimated();
+        assert_eq!(est.window_len(), 12);
+        let before = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        let (stamp, view) = est.window[11];
+        let pose = *est
+            .poses
+            .values()
+            .next_back()
+            .expect("the last view's pose");
+        est.add_ellipse(stamp, view.observation, false, f64::NAN);
+        est.add_pose(stamp + 2_000_000, pose);
+        assert_eq!(est.window_len(), 12);
+        est.last_stamp_ns = None; // the same window again
+        let again = est.maybe_estimate(11_000_000_000).unwrap().unwrap();
+        assert_eq!(again.num_views, before.num_views);
+    }
+
+    /// A view the triangulation fails on (here a pose turned away from the target, behind
+    /// which the solution lies) is named by its stamp and dropped from the window; the next
+    /// view gives an estimate again. Before, the error named only its index among the views
+    /// chosen, and it failed every estimate until the view left the window.
+    #[test]
+    fn a_view_the_triangulation_fails_on_is_named_and_dropped() {
+        let cam = Camera::speed();
+        let tango = Ellipsoid::from_dimensions([0.8, 0.75, 0.32]).unwrap();
+        let mut est = twelve_views_every_one_estimated();
+        assert!(est.maybe_estimate(11_000_000_000).unwrap().is_some());
+        let view_at = |k: u64| {
+            let a = k as f64 * 0.25;
+            let eye = Point3::new(9.0 * a.cos(), 9.0 * a.sin(), 2.0 + 0.3 * k as f64);
+            let r = Rotation3::face_towards(&(Point3::origin() - eye), &Vector3::z());
+            Pose::new(r.inverse(), -(r.inverse() * eye.coords)).unwrap()
+        };
+        let good = view_at(12);
+        let g = project_ellipsoid(&tango, &cam, &good).unwrap();
+        // The same camera turned half a turn about its y axis: the target behind it.
+        let turned = Rotation3::from_axis_angle(&Vector3::y_axis(), std::f64::consts::PI);
+        let away = Pose::new(turned * good.rotation, turned * good.translation).unwrap();
+        est.add_ellipse(12_000_000_000, g, false, f64::NAN);
+        est.add_pose(12_000_000_000, away);
+        assert_eq!(est.window_len(), 13);
+        let e = est.maybe_estimate(12_000_000_000).unwrap_err();
+        assert!(
+            matches!(&e, EstimatorError::View { stamp, .. } if *stamp == Time::new(12, 0)),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("the view of 12.000000000"), "{e}");
+        assert_eq!(est.window_len(), 12);
+        let next = view_at(13);
+        est.add_ellipse(
+            13_000_000_000,
+            project_ellipsoid(&tango, &cam, &next).unwrap(),
+            false,
+            f64::NAN,
+        );
+        est.add_pose(13_000_000_000, next);
+        assert!(est.maybe_estimate(13_000_000_000).unwrap().is_some());
+    }
+
     /// The estimates' stamps move forward: each is the newest view's in the window, even when
     /// the views chosen for spread leave it out; a view
     /// that comes in late gives no estimate of an earlier or repeated stamp.
@@ -1883,6 +1983,24 @@ mod tests {
             ..Default::default()
         };
         assert!(pose_from_camera_in_target(&bad).is_err());
+        // Refused as TF refuses it: far from unit, or overflowing (which normalised to a zero
+        // rotation before); near 1 is normalised.
+        for (w, refused) in [(1e200, true), (0.5, true), (3.0, true), (1.005, false)] {
+            let q = msgs::Pose {
+                orientation: msgs::Quaternion {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.0,
+                    w,
+                },
+                ..Default::default()
+            };
+            let got = pose_from_camera_in_target(&q);
+            assert_eq!(got.is_err(), refused, "w = {w}: {got:?}");
+            if let Err(e) = got {
+                assert!(e.contains("invalid quaternion"), "{e}");
+            }
+        }
         let info = msgs::CameraInfo::default();
         assert!(camera_from_camera_info(&info, false).is_err());
     }
