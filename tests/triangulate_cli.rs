@@ -428,3 +428,75 @@ fn a_refused_view_is_named_by_its_stamp() {
         "{stderr}"
     );
 }
+
+/// One view per frame: ellipses of a stamp already read (a replay that published a frame both
+/// raw and compressed) replace its view and are counted, rather than weigh it twice and let
+/// the subsets draw it twice. Before, the 90-frame recording with three frames' truths written
+/// twice gave 93 views.
+#[test]
+fn an_ellipse_of_a_frame_already_read_is_one_view() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let dir = tempfile::tempdir().unwrap();
+    let doubled = dir.path().join("doubled.mcap");
+    let mut w = gaussloc::recording::RecordingWriter::create(&doubled).unwrap();
+    let mut copier = common::Copier::default();
+    let mut truths = 0;
+    for m in
+        gaussloc::recording::RecordingReader::open(root.join("recordings/tumbling.mcap")).unwrap()
+    {
+        let m = m.unwrap();
+        copier.copy(&mut w, &m);
+        if m.topic == "/gaussloc/ground_truth" {
+            truths += 1;
+            if truths % 30 == 0 {
+                copier.copy(&mut w, &m);
+            }
+        }
+    }
+    w.finish().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--subsets", "0", "--recording"])
+        .arg(&doubled)
+        .output()
+        .unwrap();
+    let (stdout, stderr) = (
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr),
+    );
+    assert!(out.status.success(), "{stderr}");
+    assert!(stdout.starts_with("90 views"), "{stdout}");
+    assert!(
+        stderr.contains("3 ellipses of a frame already read"),
+        "{stderr}"
+    );
+}
+
+/// `--camera` with a lens and no `--ellipses-in`: a labels-format JSON may be measured in the
+/// image (`predict`) or in the pinhole image (`labels`), so the command asks rather than
+/// guess (a wrong guess moves every ellipse by the lens's distortion, without a word); and
+/// too few views for `--size` is said before any work.
+#[test]
+fn a_lens_needs_ellipses_in_and_size_is_checked_first() {
+    let dir = tempfile::tempdir().unwrap();
+    let camera = dir.path().join("camera.json");
+    gaussloc::dataset::write_camera(&camera, &gaussloc::camera::Camera::speed_plus(), 5.86e-6)
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .args(["triangulate", "--camera"])
+        .arg(&camera)
+        .args(["--poses", "train.json", "--ellipses", "pred.json"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert!(
+        stderr.contains("the camera has lens distortion") && stderr.contains("--ellipses-in"),
+        "{stderr}"
+    );
+    let out = triangulate_tumbling(["--size", "5000"]);
+    assert!(!out.status.success());
+    assert!(
+        !String::from_utf8_lossy(&out.stdout).contains("closed form, all"),
+        "the all-views solve ran before the check"
+    );
+}

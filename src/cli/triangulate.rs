@@ -201,7 +201,15 @@ fn recording_views(
                 let key = stamp_key(p.header.stamp.sec, p.header.stamp.nanosec);
                 match pose_from_camera_in_target(&p.pose) {
                     Ok(pose) => {
-                        poses.insert(key, pose);
+                        if poses
+                            .insert(key.clone(), pose)
+                            .is_some_and(|old| old != pose)
+                        {
+                            eprintln!(
+                                "warning: {}: two different poses at {key}: the later one is used",
+                                path.display()
+                            );
+                        }
                     }
                     Err(e) => eprintln!("{}: pose at {key}: {e}", path.display()),
                 }
@@ -245,8 +253,7 @@ fn recording_views(
             EllipsesIn::Pinhole
         },
     ) == EllipsesIn::Image;
-    let mut views = Vec::new();
-    let mut keys = Vec::new();
+    let mut views = Views::default();
     // (The recording's own ellipses: its damage is counted once, above.)
     let mut ellipse_read_errors = 0;
     let ellipses = read_ellipse_file(source, &topic, "the ellipses", &mut ellipse_read_errors)?;
@@ -304,10 +311,57 @@ fn recording_views(
                 continue;
             }
         };
-        views.push(View::new(g, k * pose.extrinsic_matrix()));
-        keys.push(format!("the ellipse at {}", e.key));
+        views.push(
+            &e.key,
+            View::new(g, k * pose.extrinsic_matrix()),
+            format!("the ellipse at {}", e.key),
+        );
     }
+    let (views, keys) = views.finish(source);
     Ok((views, keys, read_errors))
+}
+
+/// The views, one per key (stamp or file name): a key given twice (a replay that published
+/// one frame both raw and compressed; a row repeated) is one frame, and the later ellipse is
+/// used, as `evaluate` scores it. Two views of one frame would weigh it twice and make the
+/// subsets sample it with replacement.
+#[derive(Default)]
+struct Views {
+    views: Vec<View>,
+    names: Vec<String>,
+    index: BTreeMap<String, usize>,
+    repeated: usize,
+}
+
+impl Views {
+    fn push(&mut self, key: &str, view: View, name: String) {
+        match self.index.get(key) {
+            Some(&i) => {
+                self.views[i] = view;
+                self.names[i] = name;
+                self.repeated += 1;
+            }
+            None => {
+                self.index.insert(key.to_string(), self.views.len());
+                self.views.push(view);
+                self.names.push(name);
+            }
+        }
+    }
+
+    /// The views and their names, having said how many keys of `source` came more than once.
+    fn finish(self, source: &Path) -> (Vec<View>, Vec<String>) {
+        if self.repeated > 0 {
+            eprintln!(
+                "warning: {}: {} ellipse{} of a frame already read: one view per frame, the \
+                 later ellipse",
+                source.display(),
+                self.repeated,
+                if self.repeated == 1 { "" } else { "s" }
+            );
+        }
+        (self.views, self.names)
+    }
 }
 
 /// An ellipse in the pinhole image: a `measured` one undistorted through the camera's lens.
@@ -328,7 +382,18 @@ fn dataset_views(
         image_size: Some((cam.width, cam.height)),
         frame_id: String::new(),
     };
-    let measured = args.ellipses_in == Some(EllipsesIn::Image);
+    let measured = match args.ellipses_in {
+        Some(at) => at == EllipsesIn::Image,
+        // A labels-format JSON may be either (`labels`: pinhole; `predict`: image): through a
+        // lens, guessing would move every ellipse by the distortion without a word.
+        None if cam.distortion.is_some() => bail!(
+            "{}: the camera has lens distortion: say where the ellipses are measured, \
+             --ellipses-in image (`gaussloc predict`, a replay) or --ellipses-in pinhole \
+             (`gaussloc labels`)",
+            camera.display()
+        ),
+        None => false,
+    };
     let Some(ellipses) = &args.ellipses else {
         bail!("--poses needs --ellipses (a labels-format JSON)")
     };
@@ -346,13 +411,21 @@ fn dataset_views(
     for row in read_pose_rows(poses)? {
         match row {
             Ok(r) => {
-                by_name.insert(r.filename.clone(), r.pose);
+                if by_name
+                    .insert(r.filename.clone(), r.pose)
+                    .is_some_and(|old| old != r.pose)
+                {
+                    eprintln!(
+                        "warning: {}: two different poses of {}: the later one is used",
+                        poses.display(),
+                        r.filename
+                    );
+                }
             }
             Err(e) => eprintln!("{}: {e}", poses.display()),
         }
     }
-    let mut views = Vec::new();
-    let mut keys = Vec::new();
+    let mut views = Views::default();
     for e in read_ellipse_file(ellipses, "", "the ellipses", &mut 0)? {
         let Some(pose) = by_name.get(&e.key) else {
             eprintln!("{}: {} has no pose", ellipses.display(), e.key);
@@ -383,10 +456,13 @@ fn dataset_views(
                 continue;
             }
         };
-        views.push(View::from_camera(g, &cam, pose));
-        keys.push(format!("the ellipse of {}", e.key));
+        views.push(
+            &e.key,
+            View::from_camera(g, &cam, pose),
+            format!("the ellipse of {}", e.key),
+        );
     }
-    Ok((views, keys))
+    Ok(views.finish(ellipses))
 }
 
 fn fmt_nees(v: Option<f64>) -> String {
@@ -430,6 +506,10 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         covariance_scale: args.covariance_scale,
         ..Options::default()
     };
+    // Before any work: the experiment could not run, and nothing would be written.
+    if args.subsets > 0 && views.len() < args.size {
+        bail!("{} views, fewer than --size {}", views.len(), args.size);
+    }
     outln!("{} views", views.len());
     let all = triangulate(&views, &options).map_err(|e| {
         let which = (e.view().and_then(|i| Some((i, keys.get(i)?))))
@@ -482,9 +562,6 @@ pub fn run(args: TriangulateArgs) -> Result<std::process::ExitCode> {
         }
     }
     if args.subsets > 0 {
-        if views.len() < args.size {
-            bail!("{} views, fewer than --size {}", views.len(), args.size);
-        }
         let config = ExperimentConfig {
             subsets: args.subsets,
             size: args.size,
