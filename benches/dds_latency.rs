@@ -93,6 +93,7 @@ fn round_trips(img: &Image, image_qos: QosSpec, n: usize, domain: u16) -> (Vec<f
     let names = NodeNames {
         namespace: "/".into(),
         name: "gaussloc_bench".into(),
+        topic_remaps: Vec::new(),
     };
     let stop = Arc::new(AtomicBool::new(false));
     let node_thread = {

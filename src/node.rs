@@ -1150,6 +1150,9 @@ struct Configured {
     params: NodeParams,
     /// The same with the runtime changes since.
     live: NodeParams,
+    /// The start-up parameters with the node's topic remaps applied: the topics it opens
+    /// ([`NodeParams::wired`]).
+    wired: NodeParams,
     pipeline: Pipeline,
     outputs: Outputs,
     /// Present while active.
@@ -1182,11 +1185,14 @@ struct Configured {
 impl Configured {
     fn new(
         node: &mut Node,
-        namespace: &str,
+        names: &NodeNames,
         params: NodeParams,
         pipeline: Pipeline,
     ) -> Result<Self, NodeError> {
-        let p = &params;
+        let namespace = names.namespace.as_str();
+        // The topics are opened remapped; the parameters keep the names set.
+        let wired = params.wired(names);
+        let p = &wired;
         let outputs = Outputs {
             ellipse: publisher(node, &p.ellipse_topic, &p.ellipse_qos)?,
             debug: publisher(node, &p.debug_image_topic, &p.debug_image_qos)?,
@@ -1218,6 +1224,7 @@ impl Configured {
             estimator: p
                 .ellipsoid_enabled
                 .then(|| EllipsoidEstimator::new(p.ellipsoid)),
+            wired,
             live: params.clone(),
             params,
             pipeline,
@@ -1251,7 +1258,7 @@ impl Configured {
 
     /// Subscribes the image, the CameraInfo and the camera poses.
     fn activate(&mut self, node: &mut Node) -> Result<(), NodeError> {
-        let p = &self.params;
+        let p = &self.wired;
         let image = if p.use_compressed {
             ImageSub::Compressed(subscription(node, &p.compressed_topic, &p.image_qos)?)
         } else {
@@ -1644,7 +1651,7 @@ fn transition_work(
             };
             // (The parameter services check every change; this keeps `configure` from
             // building a node the command line would have refused, whatever the path.)
-            if let Err(e) = params.check_in(&names.namespace) {
+            if let Err(e) = params.check_for(names) {
                 *why = Some(e.to_string());
                 return Outcome::Failure;
             }
@@ -1652,8 +1659,7 @@ fn transition_work(
             let made = load_pipeline(&params)
                 .map_err(|e| format!("loading the model {}: {e}", model.display()))
                 .and_then(|pipeline| {
-                    Configured::new(node, &names.namespace, params, pipeline)
-                        .map_err(|e| e.to_string())
+                    Configured::new(node, names, params, pipeline).map_err(|e| e.to_string())
                 });
             match made {
                 Ok(c) => {
@@ -1783,7 +1789,7 @@ pub fn run(
     }));
     let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
     let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
-    let namespace = names.namespace.clone();
+    let checked_names = names.clone();
     options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1798,14 +1804,14 @@ pub fn run(
         trial.set(name, &value).map_err(|e| e.to_string())?;
         // The checks across parameters too (a managed node's start-up parameters change
         // while it is unconfigured): refused here as on the command line.
-        trial.check_in(&namespace).map_err(|e| e.to_string())
+        trial.check_for(&checked_names).map_err(|e| e.to_string())
     }));
     let (lock, view, queue) = (
         Arc::clone(&locked),
         Arc::clone(&accepted),
         Arc::clone(&changes),
     );
-    let namespace = names.namespace.clone();
+    let checked_names = names.clone();
     options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1820,7 +1826,7 @@ pub fn run(
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
         let mut trial = view.params.clone();
         trial.set(name, &value).map_err(|e| e.to_string())?;
-        trial.check_in(&namespace).map_err(|e| e.to_string())?;
+        trial.check_for(&checked_names).map_err(|e| e.to_string())?;
         view.params = trial;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));
@@ -1836,7 +1842,7 @@ pub fn run(
 
     let diagnostics_pub: Publisher<DiagnosticArray> = publisher(
         &mut node,
-        &params.diagnostics_topic,
+        &params.wired(names).diagnostics_topic,
         &params.diagnostics_qos,
     )?;
     let parameter_services = ParameterServices::new(&mut node, names, managed)?;
@@ -1866,7 +1872,7 @@ pub fn run(
     };
     let mut configured = match start {
         Start::Loaded(pipeline) => {
-            let mut c = Configured::new(&mut node, &names.namespace, params.clone(), *pipeline)?;
+            let mut c = Configured::new(&mut node, names, params.clone(), *pipeline)?;
             c.activate(&mut node)?;
             Some(c)
         }

@@ -1351,6 +1351,23 @@ impl NodeParams {
         Ok(())
     }
 
+    /// The parameters with the node's topic remaps applied: the topics it opens.
+    pub fn wired(&self, names: &NodeNames) -> NodeParams {
+        let mut wired = self.clone();
+        wired.remap_topics(&names.topic_remaps, &names.namespace);
+        wired
+    }
+
+    /// [`check_in`](Self::check_in) for the node `names`, of the parameters as set and as
+    /// [`wired`](Self::wired): a remap can make two topics one.
+    pub fn check_for(&self, names: &NodeNames) -> Result<(), ParamsError> {
+        self.check_in(&names.namespace)?;
+        if !names.topic_remaps.is_empty() {
+            self.wired(names).check_in(&names.namespace)?;
+        }
+        Ok(())
+    }
+
     /// Applies topic remaps (`FROM:=TO`) to the topic parameters of a node in `namespace`:
     /// a rule applies to a topic when both resolve to one name (as ROS 2 matches them: the
     /// rule `image:=/cam0/image` remaps the parameter `/image` of a node in `/`), and the
@@ -1556,13 +1573,19 @@ pub fn parse_params_yaml(text: &str, fq_name: &str) -> Result<Vec<(String, Param
     Ok(wildcard)
 }
 
-/// The node's name and namespace after remapping.
+/// The node's name and namespace after remapping, and the topic remaps that apply to it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NodeNames {
     /// Namespace (`/` or `/a/b`).
     pub namespace: String,
     /// Base name.
     pub name: String,
+    /// The `-r` topic rules for this node, `(from, to)` in order: applied where the node
+    /// opens its topics ([`NodeParams::wired`]), as rcl applies them when a publisher or
+    /// subscription is created, so that the topic parameters keep their values (`ros2 param
+    /// get image_topic` gives the name set, not the remapped one) and a value set later (on an
+    /// unconfigured managed node) is remapped too.
+    pub topic_remaps: Vec<(String, String)>,
 }
 
 impl NodeNames {
@@ -1840,7 +1863,12 @@ impl RosArgs {
             .map_or_else(|| "/".to_string(), |r| r.to.clone());
         let namespace = normalized_namespace(&ns)
             .ok_or_else(|| ParamsError::RosArgs(format!("invalid namespace {ns:?}")))?;
-        Ok(NodeNames { namespace, name })
+        let topic_remaps = self.topic_remaps(&name);
+        Ok(NodeNames {
+            namespace,
+            name,
+            topic_remaps,
+        })
     }
 
     /// The severity of the node's logger, as rcutils finds it: the level set for its name
@@ -1867,7 +1895,9 @@ impl RosArgs {
         }
     }
 
-    /// Defaults, then the parameter files in order, then `-p` values, then topic remaps.
+    /// Defaults, then the parameter files in order, then `-p` values; checked as the node
+    /// opens them, remapped ([`NodeParams::check_for`]). The topic remaps are kept in the
+    /// names and applied where the topics are opened ([`NodeParams::wired`]).
     pub fn resolve(&self, default_name: &str) -> Result<(NodeParams, NodeNames), ParamsError> {
         let names = self.names(default_name)?;
         let fq = names.fully_qualified();
@@ -1878,8 +1908,7 @@ impl RosArgs {
         for (name, v) in &self.params {
             p.set(name, v)?;
         }
-        p.remap_topics(&self.topic_remaps(&names.name), &names.namespace);
-        p.check_in(&names.namespace)?;
+        p.check_for(&names)?;
         Ok((p, names))
     }
 }
@@ -2082,10 +2111,11 @@ mod tests {
         let resolve = |a: &[&str]| {
             let mut full = vec!["--ros-args"];
             full.extend_from_slice(a);
-            RosArgs::parse(&args(&full))
+            let (p, names) = RosArgs::parse(&args(&full))
                 .unwrap()
                 .resolve("gaussloc")
-                .unwrap()
+                .unwrap();
+            (p.wired(&names), names)
         };
         let (p, names) = resolve(&["-r", "__node:=first", "-r", "__node:=second"]);
         assert_eq!(names.name, "first");
@@ -2150,7 +2180,7 @@ mod tests {
         ]))
         .unwrap();
         let (p, names) = r.resolve("gaussloc").unwrap();
-        assert_eq!(p.image_topic, "/cam0/image");
+        assert_eq!(p.wired(&names).image_topic, "/cam0/image");
         assert_eq!(
             r.unsupported_remaps(&names.name),
             ["rosservice://reset_ellipsoid:=reset"]
@@ -2372,6 +2402,44 @@ mod tests {
             "ellipsoid.tf_frame".to_string(),
             ParamValue::String("gaussloc_target".into())
         )));
+    }
+
+    /// The topic parameters keep the names set; the remaps apply where the node opens them
+    /// (`wired`), as rcl applies them when a subscription is made: a value set after start-up
+    /// (an unconfigured managed node's `ros2 param set`) is remapped too, and a remap that makes
+    /// two topics one is refused as the command line refuses two equal names. Before, the
+    /// remaps were written into the parameters at start-up: `ros2 param get` showed the
+    /// remapped name and a later value was not remapped.
+    #[test]
+    fn remaps_apply_where_the_topics_are_opened() {
+        let ros = RosArgs::parse(&args(&[
+            "--ros-args",
+            "-r",
+            "__ns:=/chaser",
+            "-r",
+            "cam1/image:=/cam1/image_rect",
+        ]))
+        .unwrap();
+        let (mut p, names) = ros.resolve("gaussloc").unwrap();
+        assert_eq!(p.wired(&names).image_topic, "/camera/image_raw");
+        p.set("image_topic", &ParamValue::String("cam1/image".into()))
+            .unwrap();
+        assert_eq!(p.image_topic, "cam1/image");
+        assert!(p.check_for(&names).is_ok());
+        assert_eq!(p.wired(&names).image_topic, "/cam1/image_rect");
+        // The ellipse topic remapped onto the image topic: one topic, refused by name.
+        let clash = RosArgs::parse(&args(&[
+            "--ros-args",
+            "-r",
+            "/gaussloc/ellipse:=/camera/image_raw",
+        ]))
+        .unwrap();
+        let e = clash.resolve("gaussloc").unwrap_err().to_string();
+        assert!(
+            e.contains("ellipse_topic") && e.contains("image_topic"),
+            "{e}"
+        );
+        assert!(NodeParams::default().check_in("/").is_ok());
     }
 
     #[test]
@@ -2710,7 +2778,10 @@ other_node:
         assert_eq!(p.threads, 1);
         assert_eq!(p.marker_depth, 5.0);
         assert_eq!(p.resize, Some(ResizeMode::Stretch));
-        assert_eq!(p.image_topic, "/cam0/image");
+        // The parameter keeps the name set (`ros2 param get` shows it); the node opens the
+        // remapped one, as rcl remaps where a subscription is created.
+        assert_eq!(p.image_topic, "/camera/image_raw");
+        assert_eq!(p.wired(&names).image_topic, "/cam0/image");
         assert_eq!(names.fully_qualified(), "/chaser/loc");
         assert_eq!(r.log_levels, vec![(None, Some(LogSeverity::Debug))]);
         assert_eq!(r.log_level(&names), Some(LogSeverity::Debug));
