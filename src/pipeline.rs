@@ -400,9 +400,15 @@ impl Stages {
             // are biased inwards. Recover the uncut Gaussian (the paper's SPEED+ weakness, §IV).
             // This matches the whole heatmap's moments: the weighted ones, cut by the border too,
             // would need their own forward model.
-            g_norm = edsnt
-                .untruncate(&whole, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?
-                .0;
+            let (recovered, _) =
+                edsnt.untruncate(&whole, UNTRUNCATE_MAX_RENDERS, UNTRUNCATE_TOLERANCE)?;
+            // Where it declines (it returns the moments it was given: the heatmap is no cut
+            // Gaussian, as with a distractor) the estimate so far stands: the adaptive one, when
+            // made. Before, the whole heatmap's moments replaced it, undoing the adaptive step
+            // in the frames it is for (a target at the border with the Earth behind it).
+            if recovered != whole {
+                g_norm = recovered;
+            }
         }
         let extracted = normalized_gaussian_to_pixels(&g_norm, w as u32, h as u32)?;
         // The shape-bias correction is the heatmap's, so it acts on the network grid.

@@ -231,6 +231,59 @@ fn adaptive_sigmas_selects_the_extraction() {
     }
 }
 
+/// With adaptive moments and a target at the border, the truncation-aware step keeps the
+/// adaptive estimate where it declines (the heatmap, with a distractor, is no cut Gaussian);
+/// before, the whole heatmap's moments replaced it, undoing the adaptive step in the frames it
+/// is for (helper-35's review).
+#[test]
+fn adaptive_moments_stand_where_the_border_correction_declines() {
+    if !ort_available() {
+        return;
+    }
+    use gaussloc::edsnt::Edsnt;
+    use gaussloc::pipeline::PipelineOptions;
+    use gaussloc::transform::normalized_gaussian_to_pixels;
+    let (w, h) = (320u32, 200u32);
+    // The target cut by the left border, and a fainter blob (the Earth's limb, say) far off.
+    let target = common::ellipse_pixels(w, h, (10.0, 100.0), (60.0, 45.0), 0.2);
+    let other = common::ellipse_pixels(w, h, (200.0, 100.0), (80.0, 60.0), 0.0);
+    let pixels: Vec<u8> = (target.iter().zip(&other))
+        .map(|(&t, &o)| {
+            if t > 20 {
+                t
+            } else if o > 20 {
+                180
+            } else {
+                20
+            }
+        })
+        .collect();
+    let img = Image::mono8(header(5), w, h, pixels);
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    p.set_options(PipelineOptions {
+        adaptive_sigmas: 2.0,
+        ..p.options()
+    });
+    let f = p.process_image(&img).unwrap();
+    let (hm, gw, gh) = p.heatmap();
+    let mut layer = Edsnt::new(gw, gh);
+    let whole = layer.extract(hm).unwrap();
+    let located = layer.adaptive(hm, &whole, 2.0, 20).unwrap().0;
+    assert_ne!(located, whole, "the adaptive step engaged");
+    let adaptive = layer.windowed(hm, &located, 4.0).unwrap();
+    let px = normalized_gaussian_to_pixels(&adaptive, gw as u32, gh as u32).unwrap();
+    assert!(
+        px.mean.x - 3.0 * px.covariance[(0, 0)].sqrt() < -0.5,
+        "the adaptive estimate reaches the border: {px:?}"
+    );
+    let (recovered, _) = layer.untruncate(&whole, 30, 1e-6).unwrap();
+    assert_eq!(recovered, whole, "the border correction declined here");
+    assert_eq!(
+        f.gaussian_net,
+        normalized_gaussian_to_pixels(&adaptive, gw as u32, gh as u32).unwrap()
+    );
+}
+
 /// `flip_average` averages the network's output on the image with its output on the mirrored
 /// image, mirrored back: the heatmap is that average's softmax, and an image and its mirror
 /// image give mirrored Gaussians (which the network alone does not guarantee).
