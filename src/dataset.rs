@@ -132,10 +132,28 @@ fn read_json(path: &Path) -> Result<Value, DatasetError> {
         path: path.display().to_string(),
         source,
     })?;
-    serde_json::from_str(&text).map_err(|source| DatasetError::Json {
+    parse_json(&text).map_err(|source| DatasetError::Json {
         path: path.display().to_string(),
         source,
     })
+}
+
+/// Parses a JSON input file (a pose list, labels, predictions, a camera). Python's `json.dump`
+/// writes a NaN or infinite value as a bare `NaN` / `Infinity`, which is no JSON: one such
+/// value (or a number beyond f64's range, `1e400`) made the whole file unreadable, every good
+/// row lost. Such a file is read by JSON5's grammar instead (the `json5` crate), where those
+/// values become `null`: their rows are then refused on their own, by index and name, as
+/// any row with a non-number. A file that is neither gives serde_json's error.
+///
+/// ```
+/// use gaussloc::dataset::parse_json;
+/// let v = parse_json(r#"[{"q": [NaN, 0, 0, 1]}, {"q": [1e400, -Infinity, 0, 1]}]"#).unwrap();
+/// assert!(v[0]["q"][0].is_null() && v[1]["q"][0].is_null() && v[1]["q"][1].is_null());
+/// assert_eq!(v[0]["q"][3], 1);
+/// assert!(parse_json("[1, 2").is_err());
+/// ```
+pub fn parse_json(text: &str) -> Result<Value, serde_json::Error> {
+    serde_json::from_str(text).or_else(|e| json5::from_str(text).map_err(|_| e))
 }
 
 /// Reads a SPEED+ `camera.json`.
@@ -244,6 +262,36 @@ mod tests {
         write_camera(&path, &Camera::speed_plus(), 5.86e-6).unwrap();
         let cam = read_camera(&path).unwrap();
         assert_eq!(cam, Camera::speed_plus());
+    }
+
+    /// A pose list from Python's `json.dump` with one NaN (or an overflowing number): that
+    /// row is refused by index and name, the others are read. Before, the whole file was
+    /// refused ("expected value at line 1"), every good row with it.
+    #[test]
+    fn a_nan_in_a_pose_list_costs_only_its_row() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("train.json");
+        let good = r#"{"filename": "img2.jpg", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}"#;
+        std::fs::write(
+            &path,
+            format!(
+                r#"[{{"filename": "img1.jpg", "q_vbs2tango_true": [NaN, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}},
+                  {good},
+                  {{"filename": "img3.jpg", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 1e400, 5]}}]"#
+            ),
+        )
+        .unwrap();
+        let rows = read_pose_rows(&path).unwrap();
+        assert_eq!(rows.len(), 3);
+        assert_eq!(rows[1].as_ref().unwrap().filename, "img2.jpg");
+        for (i, name) in [(0, "img1.jpg"), (2, "img3.jpg")] {
+            let e = rows[i].as_ref().unwrap_err().to_string();
+            assert!(e.contains(&format!("row {i}")) && e.contains(name), "{e}");
+        }
+        // Not JSON at all: serde_json's error, naming the file.
+        std::fs::write(&path, "[{").unwrap();
+        let e = read_pose_rows(&path).unwrap_err().to_string();
+        assert!(e.contains("train.json"), "{e}");
     }
 
     #[test]

@@ -130,8 +130,9 @@ pub fn read_ellipses(path: &Path, topic: &str) -> Result<EllipseFile, Evaluation
         path: shown.clone(),
         source,
     })?;
-    let rows: Vec<serde_json::Value> =
-        serde_json::from_str(&text).map_err(|e| EvaluationError::Invalid {
+    let rows: Vec<serde_json::Value> = crate::dataset::parse_json(&text)
+        .and_then(serde_json::from_value)
+        .map_err(|e| EvaluationError::Invalid {
             path: shown.clone(),
             reason: format!("expected a JSON array: {e}"),
         })?;

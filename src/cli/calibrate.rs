@@ -104,10 +104,11 @@ fn labelled_frames(
     truth_path: &std::path::Path,
     pipeline: &mut Pipeline,
 ) -> Result<Vec<Frame>> {
-    let truth_rows: Vec<serde_json::Value> = serde_json::from_str(
+    let truth_rows: Vec<serde_json::Value> = gaussloc::dataset::parse_json(
         &std::fs::read_to_string(truth_path)
             .with_context(|| format!("reading {}", truth_path.display()))?,
     )
+    .and_then(serde_json::from_value)
     .with_context(|| format!("parsing {} (a JSON array of labels)", truth_path.display()))?;
     // A row that is no label, or whose Gaussian is invalid, is named and left out, the rest
     // read (as `gaussloc evaluate` does); a file name labelled twice, differently, is left out

@@ -63,7 +63,9 @@ pub struct EvaluateArgs {
 fn read_pose_list(poses: &Path) -> Result<Vec<Value>> {
     let text =
         std::fs::read_to_string(poses).with_context(|| format!("reading {}", poses.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("parsing {}", poses.display()))
+    let rows = gaussloc::dataset::parse_json(&text)
+        .with_context(|| format!("parsing {}", poses.display()))?;
+    serde_json::from_value(rows).with_context(|| format!("{}: not a JSON array", poses.display()))
 }
 
 /// Rubino et al.'s baseline: the axis-aligned ellipse inscribed in each true silhouette box.

@@ -122,9 +122,10 @@ pub(crate) fn for_each_prediction(
     mut on_frame: impl FnMut(&str, &FrameResult),
 ) -> Result<(usize, usize)> {
     let list = data.join(format!("{split}.json"));
-    let rows: Vec<Value> = serde_json::from_str(
+    let rows: Vec<Value> = gaussloc::dataset::parse_json(
         &std::fs::read_to_string(&list).with_context(|| format!("reading {}", list.display()))?,
     )
+    .and_then(serde_json::from_value)
     .with_context(|| format!("parsing {}", list.display()))?;
     // The labels are in camera.json's pixels: an image of another size would be predicted in
     // its own, and scored against the wrong frame.
