@@ -436,6 +436,22 @@ fn breakdown_rows_by_range_and_background() {
         stderr.contains("poses.json: row 3 (d.png): earth_background is not a boolean"),
         "{stderr}"
     );
+    assert!(!stderr.contains("no breakdown rows"), "{stderr}");
+    // A pose list none of whose frames is a true frame (as with a recording's truth, keyed by
+    // stamp) gives no breakdown row: said, not silent.
+    write(
+        &d.join("elsewhere.json"),
+        &json!([{"filename": "x.png", "q_vbs2tango_true": [1, 0, 0, 0],
+                 "r_Vo2To_vbs_true": [0, 0, 8], "earth_background": true}]),
+    );
+    let elsewhere = d.join("elsewhere.json");
+    let mut other = args.to_vec();
+    other[7] = elsewhere.to_str().unwrap();
+    let (_, _, stderr) = evaluate(d, &other);
+    assert!(
+        stderr.contains("--breakdown: no frame of") && stderr.contains("no breakdown rows"),
+        "{stderr}"
+    );
 
     // Custom edges; bad edges and --breakdown without --poses are refused.
     let mut custom = args.to_vec();
@@ -528,4 +544,52 @@ fn a_relative_topic_is_read_as_the_absolute_one() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{stderr}");
     assert!(stdout.contains("| tumbling | 90 | 1.00±0.00 |"), "{stdout}");
+}
+
+/// One prediction file that cannot be scored (no frame matches, or it cannot be read) costs
+/// only its own row: the others are printed and written, and the exit status says it. Before,
+/// the first such file stopped the command, the rows of the others lost.
+#[test]
+fn an_unscored_prediction_costs_only_its_row() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    write(
+        &d.join("truth.json"),
+        &json!([row("a.png", 100.0, 40.0, 20.0)]),
+    );
+    write(
+        &d.join("good.json"),
+        &json!([row("a.png", 101.0, 40.0, 20.0)]),
+    );
+    write(
+        &d.join("other.json"),
+        &json!([row("zzz.png", 100.0, 40.0, 20.0)]),
+    );
+    std::fs::write(d.join("bad.json"), "{not json").unwrap();
+    let json_out = d.join("table.json");
+    let (ok, stdout, stderr) = evaluate(
+        d,
+        &[
+            "--pred",
+            d.join("other.json").to_str().unwrap(),
+            "--pred",
+            d.join("bad.json").to_str().unwrap(),
+            "--pred",
+            d.join("good.json").to_str().unwrap(),
+            "--image-size",
+            "200x120",
+            "--json",
+            json_out.to_str().unwrap(),
+        ],
+    );
+    assert!(!ok, "{stderr}");
+    assert!(stdout.contains("| good |"), "{stdout}");
+    assert!(
+        stderr.contains("other.json: no prediction matches")
+            && stderr.contains("bad.json")
+            && stderr.contains("2 of 3 prediction files not scored"),
+        "{stderr}"
+    );
+    let table: Value = serde_json::from_str(&std::fs::read_to_string(&json_out).unwrap()).unwrap();
+    assert!(table.get("good").is_some(), "{table}");
 }

@@ -284,29 +284,58 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
     }];
     let pose_rows = args.poses.as_deref().map(read_pose_list).transpose()?;
     if let (true, Some(poses), Some(list)) = (args.breakdown, &args.poses, &pose_rows) {
-        subsets.extend(condition_subsets(poses, list, &args.range_edges)?);
+        let conditions = condition_subsets(poses, list, &args.range_edges)?;
+        // The pose list names frames by file: a truth keyed otherwise (an MCAP's stamps) has
+        // none of them, and every breakdown row would be left out without a word.
+        let truth_keys: BTreeSet<&str> = truth.iter().map(|t| t.key.as_str()).collect();
+        if !conditions
+            .iter()
+            .any(|c| c.keys.iter().any(|k| truth_keys.contains(k.as_str())))
+        {
+            eprintln!(
+                "warning: --breakdown: no frame of {} is a true frame of {} (a recording's \
+                 frames are keyed by stamp, a pose list's by file name): no breakdown rows",
+                poses.display(),
+                args.truth.display()
+            );
+        }
+        subsets.extend(conditions);
     }
     let mut rows = Vec::new();
+    // A prediction file that cannot be scored is said and the others are: one bad file does
+    // not cost the rows of the rest (the exit status says it).
+    let mut unscored = 0;
     for (pred_path, name) in args.pred.iter().zip(names) {
-        let pred = read_ellipse_file(
+        let pred = match read_ellipse_file(
             pred_path,
             &args.pred_topic,
             "the predictions",
             &mut read_errors,
-        )?;
+        ) {
+            Ok(pred) => pred,
+            Err(e) => {
+                eprintln!("error: {}", super::error_line(&e));
+                unscored += 1;
+                continue;
+            }
+        };
         let scores = score(&pred, &truth, size);
         if scores.pairs.is_empty() && !scores.sizeless.is_empty() {
-            bail!(
-                "{}: the frames have no image size: give --image-size or --camera",
+            eprintln!(
+                "error: {}: the frames have no image size: give --image-size or --camera",
                 pred_path.display()
             );
+            unscored += 1;
+            continue;
         }
         if scores.pairs.is_empty() {
-            bail!(
-                "{}: no prediction matches a true frame of {}",
+            eprintln!(
+                "error: {}: no prediction matches a true frame of {}",
                 pred_path.display(),
                 args.truth.display()
             );
+            unscored += 1;
+            continue;
         }
         rows.extend(report(&name, &scores, &subsets));
     }
@@ -336,6 +365,9 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             &subsets,
         ));
     }
+    if rows.is_empty() {
+        bail!("nothing was scored: no prediction file could be (above)");
+    }
     outln!("{}", MetricsSummary::markdown_header());
     for (name, summary) in &rows {
         outln!("{}", summary.markdown_row(name));
@@ -346,6 +378,13 @@ pub fn run(args: EvaluateArgs) -> Result<std::process::ExitCode> {
             .map(|(n, s)| (n.clone(), serde_json::to_value(s).unwrap_or(Value::Null)))
             .collect();
         write_text_file(path, serde_json::to_string_pretty(&map)?)?;
+    }
+    if unscored > 0 {
+        eprintln!(
+            "error: {unscored} of {} prediction files not scored (above)",
+            args.pred.len()
+        );
+        return Ok(std::process::ExitCode::FAILURE);
     }
     Ok(super::damaged_inputs_status(read_errors))
 }
