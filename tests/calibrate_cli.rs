@@ -255,3 +255,44 @@ fn predict_applies_the_models_calibration_unless_told_not_to() {
         assert_ne!(c["covariance"], p["covariance"]);
     }
 }
+
+/// `--holdout` naming the split the calibration is fitted on (by name, or its labels file by
+/// another path) is refused before any work: its rows would be printed as held out while
+/// in-sample (helper-36's review).
+#[test]
+fn the_holdout_may_not_be_the_fitted_split() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    std::fs::create_dir_all(data.join("labels")).unwrap();
+    std::fs::write(data.join("labels/validation.json"), "[]").unwrap();
+    let model = model("gray_letterbox.onnx");
+    let out = dir.path().join("cal.json");
+    let (data_s, model_s, out_s) = (
+        data.to_str().unwrap(),
+        model.to_str().unwrap(),
+        out.to_str().unwrap(),
+    );
+    let base = [
+        "calibrate",
+        "--data",
+        data_s,
+        "--split",
+        "validation",
+        "--model",
+        model_s,
+        "--out",
+        out_s,
+    ];
+    let mut same_name = base.to_vec();
+    same_name.extend(["--holdout", "validation"]);
+    refused(gaussloc(&same_name), "--holdout validation is the split");
+    // The same labels file under another split name (a link).
+    std::os::unix::fs::symlink(
+        data.join("labels/validation.json"),
+        data.join("labels/again.json"),
+    )
+    .unwrap();
+    let mut linked = base.to_vec();
+    linked.extend(["--holdout", "again"]);
+    refused(gaussloc(&linked), "--holdout again is the split");
+}

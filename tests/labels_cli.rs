@@ -378,3 +378,43 @@ fn a_row_whose_heatmap_fails_is_left_out() {
     assert_eq!(rows.len(), 4);
     assert!(rows.iter().all(|r| r["filename"] != "img000001.jpg"));
 }
+
+/// One file name given twice is labelled once, the second row reported and left out, with or
+/// without `--heatmaps`; before, both rows were written without heatmaps, and `evaluate` and
+/// `calibrate` then left that frame out as ambiguous, far from the cause (helper-36's review).
+#[test]
+fn a_file_name_given_twice_is_labelled_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let rows: Vec<Value> =
+        serde_json::from_str(&std::fs::read_to_string(fixture("train.json")).unwrap()).unwrap();
+    let mut twice = vec![rows[0].clone(), rows[1].clone(), rows[3].clone()];
+    twice[2]["filename"] = twice[0]["filename"].clone();
+    let name = twice[0]["filename"].as_str().unwrap().to_string();
+    let poses = dir.path().join("twice.json");
+    std::fs::write(&poses, serde_json::to_string(&twice).unwrap()).unwrap();
+    let out = dir.path().join("labels.json");
+    let output = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+        .arg("labels")
+        .arg("--camera")
+        .arg(fixture("camera.json"))
+        .arg("--poses")
+        .arg(&poses)
+        .arg("--out")
+        .arg(&out)
+        .arg("--skip-invalid")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains(&format!("row 2 ({name}): the file name of row 0 already")),
+        "{stderr}"
+    );
+    let labels: Vec<Value> = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    let names: Vec<&str> = labels
+        .iter()
+        .map(|l| l["filename"].as_str().unwrap())
+        .collect();
+    assert_eq!(names.len(), 2);
+    assert_eq!(names[0], name);
+}

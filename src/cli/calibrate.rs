@@ -205,6 +205,16 @@ pub fn run(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     let camera = args.data.join("camera.json");
     let holdout =
         (args.holdout.as_deref()).map(|h| (args.data.join(format!("{h}.json")), truth_path_of(h)));
+    // A held-out split is one the fit did not see: the fitted split again (by name, or by its
+    // labels file under another path) would print in-sample figures as held out.
+    if let (Some(h), Some((_, h_truth))) = (args.holdout.as_deref(), &holdout)
+        && (h == args.split || same_file::is_same_file(h_truth, &truth_path).unwrap_or(false))
+    {
+        bail!(
+            "--holdout {h} is the split the calibration is fitted on ({}): hold out another",
+            truth_path.display()
+        );
+    }
     let mut inputs = vec![
         ("truth", truth_path.as_path()),
         ("split's image list", list.as_path()),

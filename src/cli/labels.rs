@@ -138,6 +138,9 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
     // `a.jpg`, `x/a.png` and `y/a.png`, or one name twice) would otherwise leave one file, the
     // last row's, for both.
     let mut heatmap_rows: HashMap<PathBuf, usize> = HashMap::new();
+    // File name → its row: a name given twice would be labelled twice, and `evaluate` and
+    // `calibrate` then leave it out as ambiguous, far from the cause. The first row is kept.
+    let mut named_rows: HashMap<String, usize> = HashMap::new();
     for row in rows {
         let record = match row {
             Ok(r) => r,
@@ -147,6 +150,15 @@ pub fn run(args: LabelsArgs) -> Result<std::process::ExitCode> {
                 continue;
             }
         };
+        if let Some(first) = named_rows.get(&record.filename) {
+            eprintln!(
+                "{source}: row {} ({}): the file name of row {first} already; left out",
+                record.index, record.filename
+            );
+            failed += 1;
+            continue;
+        }
+        named_rows.insert(record.filename.clone(), record.index);
         let label = match project_ellipsoid(&ellipsoid, &camera, &record.pose) {
             Ok(g) => g,
             Err(e) => {
