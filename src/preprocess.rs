@@ -327,8 +327,16 @@ fn png_stored_bytes(data: &[u8]) -> Option<u64> {
 /// allowed). The `image` crate's JPEG decoder fills a cut-off scan in and reports success, so a
 /// frame cut short in transit would give an ellipse from invented pixels; this catches that
 /// (the entropy-coded data cannot hold `FF D9`: a 0xFF there is followed by 0x00). A stream
-/// that omits the marker altogether (some MJPEG cameras) is refused with it.
+/// that omits the marker altogether (some MJPEG cameras) is refused with it. Fill bytes after
+/// the marker (`00` or `FF`: a UVC / V4L2 driver that publishes its whole buffer, kilobytes
+/// of it) are not counted in that distance; they cannot make a cut-off scan look complete
+/// (what ends the scan is still looked for before them).
 fn jpeg_is_complete(data: &[u8]) -> bool {
+    let end = data
+        .iter()
+        .rposition(|&b| b != 0x00 && b != 0xFF)
+        .map_or(0, |i| i + 1);
+    let data = &data[..end];
     let tail = &data[data.len().saturating_sub(JPEG_TRAILER_BYTES)..];
     tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }

@@ -365,6 +365,18 @@ fn bad_compressed_images() {
     assert!(d_ok(&padded));
     padded.extend_from_slice(b"a trailer a driver appended");
     assert!(d_ok(&padded));
+    // A driver's whole buffer, the frame followed by kilobytes of fill (zeros, or 0xFF); before,
+    // the marker was looked for in the last 1024 bytes only, and such frames were refused.
+    for fill in [0x00, 0xFF] {
+        let mut buffer = jpeg.clone();
+        buffer.extend(std::iter::repeat_n(fill, 8192));
+        assert!(d_ok(&buffer), "fill {fill:#04x}");
+    }
+    for cut in [jpeg.len() / 2, jpeg.len() - 2] {
+        let mut filled = jpeg[..cut].to_vec();
+        filled.extend(std::iter::repeat_n(0x00, 8192));
+        assert!(!d_ok(&filled), "cut at {cut}, then fill");
+    }
     for cut in [jpeg.len() / 2, jpeg.len() - 2] {
         match e(compressed("jpeg", jpeg[..cut].to_vec())) {
             PreprocessError::Decode {
