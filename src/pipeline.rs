@@ -436,8 +436,19 @@ impl Stages {
             view.width(),
             view.height(),
         );
+        // The centre uncertainty holds for the ellipses it was fitted on: with the model's
+        // calibration as fitted (`ellipse_calibration: false` at run time leaves them
+        // uncalibrated, its Σ another) and the model's resize (another warps Σ). Otherwise
+        // the detections carry Σ, as for a model without one.
+        let applied = model
+            .spec()
+            .ellipse_calibration
+            .filter(|_| options.ellipse_calibration);
+        let uncertainty = model.spec().centre_uncertainty.as_ref().filter(|u| {
+            u.fitted_with == applied && options.resize.is_none_or(|r| r == model.spec().resize)
+        });
         let centre_covariance = centre_covariance(
-            model.spec().centre_uncertainty.as_ref(),
+            uncertainty,
             &gaussian_net,
             &gaussian,
             ellipse.truncated,

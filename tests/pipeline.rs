@@ -5,7 +5,7 @@ mod common;
 
 use common::{ellipse_image, header, ort_available, pipeline};
 use gaussloc::msgs::{CompressedImage, Image, encode};
-use gaussloc::pipeline::PipelineError;
+use gaussloc::pipeline::{PipelineError, PipelineOptions};
 use gaussloc::preprocess::PreprocessError;
 
 #[test]
@@ -429,4 +429,25 @@ fn the_centre_covariance_is_the_models_centre_uncertainty_in_source_pixels() {
         (d.bbox.size_x, d.bbox.size_y),
         (2.0 * c.ellipse.semi_major, 2.0 * c.ellipse.semi_minor)
     );
+    // The uncertainty was fitted on the calibrated ellipses at the model's resize: with the
+    // calibration switched off at run time (`ros2 param set ellipse_calibration false`), or
+    // another resize, it no longer holds and the detections carry Σ. Before, C of the
+    // uncalibrated Σ was published as if fitted (helper-35's review).
+    for options in [
+        PipelineOptions {
+            ellipse_calibration: false,
+            ..calibrated.options()
+        },
+        PipelineOptions {
+            resize: Some(gaussloc::transform::ResizeMode::Stretch),
+            ..calibrated.options()
+        },
+    ] {
+        calibrated.set_options(options);
+        let off = calibrated.process_image(&img).unwrap();
+        assert_eq!(
+            off.centre_covariance, off.gaussian.covariance,
+            "{options:?}"
+        );
+    }
 }
