@@ -81,6 +81,13 @@ pub enum EdsntError {
     ZeroMass(f64),
     #[error("heatmap covariance is degenerate (not positive definite)")]
     Degenerate,
+    /// A model whose metadata says its output is probabilities gave a clearly negative value:
+    /// the output is no probability map (logits declared as probabilities, say).
+    #[error(
+        "the model's output holds {0:e}, which no probability is: is it logits? (its \
+         metadata says probabilities)"
+    )]
+    NegativeProbability(f32),
 }
 
 /// A reusable E-DSNT layer for one grid size: holds the coordinate grids and the scratch

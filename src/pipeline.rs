@@ -509,21 +509,29 @@ fn average_mirrored(out: &mut [f32], mirrored: &[f32], w: usize) {
     }
 }
 
-/// A probability output, checked (finite, non-negative) and normalised to sum 1.
+/// Below this a probability output's value is refused, not clamped: a sigmoid or softmax
+/// gives at worst rounding below 0, logits give −1 and less.
+const NEGATIVE_PROBABILITY_TOLERANCE: f32 = -1e-4;
+
+/// A probability output, checked (finite, not below [`NEGATIVE_PROBABILITY_TOLERANCE`]; the
+/// rounding above it clamped to 0) and normalised to sum 1, in f64: a sum whose f32 reciprocal
+/// would overflow (below ~3e-39) or underflow (above ~3e38) still normalises.
 fn normalise_probabilities(p: &[f32], out: &mut Vec<f32>) -> Result<(), EdsntError> {
     let mut sum = 0.0f64;
     for &v in p {
         if !v.is_finite() {
             return Err(EdsntError::NonFinite);
         }
+        if v < NEGATIVE_PROBABILITY_TOLERANCE {
+            return Err(EdsntError::NegativeProbability(v));
+        }
         sum += f64::from(v.max(0.0));
     }
     if sum <= 0.0 {
         return Err(EdsntError::ZeroMass(sum));
     }
-    let inv = (1.0 / sum) as f32;
     out.clear();
-    out.extend(p.iter().map(|&v| v.max(0.0) * inv));
+    out.extend(p.iter().map(|&v| (f64::from(v.max(0.0)) / sum) as f32));
     Ok(())
 }
 
@@ -770,6 +778,32 @@ mod tests {
 
     /// The centre's covariance: C of the grid's Gaussian for the ellipse's kind, mapped by the
     /// transform's scales (a stretch: one per axis); Σ without an uncertainty.
+    /// A probability output is normalised in f64 (a sum far below or above f32's reciprocal
+    /// range still gives a heatmap summing to 1) and a clearly negative value is refused by
+    /// name, rounding just below 0 clamped; before, negatives were clamped silently (logits
+    /// declared as probabilities gave a wrong heatmap) and 1e-39 of mass gave NaN.
+    #[test]
+    fn probability_outputs_are_checked_and_normalised_in_f64() {
+        let mut out = Vec::new();
+        for scale in [1e-40f32, 1e-3, 1.0, 1e37] {
+            let p: Vec<f32> = (0..100).map(|i| scale * (1 + i % 7) as f32).collect();
+            normalise_probabilities(&p, &mut out).unwrap();
+            let sum: f64 = out.iter().map(|&v| f64::from(v)).sum();
+            assert!((sum - 1.0).abs() < 1e-5, "scale {scale}: sum {sum}");
+            assert!(
+                out.iter().all(|v| v.is_finite() && *v > 0.0),
+                "scale {scale}"
+            );
+        }
+        let mut rounding = vec![0.5f32, 0.5, -1e-7];
+        normalise_probabilities(&rounding, &mut out).unwrap();
+        assert_eq!(out[2], 0.0);
+        rounding[2] = -1.0;
+        let e = normalise_probabilities(&rounding, &mut out).unwrap_err();
+        assert_eq!(e, EdsntError::NegativeProbability(-1.0));
+        assert!(e.to_string().contains("is it logits?"), "{e}");
+    }
+
     #[test]
     fn centre_covariance_is_c_of_its_kind_in_source_pixels() {
         let t = NetTransform::new((1920, 1200), (512, 320), ResizeMode::Stretch).unwrap();
