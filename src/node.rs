@@ -1520,7 +1520,12 @@ impl Configured {
             Ok(f) => f,
             Err(e) => {
                 stats.failed += 1;
-                let failure = format!("frame {}: {e}", latest.header().stamp);
+                // (Named by its topic too: the pipeline status is read without the logs.)
+                let failure = format!(
+                    "frame {} on {}: {e}",
+                    latest.header().stamp,
+                    self.topics.image
+                );
                 ros_log!(*node, LogLevel::Error, "{failure}; skipped");
                 m.health.frame_failed(failure);
                 report_status(&mut m.last_report, stats);
