@@ -33,6 +33,13 @@
 //! 4·10⁻⁷ between 1, 2 and 4 threads at optimisation levels ≤ "extended", and are bit-identical
 //! at "all" (the level used here). `tests/inference.rs` checks 1 vs 2 vs default threads bit
 //! for bit on the test model, and on any model given in `GAUSSLOC_TINY_MODEL`.
+//!
+//! That holds on one kind of CPU. ONNX Runtime picks its kernels (MLAS's GEMMs, the NCHWc
+//! block size) from the instruction set found at run time, so the logits of one model and
+//! image may differ in their last bits between, say, an AVX2 and an AVX-512 machine, and so
+//! then may a replay's output; everything after the network (E-DSNT, the calibration, the
+//! estimator, the recording) is the same on any x86-64 or ARM CPU. A replay is reproducible
+//! byte for byte on machines of one instruction set (docs/NODE.md, "Offline replay").
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
