@@ -882,13 +882,32 @@ impl Model {
                 .map(|o| (o.name().to_string(), tensor_shape(o.dtype())))
                 .collect::<Vec<_>>()
         };
-        spec.check_graph(&ios(session.inputs()), &ios(session.outputs()))?;
-        Ok(Self {
+        let outputs = ios(session.outputs());
+        spec.check_graph(&ios(session.inputs()), &outputs)?;
+        // Output dims left dynamic pass that check whatever the graph makes of them (a heatmap
+        // at a quarter of the input, or transposed): one run on a blank input tells, so that
+        // such a model is refused here, by name, not at every frame of a node that started
+        // "healthy". A static graph needs no run.
+        let dynamic = outputs.iter().any(|(name, shape)| {
+            *name == spec.output_name && shape.as_ref().is_some_and(|s| s.iter().any(|&d| d < 0))
+        });
+        let mut model = Self {
             session,
             spec,
             path,
             options: options.clone(),
-        })
+        };
+        if dynamic {
+            let blank = vec![0.0; model.spec.input_len()];
+            let mut out = Vec::new();
+            model
+                .run(&blank, &mut out)
+                .map_err(|e| InferenceError::Session {
+                    path: model.path.clone(),
+                    detail: format!("a trial run (its output dims are dynamic): {e}"),
+                })?;
+        }
+        Ok(model)
     }
 
     /// The model's description.

@@ -214,17 +214,28 @@ fn wrong_input_length_is_an_error() {
 }
 
 /// An output of the right size but the wrong shape (a graph with dynamic output dims that
-/// transposes the heatmap) is refused at run time, not read as a garbled heatmap.
+/// transposes the heatmap) is refused when the model is loaded (a trial run on a blank
+/// input), naming the shape, not read as a garbled heatmap; before, it loaded and every frame
+/// failed.
 #[test]
 fn an_output_of_the_wrong_shape_is_an_error() {
     if !ort_available() {
         return;
     }
-    let mut m = load("bad_transposed_output.onnx", 1);
-    let mut out = Vec::new();
-    assert_eq!(
-        m.run(&vec![0.5; 64 * 48], &mut out).unwrap_err(),
-        InferenceError::Run("output shape [1, 1, 64, 48], expected [1, 1, 48, 64]".into())
+    let path = common::model_path("bad_transposed_output.onnx");
+    let e = gaussloc::inference::Model::load(
+        &path,
+        &gaussloc::inference::InferenceOptions {
+            threads: 1,
+            ..Default::default()
+        },
+    )
+    .expect_err("refused at load");
+    let text = e.to_string();
+    assert!(
+        text.contains("bad_transposed_output.onnx")
+            && text.contains("output shape [1, 1, 64, 48], expected [1, 1, 48, 64]"),
+        "{text}"
     );
 }
 
