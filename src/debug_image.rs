@@ -47,11 +47,13 @@ pub fn render(
             }
         }
     }
-    // Ellipse outline and centre.
+    // Ellipse outline and centre: each point as the 2×2 pixels around it (pixel centres at
+    // integers, so those of ⌊x⌋ and ⌊x⌋ + 1; rounding first drew it half a pixel right and
+    // down).
     let mut plot = |x: f64, y: f64, c: [u8; 3]| {
         for dy in 0..2 {
             for dx in 0..2 {
-                let (xi, yi) = ((x.round() as i64) + dx, (y.round() as i64) + dy);
+                let (xi, yi) = ((x.floor() as i64) + dx, (y.floor() as i64) + dy);
                 if xi >= 0 && yi >= 0 && (xi as usize) < w && (yi as usize) < h {
                     let o = (yi as usize * w + xi as usize) * 3;
                     data[o..o + 3].copy_from_slice(&c);
@@ -240,6 +242,24 @@ mod tests {
         // The rightmost point of the ellipse (30, 15) is red.
         let o = (15 * 40 + 30) * 3;
         assert_eq!(&img.data[o..o + 3], &[255, 32, 32]);
+        // The outline sits where the ellipse is: centred at (20.5, 15.5), its red pixels span
+        // 10..=31 and 7..=24, about 20.5 and 15.5 (rounding each point first put it one pixel
+        // right and down: helper-35's review).
+        let mut half = e.clone();
+        half.mean = [20.5, 15.5];
+        let img = render(&view, &half, &[0.0, 1.0, 0.5, 0.0], 2, 2);
+        let red: Vec<(usize, usize)> = (0..30)
+            .flat_map(|y| (0..40).map(move |x| (x, y)))
+            .filter(|&(x, y)| img.data[(y * 40 + x) * 3..(y * 40 + x) * 3 + 3] == [255, 32, 32])
+            .collect();
+        let span = |f: fn(&(usize, usize)) -> usize| {
+            (
+                red.iter().map(f).min().unwrap(),
+                red.iter().map(f).max().unwrap(),
+            )
+        };
+        assert_eq!(span(|p| p.0), (10, 31));
+        assert_eq!(span(|p| p.1), (7, 24));
         let info = CameraInfo {
             k: [100.0, 0.0, 20.0, 0.0, 100.0, 15.0, 0.0, 0.0, 1.0],
             ..Default::default()
