@@ -1708,7 +1708,7 @@ fn transition_work(
 /// Who reports: the node's full name, its namespace, its lifecycle state (managed only).
 struct HealthContext<'a> {
     node: &'a str,
-    namespace: &'a str,
+    names: &'a NodeNames,
     state: Option<State>,
 }
 
@@ -1722,7 +1722,8 @@ fn report_health(
     who: &HealthContext<'_>,
     publisher: &Publisher<DiagnosticArray>,
 ) {
-    let topics = TopicNames::new(who.namespace, p);
+    // The topics as opened, remapped: those the graph watch names its problems by.
+    let topics = TopicNames::new(&who.names.namespace, &p.wired(who.names));
     let execution_provider = p.execution_provider.to_string();
     let centre_covariance = configured.map(|c| {
         crate::calibration::centre_covariance_text(c.pipeline.spec().centre_uncertainty.as_ref())
@@ -2023,7 +2024,7 @@ pub fn run(
             };
             let ctx = HealthContext {
                 node: &node_fq,
-                namespace: &names.namespace,
+                names,
                 state: lifecycle.as_ref().map(|lc| lc.machine.state()),
             };
             report_health(

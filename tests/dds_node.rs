@@ -854,13 +854,17 @@ fn node_names_endpoints_it_cannot_connect_to() {
             "diagnostics.period:=0.25",
             "-p",
             "image_qos.reliability:=reliable",
+            // The camera under another name: the status names the topic as opened, remapped
+            // (it named the parameter's, and so missed the graph's explanation).
+            "-r",
+            "/camera/image_raw:=/cam0/image",
         ],
     );
     let mut peer = Peer::new(DOMAIN, "dds_qos_peer");
     let diagnostics =
         peer.subscription::<DiagnosticArray>("/diagnostics", qos_profile(&QosSpec::reliable(10)));
     let best_effort_camera =
-        peer.publisher::<Image>("/camera/image_raw", qos_profile(&QosSpec::sensor_data()));
+        peer.publisher::<Image>("/cam0/image", qos_profile(&QosSpec::sensor_data()));
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
     let _latched_ellipses =
         peer.subscription::<GaussianEllipse>("/gaussloc/ellipse", qos_profile(&latched));
@@ -869,12 +873,12 @@ fn node_names_endpoints_it_cannot_connect_to() {
     let named = diagnostics_until(&diagnostics, &status, "both endpoints named", |s| {
         let _ = best_effort_camera.publish(frame.clone());
         s.value("endpoints that cannot connect")
-            .is_some_and(|v| v.contains("/camera/image_raw") && v.contains("/gaussloc/ellipse"))
+            .is_some_and(|v| v.contains("/cam0/image") && v.contains("/gaussloc/ellipse"))
     });
     assert_eq!(named.level, DiagnosticStatus::WARN);
     assert!(
         named.message.starts_with(
-            "no image received on /camera/image_raw yet: a publisher on /camera/image_raw offers \
+            "no image received on /cam0/image yet: a publisher on /cam0/image offers \
              reliability best_effort, this node's image_qos.reliability is reliable"
         ),
         "{}",
@@ -892,7 +896,7 @@ fn node_names_endpoints_it_cannot_connect_to() {
     // A reliable camera is one the node takes: its frames come through (the best-effort one
     // is still named).
     let reliable_camera =
-        peer.publisher::<Image>("/camera/image_raw", qos_profile(&QosSpec::reliable(5)));
+        peer.publisher::<Image>("/cam0/image", qos_profile(&QosSpec::reliable(5)));
     let flowing = diagnostics_until(&diagnostics, &status, "frames", |s| {
         let _ = reliable_camera.publish(frame.clone());
         count(s, "frames processed") > 0
