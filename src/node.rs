@@ -1764,6 +1764,11 @@ fn report_health(
     publish_diagnostics(&mut monitor.health, now, &monitor.stats, &ctx, publisher);
 }
 
+/// How long a managed node, once finalized (`shutdown`), goes on answering `get_state` and the
+/// other queries before it exits: Nav2's lifecycle manager asks for the state after each
+/// transition, with a 2 s timeout.
+const FINALIZED_LINGER: Duration = Duration::from_secs(5);
+
 /// Runs the node until `stop` is set (or, managed, until it is shut down). An unmanaged node's
 /// pipeline must have been built with the parameters' model ([`load_pipeline`]).
 pub fn run(
@@ -1988,9 +1993,24 @@ pub fn run(
                 }
             }
             if lc.machine.state() == State::Finalized {
-                // Leave the answer and the last transition event time to go out before the
-                // node's entities are dropped.
-                std::thread::sleep(Duration::from_millis(300));
+                // Nav2's lifecycle manager asks `get_state` right after each `change_state`
+                // (2 s timeout) and, unanswered, stops its shutdown sequence at this node,
+                // leaving the nodes after it running. So the finalized node goes on answering
+                // the lifecycle queries and the parameter services for `FINALIZED_LINGER` (or
+                // until SIGINT), refusing any transition, and then exits. (This also leaves the
+                // answer and the last transition event time to go out.)
+                let until = Instant::now() + FINALIZED_LINGER;
+                while Instant::now() < until && !stop.load(Ordering::SeqCst) {
+                    lc.serve_queries();
+                    parameter_services.serve(&node);
+                    while let Ok(Some((id, _))) = lc.change_state.receive_request() {
+                        let refused = ChangeStateResponse { success: false };
+                        if let Err(e) = lc.change_state.send_response(id, refused) {
+                            tracing::warn!("cannot answer the change_state service: {e:?}");
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
                 break;
             }
         }

@@ -1774,6 +1774,11 @@ fn managed_node_follows_the_lifecycle() {
     let last_break = bond_until(false);
     assert_ne!(last_break.instance_id, first.instance_id);
     take_steps(16);
+    // Finalized, the node still answers `get_state` (Nav2's lifecycle manager asks after each
+    // transition, and stopped its whole shutdown sequence without an answer: the node used to
+    // exit 0.3 s after the transition) and refuses any further transition; then it exits.
+    assert_eq!(state(&mut peer), "finalized");
+    assert!(!lifecycle.set("configure"));
     let status = wait_for_exit(&mut child, "after the shutdown transition");
     assert!(status.success(), "node exit status {status}");
 
