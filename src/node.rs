@@ -712,6 +712,27 @@ struct Accepted {
 }
 
 impl Accepted {
+    /// Whether the changes `batch` would all be taken together: each as the validator checks
+    /// it, then the checks across parameters on the parameters with all of them; why not,
+    /// naming the parameter.
+    fn check_batch(
+        &self,
+        batch: &[ros2_client::Parameter],
+        names: &NodeNames,
+    ) -> Result<(), String> {
+        let mut trial = self.params.clone();
+        for p in batch.iter().filter(|p| p.name != "use_sim_time") {
+            let refused = |why: String| format!("{}: {why}", p.name);
+            self.settable(&p.name).map_err(refused)?;
+            let value = from_ros_value(&p.value)
+                .ok_or_else(|| refused(format!("unsupported value {:?}", p.value)))?;
+            trial
+                .set(&p.name, &value)
+                .map_err(|e| refused(e.to_string()))?;
+        }
+        trial.check_for(names).map_err(|e| e.to_string())
+    }
+
     /// Whether `name` may be set now; why not.
     fn settable(&self, name: &str) -> Result<(), String> {
         if is_runtime_parameter(name) || (self.unconfigured && !is_process_parameter(name)) {
@@ -1799,8 +1820,12 @@ pub fn run(
         unconfigured: managed,
     }));
     let changes: Arc<Mutex<Vec<(String, ParamValue)>>> = Arc::default();
+    // Set by the parameter services while they set a batch checked as a whole
+    // (`set_parameters_atomically`): the checks across parameters were done on the batch.
+    let batch_applying = Arc::new(AtomicBool::new(false));
     let (lock, view) = (Arc::clone(&locked), Arc::clone(&accepted));
     let checked_names = names.clone();
+    let applying = Arc::clone(&batch_applying);
     options = options.parameter_validator(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1815,6 +1840,9 @@ pub fn run(
         trial.set(name, &value).map_err(|e| e.to_string())?;
         // The checks across parameters too (a managed node's start-up parameters change
         // while it is unconfigured): refused here as on the command line.
+        if applying.load(Ordering::SeqCst) {
+            return Ok(());
+        }
         trial.check_for(&checked_names).map_err(|e| e.to_string())
     }));
     let (lock, view, queue) = (
@@ -1823,6 +1851,7 @@ pub fn run(
         Arc::clone(&changes),
     );
     let checked_names = names.clone();
+    let applying = Arc::clone(&batch_applying);
     options = options.parameter_set_action(Box::new(move |name: &str, v: &ParameterValue| {
         if name == "use_sim_time" || !lock.load(Ordering::SeqCst) {
             return Ok(());
@@ -1837,7 +1866,9 @@ pub fn run(
             .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
         let mut trial = view.params.clone();
         trial.set(name, &value).map_err(|e| e.to_string())?;
-        trial.check_for(&checked_names).map_err(|e| e.to_string())?;
+        if !applying.load(Ordering::SeqCst) {
+            trial.check_for(&checked_names).map_err(|e| e.to_string())?;
+        }
         view.params = trial;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));
@@ -1856,7 +1887,15 @@ pub fn run(
         &params.wired(names).diagnostics_topic,
         &params.diagnostics_qos,
     )?;
-    let parameter_services = ParameterServices::new(&mut node, names, managed)?;
+    let (view, checked_names) = (Arc::clone(&accepted), names.clone());
+    let batch_check: crate::param_services::BatchCheck = Box::new(move |batch| {
+        let view = view
+            .lock()
+            .map_err(|_| "parameter state poisoned".to_string())?;
+        view.check_batch(batch, &checked_names)
+    });
+    let parameter_services =
+        ParameterServices::new(&mut node, names, managed, batch_check, batch_applying)?;
     // `~/enable` (std_srvs/SetBool).
     let enable_server: Server<SetBoolRequest, SetBoolResponse> =
         server(&mut node, names, ENABLE_SERVICE, ("std_srvs", "SetBool"))?;
@@ -2370,6 +2409,71 @@ mod tests {
         assert!(managed.settable("confidence").is_ok());
         let e = managed.settable("model_path").unwrap_err();
         assert!(e.contains("while the node is unconfigured"), "{e}");
+    }
+
+    /// `set_parameters_atomically` checks the batch as a whole before it sets any (rclcpp's
+    /// order: a refused batch publishes no parameter event): one start-up parameter refuses the
+    /// lot, by name; the checks across parameters see the result of all of them, so two topics
+    /// may swap names in one batch although neither change alone would pass (helper-37's
+    /// review: each was set, and set back on the first refusal).
+    #[test]
+    fn a_batch_is_checked_as_a_whole() {
+        let names = NodeNames {
+            namespace: "/".into(),
+            name: "gaussloc".into(),
+            topic_remaps: Vec::new(),
+        };
+        let p = |name: &str, value: ParameterValue| ros2_client::Parameter {
+            name: name.into(),
+            value,
+        };
+        let running = Accepted {
+            params: NodeParams::default(),
+            unconfigured: false,
+        };
+        assert!(
+            running
+                .check_batch(&[p("confidence", ParameterValue::Boolean(false))], &names)
+                .is_ok()
+        );
+        let e = running
+            .check_batch(
+                &[
+                    p("confidence", ParameterValue::Boolean(false)),
+                    p("threads", ParameterValue::Integer(3)),
+                ],
+                &names,
+            )
+            .unwrap_err();
+        assert!(
+            e.starts_with("threads: ") && e.contains("start-up only"),
+            "{e}"
+        );
+        let e = running
+            .check_batch(&[p("ellipsoid.rate", ParameterValue::Double(-1.0))], &names)
+            .unwrap_err();
+        assert!(e.starts_with("ellipsoid.rate: "), "{e}");
+        let unconfigured = Accepted {
+            params: NodeParams {
+                lifecycle: true,
+                ..NodeParams::default()
+            },
+            unconfigured: true,
+        };
+        let (image, ellipse) = (
+            unconfigured.params.image_topic.clone(),
+            unconfigured.params.ellipse_topic.clone(),
+        );
+        let swap = [
+            p("image_topic", ParameterValue::String(ellipse.clone())),
+            p("ellipse_topic", ParameterValue::String(image)),
+        ];
+        assert!(unconfigured.check_batch(&swap, &names).is_ok());
+        let e = unconfigured.check_batch(&swap[..1], &names).unwrap_err();
+        assert!(
+            e.contains("image_topic") && e.contains("ellipse_topic"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -10,6 +10,9 @@
 //! [`Node::get_parameter`] and [`Node::set_parameter`], so the node's validator and set action
 //! (and `/parameter_events`) apply to every change as before.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use ros2_client::parameters::{NumericRange, ParameterDescriptor};
 use ros2_client::rcl_interfaces::{
     DescribeParametersRequest, DescribeParametersResponse, GetParameterTypesRequest,
@@ -34,7 +37,18 @@ pub(crate) struct ParameterServices {
     /// A managed node: its start-up parameters can be set (while unconfigured), so none is
     /// read-only.
     managed: bool,
+    /// Whether a batch of changes would all be taken, together (each as the node's validator
+    /// checks it, then the checks across parameters on the result): what
+    /// `set_parameters_atomically` asks before it sets any.
+    batch_check: BatchCheck,
+    /// Set while a batch that `batch_check` passed is being set: the node's validator then
+    /// leaves out the checks across parameters, which an intermediate state may fail (two
+    /// topics swapping names) though the whole batch passes them.
+    batch_applying: Arc<AtomicBool>,
 }
+
+/// See [`ParameterServices`]'s `batch_check`.
+pub(crate) type BatchCheck = Box<dyn Fn(&[Parameter]) -> Result<(), String> + Send>;
 
 impl ParameterServices {
     /// Creates the servers under the node's name.
@@ -42,6 +56,8 @@ impl ParameterServices {
         node: &mut Node,
         names: &NodeNames,
         managed: bool,
+        batch_check: BatchCheck,
+        batch_applying: Arc<AtomicBool>,
     ) -> Result<Self, NodeError> {
         let ty = |t: &'static str| ("rcl_interfaces", t);
         Ok(Self {
@@ -57,6 +73,8 @@ impl ParameterServices {
             list: server(node, names, "list_parameters", ty("ListParameters"))?,
             describe: server(node, names, "describe_parameters", ty("DescribeParameters"))?,
             managed,
+            batch_check,
+            batch_applying,
         })
     }
 
@@ -88,7 +106,16 @@ impl ParameterServices {
         }
         while let Ok(Some((id, r))) = self.set_atomically.receive_request() {
             let params: Vec<Parameter> = r.parameter.into_iter().map(Parameter::from).collect();
-            let result = set_all_or_none(node, &params).into();
+            // Checked as a whole first, as rclcpp does: a batch refused sets nothing, so
+            // `/parameter_events` shows no change (before, each was set, then set back).
+            let result = (self.batch_check)(&params)
+                .and_then(|()| {
+                    self.batch_applying.store(true, Ordering::SeqCst);
+                    let set = set_all_or_none(node, &params);
+                    self.batch_applying.store(false, Ordering::SeqCst);
+                    set
+                })
+                .into();
             answer(
                 &self.set_atomically,
                 id,
@@ -120,8 +147,10 @@ where
     }
 }
 
-/// `set_parameters_atomically`: each in turn through the node's validator; on the first refusal
-/// the ones already set go back to their values, and the refusal names the parameter.
+/// `set_parameters_atomically`, once the batch is checked as a whole: each in turn through the
+/// node's validator (without the checks across parameters, done on the whole batch); on a
+/// refusal there (ros2-client's own: a change of type) the ones already set go back to their
+/// values, and the refusal names the parameter.
 fn set_all_or_none(node: &Node, params: &[Parameter]) -> Result<(), String> {
     let mut done: Vec<(String, ParameterValue)> = Vec::new();
     for p in params {

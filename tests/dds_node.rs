@@ -25,8 +25,8 @@ use gaussloc::replay::{ReplayConfig, replay};
 use ros2_client::parameters::{Parameter, ParameterValue, raw};
 use ros2_client::rcl_interfaces::{
     DescribeParametersRequest, DescribeParametersResponse, GetParametersRequest,
-    GetParametersResponse, ListParametersRequest, ListParametersResponse, SetParametersRequest,
-    SetParametersResponse,
+    GetParametersResponse, ListParametersRequest, ListParametersResponse,
+    SetParametersAtomicallyResponse, SetParametersRequest, SetParametersResponse,
 };
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, ServiceMapping, ServiceTypeName};
 
@@ -1667,6 +1667,41 @@ fn managed_node_follows_the_lifecycle() {
         )],
     );
     assert!(results[0].successful, "model_path: {}", results[0].reason);
+    // `ros2 param set` of a batch (set_parameters_atomically) is checked as a whole: two topics
+    // swap names (neither change alone passes the check that no two topics are one), and swap
+    // back; a batch with a parameter that cannot change is refused, naming it. Before, each
+    // change was checked alone, and the swap was refused.
+    let atomically = |peer: &mut Peer, parameter: Vec<raw::Parameter>| {
+        let r: SetParametersAtomicallyResponse = peer.call(
+            NODE,
+            "set_parameters_atomically",
+            ("rcl_interfaces", "SetParametersAtomically"),
+            SetParametersRequest { parameter },
+        );
+        r.result
+    };
+    let swap = |image: &str, pose: &str| {
+        vec![
+            param("image_topic", ParameterValue::String(image.into())),
+            param("pose_topic", ParameterValue::String(pose.into())),
+        ]
+    };
+    let swapped = atomically(&mut peer, swap("/camera/pose", "/camera/image_raw"));
+    assert!(swapped.successful, "{}", swapped.reason);
+    let back = atomically(&mut peer, swap("/camera/image_raw", "/camera/pose"));
+    assert!(back.successful, "{}", back.reason);
+    let refused = atomically(
+        &mut peer,
+        vec![
+            param("confidence", ParameterValue::Boolean(false)),
+            param("lifecycle", ParameterValue::Boolean(false)),
+        ],
+    );
+    assert!(
+        !refused.successful && refused.reason.starts_with("lifecycle: "),
+        "{}",
+        refused.reason
+    );
     assert!(lifecycle.set("configure"));
     assert_eq!(state(&mut peer), "inactive");
     // Configured, start-up parameters are fixed again.
