@@ -99,13 +99,19 @@ impl ParameterServices {
                 .into_iter()
                 .map(|p| {
                     let Parameter { name, value } = Parameter::from(p);
+                    let value = as_declared(node.get_parameter(&name).as_ref(), value);
                     node.set_parameter(&name, value).into()
                 })
                 .collect();
             answer(&self.set, id, SetParametersResponse { results });
         }
         while let Ok(Some((id, r))) = self.set_atomically.receive_request() {
-            let params: Vec<Parameter> = r.parameter.into_iter().map(Parameter::from).collect();
+            let params: Vec<Parameter> = (r.parameter.into_iter().map(Parameter::from))
+                .map(|Parameter { name, value }| Parameter {
+                    value: as_declared(node.get_parameter(&name).as_ref(), value),
+                    name,
+                })
+                .collect();
             // Checked as a whole first, as rclcpp does: a batch refused sets nothing, so
             // `/parameter_events` shows no change (before, each was set, then set back).
             let result = (self.batch_check)(&params)
@@ -134,6 +140,33 @@ impl ParameterServices {
                 .collect();
             answer(&self.describe, id, DescribeParametersResponse { values });
         }
+    }
+}
+
+/// `value` as the type the parameter is declared with, where it means the same: ros2-client
+/// refuses any change of type before the node's validator sees it, and `ros2 param set`
+/// types a value by how it is written, so without this a user could not give `0` for a double
+/// (`diagnostics.period 0`), `[1, 2, 3]` (integers) or `[0.8, 1, 0.3]` (mixed, sent as a
+/// string) for a double array, nor clear one with `[]` (sent as an empty bool array) — the
+/// values a parameter file takes. Anything else is left as given, for the node to refuse.
+pub(crate) fn as_declared(
+    declared: Option<&ParameterValue>,
+    value: ParameterValue,
+) -> ParameterValue {
+    use ParameterValue as V;
+    match (declared, value) {
+        (Some(V::Double(_)), V::Integer(i)) => V::Double(i as f64),
+        (Some(V::DoubleArray(_)), V::IntegerArray(v)) => {
+            V::DoubleArray(v.into_iter().map(|i| i as f64).collect())
+        }
+        (Some(V::DoubleArray(_)), V::BooleanArray(v)) if v.is_empty() => V::DoubleArray(Vec::new()),
+        (Some(V::DoubleArray(_)), V::StringArray(v)) if v.is_empty() => V::DoubleArray(Vec::new()),
+        (Some(V::DoubleArray(_)), V::ByteArray(v)) if v.is_empty() => V::DoubleArray(Vec::new()),
+        (Some(V::DoubleArray(_)), V::String(s)) => match serde_yaml::from_str::<Vec<f64>>(&s) {
+            Ok(v) => V::DoubleArray(v),
+            Err(_) => V::String(s),
+        },
+        (_, value) => value,
     }
 }
 
@@ -272,6 +305,46 @@ mod tests {
 
     fn names(v: &[&str]) -> Vec<String> {
         v.iter().map(|s| s.to_string()).collect()
+    }
+
+    /// A value typed by how `ros2 param set` writes it becomes the declared type where it
+    /// means the same (helper-37's review: ros2-client refused each as a change of type, and
+    /// `ellipsoid.known_dimensions` could not be cleared with `[]` at all).
+    #[test]
+    fn values_are_taken_as_the_declared_type() {
+        use ParameterValue as V;
+        let double = V::Double(1.0);
+        let array = V::DoubleArray(vec![0.8, 0.75, 0.32]);
+        assert_eq!(as_declared(Some(&double), V::Integer(0)), V::Double(0.0));
+        assert_eq!(
+            as_declared(Some(&array), V::IntegerArray(vec![1, 2, 3])),
+            V::DoubleArray(vec![1.0, 2.0, 3.0])
+        );
+        for empty in [
+            V::BooleanArray(vec![]),
+            V::StringArray(vec![]),
+            V::ByteArray(vec![]),
+        ] {
+            assert_eq!(as_declared(Some(&array), empty), V::DoubleArray(vec![]));
+        }
+        assert_eq!(
+            as_declared(Some(&array), V::String("[0.8, 1, 0.3]".into())),
+            V::DoubleArray(vec![0.8, 1.0, 0.3])
+        );
+        // What does not mean the same is left for the node to refuse.
+        for (declared, given) in [
+            (&array, V::String("big".into())),
+            (&array, V::BooleanArray(vec![true])),
+            (&double, V::String("1.0".into())),
+            (&double, V::Boolean(true)),
+        ] {
+            assert_eq!(as_declared(Some(declared), given.clone()), given);
+        }
+        assert_eq!(as_declared(None, V::Integer(3)), V::Integer(3));
+        assert_eq!(
+            as_declared(Some(&V::Integer(1)), V::Double(2.0)),
+            V::Double(2.0)
+        );
     }
 
     /// rclcpp's rules: depth counts dots, prefixes select a subtree.
