@@ -205,16 +205,24 @@ pub const ENABLE_SERVICE: &str = "enable";
 
 /// Answers the `~/enable` requests waiting: each sets the `enabled` parameter (so `ros2 param
 /// get` agrees and the change takes the parameter's path: validated, logged, applied at the
-/// loop's next turn).
-fn serve_enable(node: &Node, server: &Server<SetBoolRequest, SetBoolResponse>) {
+/// loop's next turn). `inactive`: a managed node not active, whose images are not taken
+/// whatever the parameter (the answer says so).
+fn serve_enable(
+    node: &Node,
+    server: &Server<SetBoolRequest, SetBoolResponse>,
+    inactive: Option<State>,
+) {
     while let Ok(Some((id, request))) = server.receive_request() {
         let response = match node.set_parameter("enabled", ParameterValue::Boolean(request.data)) {
             Ok(()) => SetBoolResponse {
                 success: true,
-                message: if request.data {
-                    "enabled: processing images".into()
-                } else {
-                    "paused: images are discarded unprocessed".into()
+                message: match (request.data, inactive) {
+                    (true, None) => "enabled: processing images".into(),
+                    (true, Some(state)) => format!(
+                        "enabled: images are processed once the node is active (it is {})",
+                        state.label()
+                    ),
+                    (false, _) => "paused: images are discarded unprocessed".into(),
                 },
             },
             Err(e) => SetBoolResponse {
@@ -1967,7 +1975,9 @@ pub fn run(
     };
     while !stop.load(Ordering::SeqCst) {
         parameter_services.serve(&node);
-        serve_enable(&node, &enable_server);
+        let inactive =
+            (lifecycle.as_ref().map(|lc| lc.machine.state())).filter(|s| *s != State::Active);
+        serve_enable(&node, &enable_server, inactive);
         serve_reset_ellipsoid(&node, &reset_server, configured.as_mut());
         if let Some(lc) = lifecycle.as_mut() {
             lc.serve_queries();

@@ -1658,6 +1658,21 @@ fn managed_node_follows_the_lifecycle() {
         "configure with a missing model"
     );
     assert_eq!(state(&mut peer), "unconfigured");
+    // `~/enable` while not active says when it takes effect (it said "processing images").
+    let reply: SetBoolResponse = peer.call(
+        NODE,
+        "enable",
+        ("std_srvs", "SetBool"),
+        SetBoolRequest { data: true },
+    );
+    assert!(
+        reply.success
+            && reply
+                .message
+                .contains("once the node is active (it is unconfigured)"),
+        "{}",
+        reply.message
+    );
     // Unconfigured, a start-up parameter may be set; configure takes it.
     let results = peer.set_parameters(
         NODE,
