@@ -62,6 +62,9 @@ pub struct EstimatorState {
     /// lasts), and the ellipses left out for it so far.
     pub size_mismatch: Option<ImageSizeMismatch>,
     pub size_mismatches: u64,
+    /// The least interval between two estimates (`ellipsoid.rate`): an estimate older than
+    /// three of them (and than `diagnostics.image_timeout`) while images arrive is late.
+    pub estimate_interval: Duration,
 }
 
 /// The node's configuration as the report names it.
@@ -160,6 +163,8 @@ pub struct Health {
     last_error: Option<String>,
     estimates: u64,
     last_estimate: Option<EstimateSummary>,
+    /// When (the last image's arrival before it) the last estimate was published.
+    last_estimate_at: Option<Duration>,
     estimate_refusal: Option<String>,
     camera_refusal: Option<String>,
     /// Images received stamped 0 (a camera driver that sets no stamp), over the run.
@@ -189,6 +194,7 @@ impl Health {
             last_error: None,
             estimates: 0,
             last_estimate: None,
+            last_estimate_at: None,
             estimate_refusal: None,
             camera_refusal: None,
             unstamped: 0,
@@ -241,6 +247,7 @@ impl Health {
     pub fn estimate_published(&mut self, m: &EllipsoidEstimate) {
         self.estimates += 1;
         self.estimate_refusal = None;
+        self.last_estimate_at = self.last_image.map(|(t, _)| t);
         self.last_estimate = Some(EstimateSummary {
             stamp: m.header.stamp,
             num_views: m.num_views,
@@ -280,7 +287,7 @@ impl Health {
     ) -> Vec<DiagnosticStatus> {
         let mut out = vec![self.pipeline_status(now, stats, ctx)];
         if let Some(state) = &ctx.estimator {
-            out.push(self.estimator_status(state, ctx));
+            out.push(self.estimator_status(now, state, ctx));
         }
         self.period_start = now;
         self.at_period_start = *stats;
@@ -494,7 +501,21 @@ impl Health {
         }
     }
 
-    fn estimator_status(&self, s: &EstimatorState, ctx: &ReportContext<'_>) -> DiagnosticStatus {
+    fn estimator_status(
+        &self,
+        now: Duration,
+        s: &EstimatorState,
+        ctx: &ReportContext<'_>,
+    ) -> DiagnosticStatus {
+        // Estimates that stopped while images still arrive (the poses or the TF broadcaster
+        // stopped, say): the window keeps its views, so nothing else would say it.
+        let late = self.last_estimate_at.and_then(|at| {
+            let (seen, _) = self.last_image?;
+            let allowed = (s.estimate_interval * 3).max(ctx.image_timeout);
+            let age = now.saturating_sub(at);
+            (seen > at && now.saturating_sub(seen) <= ctx.image_timeout && age > allowed)
+                .then_some(age)
+        });
         let (level, message) = if let Some(state) = ctx.inactive_state() {
             (DiagnosticStatus::OK, format!("{state} (managed node)"))
         } else if !ctx.enabled {
@@ -536,6 +557,22 @@ impl Health {
             )
         } else if let Some(reason) = &self.estimate_refusal {
             (DiagnosticStatus::WARN, format!("no estimate: {reason}"))
+        } else if let (Some(age), Some(e)) = (late, &self.last_estimate) {
+            let why = match ctx.pose_error {
+                Some(err) if s.waiting_for_pose > 0 => format!("; last: {err}"),
+                _ => String::new(),
+            };
+            (
+                DiagnosticStatus::WARN,
+                format!(
+                    "no estimate for {:.1} s while images arrive ({} ellipses waiting for a pose on {}{why}); the last, of {}, from {} views",
+                    age.as_secs_f64(),
+                    s.waiting_for_pose,
+                    ctx.pose_topic,
+                    e.stamp,
+                    e.num_views
+                ),
+            )
         } else if let Some(e) = &self.last_estimate {
             (
                 DiagnosticStatus::OK,
@@ -912,6 +949,48 @@ mod tests {
             st[1].message
         );
         assert_eq!(st[1].value("last refusal"), Some(""));
+    }
+
+    /// Estimates that stop while images still arrive (the poses or the TF broadcaster
+    /// stopped) are a warning once older than three estimate intervals and the image timeout;
+    /// before, the status stayed OK "estimate from N views" for good (helper-38's review).
+    #[test]
+    fn estimates_that_stop_while_images_arrive_are_late() {
+        let mut h = Health::new(Duration::ZERO);
+        let state = EstimatorState {
+            has_intrinsics: true,
+            views: 40,
+            poses: 40,
+            waiting_for_pose: 12,
+            estimate_interval: Duration::from_secs(1),
+            ..EstimatorState::default()
+        };
+        h.image_received(s(1.0), &header());
+        h.estimate_published(&EllipsoidEstimate {
+            header: Header::new(Time::new(30, 0), "target"),
+            num_views: 40,
+            ..Default::default()
+        });
+        let at = |h: &mut Health, t: f64| {
+            h.image_received(s(t), &header());
+            h.report(s(t), &NodeStats::default(), &ctx(Some(state)))
+                .remove(1)
+        };
+        let fresh = at(&mut h, 4.0);
+        assert_eq!(fresh.level, DiagnosticStatus::OK, "{}", fresh.message);
+        let late = at(&mut h, 9.0);
+        assert_eq!(late.level, DiagnosticStatus::WARN);
+        assert!(
+            late.message.starts_with("no estimate for 8.0 s while images arrive (12 ellipses waiting for a pose on /camera/pose)")
+                && late.message.contains("of 30.000000000, from 40 views"),
+            "{}",
+            late.message
+        );
+        // No images either: the pipeline status says that; this one does not blame the poses.
+        let quiet = h
+            .report(s(30.0), &NodeStats::default(), &ctx(Some(state)))
+            .remove(1);
+        assert_eq!(quiet.level, DiagnosticStatus::OK, "{}", quiet.message);
     }
 
     #[test]

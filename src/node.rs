@@ -1785,6 +1785,7 @@ fn report_health(
                 restarts: e.restarts(),
                 size_mismatch: e.size_mismatch(),
                 size_mismatches: e.size_mismatches(),
+                estimate_interval: Duration::from_nanos(p.ellipsoid.min_interval_ns),
             },
             None => EstimatorState::default(),
         }),
