@@ -284,12 +284,16 @@ impl GraphWatch {
             .into_iter()
             .filter(|p| inputs || !p.input)
             .collect();
+        let key = |p: &Problem| (p.topic.clone(), p.remote.clone(), p.text.clone());
+        // Only the current problems are remembered: a camera driver that respawns with an
+        // incompatible QoS comes back as another endpoint each time, and over a long mission
+        // the set of every one ever seen would only grow. (One that goes and comes back is
+        // said again.)
+        let now: BTreeSet<_> = self.current.iter().map(key).collect();
+        self.logged.retain(|k| now.contains(k));
         self.current
             .iter()
-            .filter(|p| {
-                self.logged
-                    .insert((p.topic.clone(), p.remote.clone(), p.text.clone()))
-            })
+            .filter(|p| self.logged.insert(key(p)))
             .cloned()
             .collect()
     }
@@ -473,9 +477,12 @@ mod tests {
         // Inactive (no subscriptions): input problems do not count.
         assert!(watch.update(std::slice::from_ref(&bad), false).is_empty());
         assert!(watch.current().is_empty());
-        // Gone: no longer current.
+        // Gone: no longer current, nor remembered (a respawning driver is another endpoint
+        // each time: the memory of all would grow without bound); back, it is said again.
         watch.update(&[], true);
         assert!(watch.current().is_empty());
+        assert!(watch.logged.is_empty());
+        assert_eq!(watch.update(std::slice::from_ref(&bad), true).len(), 1);
         // Another endpoint with the same problem is new.
         let other = Remote {
             id: "another".into(),
