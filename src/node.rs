@@ -1794,6 +1794,10 @@ fn report_health(
     publish_diagnostics(&mut monitor.health, now, &monitor.stats, &ctx, publisher);
 }
 
+/// How long the writers outlive the node's last turn at shutdown, for reliable readers to
+/// recover the last samples.
+const LAST_OUTPUTS_GRACE: Duration = Duration::from_millis(250);
+
 /// How long a managed node, once finalized (`shutdown`), goes on answering `get_state` and the
 /// other queries before it exits: Nav2's lifecycle manager asks for the state after each
 /// transition, with a 2 s timeout.
@@ -2132,6 +2136,10 @@ pub fn run(
     if let Some(c) = configured.as_mut() {
         c.inputs = None;
     }
+    // The last outputs (the frame in flight at SIGINT, the shutdown message) go out now, but a
+    // reliable reader repairs a lost packet only while the writer lives: give it a moment
+    // (ros2-client has no wait for acknowledgements).
+    std::thread::sleep(LAST_OUTPUTS_GRACE);
     drop(configured);
     drop(lifecycle);
     drop(diagnostics_pub);
