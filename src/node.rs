@@ -125,7 +125,7 @@ use crate::params::{NodeNames, NodeParams, ParamValue, RUNTIME_PARAMETERS, is_ru
 use crate::pipeline::{FrameResult, Pipeline, PipelineError, PipelineOptions};
 use crate::preprocess::{Decoder, ImageView};
 use crate::qos::{Durability, QosSpec, Reliability};
-use crate::tf::{TF_QOS, TF_STATIC_QOS, TfError, TfPoses, estimate_transform};
+use crate::tf::{TF_QOS, TF_STATIC_QOS, TfError, TfPoses, add_image_view, estimate_transform};
 
 /// Errors that stop the node.
 #[derive(Debug, thiserror::Error)]
@@ -730,15 +730,43 @@ impl Accepted {
     ) -> Result<(), String> {
         let mut trial = self.params.clone();
         for p in batch.iter().filter(|p| p.name != "use_sim_time") {
-            let refused = |why: String| format!("{}: {why}", p.name);
-            self.settable(&p.name).map_err(refused)?;
-            let value = from_ros_value(&p.value)
-                .ok_or_else(|| refused(format!("unsupported value {:?}", p.value)))?;
-            trial
-                .set(&p.name, &value)
-                .map_err(|e| refused(e.to_string()))?;
+            trial = (self.with_change(trial, &p.name, &p.value))
+                .map_err(|why| format!("{}: {why}", p.name))?
+                .0;
         }
         trial.check_for(names).map_err(|e| e.to_string())
+    }
+
+    /// The parameters with the change `name := v`, as the validator and the set action take
+    /// it (see [`Accepted::with_change`]), then, with `across`, checked across parameters (as
+    /// on the command line; left out while a batch checked as a whole is set); and the value.
+    fn changed(
+        &self,
+        name: &str,
+        v: &ros2_client::ParameterValue,
+        names: &NodeNames,
+        across: bool,
+    ) -> Result<(NodeParams, ParamValue), String> {
+        let (trial, value) = self.with_change(self.params.clone(), name, v)?;
+        if across {
+            trial.check_for(names).map_err(|e| e.to_string())?;
+        }
+        Ok((trial, value))
+    }
+
+    /// `trial` with `name := v`, if the change is one this state takes on its own: settable
+    /// now, a value of the node's kinds, valid for the parameter.
+    fn with_change(
+        &self,
+        mut trial: NodeParams,
+        name: &str,
+        v: &ros2_client::ParameterValue,
+    ) -> Result<(NodeParams, ParamValue), String> {
+        self.settable(name)?;
+        let value = from_ros_value(v)
+            .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
+        trial.set(name, &value).map_err(|e| e.to_string())?;
+        Ok((trial, value))
     }
 
     /// Whether `name` may be set now; why not.
@@ -1573,16 +1601,10 @@ impl Configured {
             tracing::warn!("cannot publish the detections: {e:?}");
         }
         if let Some(est) = self.estimator.as_mut() {
-            match clock_ns(frame.ellipse.header.stamp) {
+            let tf = self.tf_poses.as_mut();
+            match add_image_view(est, tf, frame.gaussian, &frame.ellipse) {
                 Ok(stamp) => {
                     self.before_epoch_logged = false;
-                    // With TF: the camera's pose at this image's stamp, now or when its
-                    // transforms come.
-                    if let Some(tf) = self.tf_poses.as_mut() {
-                        tf.request(stamp, &frame.ellipse.header.frame_id);
-                        tf.resolve_into(est);
-                    }
-                    est.add_frame_ellipse(stamp, frame.gaussian, &frame.ellipse);
                     publish_estimate(
                         est,
                         stamp,
@@ -1846,17 +1868,10 @@ pub fn run(
         let view = view
             .lock()
             .map_err(|_| "parameter state poisoned".to_string())?;
-        view.settable(name)?;
-        let value = from_ros_value(v)
-            .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
-        let mut trial = view.params.clone();
-        trial.set(name, &value).map_err(|e| e.to_string())?;
-        // The checks across parameters too (a managed node's start-up parameters change
-        // while it is unconfigured): refused here as on the command line.
-        if applying.load(Ordering::SeqCst) {
-            return Ok(());
-        }
-        trial.check_for(&checked_names).map_err(|e| e.to_string())
+        // (The checks across parameters too: a managed node's start-up parameters change
+        // while it is unconfigured.)
+        view.changed(name, v, &checked_names, !applying.load(Ordering::SeqCst))
+            .map(drop)
     }));
     let (lock, view, queue) = (
         Arc::clone(&locked),
@@ -1874,14 +1889,8 @@ pub fn run(
         let mut view = view
             .lock()
             .map_err(|_| "parameter state poisoned".to_string())?;
-        view.settable(name)?;
-        let value = from_ros_value(v)
-            .ok_or_else(|| format!("parameter {name}: unsupported value {v:?}"))?;
-        let mut trial = view.params.clone();
-        trial.set(name, &value).map_err(|e| e.to_string())?;
-        if !applying.load(Ordering::SeqCst) {
-            trial.check_for(&checked_names).map_err(|e| e.to_string())?;
-        }
+        let (trial, value) =
+            view.changed(name, v, &checked_names, !applying.load(Ordering::SeqCst))?;
         view.params = trial;
         if let Ok(mut q) = queue.lock() {
             q.push((name.to_string(), value));

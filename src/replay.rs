@@ -36,7 +36,7 @@ use crate::qos::QosSpec;
 use crate::recording::{
     RecordedMessage, RecordingError, RecordingReader, RecordingWriter, TopicId, WriterOptions,
 };
-use crate::tf::{TF_QOS, TfPoses, estimate_transform};
+use crate::tf::{TF_QOS, TfPoses, add_image_view, estimate_transform};
 
 /// Errors that stop a replay (bad frames do not).
 #[derive(Debug, thiserror::Error)]
@@ -563,14 +563,13 @@ pub fn replay(
                 {
                     ambiguous.insert(stamp);
                 }
-                match estimator.as_mut().map(|est| (est, clock_ns(stamp))) {
+                let tf = tf_input.as_mut().map(|(tf, _, _)| tf);
+                match estimator.as_mut().map(|est| {
+                    let added = add_image_view(est, tf, frame.gaussian, &frame.ellipse);
+                    (est, added)
+                }) {
                     None => {}
                     Some((est, Ok(stamp_ns))) => {
-                        if let Some((tf, _, _)) = tf_input.as_mut() {
-                            tf.request(stamp_ns, &frame.ellipse.header.frame_id);
-                            tf.resolve_into(est);
-                        }
-                        est.add_frame_ellipse(stamp_ns, frame.gaussian, &frame.ellipse);
                         write_estimate(
                             est,
                             stamp_ns,

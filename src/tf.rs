@@ -45,8 +45,10 @@ use transforms::time::{Stamp, Timestamp};
 
 use crate::camera::Pose;
 use crate::estimator::{
-    EllipsoidEstimator, TimeJump, pose_from_camera_in_target, time_jump_threshold,
+    EllipsoidEstimator, EstimatorError, TimeJump, clock_ns, pose_from_camera_in_target,
+    time_jump_threshold,
 };
+use crate::geometry::Gaussian2;
 use crate::msgs::{self, EllipsoidEstimate, Header, TFMessage, Time, TransformStamped};
 use crate::qos::{Durability, QosSpec};
 
@@ -541,6 +543,25 @@ pub fn estimate_transform(estimate: &EllipsoidEstimate, child_frame: &str) -> TF
             },
         }],
     }
+}
+
+/// An image's ellipse (`g`, from `ellipse`) into the estimator, as the node and the replay
+/// add it: on the estimator's clock ([`clock_ns`]: a stamp before the epoch is refused), with
+/// TF poses (`tf`) the camera's pose at its stamp asked for first, so that the view pairs now
+/// or when its transforms come. Returns the stamp (ns), the time to triangulate at.
+pub fn add_image_view(
+    estimator: &mut EllipsoidEstimator,
+    tf: Option<&mut TfPoses>,
+    g: Gaussian2,
+    ellipse: &msgs::GaussianEllipse,
+) -> Result<u64, EstimatorError> {
+    let stamp = clock_ns(ellipse.header.stamp)?;
+    if let Some(tf) = tf {
+        tf.request(stamp, &ellipse.header.frame_id);
+        tf.resolve_into(estimator);
+    }
+    estimator.add_frame_ellipse(stamp, g, ellipse);
+    Ok(stamp)
 }
 
 #[cfg(test)]
