@@ -1,6 +1,7 @@
 //! The node's topics checked against the publishers and subscriptions that DDS discovery
-//! reports: a QoS that cannot match ([`QosMismatch`]) or another message type on the same
-//! topic. Either way DDS connects nothing and says nothing — "no images" or "no ellipses"
+//! reports: a QoS that cannot match ([`QosMismatch`]; or a subscription that requests a
+//! deadline or a liveliness stronger than the node's publishers offer) or another message
+//! type on the same topic. Either way DDS connects nothing and says nothing — "no images" or "no ellipses"
 //! with no error on either side, the most frequent complaint against ROS perception nodes — so
 //! the node names the topic, the two settings and the parameter that fixes it, in `/rosout`
 //! and `/diagnostics`.
@@ -9,7 +10,7 @@
 //! node's DDS participant (RustDDS keeps every endpoint it has discovered, with its QoS).
 //!
 //! ```
-//! use gaussloc::graph::{Direction, Remote, Watched, problems};
+//! use gaussloc::graph::{Direction, Liveliness, Remote, Watched, problems};
 //! use gaussloc::qos::{Durability, QosSpec, Reliability};
 //!
 //! let ours = [Watched::subscription("/camera/image_raw", "sensor_msgs/msg/Image",
@@ -18,6 +19,7 @@
 //!     id: "0110.1".into(), direction: Direction::Publisher, topic: "/camera/image_raw".into(),
 //!     type_name: "sensor_msgs/msg/Image".into(),
 //!     reliability: Reliability::BestEffort, durability: Durability::Volatile,
+//!     deadline: None, liveliness: Liveliness::Automatic, liveliness_lease: None,
 //! };
 //! let found = problems(&ours, &[camera]);
 //! assert_eq!(found.len(), 1);
@@ -37,7 +39,35 @@ pub enum Direction {
     Subscription,
 }
 
+/// How an endpoint's liveliness is asserted (DDS 2.2.3.11), weakest first: a subscription
+/// requesting a kind matches a publisher offering that kind or a stronger one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub enum Liveliness {
+    /// By the middleware, for every writer of the participant.
+    Automatic,
+    /// By the application, for every writer of the participant.
+    ManualByParticipant,
+    /// By the application, per writer (ROS's `manual_by_topic`).
+    ManualByTopic,
+}
+
+impl Liveliness {
+    /// The name ROS gives it (`ros2 topic info --verbose`).
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Automatic => "automatic",
+            Self::ManualByParticipant => "manual_by_participant",
+            Self::ManualByTopic => "manual_by_topic",
+        }
+    }
+}
+
 /// One of this node's publishers or subscriptions.
+///
+/// Besides its [`QosSpec`], each offers and requests ROS's defaults for the other policies
+/// that take part in matching: no deadline, automatic liveliness with no lease
+/// (`crate::node::qos_profile`). Any subscription's request matches those offers except one
+/// that asks for a deadline or a stronger liveliness, which [`problems`] names.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Watched {
     /// Fully qualified ROS topic name.
@@ -98,6 +128,14 @@ pub struct Remote {
     pub reliability: Reliability,
     /// Offered or requested durability.
     pub durability: Durability,
+    /// Offered (a publisher: it writes at least this often) or requested (a subscription: it
+    /// wants a sample at least this often) deadline; `None`: none (DDS's infinite).
+    pub deadline: Option<std::time::Duration>,
+    /// Offered or requested liveliness kind.
+    pub liveliness: Liveliness,
+    /// Offered (a publisher asserts its liveliness at least this often) or requested lease
+    /// of that liveliness; `None`: infinite.
+    pub liveliness_lease: Option<std::time::Duration>,
 }
 
 /// Something that keeps one of our topics from connecting to another endpoint.
@@ -144,7 +182,10 @@ pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
                 };
                 match QosMismatch::between(requested, offered) {
                     Some(m) => mismatch_text(w, r, m),
-                    None => continue,
+                    None => match unmet_request(w, r) {
+                        Some(text) => text,
+                        None => continue,
+                    },
                 }
             };
             found.push(Problem {
@@ -156,6 +197,43 @@ pub fn problems(ours: &[Watched], remotes: &[Remote]) -> Vec<Problem> {
         }
     }
     found
+}
+
+/// A remote subscription's request for a deadline or a liveliness that our publisher `w`,
+/// offering none and automatic with no lease ([`Watched`]), does not meet (DDS 1.4 §2.2.3:
+/// offered deadline ≤ requested; offered liveliness kind ≥ requested, lease ≤ requested). Our
+/// subscriptions request the weakest of both, which any publisher meets.
+fn unmet_request(w: &Watched, r: &Remote) -> Option<String> {
+    if w.direction != Direction::Publisher {
+        return None;
+    }
+    // To the microsecond: a DDS duration counts 2⁻³² s, so 0.2 s comes back as 0.199999999.
+    let seconds = |d: std::time::Duration| {
+        let text = format!("{:.6}", d.as_secs_f64());
+        format!("{} s", text.trim_end_matches('0').trim_end_matches('.'))
+    };
+    let (request, offer) = if let Some(deadline) = r.deadline {
+        (
+            format!("a deadline of {}", seconds(deadline)),
+            "this node offers none (it publishes as its images come)",
+        )
+    } else if r.liveliness > Liveliness::Automatic || r.liveliness_lease.is_some() {
+        let lease = match r.liveliness_lease {
+            Some(lease) => format!(" with a lease of {}", seconds(lease)),
+            None => String::new(),
+        };
+        (
+            format!("liveliness {}{lease}", r.liveliness.as_str()),
+            "this node offers automatic liveliness with no lease",
+        )
+    } else {
+        return None;
+    };
+    Some(format!(
+        "a subscription on {} requests {request}, {offer}: it receives nothing from this node \
+         (this node's is fixed: change the other side)",
+        w.topic
+    ))
 }
 
 /// What a QoS mismatch between our `w` and their `r` means, and the parameter that fixes it.
@@ -217,7 +295,7 @@ pub fn ros_type_name(dds: &str) -> String {
 /// QoS (a policy a remote endpoint does not announce takes its DDS default: a publisher
 /// offers reliable, a subscription requests best effort, both volatile).
 pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipant) -> Vec<Remote> {
-    use ros2_client::dds::rustdds::policy;
+    use ros2_client::dds::rustdds::{self, policy};
     let reliability = |r: Option<policy::Reliability>, default| match r {
         Some(policy::Reliability::BestEffort) => Reliability::BestEffort,
         Some(policy::Reliability::Reliable { .. }) => Reliability::Reliable,
@@ -228,10 +306,26 @@ pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipa
         // Transient and persistent offer at least what transient local does.
         Some(_) => Durability::TransientLocal,
     };
+    // DDS's infinite duration (what an endpoint that does not announce a policy has) as None.
+    let finite = |d: rustdds::Duration| (d != rustdds::Duration::INFINITE).then(|| d.to_std());
+    let deadline = |d: Option<policy::Deadline>| d.and_then(|policy::Deadline(d)| finite(d));
+    let liveliness = |l: Option<policy::Liveliness>| match l {
+        None => (Liveliness::Automatic, None),
+        Some(policy::Liveliness::Automatic { lease_duration }) => {
+            (Liveliness::Automatic, finite(lease_duration))
+        }
+        Some(policy::Liveliness::ManualByParticipant { lease_duration }) => {
+            (Liveliness::ManualByParticipant, finite(lease_duration))
+        }
+        Some(policy::Liveliness::ManualByTopic { lease_duration }) => {
+            (Liveliness::ManualByTopic, finite(lease_duration))
+        }
+    };
     let mut out = Vec::new();
     for w in participant.discovered_writers() {
         let t = &w.publication_topic_data;
         if let Some(topic) = ros_topic_name(&t.topic_name) {
+            let (liveliness, liveliness_lease) = liveliness(t.liveliness);
             out.push(Remote {
                 id: format!("{:?}", t.key),
                 direction: Direction::Publisher,
@@ -239,6 +333,9 @@ pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipa
                 type_name: ros_type_name(&t.type_name),
                 reliability: reliability(t.reliability, Reliability::Reliable),
                 durability: durability(t.durability),
+                deadline: deadline(t.deadline),
+                liveliness,
+                liveliness_lease,
             });
         }
     }
@@ -246,6 +343,7 @@ pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipa
         let t = &r.subscription_topic_data;
         if let Some(topic) = ros_topic_name(t.topic_name()) {
             let qos = t.qos();
+            let (liveliness, liveliness_lease) = liveliness(qos.liveliness());
             out.push(Remote {
                 id: format!("{:?}", t.key()),
                 direction: Direction::Subscription,
@@ -253,6 +351,9 @@ pub fn remote_endpoints(participant: &ros2_client::dds::rustdds::DomainParticipa
                 type_name: ros_type_name(t.type_name()),
                 reliability: reliability(qos.reliability(), Reliability::BestEffort),
                 durability: durability(qos.durability()),
+                deadline: deadline(qos.deadline()),
+                liveliness,
+                liveliness_lease,
             });
         }
     }
@@ -316,6 +417,9 @@ mod tests {
             type_name: type_name.into(),
             reliability: q.reliability,
             durability: q.durability,
+            deadline: None,
+            liveliness: Liveliness::Automatic,
+            liveliness_lease: None,
         }
     }
 
@@ -395,6 +499,86 @@ mod tests {
                 && found[0].text.ends_with("(change the other side)"),
             "{}",
             found[0].text
+        );
+    }
+
+    /// A subscription asking for a deadline, or for a liveliness stronger than automatic with
+    /// no lease, matches none of our publishers (they offer neither): named, with no
+    /// parameter to suggest. A publisher offering them matches our subscriptions.
+    #[test]
+    fn a_requested_deadline_or_liveliness_is_named() {
+        let sub = |deadline, liveliness, lease| Remote {
+            deadline,
+            liveliness,
+            liveliness_lease: lease,
+            ..remote(
+                Direction::Subscription,
+                "/gaussloc/ellipse",
+                ELLIPSE,
+                QosSpec::reliable(10),
+            )
+        };
+        let ms = std::time::Duration::from_millis;
+        let filter = sub(Some(ms(200)), Liveliness::Automatic, None);
+        let found = problems(&ours(), &[filter]);
+        assert_eq!(found.len(), 1);
+        assert_eq!(
+            found[0].text,
+            "a subscription on /gaussloc/ellipse requests a deadline of 0.2 s, this node offers \
+             none (it publishes as its images come): it receives nothing from this node (this \
+             node's is fixed: change the other side)"
+        );
+        let manual = sub(None, Liveliness::ManualByTopic, None);
+        let found = problems(&ours(), &[manual]);
+        assert!(
+            found[0]
+                .text
+                .starts_with("a subscription on /gaussloc/ellipse requests liveliness manual_by_topic, this node offers automatic liveliness with no lease"),
+            "{}",
+            found[0].text
+        );
+        let leased = sub(
+            None,
+            Liveliness::Automatic,
+            Some(std::time::Duration::from_nanos(1_499_999_999)),
+        );
+        let found = problems(&ours(), &[leased]);
+        assert!(
+            found[0]
+                .text
+                .contains("requests liveliness automatic with a lease of 1.5 s"),
+            "{}",
+            found[0].text
+        );
+        // The reliability or durability mismatch, when there is one, is the one named.
+        let both = Remote {
+            durability: Durability::TransientLocal,
+            ..sub(Some(ms(200)), Liveliness::Automatic, None)
+        };
+        let found = problems(&ours(), &[both]);
+        assert_eq!(found.len(), 1);
+        assert!(
+            found[0].text.contains("durability transient_local"),
+            "{}",
+            found[0].text
+        );
+        // A camera offering a deadline and manual liveliness is more than our subscription
+        // asks: no problem.
+        let camera = Remote {
+            deadline: Some(ms(100)),
+            liveliness: Liveliness::ManualByTopic,
+            liveliness_lease: Some(ms(500)),
+            ..remote(
+                Direction::Publisher,
+                "/camera/image_raw",
+                IMAGE,
+                QosSpec::reliable(5),
+            )
+        };
+        assert_eq!(problems(&ours(), &[camera]), vec![]);
+        assert_eq!(
+            problems(&ours(), &[sub(None, Liveliness::Automatic, None)]),
+            vec![]
         );
     }
 

@@ -833,10 +833,11 @@ fn node_publishes_the_replays_ellipses() {
     assert!(exit.success(), "node exit status {exit}");
 }
 
-/// A camera that publishes best effort to a node that asks for reliable images, and a
-/// latched subscriber of a volatile output: DDS connects neither and says nothing, so the node
-/// does, naming the topic, both settings and the parameter, in `/diagnostics`; once the
-/// camera's QoS is one the node accepts, images flow.
+/// A camera that publishes best effort to a node that asks for reliable images, a latched
+/// subscriber of a volatile output, and subscribers that ask for a deadline and for manual
+/// liveliness the node's publishers do not offer: DDS connects none and says nothing, so the
+/// node does, naming the topic, both settings and the parameter (if any), in `/diagnostics`;
+/// once the camera's QoS is one the node accepts, images flow.
 #[test]
 #[ignore = "needs a private network namespace: run scripts/test-dds.sh"]
 fn node_names_endpoints_it_cannot_connect_to() {
@@ -868,12 +869,29 @@ fn node_names_endpoints_it_cannot_connect_to() {
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
     let _latched_ellipses =
         peer.subscription::<GaussianEllipse>("/gaussloc/ellipse", qos_profile(&latched));
+    // A GNC filter watching its input's age with a deadline, and a supervisor asking for
+    // manual liveliness.
+    let with_deadline =
+        qos_profile(&QosSpec::reliable(10)).deadline(Some(Duration::from_millis(200)));
+    let _deadline_detections =
+        peer.subscription::<Detection2DArray>("/gaussloc/detections", with_deadline);
+    let manual =
+        qos_profile(&QosSpec::reliable(10)).liveliness(ros2_client::qos::Liveliness::ManualByTopic);
+    let _manual_markers = peer.subscription::<ImageMarker>("/gaussloc/image_marker", manual);
     let frame = ellipse_image(0, 320, 200, (120.0, 90.0));
     let status = format!("/{node}: pipeline");
-    let named = diagnostics_until(&diagnostics, &status, "both endpoints named", |s| {
+    let named = diagnostics_until(&diagnostics, &status, "every endpoint named", |s| {
         let _ = best_effort_camera.publish(frame.clone());
-        s.value("endpoints that cannot connect")
-            .is_some_and(|v| v.contains("/cam0/image") && v.contains("/gaussloc/ellipse"))
+        s.value("endpoints that cannot connect").is_some_and(|v| {
+            [
+                "/cam0/image",
+                "/gaussloc/ellipse",
+                "/gaussloc/detections",
+                "/gaussloc/image_marker",
+            ]
+            .iter()
+            .all(|t| v.contains(t))
+        })
     });
     assert_eq!(named.level, DiagnosticStatus::WARN);
     assert!(
@@ -889,6 +907,19 @@ fn node_names_endpoints_it_cannot_connect_to() {
         all.contains(
             "a subscription on /gaussloc/ellipse requests durability transient_local, this \
              node's ellipse_qos.durability is volatile"
+        ),
+        "{all}"
+    );
+    assert!(
+        all.contains(
+            "a subscription on /gaussloc/detections requests a deadline of 0.2 s, this node \
+             offers none"
+        ),
+        "{all}"
+    );
+    assert!(
+        all.contains(
+            "a subscription on /gaussloc/image_marker requests liveliness manual_by_topic"
         ),
         "{all}"
     );

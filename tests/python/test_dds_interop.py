@@ -212,3 +212,42 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
     assert counted(pipeline) >= len(centres), values
     assert values["frames failed"] == "0"
     assert pipeline.hardware_id == "camera_optical_frame"
+
+
+def test_node_names_cyclone_readers_it_cannot_serve(node, monkeypatch):
+    """Readers that ask for a deadline or for manual liveliness match none of the node's
+    writers (which offer neither): Cyclone connects nothing and says nothing, the node names
+    both in /diagnostics, with the periods as Cyclone announces them."""
+    monkeypatch.setenv(
+        "CYCLONEDDS_URI",
+        "<CycloneDDS><Domain><General><Interfaces><NetworkInterface address=\"127.0.0.1\" multicast=\"false\"/>"
+        "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
+        "<ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers>"
+        "</Discovery></Domain></CycloneDDS>",
+    )
+    dp = DomainParticipant(DOMAIN)
+    reliable = [Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10),
+                Policy.DataRepresentation(use_cdrv0_representation=True)]
+    ellipse_topic = Topic(dp, "rt/gaussloc/ellipse", GaussianEllipse)
+    _deadline = DataReader(dp, ellipse_topic,
+                           qos=Qos(*reliable, Policy.Deadline(duration(milliseconds=250))))
+    _manual = DataReader(dp, ellipse_topic,
+                         qos=Qos(*reliable, Policy.Liveliness.ManualByTopic(duration(seconds=2))))
+    diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=Qos(*reliable))
+
+    wanted = [
+        "a subscription on /gaussloc/ellipse requests a deadline of 0.25 s, this node offers none",
+        "a subscription on /gaussloc/ellipse requests liveliness manual_by_topic with a lease of 2 s",
+    ]
+    last = None
+    deadline = time.time() + 60
+    while True:
+        assert time.time() < deadline, f"the readers were not named on /diagnostics; last {last}"
+        assert node.poll() is None, "the node exited"
+        for report in diagnostics.take(N=10):
+            for status in report.status:
+                if status.name == "/gaussloc_cyclone_test: pipeline":
+                    last = {kv.key: kv.value for kv in status.values}.get("endpoints that cannot connect")
+        if last is not None and all(w in last for w in wanted):
+            break
+        time.sleep(0.1)
