@@ -2,8 +2,11 @@
 //! deterministic multi-topic recording for independent readers to check.
 //!
 //! ```text
-//! cargo run --example write_sample_recording -- OUT.mcap
+//! cargo run --example write_sample_recording -- OUT.mcap [ROSBAG2_VERSION]
 //! ```
+//!
+//! `ROSBAG2_VERSION` (8 or 9; default the build's, `Rosbag2Version::compiled`) is the bag format
+//! of the QoS YAML and `serialized_metadata`.
 //!
 //! Contents (N = 10 frames, frame i at t = 1_700_000_000 s + i × 100 ms):
 //! * `/camera/image_raw` — `sensor_msgs/msg/Image`, 64×48 mono8, pixel (x, y) = (x + y + i) mod 256,
@@ -46,14 +49,22 @@ use gaussloc::{
         Quaternion, TFMessage, Time, Transform, TransformStamped, TransitionEvent, Vector3,
     },
     qos::{Durability, QosSpec},
-    recording::RecordingWriter,
+    recording::{RecordingWriter, Rosbag2Version, WriterOptions},
 };
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let path = std::env::args()
         .nth(1)
-        .ok_or("usage: write_sample_recording OUT.mcap")?;
-    let mut w = RecordingWriter::create(&path)?;
+        .ok_or("usage: write_sample_recording OUT.mcap [ROSBAG2_VERSION]")?;
+    let rosbag2_version = match std::env::args().nth(2) {
+        Some(v) => v.parse::<Rosbag2Version>()?,
+        None => Rosbag2Version::compiled(),
+    };
+    let options = WriterOptions {
+        rosbag2_version,
+        ..WriterOptions::default()
+    };
+    let mut w = RecordingWriter::create_with_options(&path, options)?;
     let image_topic = w.add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())?;
     let info_topic = w.add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))?;
     let ellipse_topic =

@@ -126,6 +126,18 @@ pub struct QosSpec {
     pub depth: u32,
 }
 
+/// How the policies (history, reliability, durability, liveliness) of an
+/// `offered_qos_profiles` YAML are written: bag format 9 (Jazzy) changed them from rmw's enum
+/// numbers to names, and a reader takes the form the bag's version says
+/// (rosbag2_storage/src/rosbag2_storage/qos.cpp).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PolicyEncoding {
+    /// `reliability: best_effort` (bag format 9 and later).
+    Names,
+    /// `reliability: 2` (bag format 8 and earlier; Humble reads only these).
+    Numbers,
+}
+
 /// rosbag2's YAML for an infinite duration (`RMW_DURATION_INFINITE` = i64::MAX ns).
 const INFINITE_DURATION_YAML: [&str; 2] = ["    sec: 9223372036", "    nsec: 854775807"];
 
@@ -176,17 +188,54 @@ impl QosSpec {
     /// assert!(yaml.starts_with("- history: keep_last\n  depth: 10\n  reliability: reliable\n"));
     /// ```
     pub fn offered_qos_profiles_yaml(&self) -> String {
+        self.offered_qos_profiles_yaml_as(PolicyEncoding::Names)
+    }
+
+    /// [`QosSpec::offered_qos_profiles_yaml`] with the policies written as `encoding` says:
+    /// [`PolicyEncoding::Numbers`] is the form of bag format 8 and earlier, the only one
+    /// Humble's rosbag2 reads.
+    ///
+    /// ```
+    /// # use gaussloc::qos::{PolicyEncoding, QosSpec};
+    /// let yaml = QosSpec::sensor_data().offered_qos_profiles_yaml_as(PolicyEncoding::Numbers);
+    /// assert!(yaml.starts_with("- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n"));
+    /// ```
+    pub fn offered_qos_profiles_yaml_as(&self, encoding: PolicyEncoding) -> String {
+        let numbers = encoding == PolicyEncoding::Numbers;
+        // rmw's enum values (rmw/types.h): KEEP_LAST 1; RELIABLE 1, BEST_EFFORT 2;
+        // TRANSIENT_LOCAL 1, VOLATILE 2; liveliness AUTOMATIC 1.
+        let policy = |name: &str, number: u8| {
+            if numbers {
+                number.to_string()
+            } else {
+                name.to_string()
+            }
+        };
+        let reliability = match self.reliability {
+            Reliability::Reliable => 1,
+            Reliability::BestEffort => 2,
+        };
+        let durability = match self.durability {
+            Durability::TransientLocal => 1,
+            Durability::Volatile => 2,
+        };
         let mut lines = vec![
-            "- history: keep_last".to_string(),
+            format!("- history: {}", policy("keep_last", 1)),
             format!("  depth: {}", self.depth),
-            format!("  reliability: {}", self.reliability),
-            format!("  durability: {}", self.durability),
+            format!(
+                "  reliability: {}",
+                policy(self.reliability.as_str(), reliability)
+            ),
+            format!(
+                "  durability: {}",
+                policy(self.durability.as_str(), durability)
+            ),
         ];
         for key in ["deadline", "lifespan"] {
             lines.push(format!("  {key}:"));
             lines.extend(INFINITE_DURATION_YAML.iter().map(|s| s.to_string()));
         }
-        lines.push("  liveliness: automatic".to_string());
+        lines.push(format!("  liveliness: {}", policy("automatic", 1)));
         lines.push("  liveliness_lease_duration:".to_string());
         lines.extend(INFINITE_DURATION_YAML.iter().map(|s| s.to_string()));
         lines.push("  avoid_ros_namespace_conventions: false".to_string());
@@ -425,6 +474,18 @@ mod tests {
             );
         }
         assert_eq!(QosSpec::from_offered_qos_profiles_yaml("[]"), None);
+        for q in [
+            QosSpec::sensor_data(),
+            QosSpec::reliable(1).with_durability(Durability::TransientLocal),
+        ] {
+            let numbers = q.offered_qos_profiles_yaml_as(PolicyEncoding::Numbers);
+            assert_eq!(QosSpec::from_offered_qos_profiles_yaml(&numbers), Some(q));
+            assert!(numbers.contains("  liveliness: 1\n"), "{numbers}");
+            // Only the four policies differ between the forms.
+            let names = q.offered_qos_profiles_yaml();
+            let differ = names.lines().zip(numbers.lines()).filter(|(a, b)| a != b);
+            assert_eq!(differ.count(), 4);
+        }
         let old = "- history: 1\n  depth: 7\n  reliability: 2\n  durability: 1\n";
         assert_eq!(
             QosSpec::from_offered_qos_profiles_yaml(old),

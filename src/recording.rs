@@ -5,7 +5,10 @@
 //! concatenated definition; one channel per topic, encoding `cdr`, with rosbag2's
 //! `offered_qos_profiles` metadata; message data = the 4-byte CDR encapsulation header + body;
 //! log and publish times in ns; per-channel sequence numbers starting at 1. A `rosbag2`
-//! metadata record with `serialized_metadata` YAML is written at the end (optional).
+//! metadata record with `serialized_metadata` YAML is written at the end (optional). The QoS
+//! YAML and that record follow rosbag2's bag format 9 (Jazzy and later) or 8 (what Humble's
+//! rosbag2 reads): [`Rosbag2Version`], by default the one of the ROS distribution the crate is
+//! built for.
 //!
 //! The writer's output is **byte-identical** for the same inputs and options, on any machine:
 //! the zstd level is fixed, compression is single-threaded, the chunk size and the library
@@ -64,7 +67,7 @@ use mcap::{
 
 use crate::{
     msgs::{self, MsgError, RosMessage},
-    qos::QosSpec,
+    qos::{PolicyEncoding, QosSpec},
 };
 
 /// MCAP header profile of ROS 2 recordings.
@@ -228,6 +231,77 @@ pub enum Compression {
     },
 }
 
+/// The rosbag2 bag format a recording's QoS YAML and `serialized_metadata` follow.
+///
+/// Version 9 (Jazzy) writes a QoS policy by name (`reliability: best_effort`) and a topic's
+/// `offered_qos_profiles` in the bag's metadata as a YAML list. Humble's `ros2 bag play`
+/// reads only the older form, rmw's enum numbers (`reliability: 2`), and throws on a name;
+/// version 8, the last with that form (as rosbags writes it), is read by Humble and by every
+/// later distribution, which take the form the bag's version names.
+///
+/// ```
+/// use gaussloc::recording::Rosbag2Version;
+///
+/// assert_eq!("8".parse::<Rosbag2Version>(), Ok(Rosbag2Version::V8));
+/// assert_eq!(Rosbag2Version::V9.to_string(), "9");
+/// assert!("7".parse::<Rosbag2Version>().is_err());
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Rosbag2Version {
+    /// Bag format 8: QoS policies as numbers; read by Humble, Iron and later.
+    V8,
+    /// Bag format 9: QoS policies as names; read by Jazzy and later.
+    V9,
+}
+
+impl Rosbag2Version {
+    /// The format of the ROS distribution this crate is built for (its `humble` or `jazzy`
+    /// feature): 8 before Jazzy, 9 from it on.
+    pub fn compiled() -> Self {
+        if ros2_client::COMPILED_ROS_DISTRO < ros2_client::RosDistro::Jazzy {
+            Self::V8
+        } else {
+            Self::V9
+        }
+    }
+
+    /// The format's number, as `serialized_metadata` writes it.
+    pub const fn number(self) -> u32 {
+        match self {
+            Self::V8 => 8,
+            Self::V9 => 9,
+        }
+    }
+
+    /// How this format writes a QoS policy.
+    pub const fn policy_encoding(self) -> PolicyEncoding {
+        match self {
+            Self::V8 => PolicyEncoding::Numbers,
+            Self::V9 => PolicyEncoding::Names,
+        }
+    }
+}
+
+impl std::fmt::Display for Rosbag2Version {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.number())
+    }
+}
+
+impl std::str::FromStr for Rosbag2Version {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.trim() {
+            "8" => Ok(Self::V8),
+            "9" => Ok(Self::V9),
+            other => Err(format!(
+                "rosbag2 bag format {other:?}: expected 8 (Humble) or 9 (Jazzy and later)"
+            )),
+        }
+    }
+}
+
 /// Options of [`RecordingWriter`]. The same options and inputs give the same bytes.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WriterOptions {
@@ -238,6 +312,9 @@ pub struct WriterOptions {
     /// Whether to write rosbag2's `rosbag2` / `serialized_metadata` metadata record (default
     /// true).
     pub rosbag2_metadata: bool,
+    /// The bag format of the QoS YAML and of that record (default
+    /// [`Rosbag2Version::compiled`]).
+    pub rosbag2_version: Rosbag2Version,
 }
 
 impl Default for WriterOptions {
@@ -248,6 +325,7 @@ impl Default for WriterOptions {
             },
             chunk_size: DEFAULT_CHUNK_SIZE,
             rosbag2_metadata: true,
+            rosbag2_version: Rosbag2Version::compiled(),
         }
     }
 }
@@ -412,7 +490,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
             .map_err(|source| write_error(&self.path, source))?;
         let metadata = BTreeMap::from([(
             QOS_METADATA_KEY.to_string(),
-            qos.offered_qos_profiles_yaml(),
+            qos.offered_qos_profiles_yaml_as(self.options.rosbag2_version.policy_encoding()),
         )]);
         let channel_id = self
             .writer
@@ -556,8 +634,10 @@ impl<W: Write + Seek> RecordingWriter<W> {
         Ok(output)
     }
 
-    /// rosbag2's `BagMetadata` (version 9) as YAML, in the form rosbags writes into MCAP files.
+    /// rosbag2's `BagMetadata` (version 9, or 8: [`WriterOptions::rosbag2_version`]) as YAML,
+    /// in the form rosbags writes into MCAP files.
     fn rosbag2_metadata_yaml(&self) -> String {
+        let version = self.options.rosbag2_version;
         let file_name = self
             .path
             .as_ref()
@@ -568,7 +648,7 @@ impl<W: Write + Seek> RecordingWriter<W> {
         let duration = end - start;
         let count = self.message_count();
         let mut y = String::new();
-        y.push_str("version: 9\nstorage_identifier: mcap\n");
+        y.push_str(&format!("version: {version}\nstorage_identifier: mcap\n"));
         y.push_str(&format!(
             "relative_file_paths:\n- {}\n",
             yaml_str(&file_name)
@@ -588,11 +668,26 @@ impl<W: Write + Seek> RecordingWriter<W> {
             y.push_str(&format!("    name: {}\n", yaml_str(&t.topic)));
             y.push_str(&format!("    type: {}\n", yaml_str(&t.type_name)));
             y.push_str("    serialization_format: cdr\n");
-            y.push_str("    offered_qos_profiles:\n");
-            for line in t.qos.offered_qos_profiles_yaml().lines() {
-                y.push_str("    ");
-                y.push_str(line);
-                y.push('\n');
+            let qos = t
+                .qos
+                .offered_qos_profiles_yaml_as(version.policy_encoding());
+            match version {
+                // Version 9 nests the profiles as YAML.
+                Rosbag2Version::V9 => {
+                    y.push_str("    offered_qos_profiles:\n");
+                    for line in qos.lines() {
+                        y.push_str("    ");
+                        y.push_str(line);
+                        y.push('\n');
+                    }
+                }
+                // Up to version 8 they are a string holding the YAML, as the channel's.
+                Rosbag2Version::V8 => {
+                    y.push_str(&format!(
+                        "    offered_qos_profiles: {}\n",
+                        yaml_double_quoted(&qos)
+                    ));
+                }
             }
             y.push_str("    type_description_hash: ''\n");
             y.push_str(&format!("  message_count: {}\n", t.message_count));
@@ -604,7 +699,10 @@ impl<W: Write + Seek> RecordingWriter<W> {
         y.push_str(&format!(
             "  starting_time:\n    nanoseconds_since_epoch: {start}\n  duration:\n    nanoseconds: {duration}\n  message_count: {count}\n"
         ));
-        y.push_str("custom_data: {}\nros_distro: jazzy");
+        y.push_str(&format!(
+            "custom_data: {{}}\nros_distro: {}",
+            ros2_client::COMPILED_ROS_DISTRO
+        ));
         y
     }
 }
@@ -612,6 +710,16 @@ impl<W: Write + Seek> RecordingWriter<W> {
 /// A YAML single-quoted scalar.
 fn yaml_str(s: &str) -> String {
     format!("'{}'", s.replace('\'', "''"))
+}
+
+/// A YAML double-quoted scalar, for text of several lines (a single-quoted one folds a line
+/// break into a space); rosbag2's own emitter writes the QoS string this way.
+fn yaml_double_quoted(s: &str) -> String {
+    let escaped = s
+        .replace('\\', "\\\\")
+        .replace('"', "\\\"")
+        .replace('\n', "\\n");
+    format!("\"{escaped}\"")
 }
 
 /// One message read from a recording.

@@ -34,7 +34,8 @@ use crate::params::{NodeParams, fully_qualified};
 use crate::pipeline::{Pipeline, PipelineError, StageTimings};
 use crate::qos::QosSpec;
 use crate::recording::{
-    RecordedMessage, RecordingError, RecordingReader, RecordingWriter, TopicId, WriterOptions,
+    RecordedMessage, RecordingError, RecordingReader, RecordingWriter, Rosbag2Version, TopicId,
+    WriterOptions,
 };
 use crate::tf::{TF_QOS, TfPoses, add_image_view, estimate_transform};
 
@@ -78,6 +79,8 @@ pub struct ReplayConfig {
     pub pose_topic: String,
     /// `EllipsoidEstimate` and `Marker` outputs; `None` disables the estimator.
     pub ellipsoid: Option<EllipsoidOutput>,
+    /// The bag format of the output recording (default [`Rosbag2Version::compiled`]).
+    pub rosbag2_version: Rosbag2Version,
 }
 
 /// Where and how the replay triangulates the target's ellipsoid.
@@ -131,6 +134,7 @@ impl ReplayConfig {
                 tf_topic: topic(&p.tf_topic),
                 tf_static_topic: topic(&p.tf_static_topic),
             }),
+            rosbag2_version: Rosbag2Version::compiled(),
         }
     }
 }
@@ -357,7 +361,11 @@ pub fn replay(
     }
     let reader = RecordingReader::open(input)?;
     // Renamed into place at the end: a replay that fails leaves an earlier output untouched.
-    let mut writer = RecordingWriter::create_atomic(output, WriterOptions::default())?;
+    let options = WriterOptions {
+        rosbag2_version: config.rosbag2_version,
+        ..WriterOptions::default()
+    };
+    let mut writer = RecordingWriter::create_atomic(output, options)?;
     let topic = writer.add_topic::<GaussianEllipse>(&config.ellipse_topic, &config.ellipse_qos)?;
     let image_marker_topic = (config.image_marker_topic.as_ref())
         .map(|t| writer.add_topic::<ImageMarker>(t, &config.image_marker_qos))

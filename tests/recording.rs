@@ -7,7 +7,7 @@ use gaussloc::{
     qos::{Durability, QosSpec, Reliability},
     recording::{
         Compression, RecordedMessage, RecordingError, RecordingReader, RecordingWriter,
-        WriterOptions, summary,
+        Rosbag2Version, WriterOptions, summary,
     },
 };
 
@@ -198,6 +198,81 @@ fn summary_reports_topics_counts_and_time_range() {
     );
     assert!(s.topics.iter().all(|t| t.schema_encoding == "ros2msg"));
     assert_eq!(s.read_error, None);
+}
+
+/// Bag format 8 (what Humble's rosbag2 reads) writes QoS policies as rmw's numbers, in the
+/// channels and in `serialized_metadata` (there as a string holding the YAML, as rosbag2's
+/// emitter writes it, and with `version: 8`); format 9 by name, the profiles nested. Both read
+/// back as the QoS written, and the messages are the same bytes.
+#[test]
+fn bag_format_8_writes_qos_policies_as_numbers() {
+    let with = |rosbag2_version| WriterOptions {
+        rosbag2_version,
+        ..WriterOptions::default()
+    };
+    let (v8, written8) = sample_bytes(with(Rosbag2Version::V8), 3);
+    let (v9, written9) = sample_bytes(with(Rosbag2Version::V9), 3);
+    assert_eq!(written8, written9);
+    let read8: Vec<RecordedMessage> = read_all(&v8).into_iter().map(Result::unwrap).collect();
+    assert_same(&read8, &written8);
+
+    let channels = |bytes: &[u8]| -> BTreeMap<String, String> {
+        let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+        (summary.channels.values())
+            .map(|c| (c.topic.clone(), c.metadata["offered_qos_profiles"].clone()))
+            .collect()
+    };
+    let images8 = &channels(&v8)["/camera/image_raw"];
+    let images9 = &channels(&v9)["/camera/image_raw"];
+    assert!(
+        images8.starts_with("- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n"),
+        "{images8}"
+    );
+    assert!(images8.contains("\n  liveliness: 1\n"), "{images8}");
+    assert!(images9.contains("reliability: best_effort"), "{images9}");
+    let latched = &channels(&v8)["/gaussloc/ellipsoid"];
+    assert!(
+        latched.contains("reliability: 1\n  durability: 1\n"),
+        "{latched}"
+    );
+    for (name, bytes) in [("8", &v8), ("9", &v9)] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("s.mcap");
+        std::fs::write(&path, bytes).unwrap();
+        let s = summary(&path).unwrap();
+        let qos: Vec<_> = s.topics.iter().map(|t| t.qos).collect();
+        assert_eq!(qos[1], Some(QosSpec::sensor_data()), "format {name}");
+        assert_eq!(
+            qos[3],
+            Some(QosSpec::reliable(1).with_durability(Durability::TransientLocal)),
+            "format {name}"
+        );
+    }
+
+    let metadata = |bytes: &[u8]| -> String {
+        let records = mcap::read::LinearReader::new(bytes).unwrap();
+        let mut found = None;
+        for record in records {
+            if let mcap::records::Record::Metadata(m) = record.unwrap() {
+                found = Some(m.metadata["serialized_metadata"].clone());
+            }
+        }
+        found.unwrap()
+    };
+    let meta8 = metadata(&v8);
+    assert!(meta8.starts_with("version: 8\n"), "{meta8}");
+    assert!(
+        meta8.contains(
+            "    offered_qos_profiles: \"- history: 1\\n  depth: 5\\n  reliability: 2\\n"
+        ),
+        "{meta8}"
+    );
+    let meta9 = metadata(&v9);
+    assert!(meta9.starts_with("version: 9\n"), "{meta9}");
+    assert!(
+        meta9.contains("    offered_qos_profiles:\n    - history: keep_last\n"),
+        "{meta9}"
+    );
 }
 
 /// A recording cut short (a recorder that crashed: no summary section, no footer) is scanned:

@@ -118,6 +118,56 @@ fn replay_command() {
     );
 }
 
+/// `--rosbag2-version 8` writes the output's QoS as numbers (what Humble's `ros2 bag play`
+/// reads) and changes nothing else: the same messages, byte for byte, as the default (9).
+#[test]
+fn rosbag2_version_8_changes_only_the_qos_form() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (input, params) = write_input(dir.path());
+    let (out8, out9) = (dir.path().join("out8.mcap"), dir.path().join("out9.mcap"));
+    let mut c = replay_to(&input, &params, &out8);
+    c.args(["--rosbag2-version", "8", "--quiet"]);
+    let (status, _, stderr) = outcome(c);
+    assert!(status.success(), "{stderr}");
+    let mut c = replay_to(&input, &params, &out9);
+    c.args(["--rosbag2-version", "9", "--quiet"]);
+    let (status, _, stderr) = outcome(c);
+    assert!(status.success(), "{stderr}");
+    let messages = |p: &Path| -> Vec<(String, u64, Vec<u8>)> {
+        (RecordingReader::open(p).unwrap())
+            .map(|m| m.unwrap())
+            .map(|m| (m.topic, m.log_time, m.data))
+            .collect()
+    };
+    assert_eq!(messages(&out8), messages(&out9));
+    let qos = |p: &Path| -> Vec<String> {
+        let bytes = std::fs::read(p).unwrap();
+        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+        (summary.channels.values())
+            .map(|c| c.metadata["offered_qos_profiles"].clone())
+            .collect()
+    };
+    assert!(
+        qos(&out8).iter().all(|q| q.contains("  reliability: 1\n")),
+        "{:?}",
+        qos(&out8)
+    );
+    assert!(
+        qos(&out9)
+            .iter()
+            .all(|q| q.contains("  reliability: reliable\n"))
+    );
+
+    let mut c = replay_to(&input, &params, &dir.path().join("bad.mcap"));
+    c.args(["--rosbag2-version", "7"]);
+    let (status, _, stderr) = outcome(c);
+    assert_eq!(status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains("expected 8 (Humble) or 9"), "{stderr}");
+}
+
 /// A recording cut short: the report covers what was read, the error says where it stops and
 /// that the output holds it, and the exit status is a failure.
 #[test]

@@ -257,6 +257,7 @@ fn small_recording(scenario: Scenario, frames: usize) -> RecordingOptions {
         encoding: Encoding::Mono8,
         distortion: false,
         only_first: None,
+        rosbag2_version: gaussloc::recording::Rosbag2Version::V9,
     }
 }
 
@@ -562,6 +563,11 @@ fn committed_recordings_match_their_checksums() {
 /// (the full recordings take too long in a debug build).
 #[test]
 fn first_frames_of_the_tumbling_recording_match_the_golden() {
+    if ros2_client::COMPILED_ROS_DISTRO != ros2_client::RosDistro::Jazzy {
+        // The rosbag2 metadata names the distribution built for: the bytes are Jazzy's.
+        eprintln!("skipped: the golden recordings are a Jazzy build's");
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("tumbling_first3.mcap");
     let opts = RecordingOptions {
@@ -573,6 +579,7 @@ fn first_frames_of_the_tumbling_recording_match_the_golden() {
         encoding: Encoding::Mono8,
         distortion: false,
         only_first: Some(3),
+        rosbag2_version: gaussloc::recording::Rosbag2Version::V9,
     };
     write_recording(&path, &opts, &|_, _| {}).unwrap();
     let golden = read_sums(&Path::new(env!("CARGO_MANIFEST_DIR")).join("recordings/GOLDEN.sha256"));
@@ -819,6 +826,33 @@ fn cli_recording_smoke() {
     );
     let n = RecordingReader::open(&out).unwrap().count();
     assert_eq!(n, 8);
+    // Bag format 8 (for Humble): the QoS policies as numbers, the messages unchanged.
+    let out8 = dir.path().join("t8.mcap");
+    let st = Command::new(exe)
+        .args(["simulate", "recording", "--scenario", "flyaround"])
+        .args(["--frames", "2", "--scale", "0.1", "--rate", "10"])
+        .args(["--rosbag2-version", "8", "--out"])
+        .arg(&out8)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+    let data = |p: &Path| -> Vec<Vec<u8>> {
+        (RecordingReader::open(p).unwrap())
+            .map(|m| m.unwrap().data)
+            .collect()
+    };
+    assert_eq!(data(&out8), data(&out));
+    let bytes = std::fs::read(&out8).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let images = (summary.channels.values())
+        .find(|c| c.topic == "/camera/image_raw")
+        .unwrap();
+    let qos = &images.metadata["offered_qos_profiles"];
+    assert!(qos.contains("  reliability: 2\n"), "{qos}");
 }
 
 /// A run whose options no pose can satisfy (here an empty range) fails before it touches the

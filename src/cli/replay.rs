@@ -12,6 +12,7 @@ use gaussloc::metrics::MetricsSummary;
 use gaussloc::msgs::{CompressedImage, Image, RosMessage};
 use gaussloc::params::{NodeParams, parse_param_assignment};
 use gaussloc::pipeline::Pipeline;
+use gaussloc::recording::Rosbag2Version;
 use gaussloc::replay::{ReplayConfig, count_images, frame_line, replay};
 
 #[derive(Args, Debug)]
@@ -40,6 +41,11 @@ pub struct ReplayArgs {
     /// No progress bar.
     #[arg(long)]
     no_progress: bool,
+    /// rosbag2 bag format of the output: 9 (Jazzy and later) or 8 (QoS policies as numbers,
+    /// the form Humble's `ros2 bag play` reads); default the one of the ROS distribution this
+    /// binary is built for.
+    #[arg(long, value_name = "8|9", default_value_t = Rosbag2Version::compiled())]
+    rosbag2_version: Rosbag2Version,
 }
 
 pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
@@ -85,7 +91,10 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
     )
     .with_context(|| format!("loading the model {}", params.model_path))?;
     let mut pipeline = Pipeline::new(model, params.pipeline_options());
-    let config = ReplayConfig::from_params(&params);
+    let config = ReplayConfig {
+        rosbag2_version: a.rosbag2_version,
+        ..ReplayConfig::from_params(&params)
+    };
     let total = count_images(&a.input, &config);
     let bar = if a.no_progress {
         ProgressBar::hidden()

@@ -7,6 +7,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand, ValueEnum};
 
+use gaussloc::recording::Rosbag2Version;
 use gaussloc::sim::Encoding;
 use gaussloc::sim::dataset::{DatasetOptions, write_dataset};
 use gaussloc::sim::randomize::PlacementOptions;
@@ -117,6 +118,11 @@ struct RecordingArgs {
     /// Write only the first N frames of the --frames-frame scenario (quick reproducibility checks).
     #[arg(long, value_name = "N")]
     only_first: Option<usize>,
+    /// rosbag2 bag format of the output: 9 (Jazzy and later) or 8 (QoS policies as numbers,
+    /// the form Humble's `ros2 bag play` reads); default the one of the ROS distribution this
+    /// binary is built for.
+    #[arg(long, value_name = "8|9", default_value_t = Rosbag2Version::compiled())]
+    rosbag2_version: Rosbag2Version,
 }
 
 pub fn run(args: SimulateArgs) -> ExitCode {
@@ -211,6 +217,7 @@ fn run_recording(a: RecordingArgs) -> Result<()> {
         encoding: a.encoding.into(),
         distortion: a.distortion,
         only_first: a.only_first,
+        rosbag2_version: a.rosbag2_version,
     };
     let start = Instant::now();
     let step = (a.frames / 10).max(1);

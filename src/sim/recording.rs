@@ -60,6 +60,8 @@ pub struct RecordingOptions {
     /// Write only the first `n` frames of the `frames`-frame scenario (for quick checks of a
     /// long recording's beginning); `None` for all.
     pub only_first: Option<usize>,
+    /// The bag format written ([`crate::recording::Rosbag2Version`]).
+    pub rosbag2_version: crate::recording::Rosbag2Version,
 }
 
 /// Everything about a recording except the rendering: camera, per-frame states and scenes.
@@ -223,8 +225,11 @@ pub fn write_recording(
         plan.states.truncate(n);
     }
     let rec_err = |e: crate::recording::RecordingError| SimError::Recording(e.to_string());
-    let mut w = RecordingWriter::create_atomic(path, crate::recording::WriterOptions::default())
-        .map_err(rec_err)?;
+    let options = crate::recording::WriterOptions {
+        rosbag2_version: opts.rosbag2_version,
+        ..crate::recording::WriterOptions::default()
+    };
+    let mut w = RecordingWriter::create_atomic(path, options).map_err(rec_err)?;
     let reliable = QosSpec::reliable(10);
     let t_img = w
         .add_topic::<Image>(IMAGE_TOPIC, &QosSpec::sensor_data())

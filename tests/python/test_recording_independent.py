@@ -259,3 +259,74 @@ def test_schema_definitions_match_rosbags(recording):
         text = (ROOT / "src/msgs/definitions" / f"{pkg}__{short}.msg").read_text()
         (ours_fields,) = [v[1] for k, v in get_types_from_msg(text, name).items() if k == name]
         assert ours_fields == jazzy.fielddefs[name][1], name
+
+
+@pytest.fixture(scope="module")
+def recording_v8(tmp_path_factory) -> Path:
+    """The same sample in bag format 8 (QoS policies as numbers: what Humble's rosbag2 reads)."""
+    out = tmp_path_factory.mktemp("rec8") / "sample.mcap"
+    subprocess.run(
+        ["cargo", "run", "--quiet", "--example", "write_sample_recording", "--", str(out), "8"],
+        cwd=ROOT, check=True,
+    )
+    return out
+
+
+def rosbags_v8_reference(tmp_path, qos):
+    """What rosbags' own version-8 MCAP writer makes of one topic offering `qos`: its channel's
+    QoS string and its `serialized_metadata`, parsed."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+    from ruamel.yaml import YAML
+
+    bag = tmp_path / "rosbags_v8"
+    typestore = get_typestore(Stores.ROS2_HUMBLE)
+    with Writer(bag, version=8, storage_plugin=StoragePlugin.MCAP) as writer:
+        writer.add_connection("/camera/image_raw", "sensor_msgs/msg/Image", typestore=typestore,
+                              offered_qos_profiles=qos)
+    (mcap_file,) = bag.glob("*.mcap")
+    with mcap_file.open("rb") as f:
+        reader = make_reader(f)
+        (channel,) = reader.get_summary().channels.values()
+        (meta,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+    return (YAML(typ="safe").load(channel.metadata["offered_qos_profiles"]),
+            YAML(typ="safe").load(meta.metadata["serialized_metadata"]))
+
+
+def test_bag_format_8_matches_rosbags_v8_writer(recording_v8, tmp_path):
+    """Format 8 writes QoS policies as rmw's numbers, in the channel and, as a string, in
+    `serialized_metadata`: as rosbags' version-8 writer does for the same profile. rosbags
+    reads the numbers back as the profile written."""
+    from rosbags.highlevel import AnyReader
+    from ruamel.yaml import YAML
+
+    with AnyReader([recording_v8]) as reader:
+        conns = {c.topic: c for c in reader.connections}
+        (images,) = conns["/camera/image_raw"].ext.offered_qos_profiles
+        assert images.reliability.name.lower() == "best_effort" and images.depth == 5
+        (latched,) = conns["/gaussloc/ellipsoid"].ext.offered_qos_profiles
+        assert latched.durability.name.lower() == "transient_local"
+        assert latched.reliability.name.lower() == "reliable"
+        assert {c.topic: c.msgcount for c in conns.values()} == COUNTS
+
+    with recording_v8.open("rb") as f:
+        reader = make_reader(f, validate_crcs=True)
+        by_topic = {c.topic: c for c in reader.get_summary().channels.values()}
+        (meta,) = [m for m in reader.iter_metadata() if m.name == "rosbag2"]
+    ours_channel = YAML(typ="safe").load(by_topic["/camera/image_raw"].metadata["offered_qos_profiles"])
+    ours_meta = YAML(typ="safe").load(meta.metadata["serialized_metadata"])
+
+    theirs_channel, theirs_meta = rosbags_v8_reference(tmp_path, [images])
+    assert ours_channel == theirs_channel
+    assert ours_channel[0]["reliability"] == 2 and ours_channel[0]["history"] == 1
+    assert ours_meta["version"] == theirs_meta["version"] == 8
+    # The same keys (rosbags leaves custom_data empty as null, we as {}), the QoS a string
+    # holding the same YAML as the channel's.
+    assert set(ours_meta) == set(theirs_meta)
+    topics = {t["topic_metadata"]["name"]: t["topic_metadata"] for t in ours_meta["topics_with_message_count"]}
+    (their_topic,) = [t["topic_metadata"] for t in theirs_meta["topics_with_message_count"]]
+    assert set(topics["/camera/image_raw"]) == set(their_topic)
+    assert isinstance(their_topic["offered_qos_profiles"], str)
+    assert isinstance(topics["/camera/image_raw"]["offered_qos_profiles"], str)
+    assert (YAML(typ="safe").load(topics["/camera/image_raw"]["offered_qos_profiles"])
+            == YAML(typ="safe").load(their_topic["offered_qos_profiles"]) == ours_channel)
