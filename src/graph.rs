@@ -215,7 +215,7 @@ fn unmet_request(w: &Watched, r: &Remote) -> Option<String> {
     let (request, offer) = if let Some(deadline) = r.deadline {
         (
             format!("a deadline of {}", seconds(deadline)),
-            "this node offers none (it publishes as its images come)",
+            "this node offers no deadline",
         )
     } else if r.liveliness > Liveliness::Automatic || r.liveliness_lease.is_some() {
         let lease = match r.liveliness_lease {
@@ -525,8 +525,8 @@ mod tests {
         assert_eq!(
             found[0].text,
             "a subscription on /gaussloc/ellipse requests a deadline of 0.2 s, this node offers \
-             none (it publishes as its images come): it receives nothing from this node (this \
-             node's is fixed: change the other side)"
+             no deadline: it receives nothing from this node (this node's is fixed: change the \
+             other side)"
         );
         let manual = sub(None, Liveliness::ManualByTopic, None);
         let found = problems(&ours(), &[manual]);

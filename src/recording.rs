@@ -235,9 +235,10 @@ pub enum Compression {
 ///
 /// Version 9 (Jazzy) writes a QoS policy by name (`reliability: best_effort`) and a topic's
 /// `offered_qos_profiles` in the bag's metadata as a YAML list. Humble's `ros2 bag play`
-/// reads only the older form, rmw's enum numbers (`reliability: 2`), and throws on a name;
-/// version 8, the last with that form (as rosbags writes it), is read by Humble and by every
-/// later distribution, which take the form the bag's version names.
+/// reads only the older form, rmw's enum numbers (`reliability: 2`), and throws on a name.
+/// Version 8 is the last with that form, as rosbags writes it. A later rosbag2 decodes the
+/// numbers when the bag's version is 8 or less (rosbag2_storage's `qos.cpp`). Neither form has
+/// been played in a ROS install here: there is none.
 ///
 /// ```
 /// use gaussloc::recording::Rosbag2Version;
@@ -248,9 +249,9 @@ pub enum Compression {
 /// ```
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Rosbag2Version {
-    /// Bag format 8: QoS policies as numbers; read by Humble, Iron and later.
+    /// Bag format 8: QoS policies as numbers (Humble's form).
     V8,
-    /// Bag format 9: QoS policies as names; read by Jazzy and later.
+    /// Bag format 9: QoS policies as names (Jazzy's and later).
     V9,
 }
 

@@ -913,7 +913,7 @@ fn node_names_endpoints_it_cannot_connect_to() {
     assert!(
         all.contains(
             "a subscription on /gaussloc/detections requests a deadline of 0.2 s, this node \
-             offers none"
+             offers no deadline"
         ),
         "{all}"
     );

@@ -236,7 +236,7 @@ def test_node_names_cyclone_readers_it_cannot_serve(node, monkeypatch):
     diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=Qos(*reliable))
 
     wanted = [
-        "a subscription on /gaussloc/ellipse requests a deadline of 0.25 s, this node offers none",
+        "a subscription on /gaussloc/ellipse requests a deadline of 0.25 s, this node offers no deadline",
         "a subscription on /gaussloc/ellipse requests liveliness manual_by_topic with a lease of 2 s",
     ]
     last = None
