@@ -56,36 +56,45 @@ printf '/**:\n  ros__parameters:\n    ellipse_calibration: false\n' > "$OUT/unca
     --truth "$DATA/labels/test.json" --pred "$OUT/pred_test.json" --out docs/figures/test_ellipses.png
 
 # Table III: triangulation from the fly-around, with the true ellipses (control) and the model's.
+# tri NAME ARGS: one run of 200 subsets of 50 views into $OUT/tri_NAME.{md,json}. With the
+# model's ellipses a recording may keep fewer views than --size: that alone is no failure (the
+# table says so); any other failure stops the script.
+tri() {
+    local name="$1"
+    shift
+    local err="$OUT/tri_$name.err"
+    if ! "$BIN" triangulate "$@" --subsets 200 --size 50 --json "$OUT/tri_$name.json" 2> "$err" \
+        | tee "$OUT/tri_$name.md"; then
+        cat "$err" >&2
+        grep -q "fewer than --size" "$err" || exit 1
+        cat "$err" >> "$OUT/tri_$name.md"
+        return 0
+    fi
+    cat "$err" >&2
+}
 for s in flyaround tumbling; do
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" -o "$OUT/$s.gaussloc.mcap" -q --no-progress \
         | tee "$OUT/replay_$s.md"
     "$BIN" triangulate --recording "recordings/$s.mcap" --subsets 200 --size 50 --json "$OUT/tri_${s}_control.json" \
         | tee "$OUT/tri_${s}_control.md"
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model.json" | tee "$OUT/tri_${s}_model.md" || true
+    tri "${s}_model" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap"
     # The refinement as plain least squares (the default is a 3-px Cauchy loss).
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --robust-scale-px 0 \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_ls.json" | tee "$OUT/tri_${s}_model_ls.md" || true
+    tri "${s}_model_ls" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --robust-scale-px 0
     # With the target's dimensions known (the refinement fits centre and orientation only).
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32 \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_known.json" | tee "$OUT/tri_${s}_model_known.md" || true
+    tri "${s}_model_known" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32
     # Without the ellipse calibration.
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/uncalibrated.yaml" \
         -o "$OUT/$s.uncalibrated.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_uncalibrated.md"
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap" \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_uncalibrated.json" | tee "$OUT/tri_${s}_model_uncalibrated.md" || true
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32 \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_uncalibrated_known.json" | tee "$OUT/tri_${s}_model_uncalibrated_known.md" || true
+    tri "${s}_model_uncalibrated" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap"
+    tri "${s}_model_uncalibrated_known" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.uncalibrated.gaussloc.mcap" --known-dimensions 0.80,0.75,0.32
     # With the adaptive moments.
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive.yaml" \
         -o "$OUT/$s.adaptive.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive.md"
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive.gaussloc.mcap" \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_adaptive.json" | tee "$OUT/tri_${s}_model_adaptive.md" || true
+    tri "${s}_model_adaptive" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive.gaussloc.mcap"
     # With the adaptive moments and the flip averaging.
     "$BIN" replay "recordings/$s.mcap" --model "$MODEL" --params-file "$OUT/adaptive_flip.yaml" \
         -o "$OUT/$s.adaptive_flip.gaussloc.mcap" -q --no-progress | tee "$OUT/replay_${s}_adaptive_flip.md"
-    "$BIN" triangulate --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive_flip.gaussloc.mcap" \
-        --subsets 200 --size 50 --json "$OUT/tri_${s}_model_adaptive_flip.json" | tee "$OUT/tri_${s}_model_adaptive_flip.md" || true
+    tri "${s}_model_adaptive_flip" --recording "recordings/$s.mcap" --ellipses "$OUT/$s.adaptive_flip.gaussloc.mcap"
 done
 "$BIN" triangulate --recording recordings/approach.mcap --subsets 200 --size 50 \
     --json "$OUT/tri_approach_control.json" | tee "$OUT/tri_approach_control.md"

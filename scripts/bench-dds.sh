@@ -6,4 +6,4 @@ set -eu
 cd "$(dirname "$0")/.."
 # Build first: there is no registry inside the namespace.
 cargo bench --offline --bench dds_latency --no-run
-exec unshare -n sh -c 'ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; exec env GAUSSLOC_DDS_TESTS=1 RUST_LOG="${RUST_LOG:-warn,rustdds=error}" cargo bench --offline --bench dds_latency'
+exec unshare -n sh -ec 'ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; exec env GAUSSLOC_DDS_TESTS=1 RUST_LOG="${RUST_LOG:-warn,rustdds=error}" cargo bench --offline --bench dds_latency'

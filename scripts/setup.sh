@@ -33,17 +33,26 @@ if [ "${GAUSSLOC_SKIP_DISK_CHECK:-0}" != 1 ]; then
     esac
 fi
 
-# System tools: `ip` and `unshare` run the DDS tests in a private network namespace.
+# System tools: `ip` and `unshare` run the DDS tests in a private network namespace; Python
+# (3.11 or newer, with venv) holds the training package and the ONNX Runtime library; a C
+# compiler builds the zstd and lz4 the MCAP crate links, and links every Rust binary.
 need=()
 command -v ip >/dev/null 2>&1 || need+=(iproute2)
 command -v unshare >/dev/null 2>&1 || need+=(util-linux)
+if [ -z "${PYTHON:-}" ]; then
+    command -v python3 >/dev/null 2>&1 || need+=(python3)
+    python3 -c 'import ensurepip, venv' >/dev/null 2>&1 || need+=(python3-venv)
+fi
+command -v cc >/dev/null 2>&1 || need+=(gcc libc6-dev)
 if [ ${#need[@]} -gt 0 ]; then
     echo "installing system packages: ${need[*]}"
     export DEBIAN_FRONTEND=noninteractive
     apt-get update -qq
     apt-get install -y -qq "${need[@]}"
 fi
-command -v cargo >/dev/null 2>&1 || { echo "error: cargo (Rust toolchain) not found" >&2; exit 1; }
+# Rust itself is no Debian package of a recent enough version (the crate needs 1.89): a
+# prerequisite (README).
+command -v cargo >/dev/null 2>&1 || { echo "error: cargo (Rust toolchain, 1.89 or newer) not found" >&2; exit 1; }
 
 # Python: training package + onnxruntime (its libonnxruntime.so is what `ort` loads).
 scripts/setup_python.sh

@@ -18,7 +18,14 @@ REQ="$ROOT/training/requirements.txt"
 CONSTRAINTS="$ROOT/training/constraints.txt"
 STAMP="$VENV/.gaussloc-requirements.sha256"
 
-if [ ! -x "$VENV/bin/python" ]; then
+# A venv whose creation stopped half-way (python written, pip not yet: an interrupted ensurepip)
+# or whose base interpreter has gone is made anew, and everything reinstalled into it.
+if [ -x "$VENV/bin/python" ] && ! "$VENV/bin/python" -m pip --version >/dev/null 2>&1; then
+    echo "$VENV is incomplete (no pip); creating it again"
+    rm -f "$STAMP"
+    NEW_VENV=1
+fi
+if [ ! -x "$VENV/bin/python" ] || [ -n "${NEW_VENV:-}" ]; then
     # The pinned wheels (numpy 2.4, cyclonedds' cp311) need Python 3.11 or newer.
     if ! "${PYTHON:-python3}" -c 'import sys; sys.exit(sys.version_info < (3, 11))'; then
         echo "setup_python.sh: ${PYTHON:-python3} is $("${PYTHON:-python3}" --version 2>&1); Python >= 3.11 is needed (set PYTHON)" >&2
@@ -32,7 +39,8 @@ if [ ! -x "$VENV/bin/python" ]; then
         apt-get install -y -qq python3-venv
     fi
     echo "creating $VENV"
-    "${PYTHON:-python3}" -m venv "$VENV"
+    "${PYTHON:-python3}" -m venv --clear "$VENV"
+    rm -f "$STAMP"
 fi
 PY="$VENV/bin/python"
 

@@ -19,4 +19,4 @@ elif [ -n "${GAUSSLOC_NO_SKIP:-}" ]; then
 else
     echo "test-dds.sh: .venv lacks cyclonedds/pytest (scripts/setup.sh installs them); interop test not run" >&2
 fi
-exec unshare -n sh -c "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; export GAUSSLOC_DDS_TESTS=1; cargo test --offline --test dds_node -- --include-ignored --test-threads=1 $PYTEST"
+exec unshare -n sh -ec "ip link set lo up; ip link set lo multicast on; ip route add 224.0.0.0/4 dev lo; export GAUSSLOC_DDS_TESTS=1; cargo test --offline --test dds_node -- --include-ignored --test-threads=1 $PYTEST"

@@ -5,6 +5,10 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 scripts/setup.sh
+# The DDS tests run only inside the namespace scripts/test-dds.sh makes (which sets this
+# itself): one exported in the caller's shell would let the Python suite, on this machine's
+# network, start the Cyclone DDS interop test.
+unset GAUSSLOC_DDS_TESTS
 # The whole suite: a test that would skip for want of ONNX Runtime (or the DDS interop test
 # for want of cyclonedds) fails instead, so that a broken set-up cannot pass as green.
 export GAUSSLOC_NO_SKIP=1
@@ -19,7 +23,10 @@ unshare -n sh -ec 'ip link set lo up; exec cargo test --locked --offline'
 # The SIMD-multiversioned loops (pre-processing's vertical and horizontal filters, the JS confidence) must round
 # exactly like their scalar expressions; only an optimised build vectorises them, so check there.
 echo "== Bit-exactness of the vectorised loops (release build)"
-cargo test --locked --release --lib -- bitwise_the_scalar_expression
+# (Three tests: a renamed one would leave the filter matching fewer, and "0 passed" is green.)
+cargo test --locked --release --lib -- bitwise_the_scalar_expression 2>&1 | tee target/bitwise.log
+grep -q "test result: ok. 3 passed" target/bitwise.log \
+    || { echo "error: expected 3 bit-exactness tests (target/bitwise.log)" >&2; exit 1; }
 
 # The cargo features the default build leaves out: ROS 2 Humble and the CUDA / TensorRT execution
 # providers (not runnable here: no GPU; compiling them catches their code rotting).
