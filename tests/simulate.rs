@@ -695,6 +695,16 @@ fn resume_keeps_written_images_and_gives_the_same_rows() {
         resume: true,
         ..opts.clone()
     };
+    // Without the options file nothing says what the images are: they are all rendered again
+    // (image 1 is then the true one).
+    let c = tempfile::tempdir().unwrap();
+    fs::create_dir_all(c.path().join("images")).unwrap();
+    fs::write(c.path().join("images/img000001.png"), &marker).unwrap();
+    write_dataset(c.path(), &resumed, &|_, _| {}).unwrap();
+    assert_eq!(files(c.path()), files(a.path()));
+    // The interrupted run wrote its options file before its first image.
+    let options_file = gaussloc::sim::dataset::OPTIONS_FILE;
+    fs::copy(a.path().join(options_file), b.path().join(options_file)).unwrap();
     write_dataset(b.path(), &resumed, &|_, _| {}).unwrap();
     let (fa, mut fb) = (files(a.path()), files(b.path()));
     assert_eq!(fb["images/img000001.png"], marker);
@@ -761,6 +771,51 @@ fn an_overflowing_split_is_refused() {
         gaussloc::sim::dataset::split_counts(10, [8.0, 1.0, 1.0]).unwrap(),
         [8, 1, 1]
     );
+    // Fractions whose products with the count overflow (1e308 × 10), though their sum does not.
+    assert_eq!(
+        gaussloc::sim::dataset::split_counts(10, [1e308, 5e307, 0.0]).unwrap(),
+        [7, 3, 0]
+    );
+}
+
+/// A run stopped part-way (here a file it cannot replace) leaves no pose lists or camera of
+/// the earlier run over images of its own: the folder does not look like a whole data set.
+#[test]
+fn a_run_that_fails_part_way_leaves_no_earlier_pose_lists() {
+    let dir = tempfile::tempdir().unwrap();
+    write_dataset(dir.path(), &small_dataset(4, 3), &|_, _| {}).unwrap();
+    let blocked = dir.path().join("images/img000003.png");
+    fs::remove_file(&blocked).unwrap();
+    fs::create_dir(&blocked).unwrap();
+    let e = write_dataset(dir.path(), &small_dataset(4, 5), &|_, _| {}).unwrap_err();
+    assert!(e.to_string().contains("img000003.png"), "{e}");
+    for name in ["train.json", "validation.json", "test.json", "camera.json"] {
+        assert!(!dir.path().join(name).exists(), "{name} left behind");
+    }
+}
+
+/// Counts and frame numbers that cannot be served are refused, naming the option: zero, more
+/// than the scenes drawn up front can hold, stamps past 2038, a scale too small for an image.
+#[test]
+fn unservable_sizes_are_refused_naming_the_option() {
+    let dir = tempfile::tempdir().unwrap();
+    for count in [0, gaussloc::sim::dataset::MAX_COUNT + 1] {
+        let e = write_dataset(dir.path(), &small_dataset(count, 1), &|_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("--count"), "{e}");
+    }
+    let path = dir.path().join("r.mcap");
+    for (frames, rate) in [(usize::MAX, 2.0), (400_000, 0.001)] {
+        let opts = RecordingOptions {
+            frames,
+            rate,
+            ..small_recording(Scenario::Tumbling, 2)
+        };
+        let e = write_recording(&path, &opts, &|_, _| {}).unwrap_err();
+        assert!(e.to_string().contains("--frames"), "{e}");
+    }
+    assert!(!path.exists());
+    let e = sim_camera(1e-4, false).unwrap_err();
+    assert!(e.to_string().contains("scale"), "{e}");
 }
 
 #[test]

@@ -39,6 +39,9 @@ pub const SPEED_PLUS_PIXEL_PITCH: f64 = 5.86e-6;
 /// The file in a data set's folder that holds the options its images were rendered with
 /// ([`options_fingerprint`]), which `--resume` checks.
 pub const OPTIONS_FILE: &str = "simulate_options.txt";
+/// Most images of a data set (`--count`): every frame's scene is drawn before the first is
+/// rendered, about 1 KB each.
+pub const MAX_COUNT: usize = 1_000_000;
 
 /// The options that decide a data set's images and rows, and the renderer's version, as one
 /// line (everything but `resume`).
@@ -214,7 +217,9 @@ pub fn sim_camera(scale: f64, distortion: bool) -> Result<Camera, SimError> {
             "scale {scale} (must be in (0, 4])"
         )));
     }
-    let cam = base.scaled(scale)?;
+    let cam = base
+        .scaled(scale)
+        .map_err(|e| SimError::InvalidArgument(format!("scale {scale}: {e}")))?;
     if cam.width < 8 || cam.height < 8 {
         return Err(SimError::InvalidArgument(format!(
             "scale {scale} gives a {}x{} image (need at least 8x8)",
@@ -329,8 +334,10 @@ pub fn split_counts(count: usize, split: [f64; 3]) -> Result<[usize; 3], SimErro
             "split {split:?} must be three non-negative fractions"
         )));
     }
-    let train = ((count as f64) * split[0] / total).round() as usize;
-    let val = (((count as f64) * split[1] / total).round() as usize).min(count - train.min(count));
+    // Each fraction of the sum first: `count * split` may overflow where the fraction cannot.
+    let train = ((count as f64) * (split[0] / total)).round() as usize;
+    let val =
+        (((count as f64) * (split[1] / total)).round() as usize).min(count - train.min(count));
     let train = train.min(count);
     Ok([train, val, count - train - val])
 }
@@ -364,6 +371,12 @@ pub fn write_dataset(
             opts.earth_fraction
         )));
     }
+    if opts.count == 0 || opts.count > MAX_COUNT {
+        return Err(SimError::InvalidArgument(format!(
+            "--count {}: from 1 to {MAX_COUNT} images",
+            opts.count
+        )));
+    }
     let counts = split_counts(opts.count, opts.split)?;
     let camera = sim_camera(opts.scale, opts.distortion)?;
     let target = Target::tango();
@@ -380,19 +393,39 @@ pub fn write_dataset(
     // same options: with others, the kept images would not be the rows' scenes.
     let options_path = dir.join(OPTIONS_FILE);
     let fingerprint = options_fingerprint(opts);
-    if opts.resume
-        && let Ok(old) = fs::read_to_string(&options_path)
-        && old.trim_end() != fingerprint
-    {
-        return Err(SimError::InvalidArgument(format!(
-            "--resume: the images in {} were rendered with other options ({}), not these ({}): \
-             resume with the same options, or write to another folder",
-            dir.display(),
-            old.trim_end(),
-            fingerprint
-        )));
+    // An earlier run's images are kept only under `--resume` and only when its options file
+    // says they were rendered with these options. Without the file (a folder from before it, or
+    // another tool's) nothing says what they are: they are rendered again.
+    let resume = if opts.resume {
+        match fs::read_to_string(&options_path) {
+            Ok(old) if old.trim_end() != fingerprint => {
+                return Err(SimError::InvalidArgument(format!(
+                    "--resume: the images in {} were rendered with other options ({}), not \
+                     these ({}): resume with the same options, or write to another folder",
+                    dir.display(),
+                    old.trim_end(),
+                    fingerprint
+                )));
+            }
+            Ok(_) => true,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => false,
+            Err(e) => return Err(SimError::io(&options_path, e)),
+        }
+    } else {
+        false
+    };
+    // The folder's pose lists and camera describe its images only once this run is through:
+    // a run stopped part-way (killed, a full disk) must not leave an earlier run's there,
+    // complete to look at, over images of this one.
+    for name in ["test.json", "validation.json", "train.json", "camera.json"] {
+        let path = dir.join(name);
+        match fs::remove_file(&path) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(SimError::io(&path, e)),
+        }
     }
-    if !opts.resume {
+    if !resume {
         // This run writes every one of these anew: the ones an earlier run (with other
         // options) left would otherwise be kept by a `--resume` of this run, were it
         // interrupted, under this run's options.
@@ -414,7 +447,7 @@ pub fn write_dataset(
         .map(|(i, (scene, truncated))| {
             let k = i as u64 + 1;
             let path = images.join(image_name(k));
-            let keep = opts.resume && is_kept(&path, &camera, opts.encoding);
+            let keep = resume && is_kept(&path, &camera, opts.encoding);
             let row = if keep {
                 let coverage = render_coverage(&target, &camera, &scene)?;
                 row_from_coverage(k, &scene, &coverage, camera.width, camera.height)
@@ -438,6 +471,8 @@ pub fn write_dataset(
     let rows: Vec<DatasetRow> = rows.into_iter().map(|r| r.0).collect();
     let (train, rest) = rows.split_at(counts[0]);
     let (val, test) = rest.split_at(counts[1]);
+    // test.json last: the one whose presence says the data set is whole (training/jobs/data.sh).
+    write_json(&dir.join("camera.json"), &CameraJson::from_camera(&camera))?;
     for (name, part) in [
         ("train.json", train),
         ("validation.json", val),
@@ -445,7 +480,6 @@ pub fn write_dataset(
     ] {
         write_rows(&dir.join(name), part)?;
     }
-    write_json(&dir.join("camera.json"), &CameraJson::from_camera(&camera))?;
     summary.dir = dir.to_path_buf();
     Ok(summary)
 }

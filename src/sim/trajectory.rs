@@ -115,6 +115,10 @@ impl Jitter {
 }
 
 /// The frames of a scenario, drawn from `rng`.
+/// Most frames of a scenario (`--frames`): their states and scenes are all drawn before the
+/// first frame is rendered, about 1 KB each.
+pub const MAX_FRAMES: usize = 1_000_000;
+
 pub fn scenario_states<R: Rng + ?Sized>(
     scenario: Scenario,
     frames: usize,
@@ -128,6 +132,12 @@ pub fn scenario_states<R: Rng + ?Sized>(
     }
     if frames == 0 {
         return Err(SimError::InvalidArgument("zero frames".into()));
+    }
+    if frames > MAX_FRAMES {
+        // Every frame's state (and scene) is drawn before the first is rendered.
+        return Err(SimError::InvalidArgument(format!(
+            "--frames {frames}: at most {MAX_FRAMES} frames"
+        )));
     }
     let duration = (frames.max(2) - 1) as f64 / rate;
     let down = Vector3::z();

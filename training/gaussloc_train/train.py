@@ -42,7 +42,8 @@ from .model import DEFAULT_ENCODER, build_model, check_size
 from .transform import MODES
 
 # Arguments that may differ when resuming (paths and machine resources).
-RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "device", "resume", "quiet", "heatmaps", "stop_after")
+RESUME_OVERRIDABLE = ("data", "out", "threads", "workers", "device", "resume", "quiet", "heatmaps", "stop_after",
+                      "last_epoch")
 
 
 def parse_size(text: str) -> tuple[int, int]:
@@ -87,6 +88,9 @@ def build_parser() -> argparse.ArgumentParser:
                          "the architecture must match")
     ap.add_argument("--stop-after", type=int, default=None,
                     help="leave after this many epochs in this invocation (time-sliced jobs; --resume to go on)")
+    ap.add_argument("--last-epoch", type=int, default=None, metavar="N",
+                    help="leave once epoch N of the schedule is done, however often the run is resumed "
+                         "(a stage cut short by design: rerun, it trains nothing more)"),
     ap.add_argument("--ema-decay", type=float, default=None, metavar="DECAY",
                     help="also keep an exponential moving average of the weights, updated after every "
                          "step with this decay (e.g. 0.999: a horizon of ~1000 steps); it is what "
@@ -324,6 +328,8 @@ def run(args: argparse.Namespace) -> Path:
         log_path.write_text("".join(l + "\n" for l in kept))
 
     end_epoch = args.epochs if args.stop_after is None else min(args.epochs, start_epoch + args.stop_after)
+    if args.last_epoch is not None:
+        end_epoch = min(end_epoch, args.last_epoch)
     for epoch in range(start_epoch, end_epoch):
         t0 = time.time()
         train_ds.epoch = epoch

@@ -11,8 +11,8 @@ RUN="${RUN:-runs/bundled}"
 EPOCHS="${EPOCHS:-3}"
 # Later stages: each a fresh one-cycle schedule on the previous stage's best weights (--init), so a
 # session-limited CPU budget extends training without restarting it.  Each line is
-# "run epochs peak-lr seed loss [train.py options]" (e.g. --stop-after N: leave after N epochs of the
-# schedule, as session 5 did for time; --no-augment: train on the rendered images as they are;
+# "run epochs peak-lr seed loss [train.py options]" (e.g. --last-epoch N: leave once N epochs of the
+# schedule are done, as session 5 did for time; a rerun trains no more; --no-augment: train on the rendered images as they are;
 # --augment photometric: only the photometric part of the augmentation);
 # STAGES="" (set and empty) runs the first stage only.  Sessions 2-6 added one each, session 8 two and
 # sessions 9, 10, 12 and 13 one each (with L_JS alone: the ablation's best loss, docs/ACCURACY.md; sessions
@@ -25,7 +25,7 @@ EPOCHS="${EPOCHS:-3}"
 STAGES="${STAGES-runs/bundled-ft 7 1e-3 1 w+js
 runs/bundled-ft2 3 5e-4 2 w+js
 runs/bundled-ft3 5 5e-4 3 w+js
-runs/bundled-ft4 6 3e-4 4 w+js --stop-after 5
+runs/bundled-ft4 6 3e-4 4 w+js --last-epoch 5
 runs/bundled-ft5 8 2e-4 5 w+js
 runs/bundled-ft6 6 2e-4 6 js
 runs/bundled-ft7 4 1e-4 7 js

@@ -11,8 +11,12 @@ SEED="${SEED:-2026}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
+# test.json is the last file a render writes. A render stopped part-way is resumed: its images
+# are kept (the folder's options file says they are these options'), the labels of any earlier
+# render are dropped.
 if [ ! -f "$DATA/test.json" ]; then
-    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed "$SEED" --scale 0.25
+    rm -rf "$DATA/labels"
+    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed "$SEED" --scale 0.25 --resume
 fi
 mkdir -p "$DATA/labels"
 for split in train validation test; do

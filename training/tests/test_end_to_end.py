@@ -395,3 +395,23 @@ def test_targetless_frames_tool(tmp_path, capsys):
         w.finish()
     with pytest.raises(SystemExit, match="empty.mcap: no sensor_msgs/msg/Image on /camera/image_raw"):
         tool.main(["--like", str(empty), "--out", str(tmp_path / "x.mcap")])
+
+
+def test_last_epoch_holds_across_resumes(tiny, tmp_path):
+    """--last-epoch N leaves once epoch N of the schedule is done, and a rerun with it trains
+    nothing more (where --stop-after, counted per invocation, would go on: the recipe's stage
+    cut short by design must not change when its job is rerun)."""
+    out, _ = tiny
+    args = ["--data", str(out / "data"), "--out", str(tmp_path / "run"), "--encoder", TINY_ENCODER,
+            "--decoder-channels", TINY_DECODER_CHANNELS, "--net-size", "96x64", "--epochs", "3",
+            "--batch-size", "4", "--lr", "3e-3", "--threads", "1", "--quiet", "--resume", "--last-epoch", "1"]
+    train.main(args)
+    first = (tmp_path / "run" / "last.pt").read_bytes()
+    train.main(args)
+    assert (tmp_path / "run" / "last.pt").read_bytes() == first
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(l)["epoch"] for l in lines] == [1]
+    # --stop-after counts in this invocation: resumed with it, the run goes on to epoch 2.
+    train.main(args[:-2] + ["--stop-after", "1"])
+    lines = (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()
+    assert [json.loads(l)["epoch"] for l in lines] == [1, 2]
