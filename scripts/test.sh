@@ -24,9 +24,10 @@ unshare -n sh -ec 'ip link set lo up; exec cargo test --locked --offline'
 # exactly like their scalar expressions; only an optimised build vectorises them, so check there.
 echo "== Bit-exactness of the vectorised loops (release build)"
 # (Three tests: a renamed one would leave the filter matching fewer, and "0 passed" is green.)
-cargo test --locked --release --lib -- bitwise_the_scalar_expression 2>&1 | tee target/bitwise.log
-grep -q "test result: ok. 3 passed" target/bitwise.log \
-    || { echo "error: expected 3 bit-exactness tests (target/bitwise.log)" >&2; exit 1; }
+BITWISE_LOG="${CARGO_TARGET_DIR:-target}/bitwise.log"
+cargo test --locked --release --lib -- bitwise_the_scalar_expression 2>&1 | tee "$BITWISE_LOG"
+grep -q "test result: ok. 3 passed" "$BITWISE_LOG" \
+    || { echo "error: expected 3 bit-exactness tests ($BITWISE_LOG)" >&2; exit 1; }
 
 # The cargo features the default build leaves out: ROS 2 Humble and the CUDA / TensorRT execution
 # providers (not runnable here: no GPU; compiling them catches their code rotting).

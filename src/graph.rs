@@ -45,7 +45,8 @@ pub enum Direction {
 pub enum Liveliness {
     /// By the middleware, for every writer of the participant.
     Automatic,
-    /// By the application, for every writer of the participant.
+    /// By the application, for every writer of the participant (ROS's deprecated
+    /// `manual_by_node`).
     ManualByParticipant,
     /// By the application, per writer (ROS's `manual_by_topic`).
     ManualByTopic,
@@ -56,7 +57,7 @@ impl Liveliness {
     pub const fn as_str(self) -> &'static str {
         match self {
             Self::Automatic => "automatic",
-            Self::ManualByParticipant => "manual_by_participant",
+            Self::ManualByParticipant => "manual_by_node",
             Self::ManualByTopic => "manual_by_topic",
         }
     }
@@ -212,10 +213,12 @@ fn unmet_request(w: &Watched, r: &Remote) -> Option<String> {
         let text = format!("{:.6}", d.as_secs_f64());
         format!("{} s", text.trim_end_matches('0').trim_end_matches('.'))
     };
-    let (request, offer) = if let Some(deadline) = r.deadline {
+    let nothing = "it receives nothing from this node";
+    let (request, offer, outcome) = if let Some(deadline) = r.deadline {
         (
             format!("a deadline of {}", seconds(deadline)),
             "this node offers no deadline",
+            nothing,
         )
     } else if r.liveliness > Liveliness::Automatic || r.liveliness_lease.is_some() {
         let lease = match r.liveliness_lease {
@@ -225,13 +228,21 @@ fn unmet_request(w: &Watched, r: &Remote) -> Option<String> {
         (
             format!("liveliness {}{lease}", r.liveliness.as_str()),
             "this node offers automatic liveliness with no lease",
+            // RustDDS (rustdds 0.15's `Liveliness` order) compares only the lease: a kind alone
+            // it matches, where Fast DDS and Cyclone DDS match nothing.
+            if r.liveliness_lease.is_some() {
+                nothing
+            } else {
+                "under Fast DDS or Cyclone DDS it receives nothing from this node (RustDDS \
+                 matches it)"
+            },
         )
     } else {
         return None;
     };
     Some(format!(
-        "a subscription on {} requests {request}, {offer}: it receives nothing from this node \
-         (this node's is fixed: change the other side)",
+        "a subscription on {} requests {request}, {offer}: {outcome} (this node's is fixed: \
+         change the other side)",
         w.topic
     ))
 }
@@ -533,7 +544,7 @@ mod tests {
         assert!(
             found[0]
                 .text
-                .starts_with("a subscription on /gaussloc/ellipse requests liveliness manual_by_topic, this node offers automatic liveliness with no lease"),
+                .starts_with("a subscription on /gaussloc/ellipse requests liveliness manual_by_topic, this node offers automatic liveliness with no lease: under Fast DDS or Cyclone DDS it receives nothing"),
             "{}",
             found[0].text
         );

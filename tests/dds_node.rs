@@ -869,15 +869,16 @@ fn node_names_endpoints_it_cannot_connect_to() {
     let latched = QosSpec::reliable(1).with_durability(Durability::TransientLocal);
     let _latched_ellipses =
         peer.subscription::<GaussianEllipse>("/gaussloc/ellipse", qos_profile(&latched));
-    // A GNC filter watching its input's age with a deadline, and a supervisor asking for
-    // manual liveliness.
+    // A GNC filter watching its input's age with a deadline, and a supervisor asking for a
+    // liveliness lease. (RustDDS, this peer's DDS, refuses both to the node's offers, which
+    // have neither; a manual liveliness kind alone it would match: test_dds_interop.py checks
+    // that case with Cyclone DDS, which refuses it.)
     let with_deadline =
         qos_profile(&QosSpec::reliable(10)).deadline(Some(Duration::from_millis(200)));
     let _deadline_detections =
         peer.subscription::<Detection2DArray>("/gaussloc/detections", with_deadline);
-    let manual =
-        qos_profile(&QosSpec::reliable(10)).liveliness(ros2_client::qos::Liveliness::ManualByTopic);
-    let _manual_markers = peer.subscription::<ImageMarker>("/gaussloc/image_marker", manual);
+    let leased = qos_profile(&QosSpec::reliable(10)).liveliness_lease(Some(Duration::from_secs(2)));
+    let _leased_markers = peer.subscription::<ImageMarker>("/gaussloc/image_marker", leased);
     let frame = ellipse_image(0, 320, 200, (120.0, 90.0));
     let status = format!("/{node}: pipeline");
     let named = diagnostics_until(&diagnostics, &status, "every endpoint named", |s| {
@@ -919,7 +920,8 @@ fn node_names_endpoints_it_cannot_connect_to() {
     );
     assert!(
         all.contains(
-            "a subscription on /gaussloc/image_marker requests liveliness manual_by_topic"
+            "a subscription on /gaussloc/image_marker requests liveliness automatic with a lease \
+             of 2 s, this node offers automatic liveliness with no lease: it receives nothing"
         ),
         "{all}"
     );

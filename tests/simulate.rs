@@ -804,14 +804,20 @@ fn unservable_sizes_are_refused_naming_the_option() {
         assert!(e.to_string().contains("--count"), "{e}");
     }
     let path = dir.path().join("r.mcap");
-    for (frames, rate) in [(usize::MAX, 2.0), (400_000, 0.001)] {
+    for (frames, rate, says) in [
+        (usize::MAX, 2.0, "at most"),
+        (gaussloc::sim::trajectory::MAX_FRAMES + 1, 1000.0, "at most"),
+        (400_000, 0.001, "2038"),
+        (90, 0.0, "rate 0 Hz"),
+    ] {
         let opts = RecordingOptions {
             frames,
             rate,
             ..small_recording(Scenario::Tumbling, 2)
         };
         let e = write_recording(&path, &opts, &|_, _| {}).unwrap_err();
-        assert!(e.to_string().contains("--frames"), "{e}");
+        let e = e.to_string();
+        assert!(e.contains(says), "{frames} frames at {rate} Hz: {e}");
     }
     assert!(!path.exists());
     let e = sim_camera(1e-4, false).unwrap_err();

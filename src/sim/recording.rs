@@ -81,6 +81,10 @@ pub fn stamp_ns(k: usize, rate: f64) -> u64 {
 /// sensor setting and one Earth per recording; noise seeds per frame.
 pub fn plan(opts: &RecordingOptions) -> Result<RecordingPlan, SimError> {
     let camera = sim_camera(opts.scale, opts.distortion)?;
+    let scenario_id = opts.scenario as u64;
+    let mut rng = rng_for(opts.seed, RECORDING_STREAM, scenario_id);
+    // (Checks --rate and --frames first.)
+    let states = scenario_states(opts.scenario, opts.frames, opts.rate, &mut rng)?;
     // A ROS stamp's seconds are an i32: later frames would all be stamped its largest value.
     let last_s = opts.frames.saturating_sub(1) as f64 / opts.rate;
     if last_s > (i32::MAX as u64 - START_SEC) as f64 {
@@ -90,9 +94,6 @@ pub fn plan(opts: &RecordingOptions) -> Result<RecordingPlan, SimError> {
             opts.frames, opts.rate
         )));
     }
-    let scenario_id = opts.scenario as u64;
-    let mut rng = rng_for(opts.seed, RECORDING_STREAM, scenario_id);
-    let states = scenario_states(opts.scenario, opts.frames, opts.rate, &mut rng)?;
     let materials = Materials::random(&mut rng);
     // The sun, fixed in the world frame: biased towards the cameras' side, and lighting the
     // Earth's visible (upper) side when the cameras look down.

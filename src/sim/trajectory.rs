@@ -114,11 +114,11 @@ impl Jitter {
     }
 }
 
-/// The frames of a scenario, drawn from `rng`.
 /// Most frames of a scenario (`--frames`): their states and scenes are all drawn before the
 /// first frame is rendered, about 1 KB each.
 pub const MAX_FRAMES: usize = 1_000_000;
 
+/// The frames of a scenario, drawn from `rng`.
 pub fn scenario_states<R: Rng + ?Sized>(
     scenario: Scenario,
     frames: usize,

@@ -217,7 +217,8 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
 def test_node_names_cyclone_readers_it_cannot_serve(node, monkeypatch):
     """Readers that ask for a deadline or for manual liveliness match none of the node's
     writers (which offer neither): Cyclone connects nothing and says nothing, the node names
-    both in /diagnostics, with the periods as Cyclone announces them."""
+    both in /diagnostics, with the periods as Cyclone announces them. (A manual liveliness kind
+    without a lease, which RustDDS would match, Cyclone refuses too.)"""
     monkeypatch.setenv(
         "CYCLONEDDS_URI",
         "<CycloneDDS><Domain><General><Interfaces><NetworkInterface address=\"127.0.0.1\" multicast=\"false\"/>"
@@ -233,11 +234,15 @@ def test_node_names_cyclone_readers_it_cannot_serve(node, monkeypatch):
                            qos=Qos(*reliable, Policy.Deadline(duration(milliseconds=250))))
     _manual = DataReader(dp, ellipse_topic,
                          qos=Qos(*reliable, Policy.Liveliness.ManualByTopic(duration(seconds=2))))
+    _kind_only = DataReader(dp, ellipse_topic,
+                            qos=Qos(*reliable, Policy.Liveliness.ManualByTopic(duration(infinite=True))))
     diagnostics = DataReader(dp, Topic(dp, "rt/diagnostics", DiagnosticArray), qos=Qos(*reliable))
 
     wanted = [
         "a subscription on /gaussloc/ellipse requests a deadline of 0.25 s, this node offers no deadline",
         "a subscription on /gaussloc/ellipse requests liveliness manual_by_topic with a lease of 2 s",
+        "a subscription on /gaussloc/ellipse requests liveliness manual_by_topic, this node "
+        "offers automatic liveliness with no lease: under Fast DDS or Cyclone DDS it receives nothing",
     ]
     last = None
     deadline = time.time() + 60

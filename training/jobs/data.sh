@@ -11,12 +11,20 @@ SEED="${SEED:-2026}"
 BIN=target/release/gaussloc
 [ -x "$BIN" ] || cargo build --release --locked --bin gaussloc
 
-# test.json is the last file a render writes. A render stopped part-way is resumed: its images
-# are kept (the folder's options file says they are these options'), the labels of any earlier
-# render are dropped.
+# test.json is the last file a render writes. A render stopped part-way is resumed, keeping its
+# images; one of other options (another SEED, another gaussloc version) is refused by --resume,
+# and the folder is then rendered anew. Either way the labels of an earlier render are dropped.
 if [ ! -f "$DATA/test.json" ]; then
     rm -rf "$DATA/labels"
-    "$BIN" simulate dataset --out "$DATA" --count 6000 --seed "$SEED" --scale 0.25 --resume
+    RENDER=("$BIN" simulate dataset --out "$DATA" --count 6000 --seed "$SEED" --scale 0.25)
+    mkdir -p "$DATA"
+    if ! "${RENDER[@]}" --resume 2> "$DATA/render.err"; then
+        cat "$DATA/render.err" >&2
+        grep -q "rendered with other options" "$DATA/render.err" || exit 1
+        echo "data.sh: rendering $DATA anew" >&2
+        "${RENDER[@]}"
+    fi
+    rm -f "$DATA/render.err"
 fi
 mkdir -p "$DATA/labels"
 for split in train validation test; do
