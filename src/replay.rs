@@ -21,8 +21,9 @@ use nalgebra::{Matrix2, Vector2};
 use crate::calibration::CentreCoverage;
 use crate::debug_image::image_marker;
 use crate::estimator::{
-    EllipsoidEstimator, EstimatorConfig, EstimatorError, FrameMismatch, ImageSizeMismatch,
-    clock_ns, estimate_marker, estimate_message, estimate_pose_message, pose_from_camera_in_target,
+    CameraModel, EllipsoidEstimator, EstimatorConfig, EstimatorError, FrameMismatch,
+    ImageSizeMismatch, camera_from_camera_info, clock_ns, estimate_marker, estimate_message,
+    estimate_pose_message, pose_from_camera_in_target,
 };
 use crate::geometry::Gaussian2;
 use crate::metrics::{ImageGrid, MetricsSummary, PairMetrics, evaluate_pair};
@@ -180,6 +181,9 @@ pub struct ReplayReport {
     /// Metrics over the predictions matched to ground truth by stamp (`None` without ground
     /// truth); with the number of pairs that could not be evaluated.
     pub metrics: Option<(MetricsSummary, usize)>,
+    /// Of the scored predictions, those first undistorted through their `CameraInfo`'s lens
+    /// (see [`replay`]).
+    pub scored_undistorted: usize,
     /// How the true centres fall against the published centre covariances (the detections'
     /// pose covariance, [`crate::pipeline::FrameResult::centre_covariance`]), over the same
     /// matched predictions (`None` without ground truth).
@@ -374,7 +378,9 @@ pub fn replay(
         .map(|t| writer.add_topic::<Detection2DArray>(t, &config.ellipse_qos))
         .transpose()?;
     let mut report = ReplayReport::default();
-    let mut predictions: BTreeMap<Time, (GaussianEllipse, Matrix2<f64>)> = BTreeMap::new();
+    // Each image's ellipse as it is scored (`scored_ellipse`), with its centre covariance.
+    let mut predictions: BTreeMap<Time, (Option<(GaussianEllipse, bool)>, Matrix2<f64>)> =
+        BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     // Stamps whose truth or prediction is not one: two different ground-truth messages, or two
     // different ellipses from one topic (a raw and a compressed topic carrying the same frames,
@@ -386,6 +392,15 @@ pub fn replay(
         .ellipsoid
         .as_ref()
         .map(|e| EllipsoidEstimator::new(e.config));
+    // The lens of the last `CameraInfo`, for scoring (images rectified as the estimator's
+    // setting says): the ground truth is a pinhole projection (the simulator's), the network's
+    // ellipses are in the image's pixels, so each is undistorted, as the estimator does, before
+    // it is scored against its truth.
+    let rectified = config
+        .ellipsoid
+        .as_ref()
+        .is_some_and(|e| e.config.rectified);
+    let mut scoring_lens: Option<CameraModel> = None;
     let ellipsoid_topics = match &config.ellipsoid {
         Some(e) => Some(EstimateTopics {
             estimate: writer.add_topic::<EllipsoidEstimate>(&e.topic, &config.ellipse_qos)?,
@@ -434,6 +449,18 @@ pub fn replay(
             }
         };
         messages_read += 1;
+        if msg.topic == config.camera_info_topic {
+            // (A refused one is reported by the estimator, below; it keeps the last lens.)
+            if let Ok(model) = msg
+                .decode::<CameraInfo>()
+                .map_err(|e| e.to_string())
+                .and_then(|info| {
+                    camera_from_camera_info(&info, rectified).map_err(|e| e.to_string())
+                })
+            {
+                scoring_lens = Some(model);
+            }
+        }
         if let Some(est) = estimator.as_mut() {
             // The stamp of the views this message completes, if it completes any: the
             // estimator's clock (its rate limit), as in the node, which goes by the stamps, not
@@ -564,7 +591,8 @@ pub fn replay(
                 }
                 report.written += 1;
                 report.pipeline_time += frame.timings.total();
-                predictions.insert(stamp, (frame.ellipse.clone(), frame.centre_covariance));
+                let scored = scored_ellipse(&frame.ellipse, scoring_lens.as_ref());
+                predictions.insert(stamp, (scored, frame.centre_covariance));
                 if predicted
                     .insert((msg.topic.clone(), stamp), frame.ellipse.clone())
                     .is_some_and(|old| old != frame.ellipse)
@@ -624,10 +652,16 @@ pub fn replay(
         let mut pairs: Vec<PairMetrics> = Vec::new();
         let mut centre_errors = Vec::new();
         let mut unevaluated = 0;
-        for (stamp, (pred, centre_covariance)) in &predictions {
+        for (stamp, (scored, centre_covariance)) in &predictions {
             let Some(truth) = truths.get(stamp).filter(|_| !ambiguous.contains(stamp)) else {
                 continue;
             };
+            let Some((pred, undistorted)) = scored else {
+                // Outside the lens model's field: no pinhole ellipse to score.
+                unevaluated += 1;
+                continue;
+            };
+            report.scored_undistorted += usize::from(*undistorted);
             match evaluate(pred, truth) {
                 Some(m) => {
                     pairs.push(m);
@@ -644,6 +678,34 @@ pub fn replay(
         report.centre_coverage = Some(CentreCoverage::of(centre_errors));
     }
     Ok(report)
+}
+
+/// The ellipse scored against a pinhole ground truth: `ellipse` undistorted through `lens`
+/// (its mean and covariance: [`crate::geometry::undistort_gaussian`]) when there is one, and
+/// whether it was; `None` where the lens model cannot undistort it.
+fn scored_ellipse(
+    ellipse: &GaussianEllipse,
+    lens: Option<&CameraModel>,
+) -> Option<(GaussianEllipse, bool)> {
+    let Some(lens) = lens.filter(|l| l.lens.is_some()) else {
+        return Some((ellipse.clone(), false));
+    };
+    let Some(g) = gaussian_of(ellipse) else {
+        // Degenerate: scored (and refused) as it is.
+        return Some((ellipse.clone(), false));
+    };
+    let u = lens.undistort(&g).ok()?;
+    let c = u.covariance;
+    let mut scored = GaussianEllipse::from_gaussian(
+        ellipse.header.clone(),
+        [u.mean.x, u.mean.y],
+        [c[(0, 0)], c[(0, 1)], c[(1, 0)], c[(1, 1)]],
+        ellipse.confidence,
+        ellipse.image_width,
+        ellipse.image_height,
+    );
+    scored.truncated = ellipse.truncated;
+    Some((scored, true))
 }
 
 struct PipelineErrorText(String);

@@ -468,3 +468,102 @@ fn replay_reads_the_compressed_topic_when_enabled() {
         assert_eq!(pair[0], pair[1]);
     }
 }
+
+/// Through a lens (a `plumb_bob` `CameraInfo`), the ground truth (the simulator's) is the
+/// pinhole projection while the network sees the distorted image: each prediction is
+/// undistorted through the lens before it is scored, as the estimator does before it
+/// triangulates. Here the image shows the distorted ellipse, the truth is its undistorted
+/// Gaussian: scored as they come, the lens's displacement (about 6 px) would be the error.
+#[test]
+fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() {
+    use gaussloc::estimator::camera_from_camera_info;
+    use gaussloc::geometry::Gaussian2;
+    use gaussloc::msgs::CameraInfo;
+    use gaussloc::replay::evaluate;
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("lens.mcap");
+    let (w, h) = (160, 100);
+    let mut info = CameraInfo::pinhole(header(0), w, h, 100.0, 100.0, 79.5, 49.5);
+    info.d = vec![-0.4, 0.0, 0.0, 0.0, 0.0];
+    let lens = camera_from_camera_info(&info, false).unwrap();
+    let mut writer = RecordingWriter::create(&input).unwrap();
+    let info_topic = writer
+        .add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))
+        .unwrap();
+    let img = writer
+        .add_topic::<Image>("/camera/image_raw", &QosSpec::sensor_data())
+        .unwrap();
+    let gt = writer
+        .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
+        .unwrap();
+    let mut truths = Vec::new();
+    for i in 0..3u32 {
+        let c = (118.0 + 4.0 * i as f64, 72.0);
+        let t = i as u64 * 1_000_000_000;
+        let frame_info = CameraInfo {
+            header: header(i),
+            ..info.clone()
+        };
+        writer.write(&info_topic, t, t, &frame_info).unwrap();
+        writer
+            .write(&img, t, t, &ellipse_image(i, w, h, c))
+            .unwrap();
+        // The drawn ellipse's Gaussian (a uniform disc of semi-axes 18 × 10 turned by 0.3 rad
+        // has the covariance of semi-axes 9 × 5), undistorted: the pinhole truth.
+        let (s, co) = 0.3f64.sin_cos();
+        let r = nalgebra::Matrix2::new(co, -s, s, co);
+        let cov = r * nalgebra::Matrix2::new(81.0, 0.0, 0.0, 25.0) * r.transpose();
+        let drawn = Gaussian2::from_arrays(
+            [c.0, c.1],
+            [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
+        )
+        .unwrap();
+        let u = lens.undistort(&drawn).unwrap();
+        let uc = u.covariance;
+        let truth = GaussianEllipse::from_gaussian(
+            header(i),
+            [u.mean.x, u.mean.y],
+            [uc[(0, 0)], uc[(0, 1)], uc[(1, 0)], uc[(1, 1)]],
+            1.0,
+            w,
+            h,
+        );
+        assert!(
+            (u.mean - drawn.mean).norm() > 5.0,
+            "the lens moves it {}",
+            (u.mean - drawn.mean).norm()
+        );
+        writer.write(&gt, t, t, &truth).unwrap();
+        truths.push(truth);
+    }
+    writer.finish().unwrap();
+    let out = dir.path().join("out.mcap");
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let report = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert_eq!(report.scored_undistorted, 3);
+    let (scored, unevaluated) = report.metrics.unwrap();
+    assert_eq!((scored.mhd.count, unevaluated), (3, 0));
+    // The same predictions scored as they come, in the image's pixels.
+    let predicted: Vec<GaussianEllipse> = RecordingReader::open(&out)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.topic == "/gaussloc/ellipse")
+        .map(|m| m.decode().unwrap())
+        .collect();
+    assert_eq!(predicted.len(), 3);
+    let raw: Vec<f64> = predicted
+        .iter()
+        .zip(&truths)
+        .map(|(p, t)| evaluate(p, t).unwrap().mhd)
+        .collect();
+    let raw_mean = raw.iter().sum::<f64>() / 3.0;
+    // (Measured: 4.86 px against 8.75 px; what is left is the fixture model's own shape error.)
+    assert!(
+        scored.mhd.mean < 0.7 * raw_mean,
+        "undistorted {:.2} px against {raw_mean:.2} px as they come",
+        scored.mhd.mean
+    );
+}

@@ -201,6 +201,14 @@ pub fn run(a: ReplayArgs) -> Result<std::process::ExitCode> {
         outln!();
         outln!("{}", MetricsSummary::markdown_header());
         outln!("{}", summary.markdown_row("gaussloc"));
+        if report.scored_undistorted > 0 {
+            outln!();
+            outln!(
+                "({} predictions undistorted through the CameraInfo's lens before they were \
+                 scored: the ground truth is a pinhole projection)",
+                report.scored_undistorted
+            );
+        }
         if let Some(c) = report.centre_coverage.filter(|c| c.frames > 0) {
             let [a, b, d] = c.within.map(|w| 100.0 * w);
             let [ga, gb, gd] = COVERAGE_OF_A_GAUSSIAN.map(|w| 100.0 * w);
