@@ -379,8 +379,7 @@ pub fn replay(
         .transpose()?;
     let mut report = ReplayReport::default();
     // Each image's ellipse as it is scored (`scored_ellipse`), with its centre covariance.
-    let mut predictions: BTreeMap<Time, (Option<(GaussianEllipse, bool)>, Matrix2<f64>)> =
-        BTreeMap::new();
+    let mut predictions: BTreeMap<Time, (Scored, Matrix2<f64>)> = BTreeMap::new();
     let mut truths: BTreeMap<Time, GaussianEllipse> = BTreeMap::new();
     // Stamps whose truth or prediction is not one: two different ground-truth messages, or two
     // different ellipses from one topic (a raw and a compressed topic carrying the same frames,
@@ -680,13 +679,14 @@ pub fn replay(
     Ok(report)
 }
 
+/// An ellipse as it is scored, and whether it was undistorted first ([`scored_ellipse`]);
+/// `None`: outside the lens model.
+type Scored = Option<(GaussianEllipse, bool)>;
+
 /// The ellipse scored against a pinhole ground truth: `ellipse` undistorted through `lens`
 /// (its mean and covariance: [`crate::geometry::undistort_gaussian`]) when there is one, and
 /// whether it was; `None` where the lens model cannot undistort it.
-fn scored_ellipse(
-    ellipse: &GaussianEllipse,
-    lens: Option<&CameraModel>,
-) -> Option<(GaussianEllipse, bool)> {
+fn scored_ellipse(ellipse: &GaussianEllipse, lens: Option<&CameraModel>) -> Scored {
     let Some(lens) = lens.filter(|l| l.lens.is_some()) else {
         return Some((ellipse.clone(), false));
     };
