@@ -449,16 +449,27 @@ pub fn replay(
         };
         messages_read += 1;
         if msg.topic == config.camera_info_topic {
-            // (A refused one is reported by the estimator, below; it keeps the last lens.)
-            if let Ok(model) = msg
+            // One camera model for both of its uses: the estimator's, and the scoring's lens.
+            // (A decode error names the topic itself.) A refused one keeps the last.
+            match msg
                 .decode::<CameraInfo>()
                 .map_err(|e| e.to_string())
                 .and_then(|info| {
-                    camera_from_camera_info(&info, rectified).map_err(|e| e.to_string())
-                })
-            {
-                scoring_lens = Some(model);
+                    camera_from_camera_info(&info, rectified)
+                        .map_err(|e| format!("{}: {e}", msg.topic))
+                }) {
+                Ok(model) => {
+                    if let Some(est) = estimator.as_mut() {
+                        est.set_camera(model.clone());
+                    }
+                    scoring_lens = Some(model);
+                }
+                Err(e) if estimator.is_some() => report
+                    .estimator_input_failures
+                    .push((Time::from_nanos(msg.log_time), e)),
+                Err(_) => {}
             }
+            continue;
         }
         if let Some(est) = estimator.as_mut() {
             // The stamp of the views this message completes, if it completes any: the
@@ -482,20 +493,6 @@ pub fn replay(
                         .push((Time::from_nanos(msg.log_time), e.to_string())),
                 }
                 completed = tf.resolve_into(est);
-            } else if msg.topic == config.camera_info_topic {
-                // (A decode error names the topic itself.)
-                match msg
-                    .decode::<CameraInfo>()
-                    .map_err(|e| e.to_string())
-                    .and_then(|info| {
-                        (est.set_camera_info(&info)).map_err(|e| format!("{}: {e}", msg.topic))
-                    }) {
-                    Ok(()) => {}
-                    Err(e) => report
-                        .estimator_input_failures
-                        .push((Time::from_nanos(msg.log_time), e)),
-                }
-                continue;
             } else if msg.topic == config.pose_topic && tf_input.is_none() {
                 match msg
                     .decode::<PoseStamped>()

@@ -1,5 +1,7 @@
 //! Recording tests: round trip, determinism, truncation and corruption handling, decode errors.
 
+mod common;
+
 use std::{collections::BTreeMap, io::Cursor};
 
 use gaussloc::{
@@ -216,12 +218,7 @@ fn bag_format_8_writes_qos_policies_as_numbers() {
     let read8: Vec<RecordedMessage> = read_all(&v8).into_iter().map(Result::unwrap).collect();
     assert_same(&read8, &written8);
 
-    let channels = |bytes: &[u8]| -> BTreeMap<String, String> {
-        let summary = mcap::Summary::read(bytes).unwrap().unwrap();
-        (summary.channels.values())
-            .map(|c| (c.topic.clone(), c.metadata["offered_qos_profiles"].clone()))
-            .collect()
-    };
+    let channels = common::channel_qos;
     let images8 = &channels(&v8)["/camera/image_raw"];
     let images9 = &channels(&v9)["/camera/image_raw"];
     assert!(

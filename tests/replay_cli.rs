@@ -144,10 +144,8 @@ fn rosbag2_version_8_changes_only_the_qos_form() {
     };
     assert_eq!(messages(&out8), messages(&out9));
     let qos = |p: &Path| -> Vec<String> {
-        let bytes = std::fs::read(p).unwrap();
-        let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-        (summary.channels.values())
-            .map(|c| c.metadata["offered_qos_profiles"].clone())
+        common::channel_qos(&std::fs::read(p).unwrap())
+            .into_values()
             .collect()
     };
     assert!(

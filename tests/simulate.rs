@@ -1,6 +1,8 @@
 //! Tests of `gaussloc simulate`: determinism, geometric consistency of the renderer, data-set
 //! files and MCAP recordings. Images are kept small (scale 0.1: 192×120) for debug builds.
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::fs;
 use std::path::Path;
@@ -864,55 +866,37 @@ fn readme_commands_match_the_golden_test() {
 
 #[test]
 fn cli_recording_smoke() {
-    let exe = env!("CARGO_BIN_EXE_gaussloc");
     let dir = tempfile::tempdir().unwrap();
+    // A 2-frame fly-around into `out`, with `extra` options.
+    let record = |out: &Path, extra: &[&str]| {
+        let st = Command::new(env!("CARGO_BIN_EXE_gaussloc"))
+            .args(["simulate", "recording", "--scenario", "flyaround"])
+            .args(["--frames", "2", "--scale", "0.1", "--rate", "10"])
+            .args(extra)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(
+            st.status.success(),
+            "{}",
+            String::from_utf8_lossy(&st.stderr)
+        );
+    };
     let out = dir.path().join("t.mcap");
-    let st = Command::new(exe)
-        .args([
-            "simulate",
-            "recording",
-            "--scenario",
-            "flyaround",
-            "--frames",
-            "2",
-        ])
-        .args(["--scale", "0.1", "--rate", "10", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    record(&out, &[]);
     let n = RecordingReader::open(&out).unwrap().count();
     assert_eq!(n, 8);
     // Bag format 8 (for Humble): the QoS policies as numbers, the messages unchanged.
     let out8 = dir.path().join("t8.mcap");
-    let st = Command::new(exe)
-        .args(["simulate", "recording", "--scenario", "flyaround"])
-        .args(["--frames", "2", "--scale", "0.1", "--rate", "10"])
-        .args(["--rosbag2-version", "8", "--out"])
-        .arg(&out8)
-        .output()
-        .unwrap();
-    assert!(
-        st.status.success(),
-        "{}",
-        String::from_utf8_lossy(&st.stderr)
-    );
+    record(&out8, &["--rosbag2-version", "8"]);
     let data = |p: &Path| -> Vec<Vec<u8>> {
         (RecordingReader::open(p).unwrap())
             .map(|m| m.unwrap().data)
             .collect()
     };
     assert_eq!(data(&out8), data(&out));
-    let bytes = std::fs::read(&out8).unwrap();
-    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
-    let images = (summary.channels.values())
-        .find(|c| c.topic == "/camera/image_raw")
-        .unwrap();
-    let qos = &images.metadata["offered_qos_profiles"];
+    let qos = &common::channel_qos(&fs::read(&out8).unwrap())["/camera/image_raw"];
     assert!(qos.contains("  reliability: 2\n"), "{qos}");
 }
 

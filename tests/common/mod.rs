@@ -341,3 +341,11 @@ pub fn looped(input: &std::path::Path, output: &std::path::Path, passes: u64) {
     }
     w.finish().unwrap();
 }
+
+/// Each channel's `offered_qos_profiles` metadata of the MCAP file `bytes`, by topic.
+pub fn channel_qos(bytes: &[u8]) -> std::collections::BTreeMap<String, String> {
+    let summary = mcap::Summary::read(bytes).unwrap().unwrap();
+    (summary.channels.values())
+        .map(|c| (c.topic.clone(), c.metadata["offered_qos_profiles"].clone()))
+        .collect()
+}

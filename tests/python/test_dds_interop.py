@@ -142,8 +142,9 @@ def node():
             proc.kill()
 
 
-def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
-    # Loopback only, as verified with RustDDS in ../shared/reference/ros2-mcap.md §1.10.
+def loopback_only(monkeypatch):
+    """Cyclone DDS on loopback only, unicast to the node, as verified with RustDDS in
+    ../shared/reference/ros2-mcap.md §1.10."""
     monkeypatch.setenv(
         "CYCLONEDDS_URI",
         "<CycloneDDS><Domain><General><Interfaces><NetworkInterface address=\"127.0.0.1\" multicast=\"false\"/>"
@@ -151,6 +152,10 @@ def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
         "<ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers>"
         "</Discovery></Domain></CycloneDDS>",
     )
+
+
+def test_cyclone_peer_gets_ellipses_with_the_image_stamps(node, monkeypatch):
+    loopback_only(monkeypatch)
     dp = DomainParticipant(DOMAIN)
     reliable = Qos(Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10),
                    Policy.DataRepresentation(use_cdrv0_representation=True))
@@ -219,13 +224,7 @@ def test_node_names_cyclone_readers_it_cannot_serve(node, monkeypatch):
     writers (which offer neither): Cyclone connects nothing and says nothing, the node names
     both in /diagnostics, with the periods as Cyclone announces them. (A manual liveliness kind
     without a lease, which RustDDS would match, Cyclone refuses too.)"""
-    monkeypatch.setenv(
-        "CYCLONEDDS_URI",
-        "<CycloneDDS><Domain><General><Interfaces><NetworkInterface address=\"127.0.0.1\" multicast=\"false\"/>"
-        "</Interfaces><AllowMulticast>false</AllowMulticast></General><Discovery>"
-        "<ParticipantIndex>auto</ParticipantIndex><Peers><Peer address=\"127.0.0.1\"/></Peers>"
-        "</Discovery></Domain></CycloneDDS>",
-    )
+    loopback_only(monkeypatch)
     dp = DomainParticipant(DOMAIN)
     reliable = [Policy.Reliability.Reliable(duration(seconds=1)), Policy.History.KeepLast(10),
                 Policy.DataRepresentation(use_cdrv0_representation=True)]
