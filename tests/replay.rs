@@ -469,27 +469,19 @@ fn replay_reads_the_compressed_topic_when_enabled() {
     }
 }
 
-/// Through a lens (a `plumb_bob` `CameraInfo`), the ground truth (the simulator's) is the
-/// pinhole projection while the network sees the distorted image: each prediction is
-/// undistorted through the lens before it is scored, as the estimator does before it
-/// triangulates. Here the image shows the distorted ellipse, the truth is its undistorted
-/// Gaussian: scored as they come, the lens's displacement (about 6 px) would be the error.
-#[test]
-fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() {
+/// Three frames through a `plumb_bob` lens of radial coefficient `k1` (160×100, f = 100 px):
+/// the `CameraInfo`, an image of a filled ellipse near the right edge, and as ground truth that
+/// ellipse's Gaussian undistorted (the pinhole truth the simulator writes). Returns the truths
+/// and how far the lens moved each centre (px).
+fn lens_recording(input: &Path, k1: f64) -> (Vec<GaussianEllipse>, Vec<f64>) {
     use gaussloc::estimator::camera_from_camera_info;
     use gaussloc::geometry::Gaussian2;
     use gaussloc::msgs::CameraInfo;
-    use gaussloc::replay::evaluate;
-    if !ort_available() {
-        return;
-    }
-    let dir = tempfile::tempdir().unwrap();
-    let input = dir.path().join("lens.mcap");
     let (w, h) = (160, 100);
     let mut info = CameraInfo::pinhole(header(0), w, h, 100.0, 100.0, 79.5, 49.5);
-    info.d = vec![-0.4, 0.0, 0.0, 0.0, 0.0];
+    info.d = vec![k1, 0.0, 0.0, 0.0, 0.0];
     let lens = camera_from_camera_info(&info, false).unwrap();
-    let mut writer = RecordingWriter::create(&input).unwrap();
+    let mut writer = RecordingWriter::create(input).unwrap();
     let info_topic = writer
         .add_topic::<CameraInfo>("/camera/camera_info", &QosSpec::reliable(10))
         .unwrap();
@@ -499,7 +491,7 @@ fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() 
     let gt = writer
         .add_topic::<GaussianEllipse>("/gaussloc/ground_truth", &QosSpec::reliable(10))
         .unwrap();
-    let mut truths = Vec::new();
+    let (mut truths, mut moved) = (Vec::new(), Vec::new());
     for i in 0..3u32 {
         let c = (118.0 + 4.0 * i as f64, 72.0);
         let t = i as u64 * 1_000_000_000;
@@ -521,7 +513,8 @@ fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() 
             [[cov[(0, 0)], cov[(0, 1)]], [cov[(1, 0)], cov[(1, 1)]]],
         )
         .unwrap();
-        let u = lens.undistort(&drawn).unwrap();
+        // (Outside the lens model's field, the drawn one: no prediction there can be scored.)
+        let u = lens.undistort(&drawn).unwrap_or(drawn);
         let uc = u.covariance;
         let truth = GaussianEllipse::from_gaussian(
             header(i),
@@ -531,15 +524,32 @@ fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() 
             w,
             h,
         );
-        assert!(
-            (u.mean - drawn.mean).norm() > 5.0,
-            "the lens moves it {}",
-            (u.mean - drawn.mean).norm()
-        );
+        moved.push((u.mean - drawn.mean).norm());
         writer.write(&gt, t, t, &truth).unwrap();
         truths.push(truth);
     }
     writer.finish().unwrap();
+    (truths, moved)
+}
+
+/// Through a lens (a `plumb_bob` `CameraInfo`), the ground truth (the simulator's) is the
+/// pinhole projection while the network sees the distorted image: each prediction is
+/// undistorted through the lens before it is scored, as the estimator does before it
+/// triangulates. Here the image shows the distorted ellipse, the truth is its undistorted
+/// Gaussian: scored as they come, the lens's displacement (about 6 px) would be the error.
+#[test]
+fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() {
+    use gaussloc::replay::evaluate;
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("lens.mcap");
+    let (truths, moved) = lens_recording(&input, -0.4);
+    assert!(
+        moved.iter().all(|&m| m > 5.0),
+        "the lens moves them {moved:?}"
+    );
     let out = dir.path().join("out.mcap");
     let mut p = pipeline("gray_letterbox.onnx", 1);
     let report = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
@@ -566,4 +576,24 @@ fn predictions_are_undistorted_before_they_are_scored_against_a_pinhole_truth() 
         "undistorted {:.2} px against {raw_mean:.2} px as they come",
         scored.mhd.mean
     );
+}
+
+/// A prediction the lens model cannot undistort (a strong lens, k1 = −0.6, near the image's
+/// edge, where its inversion does not converge) has no pinhole ellipse to score: it counts as
+/// unevaluated, not as scored in the image's pixels.
+#[test]
+fn a_prediction_outside_the_lens_model_is_unevaluated() {
+    if !ort_available() {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let input = dir.path().join("lens.mcap");
+    lens_recording(&input, -0.6);
+    let out = dir.path().join("out.mcap");
+    let mut p = pipeline("gray_letterbox.onnx", 1);
+    let report = replay(&input, &out, &mut p, &ReplayConfig::default(), |_| {}).unwrap();
+    assert_eq!(report.written, 3);
+    assert_eq!(report.scored_undistorted, 0);
+    let (scored, unevaluated) = report.metrics.unwrap();
+    assert_eq!((scored.mhd.count, unevaluated), (0, 3));
 }
